@@ -1,0 +1,251 @@
+"""The pure frame codec, compiled from the one DBC file.
+
+No I/O, no bus: bytes ↔ typed values.  It is shared by the acquisition
+daemon and the simulator.
+
+cantools parses the DBC; from its signal definitions we compile, per message,
+a flat layout (bit offset, width, sign, scale, offset) and decode whole
+batches of frames with a handful of numpy operations on a ``(N, 8)`` uint8
+matrix viewed as little-endian ``uint64`` — no per-signal Python work per
+frame.  Single-frame ``encode``/``decode`` use the same layout.
+
+Every frame carries ``Seq`` and ``Checksum``.  The checksum is
+CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, xorout 0xFF) over the id's low and
+high byte followed by the payload without the checksum byte, so a frame with
+a corrupted id also fails.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from functools import cache
+from importlib.resources import files
+from pathlib import Path
+
+import cantools
+import numpy as np
+
+from pipeline.errors import DecodeError, ProtocolError
+
+DBC_PATH = Path(str(files("daq").joinpath("ergorig.dbc")))
+
+# Frame ids, named once.
+ENCODER = 0x100
+PEDAL_R = 0x110
+PEDAL_L = 0x111
+BRAKE_POT = 0x120
+BRAKE_CMD = 0x200
+HEARTBEATS = {0x701: "encoder", 0x702: "pedal_r", 0x703: "pedal_l", 0x704: "brake"}
+NODE_STATUS = 0x780
+
+
+def _crc_table() -> np.ndarray:
+    table = np.zeros(256, dtype=np.uint8)
+    for i in range(256):
+        c = i
+        for _ in range(8):
+            c = ((c << 1) ^ 0x1D) & 0xFF if c & 0x80 else (c << 1) & 0xFF
+        table[i] = c
+    return table
+
+
+CRC_TABLE = _crc_table()
+_CRC_LIST = CRC_TABLE.tolist()
+
+
+@dataclass(frozen=True)
+class SignalLayout:
+    name: str
+    start: int
+    length: int
+    signed: bool
+    scale: float
+    offset: float
+    minimum: float | None
+    maximum: float | None
+
+
+@dataclass(frozen=True)
+class MessageLayout:
+    frame_id: int
+    name: str
+    dlc: int
+    signals: tuple[SignalLayout, ...]
+    checksum_byte: int
+
+    def signal(self, name: str) -> SignalLayout:
+        for s in self.signals:
+            if s.name == name:
+                return s
+        raise KeyError(name)
+
+
+def crc8(frame_id: int, payload: bytes | bytearray, checksum_byte: int) -> int:
+    """CRC-8/SAE-J1850 of a frame (the checksum byte itself excluded)."""
+    c = 0xFF
+    for b in (frame_id & 0xFF, (frame_id >> 8) & 0xFF):
+        c = _CRC_LIST[c ^ b]
+    for i, b in enumerate(payload):
+        if i != checksum_byte:
+            c = _CRC_LIST[c ^ b]
+    return c ^ 0xFF
+
+
+def crc8_batch(frame_id: int, data: np.ndarray, checksum_byte: int) -> np.ndarray:
+    """Vectorised :func:`crc8` over the rows of a ``(N, dlc)`` uint8 matrix."""
+    c = np.full(data.shape[0], 0xFF, dtype=np.uint8)
+    for b in (frame_id & 0xFF, (frame_id >> 8) & 0xFF):
+        c = CRC_TABLE[c ^ np.uint8(b)]
+    for i in range(data.shape[1]):
+        if i != checksum_byte:
+            c = CRC_TABLE[c ^ data[:, i]]
+    return c ^ np.uint8(0xFF)
+
+
+class Codec:
+    """Encode and decode the rig's frames.  Build with :func:`load_codec`."""
+
+    def __init__(self, db: cantools.database.Database, source: Path):
+        self.source = source
+        self.db = db
+        layouts: dict[int, MessageLayout] = {}
+        for m in db.messages:
+            sigs = []
+            for s in m.signals:
+                if s.byte_order != "little_endian":
+                    raise ProtocolError(f"{source} [{m.name}.{s.name}]: expected Intel byte order")
+                sigs.append(SignalLayout(s.name, s.start, s.length, s.is_signed,
+                                         float(s.scale), float(s.offset), s.minimum, s.maximum))
+            names = {s.name for s in sigs}
+            if not {"Seq", "Checksum"} <= names:
+                raise ProtocolError(f"{source} [{m.name}]: every frame needs Seq and Checksum")
+            ck = next(s for s in sigs if s.name == "Checksum")
+            if ck.start % 8 or ck.length != 8:
+                raise ProtocolError(f"{source} [{m.name}.Checksum]: expected one whole byte")
+            layouts[m.frame_id] = MessageLayout(m.frame_id, m.name, m.length, tuple(sigs),
+                                                ck.start // 8)
+        self.layouts = layouts
+        self.by_name = {lay.name: lay for lay in layouts.values()}
+
+    # ------------------------------------------------------------ single frames
+    def layout(self, frame_id: int) -> MessageLayout:
+        try:
+            return self.layouts[frame_id]
+        except KeyError:
+            raise DecodeError(f"unknown frame id 0x{frame_id:03X}") from None
+
+    def encode(self, name: str, values: Mapping[str, float]) -> bytes:
+        """Encode physical values (missing signals are 0) and fill the checksum."""
+        lay = self.by_name[name]
+        word = 0
+        for s in lay.signals:
+            if s.name == "Checksum":
+                continue
+            raw = round((float(values.get(s.name, 0.0)) - s.offset) / s.scale)
+            lo, hi = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.signed \
+                else (0, (1 << s.length) - 1)
+            if not lo <= raw <= hi:
+                raise ProtocolError(f"{name}.{s.name}={values.get(s.name)}: raw {raw} "
+                                    f"outside [{lo}, {hi}]")
+            word |= (raw & ((1 << s.length) - 1)) << s.start
+        payload = bytearray(word.to_bytes(8, "little")[: lay.dlc])
+        payload[lay.checksum_byte] = crc8(lay.frame_id, payload, lay.checksum_byte)
+        return bytes(payload)
+
+    def decode(self, frame_id: int, data: bytes | bytearray) -> dict[str, float]:
+        """Decode one frame; raises :class:`DecodeError` on a bad length or checksum."""
+        lay = self.layout(frame_id)
+        if len(data) != lay.dlc:
+            raise DecodeError(f"{lay.name}: DLC {len(data)}, expected {lay.dlc}")
+        if data[lay.checksum_byte] != crc8(frame_id, data, lay.checksum_byte):
+            raise DecodeError(f"{lay.name}: checksum mismatch")
+        word = int.from_bytes(data, "little")
+        out = {}
+        for s in lay.signals:
+            raw = (word >> s.start) & ((1 << s.length) - 1)
+            if s.signed and raw >> (s.length - 1):
+                raw -= 1 << s.length
+            out[s.name] = raw * s.scale + s.offset
+        return out
+
+    # ------------------------------------------------------------ batches
+    def decode_batch(self, frame_id: int, data: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """Decode a ``(N, dlc)`` uint8 matrix of frames with one id.
+
+        Returns the physical values per signal (float64, ``Seq`` as int64) and
+        a boolean array, True where the checksum is valid.
+        """
+        lay = self.layout(frame_id)
+        n, width = data.shape
+        if width != lay.dlc:
+            raise DecodeError(f"{lay.name}: batch of width {width}, expected {lay.dlc}")
+        padded = np.zeros((n, 8), dtype=np.uint8)
+        padded[:, :width] = data
+        words = padded.view("<u8").ravel()
+        out: dict[str, np.ndarray] = {}
+        for s in lay.signals:
+            raw = (words >> np.uint64(s.start)) & np.uint64((1 << s.length) - 1)
+            if s.name in ("Seq", "Checksum", "Status", "State", "ErrorCode", "Mode", "NodeId"):
+                out[s.name] = raw.astype(np.int64)
+                continue
+            vals = raw.astype(np.int64)
+            if s.signed:
+                vals = np.where(vals >= (1 << (s.length - 1)), vals - (1 << s.length), vals)
+            out[s.name] = vals * s.scale + s.offset
+        valid = crc8_batch(frame_id, data, lay.checksum_byte) == data[:, lay.checksum_byte]
+        return out, valid
+
+    def encode_batch(self, name: str, values: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Vectorised :meth:`encode`: returns an ``(N, dlc)`` uint8 matrix.
+
+        Values are rounded to the signal resolution and clipped to its raw
+        range (a saturated sensor, as hardware would send it).
+        """
+        lay = self.by_name[name]
+        n = len(next(iter(values.values())))
+        word = np.zeros(n, dtype=np.uint64)
+        for s in lay.signals:
+            if s.name == "Checksum" or s.name not in values:
+                continue
+            raw = np.rint((np.asarray(values[s.name], float) - s.offset) / s.scale).astype(np.int64)
+            lo, hi = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.signed \
+                else (0, (1 << s.length) - 1)
+            raw = np.clip(raw, lo, hi) & ((1 << s.length) - 1)
+            word |= raw.astype(np.uint64) << np.uint64(s.start)
+        data = word.view(np.uint8).reshape(n, 8)[:, : lay.dlc].copy()
+        data[:, lay.checksum_byte] = crc8_batch(lay.frame_id, data, lay.checksum_byte)
+        return data
+
+
+@cache
+def load_codec(path: str | None = None) -> Codec:
+    """Load and compile the DBC (the packaged ``ergorig.dbc`` by default)."""
+    p = Path(path) if path else DBC_PATH
+    try:
+        db = cantools.database.load_file(str(p))
+    except (OSError, cantools.database.UnsupportedDatabaseFormatError) as e:
+        raise ProtocolError(f"{p}: cannot load DBC: {e}") from e
+    return Codec(db, p)
+
+
+def frame_bits(dlc: int, stuffing: bool = False) -> float:
+    """Bits on the wire for a classic 11-bit-id frame with ``dlc`` data bytes.
+
+    47 framing bits (SOF, id, RTR, IDE, r0, DLC, CRC, delimiters, ACK, EOF)
+    plus 3 bits of interframe space, plus the data.  With ``stuffing``, the
+    worst case of one stuff bit per four bits over the stuffed region.
+    """
+    bits = 44 + 8 * dlc + 3
+    if stuffing:
+        bits += (34 + 8 * dlc - 1) // 4
+    return float(bits)
+
+
+def bus_load(bitrate: float = 1_000_000, stuffing: bool = False) -> dict[str, float]:
+    """Bus load (fraction) of the rig's traffic at its nominal rates."""
+    rates = {ENCODER: 1000.0, PEDAL_R: 1000.0, PEDAL_L: 1000.0, BRAKE_POT: 100.0,
+             BRAKE_CMD: 100.0, **{h: 10.0 for h in HEARTBEATS}, NODE_STATUS: 4.0}
+    codec = load_codec()
+    bps = sum(r * frame_bits(codec.layout(i).dlc, stuffing) for i, r in rates.items())
+    return {"bits_per_s": bps, "load": bps / bitrate}
