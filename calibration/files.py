@@ -1,0 +1,148 @@
+"""Calibration files: versioned YAML, validated, hashed, with an age limit.
+
+A file holds one rig's calibrations (any of ``pot``, ``stiffness``, ``tare``,
+``tdc``) with who made them and when.  Its content hash (SHA-256 of the
+exact bytes) is recorded in every recording that used it.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import yaml
+from pydantic import Field, field_validator, model_validator
+
+from pipeline import potcurve
+from pipeline.config import StrictModel, validate
+from pipeline.errors import CalibrationError, ConfigError
+
+SCHEMA_VERSION = 1
+
+
+class FitQuality(StrictModel):
+    r2: float | None = Field(None, ge=-1, le=1)
+    stderr: float | None = Field(None, ge=0)
+    validation_error_pct_fs: float | None = Field(None, ge=0)
+    n_points: int | None = Field(None, ge=0)
+
+
+class PotCalibration(StrictModel):
+    form: str
+    coefficients: list[float]
+    valid_range_V: tuple[float, float] = (0.0, 5.0)
+    full_scale_Nm: float | None = Field(None, gt=0)
+    quality: FitQuality = FitQuality()
+
+    @model_validator(mode="after")
+    def _shape(self) -> PotCalibration:
+        n = potcurve.FORMS.get(self.form)
+        if n is None:
+            raise ValueError(f"form {self.form!r}: expected one of {sorted(potcurve.FORMS)}")
+        if len(self.coefficients) != n:
+            raise ValueError(f"form {self.form!r} takes {n} coefficients, got "
+                             f"{len(self.coefficients)}")
+        lo, hi = self.valid_range_V
+        if not 0 <= lo < hi <= 6.5:
+            raise ValueError(f"valid_range_V {self.valid_range_V}: expected 0 <= lo < hi <= 6.5 V")
+        return self
+
+
+class StiffnessCalibration(StrictModel):
+    K_Eff: float = Field(gt=0, le=1e7)
+    r2: float | None = Field(None, ge=-1, le=1)
+    hysteresis_Nm: float | None = Field(None, ge=0)
+
+
+class TareCalibration(StrictModel):
+    offsets_N: tuple[float, float, float, float]  # right normal, right tangential, left n, left t
+
+
+class TdcCalibration(StrictModel):
+    offset_deg: float = Field(ge=-180, le=180)
+
+
+class CalibrationFile(StrictModel):
+    schema_version: int = SCHEMA_VERSION
+    rig_id: str = Field(pattern=r"^[A-Za-z0-9_-]{1,32}$")
+    date: dt.datetime
+    operator: str
+    sensor_ids: dict[str, str] = Field(default_factory=dict)
+    pot: PotCalibration | None = None
+    stiffness: StiffnessCalibration | None = None
+    tare: TareCalibration | None = None
+    tdc: TdcCalibration | None = None
+    notes: str = ""
+
+    @field_validator("schema_version")
+    @classmethod
+    def _version(cls, v: int) -> int:
+        if v != SCHEMA_VERSION:
+            raise ValueError(f"schema_version {v}: this ergorig reads version {SCHEMA_VERSION}")
+        return v
+
+
+class LoadedCalibration:
+    """A validated calibration file, with its hash; implements the daemon's
+    ``TEffCalibration`` protocol."""
+
+    def __init__(self, model: CalibrationFile, source_name: str, source_text: str):
+        self.model = model
+        self.source_name = source_name
+        self.source_text = source_text
+        self.content_hash = "sha256:" + hashlib.sha256(source_text.encode()).hexdigest()
+
+    def t_eff(self, pot_v: np.ndarray, omega: np.ndarray) -> np.ndarray:
+        pot = self.model.pot
+        if pot is None:
+            return np.full(len(pot_v), np.nan)
+        out = potcurve.evaluate(pot.form, pot.coefficients, pot_v, omega)
+        lo, hi = pot.valid_range_V
+        # Outside the calibrated range the curve is not known: report nothing.
+        return np.where((pot_v >= lo - 0.05) & (pot_v <= hi + 0.05), out, np.nan)
+
+    def age_days(self, now: dt.datetime | None = None) -> float:
+        now = now or dt.datetime.now(dt.UTC)
+        d = self.model.date if self.model.date.tzinfo else self.model.date.replace(tzinfo=dt.UTC)
+        return (now - d).total_seconds() / 86400.0
+
+
+def load_calibration(path: str | Path, rig_id: str | None = None,
+                     max_age_days: float | None = None, require_pot: bool = True
+                     ) -> LoadedCalibration:
+    """Load and check a calibration file; every problem is a CalibrationError."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise CalibrationError(f"{p}: calibration file not found (run `ergorig calibrate pot`, "
+                               "or start with --uncalibrated)") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise CalibrationError(f"{p}: cannot read: {e}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise CalibrationError(f"{p}: corrupt calibration file (not YAML): {e}") from None
+    if not isinstance(data, dict):
+        raise CalibrationError(f"{p}: corrupt calibration file: expected a mapping")
+    try:
+        model = validate(CalibrationFile, data, str(p))
+    except ConfigError as e:
+        raise CalibrationError(str(e)) from None
+    cal = LoadedCalibration(model, p.name, text)
+    if rig_id is not None and model.rig_id != rig_id:
+        raise CalibrationError(f"{p} [rig_id]: calibration is for rig {model.rig_id!r}, "
+                               f"this rig is {rig_id!r}")
+    if require_pot and model.pot is None:
+        raise CalibrationError(f"{p} [pot]: no potentiometer calibration in this file")
+    if max_age_days is not None:
+        age = cal.age_days()
+        if age > max_age_days:
+            raise CalibrationError(f"{p} [date]: calibration is {age:.0f} days old, older than "
+                                   f"the limit of {max_age_days:g} days (recalibrate, or "
+                                   "start with --uncalibrated)")
+        if age < -1:
+            raise CalibrationError(f"{p} [date]: calibration date {model.date} is in the future")
+    return cal

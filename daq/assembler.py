@@ -1,0 +1,185 @@
+"""Assemble 1 kHz samples from encoder and pedal frames by sequence counter.
+
+Frames of one sample share a 16-bit ``Seq``.  The assembler unwraps it to an
+absolute sample index, tolerates reordering within ``window`` samples,
+counts duplicates and late frames, and emits samples strictly in order.  A
+sample whose frames did not all arrive within the window is emitted with the
+missing parts flagged and NaN in their fields — never filled in.  A sample
+of which no frame arrived is counted as dropped and emitted as all-NaN so
+that every consumer sees the gap.
+
+Everything is vectorised per batch of frames: no per-frame Python work.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+ENC, PR, PL = 1, 2, 4
+ALL = ENC | PR | PL
+FLAG_NO_ENC, FLAG_NO_PR, FLAG_NO_PL, FLAG_SATURATED = 1, 2, 4, 8
+
+FIELDS = {
+    ENC: ("crank_deg", "phi_r_deg", "phi_l_deg"),
+    PR: ("fn_r", "ft_r", "st_r"),
+    PL: ("fn_l", "ft_l", "st_l"),
+}
+
+
+@dataclass
+class AssemblerCounts:
+    duplicates: int = 0
+    late: int = 0
+    dropped_samples: int = 0
+    incomplete_samples: int = 0
+    missing_frames: dict[str, int] = field(default_factory=lambda: {"encoder": 0, "pedal_r": 0,
+                                                                    "pedal_l": 0})
+    seq_resyncs: int = 0
+
+
+@dataclass
+class Samples:
+    """A batch of consecutive samples (structure of arrays)."""
+
+    index: np.ndarray          # absolute sample index, int64
+    present: np.ndarray        # uint8 mask of ENC | PR | PL
+    values: dict[str, np.ndarray]
+    ts: np.ndarray             # adapter timestamp of the first frame received, s (NaN if none)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    @property
+    def flags(self) -> np.ndarray:
+        f = (~self.present) & ALL
+        sat = ((np.nan_to_num(self.values["st_r"]).astype(np.int64) |
+                np.nan_to_num(self.values["st_l"]).astype(np.int64)) & 1) * FLAG_SATURATED
+        return f.astype(np.int64) | sat
+
+
+class SampleAssembler:
+    def __init__(self, window: int = 20, capacity: int = 8192):
+        if capacity <= 2 * window:
+            raise ValueError("capacity must exceed twice the window")
+        self.window = window
+        self.R = capacity
+        self.abs_idx = np.full(capacity, -1, dtype=np.int64)
+        self.mask = np.zeros(capacity, dtype=np.uint8)
+        self.ts = np.full(capacity, np.nan)
+        names = [n for f in FIELDS.values() for n in f]
+        self.buf = {n: np.full(capacity, np.nan) for n in names}
+        self.cursor: int | None = None   # next absolute index to emit
+        self.newest = -1
+        self.counts = AssemblerCounts()
+
+    def _unwrap(self, seq: np.ndarray) -> np.ndarray:
+        ref = self.newest if self.newest >= 0 else int(seq[0])
+        d = ((seq.astype(np.int64) - ref + 32768) & 0xFFFF) - 32768
+        return ref + d
+
+    def add(self, kind: int, seq: np.ndarray, values: tuple[np.ndarray, ...], ts: np.ndarray) -> None:
+        """Add frames of one kind (``ENC``/``PR``/``PL``) with their decoded fields."""
+        if len(seq) == 0:
+            return
+        absx = self._unwrap(seq)
+        if self.cursor is None:
+            self.cursor = int(absx.min())
+        late = absx < self.cursor
+        if late.any():
+            self.counts.late += int(late.sum())
+            keep = ~late
+            absx, ts = absx[keep], ts[keep]
+            values = tuple(v[keep] for v in values)
+            if len(absx) == 0:
+                return
+        if absx.max() >= self.cursor + self.R - self.window:
+            # A jump beyond the buffer (a long outage or a reset node): emit
+            # what is pending as incomplete, then restart the cursor.
+            self.counts.seq_resyncs += 1
+            self._resync(int(absx.min()))
+        uniq, first, cnt = np.unique(absx, return_index=True, return_counts=True)
+        self.counts.duplicates += int((cnt - 1).sum())
+        slots = uniq % self.R
+        stale = self.abs_idx[slots] != uniq
+        if stale.any():
+            s = slots[stale]
+            self.abs_idx[s] = uniq[stale]
+            self.mask[s] = 0
+            self.ts[s] = np.nan
+            for b in self.buf.values():
+                b[s] = np.nan
+        already = (self.mask[slots] & kind) != 0
+        if already.any():
+            self.counts.duplicates += int(already.sum())
+        w = ~already
+        s, src = slots[w], first[w]
+        for name, v in zip(FIELDS[kind], values, strict=True):
+            self.buf[name][s] = v[src]
+        self.mask[s] |= kind
+        tsw = ts[src]
+        self.ts[s] = np.where(np.isnan(self.ts[s]), tsw, np.minimum(self.ts[s], tsw))
+        self.newest = max(self.newest, int(uniq.max()))
+
+    def _resync(self, new_cursor: int) -> None:
+        self._pending_flush = self.pop_ready(force=True)
+        self.cursor = new_cursor
+        self.newest = max(self.newest, new_cursor - 1)
+
+    def pop_ready(self, force: bool = False) -> Samples:
+        """Samples that are complete, or whose window has expired, in order.
+
+        ``force`` emits everything up to the newest index (end of session).
+        """
+        flushed = getattr(self, "_pending_flush", None)
+        self._pending_flush = None
+        if self.cursor is None or self.newest < self.cursor:
+            return flushed if flushed is not None else self._empty()
+        idx = np.arange(self.cursor, self.newest + 1, dtype=np.int64)
+        slots = idx % self.R
+        mine = self.abs_idx[slots] == idx
+        present = np.where(mine, self.mask[slots], 0).astype(np.uint8)
+        if force:
+            n = len(idx)
+        else:
+            waiting = (present != ALL) & (idx > self.newest - self.window)
+            n = int(np.argmax(waiting)) if waiting.any() else len(idx)
+        if n == 0:
+            return flushed if flushed is not None else self._empty()
+        idx, slots, present, mine = idx[:n], slots[:n], present[:n], mine[:n]
+        vals = {k: np.where(mine, b[slots], np.nan) for k, b in self.buf.items()}
+        # A part that did not arrive stays NaN even if the slot held older data.
+        for kind, names in FIELDS.items():
+            gone = (present & kind) == 0
+            for name in names:
+                vals[name][gone] = np.nan
+        ts = np.where(mine, self.ts[slots], np.nan)
+        self.abs_idx[slots] = -1
+        self.cursor = int(idx[-1]) + 1
+        c = self.counts
+        c.dropped_samples += int((present == 0).sum())
+        partial = (present != 0) & (present != ALL)
+        c.incomplete_samples += int(partial.sum())
+        c.missing_frames["encoder"] += int(((present & ENC) == 0).sum())
+        c.missing_frames["pedal_r"] += int(((present & PR) == 0).sum())
+        c.missing_frames["pedal_l"] += int(((present & PL) == 0).sum())
+        out = Samples(idx, present, vals, ts)
+        if flushed is not None and len(flushed):
+            out = concat([flushed, out])
+        return out
+
+    @staticmethod
+    def _empty() -> Samples:
+        names = [n for f in FIELDS.values() for n in f]
+        return Samples(np.zeros(0, np.int64), np.zeros(0, np.uint8),
+                       {n: np.zeros(0) for n in names}, np.zeros(0))
+
+
+def concat(parts: list[Samples]) -> Samples:
+    return Samples(
+        np.concatenate([p.index for p in parts]),
+        np.concatenate([p.present for p in parts]),
+        {k: np.concatenate([p.values[k] for p in parts]) for k in parts[0].values},
+        np.concatenate([p.ts for p in parts]),
+    )

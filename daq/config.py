@@ -1,0 +1,76 @@
+"""Typed configuration of the acquisition daemon (``rig.yaml``).
+
+Loaded with :func:`pipeline.config.load_config`; environment overrides use
+the prefix ``ERGORIG_`` (``ERGORIG_ZENOH__LISTEN='[tcp/127.0.0.1:7448]'``).
+Every key is documented in ``docs/configuration.md``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import Field
+
+from pipeline.config import StrictModel
+
+ENV_PREFIX = "ERGORIG_"
+
+
+class BusConfig(StrictModel):
+    interface: Literal["socketcan", "virtual", "remote", "pcan", "kvaser", "slcan", "gs_usb"] = "virtual"
+    channel: str = "ergorig"
+    bitrate: int = Field(1_000_000, ge=10_000, le=1_000_000)
+    options: dict[str, Any] = Field(default_factory=dict,
+                                    description="extra keyword arguments for can.Bus")
+
+
+
+class ZenohConfig(StrictModel):
+    mode: Literal["peer", "client", "router"] = "peer"
+    listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    connect: list[str] = Field(default_factory=list)
+    multicast_scouting: bool = Field(False, description="off: its default group leaves the machine")
+    config_file: str | None = Field(None, description="a full zenoh JSON5 config; wins over the above")
+    enabled: bool = True
+
+
+class RecordingConfig(StrictModel):
+    directory: str = "recordings"
+    enabled: bool = True
+    chunk_size: int = Field(256 * 1024, ge=4096, le=64 * 1024 * 1024)
+    flush_interval_s: float = Field(1.0, gt=0.05, le=10.0,
+                                    description="a crash loses at most about this much")
+    compression: Literal["zstd", "lz4", "none"] = "zstd"
+    subject: str = ""
+    condition: str = ""
+
+
+class NominalDrive(StrictModel):
+    """The lab's nominal model of this rig, stored in every recording for analysis."""
+
+    kind: Literal["rigid", "compliant"] = "rigid"
+    I_Eff: float = Field(101.6, gt=0, le=500)
+    T_Eff: float = Field(20.7, ge=0, le=200)
+    I_Crk: float = Field(0.06, gt=0, le=5)
+    K_Eff: float | None = Field(None, gt=0)
+    C_Eff: float | None = Field(None, ge=0)
+
+
+class CalibrationRef(StrictModel):
+    file: str | None = None
+    max_age_days: float = Field(180.0, gt=0, le=3650)
+
+
+class RigConfig(StrictModel):
+    rig_id: str = Field("virtual", pattern=r"^[A-Za-z0-9_-]{1,32}$")
+    crank_length_m: float = Field(0.170, gt=0.1, le=0.25)
+    tdc_offset_deg: float = Field(0.0, ge=-180, le=180)
+    sample_rate_hz: float = Field(1000.0, gt=0, le=10_000)
+    reorder_window: int = Field(20, ge=1, le=1000, description="samples to wait for a late frame")
+    heartbeat_timeout_s: float = Field(0.5, gt=0, le=60)
+    status_interval_s: float = Field(1.0, gt=0.05, le=60)
+    bus: BusConfig = BusConfig()
+    zenoh: ZenohConfig = ZenohConfig()
+    recording: RecordingConfig = RecordingConfig()
+    calibration: CalibrationRef = CalibrationRef()
+    drive: NominalDrive = NominalDrive()

@@ -1,0 +1,380 @@
+"""The 1 kHz acquisition daemon.
+
+Receive loop: block on the bus for one frame, then drain whatever else is
+already waiting (no added latency), and process the batch:
+
+1. every raw frame goes to the recorder;
+2. frames are grouped by id and decoded in one vectorised call per id;
+   bad checksums, wrong DLCs, unknown ids and error frames are counted;
+3. encoder and pedal frames are assembled into samples by sequence counter;
+4. crank angle, crank torque and, per completed cycle, the residual and the
+   cadence are derived; T_Eff comes from the potentiometer through the
+   calibration;
+5. the results are published on Zenoh (one put per signal per batch) and
+   queued for the recorder (serialised on its own thread).
+
+The daemon never fills a gap: a missing frame leaves NaN (JSON null) in the
+affected fields and sets the sample's flags.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+import numpy as np
+
+from daq import codec as C
+from daq.assembler import ENC, PL, PR, SampleAssembler
+from daq.config import RigConfig
+from daq.derive import AngleUnwrapper, CycleTracker, TEffCalibration, torque_of
+from daq.publisher import Publisher
+from daq.recorder import Columns, Event, Frames, Recorder
+
+log = logging.getLogger(__name__)
+TWO_PI = 2 * math.pi
+
+
+@dataclass
+class Counters:
+    frames: int = 0
+    by_kind: dict[str, int] = field(default_factory=lambda: {
+        "encoder": 0, "pedal_r": 0, "pedal_l": 0, "brake_pot": 0, "heartbeat": 0, "other": 0})
+    unknown_id: int = 0
+    bad_dlc: int = 0
+    bad_checksum: int = 0
+    error_frames: int = 0
+    bus_errors: int = 0
+    samples: int = 0
+    cycles: int = 0
+    cycles_with_gaps: int = 0
+    heartbeat_lost: dict[str, int] = field(default_factory=lambda: {n: 0 for n in
+                                                                    C.HEARTBEATS.values()})
+
+
+class Daemon:
+    def __init__(self, cfg: RigConfig, bus: can.BusABC | None, *,
+                 calibration: TEffCalibration | None = None,
+                 publisher: Publisher | None = None,
+                 recorder: Recorder | None = None,
+                 codec: C.Codec | None = None,
+                 clock: Callable[[], float] = time.monotonic):
+        self.cfg = cfg
+        self.bus = bus
+        self.codec = codec or C.load_codec()
+        self.cal = calibration
+        self.pub = publisher
+        self.rec = recorder
+        self.clock = clock
+        self.dt = 1.0 / cfg.sample_rate_hz
+        self.L = cfg.crank_length_m
+        self.asm = SampleAssembler(window=cfg.reorder_window)
+        self.unwrap = AngleUnwrapper(cfg.tdc_offset_deg)
+        self.tracker = CycleTracker()
+        self.n = Counters()
+        self.index0: int | None = None
+        self.t0_ns: int | None = None
+        self.ts0: float | None = None
+        self.last_omega = math.nan
+        self.last_hb: dict[int, float] = {}
+        self.hb_lost: set[int] = set()
+        self._next_status = clock() + cfg.status_interval_s
+        # Summary accumulators.
+        self.torque_sum = 0.0
+        self.torque_n = 0
+        self.cadences: list[float] = []
+        self.res_min = math.inf
+        self.res_max = -math.inf
+        self.t_eff_last = math.nan
+        self.state = "acquiring"
+        self._recording_reported = False
+
+    # ------------------------------------------------------------------ loop
+    def run(self, stop: threading.Event | None = None, duration_s: float | None = None) -> None:
+        """Receive until ``stop`` is set or ``duration_s`` elapses, then finish."""
+        if self.bus is None:
+            raise RuntimeError("Daemon.run needs a bus")
+        stop = stop or threading.Event()
+        end = None if duration_s is None else self.clock() + duration_s
+        bus = self.bus
+        while not stop.is_set():
+            if end is not None and self.clock() >= end:
+                break
+            try:
+                m = bus.recv(timeout=0.05)
+            except can.CanError as e:
+                self.n.bus_errors += 1
+                log.warning("bus error: %s", e)
+                time.sleep(0.01)
+                continue
+            batch = []
+            while m is not None:
+                batch.append(m)
+                if len(batch) >= 512:
+                    break
+                try:
+                    m = bus.recv(timeout=0.0)
+                except can.CanError:
+                    self.n.bus_errors += 1
+                    break
+            if batch:
+                self.process(batch)
+            self.tick()
+        self.finish()
+
+    def tick(self) -> None:
+        now = self.clock()
+        if now >= self._next_status:
+            self._next_status = now + self.cfg.status_interval_s
+            self._check_heartbeats(now)
+            self.publish_status()
+
+    # ------------------------------------------------------------------ batch
+    def process(self, msgs: Sequence[can.Message]) -> None:
+        n = len(msgs)
+        if n == 0:
+            return
+        self.n.frames += n
+        ids = np.fromiter((m.arbitration_id for m in msgs), dtype=np.int64, count=n)
+        ts = np.fromiter((m.timestamp for m in msgs), dtype=np.float64, count=n)
+        datas = [bytes(m.data) for m in msgs]
+        dlc = np.fromiter((len(d) for d in datas), dtype=np.int64, count=n)
+        err = np.fromiter((m.is_error_frame for m in msgs), dtype=bool, count=n)
+        if self.ts0 is None:
+            self.ts0 = float(ts[0])
+            self.t0_ns = time.time_ns()
+        if self.rec is not None:
+            self.rec.put(Frames(ts, ids.tolist(), [m.is_extended_id for m in msgs], datas,
+                                err.tolist(), self._log_ns_ts(ts)))
+        if err.any():
+            self.n.error_frames += int(err.sum())
+        mat = np.frombuffer(b"".join(d.ljust(8, b"\0")[:8] for d in datas),
+                            dtype=np.uint8).reshape(n, 8)
+        ok = ~err
+        for fid in np.unique(ids[ok]).tolist():
+            sel = ok & (ids == fid)
+            lay = self.codec.layouts.get(fid)
+            if lay is None:
+                self.n.unknown_id += int(sel.sum())
+                continue
+            good_len = sel & (dlc == lay.dlc)
+            self.n.bad_dlc += int(sel.sum() - good_len.sum())
+            if not good_len.any():
+                continue
+            vals, valid = self.codec.decode_batch(fid, mat[good_len, : lay.dlc])
+            self.n.bad_checksum += int((~valid).sum())
+            if not valid.all():
+                vals = {k: v[valid] for k, v in vals.items()}
+            fts = ts[good_len][valid]
+            self._dispatch(fid, vals, fts)
+        self._emit(self.asm.pop_ready())
+
+    def _dispatch(self, fid: int, v: dict[str, np.ndarray], ts: np.ndarray) -> None:
+        k = self.n.by_kind
+        if fid == C.ENCODER:
+            k["encoder"] += len(ts)
+            self.asm.add(ENC, v["Seq"], (v["CrankAngle"], v["PedalAngleR"], v["PedalAngleL"]), ts)
+        elif fid == C.PEDAL_R:
+            k["pedal_r"] += len(ts)
+            self.asm.add(PR, v["Seq"], (v["ForceNormal"], v["ForceTangential"],
+                                        v["Status"].astype(float)), ts)
+        elif fid == C.PEDAL_L:
+            k["pedal_l"] += len(ts)
+            self.asm.add(PL, v["Seq"], (v["ForceNormal"], v["ForceTangential"],
+                                        v["Status"].astype(float)), ts)
+        elif fid == C.BRAKE_POT:
+            k["brake_pot"] += len(ts)
+            self._pot(v, ts)
+        elif fid in C.HEARTBEATS:
+            k["heartbeat"] += len(ts)
+            now = self.clock()
+            self.last_hb[fid] = now
+            if fid in self.hb_lost:
+                self.hb_lost.discard(fid)
+                self.event("heartbeat_restored", node=C.HEARTBEATS[fid])
+        else:
+            k["other"] += len(ts)
+
+    def _pot(self, v: dict[str, np.ndarray], ts: np.ndarray) -> None:
+        volts = v["PotVoltage"]
+        idx = self._rel_index(v["Seq"])
+        t = idx * self.dt
+        omega = np.full(len(volts), self.last_omega)
+        if self.cal is not None and math.isfinite(self.last_omega):
+            t_eff = self.cal.t_eff(volts, omega)
+        else:
+            t_eff = np.full(len(volts), np.nan)
+        if len(t_eff):
+            self.t_eff_last = float(t_eff[-1])
+        fields = {"seq": idx, "t": t, "value": t_eff, "pot_V": volts}
+        if self.pub is not None:
+            self.pub.put_batch("load/t_eff", fields)
+        if self.rec is not None:
+            self.rec.put(Columns("/load/t_eff", self._log_ns(t), fields))
+
+    def _rel_index(self, seq: np.ndarray) -> np.ndarray:
+        # Pot frames carry the sample counter; place them on the session's index.
+        ref = self.asm.newest if self.asm.newest >= 0 else int(seq[0])
+        absx = ref + (((seq.astype(np.int64) - ref + 32768) & 0xFFFF) - 32768)
+        base = self.index0 if self.index0 is not None else (self.asm.cursor or int(absx[0]))
+        return absx - base
+
+    # ------------------------------------------------------------------ samples
+    def _emit(self, s: Any) -> None:
+        if len(s) == 0:
+            return
+        if self.index0 is None:
+            self.index0 = int(s.index[0])
+        idx = s.index - self.index0
+        t = idx * self.dt
+        v = s.values
+        theta = self.unwrap(v["crank_deg"])
+        torque = torque_of(v, self.L)
+        angle_deg = np.degrees(np.mod(theta, TWO_PI))
+        flags = s.flags
+        self.n.samples += len(idx)
+        good = np.isfinite(torque)
+        self.torque_sum += float(torque[good].sum())
+        self.torque_n += int(good.sum())
+        lt = self._log_ns(t)
+        pub, rec = self.pub, self.rec
+        if pub is not None:
+            pub.put_batch("crank/torque", {"seq": idx, "t": t, "value": torque, "flags": flags})
+            pub.put_batch("crank/angle", {"seq": idx, "t": t, "value": angle_deg, "flags": flags})
+        if rec is not None:
+            rec.put(Columns("/crank/torque", lt, {"seq": idx, "t": t, "value": torque,
+                                                  "flags": flags}))
+            rec.put(Columns("/crank/angle", lt, {"seq": idx, "t": t, "value": angle_deg,
+                                                 "flags": flags}))
+            for side, sfx in (("right", "r"), ("left", "l")):
+                rec.put(Columns(f"/pedal/{side}", lt, {
+                    "seq": idx, "t": t, "normal_N": v[f"fn_{sfx}"], "tangential_N": v[f"ft_{sfx}"],
+                    "angle_deg": v[f"phi_{sfx}_deg"],
+                    "status": np.nan_to_num(v[f"st_{sfx}"], nan=-1).astype(np.int64)}))
+        for c in self.tracker.feed(s.index, s.index * self.dt, theta):
+            self._cycle(c)
+
+    def _cycle(self, c: Any) -> None:
+        self.n.cycles += 1
+        if c.gaps:
+            self.n.cycles_with_gaps += 1
+        assert self.index0 is not None
+        idx = c.index - self.index0
+        t = c.t - self.index0 * self.dt
+        res_deg = np.degrees(c.residual)
+        rpm = c.cadence_rpm
+        self.last_omega = rpm * TWO_PI / 60
+        self.cadences.append(rpm)
+        if len(res_deg):
+            self.res_min = min(self.res_min, float(res_deg.min()))
+            self.res_max = max(self.res_max, float(res_deg.max()))
+        t1 = c.t1 - self.index0 * self.dt
+        cyc = np.full(len(idx), c.k)
+        if self.pub is not None:
+            self.pub.put_batch("crank/residual", {"seq": idx, "t": t, "value": res_deg,
+                                                  "cycle": c.k})
+            self.pub.put_batch("crank/cadence", {"seq": int(idx[-1]), "t": t1, "value": rpm,
+                                                 "cycle": c.k})
+        if self.rec is not None:
+            self.rec.put(Columns("/crank/residual", self._log_ns(t),
+                                 {"seq": idx, "t": t, "value": res_deg, "cycle": cyc}))
+            self.rec.put(Columns("/crank/cadence", self._log_ns(np.array([t1])),
+                                 {"seq": np.array([idx[-1]]), "t": np.array([t1]),
+                                  "value": np.array([rpm]), "cycle": np.array([c.k])}))
+
+    # ------------------------------------------------------------------ status
+    def _log_ns(self, t: np.ndarray) -> np.ndarray:
+        base = self.t0_ns if self.t0_ns is not None else time.time_ns()
+        return base + np.rint(np.asarray(t) * 1e9).astype(np.int64)
+
+    def _log_ns_ts(self, ts: np.ndarray) -> np.ndarray:
+        base = self.t0_ns if self.t0_ns is not None else time.time_ns()
+        ts0 = self.ts0 if self.ts0 is not None else float(ts[0])
+        return base + np.rint((ts - ts0) * 1e9).astype(np.int64)
+
+    def _check_heartbeats(self, now: float) -> None:
+        for fid, name in C.HEARTBEATS.items():
+            seen = self.last_hb.get(fid)
+            if seen is not None and now - seen > self.cfg.heartbeat_timeout_s \
+                    and fid not in self.hb_lost:
+                self.hb_lost.add(fid)
+                self.n.heartbeat_lost[name] += 1
+                self.event("heartbeat_lost", node=name)
+
+    def event(self, kind: str, **info: Any) -> None:
+        log.info("event %s %s", kind, info)
+        obj = {"event": kind, **info, "t": time.time()}
+        if self.rec is not None:
+            self.rec.put(Event("/events", time.time_ns(), obj))
+        if self.pub is not None:
+            self.pub.put_json("status", {"event": obj})
+
+    def status(self) -> dict[str, Any]:
+        a = self.asm.counts
+        st: dict[str, Any] = {
+            "state": self.state,
+            "rig_id": self.cfg.rig_id,
+            "frames": self.n.frames,
+            "frames_by_kind": dict(self.n.by_kind),
+            "samples": self.n.samples,
+            "dropped_samples": a.dropped_samples,
+            "incomplete_samples": a.incomplete_samples,
+            "missing_frames": dict(a.missing_frames),
+            "duplicates": a.duplicates,
+            "late_frames": a.late,
+            "seq_resyncs": a.seq_resyncs,
+            "unknown_id": self.n.unknown_id,
+            "bad_dlc": self.n.bad_dlc,
+            "bad_checksum": self.n.bad_checksum,
+            "error_frames": self.n.error_frames,
+            "bus_errors": self.n.bus_errors,
+            "cycles": self.n.cycles,
+            "cycles_with_gaps": self.n.cycles_with_gaps,
+            "heartbeat_lost": dict(self.n.heartbeat_lost),
+            "calibrated": self.cal is not None,
+            "t_eff": None if math.isnan(self.t_eff_last) else self.t_eff_last,
+            "cadence_rpm": self.cadences[-1] if self.cadences else None,
+        }
+        if self.rec is not None:
+            st["recording"] = {"path": str(self.rec.path), "messages": self.rec.messages,
+                               "error": self.rec.failed}
+        return st
+
+    def publish_status(self) -> None:
+        st = self.status()
+        if self.rec is not None and self.rec.failed and not self._recording_reported:
+            self._recording_reported = True
+            log.error("%s — acquisition and publishing continue", self.rec.failed)
+        if self.pub is not None:
+            self.pub.put_json("status", st)
+        if self.rec is not None:
+            self.rec.put(Event("/status", time.time_ns(), st))
+
+    def finish(self) -> None:
+        """Emit every pending sample (flagging what never arrived) and a final status."""
+        self._emit(self.asm.pop_ready(force=True))
+        self.state = "stopped"
+        self.publish_status()
+
+    def summary(self) -> dict[str, Any]:
+        st = self.status()
+        cad = np.array(self.cadences)
+        return {
+            "samples": st["samples"],
+            "frames": st["frames"],
+            "drops": st["dropped_samples"] + st["incomplete_samples"],
+            "dropped_samples": st["dropped_samples"],
+            "incomplete_samples": st["incomplete_samples"],
+            "cycles": st["cycles"],
+            "mean_cadence_rpm": float(cad.mean()) if len(cad) else None,
+            "mean_torque_Nm": self.torque_sum / self.torque_n if self.torque_n else None,
+            "residual_range_deg": [self.res_min, self.res_max] if self.n.cycles else None,
+            "mcap": str(self.rec.path) if self.rec is not None else None,
+            "counters": st,
+        }

@@ -1,0 +1,94 @@
+"""Zenoh publishing of derived signals.
+
+Defaults are loopback-only and multicast scouting is off (the default
+scouting group leaves the machine).  Payloads are JSON, encoding
+``application/json``: a batch ``{"seq": [...], "t": [...], "value": [...]}``
+(equal-length lists) or, for status, one object.  Data publishers use
+congestion control DROP so that a slow subscriber can never stall
+acquisition.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from typing import Any
+
+import orjson
+import zenoh
+
+from daq.config import ZenohConfig
+from daq.topics import key
+from pipeline.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+
+def zenoh_config(cfg: ZenohConfig, listen: list[str] | None = None) -> zenoh.Config:
+    """Build a zenoh Config from ours (``config_file`` wins if given)."""
+    if cfg.config_file:
+        try:
+            return zenoh.Config.from_file(cfg.config_file)
+        except Exception as e:  # zenoh raises its own ZError
+            raise ConfigError(f"{cfg.config_file}: invalid zenoh config: {e}") from None
+    conf: dict[str, Any] = {
+        "mode": cfg.mode,
+        "scouting": {"multicast": {"enabled": cfg.multicast_scouting}},
+    }
+    eps = listen if listen is not None else cfg.listen
+    if eps:
+        conf["listen"] = {"endpoints": eps}
+    if cfg.connect:
+        conf["connect"] = {"endpoints": cfg.connect}
+    try:
+        return zenoh.Config.from_json5(json.dumps(conf))
+    except Exception as e:
+        raise ConfigError(f"zenoh configuration {conf}: {e}") from None
+
+
+def open_session(cfg: ZenohConfig, listen: list[str] | None = None) -> zenoh.Session:
+    try:
+        return zenoh.open(zenoh_config(cfg, listen))
+    except ConfigError:
+        raise
+    except Exception as e:
+        raise ConfigError(f"cannot open zenoh session on {listen or cfg.listen}: {e} "
+                          "(is another daemon listening on that endpoint?)") from None
+
+
+class Publisher:
+    """Declares one publisher per topic and puts JSON batches."""
+
+    def __init__(self, session: zenoh.Session, rig_id: str):
+        self.session = session
+        self.rig_id = rig_id
+        self._pubs: dict[str, zenoh.Publisher] = {}
+        self.puts = 0
+
+    def _pub(self, topic: str) -> zenoh.Publisher:
+        p = self._pubs.get(topic)
+        if p is None:
+            data = topic != "status"
+            p = self.session.declare_publisher(
+                key(self.rig_id, topic), encoding=zenoh.Encoding.APPLICATION_JSON,
+                congestion_control=zenoh.CongestionControl.DROP if data
+                else zenoh.CongestionControl.BLOCK)
+            self._pubs[topic] = p
+        return p
+
+    def put_batch(self, topic: str, fields: dict[str, Any]) -> None:
+        """Put one batch; numpy arrays are serialised natively, NaN becomes null."""
+        self._pub(topic).put(orjson.dumps(fields, option=orjson.OPT_SERIALIZE_NUMPY))
+        self.puts += 1
+
+    def put_json(self, topic: str, obj: dict[str, Any]) -> None:
+        self._pub(topic).put(orjson.dumps(obj, option=orjson.OPT_SERIALIZE_NUMPY))
+        self.puts += 1
+
+    def close(self) -> None:
+        for p in self._pubs.values():
+            try:
+                p.undeclare()
+            except Exception:  # already closed with the session
+                log.debug("publisher undeclare failed", exc_info=True)
+        self._pubs.clear()

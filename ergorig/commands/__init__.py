@@ -1,0 +1,1 @@
+"""One module per ``ergorig`` subcommand; each has ``register(subparsers)``."""

@@ -1,0 +1,97 @@
+"""``ergorig export REC.mcap --csv OUT.csv`` — the interchange CSV + sidecar,
+and raw frames as candump/ASC logs replayable through python-can."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from ergorig.cli_util import OK, emit_json
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("export", help="MCAP → interchange CSV + YAML sidecar, or CAN logs",
+                       description="Write t_s,crank_angle_deg,crank_torque_Nm and its sidecar "
+                                   "(docs/interchange.md); --candump/--asc write the raw frames "
+                                   "as logs that python-can's player replays.")
+    p.add_argument("recording", metavar="REC.mcap")
+    p.add_argument("--csv", metavar="OUT.csv")
+    p.add_argument("--candump", metavar="OUT.log")
+    p.add_argument("--asc", metavar="OUT.asc")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=run)
+
+
+def write_interchange(rec: object, out: Path) -> Path:
+    """CSV + sidecar of a :class:`pipeline.recording.Recording`; gaps are not exported."""
+    from pipeline.recording import Recording
+
+    assert isinstance(rec, Recording)
+    ok = np.isfinite(rec.angle) & np.isfinite(rec.torque)
+    if not ok.all():
+        # The interchange format has no gaps: keep the longest complete stretch.
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(int), [0]])))
+        runs = edges.reshape(-1, 2)
+        a, b = runs[np.argmax(runs[:, 1] - runs[:, 0])]
+    else:
+        a, b = 0, len(ok)
+    t = rec.t[a:b] - rec.t[a]
+    ang = np.degrees(rec.angle[a:b]) % 360.0
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with open(out, "w", encoding="utf-8") as fh:
+        fh.write("t_s,crank_angle_deg,crank_torque_Nm\n")
+        np.savetxt(fh, np.column_stack([t, ang, rec.torque[a:b]]), delimiter=",",
+                   fmt=["%.6f", "%.6f", "%.5f"])
+    side = {"sample_rate_hz": rec.sample_rate_hz,
+            "model": rec.nominal.model_dump(exclude_none=True),
+            "source": Path(rec.source).name}
+    for k in ("subject", "condition"):
+        if rec.metadata.get(k):
+            side[k] = rec.metadata[k]
+    out.with_suffix(".yaml").write_text(yaml.safe_dump(side, sort_keys=False), encoding="utf-8")
+    return out
+
+
+def write_can_log(mcap_path: Path, out: Path) -> int:
+    """Raw frames from ``/can/frames`` into a candump ``.log`` or Vector ``.asc``."""
+    import can
+    import orjson
+    from mcap.reader import make_reader
+
+    n = 0
+    with open(mcap_path, "rb") as fh, can.Logger(str(out)) as logger:
+        for _s, _c, m in make_reader(fh).iter_messages(topics=["/can/frames"]):
+            d = orjson.loads(m.data)
+            logger(can.Message(timestamp=d["timestamp"], arbitration_id=d["id"],
+                               is_extended_id=d["extended"], is_error_frame=d["error"],
+                               data=bytes.fromhex(d["data"]), channel="can0"))
+            n += 1
+    return n
+
+
+def run(args: argparse.Namespace) -> int:
+    from pipeline.errors import ConfigError
+    from pipeline.recording import read_mcap
+
+    if not (args.csv or args.candump or args.asc):
+        raise ConfigError("export: give at least one of --csv, --candump, --asc")
+    src = Path(args.recording)
+    out: dict[str, object] = {"recording": str(src)}
+    if args.csv:
+        rec = read_mcap(src)
+        p = write_interchange(rec, Path(args.csv))
+        out["csv"] = str(p)
+        out["sidecar"] = str(p.with_suffix(".yaml"))
+    for flag, path in (("candump", args.candump), ("asc", args.asc)):
+        if path:
+            out[f"{flag}_frames"] = write_can_log(src, Path(path))
+            out[flag] = path
+    if args.json:
+        emit_json(out)
+    else:
+        for k, v in out.items():
+            print(f"{k}: {v}")
+    return OK

@@ -1,0 +1,49 @@
+"""``ergorig`` — entry point.  Subcommands live in :mod:`ergorig.commands`,
+one module each, and register themselves with :func:`register`."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from ergorig import __version__
+from ergorig.cli_util import INTERRUPTED, fail, setup_logging
+
+COMMANDS = ("virtual_rig", "daq", "sim", "bus_server", "export")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="ergorig",
+        description="Acquisition, analysis and control for a bicycle-ergometer laboratory "
+                    "(Fregly, Zajac & Dairaghi 2000).",
+        epilog="Exit codes: 0 ok, 1 a stated check failed, 2 bad input/config/calibration, "
+               "3 runtime failure (bus, network, disk), 130 interrupted.")
+    p.add_argument("--version", action="version", version=f"ergorig {__version__}")
+    p.add_argument("-v", "--verbose", action="count", default=0, help="more log output (stderr)")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in COMMANDS:
+        mod = importlib.import_module(f"ergorig.commands.{name}")
+        mod.register(sub)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    setup_logging(args.verbose)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        sys.stderr.write("ergorig: interrupted\n")
+        return INTERRUPTED
+    except Exception as e:  # every ErgorigError is reported cleanly, with its exit code
+        from pipeline.errors import ErgorigError
+        if not isinstance(e, ErgorigError) and args.verbose:
+            raise
+        return fail(e, getattr(args, "json", False))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

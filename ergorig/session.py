@@ -1,0 +1,155 @@
+"""Compose a running daemon: config + calibration + bus + Zenoh + recorder.
+
+Used by ``ergorig daq run`` (a real adapter) and ``ergorig virtual-rig``
+(the simulator).  Everything opened here is closed here, in reverse order,
+whatever happens; the recording is finalised on SIGINT and SIGTERM.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as dt
+import hashlib
+import json
+import logging
+import signal
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import can
+import yaml
+
+from calibration.files import LoadedCalibration, load_calibration
+from daq.codec import DBC_PATH, load_codec
+from daq.config import ENV_PREFIX, RigConfig
+from daq.daemon import Daemon
+from daq.publisher import Publisher, open_session
+from daq.recorder import Recorder
+from ergorig import __version__
+from pipeline.config import load_config
+from pipeline.errors import CalibrationError, ConfigError
+
+log = logging.getLogger(__name__)
+
+
+def load_rig_config(path: str | None, overrides: dict[str, Any] | None = None) -> RigConfig:
+    return load_config(RigConfig, path, env_prefix=ENV_PREFIX, overrides=overrides)
+
+
+def resolve_calibration(cfg: RigConfig, path: str | None, uncalibrated: bool
+                        ) -> LoadedCalibration | None:
+    """The daemon refuses a missing, invalid or expired calibration unless told."""
+    p = path or cfg.calibration.file
+    if uncalibrated:
+        if p:
+            log.warning("--uncalibrated: ignoring %s; the recording is marked uncalibrated", p)
+        return None
+    if not p:
+        raise CalibrationError("no calibration file configured ([calibration.file] in the rig "
+                               "config, or --calibration); start with --uncalibrated to record "
+                               "without T_Eff")
+    return load_calibration(p, rig_id=cfg.rig_id, max_age_days=cfg.calibration.max_age_days)
+
+
+def open_bus(cfg: RigConfig, **extra: Any) -> can.BusABC:
+    b = cfg.bus
+    kwargs: dict[str, Any] = {"interface": b.interface, "channel": b.channel, **b.options, **extra}
+    if b.interface in ("socketcan", "pcan", "kvaser", "slcan", "gs_usb"):
+        kwargs.setdefault("bitrate", b.bitrate)
+    if b.interface == "remote" and not any(h in b.channel for h in ("127.0.0.1", "localhost",
+                                                                    "[::1]")):
+        log.warning("remote CAN server %s is not on loopback", b.channel)
+    try:
+        return can.Bus(**kwargs)
+    except (can.CanError, OSError, ValueError, ImportError) as e:
+        raise ConfigError(f"cannot open CAN bus {b.interface}:{b.channel}: {e}") from None
+
+
+def recording_path(directory: str | Path, rig_id: str, subject: str = "", condition: str = ""
+                   ) -> Path:
+    stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    parts = [rig_id] + [x for x in (subject, condition) if x] + [stamp]
+    base = Path(directory) / ("_".join(parts))
+    p = base.with_suffix(".mcap")
+    i = 2
+    while p.exists():
+        p = Path(f"{base}-{i}.mcap")
+        i += 1
+    return p
+
+
+def metadata(cfg: RigConfig, cal: LoadedCalibration | None) -> dict[str, str]:
+    dbc = DBC_PATH.read_bytes()
+    r = cfg.recording
+    return {
+        "rig_id": cfg.rig_id,
+        "subject": r.subject,
+        "condition": r.condition,
+        "config": yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False),
+        "calibration_hash": cal.content_hash if cal else "",
+        "calibration": cal.source_text if cal else "",
+        "uncalibrated": "false" if cal else "true",
+        "sample_rate_hz": str(cfg.sample_rate_hz),
+        "crank_length_m": str(cfg.crank_length_m),
+        "nominal_model": json.dumps(cfg.drive.model_dump(exclude_none=True)),
+        "dbc_sha256": hashlib.sha256(dbc).hexdigest(),
+        "ergorig_version": __version__,
+        "started": dt.datetime.now(dt.UTC).isoformat(),
+    }
+
+
+@dataclass
+class Session:
+    daemon: Daemon
+    recorder: Recorder | None
+    publisher: Publisher | None
+
+
+@contextlib.contextmanager
+def daemon_session(cfg: RigConfig, bus: can.BusABC, cal: LoadedCalibration | None,
+                   zenoh_listen: list[str] | None = None) -> Iterator[Session]:
+    """Open Zenoh and the recorder around a :class:`Daemon`; close them all after."""
+    stack = contextlib.ExitStack()
+    with stack:
+        pub = None
+        if cfg.zenoh.enabled:
+            zs = open_session(cfg.zenoh, zenoh_listen)
+            stack.callback(zs.close)
+            pub = Publisher(zs, cfg.rig_id)
+            stack.callback(pub.close)
+        rec = None
+        if cfg.recording.enabled:
+            r = cfg.recording
+            attachments = {"ergorig.dbc": ("text/plain", DBC_PATH.read_bytes())}
+            if cal is not None:
+                attachments[cal.source_name] = ("application/yaml", cal.source_text.encode())
+            rec = Recorder(recording_path(r.directory, cfg.rig_id, r.subject, r.condition),
+                           metadata(cfg, cal), attachments, chunk_size=r.chunk_size,
+                           flush_interval_s=r.flush_interval_s, compression=r.compression)
+            stack.callback(rec.close)
+        d = Daemon(cfg, bus, calibration=cal, publisher=pub, recorder=rec, codec=load_codec())
+        yield Session(d, rec, pub)
+
+
+@contextlib.contextmanager
+def stop_on_signals(stop: threading.Event) -> Iterator[None]:
+    """SIGINT/SIGTERM set ``stop`` (the loop then finalises the recording)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def handler(signum: int, frame: Any) -> None:
+        log.warning("signal %d: stopping and finalising the recording", signum)
+        stop.set()
+
+    for s in old:
+        signal.signal(s, handler)
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)

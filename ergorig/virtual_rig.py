@@ -1,0 +1,116 @@
+"""The virtual-rig composition: simulator + daemon in one process.
+
+This is the one runtime module that imports :mod:`sim_hw`.  The simulator
+and the daemon meet on a python-can ``virtual`` channel private to this run.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import threading
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+import can
+import yaml
+
+from calibration.files import load_calibration
+from daq.config import RigConfig
+from ergorig.session import daemon_session, stop_on_signals
+from pipeline.config import load_config, read_yaml, validate
+from sim_hw.config import SimConfig, with_preset
+from sim_hw.rig import VirtualRig
+from sim_hw.runner import SimRunner
+
+
+def load_sim_config(path: str | None, overrides: dict[str, Any] | None = None) -> SimConfig:
+    data = read_yaml(path) if path else {}
+    if overrides:
+        data = {**data, **overrides}
+    return validate(SimConfig, with_preset(data), path or "<simulator defaults>")
+
+
+def write_virtual_calibration(sim: SimConfig, rig_id: str, directory: Path) -> Path:
+    """The virtual rig's calibration *is* its true curve; write it as a file
+    so that the daemon takes the same code path as on a real rig."""
+    directory.mkdir(parents=True, exist_ok=True)
+    p = directory / f"calibration-{rig_id}.yaml"
+    doc = {
+        "schema_version": 1, "rig_id": rig_id,
+        "date": dt.datetime.now(dt.UTC).replace(microsecond=0).isoformat(),
+        "operator": "ergorig virtual rig",
+        "sensor_ids": {"pot": "SIM-POT", "pedal_r": "SIM-DYN-R", "pedal_l": "SIM-DYN-L",
+                       "encoder": "SIM-ENC"},
+        "pot": {"form": "quadratic", "coefficients": list(sim.brake.pot_curve),
+                "valid_range_V": [0.0, 6.0], "quality": {"n_points": 0}},
+        "notes": "the simulator's true curve (not a measured calibration)",
+    }
+    p.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
+    return p
+
+
+def run_virtual_rig(duration_s: float, out_dir: str | Path, *, config: str | None = None,
+                    sim_config: str | None = None, rig_id: str | None = None,
+                    zenoh_listen: list[str] | None = None, realtime: bool = True,
+                    overrides: dict[str, Any] | None = None,
+                    sim_overrides: dict[str, Any] | None = None,
+                    progress: Any = None) -> dict[str, Any]:
+    out = Path(out_dir)
+    ov: dict[str, Any] = {"recording": {"directory": str(out)}}
+    if rig_id:
+        ov["rig_id"] = rig_id
+    if overrides:
+        from pipeline.config import deep_merge
+        ov = deep_merge(ov, overrides)
+    cfg = load_config(RigConfig, config, env_prefix="ERGORIG_", overrides=ov)
+    sim = load_sim_config(sim_config, {"rig_id": cfg.rig_id, **(sim_overrides or {})})
+    cal = load_calibration(write_virtual_calibration(sim, cfg.rig_id, out), rig_id=cfg.rig_id,
+                           max_age_days=cfg.calibration.max_age_days)
+    channel = f"ergorig-{uuid.uuid4().hex[:8]}"
+    rig = VirtualRig(sim, crank_length=cfg.crank_length_m, keep_truth=False)
+    stop = threading.Event()
+    daemon_bus = can.Bus(interface="virtual", channel=channel,
+                         rx_queue_size=0 if realtime else 20000)
+    sim_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    try:
+        with daemon_session(cfg, daemon_bus, cal, zenoh_listen) as s, stop_on_signals(stop):
+            runner = SimRunner(rig, sim_bus, realtime=realtime, duration_s=duration_s, stop=stop)
+            watcher = threading.Thread(target=_stop_when_drained,
+                                       args=(runner, s.daemon, stop, progress, duration_s),
+                                       name="drain-watcher", daemon=True)
+            t0 = time.perf_counter()
+            runner.start()
+            watcher.start()
+            s.daemon.run(stop=stop)
+            stop.set()
+            runner.join()
+            watcher.join()
+            elapsed = time.perf_counter() - t0
+            summary = s.daemon.summary()
+        if runner.error is not None:
+            raise runner.error
+    finally:
+        sim_bus.shutdown()
+        daemon_bus.shutdown()
+    summary["elapsed_s"] = elapsed
+    summary["simulated_s"] = rig.k / 1000.0
+    summary["sim_late_ms_max"] = runner.late_ms_max
+    summary["rig_id"] = cfg.rig_id
+    summary["zenoh_listen"] = (zenoh_listen or cfg.zenoh.listen) if cfg.zenoh.enabled else None
+    return summary
+
+
+def _stop_when_drained(runner: SimRunner, daemon: Any, stop: threading.Event, progress: Any,
+                       duration: float) -> None:
+    last = -1
+    while not stop.is_set():
+        if progress is not None:
+            progress(min(runner.rig.k / 1000.0, duration), duration, daemon)
+        if runner.done.is_set():
+            if daemon.n.frames == runner.sent and daemon.n.frames == last:
+                break
+            last = daemon.n.frames
+        stop.wait(0.1)
+    stop.set()

@@ -1,0 +1,202 @@
+"""Reading recordings for analysis: our MCAP, or the interchange CSV + sidecar.
+
+The interchange format is what other labs can produce:
+
+* ``REC.csv`` with the header ``t_s,crank_angle_deg,crank_torque_Nm`` at a
+  constant sample rate; the angle wrapped to [0, 360) with 0 at TDC, or
+  unwrapped; the torque bilateral.
+* ``REC.yaml`` (same stem) with ``sample_rate_hz`` and the lab's nominal
+  ``model`` (see :class:`NominalModel`).
+
+Every malformed input raises :class:`InputDataError` naming the file and
+the line or field.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import orjson
+from pydantic import Field
+
+from pipeline.config import StrictModel, read_yaml, validate
+from pipeline.errors import ConfigError, InputDataError
+
+CSV_COLUMNS = ("t_s", "crank_angle_deg", "crank_torque_Nm")
+
+
+class NominalModel(StrictModel):
+    kind: Literal["rigid", "compliant"] = "rigid"
+    I_Eff: float = Field(gt=0, le=1000, description="kg m^2")
+    T_Eff: float = Field(ge=0, le=500, description="N m")
+    I_Crk: float = Field(0.06, gt=0, le=10, description="kg m^2, crank-side inertia")
+    K_Eff: float | None = Field(None, gt=0, description="N m/rad")
+    C_Eff: float | None = Field(None, ge=0, description="N m s/rad")
+
+
+class Sidecar(StrictModel):
+    sample_rate_hz: float = Field(gt=0, le=100_000)
+    model: NominalModel
+    source: str | None = None
+    subject: str | None = None
+    condition: str | None = None
+
+
+@dataclass
+class Recording:
+    """A crank-angle and crank-torque record on a uniform sample clock.
+
+    ``angle`` is unwrapped, in rad, 0 at TDC; ``torque`` in N·m; both NaN
+    where a sample is missing.
+    """
+
+    t: np.ndarray
+    angle: np.ndarray
+    torque: np.ndarray
+    sample_rate_hz: float
+    nominal: NominalModel
+    source: str
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t[-1] - self.t[0]) if len(self.t) else 0.0
+
+
+def unwrap_deg(angle_deg: np.ndarray) -> np.ndarray:
+    """Unwrap a [0, 360) angle (or pass through an unwrapped one) to rad; NaN kept."""
+    out = np.full(len(angle_deg), np.nan)
+    ok = np.isfinite(angle_deg)
+    a = np.radians(angle_deg[ok])
+    if len(a) == 0:
+        return out
+    if np.nanmax(angle_deg) - np.nanmin(angle_deg) <= 360.0 + 1e-9 and len(a) > 1 and \
+            np.any(np.diff(a) < -math.pi):
+        a = np.unwrap(a)
+    out[ok] = a
+    return out
+
+
+def read(path: str | Path, sidecar: str | Path | None = None) -> Recording:
+    """Read ``path`` by its extension (``.mcap`` or ``.csv``)."""
+    p = Path(path)
+    if not p.exists():
+        raise InputDataError(f"{p}: file not found")
+    if p.suffix.lower() == ".mcap":
+        return read_mcap(p)
+    if p.suffix.lower() == ".csv":
+        return read_csv(p, sidecar)
+    raise InputDataError(f"{p}: expected a .mcap recording or an interchange .csv")
+
+
+def read_sidecar(path: Path) -> Sidecar:
+    try:
+        return validate(Sidecar, read_yaml(path), str(path))
+    except ConfigError as e:
+        raise InputDataError(str(e)) from None
+
+
+def read_csv(path: str | Path, sidecar: str | Path | None = None) -> Recording:
+    p = Path(path)
+    sc_path = Path(sidecar) if sidecar else p.with_suffix(".yaml")
+    if not sc_path.exists():
+        raise InputDataError(f"{sc_path}: sidecar not found (expected next to {p.name}, "
+                             "or give --sidecar)")
+    sc = read_sidecar(sc_path)
+    try:
+        with open(p, encoding="utf-8") as fh:
+            header = fh.readline().strip()
+            cols = [c.strip() for c in header.split(",")]
+            missing = [c for c in CSV_COLUMNS if c not in cols]
+            if missing:
+                raise InputDataError(f"{p}:1: missing column(s) {', '.join(missing)}; the header "
+                                     f"must hold {','.join(CSV_COLUMNS)}")
+            order = [cols.index(c) for c in CSV_COLUMNS]
+            rows = []
+            for lineno, line in enumerate(fh, start=2):
+                if not line.strip():
+                    continue
+                parts = line.split(",")
+                if len(parts) != len(cols):
+                    raise InputDataError(f"{p}:{lineno}: expected {len(cols)} fields, "
+                                         f"found {len(parts)}")
+                try:
+                    vals = [float(parts[i]) for i in order]
+                except ValueError:
+                    raise InputDataError(f"{p}:{lineno}: not a number in "
+                                         f"{line.strip()!r}") from None
+                for name, v in zip(CSV_COLUMNS, vals, strict=True):
+                    if not math.isfinite(v):
+                        raise InputDataError(f"{p}:{lineno} [{name}]: {v} is not a finite number")
+                rows.append(vals)
+    except UnicodeDecodeError:
+        raise InputDataError(f"{p}: not a text CSV file") from None
+    if len(rows) < 10:
+        raise InputDataError(f"{p}: only {len(rows)} data rows")
+    a = np.array(rows)
+    t, ang, tq = a[:, 0], a[:, 1], a[:, 2]
+    dt = np.diff(t)
+    bad = np.flatnonzero(dt <= 0)
+    if len(bad):
+        raise InputDataError(f"{p}:{bad[0] + 3} [t_s]: time is not increasing "
+                             f"({t[bad[0]]} then {t[bad[0] + 1]})")
+    fs = sc.sample_rate_hz
+    med = float(np.median(dt))
+    if abs(med * fs - 1) > 0.01:
+        raise InputDataError(f"{p} [t_s]: sample interval {med:.6g} s does not match "
+                             f"{sc_path} [sample_rate_hz] = {fs:g} Hz")
+    gaps = np.flatnonzero(dt > 1.5 / fs)
+    if len(gaps):
+        raise InputDataError(f"{p}:{gaps[0] + 3} [t_s]: gap of {dt[gaps[0]]:.6g} s "
+                             f"(> 1.5 sample intervals); export gaps as separate files")
+    return Recording(t=t - t[0], angle=unwrap_deg(ang), torque=tq, sample_rate_hz=fs,
+                     nominal=sc.model, source=str(p),
+                     metadata={k: v for k, v in sc.model_dump().items() if k != "model"})
+
+
+def read_mcap(path: str | Path) -> Recording:
+    """Read torque and angle from one of our MCAP recordings (finalised or not)."""
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    p = Path(path)
+    seq_t: dict[str, tuple[list[int], list[float | None]]] = {
+        "/crank/torque": ([], []), "/crank/angle": ([], [])}
+    meta: dict[str, Any] = {}
+    try:
+        with open(p, "rb") as fh:
+            reader = make_reader(fh)
+            for _schema, channel, message in reader.iter_messages(topics=list(seq_t)):
+                d = orjson.loads(message.data)
+                s, v = seq_t[channel.topic]
+                s.append(d["seq"])
+                v.append(d["value"])
+            fh.seek(0)
+            reader = make_reader(fh)
+            for m in reader.iter_metadata():
+                if m.name == "ergorig":
+                    meta = dict(m.metadata)
+    except (McapError, OSError, ValueError, KeyError) as e:
+        raise InputDataError(f"{p}: cannot read MCAP ({e}); if the daemon was killed, "
+                             "run `ergorig recover` first") from None
+    ts, tv = seq_t["/crank/torque"]
+    as_, av = seq_t["/crank/angle"]
+    if not ts:
+        raise InputDataError(f"{p}: no /crank/torque messages")
+    n = max(max(ts), max(as_)) + 1
+    torque = np.full(n, np.nan)
+    ang = np.full(n, np.nan)
+    torque[np.array(ts)] = np.array([np.nan if x is None else x for x in tv])
+    ang[np.array(as_)] = np.array([np.nan if x is None else x for x in av])
+    fs = float(meta.get("sample_rate_hz", 1000.0))
+    try:
+        drive = orjson.loads(meta["nominal_model"]) if "nominal_model" in meta else {}
+        nominal = NominalModel(**drive) if drive else NominalModel(I_Eff=101.6, T_Eff=20.7)
+    except (ValueError, TypeError) as e:
+        raise InputDataError(f"{p} [metadata.nominal_model]: {e}") from None
+    return Recording(t=np.arange(n) / fs, angle=unwrap_deg(ang), torque=torque,
+                     sample_rate_hz=fs, nominal=nominal, source=str(p), metadata=meta)

@@ -1,0 +1,101 @@
+"""Typed configuration of the virtual rig (``ergorig sim run --config sim.yaml``).
+
+Every field is documented in ``docs/simulator.md``.  Presets name the paper's
+two Table 1 configurations; a preset fills the ``drive`` section and any
+field given explicitly wins.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from pipeline.config import StrictModel
+
+
+class DriveConfig(StrictModel):
+    I_Eff: float = Field(101.6, gt=0, le=500, description="total inertia, kg m^2")
+    I_Crk: float = Field(0.06, gt=0, le=5, description="crank-side inertia, kg m^2")
+    K_Eff: float = Field(3000.0, gt=0, le=1e7, description="drivetrain stiffness, N m/rad")
+    C_Eff: float = Field(2.0, ge=0, le=1e4, description="drivetrain damping, N m s/rad")
+    wind_c2: float = Field(0.0, ge=0, le=1.0, description="flywheel wind friction, N m s^2/rad^2 (crank axis)")
+    viscous_c1: float = Field(0.0, ge=0, le=10.0, description="viscous bearing drag, N m s/rad")
+
+    @model_validator(mode="after")
+    def _crk_below_total(self) -> DriveConfig:
+        if self.I_Crk >= self.I_Eff:
+            raise ValueError(f"I_Crk={self.I_Crk} must be below I_Eff={self.I_Eff}")
+        return self
+
+
+class BrakeConfig(StrictModel):
+    T_Eff: float = Field(20.7, ge=0, le=100, description="resistance set by the band brake, N m")
+    # The true potentiometer curve T_band = a0 + a1 V + a2 V^2 (V in volts).
+    pot_curve: tuple[float, float, float] = (1.5, 8.0, 0.4)
+    pot_noise_V: float = Field(0.002, ge=0, le=0.5)
+    pot_rate_hz: float = Field(100.0, gt=0, le=1000)
+
+
+class Segment(StrictModel):
+    """One piece of the cadence plan: a plateau (``rpm``) or a ramp (``rpm`` → ``to_rpm``)."""
+
+    rpm: float = Field(gt=5, le=200)
+    duration_s: float = Field(gt=0, le=36000)
+    to_rpm: float | None = Field(None, gt=5, le=200)
+    T_Eff: float | None = Field(None, ge=0, le=100, description="brake setting for this segment")
+
+
+class RiderConfig(StrictModel):
+    mean_torque_shape: tuple[float, float, float] = Field(
+        (1.0, 0.70, 0.10), description="per-leg [a1, a2, a4] relative harmonic amplitudes")
+    peak_angle_deg: float = Field(100.0, ge=0, le=360)
+    asymmetry: float = Field(0.04, ge=-0.5, le=0.5, description="right leg stronger by this fraction")
+    variability_Nm: float = Field(0.3, ge=0, le=20, description="cycle-to-cycle mean-torque sd, N m")
+    shape_variability: float = Field(0.08, ge=0, le=0.5, description="relative sd of a2 per cycle")
+    peak_jitter_deg: float = Field(3.0, ge=0, le=30, description="sd of the peak angle per cycle")
+    ankle_amplitude_deg: float = Field(12.0, ge=0, le=45)
+    cadence_time_constant_s: float = Field(2.0, gt=0.2, le=30)
+    warmup_s: float = Field(8.0, ge=0, le=120, description="pedalling before the recording starts")
+    plan: list[Segment] = Field(default_factory=lambda: [Segment(rpm=60, duration_s=3600)])
+
+
+class SensorConfig(StrictModel):
+    encoder_counts: int = Field(16384, ge=256, le=65536)
+    tdc_offset_deg: float = Field(0.0, ge=-180, le=180, description="encoder zero vs true TDC")
+    force_noise_N: float = Field(1.0, ge=0, le=100)
+    force_offset_N: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    force_drift_N_per_s: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    torque_delay_s: float = Field(0.0, ge=0, le=0.05, description="concealed: force channel lag")
+
+
+class SimConfig(StrictModel):
+    preset: Literal["road", "monark", "custom"] = "road"
+    seed: int = 1
+    rig_id: str = Field("virtual", pattern=r"^[A-Za-z0-9_-]{1,32}$")
+    drive: DriveConfig = DriveConfig()
+    brake: BrakeConfig = BrakeConfig()
+    rider: RiderConfig = RiderConfig()
+    sensors: SensorConfig = SensorConfig()
+    realtime: bool = True
+    duration_s: float | None = Field(None, gt=0, le=86400)
+    bus: dict[str, str | int | float | bool] = Field(
+        default_factory=lambda: {"interface": "virtual", "channel": "ergorig"})
+
+
+PRESETS: dict[str, dict[str, float]] = {
+    # Table 1: the road-riding emulator (16.4:1 three-stage flywheel gearing).
+    "road": {"I_Eff": 101.6, "K_Eff": 3000.0},
+    # Table 1: the Monark-like configuration (3.7:1 single stage).
+    "monark": {"I_Eff": 5.2, "K_Eff": 3000.0},
+}
+
+
+def with_preset(data: dict) -> dict:
+    """Apply ``preset`` defaults beneath the explicit ``drive`` keys."""
+    preset = data.get("preset", "road")
+    if preset in PRESETS:
+        drive = dict(PRESETS[preset])
+        drive.update(data.get("drive") or {})
+        data = {**data, "drive": drive}
+    return data

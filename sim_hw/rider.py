@@ -1,0 +1,116 @@
+"""The rider: bilateral pedal forces as functions of crank angle, ankling, and
+a cadence-holding behaviour that follows a cadence plan.
+
+Each leg produces an effective (perpendicular) force whose torque is
+
+    τ_leg(θ) = (T_m/2)·s·[1 + a1·cos(θ−θp) + a2·cos 2(θ−θp) + a4·cos 4(θ−θp)]
+
+with θ the leg's crank angle and ``s`` its strength (1 ± asymmetry/2).  The
+two legs, half a turn apart, cancel the odd harmonics and leave the dominant
+2nd harmonic the paper relies on.  ``T_m`` is the rider's mean-torque command,
+updated each half revolution by a PI law on cadence whose gains scale with
+the inertia the rider feels (riders adapt to the load).  Cycle-to-cycle
+variability is a random per-revolution change of ``T_m`` and of ``a2``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sim_hw.config import RiderConfig, Segment
+
+TWO_PI = 2 * math.pi
+
+
+def plan_target(plan: list[Segment], t: float) -> tuple[float, float | None]:
+    """Target cadence (rpm) and segment brake setting at time ``t`` (s)."""
+    t0 = 0.0
+    for seg in plan:
+        if t < t0 + seg.duration_s:
+            if seg.to_rpm is None:
+                return seg.rpm, seg.T_Eff
+            f = (t - t0) / seg.duration_s
+            return seg.rpm + f * (seg.to_rpm - seg.rpm), seg.T_Eff
+        t0 += seg.duration_s
+    last = plan[-1]
+    return (last.to_rpm if last.to_rpm is not None else last.rpm), last.T_Eff
+
+
+def plan_duration(plan: list[Segment]) -> float:
+    return sum(s.duration_s for s in plan)
+
+
+class Rider:
+    """Stateful rider; :meth:`forces` is called once per simulation step."""
+
+    def __init__(self, cfg: RiderConfig, I_feel: float, T_guess: float, rng: np.random.Generator):
+        self.cfg = cfg
+        self.rng = rng
+        self.I_feel = I_feel
+        self.tau = cfg.cadence_time_constant_s
+        self.T_ff = T_guess
+        self.integral = 0.0
+        self.T_m = T_guess
+        self._T_cycle = T_guess
+        self._a2 = cfg.mean_torque_shape[1]
+        self._half = -1
+        self._half_t0 = 0.0
+        self._theta_half0 = 0.0
+        self.theta_p = math.radians(cfg.peak_angle_deg)
+        self.ankle = math.radians(cfg.ankle_amplitude_deg)
+        self.plan_offset = 0.0  # internal time at which the cadence plan starts
+
+    def _update(self, t: float, theta: float) -> None:
+        half = int(theta // math.pi)
+        if half == self._half:
+            return
+        if self._half >= 0 and t > self._half_t0:
+            omega = (theta - self._theta_half0) / (t - self._half_t0)
+            target, _ = plan_target(self.cfg.plan, max(t - self.plan_offset, 0.0))
+            err = target * TWO_PI / 60.0 - omega
+            dt = t - self._half_t0
+            # PI on cadence, critically damped for the felt inertia.
+            self.integral += err * dt
+            self.T_m = max(0.0, self.T_ff + self.I_feel * (2 * err / self.tau
+                                                        + self.integral / self.tau ** 2))
+        if half % 2 == 0 or self._half < 0:  # a new revolution: fresh variability
+            c = self.cfg
+            self._T_cycle = self.rng.normal(0.0, c.variability_Nm)
+            self._a2 = c.mean_torque_shape[1] * (1 + self.rng.normal(0.0, c.shape_variability))
+            self.theta_p = math.radians(c.peak_angle_deg + self.rng.normal(0.0, c.peak_jitter_deg))
+        self._half, self._half_t0, self._theta_half0 = half, t, theta
+
+    def leg_torque(self, theta_leg: float, strength: float) -> float:
+        a1, _, a4 = self.cfg.mean_torque_shape
+        x = theta_leg - self.theta_p
+        Tm = max(self.T_m + self._T_cycle, 0.0)
+        return 0.5 * Tm * strength * (1 + a1 * math.cos(x) + self._a2 * math.cos(2 * x)
+                                      + a4 * math.cos(4 * x))
+
+    def update(self, t: float, theta: float) -> None:
+        """Advance the rider's decisions to time ``t`` at crank angle ``theta``."""
+        self._update(t, theta)
+
+    def total_torque(self, theta: float) -> float:
+        """Bilateral crank torque (N·m) at ``theta`` with the current decisions."""
+        s = 0.5 * self.cfg.asymmetry
+        return self.leg_torque(theta, 1 + s) + self.leg_torque(theta + math.pi, 1 - s)
+
+    def forces(self, theta: float) -> tuple[float, float, float, float, float, float]:
+        """Per-leg ``(τ_perp, τ_radial, φ)`` for the right then the left pedal.
+
+        ``theta`` is the true unwrapped crank angle (rad).  ``τ`` are the
+        perpendicular and radial forces times the crank length (N·m); the rig
+        divides by its crank length.  Pure given the current decisions.
+        """
+        s = 0.5 * self.cfg.asymmetry
+        out: list[float] = []
+        for leg_off, strength in ((0.0, 1 + s), (math.pi, 1 - s)):
+            th = theta + leg_off
+            tq = self.leg_torque(th, strength)
+            radial = 0.6 * self.T_ff * (1 - math.cos(th))  # pushing along the arm near BDC
+            phi = math.pi / 2 - th + self.ankle * math.sin(th - 0.3)
+            out += [tq, radial, phi]
+        return out[0], out[1], out[2], out[3], out[4], out[5]

@@ -1,0 +1,222 @@
+"""The virtual rig: rider → compliant drive (eq. 2) → sensors → CAN frames.
+
+The drive is the paper's compliant model, stepped exactly (first-order-hold
+discretisation from :mod:`pipeline.models`) with a predictor-corrector for
+the rider's angle-dependent torque.  The resistance (band brake + optional
+wind friction and viscous drag) enters as an input evaluated at the load
+speed, so the same discretisation serves every configuration.
+
+Sensors model what hardware does to the truth: encoder quantisation and a
+TDC zero offset, dynamometer noise, offsets and drift, an optional concealed
+delay of the force channels, and a noisy brake potentiometer that follows a
+true curve.  The truth itself stays available in :attr:`VirtualRig.truth`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+
+from daq import codec as C
+from daq.codec import Codec
+from pipeline.crank import DEFAULT_CRANK_LENGTH, pedal_forces
+from pipeline.models import DriveParams, _foh
+from sim_hw.config import SimConfig
+from sim_hw.rider import Rider, plan_target
+
+DT = 0.001  # s: the rig's 1 kHz sample clock
+TWO_PI = 2 * math.pi
+
+
+def pot_voltage_for(T_band: float, curve: tuple[float, float, float]) -> float:
+    """Invert the true curve ``T = a0 + a1 V + a2 V²`` (V ≥ 0)."""
+    a0, a1, a2 = curve
+    if a2 == 0:
+        return max((T_band - a0) / a1, 0.0)
+    disc = a1 * a1 + 4 * a2 * (T_band - a0)
+    return max((-a1 + math.sqrt(max(disc, 0.0))) / (2 * a2), 0.0)
+
+
+@dataclass
+class Truth:
+    """Ground truth per sample, appended block by block."""
+
+    t: list[np.ndarray] = field(default_factory=list)
+    theta1: list[np.ndarray] = field(default_factory=list)
+    theta2: list[np.ndarray] = field(default_factory=list)
+    torque: list[np.ndarray] = field(default_factory=list)
+    resist: list[np.ndarray] = field(default_factory=list)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in vars(self).items()}
+
+
+class VirtualRig:
+    """Simulate the rig and emit the frames the real hardware would."""
+
+    def __init__(self, cfg: SimConfig, codec: Codec | None = None,
+                 crank_length: float = DEFAULT_CRANK_LENGTH, keep_truth: bool = True):
+        self.cfg = cfg
+        self.codec = codec or C.load_codec()
+        self.L = crank_length
+        self.rng = np.random.default_rng(cfg.seed)
+        d = cfg.drive
+        self.params = DriveParams.from_total(d.I_Eff, d.I_Crk, K_Eff=d.K_Eff, C_Eff=d.C_Eff,
+                                             c1=d.viscous_c1)
+        self.phi, g0, g1 = _foh(self.params, DT)
+        self.g0m1 = (g0 - g1)
+        self.g1 = g1
+        rpm0, seg_T = plan_target(cfg.rider.plan, 0.0)
+        self.T_band = seg_T if seg_T is not None else cfg.brake.T_Eff
+        w0 = rpm0 * TWO_PI / 60
+        self.rider = Rider(cfg.rider, I_feel=d.I_Eff, T_guess=self._resist(w0), rng=self.rng)
+        # Start in steady state: spring preloaded by the mean resistance.
+        defl = self._resist(w0) / d.K_Eff
+        self.x = [defl, 0.0, w0, w0]
+        self.k = 0
+        self._t_int0 = 0.0
+        self.keep_truth = keep_truth
+        self.truth = Truth()
+        self._delay = deque(maxlen=64)
+        self.brake_override: float | None = None
+        self._warmup(cfg.rider.warmup_s)
+
+    def _warmup(self, seconds: float) -> None:
+        """Pedal unrecorded so that the record starts on the periodic orbit."""
+        n = round(seconds / DT)
+        self.rider.plan_offset = n * DT
+        for i in range(n):
+            t = i * DT
+            self.rider.update(t, self.x[0])
+            f = self.rider.forces(self.x[0])
+            self._advance(None, f[0] + f[3], self._resist(self.x[3]))
+        self._t_int0 = n * DT
+
+    # ------------------------------------------------------------------ physics
+    def _resist(self, w2: float) -> float:
+        d = self.cfg.drive
+        return self.T_band + d.wind_c2 * w2 * w2
+
+    def set_brake(self, T_band: float) -> None:
+        """Set the band-brake friction torque at the crank (N·m)."""
+        self.brake_override = T_band
+        self.T_band = T_band
+
+    # ------------------------------------------------------------------ blocks
+    def step_block(self, n: int, t_wall0: float | None = None) -> list[can.Message]:
+        """Advance ``n`` samples; return their frames in transmission order.
+
+        Frame timestamps are ``t_wall0 + k·dt`` when given, else simulated time.
+        """
+        cfg, L = self.cfg, self.L
+        k0 = self.k
+        th1 = np.empty(n)
+        th2 = np.empty(n)
+        tq = np.empty(n)
+        rs = np.empty(n)
+        forces = np.empty((n, 6))
+        for i in range(n):
+            t = (k0 + i) * DT
+            x = self.x
+            th1[i], th2[i] = x[0], x[1]
+            self.rider.update(t + self._t_int0, x[0])
+            f = self.rider.forces(x[0])
+            forces[i] = f
+            tq[i] = f[0] + f[3]
+            rs[i] = self._resist(x[3])
+            self._advance(t, tq[i], rs[i])
+        self.k += n
+        t = (k0 + np.arange(n)) * DT
+        if self.keep_truth:
+            tr = self.truth
+            tr.t.append(t)
+            tr.theta1.append(th1)
+            tr.theta2.append(th2)
+            tr.torque.append(tq)
+            tr.resist.append(rs)
+        return self._frames(k0, t, th1, forces, t_wall0)
+
+    def _advance(self, t: float | None, u0: float, r0: float) -> None:
+        x = self.x
+        phi, g0m1, g1 = self.phi, self.g0m1, self.g1
+        if self.brake_override is None and t is not None:
+            _, seg_T = plan_target(self.cfg.rider.plan, t + DT)
+            if seg_T is not None:
+                self.T_band = seg_T
+        base = [phi[i][0] * x[0] + phi[i][1] * x[1] + phi[i][2] * x[2] + phi[i][3] * x[3]
+                + g0m1[i][0] * u0 + g0m1[i][1] * r0 for i in range(4)]
+        xp = [base[i] + g1[i][0] * u0 + g1[i][1] * r0 for i in range(4)]
+        u1 = self.rider.total_torque(xp[0])
+        r1 = self._resist(xp[3])
+        self.x = [base[i] + g1[i][0] * u1 + g1[i][1] * r1 for i in range(4)]
+
+    def _frames(self, k0: int, t: np.ndarray, th1: np.ndarray, forces: np.ndarray,
+                t_wall0: float | None) -> list[can.Message]:
+        cfg, L, rng = self.cfg, self.L, self.rng
+        s = cfg.sensors
+        n = len(t)
+        seq = (k0 + np.arange(n)) & 0xFFFF
+        # Encoder: zero offset, quantisation to the encoder's counts.
+        meas = th1 - math.radians(s.tdc_offset_deg)
+        counts = np.floor(meas / TWO_PI * s.encoder_counts).astype(np.int64) % s.encoder_counts
+        crank_deg = counts * (360.0 / s.encoder_counts)
+        phi_r = np.degrees(np.mod(forces[:, 2], TWO_PI))
+        phi_l = np.degrees(np.mod(forces[:, 5], TWO_PI))
+        enc = self.codec.encode_batch("ENCODER", {"Seq": seq, "CrankAngle": crank_deg,
+                                                  "PedalAngleR": phi_r, "PedalAngleL": phi_l})
+        # Dynamometers: what the foot applies to the pedal surface.
+        fn_r, ft_r = pedal_forces(forces[:, 0] / L, forces[:, 1] / L, forces[:, 2])
+        fn_l, ft_l = pedal_forces(forces[:, 3] / L, forces[:, 4] / L, forces[:, 5])
+        ch = np.column_stack([fn_r, ft_r, fn_l, ft_l])
+        # Quantise the pedal angle exactly as the wire does, so the daemon's
+        # torque equals the truth up to force resolution and noise.
+        ch = self._delayed(ch)
+        ch = ch + np.asarray(s.force_offset_N) + np.outer(t, s.force_drift_N_per_s)
+        if s.force_noise_N > 0:
+            ch = ch + rng.normal(0.0, s.force_noise_N, ch.shape)
+        pr = self.codec.encode_batch("PEDAL_R", {"Seq": seq, "ForceNormal": ch[:, 0],
+                                                 "ForceTangential": ch[:, 1]})
+        pl = self.codec.encode_batch("PEDAL_L", {"Seq": seq, "ForceNormal": ch[:, 2],
+                                                 "ForceTangential": ch[:, 3]})
+        base_t = t if t_wall0 is None else t_wall0 + (t - t[0])
+        out: list[can.Message] = []
+        pot_every = max(1, round(1000 / cfg.brake.pot_rate_hz))
+        for i in range(n):
+            ts = float(base_t[i])
+            out.append(can.Message(timestamp=ts, arbitration_id=C.ENCODER, data=enc[i],
+                                   is_extended_id=False))
+            out.append(can.Message(timestamp=ts, arbitration_id=C.PEDAL_R, data=pr[i],
+                                   is_extended_id=False))
+            out.append(can.Message(timestamp=ts, arbitration_id=C.PEDAL_L, data=pl[i],
+                                   is_extended_id=False))
+            k = k0 + i
+            if k % pot_every == 0:
+                v = pot_voltage_for(self.T_band, cfg.brake.pot_curve)
+                v += rng.normal(0.0, cfg.brake.pot_noise_V) if cfg.brake.pot_noise_V else 0.0
+                data = self.codec.encode("BRAKE_POT", {"Seq": k & 0xFFFF,
+                                                       "PotVoltage": min(max(v, 0.0), 6.5)})
+                out.append(can.Message(timestamp=ts, arbitration_id=C.BRAKE_POT, data=data,
+                                       is_extended_id=False))
+            if k % 25 == 0:  # four nodes, each at 10 Hz, staggered
+                node = list(C.HEARTBEATS)[(k // 25) % 4]
+                name = self.codec.layout(node).name
+                data = self.codec.encode(name, {"Seq": (k // 100) & 0xFF, "State": 1})
+                out.append(can.Message(timestamp=ts, arbitration_id=node, data=data,
+                                       is_extended_id=False))
+        return out
+
+    def _delayed(self, ch: np.ndarray) -> np.ndarray:
+        d = self.cfg.sensors.torque_delay_s / DT
+        if d == 0:
+            return ch
+        hist = np.array(self._delay) if self._delay else np.repeat(ch[:1], 0, axis=0)
+        full = np.vstack([hist, ch]) if len(hist) else ch
+        idx = np.arange(len(hist), len(full)) - d
+        idx = np.clip(idx, 0, len(full) - 1)
+        out = np.column_stack([np.interp(idx, np.arange(len(full)), full[:, j]) for j in range(4)])
+        self._delay.extend(ch)
+        return out

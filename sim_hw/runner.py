@@ -1,0 +1,69 @@
+"""Drive a :class:`~sim_hw.rig.VirtualRig` onto a python-can bus.
+
+Real-time mode paces frames on the 1 kHz sample clock (frames of sample k
+are sent at t_start + (k+1)·1 ms, as hardware sends a sample once it has
+been measured).  As-fast-as-possible mode sends blocks back to back with
+simulated timestamps; a bounded receive queue on the daemon's side gives
+back-pressure.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import can
+
+from sim_hw.rig import DT, VirtualRig
+
+log = logging.getLogger(__name__)
+
+
+class SimRunner(threading.Thread):
+    def __init__(self, rig: VirtualRig, bus: can.BusABC, *, realtime: bool = True,
+                 duration_s: float | None = None, stop: threading.Event | None = None,
+                 block: int | None = None):
+        super().__init__(name="virtual-rig", daemon=True)
+        self.rig = rig
+        self.bus = bus
+        self.realtime = realtime
+        self.duration = duration_s
+        self.stop_event = stop or threading.Event()
+        self.block = block or (1 if realtime else 100)
+        self.done = threading.Event()
+        self.sent = 0
+        self.error: BaseException | None = None
+        self.late_ms_max = 0.0
+
+    def run(self) -> None:
+        try:
+            self._run()
+        except BaseException as e:  # surfaced by the composition, never silently lost
+            self.error = e
+            log.exception("virtual rig stopped")
+        finally:
+            self.done.set()
+
+    def _run(self) -> None:
+        n_total = None if self.duration is None else round(self.duration / DT)
+        k = 0
+        start = time.perf_counter()
+        wall0 = time.time()
+        send = self.bus.send
+        while not self.stop_event.is_set() and (n_total is None or k < n_total):
+            n = self.block if n_total is None else min(self.block, n_total - k)
+            if self.realtime:
+                due = start + (k + n) * DT
+                delay = due - time.perf_counter()
+                if delay > 0:
+                    time.sleep(delay)
+                else:
+                    self.late_ms_max = max(self.late_ms_max, -delay * 1e3)
+                frames = self.rig.step_block(n, t_wall0=wall0 + k * DT)
+            else:
+                frames = self.rig.step_block(n)
+            for f in frames:
+                send(f)
+            self.sent += len(frames)
+            k += n
