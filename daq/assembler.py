@@ -73,6 +73,7 @@ class SampleAssembler:
         self.cursor: int | None = None   # next absolute index to emit
         self.newest = -1
         self.counts = AssemblerCounts()
+        self._pending_flush: Samples | None = None
 
     def _unwrap(self, seq: np.ndarray) -> np.ndarray:
         ref = self.newest if self.newest >= 0 else int(seq[0])
@@ -132,7 +133,7 @@ class SampleAssembler:
 
         ``force`` emits everything up to the newest index (end of session).
         """
-        flushed = getattr(self, "_pending_flush", None)
+        flushed = self._pending_flush
         self._pending_flush = None
         if self.cursor is None or self.newest < self.cursor:
             return flushed if flushed is not None else self._empty()

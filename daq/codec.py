@@ -226,6 +226,8 @@ def load_codec(path: str | None = None) -> Codec:
         db = cantools.database.load_file(str(p))
     except (OSError, cantools.database.UnsupportedDatabaseFormatError) as e:
         raise ProtocolError(f"{p}: cannot load DBC: {e}") from e
+    if not isinstance(db, cantools.database.can.Database):
+        raise ProtocolError(f"{p}: not a CAN database")
     return Codec(db, p)
 
 

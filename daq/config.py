@@ -64,7 +64,8 @@ class CalibrationRef(StrictModel):
 class RigConfig(StrictModel):
     rig_id: str = Field("virtual", pattern=r"^[A-Za-z0-9_-]{1,32}$")
     crank_length_m: float = Field(0.170, gt=0.1, le=0.25)
-    tdc_offset_deg: float = Field(0.0, ge=-180, le=180)
+    tdc_offset_deg: float = Field(0.0, ge=-180, le=180,
+                                  description="encoder reading at true TDC (calibrate tdc)")
     sample_rate_hz: float = Field(1000.0, gt=0, le=10_000)
     reorder_window: int = Field(20, ge=1, le=1000, description="samples to wait for a late frame")
     heartbeat_timeout_s: float = Field(0.5, gt=0, le=60)

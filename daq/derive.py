@@ -31,7 +31,11 @@ class TEffCalibration(Protocol):
 
 
 class AngleUnwrapper:
-    """Continuous crank angle (rad) from the wrapped encoder reading."""
+    """Continuous crank angle (rad) from the wrapped encoder reading.
+
+    ``tdc_offset_deg`` is the encoder's reading at true TDC; it is subtracted
+    so that θ = 0 at TDC.
+    """
 
     def __init__(self, tdc_offset_deg: float = 0.0):
         self.offset = math.radians(tdc_offset_deg)

@@ -76,7 +76,8 @@ class Recorder:
         self.failed: str | None = None
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._fh = open(self.path, "xb")  # never overwrite a recording
+            # A long-lived handle closed in close(); mode "x" never overwrites a recording.
+            self._fh = open(self.path, "xb")  # noqa: SIM115
         except FileExistsError:
             raise RecordingError(f"{self.path}: exists; recordings are never overwritten") from None
         except OSError as e:

@@ -9,6 +9,7 @@ The daemon (streaming) and the analyses (batch) both call :func:`residual`.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -77,7 +78,7 @@ def segment_cycles(t: np.ndarray, angle: np.ndarray) -> list[Cycle]:
     step = np.flatnonzero(ok[1:] & ok[:-1] & (rev[1:] == rev[:-1] + 1)) + 1
     cycles: list[Cycle] = []
     bad = np.cumsum(~ok)
-    for a, b in zip(step[:-1], step[1:], strict=False):
+    for a, b in itertools.pairwise(step):
         k = int(rev[a])
         if int(rev[b]) != k + 1 or bad[b] != bad[a]:
             continue

@@ -86,7 +86,7 @@ def gear_for_inertia(I_eff: float) -> float:
 def nearest_teeth(g_r: float, chainrings: range = range(24, 54),
                   cogs: range = range(11, 41)) -> tuple[int, int]:
     """The chainring/cog pair (in realistic ranges) closest to ``g_r``."""
-    best = min(((abs(a / b - g_r), a, b) for a in chainrings for b in cogs))
+    best = min((abs(a / b - g_r), a, b) for a in chainrings for b in cogs)
     return best[1], best[2]
 
 

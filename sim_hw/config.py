@@ -7,7 +7,7 @@ field given explicitly wins.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import Field, model_validator
 
@@ -19,7 +19,8 @@ class DriveConfig(StrictModel):
     I_Crk: float = Field(0.06, gt=0, le=5, description="crank-side inertia, kg m^2")
     K_Eff: float = Field(3000.0, gt=0, le=1e7, description="drivetrain stiffness, N m/rad")
     C_Eff: float = Field(2.0, ge=0, le=1e4, description="drivetrain damping, N m s/rad")
-    wind_c2: float = Field(0.0, ge=0, le=1.0, description="flywheel wind friction, N m s^2/rad^2 (crank axis)")
+    wind_c2: float = Field(0.0, ge=0, le=1.0,
+                           description="flywheel wind friction, N m s^2/rad^2 (crank axis)")
     viscous_c1: float = Field(0.0, ge=0, le=10.0, description="viscous bearing drag, N m s/rad")
 
     @model_validator(mode="after")
@@ -62,7 +63,7 @@ class RiderConfig(StrictModel):
 
 class SensorConfig(StrictModel):
     encoder_counts: int = Field(16384, ge=256, le=65536)
-    tdc_offset_deg: float = Field(0.0, ge=-180, le=180, description="encoder zero vs true TDC")
+    tdc_offset_deg: float = Field(0.0, ge=-180, le=180, description="encoder reading at true TDC, deg")
     force_noise_N: float = Field(1.0, ge=0, le=100)
     force_offset_N: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     force_drift_N_per_s: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
@@ -79,8 +80,9 @@ class SimConfig(StrictModel):
     sensors: SensorConfig = SensorConfig()
     realtime: bool = True
     duration_s: float | None = Field(None, gt=0, le=86400)
-    bus: dict[str, str | int | float | bool] = Field(
-        default_factory=lambda: {"interface": "virtual", "channel": "ergorig"})
+    bus: dict[str, Any] = Field(
+        default_factory=lambda: {"interface": "virtual", "channel": "ergorig"},
+        description="keyword arguments of can.Bus")
 
 
 PRESETS: dict[str, dict[str, float]] = {

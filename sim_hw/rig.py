@@ -81,7 +81,7 @@ class VirtualRig:
         self._t_int0 = 0.0
         self.keep_truth = keep_truth
         self.truth = Truth()
-        self._delay = deque(maxlen=64)
+        self._delay: deque[np.ndarray] = deque(maxlen=64)
         self.brake_override: float | None = None
         self._warmup(cfg.rider.warmup_s)
 
@@ -112,7 +112,6 @@ class VirtualRig:
 
         Frame timestamps are ``t_wall0 + k·dt`` when given, else simulated time.
         """
-        cfg, L = self.cfg, self.L
         k0 = self.k
         th1 = np.empty(n)
         th2 = np.empty(n)
@@ -130,15 +129,15 @@ class VirtualRig:
             rs[i] = self._resist(x[3])
             self._advance(t, tq[i], rs[i])
         self.k += n
-        t = (k0 + np.arange(n)) * DT
+        ts = (k0 + np.arange(n)) * DT
         if self.keep_truth:
             tr = self.truth
-            tr.t.append(t)
+            tr.t.append(ts)
             tr.theta1.append(th1)
             tr.theta2.append(th2)
             tr.torque.append(tq)
             tr.resist.append(rs)
-        return self._frames(k0, t, th1, forces, t_wall0)
+        return self._frames(k0, ts, th1, forces, t_wall0)
 
     def _advance(self, t: float | None, u0: float, r0: float) -> None:
         x = self.x
@@ -160,8 +159,8 @@ class VirtualRig:
         s = cfg.sensors
         n = len(t)
         seq = (k0 + np.arange(n)) & 0xFFFF
-        # Encoder: zero offset, quantisation to the encoder's counts.
-        meas = th1 - math.radians(s.tdc_offset_deg)
+        # Encoder: it reads tdc_offset_deg at true TDC; quantised to its counts.
+        meas = th1 + math.radians(s.tdc_offset_deg)
         counts = np.floor(meas / TWO_PI * s.encoder_counts).astype(np.int64) % s.encoder_counts
         crank_deg = counts * (360.0 / s.encoder_counts)
         phi_r = np.degrees(np.mod(forces[:, 2], TWO_PI))

@@ -61,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
         args.duration, args.out, config=args.config, sim_config=args.sim_config,
         rig_id=args.rig_id, zenoh_listen=args.zenoh_listen, realtime=not args.fast,
         sim_overrides=sim_ov,
-        progress=_progress_printer(not args.no_progress and not args.json and sys.stderr.isatty()
+        progress=_progress_printer((not args.no_progress and not args.json and sys.stderr.isatty())
                                    or (not args.no_progress and not args.json)))
     if args.json:
         emit_json(summary)

@@ -1,0 +1,73 @@
+"""Sample assembly by sequence counter: reordering, duplicates, losses, wrap."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from daq.assembler import ALL, ENC, PL, PR, SampleAssembler
+
+
+def _feed(a: SampleAssembler, kind: int, seqs) -> None:
+    seqs = np.asarray(seqs, dtype=np.int64)
+    vals = tuple(seqs.astype(float) + k for k in range(3))
+    a.add(kind, seqs & 0xFFFF, vals, seqs.astype(float) * 1e-3)
+
+
+def test_in_order_complete_samples():
+    a = SampleAssembler(window=5)
+    for k in (ENC, PR, PL):
+        _feed(a, k, range(100))
+    s = a.pop_ready(force=True)
+    assert len(s) == 100 and (s.present == ALL).all()
+    assert np.array_equal(s.values["fn_r"], np.arange(100.0))
+
+
+def test_reordering_within_window_is_tolerated():
+    a = SampleAssembler(window=10)
+    order = np.arange(200)
+    rng = np.random.default_rng(1)
+    for i in range(0, 200, 8):  # shuffle inside blocks of 8
+        rng.shuffle(order[i:i + 8])
+    for k in (PL, ENC, PR):
+        _feed(a, k, order)
+    s = a.pop_ready(force=True)
+    assert np.array_equal(s.index, np.arange(200)) and (s.present == ALL).all()
+    assert a.counts.dropped_samples == 0 and a.counts.duplicates == 0
+
+
+def test_missing_frames_are_flagged_never_filled():
+    a = SampleAssembler(window=3)
+    _feed(a, ENC, range(50))
+    _feed(a, PR, [i for i in range(50) if i != 20])
+    _feed(a, PL, [i for i in range(50) if i not in (30, 31)])
+    s = a.pop_ready(force=True)
+    assert len(s) == 50
+    assert np.isnan(s.values["fn_r"][20]) and np.isnan(s.values["fn_l"][30:32]).all()
+    assert s.present[20] == ENC | PL and s.present[30] == ENC | PR
+    assert a.counts.missing_frames == {"encoder": 0, "pedal_r": 1, "pedal_l": 2}
+    assert a.counts.incomplete_samples == 3
+
+
+def test_lost_sample_and_duplicates_and_late_frames():
+    a = SampleAssembler(window=2)
+    keep = [i for i in range(30) if i != 10]
+    for k in (ENC, PR, PL):
+        _feed(a, k, keep)
+    _feed(a, ENC, [5, 6])            # duplicates of already-held frames
+    s1 = a.pop_ready()
+    _feed(a, PR, [3])                # late: sample 3 was already emitted
+    s2 = a.pop_ready(force=True)
+    idx = np.concatenate([s1.index, s2.index])
+    assert np.array_equal(idx, np.arange(30))
+    assert a.counts.dropped_samples == 1 and a.counts.duplicates == 2 and a.counts.late == 1
+
+
+def test_sequence_counter_wraps_at_65536():
+    a = SampleAssembler(window=5)
+    start = 65536 - 40
+    seqs = np.arange(start, start + 100)
+    for k in (ENC, PR, PL):
+        for chunk in np.array_split(seqs, 10):
+            _feed(a, k, chunk)
+    s = a.pop_ready(force=True)
+    assert len(s) == 100 and np.array_equal(np.diff(s.index), np.ones(99))

@@ -1,0 +1,95 @@
+"""The wire format: the DBC loads in cantools, our codec round-trips, agrees
+with cantools' own decoder, and the checksum catches corruption."""
+
+from __future__ import annotations
+
+import cantools
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from daq import codec as C
+from pipeline.errors import DecodeError
+
+CODEC = C.load_codec()
+
+
+def _signal_values(lay: C.MessageLayout):
+    fields = {}
+    for s in lay.signals:
+        if s.name == "Checksum":
+            continue
+        lo = -(1 << (s.length - 1)) if s.signed else 0
+        hi = (1 << (s.length - 1)) - 1 if s.signed else (1 << s.length) - 1
+        fields[s.name] = st.integers(lo, hi).map(lambda r, s=s: r * s.scale + s.offset)
+    return st.fixed_dictionaries(fields)
+
+
+def test_dbc_loads_in_cantools_with_every_frame():
+    db = cantools.database.load_file(str(C.DBC_PATH))
+    names = {m.name for m in db.messages}
+    assert {"ENCODER", "PEDAL_R", "PEDAL_L", "BRAKE_POT", "BRAKE_CMD"} <= names
+    assert any(n.startswith("HEARTBEAT") for n in names) and "NODE_STATUS" in names
+    for m in db.messages:
+        assert {"Seq", "Checksum"} <= {s.name for s in m.signals}, m.name
+
+
+@pytest.mark.parametrize("name", sorted(CODEC.by_name))
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_round_trip_and_cantools_agree(name, data):
+    lay = CODEC.by_name[name]
+    values = data.draw(_signal_values(lay))
+    raw = CODEC.encode(name, values)
+    assert len(raw) == lay.dlc
+    ours = CODEC.decode(lay.frame_id, raw)
+    theirs = CODEC.db.get_message_by_name(name).decode(raw, scaling=True, decode_choices=False)
+    for k, v in values.items():
+        s = lay.signal(k)
+        assert ours[k] == pytest.approx(v, abs=s.scale / 2)
+        assert float(theirs[k]) == pytest.approx(ours[k], abs=1e-9)
+    # the batch path gives the same values
+    vals, valid = CODEC.decode_batch(lay.frame_id, np.frombuffer(raw, np.uint8).reshape(1, -1))
+    assert valid.all()
+    for k in values:
+        assert float(vals[k][0]) == pytest.approx(ours[k], abs=1e-9)
+
+
+@settings(max_examples=200, deadline=None)
+@given(byte=st.integers(0, 7), bit=st.integers(0, 7), seq=st.integers(0, 65535))
+def test_checksum_detects_every_single_bit_flip(byte, bit, seq):
+    raw = bytearray(CODEC.encode("ENCODER", {"Seq": seq, "CrankAngle": 123.0}))
+    raw[byte] ^= 1 << bit
+    with pytest.raises(DecodeError, match="checksum"):
+        CODEC.decode(C.ENCODER, raw)
+
+
+def test_checksum_covers_the_frame_id():
+    raw = CODEC.encode("PEDAL_R", {"Seq": 7, "ForceNormal": 100.0})
+    with pytest.raises(DecodeError, match="checksum"):
+        CODEC.decode(C.PEDAL_L, raw)  # same layout, other id
+
+
+def test_batch_encode_matches_single_encode():
+    rng = np.random.default_rng(0)
+    n = 50
+    vals = {"Seq": np.arange(n), "ForceNormal": rng.uniform(-800, 800, n),
+            "ForceTangential": rng.uniform(-300, 300, n)}
+    batch = CODEC.encode_batch("PEDAL_L", vals)
+    for i in range(n):
+        single = CODEC.encode("PEDAL_L", {k: float(v[i]) for k, v in vals.items()})
+        assert bytes(batch[i]) == single
+
+
+def test_bad_lengths_and_ids_are_clear_errors():
+    with pytest.raises(DecodeError, match="DLC"):
+        CODEC.decode(C.ENCODER, b"\0" * 7)
+    with pytest.raises(DecodeError, match="unknown frame id 0x7FF"):
+        CODEC.decode(0x7FF, b"\0" * 8)
+
+
+def test_bus_load_at_1_mbit_is_at_most_half():
+    nominal = C.bus_load(1_000_000)["load"]
+    worst = C.bus_load(1_000_000, stuffing=True)["load"]
+    assert 0.30 < nominal < worst <= 0.50

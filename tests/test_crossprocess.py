@@ -1,0 +1,133 @@
+"""Across processes: bus server, simulator, daemon and an independent Zenoh
+subscriber, each its own process, all on loopback."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from ergorig.virtual_rig import load_sim_config, write_virtual_calibration
+from tests.helpers import mcap_channel
+
+pytestmark = pytest.mark.crossprocess
+ERGORIG = [sys.executable, "-m", "ergorig.main"]
+
+# Written against zenoh's own API only, as another lab tool would be.
+SUBSCRIBER = textwrap.dedent("""
+    import json, sys, time, zenoh
+    ep, seconds = sys.argv[1], float(sys.argv[2])
+    conf = zenoh.Config.from_json5(json.dumps({
+        "mode": "client", "connect": {"endpoints": [ep]},
+        "scouting": {"multicast": {"enabled": False}}}))
+    counts = {"torque": 0, "residual": 0, "status": 0}
+    last = {}
+    def cb(s):
+        topic = str(s.key_expr).split("/", 2)[2]
+        d = json.loads(s.payload.to_bytes())
+        if topic == "crank/torque":
+            counts["torque"] += len(d["seq"]); last["torque"] = d["value"][-1]
+        elif topic == "crank/residual":
+            counts["residual"] += len(d["seq"])
+        elif topic == "status":
+            counts["status"] += 1
+    with zenoh.open(conf) as s:
+        sub = s.declare_subscriber("ergorig/**", cb)
+        print("ready", flush=True)
+        time.sleep(seconds)
+        sub.undeclare()
+    print(json.dumps({"counts": counts, "last": last}), flush=True)
+""")
+
+
+def _port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _wait_port(port: int, timeout: float = 15.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.1)
+    raise TimeoutError(f"nothing listening on 127.0.0.1:{port}")
+
+
+def test_sim_daemon_and_subscriber_in_separate_processes(tmp_path: Path):
+    bus_port, z_port = _port(), _port()
+    ep = f"tcp/127.0.0.1:{z_port}"
+    ws = f"ws://127.0.0.1:{bus_port}/"
+    cal = write_virtual_calibration(load_sim_config(None), "xproc", tmp_path)
+    rig_yaml = tmp_path / "rig.yaml"
+    rig_yaml.write_text(yaml.safe_dump({
+        "rig_id": "xproc",
+        "bus": {"interface": "remote", "channel": ws},
+        "zenoh": {"listen": [ep]},
+        "recording": {"directory": str(tmp_path / "rec")},
+        "calibration": {"file": str(cal)},
+    }))
+    sim_yaml = tmp_path / "sim.yaml"
+    sim_yaml.write_text(yaml.safe_dump({"rig_id": "xproc",
+                                        "bus": {"interface": "remote", "channel": ws}}))
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    procs: list[subprocess.Popen] = []
+
+    def start(args: list[str]) -> subprocess.Popen:
+        p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             env=env, cwd=tmp_path)
+        procs.append(p)
+        return p
+
+    try:
+        start([*ERGORIG, "bus-server", "--port", str(bus_port)])
+        _wait_port(bus_port)
+        daemon = start([*ERGORIG, "daq", "run", "--config", str(rig_yaml), "--json"])
+        _wait_port(z_port)
+        sub = start([sys.executable, "-c", SUBSCRIBER, ep, "9"])
+        assert sub.stdout is not None and sub.stdout.readline().strip() == "ready"
+        time.sleep(0.5)
+        sim = start([*ERGORIG, "sim", "run", "--config", str(sim_yaml), "--duration", "6",
+                     "--json"])
+        sim_out, sim_err = sim.communicate(timeout=60)
+        assert sim.returncode == 0, sim_err
+        assert json.loads(sim_out)["samples"] == 6000
+        time.sleep(1.0)
+        daemon.send_signal(signal.SIGTERM)
+        d_out, d_err = daemon.communicate(timeout=30)
+        assert daemon.returncode == 0, d_err
+        sub_out, _ = sub.communicate(timeout=30)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.terminate()
+                try:
+                    p.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+            for f in (p.stdout, p.stderr):
+                if f:
+                    f.close()
+    summary = json.loads(d_out)
+    assert summary["samples"] == 6000 and summary["drops"] == 0
+    assert summary["counters"]["bad_checksum"] == 0
+    assert summary["mean_cadence_rpm"] == pytest.approx(60, abs=1.5)
+    got = json.loads(sub_out.strip().splitlines()[-1])
+    assert got["counts"]["torque"] >= 5900 and got["counts"]["residual"] > 4000
+    assert got["counts"]["status"] >= 3
+    assert 0 < got["last"]["torque"] < 60
+    # SIGTERM finalised the file: it has its summary and all samples.
+    mcap = Path(summary["mcap"])
+    assert len(mcap_channel(mcap, "/crank/torque")) == 6000

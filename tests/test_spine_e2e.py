@@ -1,0 +1,117 @@
+"""End to end in one process: virtual rig → daemon → Zenoh + MCAP, with the
+simulator's ground truth as the reference."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+from mcap.reader import make_reader
+
+from daq.config import RigConfig, ZenohConfig
+from daq.daemon import Daemon
+from daq.publisher import zenoh_config
+from ergorig.session import daemon_session
+from ergorig.virtual_rig import run_virtual_rig
+from pipeline.recording import read_mcap
+from sim_hw.rig import VirtualRig
+from tests.helpers import mcap_channel, noiseless_sim, truth_residual
+
+
+def _feed(daemon: Daemon, rig: VirtualRig, seconds: float, block: int = 7) -> None:
+    n = round(seconds * 1000)
+    done = 0
+    while done < n:
+        k = min(block, n - done)
+        daemon.process(rig.step_block(k))
+        done += k
+    daemon.finish()
+
+
+@pytest.mark.parametrize("preset", ["road", "monark"])
+def test_daemon_equals_ground_truth_within_quantisation(tmp_path: Path, preset: str):
+    sim = noiseless_sim(preset=preset, sensors={"tdc_offset_deg": 1.5})
+    rig = VirtualRig(sim)
+    cfg = RigConfig(zenoh={"enabled": False}, tdc_offset_deg=1.5,
+                    recording={"directory": str(tmp_path)})
+    with daemon_session(cfg, None, None) as s:  # type: ignore[arg-type]
+        _feed(s.daemon, rig, 12.0)
+        summary = s.daemon.summary()
+    assert summary["samples"] == 12000 and summary["drops"] == 0
+    rec = read_mcap(Path(summary["mcap"]))
+    true_tq = rig.truth.arrays()["torque"]
+    err = rec.torque - true_tq
+    # 0.05 N force resolution and 12-bit pedal angles: a few hundredths of a N·m.
+    assert np.sqrt(np.mean(err ** 2)) < 0.05 and np.abs(err).max() < 0.2
+    _, true_res = truth_residual(rig)
+    res = mcap_channel(Path(summary["mcap"]), "/crank/residual")
+    seq = np.array([r["seq"] for r in res])
+    val = np.array([r["value"] for r in res])
+    ok = np.isfinite(true_res[seq])
+    assert ok.sum() > 9000
+    # 14-bit encoder, q = 0.022°: one step in the angle itself, and up to one
+    # more through the interpolated TDC time that sets the residual's line.
+    q = 360 / sim.sensors.encoder_counts
+    d = val[ok] - true_res[seq][ok]
+    assert np.abs(d).max() < 2.5 * q and np.sqrt(np.mean(d ** 2)) < 1.0 * q
+    cad = mcap_channel(Path(summary["mcap"]), "/crank/cadence")
+    assert np.mean([c["value"] for c in cad]) == pytest.approx(60, abs=1.0)
+
+
+def test_virtual_rig_realtime_publishes_and_records(tmp_path: Path, free_port: int):
+    ep = f"tcp/127.0.0.1:{free_port}"
+    got: dict[str, list] = {"torque": [], "residual": [], "status": []}
+    lock = threading.Lock()
+
+    def on_sample(s: zenoh.Sample) -> None:
+        topic = str(s.key_expr).split("/", 2)[2]
+        name = {"crank/torque": "torque", "crank/residual": "residual",
+                "status": "status"}.get(topic)
+        if name:
+            assert str(s.encoding) == "application/json"
+            with lock:
+                got[name].append(json.loads(s.payload.to_bytes()))
+
+    result: dict = {}
+
+    def run() -> None:
+        result.update(run_virtual_rig(10.0, tmp_path, zenoh_listen=[ep]))
+
+    th = threading.Thread(target=run)
+    th.start()
+    client = ZenohConfig(mode="client", listen=[], connect=[ep])
+    time.sleep(1.0)
+    with zenoh.open(zenoh_config(client)) as sub_session:
+        sub = sub_session.declare_subscriber("ergorig/virtual/**", on_sample)
+        th.join(timeout=60)
+        sub.undeclare()
+    assert not th.is_alive()
+    assert result["samples"] == 10000 and result["drops"] == 0
+    # The subscriber joined ~1 s late; it must have seen the rest live.
+    n_torque = sum(len(b["seq"]) for b in got["torque"])
+    assert n_torque > 7000
+    batch = got["torque"][-1]
+    assert set(batch) >= {"seq", "t", "value"} and len(batch["seq"]) == len(batch["value"])
+    assert any(len(b["value"]) > 500 for b in got["residual"])
+    # The MCAP: summary section, ≥ 9990 torque samples at 1 ms spacing, frames,
+    # metadata and attachments.
+    path = Path(result["mcap"])
+    with open(path, "rb") as fh:
+        summ = make_reader(fh).get_summary()
+    assert summ is not None
+    counts = {c.topic: summ.statistics.channel_message_counts.get(i, 0)
+              for i, c in summ.channels.items()}
+    assert counts["/crank/torque"] >= 9990 and counts["/can/frames"] >= 30000
+    assert {a.name for a in summ.attachment_indexes} == {"ergorig.dbc", "calibration-virtual.yaml"}
+    assert [m.name for m in summ.metadata_indexes] == ["ergorig"]
+    t = np.array([m["t"] for m in mcap_channel(path, "/crank/torque")])
+    assert np.allclose(np.diff(t), 0.001)
+    with open(path, "rb") as fh:
+        meta = next(make_reader(fh).iter_metadata()).metadata
+    assert meta["rig_id"] == "virtual" and meta["calibration_hash"].startswith("sha256:")
+    assert "pot:" in meta["calibration"] and "crank_length_m" in meta["config"]
