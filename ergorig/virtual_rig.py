@@ -114,3 +114,34 @@ def _stop_when_drained(runner: SimRunner, daemon: Any, stop: threading.Event, pr
             last = daemon.n.frames
         stop.wait(0.1)
     stop.set()
+
+
+def record_simulation(sim: SimConfig, out_dir: str | Path, seconds: float, *,
+                      nominal: dict[str, Any] | None = None, condition: str = "",
+                      block: int = 50) -> Path:
+    """Record ``seconds`` of the virtual rig through the daemon's real decode,
+    derive and record path, as fast as possible (no bus, no Zenoh).
+
+    Returns the MCAP path.  Used by ``reproduce``, ``discover --demo`` and tests.
+    """
+    from daq.config import RigConfig
+    from ergorig.session import daemon_session
+
+    cfg = RigConfig(rig_id=sim.rig_id, zenoh={"enabled": False},
+                    tdc_offset_deg=sim.sensors.tdc_offset_deg,
+                    recording={"directory": str(out_dir), "condition": condition},
+                    drive=nominal or {"I_Eff": sim.drive.I_Eff, "I_Crk": sim.drive.I_Crk,
+                                      "T_Eff": sim.brake.T_Eff})
+    cal = load_calibration(write_virtual_calibration(sim, cfg.rig_id, Path(out_dir)),
+                           rig_id=cfg.rig_id)
+    rig = VirtualRig(sim, crank_length=cfg.crank_length_m, keep_truth=False)
+    n = round(seconds * 1000)
+    with daemon_session(cfg, None, cal) as s:  # type: ignore[arg-type]
+        done = 0
+        while done < n:
+            k = min(block, n - done)
+            s.daemon.process(rig.step_block(k))
+            done += k
+        s.daemon.finish()
+        assert s.recorder is not None
+        return s.recorder.path

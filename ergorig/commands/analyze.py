@@ -1,0 +1,79 @@
+"""``ergorig analyze REC`` — the paper's analysis of one recording."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ergorig.cli_util import OK, emit_json
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "analyze", help="fit the rigid and compliant models to a recording",
+        description="Select the ten consecutive cycles closest to the target cadence, average "
+                    "and Fourier-smooth them, fit the noncompliant and compliant models by "
+                    "simulation with torque/initial-condition optimisation, and refine I, K, C "
+                    "against the frequency response.  Input: our MCAP, or the interchange CSV "
+                    "with its YAML sidecar (docs/interchange.md).")
+    p.add_argument("recording", metavar="REC", help=".mcap or .csv")
+    p.add_argument("--sidecar", metavar="F", help="sidecar YAML (default: REC with .yaml)")
+    p.add_argument("--target-cadence", type=float, metavar="RPM",
+                   help="cadence whose 10 cycles are analysed (default: the median)")
+    p.add_argument("--torque-budget", type=float, default=1.0, metavar="NM",
+                   help="rms torque change the optimiser may make (1 N·m, as the paper)")
+    p.add_argument("--report", metavar="DIR", help="write Fig. 3/4- and Fig. 5-style PNGs")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from pipeline.analyze import analyze
+    from pipeline.recording import read
+
+    rec = read(args.recording, args.sidecar)
+    a = analyze(rec, args.target_cadence, args.torque_budget)
+    out = a.to_dict()
+    if args.report:
+        from ergorig import figures
+
+        d = Path(args.report)
+        d.mkdir(parents=True, exist_ok=True)
+        stem = Path(args.recording).stem
+        out["report"] = {
+            "trajectories": str(figures.trajectories(a, d / f"{stem}-trajectories.png", stem)),
+            "bode": str(figures.bode([(stem, a)], d / f"{stem}-bode.png")),
+        }
+    if args.json:
+        emit_json(out)
+        return OK
+    print_analysis(out)
+    return OK
+
+
+def print_analysis(o: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    c = Console()
+    sel = o["selected_cycles"]
+    sm = o["smoothing"]
+    c.print(f"[bold]{o['source']}[/]: {o['cadence_rpm']:.2f} rpm, cycles {sel['first_k']}–"
+            f"{sel['last_k']} of {sel['available']} ({sel['t_start_s']:.1f}–{sel['t_end_s']:.1f} s)")
+    c.print(f"smoothing: torque {sm['torque_harmonics']} harmonics keep "
+            f"{100 * sm['torque_power']:.1f} % of AC power; residual {sm['residual_harmonics']} keep "
+            f"{100 * sm['residual_power']:.1f} % (rms change {sm['smoothing_rms_deg']:.3f}°)")
+    t = Table("model", "residual rms (°)", "torque change rms (N·m)", "parameters")
+    r, k = o["models"]["rigid"], o["models"]["compliant"]
+    t.add_row("noncompliant", f"{r['rms_deg']:.3f}" + (" (phase inverted)" if r["phase_inverted"]
+                                                     else ""),
+              f"{r['torque_change_rms_Nm']:.2f}", f"I_Eff {r['params']['I_Eff']:.1f}")
+    se = k["stderr"]
+    t.add_row("compliant", f"{k['rms_deg']:.3f}", f"{k['torque_change_rms_Nm']:.2f}",
+              f"I_Eff {k['params']['I_Eff']:.1f}, K_Eff {k['params']['K_Eff']:.0f}"
+              f" ± {se.get('K_Eff', float('nan')):.0f}, C_Eff {k['params']['C_Eff']:.2f}; "
+              f"ω_z ≈ {k['transition_rpm']:.1f} rpm")
+    c.print(t)
+    if "report" in o:
+        for v in o["report"].values():
+            c.print(f"figure: {v}")

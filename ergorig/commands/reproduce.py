@@ -1,0 +1,70 @@
+"""``ergorig reproduce`` — the paper's four conditions and its frequency sweep."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from ergorig.cli_util import CHECKS_FAILED, OK, emit_json
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "reproduce", help="re-run the paper's experiments on the virtual rig and check them",
+        description="Simulate Table 1's four conditions and a 20–100 rpm sweep for both drive "
+                    "configurations (compliant truth, K ≈ 3000 N·m/rad), analyse them, and check "
+                    "the paper's findings.  Exit 1 if a check fails.")
+    p.add_argument("--report", metavar="DIR", help="write figures (Figs. 3–5) and recordings")
+    p.add_argument("--workers", type=int, metavar="N", help="parallel simulations (cores)")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from ergorig import reproduce
+
+    err = Console(stderr=True)
+
+    def progress(i: int, n: int, name: str) -> None:
+        if not args.json or sys.stderr.isatty():
+            err.print(f"[{i}/{n}] simulated {name}", highlight=False)
+
+    res = reproduce.run(Path(args.report) if args.report else None, args.workers, progress,
+                        args.seed)
+    if args.json:
+        emit_json(res)
+    else:
+        show(res)
+    return OK if res["passed"] else CHECKS_FAILED
+
+
+def show(res: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    c = Console()
+    t = Table("case", "rigid rms (°)", "compliant rms (°)", "phase inverted", "K fit",
+              title="Table 1 conditions")
+    for k in res["cases"]:
+        t.add_row(k["title"], f"{k['rigid_rms_deg']:.3f}", f"{k['compliant_rms_deg']:.4f}",
+                  "yes" if k["phase_inverted"] else "no", f"{k['compliant_K_Eff']:.0f}")
+    c.print(t)
+    b = Table("drive", "I fit / true", "K fit / true", "C fit / true", "ω_z (rpm)",
+              title="Frequency response (Bode) fits")
+    for s, v in res["bode"].items():
+        f, tr = v["fitted"], v["truth"]
+        b.add_row(s, f"{f['I_Eff']:.2f} / {tr['I_Eff']}", f"{f['K_Eff']:.0f} / {tr['K_Eff']:.0f}",
+                  f"{f['C_Eff']:.2f} / {tr['C_Eff']}", f"{v['transition_rpm']:.1f}")
+    c.print(b)
+    d = res["road_vs_ergometer_rms_deg"]
+    c.print(f"road vs ergometer residual rms difference: {d['60rpm']:.2f}° at 60 rpm "
+            f"(paper 0.63°), {d['75rpm']:.2f}° at 75 rpm (paper 0.80°)")
+    for ch in res["checks"]:
+        mark = "[green]PASS[/]" if ch["passed"] else "[red]FAIL[/]"
+        c.print(f"{mark} {ch['check']}: {ch['detail']}")
+    for name, p in (res.get("report") or {}).items():
+        c.print(f"figure {name}: {p}")

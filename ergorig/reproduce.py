@@ -1,0 +1,182 @@
+"""``ergorig reproduce``: the paper's experiments on the virtual rig.
+
+Four Table 1 conditions and the 20–100 rpm frequency-response sweep for
+both drive configurations, recorded through the daemon's real path and
+analysed with :mod:`pipeline.analyze`.  The paper's findings become checks.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ergorig.virtual_rig import load_sim_config, record_simulation
+from pipeline.analyze import Analysis, analyze
+from pipeline.recording import read_mcap
+from pipeline.transfer import RAD2DEG, transition_rpm
+
+
+@dataclass(frozen=True)
+class Condition:
+    name: str
+    title: str
+    preset: str
+    T_Eff: float
+    rpm: float
+    seconds: float = 25.0
+
+
+CASES = (
+    Condition("road-60", "Road bicycle 52/17, 60 rpm / 130 W", "road", 20.7, 60),
+    Condition("monark-60", "Monark ergometer, 60 rpm / 130 W", "monark", 20.7, 60),
+    Condition("road-75", "Road bicycle 52/17, 75 rpm / 225 W", "road", 28.7, 75),
+    Condition("monark-75", "Monark ergometer, 75 rpm / 225 W", "monark", 28.7, 75),
+)
+SWEEP_RPM = (20, 25, 30, 40, 50, 60, 75, 90, 100)
+
+
+def sweep_plan(settle_s: float = 4.0, cycles: int = 8) -> list[dict[str, float]]:
+    return [{"rpm": r, "duration_s": settle_s + cycles * 60.0 / r} for r in SWEEP_RPM]
+
+
+def _simulate(job: tuple[str, dict[str, Any], float, str]) -> tuple[str, str]:
+    name, sim_over, seconds, out = job
+    sim = load_sim_config(None, sim_over)
+    return name, str(record_simulation(sim, out, seconds, condition=name))
+
+
+def jobs(out: Path, seed: int = 1) -> list[tuple[str, dict[str, Any], float, str]]:
+    js = []
+    for i, c in enumerate(CASES):
+        js.append((c.name, {"preset": c.preset, "seed": seed + i, "brake": {"T_Eff": c.T_Eff},
+                            "rider": {"plan": [{"rpm": c.rpm, "duration_s": 3600}]}},
+                   c.seconds, str(out / c.name)))
+    plan = sweep_plan()
+    dur = sum(p["duration_s"] for p in plan)
+    for j, preset in enumerate(("road", "monark")):
+        js.append((f"sweep-{preset}", {"preset": preset, "seed": seed + 10 + j,
+                                       "rider": {"plan": plan}}, dur, str(out / f"sweep-{preset}")))
+    return js
+
+
+def run(report: Path | None = None, workers: int | None = None, progress: Any = None,
+        seed: int = 1) -> dict[str, Any]:
+    tmp = None
+    if report is None:
+        tmp = tempfile.TemporaryDirectory(prefix="ergorig-reproduce-")
+        base = Path(tmp.name)
+    else:
+        base = Path(report)
+        base.mkdir(parents=True, exist_ok=True)
+    rec_dir = base / "recordings"
+    try:
+        todo = jobs(rec_dir, seed)
+        paths: dict[str, str] = {}
+        workers = workers or min(len(todo), os.cpu_count() or 1)
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            for i, (name, path) in enumerate(pool.map(_simulate, todo)):
+                paths[name] = path
+                if progress:
+                    progress(i + 1, len(todo), name)
+        analyses: dict[str, Analysis] = {}
+        for c in CASES:
+            analyses[c.name] = analyze(read_mcap(paths[c.name]), c.rpm)
+        for s in ("road", "monark"):
+            analyses[f"sweep-{s}"] = analyze(read_mcap(paths[f"sweep-{s}"]))
+        result = summarise(analyses)
+        if report is not None:
+            result["report"] = figures(analyses, base)
+        result["recordings"] = paths if report is not None else None
+        return result
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+
+
+def summarise(an: dict[str, Analysis]) -> dict[str, Any]:
+    truth = {"road": load_sim_config(None, {"preset": "road"}).drive,
+             "monark": load_sim_config(None, {"preset": "monark"}).drive}
+    cases = []
+    for c in CASES:
+        a = an[c.name]
+        cp = a.compliant.params
+        cases.append({
+            "name": c.name, "title": c.title, "I_Eff": truth[c.preset].I_Eff, "T_Eff": c.T_Eff,
+            "cadence_rpm": a.rc.cadence_rpm,
+            "rigid_rms_deg": a.rigid.rms_deg, "compliant_rms_deg": a.compliant.rms_deg,
+            "phase_inverted": a.phase_inverted,
+            "rigid_torque_change_Nm": a.rigid.torque_change_rms,
+            "compliant_torque_change_Nm": a.compliant.torque_change_rms,
+            "compliant_K_Eff": cp.K_Eff, "compliant_C_Eff": cp.C_Eff,
+            "residual_peak_to_peak_deg": float(np.ptp(a.rc.residual_smooth) * RAD2DEG),
+        })
+    bode: dict[str, Any] = {}
+    for s in ("road", "monark"):
+        a = an[f"sweep-{s}"]
+        p, t = a.compliant.params, truth[s]
+        bode[s] = {"fitted": {"I_Eff": p.I_Eff, "K_Eff": p.K_Eff, "C_Eff": p.C_Eff},
+                   "stderr": a.response_fit.stderr,
+                   "truth": {"I_Eff": t.I_Eff, "K_Eff": t.K_Eff, "C_Eff": t.C_Eff},
+                   "transition_rpm": transition_rpm(p.K_Eff, p.I_Eff),
+                   "eq7_truth_rpm": transition_rpm(t.K_Eff, t.I_Eff),
+                   "points": len(a.response.H)}
+    diff = {}
+    for rpm in (60, 75):
+        r, m = an[f"road-{rpm}"].rc, an[f"monark-{rpm}"].rc
+        m_on_r = np.interp(r.tau, m.tau, m.residual_smooth)
+        diff[f"{rpm}rpm"] = float(np.sqrt(np.mean((r.residual_smooth - m_on_r) ** 2)) * RAD2DEG)
+    by = {c["name"]: c for c in cases}
+    checks = []
+
+    def check(name: str, ok: bool, detail: str) -> None:
+        checks.append({"check": name, "passed": bool(ok), "detail": detail})
+
+    for rpm in (60, 75):
+        r = by[f"road-{rpm}"]
+        check(f"rigid model fails for emulated road riding at {rpm} rpm, phase inverted",
+              r["phase_inverted"] and r["rigid_rms_deg"] > 0.1
+              and r["rigid_rms_deg"] > 3 * r["compliant_rms_deg"],
+              f"rigid {r['rigid_rms_deg']:.3f}° (paper {0.22 if rpm == 60 else 0.41}°), "
+              f"compliant {r['compliant_rms_deg']:.3f}°")
+        m = by[f"monark-{rpm}"]
+        check(f"rigid model is close for the ergometer at {rpm} rpm",
+              not m["phase_inverted"] and m["rigid_rms_deg"] <= 0.25,
+              f"rigid {m['rigid_rms_deg']:.3f}° (paper {0.12 if rpm == 60 else 0.22}°), "
+              "same phase")
+    worst = max(c["compliant_rms_deg"] for c in cases)
+    check("compliant model within 0.05° rms in all four cases", worst <= 0.05,
+          f"worst {worst:.4f}°")
+    wr, wm = bode["road"]["transition_rpm"], bode["monark"]["transition_rpm"]
+    check("transition frequency ≈ 25 rpm for emulated road riding", 22 <= wr <= 30,
+          f"{wr:.1f} rpm (paper 25 measured, 25.9 by eq. 7)")
+    check("transition frequency ≈ 105–115 rpm for the ergometer", 100 <= wm <= 120,
+          f"{wm:.1f} rpm (paper 105 measured, 114.7 by eq. 7)")
+    for s in ("road", "monark"):
+        f, t, se = bode[s]["fitted"], bode[s]["truth"], bode[s]["stderr"]
+        okI = abs(f["I_Eff"] / t["I_Eff"] - 1) <= 0.05
+        okK = abs(f["K_Eff"] / t["K_Eff"] - 1) <= 0.10
+        okC = abs(f["C_Eff"] - t["C_Eff"]) <= max(3 * se.get("C_Eff", 0.0), 0.5 * t["C_Eff"])
+        check(f"Bode fit recovers the simulator's I, K and C ({s})", okI and okK and okC,
+              f"I {f['I_Eff']:.2f}/{t['I_Eff']}, K {f['K_Eff']:.0f}/{t['K_Eff']:.0f}, "
+              f"C {f['C_Eff']:.2f}±{se.get('C_Eff', math.nan):.2f}/{t['C_Eff']}")
+    return {"cases": cases, "bode": bode, "road_vs_ergometer_rms_deg": diff,
+            "checks": checks, "passed": all(c["passed"] for c in checks)}
+
+
+def figures(an: dict[str, Analysis], out: Path) -> dict[str, str]:
+    from ergorig import figures as fg
+
+    paths = {}
+    for c in CASES:
+        paths[c.name] = str(fg.trajectories(an[c.name], out / f"fig-{c.name}.png", c.title))
+    paths["fig5"] = str(fg.bode([("(a) emulated road riding", an["sweep-road"]),
+                                 ("(b) standard ergometer pedaling", an["sweep-monark"])],
+                                out / "fig5-bode.png"))
+    return paths

@@ -1,0 +1,122 @@
+"""``analyze``: both models fitted to one recording, as the paper did.
+
+Returns plain data (:class:`Analysis`, with :meth:`Analysis.to_dict` for
+``--json``); figures are drawn by the CLI layer from the same object.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from pipeline import analysis as an
+from pipeline.models import DriveParams
+from pipeline.recording import Recording
+from pipeline.transfer import RAD2DEG, transition_rpm
+
+SWEEP_SPREAD_RPM = 15.0
+
+
+@dataclass
+class Analysis:
+    source: str
+    rc: an.RepresentativeCycle
+    rigid: an.CycleFit
+    compliant: an.CycleFit
+    response: an.ResponsePoints
+    response_fit: an.ResponseFit
+    sweep: bool
+    nominal: dict[str, Any]
+
+    @property
+    def phase_inverted(self) -> bool:
+        """True when the rigid model's residual is anti-correlated with the measured one."""
+        return bool(np.corrcoef(self.rigid.residual, self.rc.residual_smooth)[0, 1] < 0)
+
+    def to_dict(self) -> dict[str, Any]:
+        rc, cp, rf = self.rc, self.compliant.params, self.response_fit
+        sel = rc.cycles
+        return {
+            "source": self.source,
+            "cadence_rpm": rc.cadence_rpm,
+            "selected_cycles": {"count": len(sel), "first_k": sel[0].k, "last_k": sel[-1].k,
+                                "t_start_s": sel[0].t0, "t_end_s": sel[-1].t1,
+                                "cadences_rpm": [c.cadence_rpm for c in sel],
+                                "available": len(rc.all_cycles)},
+            "smoothing": {"torque_harmonics": 10, "torque_power": rc.torque_power,
+                          "residual_harmonics": 4, "residual_power": rc.residual_power,
+                          "smoothing_rms_deg": rc.smoothing_rms_deg},
+            "curves": {
+                "crank_angle_deg": (rc.tau * 360.0).tolist(),
+                "torque_Nm": rc.torque_smooth.tolist(),
+                "residual_deg": (rc.residual_smooth * RAD2DEG).tolist(),
+                "rigid_residual_deg": (self.rigid.residual * RAD2DEG).tolist(),
+                "compliant_residual_deg": (self.compliant.residual * RAD2DEG).tolist(),
+            },
+            "models": {
+                "rigid": {"rms_deg": self.rigid.rms_deg, "rms_raw_deg": self.rigid.rms_raw_deg,
+                          "torque_change_rms_Nm": self.rigid.torque_change_rms,
+                          "phase_inverted": self.phase_inverted,
+                          "params": {"I_Eff": self.rigid.params.I_Eff,
+                                     "T_Eff": self.rigid.params.T_Eff}},
+                "compliant": {"rms_deg": self.compliant.rms_deg,
+                              "rms_raw_deg": self.compliant.rms_raw_deg,
+                              "torque_change_rms_Nm": self.compliant.torque_change_rms,
+                              "params": {"I_Eff": cp.I_Eff, "K_Eff": cp.K_Eff, "C_Eff": cp.C_Eff,
+                                         "I_Crk": cp.I_Crk, "T_Eff": self.compliant.params.T_Eff},
+                              "stderr": rf.stderr,
+                              "transition_rpm": transition_rpm(cp.K_Eff, cp.I_Eff)},
+            },
+            "bode": {
+                "source": "cadence sweep" if self.sweep else "harmonics of the averaged cycle",
+                "points": {"cadence_rpm": self.response.cadence_rpm.tolist(),
+                           "harmonic": self.response.harmonic.tolist(),
+                           "omega_rad_s": self.response.omega.tolist(),
+                           "gain_db": self.response.gain_db.tolist(),
+                           "phase_deg": self.response.phase_deg.tolist()},
+                "fit": {"params": {"I_Eff": cp.I_Eff, "K_Eff": cp.K_Eff, "C_Eff": cp.C_Eff},
+                        "stderr": rf.stderr, "n_points": rf.n_points,
+                        "rms_error_deg_per_Nm": rf.rms_error},
+            },
+            "nominal": self.nominal,
+        }
+
+
+def analyze(rec: Recording, target_rpm: float | None = None, torque_budget: float = 1.0,
+            cycles_per_point: int = 3) -> Analysis:
+    """Fit the rigid and compliant models to a recording."""
+    nom = rec.nominal
+    rc = an.representative_cycle(rec, target_rpm)
+    rigid = an.fit_cycle(rc, DriveParams.from_total(nom.I_Eff, nom.I_Crk), torque_budget)
+    cad = np.array([c.cadence_rpm for c in rc.all_cycles])
+    sweep = bool(np.ptp(cad) >= SWEEP_SPREAD_RPM)
+    pts = an.cycle_harmonics(rc, (2, 4, 6))
+    free: tuple[str, ...] = ("K_Eff", "C_Eff")
+    if sweep:
+        pts = an.sweep_points(rec, cycles_per_point)
+        free = ("I_Eff", "K_Eff", "C_Eff")
+    k0 = nom.K_Eff if nom.K_Eff else 3000.0
+    c0 = nom.C_Eff if nom.C_Eff is not None else 1.0
+    p0 = DriveParams.from_total(nom.I_Eff, nom.I_Crk, K_Eff=k0, C_Eff=c0)
+    rf = an.fit_frequency_response(pts, p0, free)
+    comp = an.fit_cycle(rc, rf.params, torque_budget)
+    return Analysis(source=rec.source, rc=rc, rigid=rigid, compliant=comp, response=pts,
+                    response_fit=rf, sweep=sweep, nominal=nom.model_dump())
+
+
+def model_bode_curves(a: Analysis, rpm: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Gain/phase of the rigid (nominal) and fitted compliant models at the 2nd harmonic."""
+    from pipeline.transfer import bode
+
+    cp = a.compliant.params
+    return {
+        "rigid": bode(DriveParams.from_total(a.rigid.params.I_Eff, cp.I_Crk), rpm),
+        "compliant": bode(cp, rpm),
+    }
+
+
+def finite(x: float) -> float | None:
+    return x if math.isfinite(x) else None
