@@ -10,11 +10,11 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from pipeline.analyze import Analysis, model_bode_curves  # noqa: E402
-from pipeline.transfer import RAD2DEG, transition_rpm  # noqa: E402
+from pipeline.analyze import Analysis, model_bode_curves
+from pipeline.transfer import RAD2DEG, transition_rpm
 
 STYLE = {"measured": dict(color="black", lw=2.0, label="experiment"),
          "rigid": dict(color="tab:red", ls=":", lw=2.0, label="noncompliant model"),

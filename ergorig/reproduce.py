@@ -103,7 +103,7 @@ def run(report: Path | None = None, workers: int | None = None, progress: Any = 
 def summarise(an: dict[str, Analysis]) -> dict[str, Any]:
     truth = {"road": load_sim_config(None, {"preset": "road"}).drive,
              "monark": load_sim_config(None, {"preset": "monark"}).drive}
-    cases = []
+    cases: list[dict[str, Any]] = []
     for c in CASES:
         a = an[c.name]
         cp = a.compliant.params
@@ -129,9 +129,10 @@ def summarise(an: dict[str, Analysis]) -> dict[str, Any]:
                    "points": len(a.response.H)}
     diff = {}
     for rpm in (60, 75):
-        r, m = an[f"road-{rpm}"].rc, an[f"monark-{rpm}"].rc
-        m_on_r = np.interp(r.tau, m.tau, m.residual_smooth)
-        diff[f"{rpm}rpm"] = float(np.sqrt(np.mean((r.residual_smooth - m_on_r) ** 2)) * RAD2DEG)
+        road_rc, erg_rc = an[f"road-{rpm}"].rc, an[f"monark-{rpm}"].rc
+        erg_on_road = np.interp(road_rc.tau, erg_rc.tau, erg_rc.residual_smooth)
+        diff[f"{rpm}rpm"] = float(np.sqrt(np.mean((road_rc.residual_smooth - erg_on_road) ** 2))
+                                  * RAD2DEG)
     by = {c["name"]: c for c in cases}
     checks = []
 
@@ -150,7 +151,7 @@ def summarise(an: dict[str, Analysis]) -> dict[str, Any]:
               not m["phase_inverted"] and m["rigid_rms_deg"] <= 0.25,
               f"rigid {m['rigid_rms_deg']:.3f}° (paper {0.12 if rpm == 60 else 0.22}°), "
               "same phase")
-    worst = max(c["compliant_rms_deg"] for c in cases)
+    worst = max(float(c["compliant_rms_deg"]) for c in cases)
     check("compliant model within 0.05° rms in all four cases", worst <= 0.05,
           f"worst {worst:.4f}°")
     wr, wm = bode["road"]["transition_rpm"], bode["monark"]["transition_rpm"]

@@ -77,7 +77,7 @@ def representative_cycle(rec: Recording, target_rpm: float | None = None, n_cycl
     start = cy.select_consecutive(cycles, target, n_cycles)
     sel = cycles[start:start + n_cycles]
     period = float(np.mean([c.period for c in sel]))
-    npts = max(64, int(round(period * rec.sample_rate_hz)))
+    npts = max(64, round(period * rec.sample_rate_hz))
     res = cy.residual_trace(rec.t, rec.angle, sel)
     tq_m, tq_sd = cy.average_cycles(rec.t, rec.torque, sel, npts)
     # The residual is defined inside each cycle; average it there.
@@ -278,7 +278,7 @@ def sweep_points(rec: Recording, cycles_per_point: int = 4, harmonic: int = 2,
     """
     cycles = [c for c in cy.segment_cycles(rec.t, rec.angle)
               if np.isfinite(rec.torque[c.i0:c.i1]).all()]
-    out = {k: [] for k in ("omega", "cadence_rpm", "harmonic", "H", "torque_amp")}
+    out: dict[str, list] = {k: [] for k in ("omega", "cadence_rpm", "harmonic", "H", "torque_amp")}
     for g in range(0, len(cycles) - cycles_per_point + 1, cycles_per_point):
         grp = cycles[g:g + cycles_per_point]
         if grp[-1].k - grp[0].k != cycles_per_point - 1:

@@ -1,0 +1,120 @@
+"""The paper's analyses: known answers on synthetic data, an independent
+simulator, and the reproduction of the paper's findings."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ergorig.main import main
+from pipeline import analysis as an
+from pipeline import cycles as cy
+from pipeline.models import DriveParams
+from pipeline.recording import NominalModel, Recording
+from pipeline.transfer import g2
+from tests.independent_sim import record
+
+TWO_PI = 2 * math.pi
+
+
+def _steady_recording(p: DriveParams, rpm: float = 60.0, seconds: float = 14.0,
+                      torque_error: np.ndarray | None = None) -> Recording:
+    """Exact periodic steady state of ``p`` from its transfer function."""
+    w0 = rpm * TWO_PI / 60
+    t = np.arange(0, seconds, 1e-3)
+    harm = {1: 0.8 + 0.3j, 2: 7.0 - 2.0j, 3: 0.5j, 4: 0.6 + 0.2j}  # torque amplitudes
+    torque = 20.0 + sum(np.real(a * np.exp(1j * n * w0 * t)) for n, a in harm.items())
+    theta = w0 * t + sum(np.real(g2(1j * n * w0, p) * a * np.exp(1j * n * w0 * t))
+                         for n, a in harm.items())
+    theta = theta - theta[0] + 1e-6
+    meas = torque if torque_error is None else torque + torque_error(t)
+    return Recording(t=t, angle=theta, torque=meas, sample_rate_hz=1000.0,
+                     nominal=NominalModel(I_Eff=p.I_Eff, T_Eff=20.0, I_Crk=p.I_Crk),
+                     source="synthetic")
+
+
+def test_frequency_response_fit_recovers_known_parameters():
+    truth = DriveParams.from_total(40.0, 0.07, K_Eff=2200.0, C_Eff=3.0)
+    rc = an.representative_cycle(_steady_recording(truth))
+    pts = an.cycle_harmonics(rc, (1, 2, 3, 4))
+    fit = an.fit_frequency_response(pts, DriveParams.from_total(40.0, 0.07, K_Eff=3000, C_Eff=1),
+                                    ("I_Eff", "K_Eff", "C_Eff"))
+    assert fit.params.K_Eff == pytest.approx(2200, rel=0.01)
+    assert fit.params.I_Eff == pytest.approx(40.0, rel=0.01)
+    assert fit.params.C_Eff == pytest.approx(3.0, abs=0.3)
+
+
+def test_optimiser_needs_no_torque_change_for_the_true_model():
+    truth = DriveParams.from_total(101.6, 0.06, K_Eff=3000.0, C_Eff=2.0)
+    rc = an.representative_cycle(_steady_recording(truth))
+    fit = an.fit_cycle(rc, truth)
+    assert fit.rms_deg < 2e-3 and fit.torque_change_rms < 0.05
+    rigid = an.fit_cycle(rc, truth.as_rigid())
+    assert rigid.rms_deg > 20 * fit.rms_deg and rigid.torque_change_rms == pytest.approx(1.0)
+
+
+def test_optimiser_recovers_a_torque_measurement_error():
+    truth = DriveParams.from_total(5.2, 0.06, K_Eff=3000.0, C_Eff=2.0)
+    w0 = TWO_PI
+    err = 0.5 * np.sqrt(2)  # rms 0.5 N·m at the 2nd harmonic
+    rec = _steady_recording(truth, torque_error=lambda t: err * np.cos(2 * w0 * t + 0.4))
+    rc = an.representative_cycle(rec)
+    before = an.fit_cycle(rc, truth, torque_budget=1e-6)
+    after = an.fit_cycle(rc, truth, torque_budget=1.0)
+    # |G(j·2ω0)| ≈ 0.05 °/(N·m) here, so 0.5 N·m rms of error is ≈ 0.025° rms.
+    expected = 0.5 * abs(g2(2j * w0, truth)) * 180 / math.pi
+    assert before.rms_deg == pytest.approx(expected, rel=0.25)
+    assert after.rms_deg < before.rms_deg / 10
+    assert after.torque_change_rms == pytest.approx(0.5, rel=0.1)
+
+
+def test_cycle_averaging_and_selection_on_a_cadence_step():
+    p = DriveParams.from_total(5.2, 0.06, K_Eff=3000.0)
+    a, b = _steady_recording(p, 50, 16), _steady_recording(p, 70, 16)
+    t = np.concatenate([a.t, b.t + 16.0])
+    ang = np.concatenate([a.angle, b.angle - b.angle[0] + a.angle[-1] + 50 * TWO_PI / 60e3])
+    rec = Recording(t=t, angle=ang, torque=np.concatenate([a.torque, b.torque]),
+                    sample_rate_hz=1000, nominal=a.nominal, source="step")
+    rc = an.representative_cycle(rec, 70)
+    assert rc.cadence_rpm == pytest.approx(70, abs=0.05)
+    assert all(c.t0 >= 16.0 for c in rc.cycles) and len(rc.cycles) == 10
+    assert rc.torque_power > 0.999 and rc.residual_power > 0.99
+    i = cy.select_consecutive(rc.all_cycles, 50)
+    assert all(c.t1 <= 16.0 for c in rc.all_cycles[i:i + 10])  # inside the 50 rpm plateau
+
+
+def test_independent_simulator_K_recovered_and_rigid_much_worse(tmp_path: Path, capsys):
+    csv = record(tmp_path / "other-lab.csv", I_Eff=90.0, K=2500.0, C=3.0, rpm=62)
+    assert main(["analyze", str(csv), "--json", "--report", str(tmp_path / "rep")]) == 0
+    out = json.loads(capsys.readouterr().out)
+    comp, rigid = out["models"]["compliant"], out["models"]["rigid"]
+    assert comp["params"]["K_Eff"] == pytest.approx(2500, rel=0.10)
+    assert rigid["phase_inverted"] is True
+    assert comp["rms_deg"] < rigid["rms_deg"] / 5
+    assert set(comp["params"]) >= {"I_Eff", "K_Eff", "C_Eff"}
+    assert Path(out["report"]["trajectories"]).stat().st_size > 20_000
+    assert Path(out["report"]["bode"]).stat().st_size > 20_000
+
+
+def test_analyze_rejects_bad_input_with_exit_code_2(tmp_path: Path, capsys):
+    assert main(["analyze", str(tmp_path / "nope.csv"), "--json"]) == 2
+    err = json.loads(capsys.readouterr().out)
+    assert "not found" in err["error"]
+
+
+def test_reproduce_passes_its_checks(tmp_path: Path, capsys):
+    code = main(["reproduce", "--json", "--report", str(tmp_path)])
+    out = json.loads(capsys.readouterr().out)
+    failed = [c for c in out["checks"] if not c["passed"]]
+    assert code == 0 and out["passed"], failed
+    names = {c["name"] for c in out["cases"]}
+    assert names == {"road-60", "road-75", "monark-60", "monark-75"}
+    for c in out["cases"]:
+        assert set(c) >= {"name", "rigid_rms_deg", "compliant_rms_deg", "phase_inverted"}
+        assert c["phase_inverted"] == c["name"].startswith("road")
+    assert 22 < out["bode"]["road"]["transition_rpm"] < 30
+    assert all(Path(p).exists() for p in out["report"].values())
