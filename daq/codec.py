@@ -52,6 +52,17 @@ def _crc_table() -> np.ndarray:
 
 CRC_TABLE = _crc_table()
 _CRC_LIST = CRC_TABLE.tolist()
+# Two bytes per lookup: CRC2[c, b0, b1] as a flat (65536 × 256) would be too big,
+# so fold as CRC_PAIR[(c ^ b0) << 8 | b1] = T[T[c ^ b0] ^ b1].
+CRC_PAIR = CRC_TABLE[(CRC_TABLE[np.arange(65536) >> 8].astype(np.uint16)
+                      ^ (np.arange(65536) & 0xFF)).astype(np.uint8)]
+
+
+def _crc_after_id(frame_id: int) -> int:
+    c = 0xFF
+    for b in (frame_id & 0xFF, (frame_id >> 8) & 0xFF):
+        c = _CRC_LIST[c ^ b]
+    return c
 
 
 @dataclass(frozen=True)
@@ -94,13 +105,13 @@ def crc8(frame_id: int, payload: bytes | bytearray, checksum_byte: int) -> int:
 
 def crc8_batch(frame_id: int, data: np.ndarray, checksum_byte: int) -> np.ndarray:
     """Vectorised :func:`crc8` over the rows of a ``(N, dlc)`` uint8 matrix."""
-    c = np.full(data.shape[0], 0xFF, dtype=np.uint8)
-    for b in (frame_id & 0xFF, (frame_id >> 8) & 0xFF):
-        c = CRC_TABLE[c ^ np.uint8(b)]
-    for i in range(data.shape[1]):
-        if i != checksum_byte:
-            c = CRC_TABLE[c ^ data[:, i]]
-    return c ^ np.uint8(0xFF)
+    cols = [i for i in range(data.shape[1]) if i != checksum_byte]
+    c = np.full(data.shape[0], _crc_after_id(frame_id), dtype=np.uint16)
+    for j in range(0, len(cols) - 1, 2):
+        c = CRC_PAIR[((c ^ data[:, cols[j]]).astype(np.uint16) << 8) | data[:, cols[j + 1]]]
+    if len(cols) % 2:
+        c = CRC_TABLE[c ^ data[:, cols[-1]]]
+    return c.astype(np.uint8) ^ np.uint8(0xFF)
 
 
 class Codec:
@@ -234,8 +245,8 @@ def load_codec(path: str | None = None) -> Codec:
 def frame_bits(dlc: int, stuffing: bool = False) -> float:
     """Bits on the wire for a classic 11-bit-id frame with ``dlc`` data bytes.
 
-    47 framing bits (SOF, id, RTR, IDE, r0, DLC, CRC, delimiters, ACK, EOF)
-    plus 3 bits of interframe space, plus the data.  With ``stuffing``, the
+    44 framing bits (SOF, id, RTR, IDE, r0, DLC, CRC, delimiters, ACK, EOF),
+    3 bits of interframe space, and the data.  With ``stuffing``, the
     worst case of one stuff bit per four bits over the stuffed region.
     """
     bits = 44 + 8 * dlc + 3

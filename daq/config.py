@@ -22,6 +22,7 @@ class BusConfig(StrictModel):
     bitrate: int = Field(1_000_000, ge=10_000, le=1_000_000)
     options: dict[str, Any] = Field(default_factory=dict,
                                     description="extra keyword arguments for can.Bus")
+    send_status: bool = Field(True, description="broadcast NODE_STATUS (0x780) at 1 Hz")
 
 
 
@@ -70,6 +71,8 @@ class RigConfig(StrictModel):
     reorder_window: int = Field(20, ge=1, le=1000, description="samples to wait for a late frame")
     heartbeat_timeout_s: float = Field(0.5, gt=0, le=60)
     status_interval_s: float = Field(1.0, gt=0.05, le=60)
+    batch_gap_s: float = Field(0.0003, ge=0, le=0.01,
+                               description="a receive gap this long ends a processing batch")
     bus: BusConfig = BusConfig()
     zenoh: ZenohConfig = ZenohConfig()
     recording: RecordingConfig = RecordingConfig()

@@ -94,6 +94,8 @@ class Daemon:
         self.t_eff_last = math.nan
         self.state = "acquiring"
         self._recording_reported = False
+        self._status_seq = 0
+        self._started = clock()
 
     # ------------------------------------------------------------------ loop
     def run(self, stop: threading.Event | None = None, duration_s: float | None = None) -> None:
@@ -119,7 +121,10 @@ class Daemon:
                 if len(batch) >= 512:
                     break
                 try:
-                    m = bus.recv(timeout=0.0)
+                    # The frames of one sample arrive microseconds apart, the next
+                    # sample a millisecond later: a short gap ends the batch, so each
+                    # batch holds whole samples (one wake-up per sample, not three).
+                    m = bus.recv(timeout=self.cfg.batch_gap_s)
                 except can.CanError:
                     self.n.bus_errors += 1
                     break
@@ -134,6 +139,7 @@ class Daemon:
             self._next_status = now + self.cfg.status_interval_s
             self._check_heartbeats(now)
             self.publish_status()
+            self._send_node_status(now)
 
     # ------------------------------------------------------------------ batch
     def process(self, msgs: Sequence[can.Message]) -> None:
@@ -176,6 +182,8 @@ class Daemon:
         self._emit(self.asm.pop_ready())
 
     def _dispatch(self, fid: int, v: dict[str, np.ndarray], ts: np.ndarray) -> None:
+        if len(ts) == 0:
+            return
         k = self.n.by_kind
         if fid == C.ENCODER:
             k["encoder"] += len(ts)
@@ -202,6 +210,8 @@ class Daemon:
             k["other"] += len(ts)
 
     def _pot(self, v: dict[str, np.ndarray], ts: np.ndarray) -> None:
+        if len(ts) == 0:   # every pot frame of this batch failed its checksum
+            return
         volts = v["PotVoltage"]
         idx = self._rel_index(v["Seq"])
         t = idx * self.dt
@@ -297,6 +307,23 @@ class Daemon:
         base = self.t0_ns if self.t0_ns is not None else time.time_ns()
         ts0 = self.ts0 if self.ts0 is not None else float(ts[0])
         return base + np.rint((ts - ts0) * 1e9).astype(np.int64)
+
+    def _send_node_status(self, now: float) -> None:
+        """The DAQ's own NODE_STATUS frame, for other nodes and bus monitors."""
+        if self.bus is None or not self.cfg.bus.send_status:
+            return
+        errors = self.n.bad_checksum + self.n.bad_dlc + self.n.unknown_id + self.n.error_frames
+        data = self.codec.encode("NODE_STATUS", {
+            "Seq": self._status_seq & 0xFF, "NodeId": 0,
+            "Uptime": min(int(now - self._started), (1 << 24) - 1),
+            "TxErrors": 0, "RxErrors": min(errors, 255)})
+        self._status_seq += 1
+        try:
+            self.bus.send(can.Message(arbitration_id=C.NODE_STATUS, data=data,
+                                      is_extended_id=False), timeout=0.01)
+        except can.CanError as e:
+            self.n.bus_errors += 1
+            log.warning("cannot send NODE_STATUS: %s", e)
 
     def _check_heartbeats(self, now: float) -> None:
         for fid, name in C.HEARTBEATS.items():

@@ -13,9 +13,11 @@ import textwrap
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
+from pipeline import cycles as cy
 from ergorig.virtual_rig import load_sim_config, write_virtual_calibration
 from tests.helpers import mcap_channel
 
@@ -80,7 +82,9 @@ def test_sim_daemon_and_subscriber_in_separate_processes(tmp_path: Path):
     }))
     sim_yaml = tmp_path / "sim.yaml"
     sim_yaml.write_text(yaml.safe_dump({"rig_id": "xproc",
+                                        "sensors": {"force_noise_N": 0.0},
                                         "bus": {"interface": "remote", "channel": ws}}))
+    truth_path = tmp_path / "truth.npz"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     procs: list[subprocess.Popen] = []
 
@@ -99,7 +103,7 @@ def test_sim_daemon_and_subscriber_in_separate_processes(tmp_path: Path):
         assert sub.stdout is not None and sub.stdout.readline().strip() == "ready"
         time.sleep(0.5)
         sim = start([*ERGORIG, "sim", "run", "--config", str(sim_yaml), "--duration", "6",
-                     "--json"])
+                     "--truth-out", str(truth_path), "--json"])
         sim_out, sim_err = sim.communicate(timeout=60)
         assert sim.returncode == 0, sim_err
         assert json.loads(sim_out)["samples"] == 6000
@@ -125,9 +129,19 @@ def test_sim_daemon_and_subscriber_in_separate_processes(tmp_path: Path):
     assert summary["counters"]["bad_checksum"] == 0
     assert summary["mean_cadence_rpm"] == pytest.approx(60, abs=1.5)
     got = json.loads(sub_out.strip().splitlines()[-1])
-    assert got["counts"]["torque"] >= 5900 and got["counts"]["residual"] > 4000
+    assert got["counts"]["torque"] >= 5900 and got["counts"]["residual"] >= 3900  # 4 cycles in 6 s
     assert got["counts"]["status"] >= 3
     assert 0 < got["last"]["torque"] < 60
-    # SIGTERM finalised the file: it has its summary and all samples.
+    # SIGTERM finalised the file: it has its summary and all samples, and they
+    # equal the other process's ground truth within the wire's quantisation.
     mcap = Path(summary["mcap"])
-    assert len(mcap_channel(mcap, "/crank/torque")) == 6000
+    tq = mcap_channel(mcap, "/crank/torque")
+    assert len(tq) == 6000
+    truth = np.load(truth_path)
+    err = np.array([m["value"] for m in tq]) - truth["torque"][[m["seq"] for m in tq]]
+    assert np.abs(err).max() < 0.2
+    theta = truth["theta1"]
+    true_res = np.degrees(cy.residual_trace(truth["t"], theta, cy.segment_cycles(truth["t"], theta)))
+    res = mcap_channel(mcap, "/crank/residual")
+    d = np.array([m["value"] for m in res]) - true_res[[m["seq"] for m in res]]
+    assert len(res) >= 3900 and np.nanmax(np.abs(d)) < 2.5 * 360 / 16384

@@ -115,3 +115,23 @@ def test_virtual_rig_realtime_publishes_and_records(tmp_path: Path, free_port: i
         meta = next(make_reader(fh).iter_metadata()).metadata
     assert meta["rig_id"] == "virtual" and meta["calibration_hash"].startswith("sha256:")
     assert "pot:" in meta["calibration"] and "crank_length_m" in meta["config"]
+
+
+def test_daemon_broadcasts_node_status(tmp_path: Path):
+    import can
+
+    from daq import codec as C
+
+    cfg = RigConfig(zenoh={"enabled": False}, recording={"enabled": False},
+                    status_interval_s=0.1)
+    with can.Bus(interface="virtual", channel="ns-test") as dbus, \
+            can.Bus(interface="virtual", channel="ns-test") as monitor:
+        d = Daemon(cfg, dbus)
+        stop = threading.Event()
+        threading.Timer(0.35, stop.set).start()
+        d.run(stop=stop)
+        got = [m for m in iter(lambda: monitor.recv(0.05), None)
+               if m.arbitration_id == C.NODE_STATUS]
+    assert len(got) >= 2
+    v = C.load_codec().decode(C.NODE_STATUS, got[-1].data)
+    assert v["NodeId"] == 0 and v["Seq"] == len(got) - 1

@@ -17,6 +17,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                                     "ws://127.0.0.1:54701/ with `ergorig bus-server`).")
     r.add_argument("--config", metavar="sim.yaml")
     r.add_argument("--duration", type=float, metavar="S")
+    r.add_argument("--truth-out", metavar="F.npz",
+                   help="save the simulator's ground truth (t, angle, torque) for validation")
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=run)
 
@@ -44,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     duration = args.duration if args.duration is not None else cfg.duration_s
     try:
-        rig = VirtualRig(cfg, keep_truth=False)
+        rig = VirtualRig(cfg, keep_truth=bool(args.truth_out))
         runner = SimRunner(rig, bus, realtime=cfg.realtime, duration_s=duration, stop=stop)
         with stop_on_signals(stop):
             runner.start()
@@ -56,6 +58,11 @@ def run(args: argparse.Namespace) -> int:
     if runner.error is not None:
         raise runner.error
     out = {"frames_sent": runner.sent, "samples": rig.k, "late_ms_max": runner.late_ms_max}
+    if args.truth_out:
+        import numpy as np
+
+        np.savez_compressed(args.truth_out, **rig.truth.arrays())
+        out["truth"] = args.truth_out
     if args.json:
         emit_json(out)
     else:
