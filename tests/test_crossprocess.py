@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 import yaml
 
-from pipeline import cycles as cy
 from ergorig.virtual_rig import load_sim_config, write_virtual_calibration
+from pipeline import cycles as cy
 from tests.helpers import mcap_channel
 
 pytestmark = pytest.mark.crossprocess
