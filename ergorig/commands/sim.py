@@ -59,9 +59,12 @@ def run(args: argparse.Namespace) -> int:
         raise runner.error
     out = {"frames_sent": runner.sent, "samples": rig.k, "late_ms_max": runner.late_ms_max}
     if args.truth_out:
+        from typing import Any
+
         import numpy as np
 
-        np.savez_compressed(args.truth_out, **rig.truth.arrays())
+        arrays: dict[str, Any] = rig.truth.arrays()
+        np.savez_compressed(args.truth_out, **arrays)
         out["truth"] = args.truth_out
     if args.json:
         emit_json(out)
