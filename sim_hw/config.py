@@ -7,6 +7,7 @@ field given explicitly wins.
 
 from __future__ import annotations
 
+import math
 from typing import Any, Literal
 
 from pydantic import Field, model_validator
@@ -17,17 +18,25 @@ from pipeline.config import StrictModel
 class DriveConfig(StrictModel):
     I_Eff: float = Field(101.6, gt=0, le=500, description="total inertia, kg m^2")
     I_Crk: float = Field(0.06, gt=0, le=5, description="crank-side inertia, kg m^2")
-    K_Eff: float = Field(3000.0, gt=0, le=1e7, description="drivetrain stiffness, N m/rad")
+    K_Eff: float | None = Field(3000.0, gt=0, le=1e7,
+                                description="drivetrain stiffness, N m/rad; null = rigid")
     C_Eff: float = Field(2.0, ge=0, le=1e4, description="drivetrain damping, N m s/rad")
     wind_c2: float = Field(0.0, ge=0, le=1.0,
                            description="flywheel wind friction, N m s^2/rad^2 (crank axis)")
     viscous_c1: float = Field(0.0, ge=0, le=10.0, description="viscous bearing drag, N m s/rad")
+    freewheel: bool = Field(False, description="one-way clutch between crank and load")
+    freewheel_threshold_Nm: float = Field(0.0, ge=-5, le=5, description="contact torque at "
+                                                                      "which the clutch slips")
 
     @model_validator(mode="after")
     def _crk_below_total(self) -> DriveConfig:
         if self.I_Crk >= self.I_Eff:
             raise ValueError(f"I_Crk={self.I_Crk} must be below I_Eff={self.I_Eff}")
         return self
+
+    @property
+    def K(self) -> float:
+        return math.inf if self.K_Eff is None else self.K_Eff
 
 
 class BrakeConfig(StrictModel):
@@ -68,6 +77,9 @@ class SensorConfig(StrictModel):
     force_offset_N: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     force_drift_N_per_s: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     torque_delay_s: float = Field(0.0, ge=0, le=0.05, description="concealed: force channel lag")
+    encoder_eccentricity_deg: float = Field(0.0, ge=0, le=5, description="encoder mounted off "
+                                            "centre: reading error amplitude at 1/rev")
+    encoder_eccentricity_phase_deg: float = Field(0.0, ge=-360, le=360)
 
 
 class SimConfig(StrictModel):
@@ -97,7 +109,7 @@ def with_preset(data: dict) -> dict:
     """Apply ``preset`` defaults beneath the explicit ``drive`` keys."""
     preset = data.get("preset", "road")
     if preset in PRESETS:
-        drive = dict(PRESETS[preset])
+        drive: dict[str, Any] = dict(PRESETS[preset])
         drive.update(data.get("drive") or {})
         data = {**data, "drive": drive}
     return data

@@ -23,6 +23,7 @@ import numpy as np
 
 from daq import codec as C
 from daq.codec import Codec
+from pipeline import freewheel as fw
 from pipeline.crank import DEFAULT_CRANK_LENGTH, pedal_forces
 from pipeline.models import DriveParams, _foh
 from sim_hw.config import SimConfig
@@ -65,18 +66,28 @@ class VirtualRig:
         self.L = crank_length
         self.rng = np.random.default_rng(cfg.seed)
         d = cfg.drive
-        self.params = DriveParams.from_total(d.I_Eff, d.I_Crk, K_Eff=d.K_Eff, C_Eff=d.C_Eff,
+        self.params = DriveParams.from_total(d.I_Eff, d.I_Crk, K_Eff=d.K, C_Eff=d.C_Eff,
                                              c1=d.viscous_c1)
-        self.phi, g0, g1 = _foh(self.params, DT)
-        self.g0m1 = (g0 - g1)
-        self.g1 = g1
+        phi, g0, g1 = _foh(self.params, DT)
+        self.phi, self.g0m1, self.g1 = phi.tolist(), (g0 - g1).tolist(), g1.tolist()
+        self.n = len(self.phi)
+        self.fw: fw.FreewheelParams | None = None
+        if d.freewheel:
+            self.fw = fw.FreewheelParams(I_Crk=d.I_Crk, I_Ref=d.I_Eff - d.I_Crk,
+                                         threshold_Nm=d.freewheel_threshold_Nm, K_Eff=d.K,
+                                         C_Eff=d.C_Eff)
         rpm0, seg_T = plan_target(cfg.rider.plan, 0.0)
         self.T_band = seg_T if seg_T is not None else cfg.brake.T_Eff
         w0 = rpm0 * TWO_PI / 60
         self.rider = Rider(cfg.rider, I_feel=d.I_Eff, T_guess=self._resist(w0), rng=self.rng)
         # Start in steady state: spring preloaded by the mean resistance.
-        defl = self._resist(w0) / d.K_Eff
-        self.x = [defl, 0.0, w0, w0]
+        if self.n == 2:
+            self.x = [0.0, w0]
+        else:
+            self.x = [self._resist(w0) / d.K, 0.0, w0, w0]
+        self.fws: fw.FreewheelState | None = None
+        if self.fw is not None:
+            self.fws = fw.FreewheelState.steady(np.array(w0), np.array(self._resist(w0)), self.fw)
         self.k = 0
         self._t_int0 = 0.0
         self.keep_truth = keep_truth
@@ -93,7 +104,7 @@ class VirtualRig:
             t = i * DT
             self.rider.update(t, self.x[0])
             f = self.rider.forces(self.x[0])
-            self._advance(None, f[0] + f[3], self._resist(self.x[3]))
+            self._advance(None, f[0] + f[3], self._resist(self.x[self.n - 1]))
         self._t_int0 = n * DT
 
     # ------------------------------------------------------------------ physics
@@ -121,12 +132,12 @@ class VirtualRig:
         for i in range(n):
             t = (k0 + i) * DT
             x = self.x
-            th1[i], th2[i] = x[0], x[1]
+            th1[i], th2[i] = x[0], x[1] if self.n == 4 else x[0]
             self.rider.update(t + self._t_int0, x[0])
             f = self.rider.forces(x[0])
             forces[i] = f
             tq[i] = f[0] + f[3]
-            rs[i] = self._resist(x[3])
+            rs[i] = self._resist(x[self.n - 1])
             self._advance(t, tq[i], rs[i])
         self.k += n
         ts = (k0 + np.arange(n)) * DT
@@ -140,18 +151,35 @@ class VirtualRig:
         return self._frames(k0, ts, th1, forces, t_wall0)
 
     def _advance(self, t: float | None, u0: float, r0: float) -> None:
-        x = self.x
-        phi, g0m1, g1 = self.phi, self.g0m1, self.g1
         if self.brake_override is None and t is not None:
             _, seg_T = plan_target(self.cfg.rider.plan, t + DT)
             if seg_T is not None:
                 self.T_band = seg_T
-        base = [phi[i][0] * x[0] + phi[i][1] * x[1] + phi[i][2] * x[2] + phi[i][3] * x[3]
-                + g0m1[i][0] * u0 + g0m1[i][1] * r0 for i in range(4)]
-        xp = [base[i] + g1[i][0] * u0 + g1[i][1] * r0 for i in range(4)]
+        if self.fws is not None:
+            self._advance_freewheel(u0, r0)
+            return
+        x, n = self.x, self.n
+        phi, g0m1, g1 = self.phi, self.g0m1, self.g1
+        base = [sum(phi[i][j] * x[j] for j in range(n)) + g0m1[i][0] * u0 + g0m1[i][1] * r0
+                for i in range(n)]
+        xp = [base[i] + g1[i][0] * u0 + g1[i][1] * r0 for i in range(n)]
         u1 = self.rider.total_torque(xp[0])
-        r1 = self._resist(xp[3])
-        self.x = [base[i] + g1[i][0] * u1 + g1[i][1] * r1 for i in range(4)]
+        r1 = self._resist(xp[n - 1])
+        self.x = [base[i] + g1[i][0] * u1 + g1[i][1] * r1 for i in range(n)]
+
+    def _advance_freewheel(self, u0: float, r0: float) -> None:
+        """The one-way clutch is nonlinear: pipeline.freewheel.step, sub-stepped."""
+        s = self.fws
+        assert s is not None and self.fw is not None
+        th0 = float(s.th1)
+        fw.step(s, np.array(u0), np.array(r0), self.fw, DT, substeps=8)
+        # Keep the linear state vector in step for truth and the rider.
+        th = self.x[0] + float(s.th1) - th0
+        s.th1 = np.array(0.0)
+        if self.n == 2:
+            self.x = [th, float(s.w2)]
+        else:
+            self.x = [th, th - float(s.delta), float(s.w1), float(s.w2)]
 
     def _frames(self, k0: int, t: np.ndarray, th1: np.ndarray, forces: np.ndarray,
                 t_wall0: float | None) -> list[can.Message]:
@@ -161,8 +189,14 @@ class VirtualRig:
         seq = (k0 + np.arange(n)) & 0xFFFF
         # Encoder: it reads tdc_offset_deg at true TDC; quantised to its counts.
         meas = th1 + math.radians(s.tdc_offset_deg)
+        if s.encoder_eccentricity_deg:
+            meas = meas + math.radians(s.encoder_eccentricity_deg) * np.sin(
+                th1 - math.radians(s.encoder_eccentricity_phase_deg))
         counts = np.floor(meas / TWO_PI * s.encoder_counts).astype(np.int64) % s.encoder_counts
         crank_deg = counts * (360.0 / s.encoder_counts)
+        # A lagging torque channel: the whole dynamometer path (forces and the
+        # pedal angles they are resolved with) lags the crank angle.
+        forces = self._delayed(forces)
         phi_r = np.degrees(np.mod(forces[:, 2], TWO_PI))
         phi_l = np.degrees(np.mod(forces[:, 5], TWO_PI))
         enc = self.codec.encode_batch("ENCODER", {"Seq": seq, "CrankAngle": crank_deg,
@@ -171,9 +205,6 @@ class VirtualRig:
         fn_r, ft_r = pedal_forces(forces[:, 0] / L, forces[:, 1] / L, forces[:, 2])
         fn_l, ft_l = pedal_forces(forces[:, 3] / L, forces[:, 4] / L, forces[:, 5])
         ch = np.column_stack([fn_r, ft_r, fn_l, ft_l])
-        # Quantise the pedal angle exactly as the wire does, so the daemon's
-        # torque equals the truth up to force resolution and noise.
-        ch = self._delayed(ch)
         ch = ch + np.asarray(s.force_offset_N) + np.outer(t, s.force_drift_N_per_s)
         if s.force_noise_N > 0:
             ch = ch + rng.normal(0.0, s.force_noise_N, ch.shape)
@@ -216,6 +247,7 @@ class VirtualRig:
         full = np.vstack([hist, ch]) if len(hist) else ch
         idx = np.arange(len(hist), len(full)) - d
         idx = np.clip(idx, 0, len(full) - 1)
-        out = np.column_stack([np.interp(idx, np.arange(len(full)), full[:, j]) for j in range(4)])
+        out = np.column_stack([np.interp(idx, np.arange(len(full)), full[:, j])
+                               for j in range(full.shape[1])])
         self._delay.extend(ch)
         return out

@@ -1,0 +1,145 @@
+"""A recording as a batch of crank cycles, for vectorised simulation.
+
+Each cycle is one row of a ``(C, L)`` matrix (padded, with a mask).  Its
+angle is taken relative to the cycle's first sample, and its time from that
+sample.  Cycles are grouped into blocks of consecutive revolutions that
+alternate between fitting and validation, so both sets cover every cadence
+plateau and condition.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline import cycles as cy
+from pipeline.errors import AnalysisError
+from pipeline.recording import Recording
+
+TWO_PI = 2 * math.pi
+
+
+@dataclass
+class CycleBatch:
+    t: np.ndarray          # (C, L) s from the cycle's first sample
+    theta: np.ndarray      # (C, L) measured angle relative to the first sample, rad
+    phase: np.ndarray      # (C, L) crank angle from TDC, rad in [0, 2π)
+    torque: np.ndarray     # (C, L) measured torque, N·m
+    index: np.ndarray      # (C, L) sample index into the recording
+    mask: np.ndarray       # (C, L) True for real samples
+    cadence: np.ndarray    # (C,) rpm
+    omega: np.ndarray      # (C,) mean crank speed, rad/s
+    k: np.ndarray          # (C,) revolution number
+    fold: np.ndarray       # (C,) 0 = fit, 1 = validation
+    dt: float
+    full_torque: np.ndarray
+    source: str
+    speed: np.ndarray | None = None   # (C, L) smoothed measured crank speed, rad/s
+    sigma_theta: float = 0.0          # white angle noise, rad
+    sigma_torque: float = 0.0         # white torque noise, N·m
+
+    @property
+    def n(self) -> int:
+        return self.t.shape[0]
+
+    def torque_shifted(self, delay_s: float) -> np.ndarray:
+        """Torque at t + delay: what the angle saw if the channel lags by ``delay_s``."""
+        if delay_s == 0:
+            return self.torque
+        x = self.index + delay_s / self.dt
+        full = self.full_torque
+        out = np.interp(x.ravel(), np.arange(len(full)), full).reshape(x.shape)
+        return np.where(self.mask, out, 0.0)
+
+
+def cut_angle(rec: Recording) -> float:
+    """The crank angle (rad) where the mean torque peaks.  Cycles for discovery
+    start there: the clutch is surely engaged and the drive in its most
+    predictable state, unlike at TDC where a freewheel may be slipping."""
+    ok = np.isfinite(rec.angle) & np.isfinite(rec.torque)
+    ph = np.mod(rec.angle[ok], TWO_PI)
+    bins = np.minimum((ph / TWO_PI * 72).astype(int), 71)
+    s = np.bincount(bins, rec.torque[ok], 72)
+    n = np.bincount(bins, minlength=72)
+    prof = s / np.maximum(n, 1)
+    return float((np.argmax(prof) + 0.5) * TWO_PI / 72)
+
+
+def build(rec: Recording, block: int = 3, min_cycles: int = 12) -> CycleBatch:
+    """Segment ``rec`` into complete cycles (from :func:`cut_angle`) with finite torque."""
+    torque = rec.torque
+    cut = cut_angle(rec)
+    cycles = [c for c in cy.segment_cycles(rec.t, rec.angle - cut)
+              if np.isfinite(torque[c.i0:c.i1 + 1]).all()]
+    if len(cycles) < min_cycles:
+        raise AnalysisError(f"{rec.source}: {len(cycles)} complete cycles, need {min_cycles} "
+                            "for discovery")
+    lens = np.array([c.i1 - c.i0 + 1 for c in cycles])
+    C, L = len(cycles), int(lens.max())
+    idx = np.zeros((C, L), np.int64)
+    mask = np.zeros((C, L), bool)
+    for i, c in enumerate(cycles):
+        n = lens[i]
+        idx[i, :n] = np.arange(c.i0, c.i0 + n)
+        idx[i, n:] = c.i0 + n - 1
+        mask[i, :n] = True
+    t = np.where(mask, rec.t[idx] - rec.t[idx[:, :1]], 0.0)
+    theta = np.where(mask, rec.angle[idx] - rec.angle[idx[:, :1]], 0.0)
+    ks = np.array([c.k for c in cycles])
+    phase = np.mod(rec.angle[idx], TWO_PI)
+    # Alternate blocks of consecutive revolutions between fit and validation.
+    fold = ((ks - ks[0]) // block) % 2
+    periods = np.array([c.period for c in cycles])
+    omega = TWO_PI / periods
+    return CycleBatch(t=t, theta=theta, phase=phase, torque=np.where(mask, torque[idx], 0.0),
+                      index=idx, mask=mask, cadence=60.0 / periods, omega=omega,
+                      k=ks, fold=fold, dt=1.0 / rec.sample_rate_hz, full_torque=torque,
+                      source=rec.source, speed=smooth_speed(t, theta, mask, omega),
+                      sigma_theta=white_noise(theta, mask),
+                      sigma_torque=white_noise(np.where(mask, torque[idx], 0.0), mask))
+
+
+def white_noise(y: np.ndarray, mask: np.ndarray) -> float:
+    """White measurement noise of a signal (quantisation, sensor noise) without
+    any drive model: the robust scale of its 4th differences, which pass white
+    noise with variance 70·σ² and suppress the drive's content (crank harmonics,
+    the drivetrain's tens-of-hertz ringing) by orders of magnitude."""
+    d4 = y[:, 4:] - 4 * y[:, 3:-1] + 6 * y[:, 2:-2] - 4 * y[:, 1:-3] + y[:, :-4]
+    ok = mask[:, 4:] & mask[:, :-4]
+    v = d4[ok]
+    if v.size == 0:
+        return 0.0
+    mad = float(np.median(np.abs(v - np.median(v))))
+    return 1.4826 * mad / float(np.sqrt(70.0))
+
+
+def smooth_speed(t: np.ndarray, theta: np.ndarray, mask: np.ndarray, omega: np.ndarray,
+                 nh: int = 8) -> np.ndarray:
+    """Crank speed per cycle from a least-squares fit of the angle with a
+    quadratic trend and ``nh`` harmonics (never by differencing the encoder)."""
+    out = np.zeros_like(t)
+    for i in range(t.shape[0]):
+        m = mask[i]
+        tt = t[i, m]
+        w = omega[i]
+        cols = [np.ones_like(tt), tt, tt * tt]
+        dcols = [np.zeros_like(tt), np.ones_like(tt), 2 * tt]
+        for n in range(1, nh + 1):
+            cols += [np.cos(n * w * tt), np.sin(n * w * tt)]
+            dcols += [-n * w * np.sin(n * w * tt), n * w * np.cos(n * w * tt)]
+        coef, *_ = np.linalg.lstsq(np.column_stack(cols), theta[i, m], rcond=None)
+        out[i, m] = np.column_stack(dcols) @ coef
+    return out
+
+
+def on_phase_grid(batch: CycleBatch, y: np.ndarray, npts: int = 120) -> np.ndarray:
+    """Resample each cycle's ``y`` onto a normalised-time grid, ``(C, npts)``."""
+    grid = np.arange(npts) / npts
+    out = np.empty((batch.n, npts))
+    for i in range(batch.n):
+        m = batch.mask[i]
+        tt = batch.t[i, m] / batch.t[i, m][-1]
+        out[i] = np.interp(grid, tt, y[i, m])
+    return out

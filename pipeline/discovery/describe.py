@@ -1,0 +1,161 @@
+"""Where a mismatch is, and what to call it in plain words."""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from pipeline.discovery import data as dd
+from pipeline.discovery.models import Spec, simulate_angle
+from pipeline.transfer import transition_rpm
+
+if TYPE_CHECKING:
+    from pipeline.discovery.engine import Discovery
+
+DEG = 180.0 / math.pi
+NH = 6
+
+
+def _detrended_grid(b: dd.CycleBatch, y: np.ndarray, npts: int = 360) -> np.ndarray:
+    g = dd.on_phase_grid(b, y, npts)
+    tau = np.arange(npts) / npts
+    X = np.column_stack([np.ones(npts), tau])
+    coef, *_ = np.linalg.lstsq(X, g.T, rcond=None)
+    return g - (X @ coef).T
+
+
+def _harm(g: np.ndarray) -> np.ndarray:
+    return 2 * (np.fft.rfft(g, axis=1) / g.shape[1])[:, 1:NH + 1]
+
+
+def locate(b: dd.CycleBatch, mism: np.ndarray, spec: Spec) -> dict[str, Any]:
+    """Describe a mismatch: crank-angle profile, harmonics, conditions."""
+    sim, _ = simulate_angle(spec, b)
+    E = _detrended_grid(b, mism)                     # mismatch, rad
+    S = _detrended_grid(b, np.where(b.mask, b.theta - mism, 0.0))  # model's own prediction
+    Tq = _detrended_grid(b, b.torque)
+    En, Sn, Tn = _harm(E), _harm(S), _harm(Tq)
+    mean_E = E.mean(axis=0)
+    bins = 36
+    prof = mean_E.reshape(bins, -1).mean(axis=1) * DEG
+    per_h = []
+    for n in range(NH):
+        ratio = (Sn[:, n] + En[:, n]).mean() / Sn[:, n].mean() if abs(Sn[:, n].mean()) > 0 else 0
+        # Does the mismatch at this harmonic follow the torque cycle by cycle,
+        # or stay put at a fixed crank angle?  Regress E_n on T_n across cycles.
+        X = np.column_stack([Tn[:, n], np.ones(b.n)])
+        coef, *_ = np.linalg.lstsq(X, En[:, n], rcond=None)
+        fit_t = X[:, 0] * coef[0]
+        locked = abs(coef[1]) ** 2
+        torque_part = float(np.mean(np.abs(fit_t) ** 2))
+        per_h.append({
+            "harmonic": n + 1,
+            "mismatch_amplitude_deg": float(abs(En[:, n].mean()) * DEG),
+            "model_gain_error_db": float(20 * np.log10(abs(ratio))) if ratio else None,
+            "model_phase_error_deg": float(np.degrees(np.angle(ratio))) if ratio else None,
+            "locked_to": "crank angle" if locked > 2 * torque_part else "torque",
+        })
+    strongest = max(per_h, key=lambda h: h["mismatch_amplitude_deg"])
+    # Conditions: cadence groups (5 rpm) and low-torque phases.
+    cad_groups = {}
+    for g in np.unique(np.round(b.cadence / 5) * 5):
+        sel = np.abs(b.cadence - g) < 2.5
+        cad_groups[f"{g:.0f}"] = float(np.sqrt(np.mean(E[sel] ** 2)) * DEG)
+    low = Tq + np.nanmean(dd.on_phase_grid(b, b.torque), axis=1, keepdims=True) < 2.0
+    low_share = float(low.mean())
+    d_E = np.abs(np.diff(E, axis=1, append=E[:, :1]))
+    low_power = float((d_E[low] ** 2).sum() / max((d_E ** 2).sum(), 1e-30)) if low.any() else 0.0
+    return {
+        "rms_deg": float(np.sqrt(np.mean(E ** 2)) * DEG),
+        "crank_angle_profile_deg": {"bin_deg": 10, "mean_mismatch": prof.tolist()},
+        "peak_crank_angle_deg": float((np.argmax(np.abs(prof)) + 0.5) * 10),
+        "harmonics": per_h,
+        "by_cadence_rpm": cad_groups,
+        "low_torque": {"share_of_cycle": low_share, "share_of_mismatch_change": low_power},
+        "dominant": {"harmonic": strongest["harmonic"],
+                     "amplitude_deg": strongest["mismatch_amplitude_deg"],
+                     "crank_angle_deg": float((np.argmax(np.abs(prof)) + 0.5) * 10),
+                     "locked_to": strongest["locked_to"]},
+    }
+
+
+def _fmt(v: float, se: float | None, unit: str, digits: int = 0) -> str:
+    if se is not None and math.isfinite(se) and se > 0:
+        return f"{v:.{digits}f} ± {se:.{digits}f} {unit}"
+    return f"{v:.{digits}f} {unit}"
+
+
+def describe_effect(a: dict[str, Any], b: dd.CycleBatch, noise: float) -> dict[str, Any]:
+    f = a["fit"]
+    name = a["name"]
+    v = f.spec.values
+    se = f.stderr
+    params: dict[str, float] = {}
+    if name == "drivetrain_compliance":
+        params = {"K_Eff": v["K_Eff"], "C_Eff": v["C_Eff"]}
+        wz = transition_rpm(v["K_Eff"], f.spec.I_Eff)
+        above = float(np.median(b.cadence)) > wz
+        evidence = (f"the residual's phase against torque {'flips from 180° to 0°' if above else 'keeps 180° but its gain falls'}"
+                    f" (transition ω_z ≈ {wz:.0f} rpm, cadence {np.median(b.cadence):.0f} rpm); "
+                    f"a torsional compliance of {_fmt(v['K_Eff'], se.get('K_Eff'), 'N·m/rad')} "
+                    "between crank and load explains it")
+    elif name == "freewheel_decoupling":
+        params = {"threshold_Nm": v["threshold_Nm"], "I_Crk": v["I_Crk"]}
+        evidence = ("the mismatch is confined to the low-torque phases near TDC/BDC: a one-way "
+                    f"clutch that slips below {v['threshold_Nm']:.2f} N·m with a crank-side "
+                    f"inertia of {v['I_Crk']:.3f} kg·m² explains it")
+    elif name == "speed_dependent_resistance":
+        params = {"T0": v["T0"], "c1": v["c1"], "c2": v["c2"]}
+        kind = "aerodynamic (quadratic)" if v["c2"] * 40 > v["c1"] * 6 else "viscous (linear)"
+        evidence = ("the cycle-mean torque balance drifts with cadence; T_Eff = "
+                    f"{v['T0']:.2f} + {v['c1']:.3f}·ω + {v['c2']:.4f}·ω² N·m fits it ({kind})")
+    elif name == "inertia_error":
+        ratio = v["I_Eff"] / f.spec.nominal["I_Eff"]
+        params = {"I_Eff": v["I_Eff"]}
+        evidence = (f"the mismatch is proportional to the model's own prediction, the same at "
+                    f"every harmonic with no phase error: I_Eff is {_fmt(v['I_Eff'], se.get('I_Eff'), 'kg·m²', 2)}, "
+                    f"{100 * (ratio - 1):+.1f} % from nominal")
+    elif name == "sensor_delay":
+        params = {"delay_s": v["delay_s"]}
+        evidence = ("a phase error that grows linearly with harmonic number, gain unchanged: the "
+                    f"torque channel lags the angle channel by {1e3 * v['delay_s']:.1f} "
+                    f"± {1e3 * se.get('delay_s', 0):.1f} ms")
+    else:
+        evidence = ""
+    out = {"name": name, "params": params,
+           "stderr": {k: se[k] for k in params if k in se},
+           "rms_before_deg": a["before_rms_deg"], "rms_after_deg": f.val_rms_deg,
+           "z": a["z"], "relative_improvement": a["rel"], "evidence": evidence}
+    if a.get("rival"):
+        out["ambiguous_with"] = a["rival"]
+        out["evidence"] += (f"; {a['rival']} fits almost as well (a confusable pair): a recording "
+                            "at another cadence or inertia would separate them")
+    return out
+
+
+def summary_text(d: Discovery) -> str:
+    before, after, noise = d.base.val_rms_deg, d.final.val_rms_deg, d.noise_floor_deg
+    if not d.effects:
+        if d.residual_explained:
+            return (f"The nominal model matches the recording to {before:.3f}° rms on held-out "
+                    f"cycles, at the noise floor ({noise:.3f}°): no effect is claimed.")
+        u = d.unexplained or {}
+        return (f"The nominal model misses structure ({before:.3f}° rms against a noise floor of "
+                f"{noise:.3f}°) that no effect in the library explains. It is strongest at "
+                f"harmonic {u.get('harmonic')} (≈ {u.get('amplitude_deg', 0):.3f}°), peaks near "
+                f"{u.get('crank_angle_deg', 0):.0f}° of crank angle and is locked to "
+                f"{u.get('locked_to')}.")
+    parts = []
+    for e in d.effects:
+        parts.append(f"{e['name'].replace('_', ' ')}: {e['evidence']}")
+    tail = (f"Together they cut the held-out mismatch from {before:.3f}° to {after:.3f}° rms"
+            + (f", which is at the noise floor ({noise:.3f}°)." if d.residual_explained
+               else f"; the noise floor is {noise:.3f}°."))
+    if not d.residual_explained and d.unexplained:
+        u = d.unexplained
+        tail += (f" Structure remains that the library does not explain: harmonic "
+                 f"{u.get('harmonic')}, near {u.get('crank_angle_deg', 0):.0f}° of crank angle, "
+                 f"locked to {u.get('locked_to')}.")
+    return "The nominal model is missing " + "; ".join(parts) + ". " + tail

@@ -1,0 +1,271 @@
+"""Forward selection of physical effects, validated on held-out cycles.
+
+1. Simulate the nominal model (T_Eff refitted as a nuisance level) and
+   measure the mismatch per cycle.
+2. Fit every remaining candidate effect on the fitting cycles (by
+   simulating the extended model), score it on the validation cycles, and
+   accept the best one only if it (a) improves the validation error per
+   cycle by a paired test at ≥ 3 standard errors, (b) by more than 30 %,
+   (c) with physically plausible parameters not pinned at a bound.
+3. Repeat until nothing earns its place.
+4. Noise floor: the incoherent part of the final mismatch, from differences
+   of adjacent revolutions (one estimate per cycle, never per sample).  The
+   residual is explained when the held-out mismatch is within
+   ``NOISE_RATIO`` of it; otherwise what is left is reported as unexplained
+   structure, with where it is.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from pipeline.discovery import data as dd
+from pipeline.discovery.describe import describe_effect, locate, summary_text
+from pipeline.discovery.models import EFFECTS, Param, Spec, mismatch, noise_response
+from pipeline.recording import Recording
+
+DEG = 180.0 / math.pi
+NOISE_RATIO = 1.35        # validation rms within this factor of the noise floor = explained
+MIN_IMPROVEMENT = 0.30    # fractional reduction of validation mean-square error
+MIN_Z = 3.0               # paired per-cycle test
+
+
+@dataclass
+class Fit:
+    spec: Spec
+    train_rms_deg: float
+    val_rms_deg: float
+    val_mse_per_cycle: np.ndarray
+    stderr: dict[str, float]
+    at_bound: list[str]
+    mism: np.ndarray = field(repr=False)
+
+
+@dataclass
+class Discovery:
+    source: str
+    base: Fit
+    final: Fit
+    noise_floor_deg: float
+    steps: list[dict[str, Any]]
+    effects: list[dict[str, Any]]
+    residual_explained: bool
+    unexplained: dict[str, Any] | None
+    location_before: dict[str, Any]
+    location_after: dict[str, Any]
+    batch: dd.CycleBatch = field(repr=False)
+    elapsed_s: float = 0.0
+    white_noise_deg: float = 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        nom = self.base.spec.nominal
+        return {
+            "source": self.source,
+            "base_model": {"kind": "rigid" if math.isinf(nom.get("K_Eff", math.inf))
+                           else "compliant", **{k: (None if v == math.inf else v)
+                                                for k, v in nom.items()},
+                           "T_Eff_refit": self.base.spec.value("T0")},
+            "cycles": {"total": int(self.batch.n), "fit": int((self.batch.fold == 0).sum()),
+                       "validation": int((self.batch.fold == 1).sum())},
+            "noise_floor_deg": self.noise_floor_deg,
+            "white_noise_floor_deg": self.white_noise_deg,
+            "rms_before_deg": self.base.val_rms_deg,
+            "rms_after_deg": self.final.val_rms_deg,
+            "effects": self.effects,
+            "residual_explained": self.residual_explained,
+            "unexplained": self.unexplained,
+            "summary": summary_text(self),
+            "location_before": self.location_before,
+            "location_after": self.location_after,
+            "steps": self.steps,
+            "elapsed_s": self.elapsed_s,
+        }
+
+
+def _per_cycle_mse(m: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    return (m ** 2).sum(axis=1) / mask.sum(axis=1) * DEG ** 2
+
+
+def noise_floor(spec: Spec, b: dd.CycleBatch) -> float:
+    """rms mismatch that white measurement noise alone leaves (deg), estimated
+    without any drive model and propagated through ``spec``."""
+    m = noise_response(spec, b)
+    return float(np.sqrt((m ** 2).sum() / b.mask.sum()) * DEG)
+
+
+def incoherent(m: np.ndarray, b: dd.CycleBatch) -> float:
+    """rms of the mismatch's incoherent part: adjacent revolutions' differences / √2."""
+    g = dd.on_phase_grid(b, m)
+    adj = np.flatnonzero(np.diff(b.k) == 1)
+    if len(adj) == 0:
+        return float("nan")
+    d = g[adj + 1] - g[adj]
+    return float(np.sqrt(np.mean(d ** 2) / 2) * DEG)
+
+
+def fit(spec: Spec, b: dd.CycleBatch, starts: bool = True) -> Fit:
+    """Fit ``spec``'s parameters on the fitting cycles; score on validation."""
+    params: list[Param] = spec.params()
+    train = b.fold == 0
+    sub = _subset(b, train)
+
+    def unpack(x: np.ndarray) -> dict[str, float]:
+        return {p.name: (math.exp(v) if p.log else v) for p, v in zip(params, x, strict=True)}
+
+    def resid(x: np.ndarray) -> np.ndarray:
+        m = mismatch(spec.with_values(unpack(x)), sub)
+        return m[sub.mask] * DEG
+
+    def pack(vals: dict[str, float]) -> np.ndarray:
+        return np.array([math.log(vals[p.name]) if p.log else vals[p.name] for p in params])
+
+    lo = np.array([math.log(p.lo) if p.log else p.lo for p in params])
+    hi = np.array([math.log(p.hi) if p.log else p.hi for p in params])
+    # Coarse starts over the candidates' grids (one evaluation each), then refine.
+    cands: list[dict[str, float]] = [{p.name: spec.value(p.name) if p.name in spec.values
+                                      else p.start[0] for p in params}]
+    if starts:
+        for p in params:
+            for s in p.start[1:]:
+                cands.append({**cands[0], p.name: s})
+    best_x, best_cost = None, math.inf
+    for c in cands:
+        x = np.clip(pack(c), lo, hi)
+        r = resid(x)
+        cost = float(r @ r)
+        if cost < best_cost:
+            best_x, best_cost = x, cost
+    assert best_x is not None
+    sol = least_squares(resid, best_x, bounds=(lo, hi), x_scale="jac", diff_step=1e-4,
+                        max_nfev=60)
+    vals = unpack(sol.x)
+    final = spec.with_values(vals)
+    m_all = mismatch(final, b)
+    mse = _per_cycle_mse(m_all, b.mask)
+    n = int(sub.mask.sum())
+    dof = max(n - len(params), 1)
+    s2 = float(sol.fun @ sol.fun) / dof
+    # The mismatch is strongly autocorrelated within a cycle, so the sample
+    # count overstates the evidence: inflate by the samples per cycle.
+    s2 *= float(sub.mask.sum(axis=1).mean()) / 20.0
+    try:
+        cov = np.linalg.inv(sol.jac.T @ sol.jac) * s2
+    except np.linalg.LinAlgError:
+        cov = np.full((len(params), len(params)), np.inf)
+    stderr, at_bound = {}, []
+    for i, p in enumerate(params):
+        sd = math.sqrt(max(cov[i, i], 0.0))
+        stderr[p.name] = vals[p.name] * sd if p.log else sd
+        span = hi[i] - lo[i]
+        if p.name != "T0" and (sol.x[i] - lo[i] < 1e-3 * span or hi[i] - sol.x[i] < 1e-3 * span) \
+                and not (p.name in ("C_Eff", "c1", "c2", "delay_s") and sol.x[i] - lo[i] < 1e-3 * span):
+            at_bound.append(p.name)
+    return Fit(spec=final,
+               train_rms_deg=float(np.sqrt(mse[train].mean())),
+               val_rms_deg=float(np.sqrt(mse[~train].mean())),
+               val_mse_per_cycle=mse[~train], stderr=stderr, at_bound=at_bound, mism=m_all)
+
+
+def _subset(b: dd.CycleBatch, sel: np.ndarray) -> dd.CycleBatch:
+    return dd.CycleBatch(t=b.t[sel], theta=b.theta[sel], phase=b.phase[sel], torque=b.torque[sel],
+                         index=b.index[sel], mask=b.mask[sel], cadence=b.cadence[sel],
+                         omega=b.omega[sel], k=b.k[sel], fold=b.fold[sel], dt=b.dt,
+                         full_torque=b.full_torque, source=b.source,
+                         speed=None if b.speed is None else b.speed[sel])
+
+
+def _plausible(effect: str, f: Fit) -> tuple[bool, str]:
+    v = f.spec.values
+    if f.at_bound:
+        return False, f"parameter(s) {', '.join(f.at_bound)} pinned at a bound"
+    if effect == "speed_dependent_resistance":
+        if v.get("c1", 0) <= 0 and v.get("c2", 0) <= 0:
+            return False, "no speed dependence"
+    if effect == "sensor_delay" and v.get("delay_s", 0) < 1e-3:
+        return False, "delay below one sample (1 ms): not resolvable"
+    if effect == "inertia_error":
+        ratio = v["I_Eff"] / f.spec.nominal["I_Eff"]
+        if abs(ratio - 1) < 0.005:
+            return False, "inertia within 0.5 % of nominal"
+    return True, ""
+
+
+def _paired(old: np.ndarray, new: np.ndarray) -> tuple[float, float]:
+    """Mean gain in validation mse, and a paired z on each cycle's log mse ratio
+    (one data point per cycle; scale-free, so plateaus with larger mismatch do
+    not dominate)."""
+    d = np.log(old) - np.log(new)
+    se = float(d.std(ddof=1) / math.sqrt(len(d))) if len(d) > 1 else math.inf
+    return float(old.mean() - new.mean()), (float(d.mean()) / se if se > 0 else math.inf)
+
+
+def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects: int = 3,
+             progress: Callable[[str], None] | None = None) -> Discovery:
+    t_start = time.perf_counter()
+    say = progress or (lambda s: None)
+    b = dd.build(rec)
+    nom = rec.nominal
+    nominal = {"I_Eff": nom.I_Eff, "I_Crk": nom.I_Crk, "T_Eff": nom.T_Eff,
+               "K_Eff": nom.K_Eff if nom.kind == "compliant" and nom.K_Eff else math.inf,
+               "C_Eff": nom.C_Eff or 0.0}
+    base_spec = Spec(nominal)
+    cand = [c for c in candidates
+            if not (c == "drivetrain_compliance" and math.isfinite(nominal["K_Eff"]))]
+    say("fitting the nominal model")
+    current = fit(base_spec, b)
+    base = current
+    steps: list[dict[str, Any]] = []
+    accepted: list[dict[str, Any]] = []
+    white = noise_floor(base.spec, b)
+    while len(accepted) < max_effects and cand:
+        trials = []
+        for e in cand:
+            say(f"testing {e}")
+            f = fit(current.spec.plus(e), b)
+            gain, z = _paired(current.val_mse_per_cycle, f.val_mse_per_cycle)
+            rel = gain / max(float(current.val_mse_per_cycle.mean()), 1e-12)
+            ok, why = _plausible(e, f)
+            trials.append({"effect": e, "fit": f, "gain": gain, "z": z, "rel": rel, "ok": ok,
+                           "why": why})
+        trials.sort(key=lambda tr: -tr["gain"])
+        step = {"before_rms_deg": current.val_rms_deg,
+                "incoherent_deg": incoherent(current.mism, b),
+                "candidates": [{"effect": tr["effect"], "val_rms_deg": tr["fit"].val_rms_deg,
+                                "z": tr["z"], "relative_improvement": tr["rel"],
+                                "plausible": tr["ok"], "note": tr["why"],
+                                "params": {k: v for k, v in tr["fit"].spec.values.items()
+                                           if k != "T0"}} for tr in trials]}
+        steps.append(step)
+        good = [tr for tr in trials if tr["ok"] and tr["z"] >= MIN_Z and tr["rel"] >= MIN_IMPROVEMENT]
+        if not good:
+            step["accepted"] = None
+            break
+        best = good[0]
+        rival = next((tr for tr in good[1:] if tr["gain"] >= 0.9 * best["gain"]), None)
+        step["accepted"] = best["effect"]
+        current = best["fit"]
+        cand.remove(best["effect"])
+        accepted.append({"name": best["effect"], "fit": best["fit"], "z": best["z"],
+                         "rel": best["rel"], "rival": rival["effect"] if rival else None,
+                         "before_rms_deg": step["before_rms_deg"]})
+    noise = incoherent(current.mism, b)
+    explained = current.val_rms_deg <= NOISE_RATIO * noise
+    loc_before = locate(b, base.mism, base.spec)
+    loc_after = locate(b, current.mism, current.spec)
+    effects = [describe_effect(a, b, noise) for a in accepted]
+    unexplained = None if explained else {
+        "rms_deg": current.val_rms_deg, "noise_floor_deg": noise, **loc_after["dominant"]}
+    return Discovery(source=rec.source, base=base, final=current, noise_floor_deg=noise,
+                     steps=steps, effects=effects, residual_explained=explained,
+                     unexplained=unexplained, location_before=loc_before,
+                     location_after=loc_after, batch=b,
+                     elapsed_s=time.perf_counter() - t_start, white_noise_deg=white)
+
+

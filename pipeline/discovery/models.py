@@ -1,0 +1,199 @@
+"""Candidate effects as model extensions, and their vectorised simulation.
+
+A :class:`Spec` is the nominal model plus a set of effects.  Its parameters
+are physical, each with bounds.  :func:`mismatch` simulates the model driven
+by the recorded torque over every cycle at once, removes each cycle's own
+initial-condition response (the nuisance parameters: position and speed,
+and for a compliant model the spring's state) by least squares, and returns
+what is left: the mismatch in crank angle, rad.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pipeline import freewheel as fw
+from pipeline.discovery.data import CycleBatch
+from pipeline.models import DriveParams, _foh
+
+EFFECTS = ("drivetrain_compliance", "freewheel_decoupling", "speed_dependent_resistance",
+           "inertia_error", "sensor_delay")
+
+
+@dataclass(frozen=True)
+class Param:
+    name: str
+    lo: float
+    hi: float
+    log: bool = False
+    start: tuple[float, ...] = ()
+
+
+def effect_params(effect: str, nominal: dict[str, float]) -> list[Param]:
+    I = nominal["I_Eff"]
+    if effect == "drivetrain_compliance":
+        return [Param("K_Eff", 50.0, 2e5, log=True, start=(300, 1000, 3000, 10000, 40000)),
+                Param("C_Eff", 0.0, 200.0, start=(1.0,))]
+    if effect == "freewheel_decoupling":
+        return [Param("threshold_Nm", -3.0, 5.0, start=(0.0, 1.0)),
+                Param("I_Crk", 0.02, 2.0, log=True, start=(0.1, 0.4))]
+    if effect == "speed_dependent_resistance":
+        return [Param("c1", 0.0, 20.0, start=(0.0,)), Param("c2", 0.0, 2.0, start=(0.0, 0.05))]
+    if effect == "inertia_error":
+        return [Param("I_Eff", 0.3 * I, 3.0 * I, log=True, start=(I,))]
+    if effect == "sensor_delay":
+        return [Param("delay_s", 0.0, 0.05, start=(0.002, 0.008, 0.02))]
+    raise KeyError(effect)
+
+
+@dataclass
+class Spec:
+    """The nominal model plus effects, with current parameter values."""
+
+    nominal: dict[str, float]            # I_Eff, I_Crk, T_Eff, K_Eff (inf = rigid), C_Eff
+    effects: tuple[str, ...] = ()
+    values: dict[str, float] = field(default_factory=dict)
+
+    def value(self, name: str) -> float:
+        if name in self.values:
+            return self.values[name]
+        return {"delay_s": 0.0, "c1": 0.0, "c2": 0.0, "threshold_Nm": 0.0}.get(
+            name, self.nominal.get(name, 0.0))
+
+    def params(self) -> list[Param]:
+        ps = [Param("T0", -50.0, 500.0, start=(self.nominal["T_Eff"],))]
+        for e in self.effects:
+            ps += effect_params(e, self.nominal)
+        return ps
+
+    def with_values(self, vals: dict[str, float]) -> Spec:
+        return Spec(self.nominal, self.effects, {**self.values, **vals})
+
+    def plus(self, effect: str) -> Spec:
+        return Spec(self.nominal, (*self.effects, effect), dict(self.values))
+
+    # -- physical quantities ---------------------------------------------------
+    @property
+    def K(self) -> float:
+        return self.value("K_Eff") if "drivetrain_compliance" in self.effects \
+            else self.nominal.get("K_Eff", math.inf)
+
+    @property
+    def C(self) -> float:
+        return self.value("C_Eff") if "drivetrain_compliance" in self.effects \
+            else self.nominal.get("C_Eff", 0.0)
+
+    @property
+    def I_Eff(self) -> float:
+        return self.value("I_Eff") if "inertia_error" in self.effects else self.nominal["I_Eff"]
+
+    @property
+    def I_Crk(self) -> float:
+        return self.value("I_Crk") if "freewheel_decoupling" in self.effects \
+            else self.nominal["I_Crk"]
+
+    def resistance(self, omega: np.ndarray) -> np.ndarray:
+        """Resistance (N·m) at crank speed ``omega`` (any shape)."""
+        T0 = self.value("T0") if "T0" in self.values else self.nominal["T_Eff"]
+        if "speed_dependent_resistance" not in self.effects:
+            return np.full(np.shape(omega), T0)
+        return T0 + self.value("c1") * omega + self.value("c2") * omega ** 2
+
+
+# --------------------------------------------------------------- simulation
+
+def _ic_bases_lti(p: DriveParams, dt: float, L: int) -> np.ndarray:
+    """θ1 responses to each unit initial state, ``(L, n)``."""
+    phi, _, _ = _foh(p, dt)
+    n = phi.shape[0]
+    X = np.eye(n)
+    out = np.empty((L, n))
+    for k in range(L):
+        out[k] = X[0]
+        X = phi @ X
+    return out
+
+
+def _forced_lti(p: DriveParams, dt: float, torque: np.ndarray, resist: np.ndarray) -> np.ndarray:
+    """θ1 from zero state for each cycle (row) — the FOH recurrence, vectorised.
+
+    ``resist`` is per cycle ``(C,)`` or per sample ``(C, L)``."""
+    phi, g0, g1 = _foh(p, dt)
+    C, L = torque.shape
+    R = resist if resist.ndim == 2 else np.broadcast_to(resist[:, None], (C, L))
+    U = np.stack([torque, R], axis=2)                                          # (C, L, 2)
+    Un = np.concatenate([U[:, 1:], U[:, -1:]], axis=1)
+    D = U @ (g0 - g1).T + Un @ g1.T                                            # (C, L, n)
+    X = np.zeros((C, phi.shape[0]))
+    out = np.empty((C, L))
+    phit = phi.T
+    for k in range(L):
+        out[:, k] = X[:, 0]
+        X = X @ phit + D[:, k]
+    return out
+
+
+def _remove_ic(r: np.ndarray, B: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Per-cycle least-squares removal of the initial-condition responses ``B``."""
+    W = mask.astype(float)
+    scale = np.abs(B).max(axis=0)
+    Bn = B / np.where(scale > 0, scale, 1.0)
+    G = np.einsum("ck,ki,kj->cij", W, Bn, Bn) + 1e-12 * np.eye(B.shape[1])
+    h = np.einsum("ck,ck,ki->ci", W, r, Bn)
+    a = np.linalg.solve(G, h[..., None])[..., 0]
+    return np.where(mask, r - a @ Bn.T, 0.0)
+
+
+def simulate_angle(spec: Spec, b: CycleBatch) -> tuple[np.ndarray, np.ndarray]:
+    """Simulated crank angle per cycle from zero (or steady) state, and the
+    initial-condition bases to remove, ``(C, L)`` and ``(L, m)``."""
+    torque = b.torque_shifted(spec.value("delay_s"))
+    # The load's resistance follows its speed through the cycle; the measured
+    # (smoothed) speed stands in for it, which is exact to first order.
+    if "speed_dependent_resistance" in spec.effects and b.speed is not None:
+        R = np.where(b.mask, spec.resistance(b.speed), 0.0)
+    else:
+        R = spec.resistance(b.omega)
+    I, Ic = spec.I_Eff, spec.I_Crk
+    L = b.t.shape[1]
+    if "freewheel_decoupling" in spec.effects:
+        fp = fw.FreewheelParams(I_Crk=Ic, I_Ref=max(I - Ic, 1e-3),
+                                threshold_Nm=spec.value("threshold_Nm"), K_Eff=spec.K,
+                                C_Eff=spec.C)
+        Rk = R if R.ndim == 2 else np.broadcast_to(R[:, None], b.t.shape)
+        s = fw.FreewheelState.steady(b.omega.copy(), Rk[:, 0], fp)
+        out = np.empty(b.t.shape)
+        th = np.zeros(b.n)
+        for k in range(L):
+            out[:, k] = th
+            th0 = s.th1.copy()
+            fw.step(s, torque[:, k], Rk[:, k], fp, b.dt, substeps=2)
+            th = th + (s.th1 - th0)
+        tt = np.arange(L) * b.dt
+        return out, np.column_stack([np.ones(L), tt])
+    p = DriveParams.from_total(I, min(Ic, 0.99 * I), K_Eff=spec.K, C_Eff=spec.C)
+    return _forced_lti(p, b.dt, torque, R), _ic_bases_lti(p, b.dt, L)
+
+
+def noise_response(spec: Spec, b: CycleBatch, seed: int = 0) -> np.ndarray:
+    """The mismatch that the batch's white measurement noise alone would leave
+    with this model: angle noise plus torque noise propagated through the
+    model, with the same per-cycle initial-condition removal (rad)."""
+    rng = np.random.default_rng(seed)
+    I, Ic = spec.I_Eff, spec.I_Crk
+    p = DriveParams.from_total(I, min(Ic, 0.99 * I), K_Eff=spec.K, C_Eff=spec.C)
+    nT = np.where(b.mask, rng.normal(0.0, b.sigma_torque, b.t.shape), 0.0)
+    nth = np.where(b.mask, rng.normal(0.0, b.sigma_theta, b.t.shape), 0.0)
+    L = b.t.shape[1]
+    forced = _forced_lti(p, b.dt, nT, np.zeros(b.n))
+    return _remove_ic(np.where(b.mask, nth - forced, 0.0), _ic_bases_lti(p, b.dt, L), b.mask)
+
+
+def mismatch(spec: Spec, b: CycleBatch) -> np.ndarray:
+    """Recorded minus simulated crank angle per cycle, after removing each
+    cycle's own initial-condition response (rad, ``(C, L)``, 0 where masked)."""
+    sim, B = simulate_angle(spec, b)
+    return _remove_ic(np.where(b.mask, b.theta - sim, 0.0), B, b.mask)
