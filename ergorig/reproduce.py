@@ -123,9 +123,9 @@ def summarise(an: dict[str, Analysis]) -> dict[str, Any]:
         p, t = a.compliant.params, truth[s]
         bode[s] = {"fitted": {"I_Eff": p.I_Eff, "K_Eff": p.K_Eff, "C_Eff": p.C_Eff},
                    "stderr": a.response_fit.stderr,
-                   "truth": {"I_Eff": t.I_Eff, "K_Eff": t.K_Eff, "C_Eff": t.C_Eff},
+                   "truth": {"I_Eff": t.I_Eff, "K_Eff": t.K, "C_Eff": t.C_Eff},
                    "transition_rpm": transition_rpm(p.K_Eff, p.I_Eff),
-                   "eq7_truth_rpm": transition_rpm(t.K_Eff, t.I_Eff),
+                   "eq7_truth_rpm": transition_rpm(t.K, t.I_Eff),
                    "points": len(a.response.H)}
     diff = {}
     for rpm in (60, 75):

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from pipeline.discovery import data as dd
-from pipeline.discovery.models import Spec, simulate_angle
+from pipeline.discovery.models import Spec
 from pipeline.transfer import transition_rpm
 
 if TYPE_CHECKING:
@@ -32,7 +32,6 @@ def _harm(g: np.ndarray) -> np.ndarray:
 
 def locate(b: dd.CycleBatch, mism: np.ndarray, spec: Spec) -> dict[str, Any]:
     """Describe a mismatch: crank-angle profile, harmonics, conditions."""
-    sim, _ = simulate_angle(spec, b)
     E = _detrended_grid(b, mism)                     # mismatch, rad
     S = _detrended_grid(b, np.where(b.mask, b.theta - mism, 0.0))  # model's own prediction
     Tq = _detrended_grid(b, b.torque)
@@ -40,7 +39,7 @@ def locate(b: dd.CycleBatch, mism: np.ndarray, spec: Spec) -> dict[str, Any]:
     mean_E = E.mean(axis=0)
     bins = 36
     prof = mean_E.reshape(bins, -1).mean(axis=1) * DEG
-    per_h = []
+    per_h: list[dict[str, Any]] = []
     for n in range(NH):
         ratio = (Sn[:, n] + En[:, n]).mean() / Sn[:, n].mean() if abs(Sn[:, n].mean()) > 0 else 0
         # Does the mismatch at this harmonic follow the torque cycle by cycle,
@@ -57,7 +56,7 @@ def locate(b: dd.CycleBatch, mism: np.ndarray, spec: Spec) -> dict[str, Any]:
             "model_phase_error_deg": float(np.degrees(np.angle(ratio))) if ratio else None,
             "locked_to": "crank angle" if locked > 2 * torque_part else "torque",
         })
-    strongest = max(per_h, key=lambda h: h["mismatch_amplitude_deg"])
+    strongest = max(per_h, key=lambda h: float(h["mismatch_amplitude_deg"] or 0.0))
     # Conditions: cadence groups (5 rpm) and low-torque phases.
     cad_groups = {}
     for g in np.unique(np.round(b.cadence / 5) * 5):
@@ -97,7 +96,8 @@ def describe_effect(a: dict[str, Any], b: dd.CycleBatch, noise: float) -> dict[s
         params = {"K_Eff": v["K_Eff"], "C_Eff": v["C_Eff"]}
         wz = transition_rpm(v["K_Eff"], f.spec.I_Eff)
         above = float(np.median(b.cadence)) > wz
-        evidence = (f"the residual's phase against torque {'flips from 180° to 0°' if above else 'keeps 180° but its gain falls'}"
+        change = "flips from 180° to 0°" if above else "keeps 180° but its gain falls"
+        evidence = (f"the residual's phase against torque {change}"
                     f" (transition ω_z ≈ {wz:.0f} rpm, cadence {np.median(b.cadence):.0f} rpm); "
                     f"a torsional compliance of {_fmt(v['K_Eff'], se.get('K_Eff'), 'N·m/rad')} "
                     "between crank and load explains it")
@@ -115,7 +115,8 @@ def describe_effect(a: dict[str, Any], b: dd.CycleBatch, noise: float) -> dict[s
         ratio = v["I_Eff"] / f.spec.nominal["I_Eff"]
         params = {"I_Eff": v["I_Eff"]}
         evidence = (f"the mismatch is proportional to the model's own prediction, the same at "
-                    f"every harmonic with no phase error: I_Eff is {_fmt(v['I_Eff'], se.get('I_Eff'), 'kg·m²', 2)}, "
+                    "every harmonic with no phase error: I_Eff is "
+                    f"{_fmt(v['I_Eff'], se.get('I_Eff'), 'kg·m²', 2)}, "
                     f"{100 * (ratio - 1):+.1f} % from nominal")
     elif name == "sensor_delay":
         params = {"delay_s": v["delay_s"]}

@@ -185,9 +185,8 @@ def _plausible(effect: str, f: Fit) -> tuple[bool, str]:
     v = f.spec.values
     if f.at_bound:
         return False, f"parameter(s) {', '.join(f.at_bound)} pinned at a bound"
-    if effect == "speed_dependent_resistance":
-        if v.get("c1", 0) <= 0 and v.get("c2", 0) <= 0:
-            return False, "no speed dependence"
+    if effect == "speed_dependent_resistance" and v.get("c1", 0) <= 0 and v.get("c2", 0) <= 0:
+        return False, "no speed dependence"
     if effect == "sensor_delay" and v.get("delay_s", 0) < 1e-3:
         return False, "delay below one sample (1 ms): not resolvable"
     if effect == "inertia_error":
@@ -225,7 +224,7 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
     accepted: list[dict[str, Any]] = []
     white = noise_floor(base.spec, b)
     while len(accepted) < max_effects and cand:
-        trials = []
+        trials: list[dict[str, Any]] = []
         for e in cand:
             say(f"testing {e}")
             f = fit(current.spec.plus(e), b)
