@@ -166,6 +166,7 @@ def read_mcap(path: str | Path) -> Recording:
     p = Path(path)
     seq_t: dict[str, tuple[list[int], list[float | None]]] = {
         "/crank/torque": ([], []), "/crank/angle": ([], [])}
+    saturated: list[int] = []
     meta: dict[str, Any] = {}
     try:
         with open(p, "rb") as fh:
@@ -175,6 +176,8 @@ def read_mcap(path: str | Path) -> Recording:
                 s, v = seq_t[channel.topic]
                 s.append(d["seq"])
                 v.append(d["value"])
+                if d.get("flags", 0) & 8:     # a saturated force channel: not a measurement
+                    saturated.append(d["seq"])
             fh.seek(0)
             reader = make_reader(fh)
             for m in reader.iter_metadata():
@@ -192,6 +195,8 @@ def read_mcap(path: str | Path) -> Recording:
     ang = np.full(n, np.nan)
     torque[np.array(ts)] = np.array([np.nan if x is None else x for x in tv])
     ang[np.array(as_)] = np.array([np.nan if x is None else x for x in av])
+    if saturated:
+        torque[np.array(saturated)] = np.nan
     fs = float(meta.get("sample_rate_hz", 1000.0))
     try:
         drive = orjson.loads(meta["nominal_model"]) if "nominal_model" in meta else {}

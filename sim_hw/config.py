@@ -67,6 +67,7 @@ class RiderConfig(StrictModel):
     ankle_amplitude_deg: float = Field(12.0, ge=0, le=45)
     cadence_time_constant_s: float = Field(2.0, gt=0.2, le=30)
     warmup_s: float = Field(8.0, ge=0, le=120, description="pedalling before the recording starts")
+    max_mean_torque_Nm: float = Field(70.0, gt=0, le=300, description="the rider's strength")
     plan: list[Segment] = Field(default_factory=lambda: [Segment(rpm=60, duration_s=3600)])
 
 

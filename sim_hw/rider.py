@@ -73,8 +73,12 @@ class Rider:
             dt = t - self._half_t0
             # PI on cadence, critically damped for the felt inertia.
             self.integral += err * dt
-            self.T_m = max(0.0, self.T_ff + self.I_feel * (2 * err / self.tau
-                                                        + self.integral / self.tau ** 2))
+            T = self.T_ff + self.I_feel * (2 * err / self.tau + self.integral / self.tau ** 2)
+            # A rider's mean crank torque is limited; beyond it, the cadence simply
+            # changes more slowly (and the integral does not wind up).
+            if T > self.cfg.max_mean_torque_Nm:
+                self.integral -= err * dt
+            self.T_m = min(max(0.0, T), self.cfg.max_mean_torque_Nm)
         if half % 2 == 0 or self._half < 0:  # a new revolution: fresh variability
             c = self.cfg
             self._T_cycle = self.rng.normal(0.0, c.variability_Nm)

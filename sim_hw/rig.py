@@ -208,10 +208,14 @@ class VirtualRig:
         ch = ch + np.asarray(s.force_offset_N) + np.outer(t, s.force_drift_N_per_s)
         if s.force_noise_N > 0:
             ch = ch + rng.normal(0.0, s.force_noise_N, ch.shape)
+        # A dynamometer beyond its range clips and says so (Status bit 0).
+        full = self.codec.by_name["PEDAL_R"].signal("ForceNormal").maximum or 1638.35
+        sat_r = ((np.abs(ch[:, 0]) > full) | (np.abs(ch[:, 1]) > full)).astype(float)
+        sat_l = ((np.abs(ch[:, 2]) > full) | (np.abs(ch[:, 3]) > full)).astype(float)
         pr = self.codec.encode_batch("PEDAL_R", {"Seq": seq, "ForceNormal": ch[:, 0],
-                                                 "ForceTangential": ch[:, 1]})
+                                                 "ForceTangential": ch[:, 1], "Status": sat_r})
         pl = self.codec.encode_batch("PEDAL_L", {"Seq": seq, "ForceNormal": ch[:, 2],
-                                                 "ForceTangential": ch[:, 3]})
+                                                 "ForceTangential": ch[:, 3], "Status": sat_l})
         base_t = t if t_wall0 is None else t_wall0 + (t - t[0])
         out: list[can.Message] = []
         pot_every = max(1, round(1000 / cfg.brake.pot_rate_hz))

@@ -37,6 +37,7 @@ class CycleBatch:
     full_torque: np.ndarray
     source: str
     speed: np.ndarray | None = None   # (C, L) smoothed measured crank speed, rad/s
+    cut: float = 0.0                  # crank angle where cycles start, rad
     sigma_theta: float = 0.0          # white angle noise, rad
     sigma_torque: float = 0.0         # white torque noise, N·m
 
@@ -97,7 +98,7 @@ def build(rec: Recording, block: int = 3, min_cycles: int = 12) -> CycleBatch:
                       index=idx, mask=mask, cadence=60.0 / periods, omega=omega,
                       k=ks, fold=fold, dt=1.0 / rec.sample_rate_hz, full_torque=torque,
                       source=rec.source, speed=smooth_speed(t, theta, mask, omega),
-                      sigma_theta=white_noise(theta, mask),
+                      cut=cut, sigma_theta=white_noise(theta, mask),
                       sigma_torque=white_noise(np.where(mask, torque[idx], 0.0), mask))
 
 
@@ -143,3 +144,7 @@ def on_phase_grid(batch: CycleBatch, y: np.ndarray, npts: int = 120) -> np.ndarr
         tt = batch.t[i, m] / batch.t[i, m][-1]
         out[i] = np.interp(grid, tt, y[i, m])
     return out
+
+
+def cut_angle_of(b: CycleBatch) -> float:
+    return b.cut

@@ -178,7 +178,8 @@ def _subset(b: dd.CycleBatch, sel: np.ndarray) -> dd.CycleBatch:
                          index=b.index[sel], mask=b.mask[sel], cadence=b.cadence[sel],
                          omega=b.omega[sel], k=b.k[sel], fold=b.fold[sel], dt=b.dt,
                          full_torque=b.full_torque, source=b.source,
-                         speed=None if b.speed is None else b.speed[sel])
+                         speed=None if b.speed is None else b.speed[sel], cut=b.cut,
+                         sigma_theta=b.sigma_theta, sigma_torque=b.sigma_torque)
 
 
 def _plausible(effect: str, f: Fit) -> tuple[bool, str]:
@@ -197,12 +198,12 @@ def _plausible(effect: str, f: Fit) -> tuple[bool, str]:
 
 
 def _paired(old: np.ndarray, new: np.ndarray) -> tuple[float, float]:
-    """Mean gain in validation mse, and a paired z on each cycle's log mse ratio
-    (one data point per cycle; scale-free, so plateaus with larger mismatch do
-    not dominate)."""
+    """Mean log reduction of validation mse per cycle, and its paired z (one
+    data point per cycle; scale-free, so a plateau or a single odd cycle with a
+    larger mismatch does not dominate)."""
     d = np.log(old) - np.log(new)
     se = float(d.std(ddof=1) / math.sqrt(len(d))) if len(d) > 1 else math.inf
-    return float(old.mean() - new.mean()), (float(d.mean()) / se if se > 0 else math.inf)
+    return float(d.mean()), (float(d.mean()) / se if se > 0 else math.inf)
 
 
 def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects: int = 3,
@@ -229,7 +230,7 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
             say(f"testing {e}")
             f = fit(current.spec.plus(e), b)
             gain, z = _paired(current.val_mse_per_cycle, f.val_mse_per_cycle)
-            rel = gain / max(float(current.val_mse_per_cycle.mean()), 1e-12)
+            rel = 1.0 - math.exp(-gain)   # geometric-mean reduction of per-cycle mse
             ok, why = _plausible(e, f)
             trials.append({"effect": e, "fit": f, "gain": gain, "z": z, "rel": rel, "ok": ok,
                            "why": why})

@@ -1,0 +1,88 @@
+"""Discovery over many seeds: what it names on null, single-effect, paired and
+out-of-library recordings, and how often it is wrong.
+
+Run: .venv/bin/python -m benchmarks.discovery_seeds [--seeds N] [--json OUT]
+Each case is a 75 s virtual-rig recording with a randomised rider, noise,
+cadence protocol, inertia and effect parameters (sim_hw.concealed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import tempfile
+import time
+from pathlib import Path
+
+from ergorig.discover import record_scenario
+from pipeline.discovery import discover
+from pipeline.recording import read_mcap
+from sim_hw.concealed import LIBRARY, scenario
+
+TOL = {"K_Eff": ("rel", 0.15), "delay_s": ("abs", 0.002), "I_Eff": ("rel", 0.03),
+       "c2": ("rel", 0.30), "I_Crk": ("rel", 0.30)}
+
+
+def param_ok(name: str, got: float, want: float) -> bool:
+    kind, tol = TOL[name]
+    return abs(got - want) <= (tol * abs(want) if kind == "rel" else tol)
+
+
+def run_case(effects: tuple[str, ...] | str, seed: int) -> dict:
+    sc = scenario(effects, seed)
+    with tempfile.TemporaryDirectory() as d:
+        path = record_scenario(sc, Path(d))
+        t0 = time.perf_counter()
+        r = discover(read_mcap(path)).to_dict()
+        el = time.perf_counter() - t0
+    named = [e["name"] for e in r["effects"]]
+    outside = effects == "outside"
+    params_ok = True
+    for e in r["effects"]:
+        for k, want in sc.truth.items():
+            if k in e["params"]:
+                params_ok &= param_ok(k, e["params"][k], want)
+    correct = (not named and not r["residual_explained"]) if outside \
+        else (sorted(named) == sorted(sc.effects) and params_ok)
+    return {"case": sc.name, "seed": seed, "named": named, "truth": sc.truth,
+            "params": {e["name"]: e["params"] for e in r["effects"]},
+            "explained": r["residual_explained"], "correct": bool(correct),
+            "rms_before": r["rms_before_deg"], "rms_after": r["rms_after_deg"],
+            "noise_floor": r["noise_floor_deg"], "discover_s": el}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seeds", type=int, default=4)
+    ap.add_argument("--json", metavar="OUT")
+    a = ap.parse_args()
+    cases: list[tuple[str, ...] | str] = [(), *[(e,) for e in LIBRARY],
+                                         ("drivetrain_compliance", "sensor_delay"),
+                                         ("inertia_error", "speed_dependent_resistance"),
+                                         "outside"]
+    rows = []
+    for seed in range(100, 100 + a.seeds):
+        for c in cases:
+            row = run_case(c, seed)
+            rows.append(row)
+            print(f"{row['case']:45s} seed {seed}: named {row['named']} "
+                  f"{'OK' if row['correct'] else 'WRONG'}  {row['rms_before']:.3f}→"
+                  f"{row['rms_after']:.3f}° (noise {row['noise_floor']:.3f}) "
+                  f"{row['discover_s']:.1f} s", flush=True)
+    by: dict[str, list[bool]] = {}
+    for r in rows:
+        by.setdefault(r["case"], []).append(r["correct"])
+    print("\ncase                                           correct")
+    for k, v in by.items():
+        print(f"{k:45s} {sum(v)}/{len(v)}")
+    null = [r for r in rows if r["case"] == "null"]
+    print(f"false discoveries on null recordings: {sum(bool(r['named']) for r in null)}/{len(null)}")
+    print(f"max discover time: {max(r['discover_s'] for r in rows):.1f} s")
+    if a.json:
+        Path(a.json).write_text(json.dumps(rows, indent=1, default=lambda x: None
+                                           if isinstance(x, float) and math.isnan(x) else x))
+
+
+if __name__ == "__main__":
+    main()

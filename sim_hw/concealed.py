@@ -1,0 +1,104 @@
+"""Recordings with concealed effects, for proving discrepancy discovery.
+
+:func:`scenario` draws, from a seed, a simulator configuration that hides
+zero, one or two effects from the nominal model the lab would give
+(the sidecar), with a randomised rider, noise, cadence protocol and inertia.
+``outside`` conceals an effect that is not in the discovery library (an
+encoder mounted off-centre: content locked to crank angle).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+LIBRARY = ("drivetrain_compliance", "freewheel_decoupling", "speed_dependent_resistance",
+           "inertia_error", "sensor_delay")
+
+
+@dataclass
+class Scenario:
+    name: str
+    effects: tuple[str, ...]
+    truth: dict[str, float]
+    sim: dict[str, Any]          # SimConfig overrides
+    nominal: dict[str, Any]      # the sidecar's model
+    seconds: float
+
+
+def _protocol(rng: np.random.Generator, seconds: float) -> list[dict[str, float]]:
+    """Cadence plateaus (3–4) across 50–95 rpm, or a slow sweep."""
+    if rng.random() < 0.25:
+        lo, hi = sorted(rng.uniform(50, 95, 2))
+        return [{"rpm": lo, "to_rpm": hi, "duration_s": seconds}]
+    n = int(rng.integers(3, 5))
+    rpms = np.sort(rng.choice(np.arange(50, 96, 5), n, replace=False))
+    if rng.random() < 0.5:
+        rpms = rpms[::-1]
+    return [{"rpm": float(r), "duration_s": seconds / n} for r in rpms]
+
+
+def scenario(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
+             preset: str | None = None) -> Scenario:
+    """A seeded random scenario hiding ``effects`` (``()`` for a null recording,
+    ``"outside"`` for an out-of-library effect)."""
+    eff: tuple[str, ...] = (effects,) if isinstance(effects, str) else tuple(effects)
+    rng = np.random.default_rng(seed)
+    if preset is None:
+        preset = "road" if ("drivetrain_compliance" in eff and rng.random() < 0.7) \
+            else ("monark" if rng.random() < 0.6 else "road")
+    I_nom = 101.6 if preset == "road" else 5.2
+    I_crk = float(rng.uniform(0.04, 0.09))
+    T = float(rng.uniform(15, 28))
+    drive: dict[str, Any] = {"I_Eff": I_nom, "I_Crk": I_crk, "K_Eff": None}
+    sensors: dict[str, Any] = {"force_noise_N": float(rng.uniform(0.3, 1.5))}
+    rider: dict[str, Any] = {
+        "mean_torque_shape": [float(rng.uniform(0.7, 1.2)), float(rng.uniform(0.55, 0.75)),
+                              float(rng.uniform(0.0, 0.15))],
+        "peak_angle_deg": float(rng.uniform(85, 115)),
+        "asymmetry": float(rng.uniform(-0.08, 0.08)),
+        "ankle_amplitude_deg": float(rng.uniform(5, 20)),
+        "plan": _protocol(rng, seconds),
+    }
+    truth: dict[str, float] = {}
+    nominal = {"kind": "rigid", "I_Eff": I_nom, "T_Eff": T, "I_Crk": I_crk}
+    for e in eff:
+        if e == "drivetrain_compliance":
+            truth["K_Eff"] = float(rng.uniform(1500, 6000))
+            drive["K_Eff"] = truth["K_Eff"]
+            drive["C_Eff"] = float(rng.uniform(0.5, 4.0))
+        elif e == "sensor_delay":
+            truth["delay_s"] = float(rng.uniform(0.003, 0.015))
+            sensors["torque_delay_s"] = truth["delay_s"]
+        elif e == "inertia_error":
+            ratio = float(rng.choice([-1, 1]) * rng.uniform(0.04, 0.10))
+            truth["I_Eff"] = I_nom * (1 + ratio)
+            drive["I_Eff"] = truth["I_Eff"]
+        elif e == "speed_dependent_resistance":
+            truth["c2"] = float(rng.uniform(0.01, 0.05)) if preset == "monark" \
+                else float(rng.uniform(0.05, 0.25))
+            drive["wind_c2"] = truth["c2"]
+        elif e == "freewheel_decoupling":
+            truth["I_Crk"] = float(rng.uniform(0.2, 0.5))
+            drive["freewheel"] = True
+            drive["I_Crk"] = truth["I_Crk"]
+            nominal["I_Crk"] = truth["I_Crk"]
+            rider["mean_torque_shape"][1] = float(rng.uniform(1.1, 1.25))  # choppy pedalling
+        elif e == "outside":
+            sensors["encoder_eccentricity_deg"] = float(rng.uniform(0.15, 0.4))
+            sensors["encoder_eccentricity_phase_deg"] = float(rng.uniform(0, 360))
+        else:
+            raise ValueError(f"unknown effect {e!r}; expected one of {LIBRARY} or 'outside'")
+    # The brake is set so that the resistance at the protocol's mean cadence is T.
+    c2 = drive.get("wind_c2", 0.0)
+    w_mid = np.mean([p["rpm"] for p in rider["plan"]]) * 2 * np.pi / 60
+    brake = {"T_Eff": max(T - c2 * w_mid ** 2, 2.0)}
+    if c2:
+        nominal["T_Eff"] = T
+    sim = {"preset": "custom", "seed": seed, "drive": drive, "brake": brake, "sensors": sensors,
+           "rider": rider}
+    name = "+".join(eff) if eff else "null"
+    return Scenario(name=name, effects=tuple(e for e in eff if e != "outside"), truth=truth,
+                    sim=sim, nominal=nominal, seconds=seconds)

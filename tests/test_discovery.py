@@ -1,0 +1,84 @@
+"""Discrepancy discovery on recordings with concealed effects: seeded,
+randomised scenarios (rider, noise, protocol, inertia and effect parameters
+all drawn from the seed), plus a recording from an independent simulator."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from ergorig.discover import record_scenario
+from ergorig.main import main
+from pipeline.discovery import discover
+from pipeline.recording import read_mcap
+from sim_hw.concealed import scenario
+from tests.independent_sim import record
+
+pytestmark = pytest.mark.slow
+
+
+def _run(effects, seed: int, tmp: Path):
+    sc = scenario(effects, seed)
+    return sc, discover(read_mcap(record_scenario(sc, tmp))).to_dict()
+
+
+def test_null_recording_claims_nothing(tmp_path: Path):
+    sc, r = _run((), 11, tmp_path)
+    assert r["effects"] == [] and r["residual_explained"]
+    assert r["rms_after_deg"] < 0.02
+
+
+@pytest.mark.parametrize("effect,seed,param,tol", [
+    ("drivetrain_compliance", 12, "K_Eff", ("rel", 0.15)),
+    ("sensor_delay", 13, "delay_s", ("abs", 0.002)),
+    ("inertia_error", 14, "I_Eff", ("rel", 0.03)),
+    ("freewheel_decoupling", 17, "I_Crk", ("rel", 0.3)),
+    ("speed_dependent_resistance", 18, "c2", ("rel", 0.3)),
+])
+def test_single_effect_named_with_its_parameter(tmp_path: Path, effect, seed, param, tol):
+    sc, r = _run((effect,), seed, tmp_path)
+    assert [e["name"] for e in r["effects"]] == [effect], r["summary"]
+    got, want = r["effects"][0]["params"][param], sc.truth[param]
+    kind, t = tol
+    assert abs(got - want) <= (t * want if kind == "rel" else t), (got, want)
+    assert r["rms_after_deg"] < r["rms_before_deg"] and r["residual_explained"], r["summary"]
+    assert r["effects"][0]["evidence"]
+
+
+def test_both_members_of_a_pair_are_named(tmp_path: Path):
+    sc, r = _run(("drivetrain_compliance", "sensor_delay"), 15, tmp_path)
+    assert sorted(e["name"] for e in r["effects"]) == ["drivetrain_compliance", "sensor_delay"]
+    p = {e["name"]: e["params"] for e in r["effects"]}
+    assert abs(p["drivetrain_compliance"]["K_Eff"] / sc.truth["K_Eff"] - 1) < 0.15
+    assert abs(p["sensor_delay"]["delay_s"] - sc.truth["delay_s"]) < 0.002
+
+
+def test_out_of_library_effect_is_reported_as_unexplained(tmp_path: Path):
+    sc, r = _run("outside", 16, tmp_path)
+    assert r["effects"] == [], r["summary"]
+    assert r["residual_explained"] is False
+    u = r["unexplained"]
+    assert u["harmonic"] == 1 and u["locked_to"] == "crank angle"
+    assert "no effect in the library" in r["summary"]
+
+
+def test_cli_on_an_independent_simulators_csv(tmp_path: Path, capsys):
+    csv = record(tmp_path / "lab2.csv", I_Eff=60.0, K=4000.0, C=2.0, rpm=70, seconds=30)
+    assert main(["discover", str(csv), "--json", "--report", str(tmp_path / "rep")]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [e["name"] for e in out["effects"]] == ["drivetrain_compliance"], out["summary"]
+    assert abs(out["effects"][0]["params"]["K_Eff"] / 4000 - 1) < 0.15
+    assert set(out) >= {"base_model", "noise_floor_deg", "rms_before_deg", "rms_after_deg",
+                        "effects", "residual_explained", "unexplained"}
+    for p in out["report"].values():
+        assert Path(p).stat().st_size > 10_000
+
+
+def test_discover_refuses_bad_input(tmp_path: Path, capsys):
+    p = tmp_path / "x.csv"
+    p.write_text("t_s,crank_angle_deg\n0,0\n")
+    (tmp_path / "x.yaml").write_text("sample_rate_hz: 1000\nmodel: {I_Eff: 5, T_Eff: 20}\n")
+    assert main(["discover", str(p), "--json"]) == 2
+    assert "missing column" in json.loads(capsys.readouterr().out)["error"]
