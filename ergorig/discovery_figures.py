@@ -37,12 +37,12 @@ def report(d: Discovery, out: Path) -> dict[str, str]:
     ang = (np.arange(360) + cut_deg) % 360
     order = np.argsort(ang)
     fig, ax = plt.subplots(figsize=(8, 4.5))
-    for label, m, st in (("nominal model", d.base.mism, dict(color="tab:red")),
-                         ("with discovered effects", d.final.mism, dict(color="tab:blue"))):
+    for label, m, color in (("nominal model", d.base.mism, "tab:red"),
+                            ("with discovered effects", d.final.mism, "tab:blue")):
         g = _grid(d, m)[val]
         mu, sd = g.mean(axis=0)[order], g.std(axis=0)[order]
-        ax.plot(ang[order], mu, label=f"{label}: rms {np.sqrt(np.mean(g ** 2)):.3f}°", **st)
-        ax.fill_between(ang[order], mu - sd, mu + sd, alpha=0.2, **st)
+        ax.plot(ang[order], mu, color=color, label=f"{label}: rms {np.sqrt(np.mean(g ** 2)):.3f}°")
+        ax.fill_between(ang[order], mu - sd, mu + sd, alpha=0.2, color=color)
     ax.axhline(0, color="0.5", lw=0.8)
     ax.set_xlabel("crank angle from TDC (deg)")
     ax.set_ylabel("mismatch, recorded − simulated (deg)")

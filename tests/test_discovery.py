@@ -25,7 +25,7 @@ def _run(effects, seed: int, tmp: Path):
 
 
 def test_null_recording_claims_nothing(tmp_path: Path):
-    sc, r = _run((), 11, tmp_path)
+    _sc, r = _run((), 11, tmp_path)
     assert r["effects"] == [] and r["residual_explained"]
     assert r["rms_after_deg"] < 0.02
 
@@ -56,7 +56,7 @@ def test_both_members_of_a_pair_are_named(tmp_path: Path):
 
 
 def test_out_of_library_effect_is_reported_as_unexplained(tmp_path: Path):
-    sc, r = _run("outside", 16, tmp_path)
+    _sc, r = _run("outside", 16, tmp_path)
     assert r["effects"] == [], r["summary"]
     assert r["residual_explained"] is False
     u = r["unexplained"]

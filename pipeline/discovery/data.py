@@ -74,6 +74,11 @@ def build(rec: Recording, block: int = 3, min_cycles: int = 12) -> CycleBatch:
     cut = cut_angle(rec)
     cycles = [c for c in cy.segment_cycles(rec.t, rec.angle - cut)
               if np.isfinite(torque[c.i0:c.i1 + 1]).all()]
+    # A revolution taking more than twice the median period is a stall, not
+    # pedalling; it would also set the padded length of every row.
+    if cycles:
+        med = float(np.median([c.period for c in cycles]))
+        cycles = [c for c in cycles if c.period <= 2.0 * med]
     if len(cycles) < min_cycles:
         raise AnalysisError(f"{rec.source}: {len(cycles)} complete cycles, need {min_cycles} "
                             "for discovery")

@@ -93,7 +93,7 @@ def describe_effect(a: dict[str, Any], b: dd.CycleBatch, noise: float) -> dict[s
     se = f.stderr
     params: dict[str, float] = {}
     if name == "drivetrain_compliance":
-        params = {"K_Eff": v["K_Eff"], "C_Eff": v["C_Eff"]}
+        params = {"K_Eff": v["K_Eff"], "C_Eff": f.spec.C, "damping_ratio": v["zeta"]}
         wz = transition_rpm(v["K_Eff"], f.spec.I_Eff)
         above = float(np.median(b.cadence)) > wz
         change = "flips from 180° to 0°" if above else "keeps 180° but its gain falls"

@@ -18,8 +18,11 @@
 from __future__ import annotations
 
 import math
+import multiprocessing as mp
+import os
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -131,10 +134,15 @@ def fit(spec: Spec, b: dd.CycleBatch, starts: bool = True) -> Fit:
     # Coarse starts over the candidates' grids (one evaluation each), then refine.
     cands: list[dict[str, float]] = [{p.name: spec.value(p.name) if p.name in spec.values
                                       else p.start[0] for p in params}]
+    defaults = {p.name: p.start[0] for p in params}
     if starts:
+        # Restart the earlier effects too: a parameter that absorbed another
+        # effect's signature (damping for a delay) must be free to let go.
+        cands.append(defaults)
         for p in params:
             for s in p.start[1:]:
                 cands.append({**cands[0], p.name: s})
+                cands.append({**defaults, p.name: s})
     best_x, best_cost = None, math.inf
     for c in cands:
         x = np.clip(pack(c), lo, hi)
@@ -144,7 +152,7 @@ def fit(spec: Spec, b: dd.CycleBatch, starts: bool = True) -> Fit:
             best_x, best_cost = x, cost
     assert best_x is not None
     sol = least_squares(resid, best_x, bounds=(lo, hi), x_scale="jac", diff_step=1e-4,
-                        max_nfev=60)
+                        max_nfev=40)
     vals = unpack(sol.x)
     final = spec.with_values(vals)
     m_all = mismatch(final, b)
@@ -165,7 +173,7 @@ def fit(spec: Spec, b: dd.CycleBatch, starts: bool = True) -> Fit:
         stderr[p.name] = vals[p.name] * sd if p.log else sd
         span = hi[i] - lo[i]
         if p.name != "T0" and (sol.x[i] - lo[i] < 1e-3 * span or hi[i] - sol.x[i] < 1e-3 * span) \
-                and not (p.name in ("C_Eff", "c1", "c2", "delay_s") and sol.x[i] - lo[i] < 1e-3 * span):
+                and not (p.name in ("zeta", "c1", "c2", "delay_s") and sol.x[i] - lo[i] < 1e-3 * span):
             at_bound.append(p.name)
     return Fit(spec=final,
                train_rms_deg=float(np.sqrt(mse[train].mean())),
@@ -182,10 +190,45 @@ def _subset(b: dd.CycleBatch, sel: np.ndarray) -> dd.CycleBatch:
                          sigma_theta=b.sigma_theta, sigma_torque=b.sigma_torque)
 
 
-def _plausible(effect: str, f: Fit) -> tuple[bool, str]:
+def torque_balance(b: dd.CycleBatch, I_Eff: float) -> np.ndarray:
+    """Each cycle's measured resistance: mean(T_c) − I_Eff·(mean angular acceleration)."""
+    n = b.mask.sum(axis=1)
+    mean_t = (b.torque * b.mask).sum(axis=1) / n
+    assert b.speed is not None
+    last = b.speed[np.arange(b.n), n - 1]
+    T = b.t[np.arange(b.n), n - 1]
+    return mean_t - I_Eff * (last - b.speed[:, 0]) / T
+
+
+def _balance_agrees(f: Fit, b: dd.CycleBatch) -> tuple[bool, str]:
+    """The signature of speed-dependent resistance: the cycle-mean torque
+    balance drifts with cadence as the fitted curve says.  Content locked to
+    crank angle can mimic it in the simulation fit, but not in the balance."""
+    bal = torque_balance(b, f.spec.I_Eff)
+    w = b.omega
+    X = np.column_stack([np.ones_like(w), w * w])
+    coef, *_ = np.linalg.lstsq(X, bal, rcond=None)
+    resid = bal - X @ coef
+    se_slope = float(np.sqrt(resid @ resid / max(len(w) - 2, 1) /
+                             max(((w * w - (w * w).mean()) ** 2).sum(), 1e-12)))
+    span = float(w.max() ** 2 - w.min() ** 2)
+    model = f.spec.resistance(np.array([w.min(), w.max()]))
+    d_model = float(model[1] - model[0])
+    d_bal = float(coef[1]) * span
+    if abs(d_model - d_bal) > 0.5 * abs(d_model) + 3 * se_slope * span:
+        return False, (f"the cycle-mean torque balance changes by {d_bal:.2f} N·m over the "
+                       f"cadence range, the fitted curve by {d_model:.2f} N·m")
+    return True, ""
+
+
+def _plausible(effect: str, f: Fit, b: dd.CycleBatch) -> tuple[bool, str]:
     v = f.spec.values
     if f.at_bound:
         return False, f"parameter(s) {', '.join(f.at_bound)} pinned at a bound"
+    if effect == "speed_dependent_resistance":
+        ok, why = _balance_agrees(f, b)
+        if not ok:
+            return False, why
     if effect == "speed_dependent_resistance" and v.get("c1", 0) <= 0 and v.get("c2", 0) <= 0:
         return False, "no speed dependence"
     if effect == "sensor_delay" and v.get("delay_s", 0) < 1e-3:
@@ -206,9 +249,34 @@ def _paired(old: np.ndarray, new: np.ndarray) -> tuple[float, float]:
     return float(d.mean()), (float(d.mean()) / se if se > 0 else math.inf)
 
 
+_SHARED: dd.CycleBatch | None = None
+
+
+def _fit_shared(spec: Spec) -> Fit:
+    assert _SHARED is not None
+    return fit(spec, _SHARED)
+
+
+def _fit_all(specs: list[Spec], b: dd.CycleBatch, workers: int) -> list[Fit]:
+    """Fit candidate models, in parallel across cores when there are several.
+    Workers are forked after the batch is set, so it is shared, not pickled."""
+    global _SHARED
+    if workers <= 1 or len(specs) <= 1 or "fork" not in mp.get_all_start_methods():
+        return [fit(s, b) for s in specs]
+    _SHARED = b
+    try:
+        with ProcessPoolExecutor(max_workers=min(workers, len(specs)),
+                                 mp_context=mp.get_context("fork")) as pool:
+            return list(pool.map(_fit_shared, specs))
+    finally:
+        _SHARED = None
+
+
 def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects: int = 3,
-             progress: Callable[[str], None] | None = None) -> Discovery:
+             progress: Callable[[str], None] | None = None, workers: int | None = None
+             ) -> Discovery:
     t_start = time.perf_counter()
+    workers = workers if workers is not None else (os.cpu_count() or 1)
     say = progress or (lambda s: None)
     b = dd.build(rec)
     nom = rec.nominal
@@ -226,12 +294,12 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
     white = noise_floor(base.spec, b)
     while len(accepted) < max_effects and cand:
         trials: list[dict[str, Any]] = []
-        for e in cand:
-            say(f"testing {e}")
-            f = fit(current.spec.plus(e), b)
+        say(f"testing {', '.join(cand)}")
+        fits = _fit_all([current.spec.plus(e) for e in cand], b, workers)
+        for e, f in zip(cand, fits, strict=True):
             gain, z = _paired(current.val_mse_per_cycle, f.val_mse_per_cycle)
             rel = 1.0 - math.exp(-gain)   # geometric-mean reduction of per-cycle mse
-            ok, why = _plausible(e, f)
+            ok, why = _plausible(e, f, b)
             trials.append({"effect": e, "fit": f, "gain": gain, "z": z, "rel": rel, "ok": ok,
                            "why": why})
         trials.sort(key=lambda tr: -tr["gain"])

@@ -35,8 +35,10 @@ class Param:
 def effect_params(effect: str, nominal: dict[str, float]) -> list[Param]:
     I = nominal["I_Eff"]
     if effect == "drivetrain_compliance":
+        # Damping as the crank-side mode's damping ratio: a chain drive is
+        # lightly damped, so ζ ≤ 0.7 keeps C physical whatever K is.
         return [Param("K_Eff", 50.0, 2e5, log=True, start=(300, 1000, 3000, 10000, 40000)),
-                Param("C_Eff", 0.0, 200.0, start=(1.0,))]
+                Param("zeta", 0.0, 0.7, start=(0.05, 0.3))]
     if effect == "freewheel_decoupling":
         return [Param("threshold_Nm", -3.0, 5.0, start=(0.0, 1.0)),
                 Param("I_Crk", 0.02, 2.0, log=True, start=(0.1, 0.4))]
@@ -64,7 +66,7 @@ class Spec:
             name, self.nominal.get(name, 0.0))
 
     def params(self) -> list[Param]:
-        ps = [Param("T0", -50.0, 500.0, start=(self.nominal["T_Eff"],))]
+        ps = [Param("T0", 0.0, 500.0, start=(self.nominal["T_Eff"],))]
         for e in self.effects:
             ps += effect_params(e, self.nominal)
         return ps
@@ -83,8 +85,11 @@ class Spec:
 
     @property
     def C(self) -> float:
-        return self.value("C_Eff") if "drivetrain_compliance" in self.effects \
-            else self.nominal.get("C_Eff", 0.0)
+        if "drivetrain_compliance" not in self.effects:
+            return self.nominal.get("C_Eff", 0.0)
+        ic = self.I_Crk
+        i_red = ic * (self.I_Eff - ic) / self.I_Eff
+        return 2.0 * self.value("zeta") * math.sqrt(self.K * i_red)
 
     @property
     def I_Eff(self) -> float:
