@@ -15,18 +15,30 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 from ergorig.discover import record_scenario
 from pipeline.discovery import discover
 from pipeline.recording import read_mcap
 from sim_hw.concealed import LIBRARY, scenario
 
 TOL = {"K_Eff": ("rel", 0.15), "delay_s": ("abs", 0.002), "I_Eff": ("rel", 0.03),
-       "c2": ("rel", 0.30), "I_Crk": ("rel", 0.30)}
+       "I_Crk": ("rel", 0.30)}
 
 
 def param_ok(name: str, got: float, want: float) -> bool:
     kind, tol = TOL[name]
     return abs(got - want) <= (tol * abs(want) if kind == "rel" else tol)
+
+
+def resistance_ok(p: dict, sc) -> bool:
+    rpms = [q["rpm"] for q in sc.sim["rider"]["plan"]] + [q.get("to_rpm") or q["rpm"]
+                                                           for q in sc.sim["rider"]["plan"]]
+    w = np.linspace(min(rpms), max(rpms), 20) * 2 * np.pi / 60
+    true = sc.sim["brake"]["T_Eff"] + sc.truth["c2"] * w ** 2
+    got = p["T0"] + p["c1"] * w + p["c2"] * w ** 2
+    span = float(true.max() - true.min())
+    return bool(np.abs((got - got.mean()) - (true - true.mean())).max() <= max(0.05 * span, 0.3))
 
 
 def run_case(effects: tuple[str, ...] | str, seed: int) -> dict:
@@ -41,8 +53,11 @@ def run_case(effects: tuple[str, ...] | str, seed: int) -> dict:
     params_ok = True
     for e in r["effects"]:
         for k, want in sc.truth.items():
-            if k in e["params"]:
+            if k in e["params"] and k in TOL:
                 params_ok &= param_ok(k, e["params"][k], want)
+        if e["name"] == "speed_dependent_resistance":
+            # c1 and c2 trade off over a narrow cadence range: judge the curve.
+            params_ok &= resistance_ok(e["params"], sc)
     correct = (not named and not r["residual_explained"]) if outside \
         else (sorted(named) == sorted(sc.effects) and params_ok)
     return {"case": sc.name, "seed": seed, "named": named, "truth": sc.truth,

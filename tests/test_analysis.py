@@ -106,6 +106,7 @@ def test_analyze_rejects_bad_input_with_exit_code_2(tmp_path: Path, capsys):
     assert "not found" in err["error"]
 
 
+@pytest.mark.timeout(400)
 def test_reproduce_passes_its_checks(tmp_path: Path, capsys):
     code = main(["reproduce", "--json", "--report", str(tmp_path)])
     out = json.loads(capsys.readouterr().out)

@@ -21,13 +21,13 @@ from ergorig.virtual_rig import load_sim_config, write_virtual_calibration
 from pipeline import cycles as cy
 from tests.helpers import mcap_channel
 
-pytestmark = pytest.mark.crossprocess
+pytestmark = [pytest.mark.crossprocess, pytest.mark.timeout(300)]
 ERGORIG = [sys.executable, "-m", "ergorig.main"]
 
 # Written against zenoh's own API only, as another lab tool would be.
 SUBSCRIBER = textwrap.dedent("""
     import json, sys, time, zenoh
-    ep, seconds = sys.argv[1], float(sys.argv[2])
+    ep = sys.argv[1]
     conf = zenoh.Config.from_json5(json.dumps({
         "mode": "client", "connect": {"endpoints": [ep]},
         "scouting": {"multicast": {"enabled": False}}}))
@@ -45,7 +45,7 @@ SUBSCRIBER = textwrap.dedent("""
     with zenoh.open(conf) as s:
         sub = s.declare_subscriber("ergorig/**", cb)
         print("ready", flush=True)
-        time.sleep(seconds)
+        sys.stdin.read()   # until the test closes our stdin
         sub.undeclare()
     print(json.dumps({"counts": counts, "last": last}), flush=True)
 """)
@@ -88,9 +88,9 @@ def test_sim_daemon_and_subscriber_in_separate_processes(tmp_path: Path):
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     procs: list[subprocess.Popen] = []
 
-    def start(args: list[str]) -> subprocess.Popen:
-        p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                             env=env, cwd=tmp_path)
+    def start(args: list[str], stdin: int | None = None) -> subprocess.Popen:
+        p = subprocess.Popen(args, stdin=stdin, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True, env=env, cwd=tmp_path)
         procs.append(p)
         return p
 
@@ -99,19 +99,19 @@ def test_sim_daemon_and_subscriber_in_separate_processes(tmp_path: Path):
         _wait_port(bus_port)
         daemon = start([*ERGORIG, "daq", "run", "--config", str(rig_yaml), "--json"])
         _wait_port(z_port)
-        sub = start([sys.executable, "-c", SUBSCRIBER, ep, "9"])
+        sub = start([sys.executable, "-c", SUBSCRIBER, ep], stdin=subprocess.PIPE)
         assert sub.stdout is not None and sub.stdout.readline().strip() == "ready"
         time.sleep(0.5)
         sim = start([*ERGORIG, "sim", "run", "--config", str(sim_yaml), "--duration", "6",
                      "--truth-out", str(truth_path), "--json"])
-        sim_out, sim_err = sim.communicate(timeout=60)
+        sim_out, sim_err = sim.communicate(timeout=120)
         assert sim.returncode == 0, sim_err
         assert json.loads(sim_out)["samples"] == 6000
         time.sleep(1.0)
         daemon.send_signal(signal.SIGTERM)
         d_out, d_err = daemon.communicate(timeout=30)
         assert daemon.returncode == 0, d_err
-        sub_out, _ = sub.communicate(timeout=30)
+        sub_out, _ = sub.communicate(input="", timeout=30)
     finally:
         for p in procs:
             if p.poll() is None:

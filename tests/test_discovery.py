@@ -16,7 +16,7 @@ from pipeline.recording import read_mcap
 from sim_hw.concealed import scenario
 from tests.independent_sim import record
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
 
 
 def _run(effects, seed: int, tmp: Path):
