@@ -1,0 +1,109 @@
+"""``ergorig plan`` — dynamic equivalence between road riding and the lab."""
+
+from __future__ import annotations
+
+import argparse
+
+from ergorig.cli_util import OK, emit_json
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("plan", help="plan an emulation: road ↔ ergometer equivalence",
+                       description="Dynamic equivalence (paper eqs. 3–7, Table 2) and the "
+                                   "Martin et al. (1998) road-load model.")
+    ps = p.add_subparsers(dest="plan_command", metavar="WHAT", required=True)
+    r = ps.add_parser("road", help="I_Eff, T_Eff, work rate, speed, K_Eff and ω_z of a road "
+                                   "situation")
+    r.add_argument("--gear", required=True, help="chainring/cog, e.g. 52/17")
+    r.add_argument("--cadence", type=float, required=True, metavar="RPM")
+    r.add_argument("--model", choices=["eq5", "eq4", "martin"], default="eq5",
+                   help="eq5: the paper's simplified form (nominal rider); eq4: explicit masses "
+                        "with the Martin road load; martin: the same, named for clarity")
+    r.add_argument("--rider-mass", type=float, default=77.8)
+    r.add_argument("--bike-mass", type=float, default=12.3)
+    r.add_argument("--wheel-radius", type=float)
+    r.add_argument("--grade", type=float, default=0.0, help="rise/run")
+    r.add_argument("--wind", type=float, default=0.0, metavar="MPS", help="headwind, m/s")
+    r.add_argument("--json", action="store_true")
+    r.set_defaults(func=run_road)
+    e = ps.add_parser("equivalent", help="the road situation a lab setup emulates")
+    e.add_argument("--inertia", type=float, required=True, metavar="KGM2")
+    e.add_argument("--cadence", type=float, required=True, metavar="RPM")
+    e.add_argument("--power", type=float, required=True, metavar="W")
+    e.add_argument("--json", action="store_true")
+    e.set_defaults(func=run_equivalent)
+    t = ps.add_parser("table2", help="the paper's Table 2: I_Eff of laboratory situations")
+    t.add_argument("--json", action="store_true")
+    t.set_defaults(func=run_table2)
+    m = ps.add_parser("martin-example", help="the Martin et al. worked example, term by term")
+    m.add_argument("--json", action="store_true")
+    m.set_defaults(func=run_martin)
+
+
+def _table(title: str, rows: list[tuple[str, str]]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=title, show_header=False)
+    for k, v in rows:
+        t.add_row(k, v)
+    Console().print(t)
+
+
+def run_road(a: argparse.Namespace) -> int:
+    from emulator_control.planner import plan_road
+
+    p = plan_road(a.gear, a.cadence, model=a.model, rider_mass=a.rider_mass,
+                  bike_mass=a.bike_mass, wheel_radius=a.wheel_radius, grade=a.grade,
+                  wind_mps=a.wind)
+    if a.json:
+        emit_json(p.to_dict())
+        return OK
+    rows = [("I_Eff", f"{p.I_Eff:.2f} kg·m²"), ("T_Eff", f"{p.T_Eff:.2f} N·m"),
+            ("work rate", f"{p.work_rate_W:.1f} W"), ("speed", f"{p.speed_mps:.2f} m/s"),
+            ("road K_Eff", f"{p.K_Eff_road:.0f} N·m/rad"),
+            ("transition ω_z", f"{p.transition_rpm:.1f} rpm"), ("rigid model", p.note)]
+    for k, v in (p.terms_W or {}).items():
+        if k != "total":
+            rows.append((f"  {k}", f"{v:.2f}" + (" m/s" if k == "air_speed" else " W")))
+    _table(f"road riding, {p.gear} at {p.cadence_rpm:g} rpm ({p.model})", rows)
+    return OK
+
+
+def run_equivalent(a: argparse.Namespace) -> int:
+    from emulator_control.planner import plan_equivalent
+
+    o = plan_equivalent(a.inertia, a.cadence, a.power)
+    if a.json:
+        emit_json(o)
+        return OK
+    _table(f"{a.inertia} kg·m² at {a.cadence:g} rpm and {a.power:g} W", [
+        ("road gear", f"{o['gear']} (g_r = {o['gear_ratio']:.3f})"),
+        ("lab T_Eff", f"{o['T_Eff_lab']:.2f} N·m"),
+        ("road T_Eff in still air", f"{o['T_Eff_road']:.2f} N·m"),
+        ("headwind needed", f"{o['headwind_mps']:.1f} m/s"),
+        ("road speed", f"{o['speed_mps']:.2f} m/s")])
+    return OK
+
+
+def run_table2(a: argparse.Namespace) -> int:
+    from pipeline.equivalence import table2
+
+    rows = table2()
+    if a.json:
+        emit_json({"table2": rows})
+        return OK
+    _table("Table 2: I_Eff (kg·m²), min at 42/28, max at 52/13",
+           [(str(r["situation"]), f"{r['I_Eff_min']:.1f} – {r['I_Eff_max']:.1f}") for r in rows])
+    return OK
+
+
+def run_martin(a: argparse.Namespace) -> int:
+    from emulator_control.planner import martin_example
+
+    t = martin_example()
+    if a.json:
+        emit_json(t)
+        return OK
+    _table("Martin et al. (1998) worked example", [(k, f"{v:.3f}") for k, v in t.items()])
+    return OK
