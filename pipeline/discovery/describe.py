@@ -127,7 +127,8 @@ def describe_effect(a: dict[str, Any], b: dd.CycleBatch, noise: float) -> dict[s
         evidence = ""
     out = {"name": name, "params": params,
            "stderr": {k: se[k] for k in params if k in se},
-           "rms_before_deg": a["before_rms_deg"], "rms_after_deg": f.val_rms_deg,
+           "rms_before_deg": a["before_rms_deg"],
+           "rms_after_deg": a.get("step_rms_deg", f.val_rms_deg),
            "z": a["z"], "relative_improvement": a["rel"], "evidence": evidence}
     if a.get("rival"):
         out["ambiguous_with"] = a["rival"]

@@ -272,6 +272,34 @@ def _fit_all(specs: list[Spec], b: dd.CycleBatch, workers: int) -> list[Fit]:
         _SHARED = None
 
 
+def _prune(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch, workers: int,
+           steps: list[dict[str, Any]]) -> tuple[Fit, list[dict[str, Any]]]:
+    """Backward elimination: an effect accepted early may be made redundant by
+    later ones (a stand-in for a delay before the delay was found).  Refit the
+    final model without each effect; drop it if the model without it is not
+    significantly worse, or if its own parameters no longer say anything."""
+    changed = True
+    while changed and len(accepted) > 1:
+        changed = False
+        effects = current.spec.effects
+        reduced = [current.spec.without(e) for e in effects]
+        fits = _fit_all(reduced, b, workers)
+        for e, f in zip(effects, fits, strict=True):
+            gain, z = _paired(f.val_mse_per_cycle, current.val_mse_per_cycle)
+            rel = 1.0 - math.exp(-gain)
+            ok, why = _plausible(e, current, b)
+            if not ok or z < MIN_Z or rel < MIN_IMPROVEMENT:
+                steps.append({"pruned": e, "z_without": z, "relative_improvement": rel,
+                              "note": why or "not needed once the others are in"})
+                current = f
+                accepted = [a for a in accepted if a["name"] != e]
+                for a in accepted:
+                    a["fit"] = f
+                changed = True
+                break
+    return current, accepted
+
+
 def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects: int = 3,
              progress: Callable[[str], None] | None = None, workers: int | None = None
              ) -> Discovery:
@@ -321,8 +349,12 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
         current = best["fit"]
         cand.remove(best["effect"])
         accepted.append({"name": best["effect"], "fit": best["fit"], "z": best["z"],
+                         "step_rms_deg": best["fit"].val_rms_deg,
                          "rel": best["rel"], "rival": rival["effect"] if rival else None,
                          "before_rms_deg": step["before_rms_deg"]})
+    current, accepted = _prune(current, accepted, b, workers, steps)
+    for a in accepted:        # parameters as in the final model
+        a["fit"] = current
     noise = incoherent(current.mism, b)
     explained = current.val_rms_deg <= NOISE_RATIO * noise
     loc_before = locate(b, base.mism, base.spec)

@@ -77,6 +77,12 @@ class Spec:
     def plus(self, effect: str) -> Spec:
         return Spec(self.nominal, (*self.effects, effect), dict(self.values))
 
+    def without(self, effect: str) -> Spec:
+        """The model without ``effect`` and without its parameters."""
+        drop = {p.name for p in effect_params(effect, self.nominal)}
+        return Spec(self.nominal, tuple(e for e in self.effects if e != effect),
+                    {k: v for k, v in self.values.items() if k not in drop})
+
     # -- physical quantities ---------------------------------------------------
     @property
     def K(self) -> float:
