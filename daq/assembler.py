@@ -75,6 +75,10 @@ class SampleAssembler:
         self.counts = AssemblerCounts()
         self._pending_flush: Samples | None = None
 
+    def unwrap(self, seq: np.ndarray) -> np.ndarray:
+        """Absolute sample indices of 16-bit sequence counters (nearest to the newest)."""
+        return self._unwrap(seq)
+
     def _unwrap(self, seq: np.ndarray) -> np.ndarray:
         ref = self.newest if self.newest >= 0 else int(seq[0])
         d = ((seq.astype(np.int64) - ref + 32768) & 0xFFFF) - 32768

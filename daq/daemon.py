@@ -230,8 +230,7 @@ class Daemon:
 
     def _rel_index(self, seq: np.ndarray) -> np.ndarray:
         # Pot frames carry the sample counter; place them on the session's index.
-        ref = self.asm.newest if self.asm.newest >= 0 else int(seq[0])
-        absx = ref + (((seq.astype(np.int64) - ref + 32768) & 0xFFFF) - 32768)
+        absx = self.asm.unwrap(seq)
         base = self.index0 if self.index0 is not None else (self.asm.cursor or int(absx[0]))
         return absx - base
 

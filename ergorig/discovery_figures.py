@@ -18,11 +18,7 @@ DEG = 180 / math.pi
 
 
 def _grid(d: Discovery, y: np.ndarray) -> np.ndarray:
-    g = dd.on_phase_grid(d.batch, y, 360)
-    tau = np.arange(360) / 360
-    X = np.column_stack([np.ones(360), tau])
-    coef, *_ = np.linalg.lstsq(X, g.T, rcond=None)
-    return (g - (X @ coef).T) * DEG
+    return detrended_grid(d.batch, y, 360) * DEG
 
 
 def report(d: Discovery, out: Path) -> dict[str, str]:
