@@ -13,6 +13,7 @@ import numpy as np
 
 from pipeline.discovery import Discovery
 from pipeline.discovery import data as dd
+from pipeline.discovery.describe import detrended_grid
 
 DEG = 180 / math.pi
 
