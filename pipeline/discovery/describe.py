@@ -18,7 +18,7 @@ DEG = 180.0 / math.pi
 NH = 6
 
 
-def _detrended_grid(b: dd.CycleBatch, y: np.ndarray, npts: int = 360) -> np.ndarray:
+def detrended_grid(b: dd.CycleBatch, y: np.ndarray, npts: int = 360) -> np.ndarray:
     g = dd.on_phase_grid(b, y, npts)
     tau = np.arange(npts) / npts
     X = np.column_stack([np.ones(npts), tau])
@@ -32,9 +32,9 @@ def _harm(g: np.ndarray) -> np.ndarray:
 
 def locate(b: dd.CycleBatch, mism: np.ndarray, spec: Spec) -> dict[str, Any]:
     """Describe a mismatch: crank-angle profile, harmonics, conditions."""
-    E = _detrended_grid(b, mism)                     # mismatch, rad
-    S = _detrended_grid(b, np.where(b.mask, b.theta - mism, 0.0))  # model's own prediction
-    Tq = _detrended_grid(b, b.torque)
+    E = detrended_grid(b, mism)                     # mismatch, rad
+    S = detrended_grid(b, np.where(b.mask, b.theta - mism, 0.0))  # model's own prediction
+    Tq = detrended_grid(b, b.torque)
     En, Sn, Tn = _harm(E), _harm(S), _harm(Tq)
     mean_E = E.mean(axis=0)
     bins = 36
