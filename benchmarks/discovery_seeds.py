@@ -70,6 +70,7 @@ def run_case(effects: tuple[str, ...] | str, seed: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=4)
+    ap.add_argument("--first", type=int, default=100, help="first seed")
     ap.add_argument("--json", metavar="OUT")
     a = ap.parse_args()
     cases: list[tuple[str, ...] | str] = [(), *[(e,) for e in LIBRARY],
@@ -77,7 +78,7 @@ def main() -> None:
                                          ("inertia_error", "speed_dependent_resistance"),
                                          "outside"]
     rows = []
-    for seed in range(100, 100 + a.seeds):
+    for seed in range(a.first, a.first + a.seeds):
         for c in cases:
             row = run_case(c, seed)
             rows.append(row)

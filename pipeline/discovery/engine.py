@@ -5,7 +5,7 @@
 2. Fit every remaining candidate effect on the fitting cycles (by
    simulating the extended model), score it on the validation cycles, and
    accept the best one only if it (a) improves the validation error per
-   cycle by a paired test at ≥ 3 standard errors, (b) by more than 30 %,
+   cycle by a paired test at ≥ 3 standard errors, (b) by more than 20 %,
    (c) with physically plausible parameters not pinned at a bound.
 3. Repeat until nothing earns its place.
 4. Noise floor: the incoherent part of the final mismatch, from differences
@@ -36,7 +36,7 @@ from pipeline.recording import Recording
 
 DEG = 180.0 / math.pi
 NOISE_RATIO = 1.35        # validation rms within this factor of the noise floor = explained
-MIN_IMPROVEMENT = 0.30    # fractional reduction of validation mean-square error
+MIN_IMPROVEMENT = 0.20    # geometric-mean reduction of per-cycle validation mean-square error
 MIN_Z = 3.0               # paired per-cycle test
 
 
