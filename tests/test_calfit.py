@@ -89,4 +89,4 @@ def test_torque_balance_corrects_for_cadence_change():
     cycles = cy.segment_cycles(t, theta)
     T_eff, cad, dcad = calfit.torque_balance(t, np.full(len(t), Tq), cycles, I)
     assert T_eff == pytest.approx(R, abs=0.05)
-    assert dcad > 0
+    assert dcad > 0 and cad > 60.0   # accelerating from 60 rpm
