@@ -103,6 +103,12 @@ class LoadedCalibration:
         # Outside the calibrated range the curve is not known: report nothing.
         return np.where((pot_v >= lo - 0.05) & (pot_v <= hi + 0.05), out, np.nan)
 
+    def tare_offsets(self) -> tuple[float, float, float, float] | None:
+        return self.model.tare.offsets_N if self.model.tare is not None else None
+
+    def tdc_offset_deg(self) -> float | None:
+        return self.model.tdc.offset_deg if self.model.tdc is not None else None
+
     def age_days(self, now: dt.datetime | None = None) -> float:
         now = now or dt.datetime.now(dt.UTC)
         d = self.model.date if self.model.date.tzinfo else self.model.date.replace(tzinfo=dt.UTC)

@@ -33,7 +33,7 @@ import numpy as np
 from daq import codec as C
 from daq.assembler import ENC, PL, PR, SampleAssembler
 from daq.config import RigConfig
-from daq.derive import AngleUnwrapper, CycleTracker, TEffCalibration, torque_of
+from daq.derive import AngleUnwrapper, CycleTracker, TEffCalibration, apply_tare, torque_of
 from daq.publisher import Publisher
 from daq.recorder import Columns, Event, Frames, Recorder
 
@@ -75,7 +75,10 @@ class Daemon:
         self.dt = 1.0 / cfg.sample_rate_hz
         self.L = cfg.crank_length_m
         self.asm = SampleAssembler(window=cfg.reorder_window)
-        self.unwrap = AngleUnwrapper(cfg.tdc_offset_deg)
+        # The calibration file's TDC and tare win over the rig config's defaults.
+        tdc = calibration.tdc_offset_deg() if calibration is not None else None
+        self.unwrap = AngleUnwrapper(cfg.tdc_offset_deg if tdc is None else tdc)
+        self.tare = calibration.tare_offsets() if calibration is not None else None
         self.tracker = CycleTracker()
         self.n = Counters()
         self.index0: int | None = None
@@ -243,6 +246,8 @@ class Daemon:
         idx = s.index - self.index0
         t = idx * self.dt
         v = s.values
+        if self.tare is not None:
+            apply_tare(v, self.tare)
         theta = self.unwrap(v["crank_deg"])
         torque = torque_of(v, self.L)
         angle_deg = np.degrees(np.mod(theta, TWO_PI))

@@ -29,6 +29,14 @@ class TEffCalibration(Protocol):
         """T_Eff (N·m) from potentiometer volts and crank speed (rad/s)."""
         ...
 
+    def tare_offsets(self) -> tuple[float, float, float, float] | None:
+        """Dynamometer zero offsets (N): right normal, right tangential, left n, left t."""
+        ...
+
+    def tdc_offset_deg(self) -> float | None:
+        """The encoder's reading at true TDC, if calibrated."""
+        ...
+
 
 class AngleUnwrapper:
     """Continuous crank angle (rad) from the wrapped encoder reading.
@@ -58,6 +66,12 @@ class AngleUnwrapper:
         self.last = float(base[-1])
         out[ok] = base
         return out
+
+
+def apply_tare(values: dict[str, np.ndarray], offsets: tuple[float, float, float, float]) -> None:
+    """Subtract the dynamometers' zero offsets in place (N)."""
+    for name, off in zip(("fn_r", "ft_r", "fn_l", "ft_l"), offsets, strict=True):
+        values[name] = values[name] - off
 
 
 def torque_of(values: dict[str, np.ndarray], crank_length: float) -> np.ndarray:

@@ -135,3 +135,33 @@ def test_daemon_broadcasts_node_status(tmp_path: Path):
     assert len(got) >= 2
     v = C.load_codec().decode(C.NODE_STATUS, got[-1].data)
     assert v["NodeId"] == 0 and v["Seq"] == len(got) - 1
+
+
+def test_calibration_tare_and_tdc_are_applied(tmp_path: Path):
+    """Dynamometer offsets and an encoder TDC offset, undone by the calibration file."""
+    import yaml
+
+    from calibration.files import load_calibration
+    from ergorig.virtual_rig import write_virtual_calibration
+
+    offsets = (12.0, -7.5, 9.0, 4.0)
+    sim = noiseless_sim(preset="monark", sensors={"force_offset_N": offsets,
+                                                  "tdc_offset_deg": 3.25})
+    p = write_virtual_calibration(sim, "virtual", tmp_path)
+    doc = yaml.safe_load(p.read_text())
+    doc["tare"] = {"offsets_N": list(offsets)}
+    doc["tdc"] = {"offset_deg": 3.25}
+    p.write_text(yaml.safe_dump(doc))
+    cal = load_calibration(p)
+    rig = VirtualRig(sim)
+    cfg = RigConfig(zenoh={"enabled": False}, recording={"directory": str(tmp_path)})
+    with daemon_session(cfg, None, cal) as s:  # type: ignore[arg-type]
+        _feed(s.daemon, rig, 6.0)
+        path = Path(s.daemon.summary()["mcap"])
+    rec = read_mcap(path)
+    err = rec.torque - rig.truth.arrays()["torque"]
+    assert np.sqrt(np.mean(err ** 2)) < 0.05
+    _, true_res = truth_residual(rig)
+    res = mcap_channel(path, "/crank/residual")
+    d = np.array([m["value"] for m in res]) - true_res[[m["seq"] for m in res]]
+    assert np.nanmax(np.abs(d)) < 2.5 * 360 / sim.sensors.encoder_counts
