@@ -10,7 +10,6 @@ to the road situation it emulates.
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
 from typing import Any, Literal
 
@@ -123,6 +122,3 @@ def martin_example() -> dict[str, float]:
                               efficiency=0.976)
     return roadload.martin_terms(x)
 
-
-def finite(v: float) -> float | None:
-    return v if math.isfinite(v) else None

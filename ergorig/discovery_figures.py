@@ -30,7 +30,7 @@ def report(d: Discovery, out: Path) -> dict[str, str]:
     paths = {}
     # Mismatch vs crank angle.  Cycles start where the mean torque peaks; map
     # the grid back onto crank angle from TDC.
-    cut_deg = float(np.degrees(dd.cut_angle_of(b)))
+    cut_deg = float(np.degrees(b.cut))
     ang = (np.arange(360) + cut_deg) % 360
     order = np.argsort(ang)
     fig, ax = plt.subplots(figsize=(8, 4.5))

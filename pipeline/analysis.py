@@ -227,10 +227,6 @@ class ResponsePoints:
     H: np.ndarray            # complex, deg per N·m
     torque_amp: np.ndarray   # N·m, the weight of each point
 
-    def concat(self, other: ResponsePoints) -> ResponsePoints:
-        return ResponsePoints(*(np.concatenate([a, b]) for a, b in
-                                zip(vars(self).values(), vars(other).values(), strict=True)))
-
     @property
     def gain_db(self) -> np.ndarray:
         return 20 * np.log10(np.abs(self.H))

@@ -6,7 +6,6 @@ Returns plain data (:class:`Analysis`, with :meth:`Analysis.to_dict` for
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -117,6 +116,3 @@ def model_bode_curves(a: Analysis, rpm: np.ndarray) -> dict[str, tuple[np.ndarra
         "compliant": bode(cp, rpm),
     }
 
-
-def finite(x: float) -> float | None:
-    return x if math.isfinite(x) else None

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from fractions import Fraction
 
 from pipeline.errors import ConfigError
 
@@ -188,7 +187,3 @@ def table2() -> list[dict[str, float | str]]:
         for s in LAB_SITUATIONS
     ]
 
-
-def as_fraction(g_r: float, max_den: int = 60) -> str:
-    f = Fraction(g_r).limit_denominator(max_den)
-    return f"{f.numerator}/{f.denominator}"

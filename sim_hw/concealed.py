@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.errors import ConfigError
+
 LIBRARY = ("drivetrain_compliance", "freewheel_decoupling", "speed_dependent_resistance",
            "inertia_error", "sensor_delay")
 
@@ -90,7 +92,8 @@ def scenario(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
             sensors["encoder_eccentricity_deg"] = float(rng.uniform(0.15, 0.4))
             sensors["encoder_eccentricity_phase_deg"] = float(rng.uniform(0, 360))
         else:
-            raise ValueError(f"unknown effect {e!r}; expected one of {LIBRARY} or 'outside'")
+            raise ConfigError(f"unknown effect {e!r}: expected one of {', '.join(LIBRARY)}, "
+                              "two joined by '+', 'none' or 'outside'")
     # The brake is set so that the resistance at the protocol's mean cadence is T.
     c2 = drive.get("wind_c2", 0.0)
     w_mid = np.mean([p["rpm"] for p in rider["plan"]]) * 2 * np.pi / 60

@@ -150,6 +150,3 @@ def on_phase_grid(batch: CycleBatch, y: np.ndarray, npts: int = 120) -> np.ndarr
         out[i] = np.interp(grid, tt, y[i, m])
     return out
 
-
-def cut_angle_of(b: CycleBatch) -> float:
-    return b.cut
