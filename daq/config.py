@@ -71,8 +71,10 @@ class RigConfig(StrictModel):
     reorder_window: int = Field(20, ge=1, le=1000, description="samples to wait for a late frame")
     heartbeat_timeout_s: float = Field(0.5, gt=0, le=60)
     status_interval_s: float = Field(1.0, gt=0.05, le=60)
-    batch_gap_s: float = Field(0.0003, ge=0, le=0.01,
-                               description="a receive gap this long ends a processing batch")
+    slice_s: float = Field(0.1, ge=0, le=1.0,
+                           description="batches are gathered this long for the vectorised path")
+    live_path: bool = Field(True, description="publish each complete sample's torque and angle "
+                                              "at once (else once per slice)")
     bus: BusConfig = BusConfig()
     zenoh: ZenohConfig = ZenohConfig()
     recording: RecordingConfig = RecordingConfig()

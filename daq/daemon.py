@@ -1,7 +1,11 @@
 """The 1 kHz acquisition daemon.
 
-Receive loop: block on the bus for one frame, then drain whatever else is
-already waiting (no added latency), and process the batch:
+Receive loop: one ``recv`` per frame, nothing else per frame.  When
+publishing, each frame first goes to the low-latency
+:class:`~daq.livepath.LivePath`, which publishes a sample's torque and angle
+on ``crank/sample`` the moment its last frame arrives.  Frames are then gathered into slices of
+``slice_s`` (50 ms) for the vectorised path, whose fixed cost per call
+(a few hundred µs) is then paid 20 times a second rather than 1000:
 
 1. every raw frame goes to the recorder;
 2. frames are grouped by id and decoded in one vectorised call per id;
@@ -10,7 +14,7 @@ already waiting (no added latency), and process the batch:
 4. crank angle, crank torque and, per completed cycle, the residual and the
    cadence are derived; T_Eff comes from the potentiometer through the
    calibration;
-5. the results are published on Zenoh (one put per signal per batch) and
+5. the results are published on Zenoh (one put per signal per slice) and
    queued for the recorder (serialised on its own thread).
 
 The daemon never fills a gap: a missing frame leaves NaN (JSON null) in the
@@ -34,6 +38,7 @@ from daq import codec as C
 from daq.assembler import ENC, PL, PR, SampleAssembler
 from daq.config import RigConfig
 from daq.derive import AngleUnwrapper, CycleTracker, TEffCalibration, apply_tare, torque_of
+from daq.livepath import LivePath
 from daq.publisher import Publisher
 from daq.recorder import Columns, Event, Frames, Recorder
 
@@ -77,9 +82,14 @@ class Daemon:
         self.asm = SampleAssembler(window=cfg.reorder_window)
         # The calibration file's TDC and tare win over the rig config's defaults.
         tdc = calibration.tdc_offset_deg() if calibration is not None else None
-        self.unwrap = AngleUnwrapper(cfg.tdc_offset_deg if tdc is None else tdc)
+        self.unwrap_offset_deg = cfg.tdc_offset_deg if tdc is None else tdc
+        self.unwrap = AngleUnwrapper(self.unwrap_offset_deg)
         self.tare = calibration.tare_offsets() if calibration is not None else None
         self.tracker = CycleTracker()
+        self.live: LivePath | None = None
+        if publisher is not None and cfg.live_path:
+            self.live = LivePath(self.codec, self.L, self.unwrap_offset_deg, self.tare, self.dt,
+                                 publisher.put_batch)
         self.n = Counters()
         self.index0: int | None = None
         self.t0_ns: int | None = None
@@ -108,32 +118,40 @@ class Daemon:
         stop = stop or threading.Event()
         end = None if duration_s is None else self.clock() + duration_s
         bus = self.bus
+        live = self.live
+        slice_s = self.cfg.slice_s
+        clock = self.clock
+        pending: list[can.Message] = []
+        due = math.inf
         while not stop.is_set():
-            if end is not None and self.clock() >= end:
+            now = clock()
+            if end is not None and now >= end:
                 break
             try:
-                m = bus.recv(timeout=0.05)
+                m = bus.recv(timeout=min(max(due - now, 0.0), 0.05) if pending else 0.05)
             except can.CanError as e:
                 self.n.bus_errors += 1
                 log.warning("bus error: %s", e)
                 time.sleep(0.01)
                 continue
-            batch = []
-            while m is not None:
-                batch.append(m)
-                if len(batch) >= 512:
-                    break
-                try:
-                    # The frames of one sample arrive microseconds apart, the next
-                    # sample a millisecond later: a short gap ends the batch, so each
-                    # batch holds whole samples (one wake-up per sample, not three).
-                    m = bus.recv(timeout=self.cfg.batch_gap_s)
-                except can.CanError:
-                    self.n.bus_errors += 1
-                    break
-            if batch:
-                self.process(batch)
+            if m is not None:
+                if live is not None:
+                    live.feed_one(m, time.time())
+                if not pending:
+                    due = clock() + slice_s
+                pending.append(m)
+                if len(pending) < 4096 and clock() < due:
+                    continue      # the hot path: nothing else per frame
+            if pending:
+                if live is not None and self.index0 is None:
+                    self.index0 = live.index0
+                self.process(pending)
+                pending = []
             self.tick()
+        if pending:
+            if live is not None and self.index0 is None:
+                self.index0 = live.index0
+            self.process(pending)
         self.finish()
 
     def tick(self) -> None:
@@ -266,11 +284,13 @@ class Daemon:
                                                   "flags": flags}))
             rec.put(Columns("/crank/angle", lt, {"seq": idx, "t": t, "value": angle_deg,
                                                  "flags": flags}))
-            for side, sfx in (("right", "r"), ("left", "l")):
-                rec.put(Columns(f"/pedal/{side}", lt, {
-                    "seq": idx, "t": t, "normal_N": v[f"fn_{sfx}"], "tangential_N": v[f"ft_{sfx}"],
-                    "angle_deg": v[f"phi_{sfx}_deg"],
-                    "status": np.nan_to_num(v[f"st_{sfx}"], nan=-1).astype(np.int64)}))
+            rec.put(Columns("/pedals", lt, {
+                "seq": idx, "t": t,
+                **{f"{q}_{sfx}{u}": v[k.format(sfx)] for sfx in ("r", "l")
+                   for q, k, u in (("normal", "fn_{}", "_N"), ("tangential", "ft_{}", "_N"),
+                                   ("angle", "phi_{}_deg", "_deg"))},
+                "status_r": np.nan_to_num(v["st_r"], nan=-1).astype(np.int64),
+                "status_l": np.nan_to_num(v["st_l"], nan=-1).astype(np.int64)}))
         for c in self.tracker.feed(s.index, s.index * self.dt, theta):
             self._cycle(c)
 

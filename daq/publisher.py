@@ -22,6 +22,7 @@ from daq.topics import key
 from pipeline.errors import ConfigError
 
 log = logging.getLogger(__name__)
+EXPRESS = frozenset({"crank/sample"})
 
 
 def zenoh_config(cfg: ZenohConfig, listen: list[str] | None = None) -> zenoh.Config:
@@ -69,10 +70,12 @@ class Publisher:
         p = self._pubs.get(topic)
         if p is None:
             data = topic != "status"
+            # The per-sample topic is sent at once (express: no batching in Zenoh's
+            # queue); the batched topics may share a network batch.
             p = self.session.declare_publisher(
                 key(self.rig_id, topic), encoding=zenoh.Encoding.APPLICATION_JSON,
                 congestion_control=zenoh.CongestionControl.DROP if data
-                else zenoh.CongestionControl.BLOCK)
+                else zenoh.CongestionControl.BLOCK, express=topic in EXPRESS)
             self._pubs[topic] = p
         return p
 

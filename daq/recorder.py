@@ -1,8 +1,10 @@
 """MCAP recording, off the receive loop.
 
-* Every raw CAN frame goes to ``/can/frames``; each derived signal gets its
-  own channel with one message per sample (JSON Schema encoding, so
-  Foxglove plots them).
+* Every raw CAN frame goes to ``/can/frames``, in columnar messages of one
+  processing slice each (≈ 50 ms: equal-length arrays ``timestamp``, ``id``,
+  ``data``...), which keeps the recorder's per-message cost off 3,100 frames
+  a second.  Each derived signal gets its own channel with one message per
+  sample (JSON Schema encoding, so Foxglove plots them).
 * A metadata record ``ergorig`` holds the rig id, subject and condition,
   the config and the calibration with its hash; the DBC and the calibration
   file are attachments.
@@ -73,6 +75,7 @@ class Recorder:
         self.flush_interval = flush_interval_s
         self._q: queue.Queue[Any] = queue.Queue()
         self.messages = 0
+        self.frames = 0
         self.failed: str | None = None
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -120,6 +123,10 @@ class Recorder:
                     self._write(item)
                 except OSError as e:
                     self._fail(e)
+                # Hand the GIL back between items (each is one slice of one channel,
+                # well under a millisecond of work), so that the receive loop never
+                # waits a whole switch interval behind the recorder.
+                time.sleep(0)
             if self.failed is None and time.monotonic() - self._last_flush >= self.flush_interval:
                 try:
                     self._w.flush()
@@ -143,14 +150,16 @@ class Recorder:
                 add(channel_id=ch, log_time=lt, publish_time=lt, data=_dumps(row))
             self.messages += len(item.log_time_ns)
         elif isinstance(item, Frames):
-            ch = self._chan["/can/frames"]
-            for ts, fid, ext, data, err, lt in zip(item.timestamp.tolist(), item.ids, item.extended,
-                                                   item.data, item.error,
-                                                   item.log_time_ns.tolist(), strict=True):
-                row = {"timestamp": ts, "id": fid, "extended": ext, "dlc": len(data),
-                       "data": data.hex(), "error": err}
-                add(channel_id=ch, log_time=lt, publish_time=lt, data=orjson.dumps(row))
-            self.messages += len(item.ids)
+            if not item.ids:
+                return
+            lt = int(item.log_time_ns[0])
+            row = {"timestamp": item.timestamp, "id": item.ids, "extended": item.extended,
+                   "dlc": [len(d) for d in item.data], "data": [d.hex() for d in item.data],
+                   "error": item.error}
+            add(channel_id=self._chan["/can/frames"], log_time=lt, publish_time=lt,
+                data=_dumps(row))
+            self.messages += 1
+            self.frames += len(item.ids)
         elif isinstance(item, Event):
             add(channel_id=self._chan[item.channel], log_time=item.log_time_ns,
                 publish_time=item.log_time_ns, data=_dumps(item.obj))

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 
-DATA_TOPICS = ("crank/torque", "crank/angle", "crank/residual", "crank/cadence", "load/t_eff")
+DATA_TOPICS = ("crank/sample", "crank/torque", "crank/angle", "crank/residual", "crank/cadence", "load/t_eff")
 
 
 def key(rig_id: str, topic: str) -> str:
@@ -44,25 +44,32 @@ SCHEMAS: dict[str, dict] = {
     "/crank/cadence": _with("cadence of the completed cycle, rpm", {"cycle": {"type": "integer"}}),
     "/load/t_eff": _with("effective resistance torque from the calibrated potentiometer, N m",
                          {"pot_V": {"type": "number"}}),
-    "/pedal/right": {
+    "/pedals": {
         "type": "object",
+        "description": "both pedal dynamometers of one sample (after tare); _r right, _l left",
         "properties": {
             "seq": {"type": "integer"}, "t": {"type": "number"},
-            "normal_N": {"type": ["number", "null"]}, "tangential_N": {"type": ["number", "null"]},
-            "angle_deg": {"type": ["number", "null"], "description": "pedal angle from the crank arm"},
-            "status": {"type": "integer"},
+            **{f"{q}_{side}{u}": {"type": ["number", "null"], "description": d}
+               for side in ("r", "l")
+               for q, u, d in (("normal", "_N", "force normal to the pedal surface, N"),
+                               ("tangential", "_N", "force along the pedal, N"),
+                               ("angle", "_deg", "pedal angle from the crank arm, deg"))},
+            "status_r": {"type": "integer"}, "status_l": {"type": "integer"},
         },
     },
     "/can/frames": {
         "type": "object",
+        "description": "raw CAN frames of one processing slice, as equal-length arrays",
         "properties": {
-            "timestamp": {"type": "number", "description": "adapter timestamp, s"},
-            "id": {"type": "integer"}, "extended": {"type": "boolean"},
-            "dlc": {"type": "integer"}, "data": {"type": "string", "description": "hex"},
-            "error": {"type": "boolean"}, "channel": {"type": "string"},
+            "timestamp": {"type": "array", "items": {"type": "number"},
+                          "description": "adapter timestamp, s"},
+            "id": {"type": "array", "items": {"type": "integer"}},
+            "extended": {"type": "array", "items": {"type": "boolean"}},
+            "dlc": {"type": "array", "items": {"type": "integer"}},
+            "data": {"type": "array", "items": {"type": "string"}, "description": "hex"},
+            "error": {"type": "array", "items": {"type": "boolean"}},
         },
     },
     "/status": {"type": "object", "description": "daemon counters and state"},
     "/events": {"type": "object", "description": "state changes and operator marks"},
 }
-SCHEMAS["/pedal/left"] = SCHEMAS["/pedal/right"]

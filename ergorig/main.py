@@ -10,7 +10,8 @@ import sys
 from ergorig import __version__
 from ergorig.cli_util import INTERRUPTED, fail, setup_logging
 
-COMMANDS = ("virtual_rig", "daq", "sim", "bus_server", "export", "analyze", "reproduce", "discover", "plan")
+COMMANDS = ("virtual_rig", "daq", "sim", "bus_server", "export", "analyze", "reproduce", "discover", "plan",
+            "bench")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -19,21 +19,25 @@ to the crank only, which is what the encoder frame carries.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
+
+#: A value or an array of values: every function here is elementwise.
+Num = np.ndarray | float
 
 DEFAULT_CRANK_LENGTH = 0.170  # m, the paper's crank arm
 
 
-def effective_force(fn: np.ndarray, ft: np.ndarray, phi: np.ndarray) -> np.ndarray:
+def effective_force(fn: Num, ft: Num, phi: Num) -> Any:
     """Force perpendicular to the crank arm (N) from pedal-surface forces."""
     return fn * np.cos(phi) + ft * np.sin(phi)
 
 
 def crank_torque(
-    fn_r: np.ndarray, ft_r: np.ndarray, phi_r: np.ndarray,
-    fn_l: np.ndarray, ft_l: np.ndarray, phi_l: np.ndarray,
+    fn_r: Num, ft_r: Num, phi_r: Num, fn_l: Num, ft_l: Num, phi_l: Num,
     crank_length: float = DEFAULT_CRANK_LENGTH,
-) -> np.ndarray:
+) -> Any:
     """Bilateral crank torque (N·m) from both pedals' forces (N) and angles (rad)."""
     return crank_length * (effective_force(fn_r, ft_r, phi_r) + effective_force(fn_l, ft_l, phi_l))
 

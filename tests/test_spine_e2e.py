@@ -65,13 +65,13 @@ def test_daemon_equals_ground_truth_within_quantisation(tmp_path: Path, preset: 
 
 def test_virtual_rig_realtime_publishes_and_records(tmp_path: Path, free_port: int):
     ep = f"tcp/127.0.0.1:{free_port}"
-    got: dict[str, list] = {"torque": [], "residual": [], "status": []}
+    got: dict[str, list] = {"torque": [], "residual": [], "status": [], "sample": []}
     lock = threading.Lock()
 
     def on_sample(s: zenoh.Sample) -> None:
         topic = str(s.key_expr).split("/", 2)[2]
         name = {"crank/torque": "torque", "crank/residual": "residual",
-                "status": "status"}.get(topic)
+                "status": "status", "crank/sample": "sample"}.get(topic)
         if name:
             assert str(s.encoding) == "application/json"
             with lock:
@@ -98,6 +98,17 @@ def test_virtual_rig_realtime_publishes_and_records(tmp_path: Path, free_port: i
     batch = got["torque"][-1]
     assert set(batch) >= {"seq", "t", "value"} and len(batch["seq"]) == len(batch["value"])
     assert any(len(b["value"]) > 500 for b in got["residual"])
+    # The low-latency stream: one message per complete sample, the same torque
+    # (same physics, same index) as the batched record, and each seen once.
+    live = {m["seq"][0]: m for m in got["sample"]}
+    assert len(live) == len(got["sample"]) > 7000
+    batched = {q: v for b in got["torque"] for q, v in zip(b["seq"], b["value"], strict=True)}
+    common = sorted(set(live) & set(batched))
+    assert len(common) > 7000
+    assert np.allclose([live[q]["torque"][0] for q in common], [batched[q] for q in common],
+                       rtol=0, atol=1e-9)
+    assert all(0.0 <= live[q]["angle"][0] < 360.0 for q in common)
+    assert all(m["t_rx"] > 1.7e9 for m in got["sample"])
     # The MCAP: summary section, ≥ 9990 torque samples at 1 ms spacing, frames,
     # metadata and attachments.
     path = Path(result["mcap"])
@@ -106,7 +117,9 @@ def test_virtual_rig_realtime_publishes_and_records(tmp_path: Path, free_port: i
     assert summ is not None
     counts = {c.topic: summ.statistics.channel_message_counts.get(i, 0)
               for i, c in summ.channels.items()}
-    assert counts["/crank/torque"] >= 9990 and counts["/can/frames"] >= 30000
+    assert counts["/crank/torque"] >= 9990
+    frames = mcap_channel(path, "/can/frames")
+    assert sum(len(f["id"]) for f in frames) == result["frames"] >= 30000
     assert {a.name for a in summ.attachment_indexes} == {"ergorig.dbc", "calibration-virtual.yaml"}
     assert [m.name for m in summ.metadata_indexes] == ["ergorig"]
     t = np.array([m["t"] for m in mcap_channel(path, "/crank/torque")])

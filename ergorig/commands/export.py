@@ -65,10 +65,14 @@ def write_can_log(mcap_path: Path, out: Path) -> int:
     with open(mcap_path, "rb") as fh, can.Logger(str(out)) as logger:
         for _s, _c, m in make_reader(fh).iter_messages(topics=["/can/frames"]):
             d = orjson.loads(m.data)
-            logger(can.Message(timestamp=d["timestamp"], arbitration_id=d["id"],
-                               is_extended_id=d["extended"], is_error_frame=d["error"],
-                               data=bytes.fromhex(d["data"]), channel="can0"))
-            n += 1
+            if not isinstance(d["id"], list):     # one frame per message
+                d = {k: [v] for k, v in d.items()}
+            for ts, fid, ext, err, data in zip(d["timestamp"], d["id"], d["extended"],
+                                               d["error"], d["data"], strict=True):
+                logger(can.Message(timestamp=ts, arbitration_id=fid, is_extended_id=ext,
+                                   is_error_frame=err, data=bytes.fromhex(data),
+                                   channel="can0"))
+                n += 1
     return n
 
 

@@ -1,0 +1,141 @@
+"""The daemon's low-latency path: each complete sample published at once.
+
+The vectorised path (:meth:`daq.daemon.Daemon.process`) has a fixed cost of
+a few hundred µs per call, whatever the batch size, so the daemon runs it on
+slices of about 20 ms.  That would add 20 ms of latency to the live data, so
+the receive loop also hands each wake-up's frames here first: encoder and
+pedal frames are checked (DLC, CRC) and decoded with plain integer work
+compiled from the same DBC layouts, and as soon as a sample's three frames
+are in, its crank torque and angle — through the same pure
+:func:`pipeline.crank.crank_torque` — go out in one put on
+``crank/sample``.  Nothing is recorded here: the slice path records every
+sample and publishes the complete, flagged ``crank/torque`` and
+``crank/angle`` streams in batches.  A sample missing a frame is never on
+``crank/sample``; it appears, flagged, on the batched topics.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import can
+
+from daq import codec as C
+from daq.assembler import FLAG_SATURATED
+from pipeline.crank import crank_torque
+
+TWO_PI = 2 * math.pi
+_KEEP = 32   # samples waiting for their other frames (older ones go to the slice path)
+
+
+def _compile(lay: C.MessageLayout, names: tuple[str, ...]) -> Callable[[int], tuple[float, ...]]:
+    """A scalar decoder for ``names`` of one message (an unpacked 64-bit word in)."""
+    sig = [lay.signal(n) for n in names]
+    parts = []
+    for s in sig:
+        mask = (1 << s.length) - 1
+        parts.append((s.start, mask, s.signed, 1 << (s.length - 1), 1 << s.length,
+                      s.scale, s.offset))
+
+    def decode(word: int) -> tuple[float, ...]:
+        out = []
+        for start, mask, signed, half, full, scale, offset in parts:
+            raw = (word >> start) & mask
+            if signed and raw >= half:
+                raw -= full
+            out.append(raw * scale + offset)
+        return tuple(out)
+
+    return decode
+
+
+class LivePath:
+    """Per-sample torque and angle, published as soon as a sample is complete."""
+
+    def __init__(self, codec: C.Codec, crank_length: float, tdc_offset_deg: float,
+                 tare: tuple[float, float, float, float] | None, dt: float,
+                 publish: Callable[[str, dict[str, Any]], None]):
+        self.L = crank_length
+        self.tdc = tdc_offset_deg
+        self.tare = tare or (0.0, 0.0, 0.0, 0.0)
+        self.dt = dt
+        self.publish = publish
+        self._crc = C._CRC_LIST
+        self._lay: dict[int, tuple[int, int, int, Callable[[int], tuple[float, ...]]]] = {}
+        for fid, names in ((C.ENCODER, ("Seq", "CrankAngle", "PedalAngleR", "PedalAngleL")),
+                           (C.PEDAL_R, ("Seq", "ForceNormal", "ForceTangential", "Status")),
+                           (C.PEDAL_L, ("Seq", "ForceNormal", "ForceTangential", "Status"))):
+            lay = codec.layout(fid)
+            self._lay[fid] = (lay.dlc, lay.checksum_byte, C._crc_after_id(fid),
+                              _compile(lay, names))
+        self._slot = {C.ENCODER: 0, C.PEDAL_R: 1, C.PEDAL_L: 2}
+        self.pending: dict[int, list[Any]] = {}
+        self.newest: int | None = None
+        self.index0: int | None = None
+        self._done: set[int] = set()   # recent samples already out (duplicates are ignored)
+        self.samples = 0
+
+    def _abs(self, seq: int) -> int:
+        # The assembler's unwrap (nearest to the newest), so that indices agree.
+        ref = self.newest if self.newest is not None else seq
+        return ref + ((seq - ref + 32768) & 0xFFFF) - 32768
+
+    def feed(self, msgs: Sequence[can.Message], t_rx: float) -> None:
+        """Feed several frames that arrived at ``t_rx`` (wall time, s)."""
+        for m in msgs:
+            self.feed_one(m, t_rx)
+
+    def feed_one(self, m: can.Message, t_rx: float) -> None:
+        """Feed one frame; publish its sample if this frame completes it."""
+        spec = self._lay.get(m.arbitration_id)
+        if spec is None or m.is_error_frame:
+            return
+        dlc, ck, c, dec = spec
+        data = m.data
+        if len(data) != dlc:
+            return
+        crc = self._crc
+        for i in range(dlc):
+            if i != ck:
+                c = crc[c ^ data[i]]
+        if c ^ 0xFF != data[ck]:
+            return
+        vals = dec(int.from_bytes(data, "little"))
+        a = self._abs(int(vals[0]))
+        if self.index0 is None:
+            self.index0 = a
+        if self.newest is None or a > self.newest:
+            self.newest = a
+        slot = self.pending.get(a)
+        if slot is None:
+            if a in self._done:
+                return                      # a duplicate of a sample already out
+            slot = self.pending[a] = [None, None, None, t_rx]
+            if len(self.pending) > _KEEP:   # waited too long: the slice path has it
+                del self.pending[min(self.pending)]
+        j = self._slot[m.arbitration_id]
+        if slot[j] is None:
+            slot[j] = vals
+            if slot[0] is not None and slot[1] is not None and slot[2] is not None:
+                del self.pending[a]
+                if a >= self.index0:
+                    self._sample(a, slot)
+
+    def _sample(self, a: int, slot: list[Any]) -> None:
+        (_, crank_deg, phi_r, phi_l), (_, fn_r, ft_r, st_r), (_, fn_l, ft_l, st_l), t_rx = slot
+        o = self.tare
+        tq = float(crank_torque(fn_r - o[0], ft_r - o[1], math.radians(phi_r),
+                                fn_l - o[2], ft_l - o[3], math.radians(phi_l), self.L))
+        ang = math.degrees((math.radians(crank_deg) - math.radians(self.tdc)) % TWO_PI)
+        assert self.index0 is not None
+        i = a - self.index0
+        flags = FLAG_SATURATED if (int(st_r) | int(st_l)) & 1 else 0
+        self.publish("crank/sample", {"seq": [i], "t": [i * self.dt], "torque": [tq],
+                                      "angle": [ang], "flags": [flags], "t_rx": t_rx})
+        done = self._done
+        done.add(a)
+        if len(done) > 4 * _KEEP:
+            done.difference_update([x for x in done if x < a - _KEEP])
+        self.samples += 1

@@ -1,0 +1,91 @@
+"""The obvious way to write the daemon, kept as the benchmark's baseline.
+
+Per frame: ``bus.recv()``, ``cantools`` ``decode_message`` signal by signal,
+the raw frame written to MCAP.  Per sample (once its three frames are in):
+the crank torque, then one Zenoh put and one MCAP message per signal, all on
+the receive thread.  It computes what our daemon's live path computes
+(torque and angle of each sample), with the same physics, so that the
+benchmark compares designs on identical traffic — not a straw man.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import can
+import zenoh
+from mcap.writer import CompressionType, Writer
+
+from daq import codec as C
+from pipeline.crank import crank_torque
+
+
+class NaiveDaemon:
+    def __init__(self, bus: can.BusABC, session: zenoh.Session | None, rig_id: str, out: Path,
+                 crank_length: float = 0.170):
+        self.bus = bus
+        self.db = C.load_codec().db
+        self.L = crank_length
+        self.session = session
+        self.rig_id = rig_id
+        self._fh = open(out, "wb")  # noqa: SIM115 - closed in close()
+        self.w = Writer(self._fh, compression=CompressionType.ZSTD)
+        self.w.start(profile="", library="naive")
+        sid = self.w.register_schema(name="any", encoding="jsonschema", data=b"{}")
+        self.ch = {t: self.w.register_channel(topic=t, message_encoding="json", schema_id=sid)
+                   for t in ("/can/frames", "/crank/torque", "/crank/angle")}
+        self.parts: dict[int, dict[int, dict]] = {}
+        self.samples = 0
+        self.frames = 0
+
+    def run(self, stop: threading.Event) -> None:
+        db, bus = self.db, self.bus
+        while not stop.is_set():
+            m = bus.recv(timeout=0.05)
+            if m is None:
+                continue
+            t_rx = time.time()
+            self.frames += 1
+            ns = time.time_ns()
+            self.w.add_message(self.ch["/can/frames"], log_time=ns, publish_time=ns,
+                               data=json.dumps({"timestamp": m.timestamp, "id": m.arbitration_id,
+                                                "data": bytes(m.data).hex()}).encode())
+            if m.arbitration_id not in (C.ENCODER, C.PEDAL_R, C.PEDAL_L):
+                continue
+            try:
+                v: dict[str, Any] = db.decode_message(  # type: ignore[assignment]
+                    m.arbitration_id, bytes(m.data))
+            except Exception:   # a bad frame is skipped, as a careless daemon would
+                continue
+            seq = int(v["Seq"])
+            got = self.parts.setdefault(seq, {})
+            got[m.arbitration_id] = v
+            if len(got) == 3:
+                del self.parts[seq]
+                self._sample(seq, got, t_rx)
+            if len(self.parts) > 32:
+                self.parts.pop(next(iter(self.parts)))
+
+    def _sample(self, seq: int, got: dict[int, dict], t_rx: float) -> None:
+        e, r, left = got[C.ENCODER], got[C.PEDAL_R], got[C.PEDAL_L]
+        tq = float(crank_torque(r["ForceNormal"], r["ForceTangential"],
+                                math.radians(e["PedalAngleR"]), left["ForceNormal"],
+                                left["ForceTangential"], math.radians(e["PedalAngleL"]), self.L))
+        ang = float(e["CrankAngle"])
+        self.samples += 1
+        ns = time.time_ns()
+        for topic, val in (("crank/torque", tq), ("crank/angle", ang)):
+            payload = json.dumps({"seq": [seq], "value": [val], "t_rx": t_rx}).encode()
+            if self.session is not None:
+                self.session.put(f"ergorig/{self.rig_id}/{topic}", payload, express=True)
+            self.w.add_message(self.ch["/" + topic], log_time=ns, publish_time=ns,
+                               data=json.dumps({"seq": seq, "value": val}).encode())
+
+    def close(self) -> None:
+        self.w.finish()
+        self._fh.close()
