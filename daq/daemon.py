@@ -284,13 +284,18 @@ class Daemon:
                                                   "flags": flags}))
             rec.put(Columns("/crank/angle", lt, {"seq": idx, "t": t, "value": angle_deg,
                                                  "flags": flags}))
-            rec.put(Columns("/pedals", lt, {
+        if pub is not None or rec is not None:
+            pedals = {
                 "seq": idx, "t": t,
                 **{f"{q}_{sfx}{u}": v[k.format(sfx)] for sfx in ("r", "l")
                    for q, k, u in (("normal", "fn_{}", "_N"), ("tangential", "ft_{}", "_N"),
                                    ("angle", "phi_{}_deg", "_deg"))},
                 "status_r": np.nan_to_num(v["st_r"], nan=-1).astype(np.int64),
-                "status_l": np.nan_to_num(v["st_l"], nan=-1).astype(np.int64)}))
+                "status_l": np.nan_to_num(v["st_l"], nan=-1).astype(np.int64)}
+            if pub is not None:
+                pub.put_batch("pedals", pedals)
+            if rec is not None:
+                rec.put(Columns("/pedals", lt, pedals))
         for c in self.tracker.feed(s.index, s.index * self.dt, theta):
             self._cycle(c)
 
@@ -389,6 +394,8 @@ class Daemon:
             "cycles_with_gaps": self.n.cycles_with_gaps,
             "heartbeat_lost": dict(self.n.heartbeat_lost),
             "calibrated": self.cal is not None,
+            "tdc_offset_deg": self.unwrap_offset_deg,
+            "tare_N": list(self.tare) if self.tare is not None else None,
             "t_eff": None if math.isnan(self.t_eff_last) else self.t_eff_last,
             "cadence_rpm": self.cadences[-1] if self.cadences else None,
         }

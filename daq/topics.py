@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import json
 
-DATA_TOPICS = ("crank/sample", "crank/torque", "crank/angle", "crank/residual", "crank/cadence", "load/t_eff")
+DATA_TOPICS = ("crank/sample", "pedals", "crank/torque", "crank/angle", "crank/residual",
+               "crank/cadence", "load/t_eff")
 
 
 def key(rig_id: str, topic: str) -> str:

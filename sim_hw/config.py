@@ -45,6 +45,8 @@ class BrakeConfig(StrictModel):
     pot_curve: tuple[float, float, float] = (1.5, 8.0, 0.4)
     pot_noise_V: float = Field(0.002, ge=0, le=0.5)
     pot_rate_hz: float = Field(100.0, gt=0, le=1000)
+    level_Nm: float = Field(3.0, gt=0, le=20, description="band friction per brake level, as a "
+                            "calibration plan's operator sets it (N m at the crank)")
 
 
 class Segment(StrictModel):

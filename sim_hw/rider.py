@@ -61,6 +61,7 @@ class Rider:
         self.theta_p = math.radians(cfg.peak_angle_deg)
         self.ankle = math.radians(cfg.ankle_amplitude_deg)
         self.plan_offset = 0.0  # internal time at which the cadence plan starts
+        self.target_override: float | None = None   # rpm, set by a (virtual) operator
 
     def _update(self, t: float, theta: float) -> None:
         half = int(theta // math.pi)
@@ -69,6 +70,8 @@ class Rider:
         if self._half >= 0 and t > self._half_t0:
             omega = (theta - self._theta_half0) / (t - self._half_t0)
             target, _ = plan_target(self.cfg.plan, max(t - self.plan_offset, 0.0))
+            if self.target_override is not None:
+                target = self.target_override
             err = target * TWO_PI / 60.0 - omega
             dt = t - self._half_t0
             # PI on cadence, critically damped for the felt inertia.

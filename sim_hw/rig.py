@@ -25,6 +25,7 @@ from daq import codec as C
 from daq.codec import Codec
 from pipeline import freewheel as fw
 from pipeline.crank import DEFAULT_CRANK_LENGTH, pedal_forces
+from pipeline.errors import ConfigError
 from pipeline.models import DriveParams, _foh
 from sim_hw.config import SimConfig
 from sim_hw.rider import Rider, plan_target
@@ -94,6 +95,8 @@ class VirtualRig:
         self.truth = Truth()
         self._delay: deque[np.ndarray] = deque(maxlen=64)
         self.brake_override: float | None = None
+        self._held: list[float] | None = None
+        self._hold_torque = 0.0
         self._warmup(cfg.rider.warmup_s)
 
     def _warmup(self, seconds: float) -> None:
@@ -117,6 +120,46 @@ class VirtualRig:
         self.brake_override = T_band
         self.T_band = T_band
 
+    def set_brake_level(self, level: float) -> None:
+        """What an operator does: turn the band brake to ``level``."""
+        self.set_brake(level * self.cfg.brake.level_Nm)
+
+    def set_cadence(self, rpm: float) -> None:
+        """Tell the rider to hold ``rpm``."""
+        self.rider.target_override = rpm
+
+    def hold(self, torque_Nm: float = 0.0, theta_rad: float | None = None) -> None:
+        """Locked rear wheel: the rider is off and an operator holds the crank,
+        pushing with ``torque_Nm`` on the right pedal (0: pedals unloaded).
+        ``theta_rad`` puts the crank at that true angle first (e.g. 0 = TDC).
+        The load side stays where it is; the crank settles against the
+        drivetrain's stiffness (a rigid drive does not deflect)."""
+        if self.fws is not None:
+            raise ConfigError("hold: the locked-wheel mode needs a drive without freewheel")
+        if self._held is None:
+            th = self.x[0] if theta_rad is None else theta_rad
+            lock = self.x[1] if self.n == 4 else th
+            if theta_rad is not None:
+                lock = theta_rad      # placed there with the drivetrain unloaded
+            self._held = [th, 0.0, lock]
+        self._hold_torque = torque_Nm
+
+    def release(self) -> None:
+        """Back to riding (at the rider's plan)."""
+        self._held = None
+
+    def _advance_held(self) -> None:
+        th, w, lock = self._held  # type: ignore[misc]
+        d = self.cfg.drive
+        if d.K_Eff is None:      # rigid: the crank cannot move
+            self._held = [th, 0.0, lock]
+            return
+        for _ in range(4):       # semi-implicit Euler, 0.25 ms steps
+            w += DT / 4 * (self._hold_torque - d.K_Eff * (th - lock) - d.C_Eff * w) / d.I_Crk
+            th += DT / 4 * w
+        self._held = [th, w, lock]
+        self.x = [th, lock, w, 0.0] if self.n == 4 else [th, 0.0]
+
     # ------------------------------------------------------------------ blocks
     def step_block(self, n: int, t_wall0: float | None = None) -> list[can.Message]:
         """Advance ``n`` samples; return their frames in transmission order.
@@ -133,6 +176,14 @@ class VirtualRig:
             t = (k0 + i) * DT
             x = self.x
             th1[i], th2[i] = x[0], x[1] if self.n == 4 else x[0]
+            if self._held is not None:
+                th = x[0]
+                f = (self._hold_torque, 0.0, math.pi / 2 - th, 0.0, 0.0, math.pi / 2 - th - math.pi)
+                forces[i] = f
+                tq[i] = self._hold_torque
+                rs[i] = 0.0
+                self._advance_held()
+                continue
             self.rider.update(t + self._t_int0, x[0])
             f = self.rider.forces(x[0])
             forces[i] = f

@@ -1,0 +1,162 @@
+"""The wizard's faces: a person at a terminal, and the review plot."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from calibration.wizard import PlanPoint, Point, Result
+
+
+class ConsoleOperator:
+    """Prompts on the terminal; answers are typed (Enter, a/r/q, s)."""
+
+    def __init__(self, console: Any, ask: Callable[[str], str] = input,
+                 act: Callable[[PlanPoint], int | None] | None = None):
+        self.c = console
+        self.ask = ask
+        self.act = act            # the virtual rig's operator, when there is no rig to touch
+        self._last = -1.0
+
+    def _input(self, prompt: str) -> str:
+        try:
+            return self.ask(prompt).strip().lower()
+        except EOFError:
+            return "q"
+
+    def instruct(self, step: int, total: int, text: str, point: PlanPoint) -> int | None:
+        self.c.print(f"\n[bold]Step {step}/{total}[/]: {text}.")
+        self._input("Press Enter when ready (Ctrl-C aborts, nothing is written) ")
+        self._last = -1.0
+        return self.act(point) if self.act else None
+
+    def progress(self, text: str, fraction: float) -> None:
+        if fraction != self._last:
+            self._last = fraction
+            bar = "#" * int(20 * min(max(fraction, 0.0), 1.0))
+            self.c.print(f"  waiting for steady state [{bar:<20}] {text}", highlight=False)
+
+    def review_point(self, point: Point) -> str:
+        self.c.print(f"  measured: {point.detail}", highlight=False)
+        while True:
+            a = self._input("  [a]ccept, [r]edo or [q]uit? [a] ") or "a"
+            if a[0] in "arq":
+                return {"a": "accept", "r": "redo", "q": "quit"}[a[0]]
+
+    def problem(self, message: str) -> str:
+        self.c.print(f"  [red]problem:[/] {message}")
+        while True:
+            a = self._input("  [r]edo this point, [s]kip it, or [q]uit? [r] ") or "r"
+            if a[0] in "rsq":
+                return {"r": "redo", "s": "skip", "q": "quit"}[a[0]]
+
+    def confirm_write(self, summary: str) -> bool:
+        self.c.print(summary)
+        return (self._input("Write the calibration file? [Y/n] ") or "y")[0] == "y"
+
+
+class ScriptedOperator:
+    """Unattended: the plan's steps are done by ``act`` (the virtual operator)."""
+
+    def __init__(self, act: Callable[[PlanPoint], int | None], log: Callable[[str], None]):
+        self.act, self.log = act, log
+
+    def instruct(self, step: int, total: int, text: str, point: PlanPoint) -> int | None:
+        self.log(f"step {step}/{total}: {text}")
+        return self.act(point)
+
+    def progress(self, text: str, fraction: float) -> None:
+        pass
+
+    def review_point(self, point: Point) -> str:
+        self.log(f"  {point.detail}")
+        return "accept"
+
+    def problem(self, message: str) -> str:
+        return "quit"
+
+    def confirm_write(self, summary: str) -> bool:
+        return True
+
+
+def review_table(result: Result) -> Any:
+    from rich.table import Table
+
+    t = Table(title=f"{result.kind} calibration points")
+    keys = list(result.points[0].values) if result.points else []
+    for k in ["#", *keys]:
+        t.add_column(k)
+    res = result.fit.get("residuals_Nm")
+    if res:
+        t.add_column("residual (N·m)")
+    for i, p in enumerate(result.points):
+        row = [str(i + 1), *(f"{p.values[k]:.4g}" for k in keys)]
+        if res:
+            row.append(f"{res[i]:+.3f}")
+        t.add_row(*row)
+    return t
+
+
+def plot(result: Result, out: Path) -> Path | None:
+    """Fit and residuals (pot), torque against deflection (stiffness)."""
+    if result.kind not in ("pot", "stiffness"):
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from pipeline import potcurve
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig, (ax, bx) = plt.subplots(2, 1, figsize=(7, 7), height_ratios=[3, 1.3])
+    if result.kind == "pot":
+        f = result.fit
+        V = np.array([p.values["pot_V"] for p in result.points])
+        T = np.array([p.values["T_Eff_Nm"] for p in result.points])
+        rpm = np.array([p.values["cadence_rpm"] for p in result.points])
+        lo, hi = f["valid_range_V"]
+        v = np.linspace(lo, hi, 200)
+        for r in sorted(set(np.round(rpm / 5) * 5)):
+            w = r * 2 * np.pi / 60
+            ax.plot(v, potcurve.evaluate(f["form"], f["coefficients"], v, w),
+                    label=f"fit at {r:.0f} rpm")
+        sc = ax.scatter(V, T, c=rpm, cmap="viridis", zorder=3)
+        fig.colorbar(sc, ax=ax, label="cadence (rpm)")
+        ax.set(xlabel="potentiometer (V)", ylabel="T_Eff (N·m)",
+               title=f"{f['form']}: r² {f['r2']:.4f}, held-out error "
+                     f"{f['validation_error_pct_fs']:.2f} % FS")
+        bx.axhline(0, color="k", lw=0.5)
+        bx.stem(V, f["residuals_Nm"])
+        bx.set(xlabel="potentiometer (V)", ylabel="residual (N·m)")
+    else:
+        f = result.fit
+        d = np.degrees(f["deflection_rad"])
+        T = np.array(f["torque_Nm"])
+        ax.plot(d, T, "o-", label="measured (in order)")
+        x = np.linspace(d.min(), d.max(), 50)
+        K = f["K_Eff"]
+        off = float(np.mean(T - K * np.radians(d)))
+        ax.plot(x, K * np.radians(x) + off, label=f"K_Eff {K:.0f} N·m/rad")
+        ax.set(xlabel="crank deflection (deg)", ylabel="crank torque (N·m)",
+               title=f"locked wheel: r² {f['r2']:.4f}, hysteresis {f['hysteresis_Nm']:.2f} N·m")
+        bx.axhline(0, color="k", lw=0.5)
+        bx.stem(d, T - (K * np.radians(d) + off))
+        bx.set(xlabel="crank deflection (deg)", ylabel="residual (N·m)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def stdin_ask(prompt: str) -> str:
+    sys.stdout.write(prompt)
+    sys.stdout.flush()
+    line = sys.stdin.readline()
+    if not line:
+        raise EOFError
+    return line

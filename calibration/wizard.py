@@ -1,0 +1,444 @@
+"""The calibration wizard: steps, live data over Zenoh, steady state, fit, file.
+
+The wizard never opens the bus: it subscribes to the running daemon's
+topics (``ergorig/<rig>/**``).  What happens at the rig between steps is an
+:class:`Operator`'s business — a person at a terminal
+(:class:`ConsoleOperator`), or, on the virtual rig, a virtual operator that
+turns the simulated brake and tells the simulated rider what to do.
+
+Every measurement is decided by pure code in :mod:`pipeline` (cycle
+segmentation, the torque balance, the fits); this module only gathers the
+samples and talks to the operator.  Nothing is written until the operator
+has seen the review: the file is written atomically at the very end, so
+Ctrl-C leaves no half-written file.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import math
+import os
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Protocol
+
+import numpy as np
+import orjson
+import yaml
+from pydantic import Field
+
+from calibration.files import load_calibration
+from pipeline import calfit
+from pipeline.config import StrictModel, read_yaml, validate
+from pipeline.cycles import segment_cycles
+from pipeline.errors import CalibrationError
+
+Kind = Literal["pot", "stiffness", "tare", "tdc"]
+POT_RANGE_V = (0.05, 6.4)
+
+
+# --------------------------------------------------------------------------- plans
+class PlanPoint(StrictModel):
+    brake_level: float | None = Field(None, ge=0, le=20, description="band brake setting")
+    cadence_rpm: float | None = Field(None, ge=20, le=150)
+    torque_Nm: float | None = Field(None, ge=-20, le=200, description="held torque (stiffness)")
+
+
+class Plan(StrictModel):
+    kind: Kind
+    settle_s: float = Field(5.0, ge=0, le=60, description="ignore this long after a change")
+    cycles: int = Field(10, ge=3, le=100, description="steady whole cycles per point")
+    cadence_tolerance_rpm: float = Field(2.0, gt=0, le=20)
+    max_drift_rpm: float = Field(0.2, gt=0, le=10, description="largest cadence change between "
+                                 "the first and last steady cycle (a rider still settling)")
+    max_wait_cycles: int = Field(40, ge=5, le=1000, description="give up waiting for steady "
+                                                                  "pedalling after this many")
+    hold_s: float = Field(1.0, gt=0, le=30, description="steady hold per stiffness/tare/tdc point")
+    points: list[PlanPoint] = Field(default_factory=list)
+
+
+DEFAULT_PLANS: dict[str, dict[str, Any]] = {
+    "pot": {"kind": "pot", "points": [
+        {"brake_level": lv, "cadence_rpm": c}
+        # Up the brake at 60 rpm, then down it at 90: small changes between points.
+        for c, lvs in ((60, (2, 3.5, 5, 6.5, 8, 9.5)), (90, (9.5, 8, 6.5, 5, 3.5, 2)))
+        for lv in lvs]},
+    "stiffness": {"kind": "stiffness", "points": [
+        {"torque_Nm": t} for t in (0, 10, 20, 30, 40, 50, 40, 30, 20, 10, 0)]},
+    "tare": {"kind": "tare", "hold_s": 2.0, "points": [{}]},
+    "tdc": {"kind": "tdc", "points": [{}]},
+}
+
+
+def load_plan(kind: str, path: str | None) -> Plan:
+    data = read_yaml(path) if path else DEFAULT_PLANS[kind]
+    plan = validate(Plan, data, path or f"<default {kind} plan>")
+    if plan.kind != kind:
+        raise CalibrationError(f"{path} [kind]: plan is for {plan.kind!r}, not {kind!r}")
+    if not plan.points:
+        raise CalibrationError(f"{path or kind} [points]: the plan has no points")
+    return plan
+
+
+def instruction(kind: str, p: PlanPoint) -> str:
+    if kind == "pot":
+        return (f"set the brake to about level {p.brake_level:g} and pedal at "
+                f"{p.cadence_rpm:g} rpm")
+    if kind == "stiffness":
+        return (f"rear wheel locked: push the right pedal (crank horizontal, forward) with "
+                f"a steady {p.torque_Nm:g} N·m and hold")
+    if kind == "tare":
+        return "take your feet off the pedals and keep the cranks still"
+    return "put the right crank exactly at top dead centre (vertical, up) and hold it still"
+
+
+# --------------------------------------------------------------------------- data
+class RigLink:
+    """Everything the daemon publishes for one rig, gathered for the wizard."""
+
+    def __init__(self, session: Any, rig_id: str):
+        self.rig_id = rig_id
+        self._lock = threading.Lock()
+        self.cols: dict[str, dict[str, list]] = {}
+        self.status: dict[str, Any] = {}
+        self.last_rx = 0.0
+        self._sub = session.declare_subscriber(f"ergorig/{rig_id}/**", self._on)
+
+    def _on(self, s: Any) -> None:
+        topic = str(s.key_expr).split("/", 2)[2]
+        msg = orjson.loads(s.payload.to_bytes())
+        with self._lock:
+            self.last_rx = time.monotonic()
+            if topic == "status":
+                if "event" not in msg:
+                    self.status = msg
+                return
+            if topic == "crank/sample":
+                return
+            store = self.cols.setdefault(topic, {})
+            for k, v in msg.items():
+                store.setdefault(k, []).extend(v if isinstance(v, list) else [v])
+
+    def arrays(self, topic: str, since_seq: int = 0) -> dict[str, np.ndarray]:
+        with self._lock:
+            d = {k: np.array(v, dtype=float) for k, v in self.cols.get(topic, {}).items()}
+        if not d or "seq" not in d:
+            return {}
+        n = min(len(v) for v in d.values())
+        keep = d["seq"][:n] >= since_seq
+        return {k: v[:n][keep] for k, v in d.items()}
+
+    def latest_seq(self) -> int:
+        with self._lock:
+            s = self.cols.get("crank/torque", {}).get("seq")
+            return int(s[-1]) if s else -1
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+# --------------------------------------------------------------------------- points
+@dataclass
+class Point:
+    values: dict[str, float]
+    detail: str
+
+
+@dataclass
+class Wait:
+    """Not ready yet: why, and how far along."""
+
+    why: str
+    progress: float = 0.0
+
+
+def pot_point(link: RigLink, since: int, plan: Plan, I_Eff: float) -> Point | Wait:
+    settle = since + round(plan.settle_s * 1000)
+    a = link.arrays("crank/angle", settle)
+    tq = link.arrays("crank/torque", settle)
+    if len(a.get("seq", [])) < 100:
+        return Wait("settling after the change")
+    n = min(len(a["seq"]), len(tq["seq"]))
+    t, th = a["t"][:n], np.unwrap(np.radians(a["value"][:n]))
+    cycles = segment_cycles(t, th)
+    if len(cycles) < plan.cycles:
+        return Wait(f"{len(cycles)}/{plan.cycles} whole cycles", len(cycles) / plan.cycles)
+    last = cycles[-plan.cycles:]
+    cad = np.array([c.cadence_rpm for c in last])
+    spread = float(np.abs(cad - cad.mean()).max())
+    if spread > plan.cadence_tolerance_rpm:
+        if len(cycles) > plan.max_wait_cycles:
+            raise CalibrationError(
+                f"unsteady pedalling: cadence varies ±{spread:.1f} rpm over the last "
+                f"{plan.cycles} cycles (need ±{plan.cadence_tolerance_rpm:g}); hold a steady "
+                "cadence and redo this point")
+        return Wait(f"cadence steady within ±{spread:.1f} rpm (need "
+                    f"±{plan.cadence_tolerance_rpm:g})", 0.5)
+    T, rpm, change = calfit.torque_balance(t, tq["value"][:n], last, I_Eff)
+    if abs(change) > plan.max_drift_rpm:
+        if len(cycles) > plan.max_wait_cycles:
+            raise CalibrationError(f"cadence still drifting ({change:+.1f} rpm over "
+                                   f"{plan.cycles} cycles): hold a steady cadence and redo")
+        return Wait(f"cadence settling ({change:+.2f} rpm drift)", 0.8)
+    pot = link.arrays("load/t_eff", settle)
+    inwin = (pot.get("t", np.zeros(0)) >= last[0].t0) & (pot.get("t", np.zeros(0)) <= last[-1].t1)
+    if not inwin.any():
+        raise CalibrationError("no potentiometer frames during the point (is the brake "
+                               "node on the bus?)")
+    v = float(np.nanmean(pot["pot_V"][inwin]))
+    if not POT_RANGE_V[0] <= v <= POT_RANGE_V[1]:
+        raise CalibrationError(f"potentiometer out of range: {v:.3f} V (expected "
+                               f"{POT_RANGE_V[0]}–{POT_RANGE_V[1]} V); check its wiring and "
+                               "gearing to the pendulum")
+    return Point({"pot_V": v, "T_Eff_Nm": T, "cadence_rpm": rpm, "cadence_change_rpm": change},
+                 f"pot {v:.3f} V  T_Eff {T:.2f} N·m  at {rpm:.1f} rpm "
+                 f"(cadence change {change:+.2f} rpm corrected)")
+
+
+def _steady_hold(link: RigLink, since: int, plan: Plan, topic: str = "crank/angle"
+                 ) -> dict[str, np.ndarray] | Wait:
+    settle = since + round(min(plan.settle_s, 0.5) * 1000)
+    need = round(plan.hold_s * 1000)
+    d = link.arrays(topic, settle)
+    n = len(d.get("seq", []))
+    if n < need:
+        return Wait(f"holding {n / 1000:.1f}/{plan.hold_s:g} s", n / need)
+    return {k: v[-need:] for k, v in d.items()}
+
+
+def _wrap180(x: np.ndarray | float) -> Any:
+    return (np.asarray(x) + 180.0) % 360.0 - 180.0
+
+
+def stiffness_point(link: RigLink, since: int, plan: Plan) -> Point | Wait:
+    a = _steady_hold(link, since, plan)
+    if isinstance(a, Wait):
+        return a
+    tq = link.arrays("crank/torque", int(a["seq"][0]))
+    m = np.isin(tq["seq"], a["seq"])
+    torque = tq["value"][m]
+    ang = a["value"]
+    ref = float(ang[0])
+    dev = _wrap180(ang - ref)
+    if np.std(torque) > max(0.5, 0.03 * abs(np.mean(torque))) or np.std(dev) > 0.05:
+        return Wait(f"torque steady within ±{np.std(torque):.1f} N·m", 0.5)
+    if np.any(np.abs(np.diff(np.unwrap(np.radians(ang)))) > 0.01):
+        raise CalibrationError("the crank is turning: lock the rear wheel for the stiffness "
+                               "calibration")
+    mean_angle = (ref + float(np.mean(dev))) % 360.0
+    return Point({"angle_deg": mean_angle, "torque_Nm": float(np.mean(torque))},
+                 f"torque {np.mean(torque):6.2f} N·m at crank {mean_angle:8.3f}°")
+
+
+def tare_point(link: RigLink, since: int, plan: Plan) -> Point | Wait:
+    p = _steady_hold(link, since, plan, "pedals")
+    if isinstance(p, Wait):
+        return p
+    tare = link.status.get("tare_N") or [0.0, 0.0, 0.0, 0.0]
+    names = ("normal_r_N", "tangential_r_N", "normal_l_N", "tangential_l_N")
+    raw = [p[n] + o for n, o in zip(names, tare, strict=True)]
+    if max(float(np.nanstd(r)) for r in raw) > 15.0:
+        raise CalibrationError("the pedals are loaded or moving (force sd > 15 N): take your "
+                               "feet off and redo the tare")
+    off = [float(np.nanmean(r)) for r in raw]
+    return Point(dict(zip(("fn_r", "ft_r", "fn_l", "ft_l"), off, strict=True)),
+                 "offsets " + ", ".join(f"{v:+.2f} N" for v in off))
+
+
+def tdc_point(link: RigLink, since: int, plan: Plan) -> Point | Wait:
+    a = _steady_hold(link, since, plan)
+    if isinstance(a, Wait):
+        return a
+    dev = _wrap180(a["value"] - a["value"][0])
+    if np.std(dev) > 0.1:
+        return Wait("hold the crank still", 0.5)
+    current = float(link.status.get("tdc_offset_deg") or 0.0)
+    reading = float(_wrap180(a["value"][0] + np.mean(dev) + current))
+    return Point({"offset_deg": reading}, f"encoder reads {reading:.3f}° at TDC")
+
+
+# --------------------------------------------------------------------------- operator
+class Operator(Protocol):
+    def instruct(self, step: int, total: int, text: str, point: PlanPoint) -> int | None:
+        """Tell the person what to do; return the sample index the change took
+        effect at, if known (the virtual operator knows it)."""
+        ...
+
+    def review_point(self, point: Point) -> str:
+        """``accept``, ``redo`` or ``quit``."""
+        ...
+
+    def progress(self, text: str, fraction: float) -> None: ...
+
+    def problem(self, message: str) -> str:
+        """A step failed: ``redo``, ``skip`` or ``quit``."""
+        ...
+
+    def confirm_write(self, summary: str) -> bool: ...
+
+
+@dataclass
+class Result:
+    kind: str
+    points: list[Point]
+    fit: dict[str, Any]
+    section: dict[str, Any]
+    file: str | None = None
+    content_hash: str | None = None
+    plot: str | None = None
+    warnings: list[str] = field(default_factory=list)
+
+
+class Wizard:
+    def __init__(self, link: RigLink, operator: Operator, *, I_Eff: float,
+                 no_data_timeout_s: float = 3.0, clock: Callable[[], float] = time.monotonic):
+        self.link, self.op, self.I_Eff = link, operator, I_Eff
+        self.no_data_timeout_s = no_data_timeout_s
+        self.clock = clock
+
+    def _measure(self, kind: str, since: int, plan: Plan) -> Point:
+        t0 = self.clock()
+        while True:
+            if self.clock() - max(self.link.last_rx, t0) > self.no_data_timeout_s:
+                raise CalibrationError(
+                    f"no data from rig {self.link.rig_id!r} on Zenoh for "
+                    f"{self.no_data_timeout_s:g} s: is the daemon running (`ergorig daq run`), "
+                    "and does --connect point at it?")
+            if kind == "pot":
+                r = pot_point(self.link, since, plan, self.I_Eff)
+            elif kind == "stiffness":
+                r = stiffness_point(self.link, since, plan)
+            elif kind == "tare":
+                r = tare_point(self.link, since, plan)
+            else:
+                r = tdc_point(self.link, since, plan)
+            if isinstance(r, Point):
+                return r
+            self.op.progress(r.why, r.progress)
+            time.sleep(0.1)
+
+    def collect(self, kind: str, plan: Plan) -> list[Point]:
+        points: list[Point] = []
+        i = 0
+        while i < len(plan.points):
+            pp = plan.points[i]
+            eff = self.op.instruct(i + 1, len(plan.points), instruction(kind, pp), pp)
+            since = eff if eff is not None else self.link.latest_seq() + 1
+            try:
+                pt = self._measure(kind, since, plan)
+            except CalibrationError as e:
+                ans = self.op.problem(str(e))
+                if ans == "redo":
+                    continue
+                if ans == "skip":
+                    i += 1
+                    continue
+                raise
+            ans = self.op.review_point(pt)
+            if ans == "quit":
+                raise KeyboardInterrupt
+            if ans == "redo":
+                continue
+            points.append(pt)
+            i += 1
+        return points
+
+    def fit(self, kind: str, points: list[Point], previous: dict[str, Any] | None) -> Result:
+        warnings: list[str] = []
+        if kind == "pot":
+            V = np.array([p.values["pot_V"] for p in points])
+            T = np.array([p.values["T_Eff_Nm"] for p in points])
+            w = np.array([p.values["cadence_rpm"] for p in points]) * 2 * math.pi / 60
+            f = calfit.fit_pot(V, w, T)
+            if not calfit.monotonic(f.form, f.coefficients, f.valid_range_V, float(w.mean())):
+                raise CalibrationError(
+                    f"the fitted curve ({f.form}) is not monotonic over "
+                    f"{f.valid_range_V[0]:.2f}–{f.valid_range_V[1]:.2f} V: a point is probably "
+                    "wrong; redo the points that stand out in the residual plot")
+            fit = {"form": f.form, "coefficients": f.coefficients, "r2": f.r2,
+                   "stderr_Nm": f.stderr_Nm, "validation_error_pct_fs": f.validation_error_pct_fs,
+                   "validation_max_pct_fs": f.validation_max_pct_fs, "n_points": f.n_points,
+                   "full_scale_Nm": f.full_scale_Nm, "valid_range_V": list(f.valid_range_V),
+                   "residuals_Nm": f.residuals_Nm, "candidates_pct_fs": f.candidates}
+            section = {"form": f.form, "coefficients": f.coefficients,
+                       "valid_range_V": list(f.valid_range_V), "full_scale_Nm": f.full_scale_Nm,
+                       "quality": {"r2": f.r2, "stderr": f.stderr_Nm,
+                                   "validation_error_pct_fs": f.validation_error_pct_fs,
+                                   "n_points": f.n_points}}
+        elif kind == "stiffness":
+            ang = np.array([p.values["angle_deg"] for p in points])
+            T = np.array([p.values["torque_Nm"] for p in points])
+            d = np.radians(_wrap180(ang - ang[int(np.argmin(np.abs(T)))]))
+            s = calfit.fit_stiffness(d, T)
+            fit = {"K_Eff": s.K_Eff, "r2": s.r2, "hysteresis_Nm": s.hysteresis_Nm,
+                   "n_points": s.n_points, "deflection_rad": d.tolist(), "torque_Nm": T.tolist()}
+            section = {"K_Eff": s.K_Eff, "r2": s.r2, "hysteresis_Nm": s.hysteresis_Nm}
+        elif kind == "tare":
+            if not points:
+                raise CalibrationError("no tare point was accepted")
+            p = points[-1].values
+            off = [p["fn_r"], p["ft_r"], p["fn_l"], p["ft_l"]]
+            fit = {"offsets_N": off}
+            if previous and previous.get("tare"):
+                drift = [a - b for a, b in zip(off, previous["tare"]["offsets_N"], strict=True)]
+                fit["drift_N"] = drift
+                if max(abs(x) for x in drift) > 5.0:
+                    warnings.append("tare drifted by more than 5 N since the last tare: "
+                                    "check the dynamometers")
+            section = {"offsets_N": off}
+        else:
+            if not points:
+                raise CalibrationError("no TDC point was accepted")
+            fit = {"offset_deg": points[-1].values["offset_deg"]}
+            section = {"offset_deg": fit["offset_deg"]}
+        return Result(kind, points, fit, section, warnings=warnings)
+
+
+# --------------------------------------------------------------------------- files
+def read_existing(path: Path, rig_id: str, new: bool) -> dict[str, Any] | None:
+    """The existing file's contents to merge into, or None to start afresh."""
+    if not path.exists():
+        return None
+    try:
+        load_calibration(path, rig_id=rig_id, require_pot=False)
+    except CalibrationError as e:
+        if new:
+            return None
+        raise CalibrationError(f"{e} — the existing calibration file cannot be updated; pass "
+                               "--new to start a fresh one (the old file is kept as "
+                               f"{path.name}.bad)") from None
+    data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    return data if isinstance(data, dict) else None
+
+
+def write_file(path: Path, rig_id: str, operator: str, result: Result,
+               previous: dict[str, Any] | None, sensor_ids: dict[str, str] | None = None
+               ) -> str:
+    """Merge the new section into the file, atomically; returns its content hash."""
+    doc: dict[str, Any] = dict(previous or {})
+    doc.update({"schema_version": 1, "rig_id": rig_id,
+                "date": dt.datetime.now(dt.UTC).replace(microsecond=0).isoformat(),
+                "operator": operator})
+    if sensor_ids:
+        doc["sensor_ids"] = {**doc.get("sensor_ids", {}), **sensor_ids}
+    doc[result.kind] = result.section
+    text = yaml.safe_dump(doc, sort_keys=False)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.exists() and previous is None:
+        os.replace(path, path.with_name(path.name + ".bad"))
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        load_calibration(tmp, rig_id=rig_id, require_pot=False)   # never write a bad file
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return load_calibration(path, rig_id=rig_id, require_pot=False).content_hash

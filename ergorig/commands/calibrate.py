@@ -1,0 +1,66 @@
+"""``ergorig calibrate pot|stiffness|tare|tdc --rig ID`` — the calibration wizard."""
+
+from __future__ import annotations
+
+import argparse
+import getpass
+import sys
+
+from ergorig.cli_util import OK, emit_json
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "calibrate", help="the calibration wizard (pot, stiffness, tare, tdc)",
+        description="Walk through a calibration at the rig: what to do at each step, a live "
+                    "wait for steady state (cadence within ±2 rpm for 10 whole cycles, or a "
+                    "steady hold), accept or redo each point, a review table and plot, then "
+                    "the calibration file, written atomically (Ctrl-C writes nothing).  The "
+                    "wizard talks to the running daemon over Zenoh and never opens the bus.  "
+                    "--virtual runs against a virtual rig started here; --scripted PLAN runs "
+                    "unattended on it.  See docs/calibration.md.")
+    p.add_argument("kind", choices=["pot", "stiffness", "tare", "tdc"])
+    p.add_argument("--rig", required=True, metavar="ID", help="rig id (as in the rig config)")
+    p.add_argument("--config", metavar="F", help="rig config YAML (I_Eff, calibration.file)")
+    p.add_argument("--out", metavar="F", help="calibration file to update (default: "
+                   "calibration.file of the config, else calibration-<rig>.yaml)")
+    p.add_argument("--plan", metavar="F", help="steps (YAML; deploy/calibration/*-plan.yaml)")
+    p.add_argument("--scripted", metavar="PLAN", help="unattended, on the virtual rig")
+    p.add_argument("--virtual", action="store_true", help="interactive, on a virtual rig")
+    p.add_argument("--sim-config", metavar="F", help="with --virtual/--scripted: simulator "
+                   "settings (true pot curve, wind friction, stiffness)")
+    p.add_argument("--connect", metavar="EP", help="the daemon's Zenoh endpoint "
+                   "(default: the config's zenoh.listen)")
+    p.add_argument("--operator", default=None, help="name recorded in the file")
+    p.add_argument("--new", action="store_true",
+                   help="start a fresh file if the existing one is corrupt (kept as .bad)")
+    p.add_argument("--report", metavar="DIR", help="write the fit/residual plot here")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from ergorig import calibrate
+
+    err = Console(stderr=True)
+
+    def log(msg: str) -> None:
+        if not args.json or sys.stderr.isatty():
+            err.print(f"… {msg}", highlight=False)
+
+    out = calibrate.run(
+        args.kind, rig_id=args.rig, config=args.config, out=args.out,
+        plan_path=args.scripted or args.plan, operator_name=args.operator or getpass.getuser(),
+        scripted=bool(args.scripted), virtual=args.virtual, sim_config=args.sim_config,
+        connect=args.connect, new=args.new, report=args.report,
+        console=Console(stderr=args.json), log=log)
+    if args.json:
+        emit_json(out)
+    else:
+        c = Console()
+        c.print(f"calibration file: {out['file'] or '(not written)'}")
+        if out.get("plot"):
+            c.print(f"plot: {out['plot']}")
+    return OK

@@ -1,0 +1,151 @@
+"""The calibration wizard, run as CI runs it (--scripted on the virtual rig),
+as a person runs it (answers typed at the prompts), and in bad situations."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from calibration.files import load_calibration
+from calibration.wizard import Plan, Point, RigLink, Wizard, pot_point
+from ergorig.main import main
+from pipeline.errors import CalibrationError
+
+DEPLOY = Path(__file__).resolve().parents[1] / "deploy" / "calibration"
+TRUE = (1.5, 8.0, 0.4)          # the simulator's default true pot curve (N·m of band vs V)
+
+
+def _run(tmp_path: Path, capsys, *args: str) -> tuple[int, dict]:
+    import json
+
+    code = main(["calibrate", *args, "--rig", "virtual", "--out",
+                 str(tmp_path / "cal.yaml"), "--json"])
+    return code, json.loads(capsys.readouterr().out)
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("wind", [0.0, 0.01])
+def test_scripted_pot_recovers_the_hidden_curve(tmp_path: Path, capsys, wind: float):
+    sim = tmp_path / "sim.yaml"
+    sim.write_text(yaml.safe_dump({"drive": {"wind_c2": wind}}))
+    code, out = _run(tmp_path, capsys, "pot", "--scripted", str(DEPLOY / "pot-plan.yaml"),
+                     "--sim-config", str(sim))
+    assert code == 0
+    assert ("cadence" in out["form"]) == (wind > 0)
+    assert out["validation_error_pct_fs"] < 2.0
+    # The daemon's T_Eff from the new file against the true resistance, across the range.
+    cal = load_calibration(out["file"], rig_id="virtual")
+    v = np.linspace(*out["valid_range_V"], 50)
+    fs = out["full_scale_Nm"]
+    for rpm in (60.0, 90.0):
+        w = rpm * 2 * np.pi / 60
+        truth = TRUE[0] + TRUE[1] * v + TRUE[2] * v ** 2 + wind * w ** 2
+        err = np.abs(cal.t_eff(v, np.full_like(v, w)) - truth).max() / fs * 100
+        assert err < 2.0, (rpm, err)
+
+
+@pytest.mark.timeout(200)
+def test_scripted_stiffness_recovers_K(tmp_path: Path, capsys):
+    sim = tmp_path / "sim.yaml"
+    sim.write_text(yaml.safe_dump({"drive": {"K_Eff": 4200.0}}))
+    code, out = _run(tmp_path, capsys, "stiffness", "--scripted",
+                     str(DEPLOY / "stiffness-plan.yaml"), "--sim-config", str(sim))
+    assert code == 0
+    assert out["K_Eff"] == pytest.approx(4200.0, rel=0.05) and out["r2"] > 0.99
+    assert load_calibration(out["file"], require_pot=False).model.stiffness is not None
+
+
+@pytest.mark.timeout(200)
+def test_interactive_tdc_session_typed_at_the_prompts(tmp_path: Path):
+    sim = tmp_path / "sim.yaml"
+    sim.write_text(yaml.safe_dump({"sensors": {"tdc_offset_deg": 7.5}}))
+    out = tmp_path / "cal.yaml"
+    p = subprocess.run(
+        [sys.executable, "-m", "ergorig.main", "calibrate", "tdc", "--rig", "virtual",
+         "--virtual", "--sim-config", str(sim), "--out", str(out), "--operator", "tester"],
+        input="\na\ny\n", capture_output=True, text=True, timeout=180,
+        env={**os.environ, "COLUMNS": "120"})
+    assert p.returncode == 0, p.stderr + p.stdout
+    assert "Press Enter when ready" in p.stdout and "Write the calibration file?" in p.stdout
+    cal = load_calibration(out, rig_id="virtual", require_pot=False)
+    assert cal.model.operator == "tester"
+    assert cal.tdc_offset_deg() == pytest.approx(7.5, abs=0.05)
+
+
+def test_corrupt_existing_file_is_refused_with_a_way_on(tmp_path: Path, capsys):
+    (tmp_path / "cal.yaml").write_text("rig_id: [unclosed\n")
+    code = main(["calibrate", "tare", "--rig", "virtual", "--virtual", "--out",
+                 str(tmp_path / "cal.yaml"), "--json"])
+    assert code == 2
+    err = capsys.readouterr().out
+    assert "corrupt" in err and "--new" in err
+    assert (tmp_path / "cal.yaml").read_text() == "rig_id: [unclosed\n"   # untouched
+
+
+def test_plan_errors_name_the_file_and_field(tmp_path: Path, capsys):
+    bad = tmp_path / "plan.yaml"
+    bad.write_text(yaml.safe_dump({"kind": "pot", "points": [{"brake_level": 99}]}))
+    code = main(["calibrate", "pot", "--rig", "virtual", "--scripted", str(bad), "--json"])
+    assert code == 2
+    msg = capsys.readouterr().out
+    assert str(bad) in msg and "brake_level" in msg
+
+
+class _Session:
+    """A stand-in transport for RigLink in pure tests: it only records the callback."""
+
+    def declare_subscriber(self, key, cb):
+        class S:
+            def undeclare(self):
+                pass
+        return S()
+
+
+def _link_with(t: np.ndarray, rpm: np.ndarray, torque: float, pot_v: float) -> RigLink:
+    link = RigLink(_Session(), "virtual")
+    theta = np.cumsum(rpm * 2 * np.pi / 60 * 0.001)
+    seq = np.arange(len(t))
+    link.cols["crank/angle"] = {"seq": list(seq), "t": list(t),
+                                "value": list(np.degrees(theta) % 360)}
+    link.cols["crank/torque"] = {"seq": list(seq), "t": list(t), "value": [torque] * len(t)}
+    pt = t[::10]
+    link.cols["load/t_eff"] = {"seq": list(seq[::10]), "t": list(pt), "value": [None] * len(pt),
+                               "pot_V": [pot_v] * len(pt)}
+    return link
+
+
+def test_unsteady_pedalling_and_pot_out_of_range_are_clear():
+    t = np.arange(60000) * 0.001
+    plan = Plan(kind="pot", settle_s=0.0, max_wait_cycles=30, points=[{}])
+    wobbly = 60 + 6 * np.sin(2 * np.pi * t / 7)
+    with pytest.raises(CalibrationError, match="unsteady pedalling"):
+        pot_point(_link_with(t, wobbly, 20.0, 2.0), 0, plan, 101.6)
+    with pytest.raises(CalibrationError, match="potentiometer out of range"):
+        pot_point(_link_with(t, np.full_like(t, 60.0), 20.0, 6.49), 0, plan, 101.6)
+    ok = pot_point(_link_with(t, np.full_like(t, 60.0), 20.0, 2.0), 0, plan, 101.6)
+    assert isinstance(ok, Point) and ok.values["T_Eff_Nm"] == pytest.approx(20.0, abs=1e-6)
+
+
+def test_too_few_points_and_non_monotonic_curve_are_refused():
+    wiz = Wizard(RigLink(_Session(), "virtual"), None, I_Eff=101.6)  # type: ignore[arg-type]
+    pts = [Point({"pot_V": v, "T_Eff_Nm": 3 + 8 * v, "cadence_rpm": 60.0}, "") for v in (1, 2, 3)]
+    with pytest.raises(CalibrationError, match="need at least 4"):
+        wiz.fit("pot", pts, None)
+    zig = [Point({"pot_V": v, "T_Eff_Nm": T, "cadence_rpm": 60.0}, "")
+           for v, T in ((0.5, 5), (1.0, 10), (1.5, 14), (2.0, 16), (2.5, 14), (3.0, 10))]
+    with pytest.raises(CalibrationError, match="not monotonic"):
+        wiz.fit("pot", zig, None)
+
+
+def test_no_data_from_the_rig_is_a_clear_error(tmp_path: Path, capsys, free_port: int):
+    code = main(["calibrate", "tdc", "--rig", "virtual", "--connect",
+                 f"tcp/127.0.0.1:{free_port}", "--out", str(tmp_path / "c.yaml"), "--json"])
+    assert code == 2
+    out = capsys.readouterr().out
+    assert "no data" in out or "cannot open zenoh" in out
