@@ -156,14 +156,32 @@ class Wait:
     progress: float = 0.0
 
 
+def aligned(link: RigLink, since: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(t, angle_deg, torque)`` on the samples both topics delivered, in the
+    last unbroken run (the live stream may drop a batch; a gap is never bridged)."""
+    a = link.arrays("crank/angle", since)
+    tq = link.arrays("crank/torque", since)
+    if not a or not tq:
+        return np.zeros(0), np.zeros(0), np.zeros(0)
+    sa, ia = np.unique(a["seq"], return_index=True)
+    st, it = np.unique(tq["seq"], return_index=True)
+    common, ja, jt = np.intersect1d(sa, st, assume_unique=True, return_indices=True)
+    if len(common) == 0:
+        return np.zeros(0), np.zeros(0), np.zeros(0)
+    breaks = np.flatnonzero(np.diff(common) != 1)
+    start = int(breaks[-1]) + 1 if len(breaks) else 0
+    ka, kt = ia[ja[start:]], it[jt[start:]]
+    return a["t"][ka], a["value"][ka], tq["value"][kt]
+
+
 def pot_point(link: RigLink, since: int, plan: Plan, I_Eff: float) -> Point | Wait:
     settle = since + round(plan.settle_s * 1000)
-    a = link.arrays("crank/angle", settle)
-    tq = link.arrays("crank/torque", settle)
-    if len(a.get("seq", [])) < 100:
+    t, ang, torque = aligned(link, settle)
+    if len(t) < 100:
         return Wait("settling after the change")
-    n = min(len(a["seq"]), len(tq["seq"]))
-    t, th = a["t"][:n], np.unwrap(np.radians(a["value"][:n]))
+    ok = np.isfinite(ang) & np.isfinite(torque)
+    t, ang, torque = t[ok], ang[ok], torque[ok]
+    th = np.unwrap(np.radians(ang))
     cycles = segment_cycles(t, th)
     if len(cycles) < plan.cycles:
         return Wait(f"{len(cycles)}/{plan.cycles} whole cycles", len(cycles) / plan.cycles)
@@ -178,7 +196,7 @@ def pot_point(link: RigLink, since: int, plan: Plan, I_Eff: float) -> Point | Wa
                 "cadence and redo this point")
         return Wait(f"cadence steady within ±{spread:.1f} rpm (need "
                     f"±{plan.cadence_tolerance_rpm:g})", 0.5)
-    T, rpm, change = calfit.torque_balance(t, tq["value"][:n], last, I_Eff)
+    T, rpm, change = calfit.torque_balance(t, torque, last, I_Eff)
     if abs(change) > plan.max_drift_rpm:
         if len(cycles) > plan.max_wait_cycles:
             raise CalibrationError(f"cadence still drifting ({change:+.1f} rpm over "
@@ -215,20 +233,19 @@ def _wrap180(x: np.ndarray | float) -> Any:
 
 
 def stiffness_point(link: RigLink, since: int, plan: Plan) -> Point | Wait:
-    a = _steady_hold(link, since, plan)
-    if isinstance(a, Wait):
-        return a
-    tq = link.arrays("crank/torque", int(a["seq"][0]))
-    m = np.isin(tq["seq"], a["seq"])
-    torque = tq["value"][m]
-    ang = a["value"]
+    settle = since + round(min(plan.settle_s, 0.5) * 1000)
+    need = round(plan.hold_s * 1000)
+    _t, ang, torque = aligned(link, settle)
+    if len(ang) < need:
+        return Wait(f"holding {len(ang) / 1000:.1f}/{plan.hold_s:g} s", len(ang) / need)
+    ang, torque = ang[-need:], torque[-need:]
+    if abs(float(np.unwrap(np.radians(ang))[-1] - np.radians(ang[0]))) > math.radians(20):
+        raise CalibrationError("the crank is turning: lock the rear wheel for the stiffness "
+                               "calibration")
     ref = float(ang[0])
     dev = _wrap180(ang - ref)
     if np.std(torque) > max(0.5, 0.03 * abs(np.mean(torque))) or np.std(dev) > 0.05:
         return Wait(f"torque steady within ±{np.std(torque):.1f} N·m", 0.5)
-    if np.any(np.abs(np.diff(np.unwrap(np.radians(ang)))) > 0.01):
-        raise CalibrationError("the crank is turning: lock the rear wheel for the stiffness "
-                               "calibration")
     mean_angle = (ref + float(np.mean(dev))) % 360.0
     return Point({"angle_deg": mean_angle, "torque_Nm": float(np.mean(torque))},
                  f"torque {np.mean(torque):6.2f} N·m at crank {mean_angle:8.3f}°")
