@@ -325,7 +325,9 @@ class Wizard:
                     f"no data from rig {self.link.rig_id!r} on Zenoh for "
                     f"{self.no_data_timeout_s:g} s: is the daemon running (`ergorig daq run`), "
                     "and does --connect point at it?")
-            if kind == "pot":
+            if not self.link.status:
+                r: Point | Wait = Wait("waiting for the daemon's status (tare and TDC in use)")
+            elif kind == "pot":
                 r = pot_point(self.link, since, plan, self.I_Eff)
             elif kind == "stiffness":
                 r = stiffness_point(self.link, since, plan)

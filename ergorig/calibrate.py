@@ -22,6 +22,7 @@ from typing import Any
 import can
 
 from calibration import ui
+from calibration.files import load_calibration
 from calibration.wizard import PlanPoint, RigLink, Wizard, load_plan, read_existing, write_file
 from daq.config import RigConfig, ZenohConfig
 from daq.publisher import open_session
@@ -36,10 +37,11 @@ def _free_port() -> int:
 
 
 @contextlib.contextmanager
-def virtual_rig(sim_config: str | None, rig_id: str, workdir: Path, kind: str
-                ) -> Iterator[tuple[str, Callable[[PlanPoint], int | None], Any]]:
-    """A virtual rig (simulator + daemon, uncalibrated) publishing on a free
-    loopback port, as fast as possible; yields (endpoint, act, rig)."""
+def virtual_rig(sim_config: str | None, rig_id: str, workdir: Path, kind: str,
+                cal: Any = None) -> Iterator[tuple[str, Callable[[PlanPoint], int | None], Any]]:
+    """A virtual rig (simulator + daemon with the current calibration file, if
+    any, as on a real rig) publishing on a free loopback port, as fast as
+    possible; yields (endpoint, act, rig)."""
     from ergorig.virtual_rig import load_sim_config
     from sim_hw.rig import VirtualRig
     from sim_hw.runner import SimRunner
@@ -75,7 +77,7 @@ def virtual_rig(sim_config: str | None, rig_id: str, workdir: Path, kind: str
             return rig.k   # the sample index the change takes effect at
 
     try:
-        with daemon_session(cfg, dbus, None) as s:
+        with daemon_session(cfg, dbus, cal) as s:
             th = threading.Thread(target=s.daemon.run, kwargs={"stop": stop}, name="daemon",
                                   daemon=True)
             th.start()
@@ -103,7 +105,10 @@ def run(kind: str, *, rig_id: str, config: str | None, out: str | None, plan_pat
     with contextlib.ExitStack() as stack:
         if scripted or virtual:
             work = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="ergorig-cal-")))
-            ep, act_, rig = stack.enter_context(virtual_rig(sim_config, rig_id, work, kind))
+            current = (load_calibration(target, rig_id=rig_id, require_pot=False)
+                       if previous is not None else None)
+            ep, act_, rig = stack.enter_context(virtual_rig(sim_config, rig_id, work, kind,
+                                                            current))
             act: Callable[[PlanPoint], int | None] | None = act_
             I_Eff = float(rig.cfg.drive.I_Eff)
         else:

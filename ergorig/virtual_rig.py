@@ -56,7 +56,7 @@ def run_virtual_rig(duration_s: float, out_dir: str | Path, *, config: str | Non
                     zenoh_listen: list[str] | None = None, realtime: bool = True,
                     overrides: dict[str, Any] | None = None,
                     sim_overrides: dict[str, Any] | None = None,
-                    progress: Any = None) -> dict[str, Any]:
+                    progress: Any = None, calibration: str | None = None) -> dict[str, Any]:
     out = Path(out_dir)
     ov: dict[str, Any] = {"recording": {"directory": str(out)}}
     if rig_id:
@@ -66,8 +66,10 @@ def run_virtual_rig(duration_s: float, out_dir: str | Path, *, config: str | Non
         ov = deep_merge(ov, overrides)
     cfg = load_config(RigConfig, config, env_prefix="ERGORIG_", overrides=ov)
     sim = load_sim_config(sim_config, {"rig_id": cfg.rig_id, **(sim_overrides or {})})
-    cal = load_calibration(write_virtual_calibration(sim, cfg.rig_id, out), rig_id=cfg.rig_id,
-                           max_age_days=cfg.calibration.max_age_days)
+    # A calibration file given (e.g. one the wizard wrote) is used as on a real rig;
+    # otherwise the simulator's own true curve is written and used.
+    cal = load_calibration(calibration or write_virtual_calibration(sim, cfg.rig_id, out),
+                           rig_id=cfg.rig_id, max_age_days=cfg.calibration.max_age_days)
     channel = f"ergorig-{uuid.uuid4().hex[:8]}"
     rig = VirtualRig(sim, crank_length=cfg.crank_length_m, keep_truth=False)
     stop = threading.Event()

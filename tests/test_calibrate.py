@@ -50,6 +50,39 @@ def test_scripted_pot_recovers_the_hidden_curve(tmp_path: Path, capsys, wind: fl
         assert err < 2.0, (rpm, err)
 
 
+@pytest.mark.timeout(300)
+def test_the_daemon_applies_the_wizards_file(tmp_path: Path, capsys):
+    """Calibrate, then run the virtual rig with that file: the daemon's T_Eff
+    (recorded, through its own calibration code) is the simulator's true
+    resistance.  Tare and TDC from the wizard are applied too."""
+    from ergorig.virtual_rig import run_virtual_rig
+    from tests.helpers import mcap_channel
+
+    sim = tmp_path / "sim.yaml"
+    sim.write_text(yaml.safe_dump({"sensors": {"tdc_offset_deg": 4.0,
+                                               "force_offset_N": [6.0, -3.0, 2.0, 5.0]}}))
+    for kind in ("tare", "tdc", "pot"):
+        plan = DEPLOY / "pot-plan.yaml"
+        if kind != "pot":
+            plan = tmp_path / f"{kind}.yaml"
+            plan.write_text(yaml.safe_dump({"kind": kind, "hold_s": 2.0, "points": [{}]}))
+        code, out = _run(tmp_path, capsys, kind, "--scripted", str(plan), "--sim-config",
+                         str(sim))
+        assert code == 0, out
+    cal = load_calibration(tmp_path / "cal.yaml", rig_id="virtual")
+    assert cal.tdc_offset_deg() == pytest.approx(4.0, abs=0.05)
+    assert np.allclose(cal.tare_offsets(), [6.0, -3.0, 2.0, 5.0], atol=0.3)
+    res = run_virtual_rig(8.0, tmp_path / "rec", sim_config=str(sim), realtime=False,
+                          calibration=str(tmp_path / "cal.yaml"),
+                          overrides={"zenoh": {"enabled": False}})
+    t_eff = [m["value"] for m in mcap_channel(Path(res["mcap"]), "/load/t_eff")
+             if m["value"] is not None]
+    assert len(t_eff) > 500
+    # The default sim brakes with T_Eff 20.7 N·m (no wind friction).
+    assert np.mean(t_eff) == pytest.approx(20.7, abs=0.02 * out["full_scale_Nm"])
+    assert res["mean_torque_Nm"] == pytest.approx(20.7, abs=0.5)   # tare applied
+
+
 @pytest.mark.timeout(200)
 def test_scripted_stiffness_recovers_K(tmp_path: Path, capsys):
     sim = tmp_path / "sim.yaml"

@@ -20,6 +20,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default="recordings", metavar="DIR", help="recording directory")
     p.add_argument("--config", metavar="F", help="rig config YAML (daemon side)")
     p.add_argument("--sim-config", metavar="F", help="simulator config YAML (docs/simulator.md)")
+    p.add_argument("--calibration", metavar="F", help="calibration file for the daemon "
+                   "(default: the simulator's true curve)")
     p.add_argument("--preset", choices=["road", "monark"], help="Table 1 drive configuration")
     p.add_argument("--rig-id", metavar="ID")
     p.add_argument("--zenoh-listen", action="append", metavar="EP",
@@ -60,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     summary = run_virtual_rig(
         args.duration, args.out, config=args.config, sim_config=args.sim_config,
         rig_id=args.rig_id, zenoh_listen=args.zenoh_listen, realtime=not args.fast,
-        sim_overrides=sim_ov,
+        sim_overrides=sim_ov, calibration=args.calibration,
         progress=_progress_printer((not args.no_progress and not args.json and sys.stderr.isatty())
                                    or (not args.no_progress and not args.json)))
     if args.json:
