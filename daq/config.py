@@ -62,6 +62,34 @@ class CalibrationRef(StrictModel):
     max_age_days: float = Field(180.0, gt=0, le=3650)
 
 
+class Scenario(StrictModel):
+    """The road situation the rig emulates (``ergorig plan road`` takes the same)."""
+
+    gear: str = Field("52/17", pattern=r"^\d{1,3}/\d{1,3}$|^\d+(\.\d+)?$")
+    model: Literal["eq5", "eq4", "martin"] = "eq5"
+    rider_mass_kg: float = Field(77.8, gt=20, le=200)
+    bike_mass_kg: float = Field(12.3, gt=3, le=50)
+    grade: float = Field(0.0, ge=-0.3, le=0.3)
+    wind_mps: float = Field(0.0, ge=-30, le=30)
+
+
+class ControlConfig(StrictModel):
+    """Closed-loop road-load control of the band brake (off by default)."""
+
+    enabled: bool = False
+    scenario: Scenario = Scenario()
+    T_Eff_setpoint_Nm: float | None = Field(None, ge=0, le=100, description="a fixed target "
+                                            "instead of the scenario's road load")
+    kp_pct_per_Nm: float = Field(0.8, ge=0, le=50)
+    ki_pct_per_Nm_s: float = Field(2.0, ge=0, le=100)
+    rate_limit_pct_per_s: float = Field(40.0, gt=0, le=1000)
+    position_min_pct: float = Field(0.0, ge=0, le=100)
+    position_max_pct: float = Field(100.0, ge=0, le=100)
+    frame_timeout_s: float = Field(0.08, gt=0.005, le=5.0, description="release the brake "
+                                   "when encoder or pedal frames stop this long (checked every "
+                                   "10 ms, so the release comes within 100 ms)")
+
+
 class RigConfig(StrictModel):
     rig_id: str = Field("virtual", pattern=r"^[A-Za-z0-9_-]{1,32}$")
     crank_length_m: float = Field(0.170, gt=0.1, le=0.25)
@@ -80,3 +108,4 @@ class RigConfig(StrictModel):
     recording: RecordingConfig = RecordingConfig()
     calibration: CalibrationRef = CalibrationRef()
     drive: NominalDrive = NominalDrive()
+    control: ControlConfig = ControlConfig()

@@ -29,7 +29,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import can
 import numpy as np
@@ -41,9 +41,29 @@ from daq.derive import AngleUnwrapper, CycleTracker, TEffCalibration, apply_tare
 from daq.livepath import LivePath
 from daq.publisher import Publisher
 from daq.recorder import Columns, Event, Frames, Recorder
+from pipeline.errors import ProtocolError
 
 log = logging.getLogger(__name__)
 TWO_PI = 2 * math.pi
+
+
+class LoadControl(Protocol):
+    """What the daemon needs of a brake controller (see ``emulator_control``)."""
+
+    released: bool
+
+    def on_cadence(self, rpm: float) -> None: ...
+
+    def update(self, t: float, measured: float) -> Any:
+        """A command (``position_pct``, ``mode``, ``target_Nm``...) or None."""
+        ...
+
+    def release(self, t: float, reason: str) -> Any: ...
+
+    def status(self) -> dict[str, Any]: ...
+
+
+DATA_IDS = frozenset({C.ENCODER, C.PEDAL_R, C.PEDAL_L})
 
 
 @dataclass
@@ -69,7 +89,8 @@ class Daemon:
                  publisher: Publisher | None = None,
                  recorder: Recorder | None = None,
                  codec: C.Codec | None = None,
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic,
+                 control: LoadControl | None = None):
         self.cfg = cfg
         self.bus = bus
         self.codec = codec or C.load_codec()
@@ -86,6 +107,11 @@ class Daemon:
         self.unwrap = AngleUnwrapper(self.unwrap_offset_deg)
         self.tare = calibration.tare_offsets() if calibration is not None else None
         self.tracker = CycleTracker()
+        self.control = control
+        self._last_data: float | None = None     # wall time of the last encoder/pedal frame
+        self._ctrl_seq: int | None = None
+        self._ctrl_t = 0.0
+        self._cmd_seq = 0
         self.live: LivePath | None = None
         if publisher is not None and cfg.live_path:
             self.live = LivePath(self.codec, self.L, self.unwrap_offset_deg, self.tare, self.dt,
@@ -121,6 +147,8 @@ class Daemon:
         live = self.live
         slice_s = self.cfg.slice_s
         clock = self.clock
+        control = self.control
+        poll = 0.01 if control is not None else 0.05   # a brake to release needs a watchdog
         pending: list[can.Message] = []
         due = math.inf
         while not stop.is_set():
@@ -128,7 +156,7 @@ class Daemon:
             if end is not None and now >= end:
                 break
             try:
-                m = bus.recv(timeout=min(max(due - now, 0.0), 0.05) if pending else 0.05)
+                m = bus.recv(timeout=min(max(due - now, 0.0), poll) if pending else poll)
             except can.CanError as e:
                 self.n.bus_errors += 1
                 log.warning("bus error: %s", e)
@@ -137,11 +165,17 @@ class Daemon:
             if m is not None:
                 if live is not None:
                     live.feed_one(m, time.time())
+                if control is not None:
+                    self._control_frame(m)
                 if not pending:
                     due = clock() + slice_s
                 pending.append(m)
-                if len(pending) < 4096 and clock() < due:
+                if len(pending) < 4096 and clock() < due and control is None:
                     continue      # the hot path: nothing else per frame
+            if control is not None:
+                self._check_outage()
+                if pending and len(pending) < 4096 and clock() < due:
+                    continue
             if pending:
                 if live is not None and self.index0 is None:
                     self.index0 = live.index0
@@ -230,6 +264,77 @@ class Daemon:
         else:
             k["other"] += len(ts)
 
+    # ------------------------------------------------------------------ control
+    def _control_frame(self, m: can.Message) -> None:
+        """Per frame, when controlling: the watchdog's clock, and the loop on
+        every potentiometer frame (no slice delay)."""
+        fid = m.arbitration_id
+        if fid in DATA_IDS:
+            self._last_data = self.clock()
+            return
+        if fid != C.BRAKE_POT or self.control is None or self.cal is None:
+            return
+        try:
+            v = self.codec.decode(fid, bytes(m.data))
+        except ProtocolError:
+            return        # counted by the slice path
+        seq = int(v["Seq"])
+        if self._ctrl_seq is not None:
+            self._ctrl_t += ((seq - self._ctrl_seq) & 0xFFFF) * self.dt
+        self._ctrl_seq = seq
+        if not math.isfinite(self.last_omega):
+            return
+        t_eff = float(self.cal.t_eff(np.array([v["PotVoltage"]]),
+                                     np.array([self.last_omega]))[0])
+        cmd = self.control.update(self._ctrl_t, t_eff)
+        if cmd is not None:
+            self._command(cmd)
+
+    def _check_outage(self) -> None:
+        ctl = self.control
+        if ctl is None or ctl.released or self._last_data is None:
+            return
+        gap = self.clock() - self._last_data
+        if gap > self.cfg.control.frame_timeout_s:
+            self.safety_release(f"encoder/pedal frames stopped for {gap * 1e3:.0f} ms",
+                                since_last_frame_ms=gap * 1e3)
+
+    def safety_release(self, reason: str, **info: Any) -> None:
+        """Release the brake (latched) and say so everywhere."""
+        if self.control is None:
+            return
+        log.warning("brake released: %s", reason)
+        self._command(self.control.release(self._ctrl_t, reason))
+        self.event("brake_released", reason=reason, **info)
+
+    def _command(self, cmd: Any) -> None:
+        c = self.cfg.control
+        pos, mode = float(cmd.position_pct), int(cmd.mode)
+        if mode != 0 and not (math.isfinite(pos) and c.position_min_pct <= pos
+                              <= c.position_max_pct):
+            # Never send it: release instead (the controller clips, so this is a bug).
+            assert self.control is not None
+            self.event("command_out_of_range", position_pct=pos)
+            cmd = self.control.release(self._ctrl_t, f"command {pos} % out of range")
+            pos, mode = 0.0, 0
+        data = self.codec.encode("BRAKE_CMD", {"Seq": self._cmd_seq & 0xFFFF,
+                                              "Position": pos, "Mode": mode})
+        self._cmd_seq += 1
+        if self.bus is not None:
+            try:
+                self.bus.send(can.Message(arbitration_id=C.BRAKE_CMD, data=data,
+                                          is_extended_id=False), timeout=0.01)
+            except can.CanError as e:
+                self.n.bus_errors += 1
+                log.warning("cannot send BRAKE_CMD: %s", e)
+        obj = {"t": cmd.t, "position_pct": pos, "mode": mode, "target_Nm": cmd.target_Nm,
+               "measured_Nm": None if not math.isfinite(cmd.measured_Nm) else cmd.measured_Nm,
+               "reason": cmd.reason}
+        if self.rec is not None:
+            self.rec.put(Event("/control/brake", time.time_ns(), obj))
+        if self.pub is not None:
+            self.pub.put_json("control/brake", obj)
+
     def _pot(self, v: dict[str, np.ndarray], ts: np.ndarray) -> None:
         if len(ts) == 0:   # every pot frame of this batch failed its checksum
             return
@@ -309,6 +414,8 @@ class Daemon:
         res_deg = np.degrees(c.residual)
         rpm = c.cadence_rpm
         self.last_omega = rpm * TWO_PI / 60
+        if self.control is not None:
+            self.control.on_cadence(rpm)
         self.cadences.append(rpm)
         if len(res_deg):
             self.res_min = min(self.res_min, float(res_deg.min()))
@@ -398,6 +505,7 @@ class Daemon:
             "tare_N": list(self.tare) if self.tare is not None else None,
             "t_eff": None if math.isnan(self.t_eff_last) else self.t_eff_last,
             "cadence_rpm": self.cadences[-1] if self.cadences else None,
+            "control": self.control.status() if self.control is not None else {"enabled": False},
         }
         if self.rec is not None:
             st["recording"] = {"path": str(self.rec.path), "messages": self.rec.messages,

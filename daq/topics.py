@@ -71,6 +71,17 @@ SCHEMAS: dict[str, dict] = {
             "error": {"type": "array", "items": {"type": "boolean"}},
         },
     },
+    "/control/brake": {
+        "type": "object",
+        "description": "every brake command the daemon sent (road-load control)",
+        "properties": {
+            "t": {"type": "number", "description": "s, session time of the pot sample"},
+            "position_pct": {"type": "number"}, "mode": {"type": "integer",
+                                                        "description": "0 release, 1 position"},
+            "target_Nm": {"type": ["number", "null"]}, "measured_Nm": {"type": ["number", "null"]},
+            "reason": {"type": "string"},
+        },
+    },
     "/status": {"type": "object", "description": "daemon counters and state"},
     "/events": {"type": "object", "description": "state changes and operator marks"},
 }

@@ -130,7 +130,16 @@ def daemon_session(cfg: RigConfig, bus: can.BusABC, cal: LoadedCalibration | Non
                            metadata(cfg, cal), attachments, chunk_size=r.chunk_size,
                            flush_interval_s=r.flush_interval_s, compression=r.compression)
             stack.callback(rec.close)
-        d = Daemon(cfg, bus, calibration=cal, publisher=pub, recorder=rec, codec=load_codec())
+        control = None
+        if cfg.control.enabled:
+            from emulator_control.control import RoadLoadController
+
+            if cal is None or cal.model.pot is None:
+                raise ConfigError("control.enabled: the road-load loop runs on calibrated "
+                                  "T_Eff; give a calibration with a pot curve")
+            control = RoadLoadController(cfg.control)
+        d = Daemon(cfg, bus, calibration=cal, publisher=pub, recorder=rec, codec=load_codec(),
+                   control=control)
         yield Session(d, rec, pub)
 
 

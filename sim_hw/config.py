@@ -47,6 +47,11 @@ class BrakeConfig(StrictModel):
     pot_rate_hz: float = Field(100.0, gt=0, le=1000)
     level_Nm: float = Field(3.0, gt=0, le=20, description="band friction per brake level, as a "
                             "calibration plan's operator sets it (N m at the crank)")
+    # The motorised band-brake actuator, engaged by the first BRAKE_CMD frame.
+    actuator_max_Nm: float = Field(45.0, gt=0, le=200, description="band friction at 100 %")
+    actuator_exponent: float = Field(1.3, ge=0.5, le=3, description="friction ∝ position^this")
+    actuator_tau_s: float = Field(0.08, gt=0, le=5, description="position response time")
+    actuator_rate_pct_per_s: float = Field(150.0, gt=0, le=5000, description="slew limit")
 
 
 class Segment(StrictModel):
@@ -85,6 +90,17 @@ class SensorConfig(StrictModel):
     encoder_eccentricity_phase_deg: float = Field(0.0, ge=-360, le=360)
 
 
+class Outage(StrictModel):
+    at_s: float = Field(ge=0, le=86400, description="simulated time the bus goes silent")
+    duration_s: float = Field(gt=0, le=3600)
+
+
+class FaultConfig(StrictModel):
+    """Injected faults (docs/simulator.md)."""
+
+    outages: list[Outage] = Field(default_factory=list, description="no frames at all")
+
+
 class SimConfig(StrictModel):
     preset: Literal["road", "monark", "custom"] = "road"
     seed: int = 1
@@ -93,6 +109,7 @@ class SimConfig(StrictModel):
     brake: BrakeConfig = BrakeConfig()
     rider: RiderConfig = RiderConfig()
     sensors: SensorConfig = SensorConfig()
+    faults: FaultConfig = FaultConfig()
     realtime: bool = True
     duration_s: float | None = Field(None, gt=0, le=86400)
     bus: dict[str, Any] = Field(

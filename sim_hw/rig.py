@@ -96,6 +96,8 @@ class VirtualRig:
         self._delay: deque[np.ndarray] = deque(maxlen=64)
         self.brake_override: float | None = None
         self._held: list[float] | None = None
+        self.actuator_pos: float | None = None     # %, None until the first BRAKE_CMD
+        self.actuator_target = 0.0
         self._hold_torque = 0.0
         self._warmup(cfg.rider.warmup_s)
 
@@ -119,6 +121,21 @@ class VirtualRig:
         """Set the band-brake friction torque at the crank (N·m)."""
         self.brake_override = T_band
         self.T_band = T_band
+
+    def command_brake(self, position_pct: float, mode: int) -> None:
+        """A BRAKE_CMD frame: the actuator heads for ``position_pct`` (mode 0: 0 %)."""
+        self.actuator_target = min(max(position_pct if mode else 0.0, 0.0), 100.0)
+        if self.actuator_pos is None:
+            self.actuator_pos = 100.0 * (self.T_band / self.cfg.brake.actuator_max_Nm) ** (
+                1 / self.cfg.brake.actuator_exponent) if self.T_band > 0 else 0.0
+
+    def _actuate(self) -> None:
+        b = self.cfg.brake
+        assert self.actuator_pos is not None
+        d = (self.actuator_target - self.actuator_pos) * min(DT / b.actuator_tau_s, 1.0)
+        lim = b.actuator_rate_pct_per_s * DT
+        self.actuator_pos += min(max(d, -lim), lim)
+        self.T_band = b.actuator_max_Nm * (max(self.actuator_pos, 0.0) / 100.0) ** b.actuator_exponent
 
     def set_brake_level(self, level: float) -> None:
         """What an operator does: turn the band brake to ``level``."""
@@ -202,7 +219,9 @@ class VirtualRig:
         return self._frames(k0, ts, th1, forces, t_wall0)
 
     def _advance(self, t: float | None, u0: float, r0: float) -> None:
-        if self.brake_override is None and t is not None:
+        if self.actuator_pos is not None:
+            self._actuate()
+        elif self.brake_override is None and t is not None:
             _, seg_T = plan_target(self.cfg.rider.plan, t + DT)
             if seg_T is not None:
                 self.T_band = seg_T

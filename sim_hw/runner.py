@@ -15,6 +15,8 @@ import time
 
 import can
 
+from daq import codec as C
+from pipeline.errors import ProtocolError
 from sim_hw.rig import DT, VirtualRig
 
 log = logging.getLogger(__name__)
@@ -35,6 +37,9 @@ class SimRunner(threading.Thread):
         self.sent = 0
         self.error: BaseException | None = None
         self.late_ms_max = 0.0
+        self.commands = 0
+        self.suppressed = 0
+        self.bad_commands = 0
 
     def run(self) -> None:
         try:
@@ -63,7 +68,33 @@ class SimRunner(threading.Thread):
                 frames = self.rig.step_block(n, t_wall0=wall0 + k * DT)
             else:
                 frames = self.rig.step_block(n)
+            if self._silent(k, n):
+                self.suppressed += len(frames)
+                frames = []
             for f in frames:
                 send(f)
             self.sent += len(frames)
             k += n
+            self._commands()
+
+    def _silent(self, k: int, n: int) -> bool:
+        """Whether samples k … k+n fall in an injected outage (the whole block is)."""
+        t = k * DT
+        return any(o.at_s <= t < o.at_s + o.duration_s for o in self.rig.cfg.faults.outages)
+
+    def _commands(self) -> None:
+        """Act on the daemon's BRAKE_CMD frames (the brake node's job)."""
+        bus, codec = self.bus, self.rig.codec
+        while True:
+            m = bus.recv(timeout=0)
+            if m is None:
+                return
+            if m.arbitration_id != C.BRAKE_CMD:
+                continue
+            try:
+                v = codec.decode(C.BRAKE_CMD, bytes(m.data))
+            except ProtocolError:
+                self.bad_commands += 1
+                continue
+            self.rig.command_brake(v["Position"], int(v["Mode"]))
+            self.commands += 1

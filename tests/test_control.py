@@ -1,0 +1,91 @@
+"""Closed-loop road-load control on the virtual rig: tracking, limits, safety."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from daq.config import ControlConfig
+from emulator_control.control import MODE_POSITION, MODE_RELEASE, RoadLoadController
+from emulator_control.planner import plan_road
+from ergorig.virtual_rig import run_virtual_rig
+from pipeline.errors import ConfigError
+from tests.helpers import mcap_channel
+
+
+def _series(path: Path, topic: str, key: str = "value") -> tuple[np.ndarray, np.ndarray]:
+    msgs = mcap_channel(path, topic)
+    return (np.array([m["t"] for m in msgs]),
+            np.array([math.nan if m[key] is None else m[key] for m in msgs]))
+
+
+@pytest.mark.timeout(300)
+def test_road_load_tracks_the_52_17_road_through_a_cadence_change(tmp_path: Path):
+    res = run_virtual_rig(
+        60.0, tmp_path, realtime=False,
+        overrides={"zenoh": {"enabled": False},
+                   "control": {"enabled": True, "scenario": {"gear": "52/17"}}},
+        sim_overrides={"rider": {"plan": [{"rpm": 60, "duration_s": 30},
+                                          {"rpm": 75, "duration_s": 600}]}})
+    path = Path(res["mcap"])
+    tc, target = _series(path, "/control/brake", "target_Nm")
+    _, pos = _series(path, "/control/brake", "position_pct")
+    _, mode = _series(path, "/control/brake", "mode")
+    tt, t_eff = _series(path, "/load/t_eff")
+    for (a, b), rpm in (((20, 30), 60), ((50, 59), 75)):
+        road = plan_road("52/17", rpm).T_Eff
+        m, mc = (tt > a) & (tt < b), (tc > a) & (tc < b)
+        assert np.nanmean(target[mc]) == pytest.approx(road, rel=0.03)     # cadence held
+        assert np.nanmean(t_eff[m]) == pytest.approx(np.nanmean(target[mc]), rel=0.03)
+    assert np.all((pos >= 0) & (pos <= 100))                                  # never beyond
+    assert set(mode[:-1].astype(int)) == {MODE_POSITION}
+    assert int(mode[-1]) == MODE_RELEASE          # the frames stopped at the end: released
+
+
+@pytest.mark.timeout(120)
+def test_frame_outage_releases_the_brake_within_100_ms(tmp_path: Path):
+    res = run_virtual_rig(
+        5.0, tmp_path, realtime=True,
+        overrides={"zenoh": {"enabled": False},
+                   "control": {"enabled": True, "T_Eff_setpoint_Nm": 18.0}},
+        sim_overrides={"faults": {"outages": [{"at_s": 3.0, "duration_s": 0.5}]}})
+    ev = [e for e in mcap_channel(Path(res["mcap"]), "/events")
+          if e.get("event") == "brake_released"]
+    assert len(ev) >= 1
+    assert 80.0 <= ev[0]["since_last_frame_ms"] <= 100.0
+    _, mode = _series(Path(res["mcap"]), "/control/brake", "mode")
+    assert MODE_RELEASE in set(mode.astype(int))
+
+
+def test_pi_limits_antiwindup_and_latched_release():
+    cfg = ControlConfig(enabled=True, T_Eff_setpoint_Nm=30.0, position_max_pct=60.0,
+                        rate_limit_pct_per_s=20.0)
+    c = RoadLoadController(cfg)
+    c.on_cadence(60.0)
+    cmds = [c.update(0.01 * i, 5.0) for i in range(1, 1001)]     # far below target for 10 s
+    pos = np.array([x.position_pct for x in cmds if x is not None])
+    assert pos.max() <= 60.0 and np.all(np.diff(pos) <= 20.0 * 0.01 + 1e-9)
+    assert c.integral <= 60.0                                     # no windup past the limit
+    # As soon as the measurement exceeds the target, the command comes down at once.
+    down = c.update(10.02, 40.0)
+    assert down is not None and down.position_pct < 60.0
+    r = c.release(10.03, "e-stop")
+    assert r.mode == MODE_RELEASE and r.position_pct == 0.0
+    assert c.update(10.04, 5.0) is None                           # latched
+    c.resume()
+    assert c.update(10.05, 5.0) is not None
+    with pytest.raises(ConfigError):
+        RoadLoadController(ControlConfig(position_min_pct=50, position_max_pct=40))
+
+
+def test_control_needs_a_calibration(tmp_path: Path):
+    from ergorig.session import daemon_session
+    from daq.config import RigConfig
+
+    cfg = RigConfig(zenoh={"enabled": False}, recording={"enabled": False},
+                    control={"enabled": True})
+    with pytest.raises(ConfigError, match="calibrated"), daemon_session(cfg, None, None):  # type: ignore[arg-type]
+        pass
