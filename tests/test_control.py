@@ -82,8 +82,8 @@ def test_pi_limits_antiwindup_and_latched_release():
 
 
 def test_control_needs_a_calibration(tmp_path: Path):
-    from ergorig.session import daemon_session
     from daq.config import RigConfig
+    from ergorig.session import daemon_session
 
     cfg = RigConfig(zenoh={"enabled": False}, recording={"enabled": False},
                     control={"enabled": True})
