@@ -82,7 +82,7 @@ class NaiveDaemon:
         for topic, val in (("crank/torque", tq), ("crank/angle", ang)):
             payload = json.dumps({"seq": [seq], "value": [val], "t_rx": t_rx}).encode()
             if self.session is not None:
-                self.session.put(f"ergorig/{self.rig_id}/{topic}", payload, express=True)
+                self.session.put(f"ergorig/{self.rig_id}/{topic}", payload)
             self.w.add_message(self.ch["/" + topic], log_time=ns, publish_time=ns,
                                data=json.dumps({"seq": seq, "value": val}).encode())
 
