@@ -73,6 +73,36 @@ class Scenario(StrictModel):
     wind_mps: float = Field(0.0, ge=-30, le=30)
 
 
+class GearStage(StrictModel):
+    name: str
+    ratio: float = Field(gt=0, le=100, description="flywheel turns per crank turn")
+
+
+class ChainOption(StrictModel):
+    name: str
+    K_Eff_Nm_per_rad: float = Field(gt=0, le=1e6, description="drivetrain stiffness with it, "
+                                    "at the crank (measure with `ergorig calibrate stiffness`)")
+
+
+def _paper_stages() -> list[GearStage]:
+    return [GearStage(name="single stage 3.7:1 (Monark-like)", ratio=3.7),
+            GearStage(name="three-stage 16.4:1 (the paper's emulator)", ratio=16.4)]
+
+
+def _paper_chains() -> list[ChainOption]:
+    return [ChainOption(name="standard 1/2-inch chain", K_Eff_Nm_per_rad=3000.0)]
+
+
+class ErgometerConfig(StrictModel):
+    """What this rig physically offers (``ergorig plan ergometer`` chooses from it)."""
+
+    flywheel_inertia_kgm2: float = Field(0.3778, gt=0, le=50, description="the flywheel's own "
+                                         "inertia; I_Eff = crank side + this × ratio²")
+    crank_side_inertia_kgm2: float = Field(0.0, ge=0, le=10)
+    stages: list[GearStage] = Field(default_factory=_paper_stages, min_length=1)
+    chains: list[ChainOption] = Field(default_factory=_paper_chains, min_length=1)
+
+
 class ControlConfig(StrictModel):
     """Closed-loop road-load control of the band brake (off by default)."""
 
@@ -109,3 +139,4 @@ class RigConfig(StrictModel):
     calibration: CalibrationRef = CalibrationRef()
     drive: NominalDrive = NominalDrive()
     control: ControlConfig = ControlConfig()
+    ergometer: ErgometerConfig = ErgometerConfig()

@@ -5,7 +5,9 @@ speed from the paper's simplified eqs. 5/6, the physical eq. 4, or the
 Martin et al. road-load model.  It also gives the road drivetrain stiffness
 for that gear and the transition frequency, which tells whether the rigid
 model is adequate.  ``plan_equivalent`` goes the other way, from a lab setup
-to the road situation it emulates.
+to the road situation it emulates.  ``plan_ergometer`` turns a road
+situation into this rig's concrete settings: flywheel stage, chain, and the
+brake potentiometer setpoint.
 """
 
 from __future__ import annotations
@@ -13,9 +15,10 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from typing import Any, Literal
 
+from daq.config import ErgometerConfig
+from pipeline import calfit, roadload
 from pipeline import equivalence as eq
-from pipeline import roadload
-from pipeline.errors import ConfigError
+from pipeline.errors import CalibrationError, ConfigError
 from pipeline.transfer import transition_rpm
 
 # The paper measured 3000 N·m/rad at 52/18 (rear wheel locked) and computed
@@ -122,3 +125,41 @@ def martin_example() -> dict[str, float]:
                               efficiency=0.976)
     return roadload.martin_terms(x)
 
+
+
+def plan_ergometer(rig: ErgometerConfig, gear: str, cadence: float, *,
+                   model: Literal["eq5", "eq4", "martin"] = "eq5",
+                   pot_curve: tuple[str, list[float], tuple[float, float]] | None = None,
+                   **road: Any) -> dict[str, Any]:
+    """The concrete settings that make this rig emulate a road situation.
+
+    * the flywheel stage whose I_Eff = I_crank + I_fly·ratio² is nearest the road's;
+    * the chain whose drivetrain stiffness is nearest the road's K_Eff;
+    * the brake potentiometer setpoint for the road's T_Eff, through the
+      calibration inverse (``pot_curve`` = form, coefficients, valid range).
+    """
+    rp = plan_road(gear, cadence, model=model, **road)
+    options = [(st, rig.crank_side_inertia_kgm2 + rig.flywheel_inertia_kgm2 * st.ratio ** 2)
+               for st in rig.stages]
+    stage, I_ach = min(options, key=lambda o: abs(o[1] - rp.I_Eff))
+    chain = min(rig.chains, key=lambda c: abs(c.K_Eff_Nm_per_rad - rp.K_Eff_road))
+    K_ach = chain.K_Eff_Nm_per_rad
+    out: dict[str, Any] = {
+        "gear": gear, "cadence_rpm": cadence, "model": model,
+        "I_Eff_desired": rp.I_Eff, "I_Eff_achieved": I_ach, "stage": stage.name,
+        "stage_ratio": stage.ratio, "I_Eff_error_pct": 100 * (I_ach - rp.I_Eff) / rp.I_Eff,
+        "K_Eff_target": rp.K_Eff_road, "chain": chain.name, "K_Eff_achieved": K_ach,
+        "T_Eff": rp.T_Eff, "work_rate_W": rp.work_rate_W, "speed_mps": rp.speed_mps,
+        "transition_rpm": transition_rpm(K_ach, I_ach),
+        "stages_considered": {st.name: I for st, I in options},
+        "pot_setpoint_V": None, "pot_note": "no calibration given",
+    }
+    if pot_curve is not None:
+        form, coef, rng = pot_curve
+        w = eq.rpm_to_rad_s(cadence)
+        try:
+            out["pot_setpoint_V"] = calfit.inverse(form, coef, rp.T_Eff, w, rng)
+            out["pot_note"] = f"{form} curve, valid {rng[0]:.2f}–{rng[1]:.2f} V"
+        except CalibrationError as e:
+            out["pot_note"] = str(e)
+    return out

@@ -61,3 +61,32 @@ def test_martin_road_model_and_bad_input():
         plan_road("52:17", 60)
     with pytest.raises(ConfigError, match="eq4 or martin"):
         plan_road("52/17", 60, grade=0.05)
+
+
+def test_plan_ergometer_chooses_the_papers_stage_chain_and_pot_setpoint(tmp_path, capsys):
+    import json
+
+    import yaml
+
+    from ergorig.main import main
+    from pipeline import potcurve
+
+    cal = tmp_path / "cal.yaml"
+    cal.write_text(yaml.safe_dump({
+        "schema_version": 1, "rig_id": "virtual", "date": "2026-12-01T00:00:00+00:00",
+        "operator": "t", "pot": {"form": "quadratic", "coefficients": [1.5, 8.0, 0.4],
+                                 "valid_range_V": [0.0, 5.0]}}))
+    assert main(["plan", "ergometer", "--gear", "52/17", "--cadence", "60", "--calibration",
+                 str(cal), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    # Table 1: the 16.4:1 three-stage gearing gives 101.6 kg·m² for the 97.7 target.
+    assert out["stage_ratio"] == 16.4
+    assert round(out["I_Eff_achieved"], 1) == 101.6 and round(out["I_Eff_desired"], 1) == 97.7
+    assert out["K_Eff_achieved"] == 3000.0
+    T = float(potcurve.evaluate("quadratic", [1.5, 8.0, 0.4], out["pot_setpoint_V"])[0])
+    assert T == pytest.approx(out["T_Eff"], abs=1e-6)
+    # A target the calibration cannot reach says so instead of inventing a setpoint.
+    assert main(["plan", "ergometer", "--gear", "53/11", "--cadence", "120", "--calibration",
+                 str(cal), "--json"]) == 0
+    far = json.loads(capsys.readouterr().out)
+    assert far["pot_setpoint_V"] is None and "outside the calibrated range" in far["pot_note"]

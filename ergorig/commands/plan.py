@@ -26,6 +26,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--wind", type=float, default=0.0, metavar="MPS", help="headwind, m/s")
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=run_road)
+    g = ps.add_parser("ergometer", help="this rig's settings for a road situation: flywheel "
+                                        "stage, chain, brake potentiometer setpoint")
+    g.add_argument("--rig", metavar="RIG.yaml", help="rig config (its ergometer: section lists "
+                   "the stages and chains; default: the paper's rig)")
+    g.add_argument("--calibration", metavar="F", help="calibration file for the pot setpoint "
+                   "(default: the rig config's calibration.file)")
+    g.add_argument("--gear", required=True)
+    g.add_argument("--cadence", type=float, required=True, metavar="RPM")
+    g.add_argument("--model", choices=["eq5", "eq4", "martin"], default="eq5")
+    g.add_argument("--json", action="store_true")
+    g.set_defaults(func=run_ergometer)
     e = ps.add_parser("equivalent", help="the road situation a lab setup emulates")
     e.add_argument("--inertia", type=float, required=True, metavar="KGM2")
     e.add_argument("--cadence", type=float, required=True, metavar="RPM")
@@ -106,4 +117,41 @@ def run_martin(a: argparse.Namespace) -> int:
         emit_json(t)
         return OK
     _table("Martin et al. (1998) worked example", [(k, f"{v:.3f}") for k, v in t.items()])
+    return OK
+
+
+def run_ergometer(args: argparse.Namespace) -> int:
+    from calibration.files import load_calibration
+    from daq.config import RigConfig
+    from emulator_control.planner import plan_ergometer
+    from pipeline.config import load_config
+
+    cfg = load_config(RigConfig, args.rig, env_prefix="ERGORIG_")
+    cal_path = args.calibration or cfg.calibration.file
+    curve = None
+    if cal_path:
+        cal = load_calibration(cal_path, rig_id=cfg.rig_id)
+        pot = cal.model.pot
+        assert pot is not None
+        curve = (pot.form, list(pot.coefficients), tuple(pot.valid_range_V))
+    out = plan_ergometer(cfg.ergometer, args.gear, args.cadence, model=args.model,
+                         pot_curve=curve)  # type: ignore[arg-type]
+    if args.json:
+        emit_json(out)
+        return OK
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=f"rig {cfg.rig_id}: emulate {args.gear} at {args.cadence:g} rpm "
+                    f"({args.model})", show_header=False)
+    t.add_row("flywheel stage", f"{out['stage']} → I_Eff {out['I_Eff_achieved']:.1f} kg·m² "
+              f"(desired {out['I_Eff_desired']:.1f}, {out['I_Eff_error_pct']:+.1f} %)")
+    t.add_row("chain", f"{out['chain']} → K_Eff {out['K_Eff_achieved']:.0f} N·m/rad "
+              f"(road {out['K_Eff_target']:.0f})")
+    t.add_row("T_Eff", f"{out['T_Eff']:.2f} N·m ({out['work_rate_W']:.0f} W)")
+    pv = out["pot_setpoint_V"]
+    t.add_row("pot setpoint", f"{pv:.3f} V ({out['pot_note']})" if pv is not None
+              else out["pot_note"])
+    t.add_row("ω_z", f"{out['transition_rpm']:.1f} rpm")
+    Console().print(t)
     return OK
