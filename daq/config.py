@@ -120,6 +120,26 @@ class ControlConfig(StrictModel):
                                    "10 ms, so the release comes within 100 ms)")
 
 
+class ControlApiConfig(StrictModel):
+    """Changing scenarios and setpoints over Zenoh, for authenticated operators only.
+
+    A second Zenoh session, separate from the data session (whose topics stay
+    readable without credentials), listens here with user/password
+    authentication and an access-control list: only ``operators`` may query
+    ``ergorig/<rig>/control/**``.  A session without valid credentials cannot
+    connect at all.
+    """
+
+    enabled: bool = False
+    listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7448"])
+    users_file: str | None = Field(None, description="Zenoh usrpwd dictionary: `user:password` "
+                                   "lines; must hold daemon_user too")
+    daemon_user: str = "ergorig-daemon"
+    operators: list[str] = Field(default_factory=lambda: ["operator"], min_length=1)
+    config_file: str | None = Field(None, description="a full Zenoh JSON5 config (e.g. TLS "
+                                    "with mTLS identities, deploy/zenoh/); wins over the above")
+
+
 class RigConfig(StrictModel):
     rig_id: str = Field("virtual", pattern=r"^[A-Za-z0-9_-]{1,32}$")
     crank_length_m: float = Field(0.170, gt=0.1, le=0.25)
@@ -140,3 +160,4 @@ class RigConfig(StrictModel):
     drive: NominalDrive = NominalDrive()
     control: ControlConfig = ControlConfig()
     ergometer: ErgometerConfig = ErgometerConfig()
+    control_api: ControlApiConfig = ControlApiConfig()

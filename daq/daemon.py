@@ -112,6 +112,7 @@ class Daemon:
         self._ctrl_seq: int | None = None
         self._ctrl_t = 0.0
         self._cmd_seq = 0
+        self._cmd_lock = threading.RLock()
         self.live: LivePath | None = None
         if publisher is not None and cfg.live_path:
             self.live = LivePath(self.codec, self.L, self.unwrap_offset_deg, self.tare, self.dt,
@@ -308,6 +309,10 @@ class Daemon:
         self.event("brake_released", reason=reason, **info)
 
     def _command(self, cmd: Any) -> None:
+        with self._cmd_lock:      # the loop and a control request may both command
+            self._command_locked(cmd)
+
+    def _command_locked(self, cmd: Any) -> None:
         c = self.cfg.control
         pos, mode = float(cmd.position_pct), int(cmd.mode)
         if mode != 0 and not (math.isfinite(pos) and c.position_min_pct <= pos

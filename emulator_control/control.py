@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from daq.config import ControlConfig
+from daq.config import ControlConfig, Scenario
 from emulator_control.planner import plan_road
 from pipeline.errors import ConfigError
 
@@ -64,6 +64,19 @@ class RoadLoadController:
                                          "bike_mass": s.bike_mass_kg, "grade": s.grade,
                                          "wind_mps": s.wind_mps}
         return plan_road(s.gear, min(max(rpm, 10.0), 200.0), model=s.model, **kw).T_Eff
+
+    def set_setpoint(self, T_Eff_Nm: float | None) -> None:
+        """A fixed target (N·m), or None to follow the scenario again."""
+        self.cfg = self.cfg.model_copy(update={"T_Eff_setpoint_Nm": T_Eff_Nm})
+        self.on_cadence(self.rpm)
+
+    def set_scenario(self, scenario: Scenario) -> None:
+        """A new road to emulate; refused (ConfigError) if the planner refuses it."""
+        trial = self.cfg.model_copy(update={"scenario": scenario, "T_Eff_setpoint_Nm": None})
+        probe = RoadLoadController(trial)
+        probe.target_for(self.rpm if math.isfinite(self.rpm) else 60.0)   # raises if invalid
+        self.cfg = trial
+        self.on_cadence(self.rpm)
 
     def on_cadence(self, rpm: float) -> None:
         """A cycle completed at ``rpm``: recompute the target."""

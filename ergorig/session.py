@@ -140,6 +140,20 @@ def daemon_session(cfg: RigConfig, bus: can.BusABC, cal: LoadedCalibration | Non
             control = RoadLoadController(cfg.control)
         d = Daemon(cfg, bus, calibration=cal, publisher=pub, recorder=rec, codec=load_codec(),
                    control=control)
+        if cfg.control_api.enabled:
+            import zenoh
+
+            from daq.control_api import ControlServer, server_config
+
+            try:
+                cs = zenoh.open(server_config(cfg.control_api, cfg.rig_id))
+            except ConfigError:
+                raise
+            except Exception as e:
+                raise ConfigError(f"control_api: cannot open the control session on "
+                                  f"{cfg.control_api.listen}: {e}") from None
+            stack.callback(cs.close)
+            stack.callback(ControlServer(cs, cfg.rig_id, d).close)
         yield Session(d, rec, pub)
 
 

@@ -1,0 +1,184 @@
+"""Control requests over Zenoh: ``ergorig/<rig>/control/<command>``.
+
+The daemon answers Zenoh *queries* (``get``) on a separate, authenticated
+session (:class:`daq.config.ControlApiConfig`).  Each request is validated;
+the reply is JSON ``{"accepted": bool, "reason": str, "control": {...}}``.
+Every request, accepted or refused, is an event in the recording and on
+``status``.
+
+| command | payload | effect |
+|---|---|---|
+| ``setpoint`` | ``{"T_Eff_Nm": 18.0}`` (0–100, or null for the scenario) | fixed T_Eff target |
+| ``scenario`` | the ``control.scenario`` keys (``gear``, ``model``, ``grade``...) | the road to emulate |
+| ``estop`` | — | release the brake now (latched) |
+| ``resume`` | — | leave a latched release |
+| ``mark`` | ``{"label": "sprint 1"}`` | an operator mark in the recording |
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import orjson
+import zenoh
+from pydantic import ValidationError
+
+from daq.config import ControlApiConfig, Scenario
+from pipeline.errors import ConfigError, ErgorigError
+
+log = logging.getLogger(__name__)
+COMMANDS = ("setpoint", "scenario", "estop", "resume", "mark")
+
+
+def _password(users_file: str, user: str) -> str:
+    try:
+        lines = Path(users_file).read_text(encoding="utf-8").splitlines()
+    except OSError as e:
+        raise ConfigError(f"{users_file} [control_api.users_file]: cannot read: {e}") from None
+    for ln in lines:
+        u, sep, pw = ln.strip().partition(":")
+        if sep and u == user:
+            return pw
+    raise ConfigError(f"{users_file} [control_api.daemon_user]: no line for {user!r} "
+                      "(expected `user:password` lines)")
+
+
+def server_config(cfg: ControlApiConfig, rig_id: str) -> zenoh.Config:
+    """The control session's Zenoh config: usrpwd authentication, ACL, loopback."""
+    if cfg.config_file:
+        try:
+            return zenoh.Config.from_file(cfg.config_file)
+        except Exception as e:
+            raise ConfigError(f"{cfg.config_file} [control_api.config_file]: {e}") from None
+    if not cfg.users_file:
+        raise ConfigError("control_api.users_file: control over Zenoh needs authentication "
+                          "(a usrpwd dictionary file); it is never open to anyone")
+    ke = f"ergorig/{rig_id}/control/**"
+    conf = {
+        "mode": "peer",
+        "listen": {"endpoints": cfg.listen},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "transport": {"auth": {"usrpwd": {
+            "user": cfg.daemon_user, "password": _password(cfg.users_file, cfg.daemon_user),
+            "dictionary_file": str(Path(cfg.users_file).resolve())}}},
+        "access_control": {
+            "enabled": True, "default_permission": "deny",
+            "rules": [
+                {"id": "control-query", "messages": ["query"], "flows": ["ingress"],
+                 "permission": "allow", "key_exprs": [ke]},
+                {"id": "control-reply", "messages": ["reply"], "flows": ["egress"],
+                 "permission": "allow", "key_exprs": [ke]},
+                {"id": "advertise", "messages": ["declare_queryable"], "flows": ["egress"],
+                 "permission": "allow", "key_exprs": [ke]}],
+            "subjects": [{"id": "operators", "usernames": cfg.operators}, {"id": "anyone"}],
+            "policies": [{"rules": ["control-query", "control-reply"], "subjects": ["operators"]},
+                         {"rules": ["advertise"], "subjects": ["anyone"]}]},
+    }
+    try:
+        return zenoh.Config.from_json5(json.dumps(conf))
+    except Exception as e:
+        raise ConfigError(f"control_api: invalid Zenoh configuration: {e}") from None
+
+
+def client_config(connect: str, user: str | None, password: str | None) -> zenoh.Config:
+    conf: dict[str, Any] = {"mode": "client", "connect": {"endpoints": [connect]},
+                            "scouting": {"multicast": {"enabled": False}}}
+    if user:
+        conf["transport"] = {"auth": {"usrpwd": {"user": user, "password": password or ""}}}
+    return zenoh.Config.from_json5(json.dumps(conf))
+
+
+class ControlServer:
+    """Answers control queries for one daemon (handlers run on Zenoh's threads)."""
+
+    def __init__(self, session: zenoh.Session, rig_id: str, daemon: Any):
+        self.daemon = daemon
+        self.rig_id = rig_id
+        self._lock = threading.Lock()
+        self._q = session.declare_queryable(f"ergorig/{rig_id}/control/**", self._on_query)
+
+    def _on_query(self, q: zenoh.Query) -> None:
+        cmd = str(q.key_expr).rsplit("/", 1)[-1]
+        try:
+            body = orjson.loads(q.payload.to_bytes()) if q.payload else {}
+            if not isinstance(body, dict):
+                raise ConfigError("the payload must be a JSON object")
+            with self._lock:
+                self.handle(cmd, body)
+            reply = {"accepted": True, "reason": ""}
+        except (ErgorigError, ValidationError, orjson.JSONDecodeError, ValueError) as e:
+            reply = {"accepted": False, "reason": _reason(e)}
+        self.daemon.event("control_request", command=cmd, accepted=reply["accepted"],
+                          reason=reply["reason"])
+        ctl = self.daemon.control
+        reply["control"] = ctl.status() if ctl is not None else {"enabled": False}
+        q.reply(q.key_expr, orjson.dumps(reply))
+
+    def handle(self, cmd: str, body: dict[str, Any]) -> None:
+        ctl = self.daemon.control
+        if cmd not in COMMANDS:
+            raise ConfigError(f"unknown command {cmd!r}: expected one of {', '.join(COMMANDS)}")
+        if cmd == "mark":
+            label = body.get("label", "")
+            if not isinstance(label, str) or len(label) > 200:
+                raise ConfigError("mark: label must be a string of at most 200 characters")
+            self.daemon.event("mark", label=label)
+            return
+        if ctl is None:
+            raise ConfigError("road-load control is not enabled on this rig (control.enabled)")
+        if cmd == "estop":
+            self.daemon.safety_release("e-stop (control request)")
+        elif cmd == "resume":
+            ctl.resume()
+        elif cmd == "setpoint":
+            _only(body, {"T_Eff_Nm"})
+            v = body.get("T_Eff_Nm")
+            if v is not None and not (isinstance(v, int | float) and 0 <= v <= 100):
+                raise ConfigError(f"setpoint: T_Eff_Nm {v!r} outside 0–100 N·m")
+            ctl.set_setpoint(None if v is None else float(v))
+        elif cmd == "scenario":
+            ctl.set_scenario(Scenario.model_validate(body))
+
+    def close(self) -> None:
+        self._q.undeclare()
+
+
+def _only(body: dict[str, Any], keys: set[str]) -> None:
+    extra = set(body) - keys
+    if extra:
+        raise ConfigError(f"unknown keys {sorted(extra)}: expected {sorted(keys)}")
+
+
+def _reason(e: BaseException) -> str:
+    if isinstance(e, ValidationError):
+        return "; ".join(f"{'.'.join(str(x) for x in err['loc'])}: {err['msg']}"
+                         for err in e.errors())
+    return str(e)
+
+
+def request(connect: str, rig_id: str, command: str, body: dict[str, Any] | None,
+            user: str | None, password: str | None, timeout: float = 3.0,
+            opener: Callable[[zenoh.Config], zenoh.Session] = zenoh.open) -> dict[str, Any]:
+    """Send one control request; the daemon's reply, or why there is none."""
+    try:
+        s = opener(client_config(connect, user, password))
+    except Exception as e:
+        return {"accepted": False, "reason": f"cannot connect to {connect}: {e} (without valid "
+                "credentials the control session refuses the connection)", "refused_by": "auth"}
+    try:
+        replies = list(s.get(f"ergorig/{rig_id}/control/{command}",
+                             payload=orjson.dumps(body or {}), timeout=timeout))
+    finally:
+        s.close()
+    for r in replies:
+        if r.ok is not None:
+            out: dict[str, Any] = orjson.loads(r.ok.payload.to_bytes())
+            return out
+    return {"accepted": False, "reason": f"no reply from rig {rig_id!r} on {connect}: this "
+            "identity is not allowed to control it (ACL), or the daemon is not running",
+            "refused_by": "acl"}
