@@ -36,6 +36,7 @@ PEDAL_R = 0x110
 PEDAL_L = 0x111
 BRAKE_POT = 0x120
 BRAKE_CMD = 0x200
+SERVO_CMD = 0x210
 HEARTBEATS = {0x701: "encoder", 0x702: "pedal_r", 0x703: "pedal_l", 0x704: "brake"}
 NODE_STATUS = 0x780
 

@@ -120,6 +120,15 @@ class ControlConfig(StrictModel):
                                    "10 ms, so the release comes within 100 ms)")
 
 
+class EmulationConfig(StrictModel):
+    """Inertia emulation with a servo motor on the flywheel (model following)."""
+
+    enabled: bool = False
+    I_Eff_target: float = Field(101.6, gt=0, le=500, description="the inertia to feel, kg m^2")
+    T_Eff_target: float = Field(20.7, ge=0, le=200, description="the virtual plant's "
+                                "resistance, N m (the physical brake should be set to it)")
+
+
 class ControlApiConfig(StrictModel):
     """Changing scenarios and setpoints over Zenoh, for authenticated operators only.
 
@@ -161,3 +170,4 @@ class RigConfig(StrictModel):
     control: ControlConfig = ControlConfig()
     ergometer: ErgometerConfig = ErgometerConfig()
     control_api: ControlApiConfig = ControlApiConfig()
+    emulation: EmulationConfig = EmulationConfig()

@@ -63,6 +63,16 @@ class LoadControl(Protocol):
     def status(self) -> dict[str, Any]: ...
 
 
+class ServoControl(Protocol):
+    """What the daemon needs of an inertia emulation (see ``emulator_control.inertia``)."""
+
+    def start(self, omega: float) -> None: ...
+
+    def update(self, crank_torque: float, samples: int = 1) -> float | None: ...
+
+    def status(self) -> dict[str, Any]: ...
+
+
 DATA_IDS = frozenset({C.ENCODER, C.PEDAL_R, C.PEDAL_L})
 
 
@@ -90,7 +100,8 @@ class Daemon:
                  recorder: Recorder | None = None,
                  codec: C.Codec | None = None,
                  clock: Callable[[], float] = time.monotonic,
-                 control: LoadControl | None = None):
+                 control: LoadControl | None = None,
+                 servo: ServoControl | None = None):
         self.cfg = cfg
         self.bus = bus
         self.codec = codec or C.load_codec()
@@ -113,10 +124,14 @@ class Daemon:
         self._ctrl_t = 0.0
         self._cmd_seq = 0
         self._cmd_lock = threading.RLock()
+        self.servo = servo
+        self._servo_seq = 0
         self.live: LivePath | None = None
-        if publisher is not None and cfg.live_path:
+        if (publisher is not None and cfg.live_path) or servo is not None:
             self.live = LivePath(self.codec, self.L, self.unwrap_offset_deg, self.tare, self.dt,
-                                 publisher.put_batch)
+                                 publisher.put_batch if publisher is not None and cfg.live_path
+                                 else None,
+                                 self._servo_sample if servo is not None else None)
         self.n = Counters()
         self.index0: int | None = None
         self.t0_ns: int | None = None
@@ -291,6 +306,23 @@ class Daemon:
         if cmd is not None:
             self._command(cmd)
 
+    def _servo_sample(self, i: int, torque: float, samples: int) -> None:
+        """Per complete sample: the virtual plant's speed to the flywheel servo."""
+        assert self.servo is not None
+        sp = self.servo.update(torque, samples)
+        if sp is None:
+            return
+        data = self.codec.encode("SERVO_CMD", {"Seq": (i + (self.index0 or 0)) & 0xFFFF,
+                                              "SpeedSetpoint": sp, "Mode": 1})
+        self._servo_seq += 1
+        if self.bus is not None:
+            try:
+                self.bus.send(can.Message(arbitration_id=C.SERVO_CMD, data=data,
+                                          is_extended_id=False), timeout=0.01)
+            except can.CanError as e:
+                self.n.bus_errors += 1
+                log.warning("cannot send SERVO_CMD: %s", e)
+
     def _check_outage(self) -> None:
         ctl = self.control
         if ctl is None or ctl.released or self._last_data is None:
@@ -421,6 +453,8 @@ class Daemon:
         self.last_omega = rpm * TWO_PI / 60
         if self.control is not None:
             self.control.on_cadence(rpm)
+        if self.servo is not None and self._servo_seq == 0:
+            self.servo.start(self.last_omega)
         self.cadences.append(rpm)
         if len(res_deg):
             self.res_min = min(self.res_min, float(res_deg.min()))
@@ -511,6 +545,7 @@ class Daemon:
             "t_eff": None if math.isnan(self.t_eff_last) else self.t_eff_last,
             "cadence_rpm": self.cadences[-1] if self.cadences else None,
             "control": self.control.status() if self.control is not None else {"enabled": False},
+            "emulation": self.servo.status() if self.servo is not None else {"enabled": False},
         }
         if self.rec is not None:
             st["recording"] = {"path": str(self.rec.path), "messages": self.rec.messages,

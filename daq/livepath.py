@@ -56,12 +56,15 @@ class LivePath:
 
     def __init__(self, codec: C.Codec, crank_length: float, tdc_offset_deg: float,
                  tare: tuple[float, float, float, float] | None, dt: float,
-                 publish: Callable[[str, dict[str, Any]], None]):
+                 publish: Callable[[str, dict[str, Any]], None] | None,
+                 on_sample: Callable[[int, float, int], None] | None = None):
         self.L = crank_length
         self.tdc = tdc_offset_deg
         self.tare = tare or (0.0, 0.0, 0.0, 0.0)
         self.dt = dt
         self.publish = publish
+        self.on_sample = on_sample   # (sample index, torque, samples since the last one)
+        self._last_done: int | None = None
         self._crc = C._CRC_LIST
         self._lay: dict[int, tuple[int, int, int, Callable[[int], tuple[float, ...]]]] = {}
         for fid, names in ((C.ENCODER, ("Seq", "CrankAngle", "PedalAngleR", "PedalAngleL")),
@@ -132,8 +135,13 @@ class LivePath:
         assert self.index0 is not None
         i = a - self.index0
         flags = FLAG_SATURATED if (int(st_r) | int(st_l)) & 1 else 0
-        self.publish("crank/sample", {"seq": [i], "t": [i * self.dt], "torque": [tq],
-                                      "angle": [ang], "flags": [flags], "t_rx": t_rx})
+        if self.on_sample is not None:
+            gap = 1 if self._last_done is None else max(a - self._last_done, 1)
+            self.on_sample(i, tq, gap)
+        self._last_done = a
+        if self.publish is not None:
+            self.publish("crank/sample", {"seq": [i], "t": [i * self.dt], "torque": [tq],
+                                          "angle": [ang], "flags": [flags], "t_rx": t_rx})
         done = self._done
         done.add(a)
         if len(done) > 4 * _KEEP:

@@ -138,8 +138,13 @@ def daemon_session(cfg: RigConfig, bus: can.BusABC, cal: LoadedCalibration | Non
                 raise ConfigError("control.enabled: the road-load loop runs on calibrated "
                                   "T_Eff; give a calibration with a pot curve")
             control = RoadLoadController(cfg.control)
+        servo = None
+        if cfg.emulation.enabled:
+            from emulator_control.inertia import ModelFollowing
+
+            servo = ModelFollowing(cfg.emulation, 1.0 / cfg.sample_rate_hz)
         d = Daemon(cfg, bus, calibration=cal, publisher=pub, recorder=rec, codec=load_codec(),
-                   control=control)
+                   control=control, servo=servo)
         if cfg.control_api.enabled:
             import zenoh
 

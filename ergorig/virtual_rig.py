@@ -75,13 +75,15 @@ def run_virtual_rig(duration_s: float, out_dir: str | Path, *, config: str | Non
     stop = threading.Event()
     # As fast as possible, a bounded queue gives back-pressure; a small one when the
     # daemon closes a loop over the bus (the queue is the loop's delay).
+    loop = 64 if cfg.emulation.enabled else 600 if cfg.control.enabled else None
     daemon_bus = can.Bus(interface="virtual", channel=channel,
-                         rx_queue_size=0 if realtime else (600 if cfg.control.enabled else 20000))
+                         rx_queue_size=0 if realtime else (loop or 20000))
     sim_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
     try:
         with daemon_session(cfg, daemon_bus, cal, zenoh_listen) as s, stop_on_signals(stop):
             runner = SimRunner(rig, sim_bus, realtime=realtime, duration_s=duration_s, stop=stop,
-                               block=20 if cfg.control.enabled and not realtime else None)
+                               block=(4 if cfg.emulation.enabled else 20) if loop and not realtime
+                               else None)
             watcher = threading.Thread(target=_stop_when_drained,
                                        args=(runner, s.daemon, stop, progress, duration_s),
                                        name="drain-watcher", daemon=True)

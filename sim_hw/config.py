@@ -90,6 +90,22 @@ class SensorConfig(StrictModel):
     encoder_eccentricity_phase_deg: float = Field(0.0, ge=-360, le=360)
 
 
+class ServoConfig(StrictModel):
+    """A servo motor on the flywheel (its torque acts at the load, through the
+    compliant drivetrain), with its drive's own PI speed loop at 1 kHz."""
+
+    enabled: bool = False
+    kp_Nms_per_rad: float = Field(1200.0, ge=0, le=1e5, description="speed-loop gain, "
+                                  "crank-side N m per rad/s")
+    ki_Nm_per_rad: float = Field(24000.0, ge=0, le=1e7)
+    torque_limit_Nm: float = Field(150.0, gt=0, le=2000, description="crank-side")
+    torque_time_constant_s: float = Field(0.002, gt=0, le=0.1, description="current-loop lag "
+                                          "(its bandwidth is 1/(2π·this))")
+    rider_feels_I_Eff: float | None = Field(None, gt=0, le=500, description="the inertia the "
+                                            "rider's cadence control adapts to once the servo "
+                                            "is on (the emulated one); default: unchanged")
+
+
 class Outage(StrictModel):
     at_s: float = Field(ge=0, le=86400, description="simulated time the bus goes silent")
     duration_s: float = Field(gt=0, le=3600)
@@ -110,6 +126,7 @@ class SimConfig(StrictModel):
     rider: RiderConfig = RiderConfig()
     sensors: SensorConfig = SensorConfig()
     faults: FaultConfig = FaultConfig()
+    servo: ServoConfig = ServoConfig()
     realtime: bool = True
     duration_s: float | None = Field(None, gt=0, le=86400)
     bus: dict[str, Any] = Field(

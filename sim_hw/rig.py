@@ -80,6 +80,9 @@ class VirtualRig:
         rpm0, seg_T = plan_target(cfg.rider.plan, 0.0)
         self.T_band = seg_T if seg_T is not None else cfg.brake.T_Eff
         w0 = rpm0 * TWO_PI / 60
+        self.T_motor = 0.0
+        self.servo_setpoint: float | None = None
+        self._servo_int = 0.0
         self.rider = Rider(cfg.rider, I_feel=d.I_Eff, T_guess=self._resist(w0), rng=self.rng)
         # Start in steady state: spring preloaded by the mean resistance.
         if self.n == 2:
@@ -115,7 +118,33 @@ class VirtualRig:
     # ------------------------------------------------------------------ physics
     def _resist(self, w2: float) -> float:
         d = self.cfg.drive
-        return self.T_band + d.wind_c2 * w2 * w2
+        return self.T_band + d.wind_c2 * w2 * w2 - self.T_motor
+
+    def command_servo(self, speed: float, mode: int) -> None:
+        """A SERVO_CMD frame: track ``speed`` (rad/s at the crank), or torque off."""
+        if not self.cfg.servo.enabled:
+            return
+        if mode and self.servo_setpoint is None and self.cfg.servo.rider_feels_I_Eff:
+            # Once the servo is on, the rider's cadence control is used to what it feels.
+            self.rider.I_feel = self.cfg.servo.rider_feels_I_Eff
+        self.servo_setpoint = speed if mode else None
+        if not mode:
+            self.T_motor = 0.0
+            self._servo_int = 0.0
+
+    def _servo_step(self) -> None:
+        """The servo drive's PI speed loop and current-loop lag, once per sample."""
+        sv = self.cfg.servo
+        if self.servo_setpoint is None:
+            return
+        err = self.servo_setpoint - self.x[self.n - 1]
+        lim = sv.torque_limit_Nm
+        trial = self._servo_int + sv.ki_Nm_per_rad * err * DT
+        T_cmd = sv.kp_Nms_per_rad * err + trial
+        if abs(T_cmd) < lim:            # anti-windup: no integration into the limit
+            self._servo_int = trial
+        T_cmd = min(max(T_cmd, -lim), lim)
+        self.T_motor += (T_cmd - self.T_motor) * min(DT / sv.torque_time_constant_s, 1.0)
 
     def set_brake(self, T_band: float) -> None:
         """Set the band-brake friction torque at the crank (N·m)."""
@@ -204,6 +233,7 @@ class VirtualRig:
             self.rider.update(t + self._t_int0, x[0])
             f = self.rider.forces(x[0])
             forces[i] = f
+            self._servo_step()
             tq[i] = f[0] + f[3]
             rs[i] = self._resist(x[self.n - 1])
             self._advance(t, tq[i], rs[i])

@@ -89,12 +89,16 @@ class SimRunner(threading.Thread):
             m = bus.recv(timeout=0)
             if m is None:
                 return
-            if m.arbitration_id != C.BRAKE_CMD:
+            fid = m.arbitration_id
+            if fid not in (C.BRAKE_CMD, C.SERVO_CMD):
                 continue
             try:
-                v = codec.decode(C.BRAKE_CMD, bytes(m.data))
+                v = codec.decode(fid, bytes(m.data))
             except ProtocolError:
                 self.bad_commands += 1
                 continue
-            self.rig.command_brake(v["Position"], int(v["Mode"]))
+            if fid == C.BRAKE_CMD:
+                self.rig.command_brake(v["Position"], int(v["Mode"]))
+            else:
+                self.rig.command_servo(v["SpeedSetpoint"], int(v["Mode"]))
             self.commands += 1

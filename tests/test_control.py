@@ -89,3 +89,38 @@ def test_control_needs_a_calibration(tmp_path: Path):
                     control={"enabled": True})
     with pytest.raises(ConfigError, match="calibrated"), daemon_session(cfg, None, None):  # type: ignore[arg-type]
         pass
+
+
+@pytest.mark.timeout(300)
+def test_servo_makes_the_light_rig_feel_like_the_heavy_one(tmp_path: Path):
+    """The 5.2 kg·m² rig with the servo emulating 101.6 kg·m² gives the crank-angle
+    residual of the real 101.6 kg·m² configuration at 60 rpm (the paper's own
+    analysis: ten cycles nearest 60 rpm, averaged, Fourier-smoothed), within
+    0.1° rms, where the light rig without it differs by far more."""
+    from pipeline.analysis import representative_cycle
+    from pipeline.recording import read_mcap
+
+    def residual(name: str, sim: dict, ov: dict) -> np.ndarray:
+        r = run_virtual_rig(40.0, tmp_path / name, realtime=False,
+                            overrides={"zenoh": {"enabled": False}, **ov},
+                            sim_overrides={"seed": 3, **sim})
+        return np.degrees(representative_cycle(read_mcap(Path(r["mcap"])), 60.0).residual_smooth)
+
+    road = residual("road", {"preset": "road"}, {})
+    emulated = residual("emulated", {"preset": "monark", "servo": {
+        "enabled": True, "rider_feels_I_Eff": 101.6}}, {"emulation": {"enabled": True}})
+    light = residual("light", {"preset": "monark"}, {})
+    rms = float(np.sqrt(np.mean((emulated - road) ** 2)))
+    assert rms < 0.1
+    assert float(np.sqrt(np.mean((light - road) ** 2))) > 5 * rms
+
+
+def test_servo_speed_loop_margins_against_the_two_mass_resonance():
+    from pipeline.servo import speed_loop_margins
+    from sim_hw.config import ServoConfig
+
+    sv = ServoConfig()
+    m = speed_loop_margins(sv.kp_Nms_per_rad, sv.ki_Nm_per_rad, sv.torque_time_constant_s,
+                           I_c=0.06, I_L=5.2 - 0.06, K=3000.0, C=2.0)
+    assert m.phase_margin_deg > 30 and m.gain_margin_db > 6
+    assert 30 < m.two_mass_hz < 40
