@@ -13,6 +13,7 @@ import hashlib
 import json
 import logging
 import signal
+import sys
 import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -181,3 +182,34 @@ def stop_on_signals(stop: threading.Event) -> Iterator[None]:
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+
+
+@contextlib.contextmanager
+def estop_controls(daemon: Daemon) -> Iterator[None]:
+    """The e-stop: SIGUSR1, or the ``e`` key (then Enter) on the terminal running the
+    daemon, releases the brake at once (latched; ``ergorig control resume`` to go on)."""
+    if daemon.control is None:
+        yield
+        return
+
+    def estop(why: str) -> None:
+        daemon.safety_release(f"e-stop ({why})")
+
+    restore = None
+    if threading.current_thread() is threading.main_thread():
+        old = signal.getsignal(signal.SIGUSR1)
+        signal.signal(signal.SIGUSR1, lambda *_: estop("SIGUSR1"))
+        restore = old
+    if sys.stdin is not None and sys.stdin.isatty():
+        def keys() -> None:
+            for line in sys.stdin:
+                if line.strip().lower() in ("e", "estop", "e-stop"):
+                    estop("key")
+
+        threading.Thread(target=keys, name="estop-key", daemon=True).start()
+        log.warning("road-load control is on: type e and Enter here for the e-stop")
+    try:
+        yield
+    finally:
+        if restore is not None:
+            signal.signal(signal.SIGUSR1, restore)

@@ -18,7 +18,7 @@ import yaml
 
 from calibration.files import load_calibration
 from daq.config import RigConfig
-from ergorig.session import daemon_session, stop_on_signals
+from ergorig.session import daemon_session, estop_controls, stop_on_signals
 from pipeline.config import load_config, read_yaml, validate
 from sim_hw.config import SimConfig, with_preset
 from sim_hw.rig import VirtualRig
@@ -80,7 +80,8 @@ def run_virtual_rig(duration_s: float, out_dir: str | Path, *, config: str | Non
                          rx_queue_size=0 if realtime else (loop or 20000))
     sim_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
     try:
-        with daemon_session(cfg, daemon_bus, cal, zenoh_listen) as s, stop_on_signals(stop):
+        with daemon_session(cfg, daemon_bus, cal, zenoh_listen) as s, stop_on_signals(stop), \
+                estop_controls(s.daemon):
             runner = SimRunner(rig, sim_bus, realtime=realtime, duration_s=duration_s, stop=stop,
                                block=(4 if cfg.emulation.enabled else 20) if loop and not realtime
                                else None)

@@ -124,3 +124,31 @@ def test_servo_speed_loop_margins_against_the_two_mass_resonance():
                            I_c=0.06, I_L=5.2 - 0.06, K=3000.0, C=2.0)
     assert m.phase_margin_deg > 30 and m.gain_margin_db > 6
     assert 30 < m.two_mass_hz < 40
+
+
+@pytest.mark.timeout(120)
+def test_estop_signal_releases_the_brake(tmp_path: Path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import yaml
+
+    cfg = tmp_path / "rig.yaml"
+    cfg.write_text(yaml.safe_dump({"zenoh": {"enabled": False},
+                                   "control": {"enabled": True, "T_Eff_setpoint_Nm": 18.0}}))
+    p = subprocess.Popen([sys.executable, "-m", "ergorig.main", "virtual-rig", "--duration", "5",
+                          "--out", str(tmp_path), "--config", str(cfg), "--json",
+                          "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True)
+    time.sleep(3.5)
+    os.kill(p.pid, signal.SIGUSR1)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 0, err
+    import json
+
+    mcap = Path(json.loads(out)["mcap"])
+    ev = [e for e in mcap_channel(mcap, "/events") if e.get("event") == "brake_released"]
+    assert ev and ev[0]["reason"] == "e-stop (SIGUSR1)"

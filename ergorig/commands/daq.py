@@ -34,6 +34,7 @@ def run(args: argparse.Namespace) -> int:
     from ergorig.commands.virtual_rig import print_summary
     from ergorig.session import (
         daemon_session,
+        estop_controls,
         load_rig_config,
         open_bus,
         resolve_calibration,
@@ -52,7 +53,8 @@ def run(args: argparse.Namespace) -> int:
     bus = open_bus(cfg)
     stop = threading.Event()
     try:
-        with daemon_session(cfg, bus, cal, args.zenoh_listen) as s, stop_on_signals(stop):
+        with daemon_session(cfg, bus, cal, args.zenoh_listen) as s, stop_on_signals(stop), \
+                estop_controls(s.daemon):
             s.daemon.run(stop=stop, duration_s=args.duration)
             summary = s.daemon.summary()
     finally:
