@@ -36,6 +36,9 @@ test: lint types imports pytest
 bench: $(STAMP)
 	$(BIN)/ergorig bench
 
+soak: $(STAMP)
+	$(BIN)/python -m benchmarks.soak --minutes $${MINUTES:-30} --json
+
 reproduce: $(STAMP)
 	$(BIN)/ergorig reproduce --report out/reproduce
 
