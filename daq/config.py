@@ -149,6 +149,16 @@ class ControlApiConfig(StrictModel):
                                     "with mTLS identities, deploy/zenoh/); wins over the above")
 
 
+class LiveViewConfig(StrictModel):
+    """A Foxglove WebSocket server for the operator (docs/lab-guide.md)."""
+
+    enabled: bool = False
+    host: str = Field("127.0.0.1", description="bind address; loopback unless a lab network "
+                      "needs it")
+    port: int = Field(8765, ge=0, le=65535, description="0 picks a free port")
+    rate_hz: float = Field(50.0, gt=0, le=1000, description="decimated rate of the 1 kHz signals")
+
+
 class RigConfig(StrictModel):
     rig_id: str = Field("virtual", pattern=r"^[A-Za-z0-9_-]{1,32}$")
     crank_length_m: float = Field(0.170, gt=0.1, le=0.25)
@@ -171,3 +181,4 @@ class RigConfig(StrictModel):
     ergometer: ErgometerConfig = ErgometerConfig()
     control_api: ControlApiConfig = ControlApiConfig()
     emulation: EmulationConfig = EmulationConfig()
+    live_view: LiveViewConfig = LiveViewConfig()

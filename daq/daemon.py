@@ -73,6 +73,14 @@ class ServoControl(Protocol):
     def status(self) -> dict[str, Any]: ...
 
 
+class LiveSink(Protocol):
+    """A live viewer fed from the slices (see ``daq.liveview``)."""
+
+    def columns(self, channel: str, log_ns: np.ndarray, fields: dict[str, Any]) -> None: ...
+
+    def event(self, channel: str, log_ns: int, obj: dict[str, Any]) -> None: ...
+
+
 DATA_IDS = frozenset({C.ENCODER, C.PEDAL_R, C.PEDAL_L})
 
 
@@ -101,7 +109,8 @@ class Daemon:
                  codec: C.Codec | None = None,
                  clock: Callable[[], float] = time.monotonic,
                  control: LoadControl | None = None,
-                 servo: ServoControl | None = None):
+                 servo: ServoControl | None = None,
+                 view: LiveSink | None = None):
         self.cfg = cfg
         self.bus = bus
         self.codec = codec or C.load_codec()
@@ -119,6 +128,8 @@ class Daemon:
         self.tare = calibration.tare_offsets() if calibration is not None else None
         self.tracker = CycleTracker()
         self.control = control
+        self.view = view
+        self._sinks = recorder is not None or view is not None
         self._last_data: float | None = None     # wall time of the last encoder/pedal frame
         self._ctrl_seq: int | None = None
         self._ctrl_t = 0.0
@@ -280,6 +291,17 @@ class Daemon:
         else:
             k["other"] += len(ts)
 
+    def _record(self, item: Columns | Event) -> None:
+        """To the recorder, and (decimated) to the live view."""
+        if self.rec is not None:
+            self.rec.put(item)
+        v = self.view
+        if v is not None:
+            if isinstance(item, Columns):
+                v.columns(item.channel, item.log_time_ns, item.fields)
+            else:
+                v.event(item.channel, item.log_time_ns, item.obj)
+
     # ------------------------------------------------------------------ control
     def _control_frame(self, m: can.Message) -> None:
         """Per frame, when controlling: the watchdog's clock, and the loop on
@@ -367,8 +389,8 @@ class Daemon:
         obj = {"t": cmd.t, "position_pct": pos, "mode": mode, "target_Nm": cmd.target_Nm,
                "measured_Nm": None if not math.isfinite(cmd.measured_Nm) else cmd.measured_Nm,
                "reason": cmd.reason}
-        if self.rec is not None:
-            self.rec.put(Event("/control/brake", time.time_ns(), obj))
+        if self._sinks:
+            self._record(Event("/control/brake", time.time_ns(), obj))
         if self.pub is not None:
             self.pub.put_json("control/brake", obj)
 
@@ -388,8 +410,8 @@ class Daemon:
         fields = {"seq": idx, "t": t, "value": t_eff, "pot_V": volts}
         if self.pub is not None:
             self.pub.put_batch("load/t_eff", fields)
-        if self.rec is not None:
-            self.rec.put(Columns("/load/t_eff", self._log_ns(t), fields))
+        if self._sinks:
+            self._record(Columns("/load/t_eff", self._log_ns(t), fields))
 
     def _rel_index(self, seq: np.ndarray) -> np.ndarray:
         # Pot frames carry the sample counter; place them on the session's index.
@@ -421,12 +443,12 @@ class Daemon:
         if pub is not None:
             pub.put_batch("crank/torque", {"seq": idx, "t": t, "value": torque, "flags": flags})
             pub.put_batch("crank/angle", {"seq": idx, "t": t, "value": angle_deg, "flags": flags})
-        if rec is not None:
-            rec.put(Columns("/crank/torque", lt, {"seq": idx, "t": t, "value": torque,
+        if self._sinks:
+            self._record(Columns("/crank/torque", lt, {"seq": idx, "t": t, "value": torque,
                                                   "flags": flags}))
-            rec.put(Columns("/crank/angle", lt, {"seq": idx, "t": t, "value": angle_deg,
+            self._record(Columns("/crank/angle", lt, {"seq": idx, "t": t, "value": angle_deg,
                                                  "flags": flags}))
-        if pub is not None or rec is not None:
+        if pub is not None or self._sinks:
             pedals = {
                 "seq": idx, "t": t,
                 **{f"{q}_{sfx}{u}": v[k.format(sfx)] for sfx in ("r", "l")
@@ -436,8 +458,8 @@ class Daemon:
                 "status_l": np.nan_to_num(v["st_l"], nan=-1).astype(np.int64)}
             if pub is not None:
                 pub.put_batch("pedals", pedals)
-            if rec is not None:
-                rec.put(Columns("/pedals", lt, pedals))
+            if self._sinks:
+                self._record(Columns("/pedals", lt, pedals))
         for c in self.tracker.feed(s.index, s.index * self.dt, theta):
             self._cycle(c)
 
@@ -466,10 +488,10 @@ class Daemon:
                                                   "cycle": c.k})
             self.pub.put_batch("crank/cadence", {"seq": int(idx[-1]), "t": t1, "value": rpm,
                                                  "cycle": c.k})
-        if self.rec is not None:
-            self.rec.put(Columns("/crank/residual", self._log_ns(t),
+        if self._sinks:
+            self._record(Columns("/crank/residual", self._log_ns(t),
                                  {"seq": idx, "t": t, "value": res_deg, "cycle": cyc}))
-            self.rec.put(Columns("/crank/cadence", self._log_ns(np.array([t1])),
+            self._record(Columns("/crank/cadence", self._log_ns(np.array([t1])),
                                  {"seq": np.array([idx[-1]]), "t": np.array([t1]),
                                   "value": np.array([rpm]), "cycle": np.array([c.k])}))
 
@@ -512,8 +534,8 @@ class Daemon:
     def event(self, kind: str, **info: Any) -> None:
         log.info("event %s %s", kind, info)
         obj = {"event": kind, **info, "t": time.time()}
-        if self.rec is not None:
-            self.rec.put(Event("/events", time.time_ns(), obj))
+        if self._sinks:
+            self._record(Event("/events", time.time_ns(), obj))
         if self.pub is not None:
             self.pub.put_json("status", {"event": obj})
 
@@ -559,8 +581,8 @@ class Daemon:
             log.error("%s — acquisition and publishing continue", self.rec.failed)
         if self.pub is not None:
             self.pub.put_json("status", st)
-        if self.rec is not None:
-            self.rec.put(Event("/status", time.time_ns(), st))
+        if self._sinks:
+            self._record(Event("/status", time.time_ns(), st))
 
     def finish(self) -> None:
         """Emit every pending sample (flagging what never arrived) and a final status."""

@@ -144,8 +144,17 @@ def daemon_session(cfg: RigConfig, bus: can.BusABC, cal: LoadedCalibration | Non
             from emulator_control.inertia import ModelFollowing
 
             servo = ModelFollowing(cfg.emulation, 1.0 / cfg.sample_rate_hz)
+        view = None
+        if cfg.live_view.enabled:
+            from daq.liveview import LiveView
+
+            lv = cfg.live_view
+            view = LiveView(lv.host, lv.port, lv.rate_hz, cfg.rig_id, cfg.sample_rate_hz)
+            stack.callback(view.close)
+            log.info("live view: ws://%s:%d (Foxglove; layout deploy/foxglove/ergorig-live.json)",
+                     lv.host, view.port)
         d = Daemon(cfg, bus, calibration=cal, publisher=pub, recorder=rec, codec=load_codec(),
-                   control=control, servo=servo)
+                   control=control, servo=servo, view=view)
         if cfg.control_api.enabled:
             import zenoh
 

@@ -13,7 +13,7 @@ from ergorig.main import COMMANDS, main
 SUB = {"virtual_rig": ["virtual-rig"], "daq": ["daq", "run"], "sim": ["sim", "run"],
        "bus_server": ["bus-server"], "export": ["export"], "analyze": ["analyze"],
        "reproduce": ["reproduce"], "discover": ["discover"], "plan": ["plan", "road"],
-       "bench": ["bench"], "calibrate": ["calibrate"], "control": ["control"]}
+       "bench": ["bench"], "calibrate": ["calibrate"], "control": ["control"], "recover": ["recover"]}
 
 
 @pytest.mark.parametrize("name", COMMANDS)

@@ -23,3 +23,8 @@ drive:                        # the lab's nominal model, stored in every recordi
   I_Eff: 101.6
   T_Eff: 20.7
   I_Crk: 0.06
+live_view:                    # Foxglove: open ws://127.0.0.1:8765, layout deploy/foxglove/ergorig-live.json
+  enabled: true
+  host: 127.0.0.1
+  port: 8765
+  rate_hz: 50
