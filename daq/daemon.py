@@ -439,7 +439,7 @@ class Daemon:
         self.torque_sum += float(torque[good].sum())
         self.torque_n += int(good.sum())
         lt = self._log_ns(t)
-        pub, rec = self.pub, self.rec
+        pub = self.pub
         if pub is not None:
             pub.put_batch("crank/torque", {"seq": idx, "t": t, "value": torque, "flags": flags})
             pub.put_batch("crank/angle", {"seq": idx, "t": t, "value": angle_deg, "flags": flags})

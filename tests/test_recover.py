@@ -47,8 +47,12 @@ def test_kill_9_then_recover_loses_at_most_about_a_second(tmp_path: Path, free_p
         if p.poll() is None:
             p.kill()
     (src,) = tmp_path.glob("*.mcap")
-    with open(src, "rb") as fh, pytest.raises(Exception):
-        make_reader(fh).get_summary()                 # not finalised: no footer
+    with open(src, "rb") as fh:
+        try:                                          # not finalised: no usable summary
+            summ0 = make_reader(fh).get_summary()
+        except Exception:
+            summ0 = None
+    assert summ0 is None
     out = tmp_path / "recovered.mcap"
     assert main(["recover", str(src), "-o", str(out), "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
