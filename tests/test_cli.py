@@ -13,7 +13,8 @@ from ergorig.main import COMMANDS, main
 SUB = {"virtual_rig": ["virtual-rig"], "daq": ["daq", "run"], "sim": ["sim", "run"],
        "bus_server": ["bus-server"], "export": ["export"], "analyze": ["analyze"],
        "reproduce": ["reproduce"], "discover": ["discover"], "plan": ["plan", "road"],
-       "bench": ["bench"], "calibrate": ["calibrate"], "control": ["control"], "recover": ["recover"]}
+       "bench": ["bench"], "calibrate": ["calibrate"], "control": ["control"], "recover": ["recover"],
+       "zenoh_router": ["zenoh-router"]}
 
 
 @pytest.mark.parametrize("name", COMMANDS)

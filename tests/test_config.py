@@ -81,3 +81,19 @@ def test_every_shipped_config_validates():
         load_calibration(p)
     for p in sorted((root / "sim").glob("*.yaml")):
         load_sim_config(str(p))
+    from calibration.wizard import load_plan
+
+    for kind in ("pot", "stiffness"):
+        load_plan(kind, str(root / "calibration" / f"{kind}-plan.yaml"))
+    import json
+
+    import zenoh
+
+    zs = sorted((root / "zenoh").glob("*.json5"))
+    assert len(zs) >= 3
+    for p in zs:
+        zenoh.Config.from_file(str(p))            # Zenoh's own parser and schema
+    json.loads((root / "foxglove" / "ergorig-live.json").read_text())
+    for unit in [*root.glob("*.service"), *root.glob("*/*.service")]:
+        text = unit.read_text()
+        assert "[Service]" in text and "ExecStart=" in text, unit

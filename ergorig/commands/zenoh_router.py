@@ -1,0 +1,42 @@
+"""``ergorig zenoh-router --config F`` — a Zenoh router for a multi-rig lab."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+
+from ergorig.cli_util import OK
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("zenoh-router", help="run a Zenoh router (deploy/zenoh/lab-router.json5)",
+                       description="Open a Zenoh session in router mode from a JSON5 config "
+                                   "(TLS, mTLS, ACL as in deploy/zenoh/) and keep it up until "
+                                   "SIGINT/SIGTERM.  Equivalent to zenohd -c F.")
+    p.add_argument("--config", required=True, metavar="F")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from pipeline.errors import ConfigError
+
+    try:
+        conf = zenoh.Config.from_file(args.config)
+    except Exception as e:
+        raise ConfigError(f"{args.config}: invalid Zenoh config: {e}") from None
+    stop = threading.Event()
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, lambda *_: stop.set())
+    try:
+        session = zenoh.open(conf)
+    except Exception as e:
+        raise ConfigError(f"{args.config}: cannot start the router: {e}") from None
+    print(f"zenoh router {session.zid()} up ({args.config})", flush=True)
+    try:
+        stop.wait()
+    finally:
+        session.close()
+    return OK

@@ -1,0 +1,68 @@
+"""The daemon under hostile surroundings: a full disk, and Zenoh peers coming and going."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from daq.config import ZenohConfig
+from daq.publisher import zenoh_config
+from ergorig.virtual_rig import run_virtual_rig
+
+_LIMITED = """
+import resource, signal, sys
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)        # a write past the limit fails (EFBIG)
+resource.setrlimit(resource.RLIMIT_FSIZE, (300_000, 300_000))
+from ergorig.main import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.timeout(120)
+def test_disk_full_stops_recording_not_acquisition(tmp_path: Path, free_port: int):
+    """The recording's file may not grow past 300 kB (RLIMIT_FSIZE stands in for a
+    full disk): recording stops with a clear status and log line, acquisition and
+    publishing go on, the daemon exits cleanly."""
+    p = subprocess.run([sys.executable, "-c", _LIMITED, "virtual-rig", "--duration", "10",
+                        "--out", str(tmp_path), "--zenoh-listen", f"tcp/127.0.0.1:{free_port}",
+                        "--json", "--no-progress"],
+                       capture_output=True, text=True, timeout=100)
+    assert p.returncode == 0, p.stderr
+    s = json.loads(p.stdout)
+    assert s["samples"] == 10000 and s["drops"] == 0          # acquisition went on
+    err = s["counters"]["recording"]["error"]
+    assert err and "recording stopped" in err
+    assert "recording stopped" in p.stderr and "acquisition and publishing continue" in p.stderr
+
+
+@pytest.mark.timeout(120)
+def test_zenoh_peers_coming_and_going_do_not_disturb_acquisition(tmp_path: Path,
+                                                                  free_port: int):
+    ep = f"tcp/127.0.0.1:{free_port}"
+    res: dict = {}
+    th = threading.Thread(target=lambda: res.update(run_virtual_rig(8.0, tmp_path,
+                                                                    zenoh_listen=[ep])))
+    th.start()
+    time.sleep(1.0)
+    got = 0
+    for i in range(12):                     # twelve clients and peers, each for ~0.4 s
+        mode = "client" if i % 2 else "peer"
+        conf = ZenohConfig(mode=mode, listen=[], connect=[ep])
+        s = zenoh.open(zenoh_config(conf))
+        seen: list = []
+        sub = s.declare_subscriber("ergorig/virtual/**", seen.append)
+        time.sleep(0.4)
+        if i % 3:                           # some leave politely, some just vanish
+            sub.undeclare()
+        s.close()
+        got += len(seen)
+    th.join(timeout=60)
+    assert got > 0
+    assert res["samples"] == 8000 and res["drops"] == 0
