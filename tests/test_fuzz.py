@@ -36,7 +36,7 @@ known_keys = st.sampled_from(sorted(RigConfig.model_fields))
 
 
 @FUZZ
-@given(fid=st.sampled_from(sorted(CODEC.layouts) + [0x555]), data=st.binary(max_size=12))
+@given(fid=st.sampled_from([*sorted(CODEC.layouts), 0x555]), data=st.binary(max_size=12))
 def test_codec_decode_never_crashes(fid: int, data: bytes):
     try:
         out = CODEC.decode(fid, data)
