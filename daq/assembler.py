@@ -20,6 +20,7 @@ import numpy as np
 ENC, PR, PL = 1, 2, 4
 ALL = ENC | PR | PL
 FLAG_NO_ENC, FLAG_NO_PR, FLAG_NO_PL, FLAG_SATURATED = 1, 2, 4, 8
+FLAG_ENC_GLITCH, FLAG_STUCK = 16, 32
 
 FIELDS = {
     ENC: ("crank_deg", "phi_r_deg", "phi_l_deg"),
@@ -37,6 +38,7 @@ class AssemblerCounts:
     missing_frames: dict[str, int] = field(default_factory=lambda: {"encoder": 0, "pedal_r": 0,
                                                                     "pedal_l": 0})
     seq_resyncs: int = 0
+    reordered: int = 0     # frames that arrived after a later sample's frame of the same kind
 
 
 @dataclass
@@ -72,6 +74,7 @@ class SampleAssembler:
         self.buf = {n: np.full(capacity, np.nan) for n in names}
         self.cursor: int | None = None   # next absolute index to emit
         self.newest = -1
+        self.newest_by_kind = {ENC: -1, PR: -1, PL: -1}
         self.counts = AssemblerCounts()
         self._pending_flush: Samples | None = None
 
@@ -89,6 +92,10 @@ class SampleAssembler:
         if len(seq) == 0:
             return
         absx = self._unwrap(seq)
+        # Out of order within the window is normal on a busy bus; it is counted, not an error.
+        prev = np.maximum.accumulate(np.concatenate([[self.newest_by_kind[kind]], absx]))[:-1]
+        self.counts.reordered += int((absx < prev).sum())
+        self.newest_by_kind[kind] = max(self.newest_by_kind[kind], int(absx.max()))
         if self.cursor is None:
             self.cursor = int(absx.min())
         late = absx < self.cursor

@@ -35,7 +35,7 @@ import can
 import numpy as np
 
 from daq import codec as C
-from daq.assembler import ENC, PL, PR, SampleAssembler
+from daq.assembler import ENC, FLAG_ENC_GLITCH, FLAG_SATURATED, FLAG_STUCK, PL, PR, SampleAssembler
 from daq.config import RigConfig
 from daq.derive import AngleUnwrapper, CycleTracker, TEffCalibration, apply_tare, torque_of
 from daq.livepath import LivePath
@@ -99,6 +99,11 @@ class Counters:
     cycles_with_gaps: int = 0
     heartbeat_lost: dict[str, int] = field(default_factory=lambda: {n: 0 for n in
                                                                     C.HEARTBEATS.values()})
+    encoder_glitches: int = 0
+    stuck_episodes: int = 0
+    saturated_samples: int = 0
+    pot_out_of_range: int = 0
+    timestamp_jumps: int = 0
 
 
 class Daemon:
@@ -148,7 +153,12 @@ class Daemon:
         self.t0_ns: int | None = None
         self.ts0: float | None = None
         self.last_omega = math.nan
-        self.last_hb: dict[int, float] = {}
+        self._last_ts = 0.0
+        self._ts_corr: Any = 0.0
+        self._enc_last: float | None = None      # last plausible encoder reading, deg
+        self._enc_last_i = 0
+        self._stuck = {"r": [math.nan, math.nan, 0], "l": [math.nan, math.nan, 0]}
+        self.last_hb: dict[int, tuple[float, float]] = {}   # (wall, data time) last seen
         self.hb_lost: set[int] = set()
         self._next_status = clock() + cfg.status_interval_s
         # Summary accumulators.
@@ -217,9 +227,9 @@ class Daemon:
 
     def tick(self) -> None:
         now = self.clock()
+        self._check_heartbeats(now)
         if now >= self._next_status:
             self._next_status = now + self.cfg.status_interval_s
-            self._check_heartbeats(now)
             self.publish_status()
             self._send_node_status(now)
 
@@ -237,9 +247,21 @@ class Daemon:
         if self.ts0 is None:
             self.ts0 = float(ts[0])
             self.t0_ns = time.time_ns()
+            self._last_ts = float(ts[0])
+        # An adapter clock that jumps is counted, and the log times carry on smoothly.
+        d = np.diff(np.concatenate([[self._last_ts], ts]))
+        jumps = (d > 1.0) | (d < -0.1)
+        self._last_ts = float(ts[-1])
+        if jumps.any():
+            self.n.timestamp_jumps += int(jumps.sum())
+            self._ts_corr = self._ts_corr + np.cumsum(np.where(jumps, d, 0.0))
+            ts_log = ts - self._ts_corr
+            self._ts_corr = float(self._ts_corr[-1])
+        else:
+            ts_log = ts - self._ts_corr
         if self.rec is not None:
             self.rec.put(Frames(ts, ids.tolist(), [m.is_extended_id for m in msgs], datas,
-                                err.tolist(), self._log_ns_ts(ts)))
+                                err.tolist(), self._log_ns_ts(ts_log)))
         if err.any():
             self.n.error_frames += int(err.sum())
         mat = np.frombuffer(b"".join(d.ljust(8, b"\0")[:8] for d in datas),
@@ -283,8 +305,7 @@ class Daemon:
             self._pot(v, ts)
         elif fid in C.HEARTBEATS:
             k["heartbeat"] += len(ts)
-            now = self.clock()
-            self.last_hb[fid] = now
+            self.last_hb[fid] = (self.clock(), self._data_now())
             if fid in self.hb_lost:
                 self.hb_lost.discard(fid)
                 self.event("heartbeat_restored", node=C.HEARTBEATS[fid])
@@ -321,6 +342,9 @@ class Daemon:
             self._ctrl_t += ((seq - self._ctrl_seq) & 0xFFFF) * self.dt
         self._ctrl_seq = seq
         if not math.isfinite(self.last_omega):
+            return
+        if not 0.02 <= v["PotVoltage"] <= 6.5:      # disconnected: hold, never act on it
+            self.control.update(self._ctrl_t, math.nan)
             return
         t_eff = float(self.cal.t_eff(np.array([v["PotVoltage"]]),
                                      np.array([self.last_omega]))[0])
@@ -398,6 +422,10 @@ class Daemon:
         if len(ts) == 0:   # every pot frame of this batch failed its checksum
             return
         volts = v["PotVoltage"]
+        bad = (volts < 0.02) | (volts > 6.5)   # disconnected (floating low) or shorted (rail)
+        if bad.any():
+            self.n.pot_out_of_range += int(bad.sum())
+            volts = np.where(bad, np.nan, volts)
         idx = self._rel_index(v["Seq"])
         t = idx * self.dt
         omega = np.full(len(volts), self.last_omega)
@@ -430,10 +458,13 @@ class Daemon:
         v = s.values
         if self.tare is not None:
             apply_tare(v, self.tare)
+        glitch = self._encoder_glitches(s.index, v["crank_deg"])
+        stuck = self._stuck_channels(v)
         theta = self.unwrap(v["crank_deg"])
         torque = torque_of(v, self.L)
         angle_deg = np.degrees(np.mod(theta, TWO_PI))
-        flags = s.flags
+        flags = s.flags | np.where(glitch, FLAG_ENC_GLITCH, 0) | np.where(stuck, FLAG_STUCK, 0)
+        self.n.saturated_samples += int(((flags & FLAG_SATURATED) != 0).sum())
         self.n.samples += len(idx)
         good = np.isfinite(torque)
         self.torque_sum += float(torque[good].sum())
@@ -462,6 +493,58 @@ class Daemon:
                 self._record(Columns("/pedals", lt, pedals))
         for c in self.tracker.feed(s.index, s.index * self.dt, theta):
             self._cycle(c)
+
+    def _encoder_glitches(self, index: np.ndarray, crank_deg: np.ndarray) -> np.ndarray:
+        """Readings that jump implausibly (> 10° a sample; 200 rpm is 1.2°) from the last
+        plausible one are glitches: flagged, counted, their angle set to NaN (never
+        replaced).  In place on ``crank_deg``."""
+        out = np.zeros(len(crank_deg), dtype=bool)
+        ok = np.flatnonzero(np.isfinite(crank_deg))
+        if len(ok) == 0:
+            return out
+        d = np.diff(crank_deg[ok], prepend=crank_deg[ok[0]] if self._enc_last is None
+                    else self._enc_last)
+        gap = np.diff(index[ok], prepend=index[ok[0]] if self._enc_last is None
+                      else self._enc_last_i)
+        if np.all(np.abs((d + 180.0) % 360.0 - 180.0) <= 10.0 * np.maximum(gap, 1)):
+            self._enc_last, self._enc_last_i = float(crank_deg[ok[-1]]), int(index[ok[-1]])
+            return out
+        for j in ok.tolist():   # rare: walk it with the last plausible reading as reference
+            a, i = float(crank_deg[j]), int(index[j])
+            if self._enc_last is not None:
+                jump = abs((a - self._enc_last + 180.0) % 360.0 - 180.0)
+                if jump > 10.0 * max(i - self._enc_last_i, 1) and i - self._enc_last_i < 50:
+                    out[j] = True
+                    crank_deg[j] = math.nan
+                    self.n.encoder_glitches += 1
+                    continue
+            self._enc_last, self._enc_last_i = a, i
+        return out
+
+    def _stuck_channels(self, v: dict[str, np.ndarray]) -> np.ndarray:
+        """A dynamometer whose two forces repeat bit for bit for 50 samples is stuck
+        (with its noise, a live one never does): flagged from then on, one episode
+        counted per pedal until it moves again."""
+        out = np.zeros(len(v["fn_r"]), dtype=bool)
+        for side in ("r", "l"):
+            fn, ft = v[f"fn_{side}"], v[f"ft_{side}"]
+            st = self._stuck[side]
+            same = np.empty(len(fn), dtype=bool)
+            same[0] = fn[0] == st[0] and ft[0] == st[1]
+            same[1:] = (fn[1:] == fn[:-1]) & (ft[1:] == ft[:-1])
+            if not same.any():
+                st[0], st[1], st[2] = fn[-1], ft[-1], 0
+                continue
+            run = int(st[2])
+            for j, eq in enumerate(same.tolist()):
+                run = run + 1 if eq else 0
+                if run == 49:          # the 50th identical sample
+                    self.n.stuck_episodes += 1
+                    self.event("sensor_stuck", pedal="right" if side == "r" else "left")
+                if run >= 49:
+                    out[j] = True
+            st[0], st[1], st[2] = fn[-1], ft[-1], run
+        return out
 
     def _cycle(self, c: Any) -> None:
         self.n.cycles += 1
@@ -522,11 +605,19 @@ class Daemon:
             self.n.bus_errors += 1
             log.warning("cannot send NODE_STATUS: %s", e)
 
+    def _data_now(self) -> float:
+        return max(self.asm.newest, 0) * self.dt
+
     def _check_heartbeats(self, now: float) -> None:
+        """Lost when a node has been silent for the timeout by the wall clock (a dead
+        bus) or by the data's own clock (as fast as possible, a replay)."""
+        data_now = self._data_now()
         for fid, name in C.HEARTBEATS.items():
             seen = self.last_hb.get(fid)
-            if seen is not None and now - seen > self.cfg.heartbeat_timeout_s \
-                    and fid not in self.hb_lost:
+            if seen is None or fid in self.hb_lost:
+                continue
+            wall, data = seen
+            if max(now - wall, data_now - data) > self.cfg.heartbeat_timeout_s:
                 self.hb_lost.add(fid)
                 self.n.heartbeat_lost[name] += 1
                 self.event("heartbeat_lost", node=name)
@@ -553,6 +644,12 @@ class Daemon:
             "duplicates": a.duplicates,
             "late_frames": a.late,
             "seq_resyncs": a.seq_resyncs,
+            "reordered_frames": a.reordered,
+            "encoder_glitches": self.n.encoder_glitches,
+            "stuck_episodes": self.n.stuck_episodes,
+            "saturated_samples": self.n.saturated_samples,
+            "pot_out_of_range": self.n.pot_out_of_range,
+            "timestamp_jumps": self.n.timestamp_jumps,
             "unknown_id": self.n.unknown_id,
             "bad_dlc": self.n.bad_dlc,
             "bad_checksum": self.n.bad_checksum,

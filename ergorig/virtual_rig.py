@@ -105,6 +105,9 @@ def run_virtual_rig(duration_s: float, out_dir: str | Path, *, config: str | Non
     summary["elapsed_s"] = elapsed
     summary["simulated_s"] = rig.k / 1000.0
     summary["sim_late_ms_max"] = runner.late_ms_max
+    if runner.injector is not None:
+        summary["injected"] = dict(runner.injector.injected)
+        summary["affected_samples"] = len(runner.injector.affected)
     summary["rig_id"] = cfg.rig_id
     summary["zenoh_listen"] = (zenoh_listen or cfg.zenoh.listen) if cfg.zenoh.enabled else None
     return summary

@@ -111,10 +111,34 @@ class Outage(StrictModel):
     duration_s: float = Field(gt=0, le=3600)
 
 
+FAULT_KINDS = ("drop", "burst", "duplicate", "reorder", "corrupt", "unknown_id", "wrong_dlc",
+               "error_frame", "stuck", "saturate", "encoder_glitch", "pot_disconnect",
+               "heartbeat_loss", "clock_jump")
+
+
+class Fault(StrictModel):
+    """One injected fault (docs/faults.md).  Rates apply per frame (or per sample
+    for ``encoder_glitch``); windows are ``[at_s, at_s + duration_s)`` in simulated time."""
+
+    kind: Literal["drop", "burst", "duplicate", "reorder", "corrupt", "unknown_id", "wrong_dlc",
+                  "error_frame", "stuck", "saturate", "encoder_glitch", "pot_disconnect",
+                  "heartbeat_loss", "clock_jump"]
+    probability: float = Field(0.0, ge=0, le=0.2, description="per frame (per sample for "
+                               "encoder_glitch, unknown_id, error_frame)")
+    at_s: float = Field(0.0, ge=0, le=86400)
+    duration_s: float = Field(0.0, ge=0, le=3600)
+    samples: int = Field(0, ge=0, le=100000, description="burst: consecutive samples lost")
+    channel: Literal["pedal_r", "pedal_l"] = "pedal_r"
+    node: Literal["encoder", "pedal_r", "pedal_l", "brake"] = "brake"
+    jump_s: float = Field(5.0, ge=-1e6, le=1e6, description="clock_jump: adapter clock step")
+
+
 class FaultConfig(StrictModel):
-    """Injected faults (docs/simulator.md)."""
+    """Injected faults (docs/simulator.md, docs/faults.md)."""
 
     outages: list[Outage] = Field(default_factory=list, description="no frames at all")
+    inject: list[Fault] = Field(default_factory=list)
+    seed: int = 7
 
 
 class SimConfig(StrictModel):

@@ -17,6 +17,7 @@ import can
 
 from daq import codec as C
 from pipeline.errors import ProtocolError
+from sim_hw.faults import FaultInjector
 from sim_hw.rig import DT, VirtualRig
 
 log = logging.getLogger(__name__)
@@ -39,6 +40,8 @@ class SimRunner(threading.Thread):
         self.late_ms_max = 0.0
         self.commands = 0
         self.suppressed = 0
+        self.injector = (FaultInjector(rig.cfg.faults, rig.codec) if rig.cfg.faults.inject
+                         else None)
         self.bad_commands = 0
 
     def run(self) -> None:
@@ -68,6 +71,8 @@ class SimRunner(threading.Thread):
                 frames = self.rig.step_block(n, t_wall0=wall0 + k * DT)
             else:
                 frames = self.rig.step_block(n)
+            if self.injector is not None:
+                frames = self.injector.apply(frames, k)
             if self._silent(k, n):
                 self.suppressed += len(frames)
                 frames = []
