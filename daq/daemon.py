@@ -154,6 +154,7 @@ class Daemon:
         self.ts0: float | None = None
         self.last_omega = math.nan
         self._last_ts = 0.0
+        self._bus_down = False
         self._ts_corr: Any = 0.0
         self._enc_last: float | None = None      # last plausible encoder reading, deg
         self._enc_last_i = 0
@@ -195,10 +196,19 @@ class Daemon:
             try:
                 m = bus.recv(timeout=min(max(due - now, 0.0), poll) if pending else poll)
             except can.CanError as e:
+                # Bus-off and friends: SocketCAN restarts the controller (restart-ms);
+                # keep receiving, and say when the bus is back.
                 self.n.bus_errors += 1
-                log.warning("bus error: %s", e)
+                if not self._bus_down:
+                    self._bus_down = True
+                    log.warning("bus error: %s — retrying", e)
+                    self.event("bus_error", error=str(e))
                 time.sleep(0.01)
                 continue
+            if m is not None and self._bus_down:
+                self._bus_down = False
+                log.warning("bus recovered")
+                self.event("bus_recovered")
             if m is not None:
                 if live is not None:
                     live.feed_one(m, time.time())

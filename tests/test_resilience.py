@@ -66,3 +66,62 @@ def test_zenoh_peers_coming_and_going_do_not_disturb_acquisition(tmp_path: Path,
     th.join(timeout=60)
     assert got > 0
     assert res["samples"] == 8000 and res["drops"] == 0
+
+
+class _FlakyBus:
+    """A python-can bus that fails like a controller in bus-off for a while."""
+
+    def __init__(self, channel: str, fail_from: int, fail_for: int):
+        import can
+
+        self.inner = can.Bus(interface="virtual", channel=channel, rx_queue_size=0)
+        self.calls = 0
+        self.fail_from, self.fail_for = fail_from, fail_for
+
+    def recv(self, timeout=None):
+        import can
+
+        self.calls += 1
+        if self.fail_from <= self.calls < self.fail_from + self.fail_for:
+            raise can.CanOperationError("Bus-off (simulated)")
+        return self.inner.recv(timeout)
+
+    def send(self, msg, timeout=None):
+        self.inner.send(msg, timeout)
+
+    def shutdown(self):
+        self.inner.shutdown()
+
+
+def test_bus_errors_are_survived_and_reported(tmp_path: Path):
+    """A bus that raises for a while (as python-can does while a controller is
+    bus-off) is counted, reported as bus_error then bus_recovered, and acquisition
+    resumes with every frame that arrives after."""
+    import can
+
+    from daq.config import RigConfig
+    from ergorig.session import daemon_session
+    from ergorig.virtual_rig import load_sim_config
+    from sim_hw.rig import VirtualRig
+    from tests.helpers import mcap_channel
+
+    ch = "flaky-" + tmp_path.name[-8:]
+    bus = _FlakyBus(ch, fail_from=200, fail_for=30)
+    tx = can.Bus(interface="virtual", channel=ch)
+    cfg = RigConfig(zenoh={"enabled": False}, recording={"directory": str(tmp_path)},
+                    bus={"send_status": False})
+    frames = VirtualRig(load_sim_config(None), keep_truth=False).step_block(2000)
+    for f in frames:
+        tx.send(f)
+    try:
+        with daemon_session(cfg, bus, None) as s:  # type: ignore[arg-type]
+            s.daemon.run(duration_s=3.0)
+            summ = s.daemon.summary()
+            path = s.recorder.path  # type: ignore[union-attr]
+    finally:
+        tx.shutdown()
+        bus.shutdown()
+    assert summ["counters"]["bus_errors"] == 30
+    assert summ["frames"] == len(frames) and summ["samples"] == 2000
+    kinds = [e.get("event") for e in mcap_channel(path, "/events")]
+    assert kinds.index("bus_error") < kinds.index("bus_recovered")
