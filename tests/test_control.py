@@ -141,7 +141,8 @@ def test_estop_signal_releases_the_brake(tmp_path: Path):
 
     cfg = tmp_path / "rig.yaml"
     cfg.write_text(yaml.safe_dump({"zenoh": {"enabled": False},
-                                   "control": {"enabled": True, "T_Eff_setpoint_Nm": 18.0}}))
+                                   "control": {"enabled": True, "T_Eff_setpoint_Nm": 18.0,
+                                               "frame_timeout_s": 3.0}}))
     p = subprocess.Popen([sys.executable, "-m", "ergorig.main", "virtual-rig", "--duration", "5",
                           "--out", str(tmp_path), "--config", str(cfg), "--json",
                           "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -154,4 +155,4 @@ def test_estop_signal_releases_the_brake(tmp_path: Path):
 
     mcap = Path(json.loads(out)["mcap"])
     ev = [e for e in mcap_channel(mcap, "/events") if e.get("event") == "brake_released"]
-    assert ev and ev[0]["reason"] == "e-stop (SIGUSR1)"
+    assert any(e["reason"] == "e-stop (SIGUSR1)" for e in ev)

@@ -33,7 +33,7 @@ def test_control_needs_an_operator_identity(tmp_path: Path, free_port: int, caps
     result: dict = {}
     th = threading.Thread(target=lambda: result.update(run_virtual_rig(
         9.0, tmp_path, zenoh_listen=[data_ep],
-        overrides={"control": {"enabled": True},
+        overrides={"control": {"enabled": True, "frame_timeout_s": 3.0},   # auth, not watchdog
                    "control_api": {"enabled": True, "listen": [ctl_ep],
                                    "users_file": str(users)}})))
     th.start()
