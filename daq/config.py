@@ -44,6 +44,10 @@ class RecordingConfig(StrictModel):
     compression: Literal["zstd", "lz4", "none"] = "zstd"
     subject: str = ""
     condition: str = ""
+    filename: str | None = Field(None, pattern=r"^[A-Za-z0-9_.-]{1,120}$", description="exact "
+                                 "file stem (a study session names its trials); never overwrites")
+    extra: dict[str, str] = Field(default_factory=dict, description="more metadata (study, "
+                                  "trial, protocol hash, operator notes)")
 
 
 class NominalDrive(StrictModel):

@@ -11,7 +11,7 @@ from ergorig import __version__
 from ergorig.cli_util import INTERRUPTED, fail, setup_logging
 
 COMMANDS = ("virtual_rig", "daq", "sim", "bus_server", "export", "analyze", "reproduce", "discover", "plan",
-            "bench", "calibrate", "control", "recover", "zenoh_router")
+            "bench", "calibrate", "control", "recover", "zenoh_router", "session", "study")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -99,6 +99,7 @@ def metadata(cfg: RigConfig, cal: LoadedCalibration | None) -> dict[str, str]:
         "dbc_sha256": hashlib.sha256(dbc).hexdigest(),
         "ergorig_version": __version__,
         "started": dt.datetime.now(dt.UTC).isoformat(),
+        **r.extra,
     }
 
 
@@ -127,7 +128,9 @@ def daemon_session(cfg: RigConfig, bus: can.BusABC, cal: LoadedCalibration | Non
             attachments = {"ergorig.dbc": ("text/plain", DBC_PATH.read_bytes())}
             if cal is not None:
                 attachments[cal.source_name] = ("application/yaml", cal.source_text.encode())
-            rec = Recorder(recording_path(r.directory, cfg.rig_id, r.subject, r.condition),
+            path = (Path(r.directory) / f"{r.filename}.mcap" if r.filename
+                    else recording_path(r.directory, cfg.rig_id, r.subject, r.condition))
+            rec = Recorder(path,
                            metadata(cfg, cal), attachments, chunk_size=r.chunk_size,
                            flush_interval_s=r.flush_interval_s, compression=r.compression)
             stack.callback(rec.close)

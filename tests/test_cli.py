@@ -14,7 +14,8 @@ SUB = {"virtual_rig": ["virtual-rig"], "daq": ["daq", "run"], "sim": ["sim", "ru
        "bus_server": ["bus-server"], "export": ["export"], "analyze": ["analyze"],
        "reproduce": ["reproduce"], "discover": ["discover"], "plan": ["plan", "road"],
        "bench": ["bench"], "calibrate": ["calibrate"], "control": ["control"], "recover": ["recover"],
-       "zenoh_router": ["zenoh-router"]}
+       "zenoh_router": ["zenoh-router"], "session": ["session", "run"],
+       "study": ["study", "analyze"]}
 
 
 @pytest.mark.parametrize("name", COMMANDS)

@@ -1,0 +1,56 @@
+"""``ergorig session run`` — one subject's protocol-driven session."""
+
+from __future__ import annotations
+
+import argparse
+import getpass
+import sys
+from pathlib import Path
+
+from ergorig.cli_util import OK, emit_json
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("session", help="protocol-driven study sessions")
+    ps = p.add_subparsers(dest="session_command", metavar="WHAT", required=True)
+    r = ps.add_parser("run", help="walk through one subject's trials",
+                      description="For each condition of the protocol (in its recorded, "
+                                  "possibly randomised order): what to change by hand, what is "
+                                  "applied automatically, the trial recorded to "
+                                  "<out>/<study>/<subject>/<study>_<subject>_<condition>_tNN.mcap "
+                                  "with full metadata, a quality check and a redo.  Interrupted "
+                                  "sessions resume from session.json; nothing recorded is "
+                                  "touched.  See docs/study.md.")
+    r.add_argument("--protocol", required=True, metavar="P.yaml")
+    r.add_argument("--subject", required=True)
+    r.add_argument("--out", default="studies", metavar="DIR")
+    r.add_argument("--virtual", action="store_true", help="the virtual rig and rider")
+    r.add_argument("--scripted", action="store_true", help="no prompts (CI)")
+    r.add_argument("--operator", default=None)
+    r.add_argument("--notes", default="", help="operator notes stored in every trial")
+    r.add_argument("--config", metavar="F", help="rig config YAML")
+    r.add_argument("--json", action="store_true")
+    r.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from ergorig.study import run_session
+    from ergorig.ui_prompt import ask
+
+    err = Console(stderr=True)
+
+    def log(msg: str) -> None:
+        if not args.json or sys.stderr.isatty():
+            err.print(msg, highlight=False)
+
+    out = run_session(args.protocol, args.subject, Path(args.out), virtual=args.virtual,
+                      operator=args.operator or getpass.getuser(), notes=args.notes,
+                      ask=None if args.scripted else ask, log=log, config=args.config)
+    if args.json:
+        emit_json(out)
+    else:
+        ok = [t for t in out["trials"] if t["accepted"]]
+        Console().print(f"{out['subject']}: {len(ok)} trials accepted in {out['directory']}")
+    return OK

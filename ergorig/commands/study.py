@@ -1,0 +1,64 @@
+"""``ergorig study analyze STUDY_DIR`` — the paper's analysis across a study's trials."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from ergorig.cli_util import CHECKS_FAILED, OK, emit_json
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("study", help="study-level analysis")
+    ps = p.add_subparsers(dest="study_command", metavar="WHAT", required=True)
+    a = ps.add_parser("analyze", help="every trial, each subject's representative cycle, "
+                                      "the average across subjects, the paper's comparisons",
+                      description="Analyse every recording under STUDY_DIR in parallel (Dask: "
+                                  "local processes, or --scheduler tcp://host:8786 for a Dask "
+                                  "cluster), average each condition across subjects with the "
+                                  "spread, compare conditions at the same cadence, and write an "
+                                  "HTML report with figures and the tables as CSV.  Exit 1 if "
+                                  "one of the paper's findings is not reproduced.")
+    a.add_argument("study_dir", metavar="STUDY_DIR")
+    a.add_argument("--report", metavar="DIR")
+    a.add_argument("--workers", type=int)
+    a.add_argument("--scheduler", metavar="ADDR", help="a Dask distributed scheduler")
+    a.add_argument("--json", action="store_true")
+    a.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from ergorig.study import analyze_study, write_report
+
+    err = Console(stderr=True)
+
+    def progress(i: int, n: int, what: str) -> None:
+        if not args.json or sys.stderr.isatty():
+            err.print(f"[{i}/{n}] {Path(what).name}", highlight=False)
+
+    out = analyze_study(Path(args.study_dir), workers=args.workers, scheduler=args.scheduler,
+                        progress=progress)
+    if args.report:
+        out["report"] = write_report(out, Path(args.report))
+    if args.json:
+        slim = {k: v for k, v in out.items() if k != "conditions"}
+        slim["conditions"] = {c: {k: v for k, v in d.items()
+                                  if not k.startswith("residual_") or k == "residual_rms_deg"}
+                              for c, d in out["conditions"].items()}
+        emit_json(slim)
+    else:
+        c = Console()
+        for name, v in out["conditions"].items():
+            c.print(f"{name}: {v['n']} subjects, {v['cadence_rpm']:.1f} rpm, noncompliant "
+                    f"{v['rigid_rms_deg'][0]:.3f}°, compliant {v['compliant_rms_deg'][0]:.3f}°")
+        for f in out["findings"]:
+            c.print(("[green]PASS[/] " if f["passed"] else "[red]FAIL[/] ") + f"{f['finding']}: "
+                    f"{f['detail']}")
+        for f in out["failed"]:
+            c.print(f"not used: {f['file']}: {f['reason']}")
+        if "report" in out:
+            c.print(f"report: {out['report']['html']}")
+    return OK if all(f["passed"] for f in out["findings"]) else CHECKS_FAILED

@@ -1,0 +1,129 @@
+"""Protocol-driven sessions on the virtual rig, and the study-level analysis."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import pytest
+import yaml
+from mcap.reader import make_reader
+
+from ergorig.main import main
+from ergorig.study import analyze_study, load_protocol, run_session
+from pipeline.errors import ConfigError
+
+SHIPPED = Path(__file__).resolve().parents[1] / "deploy" / "study" / "table1.yaml"
+
+
+def _protocol(tmp_path: Path, **changes) -> Path:
+    doc = yaml.safe_load(SHIPPED.read_text())
+    for c in doc["conditions"]:
+        c["duration_s"] = 20
+    doc.update(changes)
+    p = tmp_path / "protocol.yaml"
+    p.write_text(yaml.safe_dump(doc))
+    return p
+
+
+def _meta(path: Path) -> dict[str, str]:
+    with open(path, "rb") as fh:
+        return dict(next(make_reader(fh).iter_metadata()).metadata)
+
+
+@pytest.mark.timeout(400)
+def test_three_subjects_four_conditions_then_the_study(tmp_path: Path, capsys):
+    proto = _protocol(tmp_path)
+    _, phash = load_protocol(proto)
+    out = tmp_path / "studies"
+    for s in ("S01", "S02", "S03"):
+        r = run_session(str(proto), s, out, virtual=True, operator="tester",
+                        notes="fresh legs", ask=None, log=lambda m: None)
+        assert [t["accepted"] for t in r["trials"]] == [True] * 4
+    files = sorted((out / "fzd2000").rglob("*.mcap"))
+    assert len(files) == 12
+    for f in files:
+        study, subject, condition, trial = f.stem.split("_")
+        assert (study, trial) == ("fzd2000", "t01") and f.parent.name == subject
+        md = _meta(f)
+        assert md["study"] == "fzd2000" and md["subject"] == subject
+        assert md["condition"] == condition and md["trial"] == "1"
+        assert md["protocol_hash"] == phash and md["operator_notes"] == "fresh legs"
+        assert md["calibration_hash"].startswith("sha256:")
+    # The order is randomised per subject, reproducibly, and recorded.
+    orders = [json.loads((out / "fzd2000" / s / "session.json").read_text())["order"]
+              for s in ("S01", "S02", "S03")]
+    assert all(sorted(o) == ["ergo60", "ergo75", "road60", "road75"] for o in orders)
+    assert len({tuple(o) for o in orders}) > 1
+    # The study: the paper's findings, each subject's contribution, a report.
+    assert main(["study", "analyze", str(out / "fzd2000"), "--report", str(tmp_path / "rep"),
+                 "--workers", "2", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["analysed"] == 12 and not res["failed"]
+    assert all(f["passed"] for f in res["findings"])
+    assert {c["a"] + "/" + c["b"] for c in res["comparisons"]} == {"road60/ergo60",
+                                                                 "road75/ergo75"}
+    assert all(len(c["per_subject_deg"]) == 3 for c in res["comparisons"])
+    html = (tmp_path / "rep" / "index.html").read_text()
+    assert html.count("data:image/png;base64,") == 4 and "S02" in res["conditions"]["road60"][
+        "subjects"]
+    assert (tmp_path / "rep" / "conditions.csv").read_text().count("\n") == 5
+
+
+@pytest.mark.timeout(300)
+def test_interrupted_session_resumes_without_losing_or_duplicating(tmp_path: Path):
+    proto = _protocol(tmp_path)
+    out = tmp_path / "studies"
+
+    def interrupt_at_third(msg: str) -> None:
+        if msg.startswith("[3/4]"):
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_session(str(proto), "S04", out, virtual=True, operator="t", notes="", ask=None,
+                    log=interrupt_at_third)
+    first = {p: hashlib.sha256(p.read_bytes()).hexdigest()
+             for p in (out / "fzd2000" / "S04").glob("*.mcap")}
+    assert len(first) == 2
+    r = run_session(str(proto), "S04", out, virtual=True, operator="t", notes="", ask=None,
+                    log=lambda m: None)
+    files = sorted((out / "fzd2000" / "S04").glob("*.mcap"))
+    assert len(files) == 4 and len({f.stem.split("_")[2] for f in files}) == 4
+    assert all(hashlib.sha256(p.read_bytes()).hexdigest() == h for p, h in first.items())
+    assert len([t for t in r["trials"] if t["accepted"]]) == 4
+
+
+@pytest.mark.timeout(200)
+def test_a_trial_failing_its_quality_check_is_redone_and_listed(tmp_path: Path, capsys):
+    proto = _protocol(tmp_path, quality={"cadence_tolerance_rpm": 0.0001})
+    doc = yaml.safe_load(proto.read_text())
+    doc["conditions"] = doc["conditions"][:1]
+    proto.write_text(yaml.safe_dump(doc))
+    out = tmp_path / "studies"
+    r = run_session(str(proto), "S01", out, virtual=True, operator="t", notes="", ask=None,
+                    log=lambda m: None, max_redos=1)
+    assert [t["accepted"] for t in r["trials"]] == [False, False]
+    assert "cadence" in r["trials"][0]["quality"][0]
+    res = analyze_study(out / "fzd2000")
+    assert len(res["failed"]) == 2 and all("cadence" in f["reason"] for f in res["failed"])
+
+
+def test_bad_protocols_get_clear_errors(tmp_path: Path):
+    cases = {"conditions": [{"name": "a", "inertia_kgm2": 5.2, "cadence_rpm": 60,
+                             "colour": "red"}],
+             "subjects": {"ids": ["S01"], "scheme": "S{n}"}}
+    for key, bad in cases.items():
+        p = _protocol(tmp_path, **{key: bad})
+        with pytest.raises(ConfigError) as e:
+            load_protocol(p)
+        assert str(p) in str(e.value) and key in str(e.value)
+    p = _protocol(tmp_path)
+    doc = yaml.safe_load(p.read_text())
+    doc["conditions"].append(doc["conditions"][0])
+    p.write_text(yaml.safe_dump(doc))
+    with pytest.raises(ConfigError, match="unique"):
+        load_protocol(p)
+    with pytest.raises(ConfigError, match="not in this study"):
+        run_session(str(_protocol(tmp_path)), "X99", tmp_path, virtual=True, operator="t",
+                    notes="", ask=None, log=lambda m: None)
