@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 DURATION ?= 20
 
-.PHONY: demo test lint types imports pytest bench soak reproduce clean
+.PHONY: demo test lint types imports browser pytest bench soak reproduce clean
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "ergorig needs Python >= 3.11"'
@@ -31,7 +31,19 @@ imports: $(STAMP)
 pytest: $(STAMP)
 	$(BIN)/pytest
 
-test: lint types imports pytest
+test: lint types imports browser pytest
+
+# The rider-display test drives a real headless Chromium from the distribution's
+# packages.  Installed here when possible (root and apt); otherwise that one test skips.
+browser:
+	@command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1 || { \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    echo "installing chromium (apt) for the rider-display test"; \
+	    DEBIAN_FRONTEND=noninteractive timeout 600 apt-get install -y -q chromium >/dev/null 2>&1 || \
+	    { timeout 300 apt-get update -qq >/dev/null 2>&1 && \
+	      DEBIAN_FRONTEND=noninteractive timeout 600 apt-get install -y -q chromium >/dev/null 2>&1; } || \
+	    echo "note: could not install chromium; the rider-display test will be skipped"; \
+	  else echo "note: no chromium and no root apt; the rider-display test will be skipped"; fi; }
 
 bench: $(STAMP)
 	$(BIN)/ergorig bench

@@ -169,8 +169,10 @@ class SessionState:
 
 def run_session(proto_path: str, subject: str, out: Path, *, virtual: bool, operator: str,
                 notes: str, ask: Callable[[str], str] | None, log: Callable[[str], None],
-                seed: int = 1, config: str | None = None, max_redos: int = 2) -> dict[str, Any]:
-    """One subject's session.  ``ask`` None: scripted (no prompts)."""
+                seed: int = 1, config: str | None = None, max_redos: int = 2,
+                realtime: bool = False, display: Any = None) -> dict[str, Any]:
+    """One subject's session.  ``ask`` None: scripted (no prompts).  ``display``: a
+    :class:`ergorig.rider_display.RiderDisplay` to drive (trials then run in real time)."""
     proto, phash = load_protocol(proto_path)
     if subject not in proto.subjects.all():
         raise ConfigError(f"{proto_path} [subjects]: {subject!r} is not in this study "
@@ -197,13 +199,19 @@ def run_session(proto_path: str, subject: str, out: Path, *, virtual: bool, oper
             log(f"  applied: load {c.T_Eff_Nm} N·m; rider asked for {c.cadence_rpm:g} rpm")
             if ask is not None:
                 ask("  Press Enter when the rider is pedalling steadily ")
+            if display is not None:
+                display.trial(f"{c.title or c.name} — trial {trial}", c.cadence_rpm,
+                              c.duration_s)
             s = _virtual_trial(proto, c, subject, trial, sdir, phash, operator, notes,
-                               seed + i + 100 * redo, config)
+                               seed + i + 100 * redo, config, realtime or display is not None,
+                               display)
             why = quality(proto, c, s)
             entry = {"condition": c.name, "trial": trial, "file": s["mcap"],
                      "accepted": not why, "quality": why,
                      "mean_cadence_rpm": s["mean_cadence_rpm"], "lost_samples": s["drops"],
                      "time": dt.datetime.now(dt.UTC).isoformat()}
+            if display is not None:
+                display.finished("redo" if why else f"{c.name}: done, well ridden")
             if why:
                 log(f"  quality check failed: {'; '.join(why)}")
                 again = redo < max_redos if ask is None else \
@@ -223,8 +231,8 @@ def run_session(proto_path: str, subject: str, out: Path, *, virtual: bool, oper
 
 
 def _virtual_trial(proto: Protocol, c: Condition, subject: str, trial: int, sdir: Path,
-                   phash: str, operator: str, notes: str, seed: int, config: str | None
-                   ) -> dict[str, Any]:
+                   phash: str, operator: str, notes: str, seed: int, config: str | None,
+                   realtime: bool = False, display: Any = None) -> dict[str, Any]:
     from ergorig.virtual_rig import run_virtual_rig
 
     stem = trial_stem(proto.study, subject, c.name, trial)
@@ -246,8 +254,54 @@ def _virtual_trial(proto: Protocol, c: Condition, subject: str, trial: int, sdir
                         "extra": extra},
           "drive": {"kind": "rigid", "I_Eff": c.inertia_kgm2,
                     "T_Eff": c.T_Eff_Nm if c.T_Eff_Nm is not None else 20.7}}
-    return run_virtual_rig(c.duration_s, sdir, config=config, realtime=False, overrides=ov,
-                           sim_overrides=sim)
+    if display is None:
+        return run_virtual_rig(c.duration_s, sdir, config=config, realtime=realtime,
+                               overrides=ov, sim_overrides=sim)
+    # With the rider's display: the daemon publishes on a free loopback port and the
+    # display follows it over Zenoh, as it would follow a lab daemon.
+    import socket
+    import threading
+    import time as _time
+
+    from daq.config import ZenohConfig
+    from daq.publisher import open_session
+
+    with socket.socket() as so:
+        so.bind(("127.0.0.1", 0))
+        ep = f"tcp/127.0.0.1:{so.getsockname()[1]}"
+    ov["zenoh"] = {"enabled": True, "listen": [ep]}
+    box: dict[str, Any] = {}
+
+    def go() -> None:
+        try:
+            box["s"] = run_virtual_rig(c.duration_s, sdir, config=config, realtime=realtime,
+                                       overrides=ov, sim_overrides=sim)
+        except BaseException as e:  # re-raised below
+            box["e"] = e
+
+    th = threading.Thread(target=go, name="trial")
+    th.start()
+    zs = None
+    for _ in range(100):
+        try:
+            zs = open_session(ZenohConfig(mode="client", listen=[], connect=[ep]))
+            break
+        except ConfigError:
+            if not th.is_alive():
+                break
+            _time.sleep(0.05)
+    try:
+        if zs is not None:
+            display.follow(zs, "virtual")
+        display.recording()
+        th.join()
+    finally:
+        display.unfollow()
+        if zs is not None:
+            zs.close()
+    if "e" in box:
+        raise box["e"]
+    return box["s"]
 
 
 # --------------------------------------------------------------------------- study analysis

@@ -29,6 +29,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--operator", default=None)
     r.add_argument("--notes", default="", help="operator notes stored in every trial")
     r.add_argument("--config", metavar="F", help="rig config YAML")
+    r.add_argument("--display-port", type=int, metavar="PORT",
+                   help="serve the rider's display on http://127.0.0.1:PORT/ (trials in real "
+                        "time; 0 picks a free port)")
+    r.add_argument("--realtime", action="store_true", help="virtual trials in real time")
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=run)
 
@@ -45,9 +49,20 @@ def run(args: argparse.Namespace) -> int:
         if not args.json or sys.stderr.isatty():
             err.print(msg, highlight=False)
 
-    out = run_session(args.protocol, args.subject, Path(args.out), virtual=args.virtual,
-                      operator=args.operator or getpass.getuser(), notes=args.notes,
-                      ask=None if args.scripted else ask, log=log, config=args.config)
+    display = None
+    if args.display_port is not None:
+        from ergorig.rider_display import RiderDisplay
+
+        display = RiderDisplay(port=args.display_port)
+        log(f"rider display: {display.url}")
+    try:
+        out = run_session(args.protocol, args.subject, Path(args.out), virtual=args.virtual,
+                          operator=args.operator or getpass.getuser(), notes=args.notes,
+                          ask=None if args.scripted else ask, log=log, config=args.config,
+                          realtime=args.realtime, display=display)
+    finally:
+        if display is not None:
+            display.close()
     if args.json:
         emit_json(out)
     else:
