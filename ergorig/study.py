@@ -21,6 +21,7 @@ import json
 import os
 import random
 import tempfile
+import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Literal
@@ -167,10 +168,62 @@ class SessionState:
         os.replace(tmp, self.path)
 
 
+class SessionControl:
+    """Session requests over Zenoh, under the control ACL: queries on
+    ``ergorig/<rig>/control/session/{start,stop,mark,status}`` on an authenticated
+    session of its own (``control_api`` users and operators; its own port)."""
+
+    def __init__(self, api: Any, rig_id: str, listen: str):
+        import zenoh
+
+        from daq.control_api import server_config
+
+        self.rig_id = rig_id
+        self.go = threading.Event()          # start: proceed past the operator's prompt
+        self.daemon: Any = None
+        self.stop_trial: Any = None
+        self.state: dict[str, Any] = {"phase": "idle"}
+        self._s = zenoh.open(server_config(api.model_copy(update={"listen": [listen]}), rig_id))
+        self._q = self._s.declare_queryable(f"ergorig/{rig_id}/control/session/*", self._on)
+
+    def _on(self, q: Any) -> None:
+        cmd = str(q.key_expr).rsplit("/", 1)[-1]
+        body = json.loads(q.payload.to_bytes()) if q.payload else {}
+        ok, why = True, ""
+        if cmd == "start":
+            self.go.set()
+        elif cmd == "stop":
+            if self.stop_trial is None:
+                ok, why = False, "no trial is recording"
+            else:
+                self.state["stopped_by_request"] = True
+                self.stop_trial.set()
+        elif cmd == "mark":
+            if self.daemon is None:
+                ok, why = False, "no trial is recording"
+            else:
+                self.daemon.event("mark", label=str(body.get("label", ""))[:200],
+                                  source="session control")
+        elif cmd != "status":
+            ok, why = False, f"unknown session command {cmd!r}: start, stop, mark, status"
+        q.reply(q.key_expr, json.dumps({"accepted": ok, "reason": why, "session": self.state}))
+
+    def attach(self, daemon: Any, stop: Any) -> None:
+        self.daemon, self.stop_trial = daemon, stop
+
+    def detach(self) -> None:
+        self.daemon, self.stop_trial = None, None
+
+    def close(self) -> None:
+        self._q.undeclare()
+        self._s.close()
+
+
 def run_session(proto_path: str, subject: str, out: Path, *, virtual: bool, operator: str,
                 notes: str, ask: Callable[[str], str] | None, log: Callable[[str], None],
                 seed: int = 1, config: str | None = None, max_redos: int = 2,
-                realtime: bool = False, display: Any = None) -> dict[str, Any]:
+                realtime: bool = False, display: Any = None,
+                control: SessionControl | None = None) -> dict[str, Any]:
     """One subject's session.  ``ask`` None: scripted (no prompts).  ``display``: a
     :class:`ergorig.rider_display.RiderDisplay` to drive (trials then run in real time)."""
     proto, phash = load_protocol(proto_path)
@@ -197,15 +250,37 @@ def run_session(proto_path: str, subject: str, out: Path, *, virtual: bool, oper
             if c.setup:
                 log(f"  set up by hand: {c.setup}")
             log(f"  applied: load {c.T_Eff_Nm} N·m; rider asked for {c.cadence_rpm:g} rpm")
-            if ask is not None:
+            if control is not None:
+                control.state = {"phase": "waiting", "condition": c.name, "trial": trial}
+                control.go.clear()
+            if ask is not None and control is not None:
+                log("  Press Enter (or send control/session/start) when the rider is "
+                    "pedalling steadily")
+                ctl, prompt = control, ask
+
+                def enter() -> None:
+                    prompt("")
+                    ctl.go.set()
+
+                threading.Thread(target=enter, name="enter-key", daemon=True).start()
+                control.go.wait()
+            elif ask is not None:
                 ask("  Press Enter when the rider is pedalling steadily ")
+            if control is not None:
+                control.state = {"phase": "recording", "condition": c.name, "trial": trial}
             if display is not None:
                 display.trial(f"{c.title or c.name} — trial {trial}", c.cadence_rpm,
                               c.duration_s)
             s = _virtual_trial(proto, c, subject, trial, sdir, phash, operator, notes,
-                               seed + i + 100 * redo, config, realtime or display is not None,
-                               display)
+                               seed + i + 100 * redo, config,
+                               realtime or display is not None or control is not None,
+                               display, control)
             why = quality(proto, c, s)
+            if control is not None:
+                if control.state.pop("stopped_by_request", False):
+                    why.append("stopped early by a session/stop request")
+                control.detach()
+                control.state = {"phase": "idle", "last": c.name}
             entry = {"condition": c.name, "trial": trial, "file": s["mcap"],
                      "accepted": not why, "quality": why,
                      "mean_cadence_rpm": s["mean_cadence_rpm"], "lost_samples": s["drops"],
@@ -232,7 +307,8 @@ def run_session(proto_path: str, subject: str, out: Path, *, virtual: bool, oper
 
 def _virtual_trial(proto: Protocol, c: Condition, subject: str, trial: int, sdir: Path,
                    phash: str, operator: str, notes: str, seed: int, config: str | None,
-                   realtime: bool = False, display: Any = None) -> dict[str, Any]:
+                   realtime: bool = False, display: Any = None,
+                control: SessionControl | None = None) -> dict[str, Any]:
     from ergorig.virtual_rig import run_virtual_rig
 
     stem = trial_stem(proto.study, subject, c.name, trial)
@@ -254,9 +330,10 @@ def _virtual_trial(proto: Protocol, c: Condition, subject: str, trial: int, sdir
                         "extra": extra},
           "drive": {"kind": "rigid", "I_Eff": c.inertia_kgm2,
                     "T_Eff": c.T_Eff_Nm if c.T_Eff_Nm is not None else 20.7}}
+    hook = control.attach if control is not None else None
     if display is None:
         return run_virtual_rig(c.duration_s, sdir, config=config, realtime=realtime,
-                               overrides=ov, sim_overrides=sim)
+                               overrides=ov, sim_overrides=sim, started=hook)
     # With the rider's display: the daemon publishes on a free loopback port and the
     # display follows it over Zenoh, as it would follow a lab daemon.
     import socket
@@ -275,7 +352,7 @@ def _virtual_trial(proto: Protocol, c: Condition, subject: str, trial: int, sdir
     def go() -> None:
         try:
             box["s"] = run_virtual_rig(c.duration_s, sdir, config=config, realtime=realtime,
-                                       overrides=ov, sim_overrides=sim)
+                                       overrides=ov, sim_overrides=sim, started=hook)
         except BaseException as e:  # re-raised below
             box["e"] = e
 

@@ -56,7 +56,10 @@ def run_virtual_rig(duration_s: float, out_dir: str | Path, *, config: str | Non
                     zenoh_listen: list[str] | None = None, realtime: bool = True,
                     overrides: dict[str, Any] | None = None,
                     sim_overrides: dict[str, Any] | None = None,
-                    progress: Any = None, calibration: str | None = None) -> dict[str, Any]:
+                    progress: Any = None, calibration: str | None = None,
+                    started: Any = None) -> dict[str, Any]:
+    """``started(daemon, stop)`` is called once the session runs (a study session uses
+    it to stop a trial early or to mark it)."""
     out = Path(out_dir)
     ov: dict[str, Any] = {"recording": {"directory": str(out)}}
     if rig_id:
@@ -91,6 +94,8 @@ def run_virtual_rig(duration_s: float, out_dir: str | Path, *, config: str | Non
             t0 = time.perf_counter()
             runner.start()
             watcher.start()
+            if started is not None:
+                started(s.daemon, stop)
             s.daemon.run(stop=stop)
             stop.set()
             runner.join()

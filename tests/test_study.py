@@ -127,3 +127,61 @@ def test_bad_protocols_get_clear_errors(tmp_path: Path):
     with pytest.raises(ConfigError, match="not in this study"):
         run_session(str(_protocol(tmp_path)), "X99", tmp_path, virtual=True, operator="t",
                     notes="", ask=None, log=lambda m: None)
+
+
+@pytest.mark.timeout(200)
+def test_session_control_over_zenoh_under_the_control_acl(tmp_path: Path):
+    """Another lab tool drives and annotates a session: start past the prompt, mark,
+    stop a trial early — as an operator; a reader is refused."""
+    import socket
+    import threading
+    import time
+
+    from daq.config import ControlApiConfig
+    from daq.control_api import request
+    from ergorig.study import SessionControl
+    from tests.helpers import mcap_channel
+
+    with socket.socket() as so:
+        so.bind(("127.0.0.1", 0))
+        ep = f"tcp/127.0.0.1:{so.getsockname()[1]}"
+    users = tmp_path / "users.txt"
+    users.write_text("ergorig-daemon:d\noperator:op\nreader:rd\n")
+    ctl = SessionControl(ControlApiConfig(enabled=True, users_file=str(users)), "virtual", ep)
+    proto = _protocol(tmp_path)
+    doc = yaml.safe_load(proto.read_text())
+    doc["conditions"] = doc["conditions"][:1]
+    doc["conditions"][0].update(duration_s=30, warmup_s=2)
+    proto.write_text(yaml.safe_dump(doc))
+    res: dict = {}
+    lines: list[str] = []
+    blocked = threading.Event()
+
+    def ask(prompt: str) -> str:    # an operator who never presses Enter, and will not redo
+        if "Redo" in prompt:
+            return "n"
+        blocked.wait(60)
+        return ""
+
+    th = threading.Thread(target=lambda: res.update(run_session(
+        str(proto), "S01", tmp_path / "st", virtual=True, operator="t", notes="", ask=ask,
+        log=lines.append, control=ctl, max_redos=0)))
+    th.start()
+    try:
+        time.sleep(1.0)
+        st = request(ep, "virtual", "session/status", {}, "operator", "op")
+        assert st["accepted"] and st["session"]["phase"] == "waiting"
+        assert request(ep, "virtual", "session/start", {}, "reader", "rd")["refused_by"] == "acl"
+        assert request(ep, "virtual", "session/start", {}, "operator", "op")["accepted"]
+        time.sleep(3.0)
+        assert request(ep, "virtual", "session/mark", {"label": "sprint"}, "operator",
+                       "op")["accepted"]
+        assert request(ep, "virtual", "session/stop", {}, "operator", "op")["accepted"]
+        th.join(timeout=60)
+    finally:
+        blocked.set()
+        ctl.close()
+    (t,) = res["trials"]
+    assert t["accepted"] is False and "stopped early" in t["quality"][-1]
+    ev = mcap_channel(Path(t["file"]), "/events")
+    assert any(e.get("event") == "mark" and e.get("label") == "sprint" for e in ev)

@@ -16,7 +16,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "config; user/password authentication with an ACL: only operators may "
                     "control).  Exit 0 accepted, 2 refused with a reason, 3 no connection or "
                     "not allowed.  See docs/control.md.")
-    p.add_argument("command", choices=["setpoint", "scenario", "estop", "resume", "mark"])
+    p.add_argument("command", choices=["setpoint", "scenario", "estop", "resume", "mark",
+                                       "session/start", "session/stop", "session/mark",
+                                       "session/status"])
     p.add_argument("value", nargs="?", help="setpoint: T_Eff in N·m ('road' to follow the "
                    "scenario); mark: the label")
     p.add_argument("--rig", required=True, metavar="ID")
@@ -48,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
         body = {k: v for k, v in (("gear", args.gear), ("model", args.model),
                                   ("grade", args.grade), ("wind_mps", args.wind))
                 if v is not None}
-    elif args.command == "mark":
+    elif args.command in ("mark", "session/mark"):
         body = {"label": args.value or ""}
     password = os.environ.get("ERGORIG_CONTROL_PASSWORD")
     if args.password_file:

@@ -33,6 +33,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="serve the rider's display on http://127.0.0.1:PORT/ (trials in real "
                         "time; 0 picks a free port)")
     r.add_argument("--realtime", action="store_true", help="virtual trials in real time")
+    r.add_argument("--control-listen", metavar="EP", help="accept session/start|stop|mark "
+                   "requests over Zenoh here (the rig config's control_api users and "
+                   "operators; e.g. tcp/127.0.0.1:7449)")
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=run)
 
@@ -55,14 +58,27 @@ def run(args: argparse.Namespace) -> int:
 
         display = RiderDisplay(port=args.display_port)
         log(f"rider display: {display.url}")
+    control = None
+    if args.control_listen:
+        from daq.config import RigConfig
+        from ergorig.study import SessionControl
+        from pipeline.config import load_config
+
+        cfg = load_config(RigConfig, args.config, env_prefix="ERGORIG_")
+        control = SessionControl(cfg.control_api, "virtual" if args.virtual else cfg.rig_id,
+                                 args.control_listen)
+        log(f"session control: {args.control_listen} (operators: "
+            f"{', '.join(cfg.control_api.operators)})")
     try:
         out = run_session(args.protocol, args.subject, Path(args.out), virtual=args.virtual,
                           operator=args.operator or getpass.getuser(), notes=args.notes,
                           ask=None if args.scripted else ask, log=log, config=args.config,
-                          realtime=args.realtime, display=display)
+                          realtime=args.realtime, display=display, control=control)
     finally:
         if display is not None:
             display.close()
+        if control is not None:
+            control.close()
     if args.json:
         emit_json(out)
     else:
