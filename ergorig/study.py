@@ -256,13 +256,8 @@ def run_session(proto_path: str, subject: str, out: Path, *, virtual: bool, oper
             if ask is not None and control is not None:
                 log("  Press Enter (or send control/session/start) when the rider is "
                     "pedalling steadily")
-                ctl, prompt = control, ask
-
-                def enter() -> None:
-                    prompt("")
-                    ctl.go.set()
-
-                threading.Thread(target=enter, name="enter-key", daemon=True).start()
+                threading.Thread(target=_enter_then, args=(ask, control.go), name="enter-key",
+                                 daemon=True).start()
                 control.go.wait()
             elif ask is not None:
                 ask("  Press Enter when the rider is pedalling steadily ")
@@ -303,6 +298,15 @@ def run_session(proto_path: str, subject: str, out: Path, *, virtual: bool, oper
     return {"study": proto.study, "subject": subject, "protocol_hash": phash,
             "order": [c.name for c in order], "trials": state.data["trials"],
             "directory": str(sdir)}
+
+
+def _enter_then(ask: Callable[[str], str], go: threading.Event) -> None:
+    """The operator's Enter, or a session/start request: whichever comes first."""
+    try:
+        ask("")
+    except EOFError:
+        return
+    go.set()
 
 
 def _virtual_trial(proto: Protocol, c: Condition, subject: str, trial: int, sdir: Path,
