@@ -35,7 +35,17 @@ import can
 import numpy as np
 
 from daq import codec as C
-from daq.assembler import ENC, FLAG_ENC_GLITCH, FLAG_SATURATED, FLAG_STUCK, PL, PR, SampleAssembler
+from daq.assembler import (
+    ALL,
+    ENC,
+    FLAG_ENC_GLITCH,
+    FLAG_SATURATED,
+    FLAG_STUCK,
+    PL,
+    PR,
+    SampleAssembler,
+    Samples,
+)
 from daq.config import RigConfig
 from daq.derive import AngleUnwrapper, CycleTracker, TEffCalibration, apply_tare, torque_of
 from daq.livepath import LivePath
@@ -104,6 +114,7 @@ class Counters:
     saturated_samples: int = 0
     pot_out_of_range: int = 0
     timestamp_jumps: int = 0
+    cut_at_stop: int = 0
 
 
 class Daemon:
@@ -660,6 +671,7 @@ class Daemon:
             "saturated_samples": self.n.saturated_samples,
             "pot_out_of_range": self.n.pot_out_of_range,
             "timestamp_jumps": self.n.timestamp_jumps,
+            "cut_at_stop": self.n.cut_at_stop,
             "unknown_id": self.n.unknown_id,
             "bad_dlc": self.n.bad_dlc,
             "bad_checksum": self.n.bad_checksum,
@@ -692,8 +704,24 @@ class Daemon:
             self._record(Event("/status", time.time_ns(), st))
 
     def finish(self) -> None:
-        """Emit every pending sample (flagging what never arrived) and a final status."""
-        self._emit(self.asm.pop_ready(force=True))
+        """Emit every pending sample (flagging what never arrived) and a final status.
+
+        The newest sample may be cut by the stop itself (its last frames were still
+        on the wire): that one is not a loss.  It is left out of the samples and
+        counted as ``cut_at_stop``; its frames are in ``/can/frames`` like all others.
+        """
+        s = self.asm.pop_ready(force=True)
+        if len(s) and s.present[-1] != ALL and s.present[-1] != 0 \
+                and int(s.index[-1]) == self.asm.newest:
+            c = self.asm.counts
+            c.incomplete_samples -= 1
+            for kind, name in ((ENC, "encoder"), (PR, "pedal_r"), (PL, "pedal_l")):
+                if not s.present[-1] & kind:
+                    c.missing_frames[name] -= 1
+            self.n.cut_at_stop += 1
+            s = Samples(s.index[:-1], s.present[:-1], {k: v[:-1] for k, v in s.values.items()},
+                        s.ts[:-1])
+        self._emit(s)
         self.state = "stopped"
         self.publish_status()
 

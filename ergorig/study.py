@@ -9,8 +9,10 @@ a predictable name and full metadata, a quality check on the spot with a
 redo, and a state file so that an interrupted session resumes where it
 stopped without touching what is already recorded.
 
-On the virtual rig (``--virtual``) the simulator stands in for the rig and
-the rider.  This composition module may import :mod:`sim_hw` for that.
+On the lab rig each trial runs the daemon here, on the configured bus, for
+the trial's duration (stop the daemon service first).  On the virtual rig
+(``--virtual``) the simulator stands in for the rig and the rider.  This
+composition module may import :mod:`sim_hw` for that.
 """
 
 from __future__ import annotations
@@ -230,10 +232,6 @@ def run_session(proto_path: str, subject: str, out: Path, *, virtual: bool, oper
     if subject not in proto.subjects.all():
         raise ConfigError(f"{proto_path} [subjects]: {subject!r} is not in this study "
                           f"({', '.join(proto.subjects.all()[:5])}…)")
-    if not virtual:
-        raise ConfigError("session run on a real rig: not in this version; run the trials with "
-                          "`ergorig daq run --subject S --condition C` (see docs/study.md), or "
-                          "use --virtual")
     order = order_for(proto, subject)
     sdir = out / proto.study / subject
     state = SessionState(sdir / "session.json", phash, subject, [c.name for c in order])
@@ -266,10 +264,14 @@ def run_session(proto_path: str, subject: str, out: Path, *, virtual: bool, oper
             if display is not None:
                 display.trial(f"{c.title or c.name} — trial {trial}", c.cadence_rpm,
                               c.duration_s)
-            s = _virtual_trial(proto, c, subject, trial, sdir, phash, operator, notes,
-                               seed + i + 100 * redo, config,
-                               realtime or display is not None or control is not None,
-                               display, control)
+            if virtual:
+                s = _virtual_trial(proto, c, subject, trial, sdir, phash, operator, notes,
+                                   seed + i + 100 * redo, config,
+                                   realtime or display is not None or control is not None,
+                                   display, control)
+            else:
+                s = _rig_trial(proto, c, subject, trial, sdir, phash, operator, notes, config,
+                               control)
             why = quality(proto, c, s)
             if control is not None:
                 if control.state.pop("stopped_by_request", False):
@@ -300,6 +302,50 @@ def run_session(proto_path: str, subject: str, out: Path, *, virtual: bool, oper
             "directory": str(sdir)}
 
 
+def _trial_metadata(proto: Protocol, c: Condition, subject: str, trial: int, phash: str,
+                    operator: str, notes: str) -> dict[str, str]:
+    return {"study": proto.study, "trial": str(trial), "protocol_hash": phash,
+            "operator": operator, "operator_notes": notes,
+            "target_cadence_rpm": str(c.cadence_rpm), "condition_title": c.title,
+            "inertia_kgm2": str(c.inertia_kgm2)}
+
+
+def _rig_trial(proto: Protocol, c: Condition, subject: str, trial: int, sdir: Path, phash: str,
+               operator: str, notes: str, config: str | None, control: Any = None
+               ) -> dict[str, Any]:
+    """A trial on the lab rig: the daemon runs here for the trial's duration on the
+    configured bus, with the rig's calibration; the condition's load is applied by
+    road-load control when the rig config enables it."""
+    import threading as _th
+
+    from ergorig.session import daemon_session, estop_controls, load_rig_config, open_bus, resolve_calibration
+
+    stem = trial_stem(proto.study, subject, c.name, trial)
+    if (sdir / f"{stem}.mcap").exists():
+        raise InputDataError(f"{sdir / stem}.mcap exists and is not in session.json: "
+                             "refusing to touch it")
+    ov: dict[str, Any] = {"recording": {"directory": str(sdir), "subject": subject,
+                                        "condition": c.name, "filename": stem,
+                                        "extra": _trial_metadata(proto, c, subject, trial,
+                                                                 phash, operator, notes)},
+                          "drive": {"I_Eff": c.inertia_kgm2}}
+    cfg = load_rig_config(config, ov)
+    if cfg.control.enabled and c.T_Eff_Nm is not None:
+        cfg = load_rig_config(config, {**ov, "control": {"T_Eff_setpoint_Nm": c.T_Eff_Nm}})
+    cal = resolve_calibration(cfg, None, uncalibrated=False)
+    bus = open_bus(cfg)
+    stop = _th.Event()
+    try:
+        with daemon_session(cfg, bus, cal) as s, estop_controls(s.daemon):
+            if control is not None:
+                control.attach(s.daemon, stop)
+            s.daemon.run(stop=stop, duration_s=c.duration_s)
+            summ = s.daemon.summary()
+    finally:
+        bus.shutdown()
+    return summ
+
+
 def _enter_then(ask: Callable[[str], str], go: threading.Event) -> None:
     """The operator's Enter, or a session/start request: whichever comes first."""
     try:
@@ -326,9 +372,7 @@ def _virtual_trial(proto: Protocol, c: Condition, subject: str, trial: int, sdir
            "rider": {"plan": [{"rpm": c.cadence_rpm, "duration_s": 36000}],
                      "warmup_s": c.warmup_s},
            **({"brake": {"T_Eff": c.T_Eff_Nm}} if c.T_Eff_Nm is not None else {})}
-    extra = {"study": proto.study, "trial": str(trial), "protocol_hash": phash,
-             "operator": operator, "operator_notes": notes, "target_cadence_rpm":
-             str(c.cadence_rpm), "condition_title": c.title, "inertia_kgm2": str(c.inertia_kgm2)}
+    extra = _trial_metadata(proto, c, subject, trial, phash, operator, notes)
     ov = {"zenoh": {"enabled": False},
           "recording": {"subject": subject, "condition": c.name, "filename": stem,
                         "extra": extra},

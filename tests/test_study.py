@@ -185,3 +185,48 @@ def test_session_control_over_zenoh_under_the_control_acl(tmp_path: Path):
     assert t["accepted"] is False and "stopped early" in t["quality"][-1]
     ev = mcap_channel(Path(t["file"]), "/events")
     assert any(e.get("event") == "mark" and e.get("label") == "sprint" for e in ev)
+
+
+@pytest.mark.timeout(120)
+def test_a_session_on_a_lab_rig_runs_the_daemon_on_the_configured_bus(tmp_path: Path):
+    """The rig here is the simulator on its own bus (as hardware would be); the session
+    runs the daemon on the configured bus, with the rig's calibration, per trial."""
+    import threading
+    import uuid
+
+    import can
+
+    from ergorig.virtual_rig import load_sim_config, write_virtual_calibration
+    from sim_hw.rig import VirtualRig
+    from sim_hw.runner import SimRunner
+
+    ch = f"lab-{uuid.uuid4().hex[:8]}"
+    sim = load_sim_config(None, {"rig_id": "lab1"})
+    cal = write_virtual_calibration(sim, "lab1", tmp_path)
+    rig_cfg = tmp_path / "rig.yaml"
+    rig_cfg.write_text(yaml.safe_dump({"rig_id": "lab1", "bus": {"interface": "virtual",
+                                                                 "channel": ch},
+                                       "zenoh": {"enabled": False},
+                                       "calibration": {"file": str(cal)}}))
+    proto = _protocol(tmp_path)
+    doc = yaml.safe_load(proto.read_text())
+    doc["conditions"] = doc["conditions"][:1]
+    doc["conditions"][0]["duration_s"] = 14
+    proto.write_text(yaml.safe_dump(doc))
+    bus = can.Bus(interface="virtual", channel=ch)
+    stop = threading.Event()
+    runner = SimRunner(VirtualRig(sim, keep_truth=False), bus, realtime=True, stop=stop)
+    runner.start()
+    try:
+        r = run_session(str(proto), "S01", tmp_path / "st", virtual=False, operator="t",
+                        notes="lab", ask=None, log=lambda m: None, config=str(rig_cfg))
+    finally:
+        stop.set()
+        runner.join()
+        bus.shutdown()
+    assert len(r["trials"]) == 1, r["trials"]
+    (t,) = r["trials"]
+    assert t["accepted"], t
+    md = _meta(Path(t["file"]))
+    assert md["rig_id"] == "lab1" and md["study"] == "fzd2000" and md["uncalibrated"] == "false"
+    assert Path(t["file"]).name == f"fzd2000_S01_{doc['conditions'][0]['name']}_t01.mcap"
