@@ -16,8 +16,10 @@ def _wait_threads(before: set[threading.Thread], timeout: float = 3.0) -> list[t
     deadline = time.monotonic() + timeout
     while True:
         extra = [t for t in threading.enumerate() if t not in before and t.is_alive()
-                 # zenoh's Rust runtime and pyo3 keep their own pool threads.
-                 and not t.name.startswith(("pyo3", "zenoh", "rx-", "tx-", "acc-", "net-"))]
+                 # zenoh's Rust runtime and pyo3 keep their own pool threads; Dask
+                 # distributed keeps one process-wide offload executor.
+                 and not t.name.startswith(("pyo3", "zenoh", "rx-", "tx-", "acc-", "net-",
+                                            "Dask-Offload"))]
         if not extra or time.monotonic() > deadline:
             return extra
         time.sleep(0.05)

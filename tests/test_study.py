@@ -230,3 +230,25 @@ def test_a_session_on_a_lab_rig_runs_the_daemon_on_the_configured_bus(tmp_path: 
     md = _meta(Path(t["file"]))
     assert md["rig_id"] == "lab1" and md["study"] == "fzd2000" and md["uncalibrated"] == "false"
     assert Path(t["file"]).name == f"fzd2000_S01_{doc['conditions'][0]['name']}_t01.mcap"
+
+
+@pytest.mark.timeout(300)
+def test_study_analysis_on_a_dask_cluster(tmp_path: Path):
+    """The same analysis through a Dask distributed scheduler (here a local cluster on
+    loopback, as a lab server's would be reached)."""
+    from distributed import LocalCluster
+
+    proto = _protocol(tmp_path)
+    doc = yaml.safe_load(proto.read_text())
+    doc["conditions"] = [c for c in doc["conditions"] if c["name"] in ("road60", "ergo60")]
+    proto.write_text(yaml.safe_dump(doc))
+    out = tmp_path / "studies"
+    run_session(str(proto), "S01", out, virtual=True, operator="t", notes="", ask=None,
+                log=lambda m: None)
+    seen: list[int] = []
+    with LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1",
+                      dashboard_address=None, processes=True) as cluster:
+        res = analyze_study(out / "fzd2000", scheduler=cluster.scheduler_address,
+                            progress=lambda i, n, w: seen.append(i))
+    assert res["analysed"] == 2 and seen == [1, 2]
+    assert [f["passed"] for f in res["findings"]] == [True, True]
