@@ -9,7 +9,8 @@ The wizard (``ergorig calibrate``) collects the points; this module decides.
 * Candidate curve forms (:data:`pipeline.potcurve.FORMS`) are compared by
   leave-one-out error, so a form is chosen for how well it predicts a point
   it did not see, not for how well it fits; a more complex form must beat a
-  simpler one by 10 % of the held-out error to be chosen.
+  simpler one by 10 % of the held-out error, and each term it adds must be
+  significant (|t| ≥ 3), to be chosen.
 """
 
 from __future__ import annotations
@@ -64,6 +65,21 @@ def _lstsq(form: str, V: np.ndarray, w: np.ndarray, T: np.ndarray) -> np.ndarray
     return np.linalg.lstsq(potcurve.design(form, V, w), T, rcond=None)[0]
 
 
+TERMS = {"linear": ("1", "V"), "quadratic": ("1", "V", "V2"),
+         "linear+cadence2": ("1", "V", "w2"), "quadratic+cadence2": ("1", "V", "V2", "w2")}
+
+
+def _t_stats(form: str, V: np.ndarray, w: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """Each coefficient over its standard error (ordinary least squares)."""
+    X = potcurve.design(form, V, w)
+    c, *_ = np.linalg.lstsq(X, T, rcond=None)
+    r = T - X @ c
+    dof = max(len(T) - X.shape[1], 1)
+    cov = float(r @ r) / dof * np.linalg.pinv(X.T @ X)
+    se = np.sqrt(np.maximum(np.diag(cov), 1e-300))
+    return np.asarray(c / se)
+
+
 def loo_errors(form: str, V: np.ndarray, w: np.ndarray, T: np.ndarray) -> np.ndarray:
     """Leave-one-out prediction errors (N·m) of a form."""
     n = len(V)
@@ -98,7 +114,11 @@ def fit_pot(V: np.ndarray, omega: np.ndarray, T: np.ndarray,
     order = sorted(scores, key=lambda f: potcurve.FORMS[f])
     best = order[0]
     for f in order[1:]:
-        if scores[f] < 0.9 * scores[best]:
+        # A more complex form must predict held-out points 10 % better, and every term
+        # it adds must be significant (|t| ≥ 3): a chance improvement is not physics.
+        new = [i for i, term in enumerate(TERMS[f]) if term not in TERMS[best]]
+        if scores[f] < 0.9 * scores[best] and all(abs(t) >= 3.0 for t in
+                                                   _t_stats(f, V, omega, T)[new]):
             best = f
     c = _lstsq(best, V, omega, T)
     pred = potcurve.evaluate(best, c, V, omega)
