@@ -382,13 +382,18 @@ class Daemon:
         data = self.codec.encode("SERVO_CMD", {"Seq": (i + (self.index0 or 0)) & 0xFFFF,
                                               "SpeedSetpoint": sp, "Mode": 1})
         self._servo_seq += 1
-        if self.bus is not None:
-            try:
-                self.bus.send(can.Message(arbitration_id=C.SERVO_CMD, data=data,
-                                          is_extended_id=False), timeout=0.01)
-            except can.CanError as e:
-                self.n.bus_errors += 1
-                log.warning("cannot send SERVO_CMD: %s", e)
+        self._send(C.SERVO_CMD, data)
+
+    def _send(self, frame_id: int, data: bytes) -> None:
+        """One frame of ours onto the bus; a failure is counted and logged, never fatal."""
+        if self.bus is None:
+            return
+        try:
+            self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False),
+                          timeout=0.01)
+        except can.CanError as e:
+            self.n.bus_errors += 1
+            log.warning("cannot send 0x%03X: %s", frame_id, e)
 
     def _check_outage(self) -> None:
         ctl = self.control
@@ -424,13 +429,7 @@ class Daemon:
         data = self.codec.encode("BRAKE_CMD", {"Seq": self._cmd_seq & 0xFFFF,
                                               "Position": pos, "Mode": mode})
         self._cmd_seq += 1
-        if self.bus is not None:
-            try:
-                self.bus.send(can.Message(arbitration_id=C.BRAKE_CMD, data=data,
-                                          is_extended_id=False), timeout=0.01)
-            except can.CanError as e:
-                self.n.bus_errors += 1
-                log.warning("cannot send BRAKE_CMD: %s", e)
+        self._send(C.BRAKE_CMD, data)
         obj = {"t": cmd.t, "position_pct": pos, "mode": mode, "target_Nm": cmd.target_Nm,
                "measured_Nm": None if not math.isfinite(cmd.measured_Nm) else cmd.measured_Nm,
                "reason": cmd.reason}
@@ -450,7 +449,9 @@ class Daemon:
         idx = self._rel_index(v["Seq"])
         t = idx * self.dt
         omega = np.full(len(volts), self.last_omega)
-        if self.cal is not None and math.isfinite(self.last_omega):
+        if self.cal is not None:
+            # Before the first whole cycle the speed is unknown (NaN): a curve with a
+            # cadence term then gives NaN, one without gives T_Eff at once.
             t_eff = self.cal.t_eff(volts, omega)
         else:
             t_eff = np.full(len(volts), np.nan)

@@ -6,6 +6,7 @@ import json
 import logging
 import math
 import sys
+from collections.abc import Callable
 from typing import Any
 
 from pipeline.errors import (
@@ -69,3 +70,18 @@ def setup_logging(verbose: int) -> None:
     level = logging.WARNING - 10 * min(verbose, 2)
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
                         stream=sys.stderr)
+
+
+def stderr_log(json_mode: bool, prefix: str = "… ") -> Callable[[str], None]:
+    """Progress lines on stderr; quiet under --json unless stderr is a terminal."""
+    import sys
+
+    from rich.console import Console
+
+    err = Console(stderr=True)
+
+    def log(msg: str) -> None:
+        if not json_mode or sys.stderr.isatty():
+            err.print(f"{prefix}{msg}", highlight=False)
+
+    return log

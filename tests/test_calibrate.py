@@ -77,7 +77,7 @@ def test_the_daemon_applies_the_wizards_file(tmp_path: Path, capsys):
                           overrides={"zenoh": {"enabled": False}})
     t_eff = [m["value"] for m in mcap_channel(Path(res["mcap"]), "/load/t_eff")
              if m["value"] is not None]
-    assert len(t_eff) > 500
+    assert len(t_eff) > 300       # ~800 pot frames; a cadence-term curve waits for a cycle
     # The default sim brakes with T_Eff 20.7 N·m (no wind friction).
     assert np.mean(t_eff) == pytest.approx(20.7, abs=0.02 * out["full_scale_Nm"])
     assert res["mean_torque_Nm"] == pytest.approx(20.7, abs=0.5)   # tare applied

@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import sys
 
-from ergorig.cli_util import CHECKS_FAILED, OK, emit_json
+from ergorig.cli_util import CHECKS_FAILED, OK, emit_json, stderr_log
 
 PHASES = ("ours", "ours_record_only", "naive", "can_logger", "replay", "sim", "science")
 
@@ -29,15 +28,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rich.console import Console
 
     from ergorig import bench
 
-    err = Console(stderr=True)
-
-    def log(msg: str) -> None:
-        if not args.json or sys.stderr.isatty():
-            err.print(f"… {msg}", highlight=False)
+    log = stderr_log(args.json)
 
     res = bench.run(args.seconds, args.warmup, args.seed, log,
                     tuple(args.only) if args.only else None)

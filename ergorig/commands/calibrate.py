@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import argparse
 import getpass
-import sys
 
-from ergorig.cli_util import OK, emit_json
+from ergorig.cli_util import OK, emit_json, stderr_log
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -44,11 +43,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ergorig import calibrate
 
-    err = Console(stderr=True)
-
-    def log(msg: str) -> None:
-        if not args.json or sys.stderr.isatty():
-            err.print(f"… {msg}", highlight=False)
+    log = stderr_log(args.json)
 
     out = calibrate.run(
         args.kind, rig_id=args.rig, config=args.config, out=args.out,

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import argparse
 import getpass
-import sys
 from pathlib import Path
 
-from ergorig.cli_util import OK, emit_json
+from ergorig.cli_util import OK, emit_json, stderr_log
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -43,14 +42,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
+    from calibration.ui import stdin_ask as ask
     from ergorig.study import run_session
-    from ergorig.ui_prompt import ask
 
-    err = Console(stderr=True)
-
-    def log(msg: str) -> None:
-        if not args.json or sys.stderr.isatty():
-            err.print(msg, highlight=False)
+    log = stderr_log(args.json, prefix='')
 
     display = None
     if args.display_port is not None:
