@@ -449,12 +449,10 @@ class Daemon:
         idx = self._rel_index(v["Seq"])
         t = idx * self.dt
         omega = np.full(len(volts), self.last_omega)
-        if self.cal is not None:
-            # Before the first whole cycle the speed is unknown (NaN): a curve with a
-            # cadence term then gives NaN, one without gives T_Eff at once.
-            t_eff = self.cal.t_eff(volts, omega)
-        else:
-            t_eff = np.full(len(volts), np.nan)
+        # Before the first whole cycle the speed is unknown (NaN): a curve with a
+        # cadence term then gives NaN, one without gives T_Eff at once.
+        t_eff = (self.cal.t_eff(volts, omega) if self.cal is not None
+                 else np.full(len(volts), np.nan))
         if len(t_eff):
             self.t_eff_last = float(t_eff[-1])
         fields = {"seq": idx, "t": t, "value": t_eff, "pot_V": volts}
