@@ -119,7 +119,7 @@ class ControlConfig(StrictModel):
     rate_limit_pct_per_s: float = Field(40.0, gt=0, le=1000)
     position_min_pct: float = Field(0.0, ge=0, le=100)
     position_max_pct: float = Field(100.0, ge=0, le=100)
-    frame_timeout_s: float = Field(0.08, gt=0.005, le=5.0, description="release the brake "
+    frame_timeout_s: float = Field(0.07, gt=0.005, le=5.0, description="release the brake "
                                    "when encoder or pedal frames stop this long (checked every "
                                    "10 ms, so the release comes within 100 ms)")
 

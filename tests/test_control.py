@@ -27,7 +27,7 @@ def test_road_load_tracks_the_52_17_road_through_a_cadence_change(tmp_path: Path
     res = run_virtual_rig(
         60.0, tmp_path, realtime=False,
         # As fast as possible there is no real-time guarantee: on a loaded machine the
-        # simulator may stall longer than the 80 ms watchdog, which is tested in real
+        # simulator may stall longer than the 70 ms watchdog, which is tested in real
         # time below; here it is relaxed.
         overrides={"zenoh": {"enabled": False},
                    "control": {"enabled": True, "scenario": {"gear": "52/17"},
@@ -58,7 +58,7 @@ def test_frame_outage_releases_the_brake_within_100_ms(tmp_path: Path):
     ev = [e for e in mcap_channel(Path(res["mcap"]), "/events")
           if e.get("event") == "brake_released"]
     assert len(ev) >= 1
-    assert 80.0 <= ev[0]["since_last_frame_ms"] <= 100.0
+    assert 70.0 <= ev[0]["since_last_frame_ms"] <= 100.0
     _, mode = _series(Path(res["mcap"]), "/control/brake", "mode")
     assert MODE_RELEASE in set(mode.astype(int))
 
