@@ -36,11 +36,9 @@ def run(minutes: float) -> dict[str, Any]:
             last[0] = t
             samples.append((t, rss_mib(), time.process_time()))
 
-    import socket
+    from ergorig.session import free_loopback_port
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_loopback_port()
     with tempfile.TemporaryDirectory(prefix="ergorig-soak-") as d:
         summ = run_virtual_rig(minutes * 60, Path(d), progress=progress,
                                zenoh_listen=[f"tcp/127.0.0.1:{port}"])

@@ -39,6 +39,7 @@ class AssemblerCounts:
                                                                     "pedal_l": 0})
     seq_resyncs: int = 0
     reordered: int = 0     # frames that arrived after a later sample's frame of the same kind
+    cut_at_stop: int = 0   # the newest sample, cut by the stop itself (not a loss)
 
 
 @dataclass
@@ -139,10 +140,13 @@ class SampleAssembler:
         self.cursor = new_cursor
         self.newest = max(self.newest, new_cursor - 1)
 
-    def pop_ready(self, force: bool = False) -> Samples:
+    def pop_ready(self, force: bool = False, at_stop: bool = False) -> Samples:
         """Samples that are complete, or whose window has expired, in order.
 
-        ``force`` emits everything up to the newest index (end of session).
+        ``force`` emits everything up to the newest index (end of session).  With
+        ``at_stop`` too, a partial newest sample — its last frames were still on the
+        wire when acquisition stopped — is left out and counted as ``cut_at_stop``
+        rather than as an incomplete sample.
         """
         flushed = self._pending_flush
         self._pending_flush = None
@@ -154,6 +158,10 @@ class SampleAssembler:
         present = np.where(mine, self.mask[slots], 0).astype(np.uint8)
         if force:
             n = len(idx)
+            if at_stop and n and present[-1] not in (0, ALL) and int(idx[-1]) == self.newest:
+                n -= 1
+                self.counts.cut_at_stop += 1
+                self.abs_idx[slots[-1]] = -1
         else:
             waiting = (present != ALL) & (idx > self.newest - self.window)
             n = int(np.argmax(waiting)) if waiting.any() else len(idx)

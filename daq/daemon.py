@@ -36,7 +36,6 @@ import numpy as np
 
 from daq import codec as C
 from daq.assembler import (
-    ALL,
     ENC,
     FLAG_ENC_GLITCH,
     FLAG_SATURATED,
@@ -44,7 +43,6 @@ from daq.assembler import (
     PL,
     PR,
     SampleAssembler,
-    Samples,
 )
 from daq.config import RigConfig
 from daq.derive import AngleUnwrapper, CycleTracker, TEffCalibration, apply_tare, torque_of
@@ -76,7 +74,9 @@ class LoadControl(Protocol):
 class ServoControl(Protocol):
     """What the daemon needs of an inertia emulation (see ``emulator_control.inertia``)."""
 
-    def start(self, omega: float) -> None: ...
+    def start(self, omega: float) -> None:
+        """Start at this crank speed; later calls do nothing."""
+        ...
 
     def update(self, crank_torque: float, samples: int = 1) -> float | None: ...
 
@@ -92,6 +92,8 @@ class LiveSink(Protocol):
 
 
 DATA_IDS = frozenset({C.ENCODER, C.PEDAL_R, C.PEDAL_L})
+# A connected potentiometer reads inside this; below it floats low, above it is shorted.
+POT_CONNECTED_V = (0.02, 6.5)
 
 
 @dataclass
@@ -114,7 +116,6 @@ class Counters:
     saturated_samples: int = 0
     pot_out_of_range: int = 0
     timestamp_jumps: int = 0
-    cut_at_stop: int = 0
 
 
 class Daemon:
@@ -152,7 +153,6 @@ class Daemon:
         self._cmd_seq = 0
         self._cmd_lock = threading.RLock()
         self.servo = servo
-        self._servo_seq = 0
         self.live: LivePath | None = None
         if (publisher is not None and cfg.live_path) or servo is not None:
             self.live = LivePath(self.codec, self.L, self.unwrap_offset_deg, self.tare, self.dt,
@@ -364,7 +364,8 @@ class Daemon:
         self._ctrl_seq = seq
         if not math.isfinite(self.last_omega):
             return
-        if not 0.02 <= v["PotVoltage"] <= 6.5:      # disconnected: hold, never act on it
+        lo, hi = POT_CONNECTED_V
+        if not lo <= v["PotVoltage"] <= hi:      # disconnected: hold, never act on it
             self.control.update(self._ctrl_t, math.nan)
             return
         t_eff = float(self.cal.t_eff(np.array([v["PotVoltage"]]),
@@ -381,7 +382,6 @@ class Daemon:
             return
         data = self.codec.encode("SERVO_CMD", {"Seq": (i + (self.index0 or 0)) & 0xFFFF,
                                               "SpeedSetpoint": sp, "Mode": 1})
-        self._servo_seq += 1
         self._send(C.SERVO_CMD, data)
 
     def _send(self, frame_id: int, data: bytes) -> None:
@@ -442,7 +442,7 @@ class Daemon:
         if len(ts) == 0:   # every pot frame of this batch failed its checksum
             return
         volts = v["PotVoltage"]
-        bad = (volts < 0.02) | (volts > 6.5)   # disconnected (floating low) or shorted (rail)
+        bad = (volts < POT_CONNECTED_V[0]) | (volts > POT_CONNECTED_V[1])
         if bad.any():
             self.n.pot_out_of_range += int(bad.sum())
             volts = np.where(bad, np.nan, volts)
@@ -578,8 +578,8 @@ class Daemon:
         self.last_omega = rpm * TWO_PI / 60
         if self.control is not None:
             self.control.on_cadence(rpm)
-        if self.servo is not None and self._servo_seq == 0:
-            self.servo.start(self.last_omega)
+        if self.servo is not None:
+            self.servo.start(self.last_omega)     # only the first call starts it
         self.cadences.append(rpm)
         if len(res_deg):
             self.res_min = min(self.res_min, float(res_deg.min()))
@@ -670,7 +670,7 @@ class Daemon:
             "saturated_samples": self.n.saturated_samples,
             "pot_out_of_range": self.n.pot_out_of_range,
             "timestamp_jumps": self.n.timestamp_jumps,
-            "cut_at_stop": self.n.cut_at_stop,
+            "cut_at_stop": a.cut_at_stop,
             "unknown_id": self.n.unknown_id,
             "bad_dlc": self.n.bad_dlc,
             "bad_checksum": self.n.bad_checksum,
@@ -707,19 +707,9 @@ class Daemon:
 
         The newest sample may be cut by the stop itself (its last frames were still
         on the wire): that one is not a loss.  It is left out of the samples and
-        counted as ``cut_at_stop``; its frames are in ``/can/frames`` like all others.
+        counted as ``cut_at_stop`` by the assembler; its frames are in ``/can/frames``.
         """
-        s = self.asm.pop_ready(force=True)
-        if len(s) and s.present[-1] != ALL and s.present[-1] != 0 \
-                and int(s.index[-1]) == self.asm.newest:
-            c = self.asm.counts
-            c.incomplete_samples -= 1
-            for kind, name in ((ENC, "encoder"), (PR, "pedal_r"), (PL, "pedal_l")):
-                if not s.present[-1] & kind:
-                    c.missing_frames[name] -= 1
-            self.n.cut_at_stop += 1
-            s = Samples(s.index[:-1], s.present[:-1], {k: v[:-1] for k, v in s.values.items()},
-                        s.ts[:-1])
+        s = self.asm.pop_ready(force=True, at_stop=True)
         self._emit(s)
         self.state = "stopped"
         self.publish_status()

@@ -2,8 +2,8 @@
 
 The vectorised path (:meth:`daq.daemon.Daemon.process`) has a fixed cost of
 a few hundred µs per call, whatever the batch size, so the daemon runs it on
-slices of about 20 ms.  That would add 20 ms of latency to the live data, so
-the receive loop also hands each wake-up's frames here first: encoder and
+slices of ``slice_s`` (100 ms).  That would add up to 100 ms of latency to the
+live data, so the receive loop hands each frame here first: encoder and
 pedal frames are checked (DLC, CRC) and decoded with plain integer work
 compiled from the same DBC layouts, and as soon as a sample's three frames
 are in, its crank torque and angle — through the same pure
@@ -17,7 +17,7 @@ sample and publishes the complete, flagged ``crank/torque`` and
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from typing import Any
 
 import can
@@ -84,11 +84,6 @@ class LivePath:
         # The assembler's unwrap (nearest to the newest), so that indices agree.
         ref = self.newest if self.newest is not None else seq
         return ref + ((seq - ref + 32768) & 0xFFFF) - 32768
-
-    def feed(self, msgs: Sequence[can.Message], t_rx: float) -> None:
-        """Feed several frames that arrived at ``t_rx`` (wall time, s)."""
-        for m in msgs:
-            self.feed_one(m, t_rx)
 
     def feed_one(self, m: can.Message, t_rx: float) -> None:
         """Feed one frame; publish its sample if this frame completes it."""

@@ -33,8 +33,10 @@ class ModelFollowing:
         self.samples = 0
 
     def start(self, omega: float) -> None:
-        """Bumpless start at the measured crank speed (from a whole cycle's period)."""
-        self.omega_v = omega
+        """Bumpless start at the measured crank speed (from a whole cycle's period);
+        once started, later calls do nothing."""
+        if math.isnan(self.omega_v):
+            self.omega_v = omega
 
     def update(self, crank_torque: float, samples: int = 1) -> float | None:
         """``samples`` sample periods since the last update (more than one when a

@@ -22,7 +22,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -39,7 +38,7 @@ import numpy as np
 from calibration.files import load_calibration
 from daq import codec as C
 from daq.config import RigConfig
-from ergorig.session import daemon_session
+from ergorig.session import daemon_session, free_loopback_port
 from ergorig.virtual_rig import load_sim_config, record_simulation, write_virtual_calibration
 from sim_hw.rig import VirtualRig
 from sim_hw.runner import SimRunner
@@ -77,12 +76,6 @@ def _comm(tid: int) -> str:
             return f.read().strip()
     except OSError:
         return "?"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class Window:
@@ -144,7 +137,7 @@ def _traffic(seed: int) -> Iterator[tuple[str, can.BusABC, SimRunner, threading.
 def _live(kind: str, seconds: float, warmup: float, seed: int, workdir: Path,
           log: Callable[[str], None]) -> dict[str, Any]:
     log(f"live phase '{kind}': {warmup:.0f} s warm-up + {seconds:.0f} s measured")
-    port = free_port()
+    port = free_loopback_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     out: dict[str, Any] = {"kind": kind, "transport": "python-can virtual (in-process)"}
     with _traffic(seed) as (channel, _sim_bus, runner, stop):

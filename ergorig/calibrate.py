@@ -11,7 +11,6 @@ This module may import :mod:`sim_hw` for that reason.
 from __future__ import annotations
 
 import contextlib
-import socket
 import tempfile
 import threading
 import uuid
@@ -26,14 +25,8 @@ from calibration.files import load_calibration
 from calibration.wizard import PlanPoint, RigLink, Wizard, load_plan, read_existing, write_file
 from daq.config import RigConfig, ZenohConfig
 from daq.publisher import open_session
-from ergorig.session import daemon_session
+from ergorig.session import daemon_session, free_loopback_port
 from pipeline.config import load_config
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @contextlib.contextmanager
@@ -47,7 +40,7 @@ def virtual_rig(sim_config: str | None, rig_id: str, workdir: Path, kind: str,
     from sim_hw.runner import SimRunner
 
     sim = load_sim_config(sim_config, {"rig_id": rig_id})
-    ep = f"tcp/127.0.0.1:{_free_port()}"
+    ep = f"tcp/127.0.0.1:{free_loopback_port()}"
     cfg = RigConfig(rig_id=rig_id, zenoh={"listen": [ep]}, live_path=False,
                     recording={"directory": str(workdir), "condition": "calibration"},
                     bus={"send_status": False})

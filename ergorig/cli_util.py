@@ -85,3 +85,12 @@ def stderr_log(json_mode: bool, prefix: str = "… ") -> Callable[[str], None]:
             err.print(f"{prefix}{msg}", highlight=False)
 
     return log
+
+
+def emit(out: dict[str, Any], as_json: bool) -> None:
+    """A command's result: JSON with --json, else one ``key: value`` line each."""
+    if as_json:
+        emit_json(out)
+    else:
+        for k, v in out.items():
+            print(f"{k}: {v}")

@@ -13,6 +13,7 @@ import hashlib
 import json
 import logging
 import signal
+import socket
 import sys
 import threading
 from collections.abc import Iterator
@@ -34,6 +35,13 @@ from pipeline.config import load_config
 from pipeline.errors import CalibrationError, ConfigError
 
 log = logging.getLogger(__name__)
+
+
+def free_loopback_port() -> int:
+    """A TCP port free on 127.0.0.1 now (for loopback endpoints of our own)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
 
 
 def load_rig_config(path: str | None, overrides: dict[str, Any] | None = None) -> RigConfig:

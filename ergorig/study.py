@@ -302,6 +302,16 @@ def run_session(proto_path: str, subject: str, out: Path, *, virtual: bool, oper
             "directory": str(sdir)}
 
 
+def _new_stem(proto: Protocol, subject: str, c: Condition, trial: int, sdir: Path) -> str:
+    """The trial's file stem; a file already there that session.json does not know is
+    never touched."""
+    stem = trial_stem(proto.study, subject, c.name, trial)
+    if (sdir / f"{stem}.mcap").exists():
+        raise InputDataError(f"{sdir / stem}.mcap exists and is not in session.json: "
+                             "refusing to touch it")
+    return stem
+
+
 def _trial_metadata(proto: Protocol, c: Condition, subject: str, trial: int, phash: str,
                     operator: str, notes: str) -> dict[str, str]:
     return {"study": proto.study, "trial": str(trial), "protocol_hash": phash,
@@ -320,10 +330,7 @@ def _rig_trial(proto: Protocol, c: Condition, subject: str, trial: int, sdir: Pa
 
     from ergorig.session import daemon_session, estop_controls, load_rig_config, open_bus, resolve_calibration
 
-    stem = trial_stem(proto.study, subject, c.name, trial)
-    if (sdir / f"{stem}.mcap").exists():
-        raise InputDataError(f"{sdir / stem}.mcap exists and is not in session.json: "
-                             "refusing to touch it")
+    stem = _new_stem(proto, subject, c, trial, sdir)
     ov: dict[str, Any] = {"recording": {"directory": str(sdir), "subject": subject,
                                         "condition": c.name, "filename": stem,
                                         "extra": _trial_metadata(proto, c, subject, trial,
@@ -361,10 +368,7 @@ def _virtual_trial(proto: Protocol, c: Condition, subject: str, trial: int, sdir
                 control: SessionControl | None = None) -> dict[str, Any]:
     from ergorig.virtual_rig import run_virtual_rig
 
-    stem = trial_stem(proto.study, subject, c.name, trial)
-    if (sdir / f"{stem}.mcap").exists():
-        raise InputDataError(f"{sdir / stem}.mcap exists and is not in session.json: "
-                             "refusing to touch it")
+    stem = _new_stem(proto, subject, c, trial, sdir)
     # Each simulated subject is its own rider (seeded by the subject id).
     rider_seed = int(hashlib.sha256(subject.encode()).hexdigest()[:6], 16)
     sim = {"preset": "custom", "seed": rider_seed + seed,
@@ -384,16 +388,13 @@ def _virtual_trial(proto: Protocol, c: Condition, subject: str, trial: int, sdir
                                overrides=ov, sim_overrides=sim, started=hook)
     # With the rider's display: the daemon publishes on a free loopback port and the
     # display follows it over Zenoh, as it would follow a lab daemon.
-    import socket
-    import threading
     import time as _time
 
     from daq.config import ZenohConfig
     from daq.publisher import open_session
+    from ergorig.session import free_loopback_port
 
-    with socket.socket() as so:
-        so.bind(("127.0.0.1", 0))
-        ep = f"tcp/127.0.0.1:{so.getsockname()[1]}"
+    ep = f"tcp/127.0.0.1:{free_loopback_port()}"
     ov["zenoh"] = {"enabled": True, "listen": [ep]}
     box: dict[str, Any] = {}
 

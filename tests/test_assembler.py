@@ -71,3 +71,22 @@ def test_sequence_counter_wraps_at_65536():
             _feed(a, k, chunk)
     s = a.pop_ready(force=True)
     assert len(s) == 100 and np.array_equal(np.diff(s.index), np.ones(99))
+
+
+def test_a_sample_cut_by_the_stop_is_not_a_loss():
+    a = SampleAssembler(window=20)
+    _feed(a, ENC, range(6))
+    _feed(a, PR, range(5))
+    _feed(a, PL, range(5))
+    _feed(a, PL, [2])                       # a duplicate, still counted as one
+    s = a.pop_ready(force=True, at_stop=True)
+    assert list(s.index) == [0, 1, 2, 3, 4] and (s.present == ALL).all()
+    assert a.counts.cut_at_stop == 1 and a.counts.incomplete_samples == 0
+    assert a.counts.missing_frames == {"encoder": 0, "pedal_r": 0, "pedal_l": 0}
+    # An incomplete sample before the newest is still a loss, stop or not.
+    b = SampleAssembler(window=20)
+    _feed(b, ENC, range(3))
+    _feed(b, PR, [0, 2])
+    _feed(b, PL, [0, 2])
+    assert len(b.pop_ready(force=True, at_stop=True)) == 3
+    assert b.counts.incomplete_samples == 1 and b.counts.cut_at_stop == 0

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ergorig.cli_util import OK, emit_json
+from ergorig.cli_util import OK, emit
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -93,9 +93,5 @@ def run(args: argparse.Namespace) -> int:
         if path:
             out[f"{flag}_frames"] = write_can_log(src, Path(path))
             out[flag] = path
-    if args.json:
-        emit_json(out)
-    else:
-        for k, v in out.items():
-            print(f"{k}: {v}")
+    emit(out, args.json)
     return OK

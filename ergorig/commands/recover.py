@@ -6,7 +6,7 @@ import argparse
 from dataclasses import asdict
 from pathlib import Path
 
-from ergorig.cli_util import OK, emit_json
+from ergorig.cli_util import OK, emit
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -29,9 +29,5 @@ def run(args: argparse.Namespace) -> int:
     out = {"recording": args.recording, "out": args.out, **asdict(r)}
     if r.first_log_time_ns is not None and r.last_log_time_ns is not None:
         out["span_s"] = (r.last_log_time_ns - r.first_log_time_ns) / 1e9
-    if args.json:
-        emit_json(out)
-    else:
-        for k, v in out.items():
-            print(f"{k}: {v}")
+    emit(out, args.json)
     return OK
