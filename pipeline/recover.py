@@ -38,6 +38,10 @@ def recover(src: Path, dst: Path) -> Recovered:
         fh = open(src, "rb")  # noqa: SIM115 - closed below
     except OSError as e:
         raise InputDataError(f"{src}: cannot read: {e.strerror}") from None
+    if fh.read(8) != b"\x89MCAP0\r\n":
+        fh.close()
+        raise InputDataError(f"{src}: not an MCAP file (no MCAP magic at the start)")
+    fh.seek(0)
     schemas: dict[int, int] = {}
     channels: dict[int, int] = {}
     n = meta = att = 0
