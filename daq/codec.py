@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from functools import cache
 from importlib.resources import files
 from pathlib import Path
+from typing import Any
 
 import cantools
 import numpy as np
@@ -139,6 +140,7 @@ class Codec:
                                                 ck.start // 8)
         self.layouts = layouts
         self.by_name = {lay.name: lay for lay in layouts.values()}
+        self._row_spec: dict[str, list[tuple[Any, ...]]] = {}
 
     # ------------------------------------------------------------ single frames
     def layout(self, frame_id: int) -> MessageLayout:
@@ -212,22 +214,66 @@ class Codec:
         """Vectorised :meth:`encode`: returns an ``(N, dlc)`` uint8 matrix.
 
         Values are rounded to the signal resolution and clipped to its raw
-        range (a saturated sensor, as hardware would send it).
+        range (a saturated sensor, as hardware would send it); NaN is sent as
+        the bottom of the range.
         """
         lay = self.by_name[name]
         n = len(next(iter(values.values())))
+        if n <= _SCALAR_ROWS:
+            return self._encode_rows(lay, values, n)
         word = np.zeros(n, dtype=np.uint64)
         for s in lay.signals:
             if s.name == "Checksum" or s.name not in values:
                 continue
-            raw = np.rint((np.asarray(values[s.name], float) - s.offset) / s.scale).astype(np.int64)
             lo, hi = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.signed \
                 else (0, (1 << s.length) - 1)
-            raw = np.clip(raw, lo, hi) & ((1 << s.length) - 1)
+            # Clipped before the integer conversion, so that a huge value saturates high;
+            # NaN (no reading) goes to the bottom of the range.
+            with np.errstate(over="ignore", invalid="ignore"):   # saturated just below
+                x = np.rint((np.asarray(values[s.name], float) - s.offset) / s.scale)
+            raw = np.clip(np.nan_to_num(x, nan=lo), lo, hi).astype(np.int64) & ((1 << s.length) - 1)
             word |= raw.astype(np.uint64) << np.uint64(s.start)
         data = word.view(np.uint8).reshape(n, 8)[:, : lay.dlc].copy()
         data[:, lay.checksum_byte] = crc8_batch(lay.frame_id, data, lay.checksum_byte)
         return data
+
+
+    def _encode_rows(self, lay: MessageLayout, values: Mapping[str, np.ndarray], n: int
+                     ) -> np.ndarray:
+        """:meth:`encode_batch` for a few rows, in plain integer work (the simulator's
+        real-time path: one sample at a time, where numpy's per-call cost dominates).
+        The same rounding (half to even), clipping and checksum."""
+        spec = self._row_spec.get(lay.name)
+        if spec is None:
+            spec = self._row_spec[lay.name] = [
+                (s.name, s.start, (1 << s.length) - 1, s.scale, s.offset,
+                 *((-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.signed
+                   else (0, (1 << s.length) - 1)))
+                for s in lay.signals if s.name != "Checksum"]
+        cols = [(values[nm], start, mask, scale, offset, lo, hi)
+                for nm, start, mask, scale, offset, lo, hi in spec if nm in values]
+        ck, fid, dlc = lay.checksum_byte, lay.frame_id, lay.dlc
+        out = bytearray()
+        for i in range(n):
+            word = 0
+            for col, start, mask, scale, offset, lo, hi in cols:
+                x = (float(col[i]) - offset) / scale
+                if x != x:                  # NaN: the bottom of the range, as the batch path
+                    raw = lo
+                elif x >= hi:
+                    raw = hi
+                elif x <= lo:
+                    raw = lo
+                else:
+                    raw = round(x)
+                word |= (raw & mask) << start
+            row = bytearray(word.to_bytes(8, "little")[:dlc])
+            row[ck] = crc8(fid, row, ck)
+            out += row
+        return np.frombuffer(bytes(out), dtype=np.uint8).reshape(n, dlc).copy()
+
+
+_SCALAR_ROWS = 4    # up to this many rows, plain integer work beats numpy's per-call cost
 
 
 @cache

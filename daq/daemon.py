@@ -3,9 +3,11 @@
 Receive loop: one ``recv`` per frame, nothing else per frame.  When
 publishing, each frame first goes to the low-latency
 :class:`~daq.livepath.LivePath`, which publishes a sample's torque and angle
-on ``crank/sample`` the moment its last frame arrives.  Frames are then gathered into slices of
-``slice_s`` (50 ms) for the vectorised path, whose fixed cost per call
-(a few hundred µs) is then paid 20 times a second rather than 1000:
+on ``crank/sample`` as soon as its last frame is in.  Frames are then
+gathered into slices of ``slice_s`` (100 ms) and handed to the slice thread
+(``daq-slices``) for the vectorised path, whose fixed cost per call (a few
+hundred µs) is then paid 10 times a second rather than 1000, and whose
+milliseconds of work never hold up the receive loop's next frame:
 
 1. every raw frame goes to the recorder;
 2. frames are grouped by id and decoded in one vectorised call per id;
@@ -23,8 +25,10 @@ affected fields and sets the sample's flags.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
+import queue
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -53,6 +57,27 @@ from pipeline.errors import ProtocolError
 
 log = logging.getLogger(__name__)
 TWO_PI = 2 * math.pi
+
+
+_STOP = object()    # ends the slice thread
+
+
+def _payload_matrix(datas: list[bytes], dlc: np.ndarray) -> np.ndarray:
+    """The payloads as an ``(N, 8)`` uint8 matrix, zero-padded: joined per length in C
+    rather than padded frame by frame."""
+    n = len(datas)
+    if bool((dlc == 8).all()):
+        return np.frombuffer(b"".join(datas), dtype=np.uint8).reshape(n, 8)
+    mat = np.zeros((n, 8), dtype=np.uint8)
+    for length in np.unique(dlc).tolist():
+        if length == 0:
+            continue
+        sel = dlc == length
+        rows = np.frombuffer(b"".join(itertools.compress(datas, sel.tolist())),
+                             dtype=np.uint8).reshape(-1, length)
+        w = min(length, 8)
+        mat[sel, :w] = rows[:, :w]
+    return mat
 
 
 class LoadControl(Protocol):
@@ -196,16 +221,40 @@ class Daemon:
         live = self.live
         slice_s = self.cfg.slice_s
         clock = self.clock
+        wall = time.time
         control = self.control
         poll = 0.01 if control is not None else 0.05   # a brake to release needs a watchdog
         pending: list[can.Message] = []
         due = math.inf
+        slices: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        worker_error: list[BaseException] = []
+        worker = threading.Thread(target=self._slices, args=(slices, worker_error),
+                                  name="daq-slices", daemon=True)
+        worker.start()
         while not stop.is_set():
             now = clock()
             if end is not None and now >= end:
                 break
+            timeout = min(max(due - now, 0.0), poll) if pending else poll
             try:
-                m = bus.recv(timeout=min(max(due - now, 0.0), poll) if pending else poll)
+                m = bus.recv(timeout=timeout)
+                idle = m is None
+                if m is not None and self._bus_down:
+                    self._bus_down = False
+                    log.warning("bus recovered")
+                    self.event("bus_recovered")
+                while m is not None:
+                    # Per frame: the live path, the controller, the slice.  Nothing else.
+                    if live is not None:
+                        live.feed_one(m, wall())
+                    if control is not None:
+                        self._control_frame(m)
+                    if not pending:
+                        due = clock() + slice_s
+                    pending.append(m)
+                    if len(pending) >= 4096 or clock() >= due:
+                        break
+                    m = bus.recv(timeout=0.0)    # whatever else is waiting, without blocking
             except can.CanError as e:
                 # Bus-off and friends: SocketCAN restarts the controller (restart-ms);
                 # keep receiving, and say when the bus is back.
@@ -216,35 +265,40 @@ class Daemon:
                     self.event("bus_error", error=str(e))
                 time.sleep(0.01)
                 continue
-            if m is not None and self._bus_down:
-                self._bus_down = False
-                log.warning("bus recovered")
-                self.event("bus_recovered")
-            if m is not None:
-                if live is not None:
-                    live.feed_one(m, time.time())
-                if control is not None:
-                    self._control_frame(m)
-                if not pending:
-                    due = clock() + slice_s
-                pending.append(m)
-                if len(pending) < 4096 and clock() < due and control is None:
-                    continue      # the hot path: nothing else per frame
             if control is not None:
                 self._check_outage()
-                if pending and len(pending) < 4096 and clock() < due:
-                    continue
-            if pending:
+            if pending and (len(pending) >= 4096 or clock() >= due):
                 if live is not None and self.index0 is None:
                     self.index0 = live.index0
-                self.process(pending)
+                slices.put(pending)
                 pending = []
-            self.tick()
+            elif idle:
+                slices.put(None)    # heartbeats and status while the bus is quiet
+            if worker_error:
+                break
         if pending:
             if live is not None and self.index0 is None:
                 self.index0 = live.index0
-            self.process(pending)
+            slices.put(pending)
+        slices.put(_STOP)
+        worker.join()
+        if worker_error:
+            raise worker_error[0]
         self.finish()
+
+    def _slices(self, q: queue.SimpleQueue[Any], errors: list[BaseException]) -> None:
+        """The slice thread: the vectorised path and the housekeeping, off the receive loop."""
+        while True:
+            item = q.get()
+            if item is _STOP:
+                return
+            try:
+                if item:
+                    self.process(item)
+                self.tick()     # heartbeats and status: per slice, or when the bus is quiet
+            except BaseException as e:   # re-raised by run()
+                errors.append(e)
+                return
 
     def tick(self) -> None:
         now = self.clock()
@@ -285,8 +339,7 @@ class Daemon:
                                 err.tolist(), self._log_ns_ts(ts_log)))
         if err.any():
             self.n.error_frames += int(err.sum())
-        mat = np.frombuffer(b"".join(d.ljust(8, b"\0")[:8] for d in datas),
-                            dtype=np.uint8).reshape(n, 8)
+        mat = _payload_matrix(datas, dlc)
         ok = ~err
         for fid in np.unique(ids[ok]).tolist():
             sel = ok & (ids == fid)

@@ -12,6 +12,12 @@ are in, its crank torque and angle — through the same pure
 sample and publishes the complete, flagged ``crank/torque`` and
 ``crank/angle`` streams in batches.  A sample missing a frame is never on
 ``crank/sample``; it appears, flagged, on the batched topics.
+
+``t_rx`` on ``crank/sample`` is the arrival of the sample's first frame: the
+frame's own timestamp when it is on the wall clock (SocketCAN stamps frames
+in the kernel as they arrive; the virtual rig stamps them as they go on the
+bus), else the time the daemon received it.  Latency measured from it
+therefore includes any time the frame waited in the receive queue.
 """
 
 from __future__ import annotations
@@ -28,6 +34,18 @@ from pipeline.crank import crank_torque
 
 TWO_PI = 2 * math.pi
 _KEEP = 32   # samples waiting for their other frames (older ones go to the slice path)
+_WALL_S = 0.25   # a frame timestamp this close to the receive time is on the wall clock
+
+
+def arrival(m: can.Message, t_recv: float) -> float:
+    """A frame's arrival time: its own stamp if that is on the wall clock, else ``t_recv``.
+
+    SocketCAN stamps frames in the kernel as they arrive; python-can's virtual
+    bus stamps them as they are sent.  A timestamp that is not near the receive
+    time (an adapter's own clock, a replayed log) is not used.
+    """
+    ts = m.timestamp
+    return ts if t_recv - _WALL_S < ts <= t_recv + 0.002 else t_recv
 
 
 def _compile(lay: C.MessageLayout, names: tuple[str, ...]) -> Callable[[int], tuple[float, ...]]:
@@ -85,8 +103,8 @@ class LivePath:
         ref = self.newest if self.newest is not None else seq
         return ref + ((seq - ref + 32768) & 0xFFFF) - 32768
 
-    def feed_one(self, m: can.Message, t_rx: float) -> None:
-        """Feed one frame; publish its sample if this frame completes it."""
+    def feed_one(self, m: can.Message, t_recv: float) -> None:
+        """Feed one frame received at ``t_recv``; publish its sample if this frame completes it."""
         spec = self._lay.get(m.arbitration_id)
         if spec is None or m.is_error_frame:
             return
@@ -110,7 +128,7 @@ class LivePath:
         if slot is None:
             if a in self._done:
                 return                      # a duplicate of a sample already out
-            slot = self.pending[a] = [None, None, None, t_rx]
+            slot = self.pending[a] = [None, None, None, arrival(m, t_recv)]
             if len(self.pending) > _KEEP:   # waited too long: the slice path has it
                 del self.pending[min(self.pending)]
         j = self._slot[m.arbitration_id]

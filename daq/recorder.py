@@ -24,12 +24,14 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import functools
 import logging
 import os
 import queue
 import threading
 import time
 from dataclasses import dataclass
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -105,6 +107,10 @@ class Recorder:
                 topic, message_encoding="json", context=self._ctx,
                 schema=foxglove.Schema(name=topic.strip("/").replace("/", "."),
                                        encoding="jsonschema", data=orjson.dumps(schema)))
+        # The SDK's Channel.log checks the message type on every call; its base
+        # channel takes bytes directly (measured 0.5 against 1.0 µs a message).
+        self._log: dict[str, Callable[[bytes, int], None]] = {
+            t: getattr(c, "base", c).log for t, c in self._chan.items()}
         now = time.time_ns()
         self._w.write_metadata("ergorig", metadata)
         for name, (media, data) in attachments.items():
@@ -155,13 +161,11 @@ class Recorder:
 
     def _write(self, item: Any) -> None:
         if isinstance(item, Columns):
-            ch = self._chan[item.channel]
-            keys = list(item.fields)
-            cols = [np.asarray(item.fields[k]).tolist() for k in keys]
-            dumps = orjson.dumps
-            for i, lt in enumerate(item.log_time_ns.tolist()):
-                ch.log(dumps({k: c[i] for k, c in zip(keys, cols, strict=True)}), log_time=lt)
-            self.messages += len(item.log_time_ns)
+            log_ = self._log[item.channel]
+            times = item.log_time_ns.tolist()
+            for msg, lt in zip(_rows(item.fields, len(times)), times, strict=True):
+                log_(msg, lt)
+            self.messages += len(times)
         elif isinstance(item, Frames):
             if not item.ids:
                 return
@@ -193,6 +197,31 @@ class Recorder:
 
 
 _STOP = object()
+
+
+def _rows(fields: dict[str, Any], n: int) -> list[bytes]:
+    """One JSON object per row of equal-length columns.
+
+    Numeric columns (the per-sample signals) are serialised in one orjson call
+    as arrays of rows, which are then split and keyed through a template:
+    numbers, ``null`` and booleans hold no commas or brackets, so the split is
+    exact.  Anything else goes row by row.
+    """
+    if n == 0:
+        return []
+    keys = list(fields)
+    cols = [np.asarray(fields[k]) for k in keys]
+    if not all(c.ndim == 1 and len(c) == n and c.dtype.kind in "biuf" for c in cols):
+        lists = [c.tolist() for c in cols]
+        return [_dumps({k: c[i] for k, c in zip(keys, lists, strict=True)}) for i in range(n)]
+    tmpl = _template(tuple(keys))
+    blob = orjson.dumps(list(zip(*(c.tolist() for c in cols), strict=True)))
+    return [tmpl % tuple(r.split(b",")) for r in blob[2:-2].split(b"],[")]
+
+
+@functools.cache
+def _template(keys: tuple[str, ...]) -> bytes:
+    return b"{" + b",".join(orjson.dumps(k) + b":%b" for k in keys) + b"}"
 
 
 def _dumps(obj: dict[str, Any]) -> bytes:

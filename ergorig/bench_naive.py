@@ -22,6 +22,7 @@ import zenoh
 from mcap.writer import CompressionType, Writer
 
 from daq import codec as C
+from daq.livepath import arrival
 from pipeline.crank import crank_torque
 
 
@@ -49,7 +50,7 @@ class NaiveDaemon:
             m = bus.recv(timeout=0.05)
             if m is None:
                 continue
-            t_rx = time.time()
+            t_rx = arrival(m, time.time())   # as ours: the frame's arrival
             self.frames += 1
             ns = time.time_ns()
             self.w.add_message(self.ch["/can/frames"], log_time=ns, publish_time=ns,

@@ -69,6 +69,11 @@ class SimRunner(threading.Thread):
                 else:
                     self.late_ms_max = max(self.late_ms_max, -delay * 1e3)
                 frames = self.rig.step_block(n, t_wall0=wall0 + k * DT)
+                # On the bus now: stamped as they go out, as an adapter stamps a frame
+                # it receives (the schedule above is when they were due).
+                shift = time.time() - (n - 1) * DT - (wall0 + k * DT)
+                for f in frames:
+                    f.timestamp += shift
             else:
                 frames = self.rig.step_block(n)
             if self.injector is not None:

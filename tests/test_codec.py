@@ -82,6 +82,24 @@ def test_batch_encode_matches_single_encode():
         assert bytes(batch[i]) == single
 
 
+@settings(max_examples=200, deadline=None)
+@given(vals=st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=24,
+                     max_size=24),
+       name=st.sampled_from(["ENCODER", "PEDAL_R", "PEDAL_L", "BRAKE_POT", "BRAKE_CMD"]))
+def test_few_rows_encode_exactly_as_the_vectorised_path(vals, name):
+    # The simulator's real-time path (a row at a time, integer work) and the
+    # vectorised one give the same bytes: rounding, clipping, non-finite values.
+    lay = CODEC.by_name[name]
+    sigs = [s.name for s in lay.signals if s.name != "Checksum"]
+    n = 6
+    cols = {s: np.array([(vals[(i * 7 + j * 3) % 24] if s != "Seq" else i) for i in range(n)])
+            for j, s in enumerate(sigs)}
+    many = CODEC.encode_batch(name, cols)
+    for i in range(n):
+        one = CODEC.encode_batch(name, {k: v[i:i + 1] for k, v in cols.items()})
+        assert bytes(one[0]) == bytes(many[i])
+
+
 def test_bad_lengths_and_ids_are_clear_errors():
     with pytest.raises(DecodeError, match="DLC"):
         CODEC.decode(C.ENCODER, b"\0" * 7)

@@ -1,0 +1,71 @@
+"""The recorder's row serialisation: exactly what per-row JSON would give, read back intact."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import orjson
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from mcap.reader import make_reader
+
+from daq.daemon import _payload_matrix
+from daq.recorder import Columns, Recorder, _rows
+
+floats = st.floats(allow_nan=True, allow_infinity=False, width=64)
+
+
+@settings(max_examples=200, deadline=None)
+@given(n=st.integers(1, 40), data=st.data())
+def test_rows_are_the_per_row_json(n, data):
+    fields = {
+        "seq": np.array(data.draw(st.lists(st.integers(-2**40, 2**40), min_size=n, max_size=n))),
+        "t": np.array(data.draw(st.lists(floats, min_size=n, max_size=n))),
+        "flags": np.array(data.draw(st.lists(st.integers(0, 255), min_size=n, max_size=n)),
+                          dtype=np.uint8),
+        "ok": np.array(data.draw(st.lists(st.booleans(), min_size=n, max_size=n))),
+    }
+    lists = {k: v.tolist() for k, v in fields.items()}
+    want = [orjson.dumps({k: c[i] for k, c in lists.items()}) for i in range(n)]
+    assert _rows(fields, n) == want
+
+
+def test_non_numeric_columns_fall_back_row_by_row():
+    rows = _rows({"xy": np.array([[1, 2], [3, 4]]), "name": np.array(["a", "b"])}, 2)
+    assert [json.loads(r) for r in rows] == [{"xy": [1, 2], "name": "a"},
+                                             {"xy": [3, 4], "name": "b"}]
+
+
+def test_columns_round_trip_through_the_file(tmp_path):
+    path = tmp_path / "r.mcap"
+    rec = Recorder(path, {"rig_id": "t"}, {})
+    n = 250
+    value = np.sin(np.arange(n) * 0.1)
+    value[7] = np.nan                                  # a missing value is recorded as null
+    t0 = 1_700_000_000_000_000_000
+    rec.put(Columns("/crank/torque", t0 + np.arange(n) * 1_000_000,
+                    {"seq": np.arange(n), "t": np.arange(n) * 0.001, "value": value,
+                     "flags": np.zeros(n, dtype=np.int64)}))
+    rec.close()
+    with open(path, "rb") as f:
+        msgs = [(m.log_time, json.loads(m.data)) for _, ch, m in make_reader(f).iter_messages()
+                if ch.topic == "/crank/torque"]
+    assert [lt for lt, _ in msgs] == (t0 + np.arange(n) * 1_000_000).tolist()
+    assert [d["seq"] for _, d in msgs] == list(range(n))
+    assert msgs[7][1]["value"] is None
+    got = np.array([np.nan if d["value"] is None else d["value"] for _, d in msgs])
+    np.testing.assert_array_equal(got, value)        # bit-exact floats through JSON
+    assert rec.messages == n
+
+
+def test_payload_matrix_pads_every_length_as_frame_by_frame_padding_would():
+    rng = np.random.default_rng(1)
+    datas = [bytes(rng.integers(0, 256, n, dtype=np.uint8)) for n in rng.integers(0, 12, 400)]
+    dlc = np.array([len(d) for d in datas])
+    want = np.frombuffer(b"".join(d.ljust(8, b"\0")[:8] for d in datas),
+                         dtype=np.uint8).reshape(-1, 8)
+    np.testing.assert_array_equal(_payload_matrix(datas, dlc), want)
+    eights = [bytes(range(i, i + 8)) for i in range(5)]
+    np.testing.assert_array_equal(_payload_matrix(eights, np.full(5, 8)),
+                                  np.array([list(range(i, i + 8)) for i in range(5)]))
