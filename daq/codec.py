@@ -22,7 +22,6 @@ from dataclasses import dataclass
 from functools import cache
 from importlib.resources import files
 from pathlib import Path
-from typing import Any
 
 import cantools
 import numpy as np
@@ -77,6 +76,17 @@ class SignalLayout:
     offset: float
     minimum: float | None
     maximum: float | None
+
+    @property
+    def mask(self) -> int:
+        return (1 << self.length) - 1
+
+    @property
+    def raw_range(self) -> tuple[int, int]:
+        """The raw integer range the signal's bits can carry."""
+        if self.signed:
+            return -(1 << (self.length - 1)), (1 << (self.length - 1)) - 1
+        return 0, self.mask
 
 
 @dataclass(frozen=True)
@@ -140,7 +150,6 @@ class Codec:
                                                 ck.start // 8)
         self.layouts = layouts
         self.by_name = {lay.name: lay for lay in layouts.values()}
-        self._row_spec: dict[str, list[tuple[Any, ...]]] = {}
 
     # ------------------------------------------------------------ single frames
     def layout(self, frame_id: int) -> MessageLayout:
@@ -157,12 +166,11 @@ class Codec:
             if s.name == "Checksum":
                 continue
             raw = round((float(values.get(s.name, 0.0)) - s.offset) / s.scale)
-            lo, hi = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.signed \
-                else (0, (1 << s.length) - 1)
+            lo, hi = s.raw_range
             if not lo <= raw <= hi:
                 raise ProtocolError(f"{name}.{s.name}={values.get(s.name)}: raw {raw} "
                                     f"outside [{lo}, {hi}]")
-            word |= (raw & ((1 << s.length) - 1)) << s.start
+            word |= (raw & s.mask) << s.start
         payload = bytearray(word.to_bytes(8, "little")[: lay.dlc])
         payload[lay.checksum_byte] = crc8(lay.frame_id, payload, lay.checksum_byte)
         return bytes(payload)
@@ -225,33 +233,24 @@ class Codec:
         for s in lay.signals:
             if s.name == "Checksum" or s.name not in values:
                 continue
-            lo, hi = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.signed \
-                else (0, (1 << s.length) - 1)
+            lo, hi = s.raw_range
             # Clipped before the integer conversion, so that a huge value saturates high;
             # NaN (no reading) goes to the bottom of the range.
             with np.errstate(over="ignore", invalid="ignore"):   # saturated just below
                 x = np.rint((np.asarray(values[s.name], float) - s.offset) / s.scale)
-            raw = np.clip(np.nan_to_num(x, nan=lo), lo, hi).astype(np.int64) & ((1 << s.length) - 1)
+            raw = np.clip(np.nan_to_num(x, nan=lo), lo, hi).astype(np.int64) & s.mask
             word |= raw.astype(np.uint64) << np.uint64(s.start)
         data = word.view(np.uint8).reshape(n, 8)[:, : lay.dlc].copy()
         data[:, lay.checksum_byte] = crc8_batch(lay.frame_id, data, lay.checksum_byte)
         return data
-
 
     def _encode_rows(self, lay: MessageLayout, values: Mapping[str, np.ndarray], n: int
                      ) -> np.ndarray:
         """:meth:`encode_batch` for a few rows, in plain integer work (the simulator's
         real-time path: one sample at a time, where numpy's per-call cost dominates).
         The same rounding (half to even), clipping and checksum."""
-        spec = self._row_spec.get(lay.name)
-        if spec is None:
-            spec = self._row_spec[lay.name] = [
-                (s.name, s.start, (1 << s.length) - 1, s.scale, s.offset,
-                 *((-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.signed
-                   else (0, (1 << s.length) - 1)))
-                for s in lay.signals if s.name != "Checksum"]
-        cols = [(values[nm], start, mask, scale, offset, lo, hi)
-                for nm, start, mask, scale, offset, lo, hi in spec if nm in values]
+        cols = [(values[s.name], s.start, s.mask, s.scale, s.offset, *s.raw_range)
+                for s in lay.signals if s.name != "Checksum" and s.name in values]
         ck, fid, dlc = lay.checksum_byte, lay.frame_id, lay.dlc
         out = bytearray()
         for i in range(n):

@@ -221,7 +221,6 @@ class Daemon:
         live = self.live
         slice_s = self.cfg.slice_s
         clock = self.clock
-        wall = time.time
         control = self.control
         poll = 0.01 if control is not None else 0.05   # a brake to release needs a watchdog
         pending: list[can.Message] = []
@@ -231,6 +230,12 @@ class Daemon:
         worker = threading.Thread(target=self._slices, args=(slices, worker_error),
                                   name="daq-slices", daemon=True)
         worker.start()
+
+        def hand_over(frames: list[can.Message]) -> None:
+            if live is not None and self.index0 is None:
+                self.index0 = live.index0     # the live path saw the session's first sample
+            slices.put(frames)
+
         while not stop.is_set():
             now = clock()
             if end is not None and now >= end:
@@ -246,7 +251,7 @@ class Daemon:
                 while m is not None:
                     # Per frame: the live path, the controller, the slice.  Nothing else.
                     if live is not None:
-                        live.feed_one(m, wall())
+                        live.feed_one(m)
                     if control is not None:
                         self._control_frame(m)
                     if not pending:
@@ -268,18 +273,14 @@ class Daemon:
             if control is not None:
                 self._check_outage()
             if pending and (len(pending) >= 4096 or clock() >= due):
-                if live is not None and self.index0 is None:
-                    self.index0 = live.index0
-                slices.put(pending)
+                hand_over(pending)
                 pending = []
             elif idle:
                 slices.put(None)    # heartbeats and status while the bus is quiet
             if worker_error:
                 break
         if pending:
-            if live is not None and self.index0 is None:
-                self.index0 = live.index0
-            slices.put(pending)
+            hand_over(pending)
         slices.put(_STOP)
         worker.join()
         if worker_error:

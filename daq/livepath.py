@@ -23,6 +23,7 @@ therefore includes any time the frame waited in the receive queue.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -103,8 +104,9 @@ class LivePath:
         ref = self.newest if self.newest is not None else seq
         return ref + ((seq - ref + 32768) & 0xFFFF) - 32768
 
-    def feed_one(self, m: can.Message, t_recv: float) -> None:
-        """Feed one frame received at ``t_recv``; publish its sample if this frame completes it."""
+    def feed_one(self, m: can.Message, t_recv: float | None = None) -> None:
+        """Feed one frame received at ``t_recv`` (now, if not given); publish its sample
+        if this frame completes it."""
         spec = self._lay.get(m.arbitration_id)
         if spec is None or m.is_error_frame:
             return
@@ -128,7 +130,9 @@ class LivePath:
         if slot is None:
             if a in self._done:
                 return                      # a duplicate of a sample already out
-            slot = self.pending[a] = [None, None, None, arrival(m, t_recv)]
+            # Only a sample's first frame needs the time.
+            slot = self.pending[a] = [None, None, None,
+                                      arrival(m, time.time() if t_recv is None else t_recv)]
             if len(self.pending) > _KEEP:   # waited too long: the slice path has it
                 del self.pending[min(self.pending)]
         j = self._slot[m.arbitration_id]

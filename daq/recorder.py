@@ -110,7 +110,7 @@ class Recorder:
         # The SDK's Channel.log checks the message type on every call; its base
         # channel takes bytes directly (measured 0.5 against 1.0 µs a message).
         self._log: dict[str, Callable[[bytes, int], None]] = {
-            t: _raw_log(c) for t, c in self._chan.items()}
+            t: c.base.log for t, c in self._chan.items()}
         now = time.time_ns()
         self._w.write_metadata("ergorig", metadata)
         for name, (media, data) in attachments.items():
@@ -197,13 +197,6 @@ class Recorder:
 
 
 _STOP = object()
-
-
-def _raw_log(ch: foxglove.Channel) -> Callable[[bytes, int], None]:
-    base: Any = getattr(ch, "base", None)
-    if base is not None:
-        return base.log
-    return lambda msg, lt: ch.log(msg, log_time=lt)
 
 
 def _rows(fields: dict[str, Any], n: int) -> list[bytes]:

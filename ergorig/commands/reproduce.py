@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-from ergorig.cli_util import CHECKS_FAILED, OK, emit_json
+from ergorig.cli_util import CHECKS_FAILED, OK, emit_json, stderr_log
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -23,15 +22,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rich.console import Console
-
     from ergorig import reproduce
 
-    err = Console(stderr=True)
+    log = stderr_log(args.json, prefix="")
 
     def progress(i: int, n: int, name: str) -> None:
-        if not args.json or sys.stderr.isatty():
-            err.print(f"[{i}/{n}] simulated {name}", highlight=False)
+        log(f"[{i}/{n}] simulated {name}")
 
     res = reproduce.run(Path(args.report) if args.report else None, args.workers, progress,
                         args.seed)

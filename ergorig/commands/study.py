@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-from ergorig.cli_util import CHECKS_FAILED, OK, emit_json
+from ergorig.cli_util import CHECKS_FAILED, OK, emit_json, stderr_log
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -33,11 +32,10 @@ def run(args: argparse.Namespace) -> int:
 
     from ergorig.study import analyze_study, write_report
 
-    err = Console(stderr=True)
+    log = stderr_log(args.json, prefix="")
 
     def progress(i: int, n: int, what: str) -> None:
-        if not args.json or sys.stderr.isatty():
-            err.print(f"[{i}/{n}] {Path(what).name}", highlight=False)
+        log(f"[{i}/{n}] {Path(what).name}")
 
     out = analyze_study(Path(args.study_dir), workers=args.workers, scheduler=args.scheduler,
                         progress=progress)
