@@ -112,8 +112,13 @@ class SampleAssembler:
             # what is pending as incomplete, then restart the cursor.
             self.counts.seq_resyncs += 1
             self._resync(int(absx.min()))
-        uniq, first, cnt = np.unique(absx, return_index=True, return_counts=True)
-        self.counts.duplicates += int((cnt - 1).sum())
+        if len(absx) == 1 or bool((absx[1:] > absx[:-1]).all()):
+            # The usual case, in order and no repeats: what np.unique would return, for
+            # a tenth of its cost (it sorts).
+            uniq, first = absx, np.arange(len(absx))
+        else:
+            uniq, first, cnt = np.unique(absx, return_index=True, return_counts=True)
+            self.counts.duplicates += int((cnt - 1).sum())
         slots = uniq % self.R
         stale = self.abs_idx[slots] != uniq
         if stale.any():

@@ -335,14 +335,15 @@ class Daemon:
             self._ts_corr = float(self._ts_corr[-1])
         else:
             ts_log = ts - self._ts_corr
+        id_list = ids.tolist()
         if self.rec is not None:
-            self.rec.put(Frames(ts, ids.tolist(), [m.is_extended_id for m in msgs], datas,
+            self.rec.put(Frames(ts, id_list, [m.is_extended_id for m in msgs], datas,
                                 err.tolist(), self._log_ns_ts(ts_log)))
         if err.any():
             self.n.error_frames += int(err.sum())
         mat = _payload_matrix(datas, dlc)
         ok = ~err
-        for fid in np.unique(ids[ok]).tolist():
+        for fid in sorted(set(id_list) if not err.any() else set(ids[ok].tolist())):
             sel = ok & (ids == fid)
             lay = self.codec.layouts.get(fid)
             if lay is None:

@@ -203,9 +203,9 @@ def _rows(fields: dict[str, Any], n: int) -> list[bytes]:
     """One JSON object per row of equal-length columns.
 
     Numeric columns (the per-sample signals) are serialised in one orjson call
-    as arrays of rows, which are then split and keyed through a template:
-    numbers, ``null`` and booleans hold no commas or brackets, so the split is
-    exact.  Anything else goes row by row.
+    per column, split into values and keyed row by row through a template:
+    numbers, ``null`` and booleans hold no commas, so the split is exact.
+    Anything else goes row by row.
     """
     if n == 0:
         return []
@@ -215,8 +215,16 @@ def _rows(fields: dict[str, Any], n: int) -> list[bytes]:
         lists = [c.tolist() for c in cols]
         return [_dumps({k: c[i] for k, c in zip(keys, lists, strict=True)}) for i in range(n)]
     tmpl = _template(tuple(keys))
-    blob = orjson.dumps(list(zip(*(c.tolist() for c in cols), strict=True)))
-    return [tmpl % tuple(r.split(b",")) for r in blob[2:-2].split(b"],[")]
+    return list(map(tmpl.__mod__, zip(*(_values(c) for c in cols), strict=True)))
+
+
+def _values(col: np.ndarray) -> list[bytes]:
+    """The JSON text of each value of a numeric column, as per-row orjson would write it."""
+    if col.dtype in (np.float64, np.int64, np.bool_):
+        blob = orjson.dumps(np.ascontiguousarray(col), option=orjson.OPT_SERIALIZE_NUMPY)
+    else:   # other widths: through Python numbers, as the row-by-row path does
+        blob = orjson.dumps(col.tolist())
+    return blob[1:-1].split(b",")
 
 
 @functools.cache
