@@ -20,6 +20,7 @@ This is a composition module: it may import :mod:`sim_hw`.
 from __future__ import annotations
 
 import contextlib
+import gc
 import json
 import os
 import subprocess
@@ -286,9 +287,14 @@ def recv_cost(n: int = 30000) -> float:
         rx.shutdown()
 
 
-def replay(seconds: float, workdir: Path, log: Callable[[str], None]) -> dict[str, Any]:
-    """decode → derive → record from a candump log, as a multiple of real time."""
-    log(f"replay: writing a {seconds:.0f} s candump log, then replaying it")
+def replay(seconds: float, workdir: Path, log: Callable[[str], None], runs: int = 3
+           ) -> dict[str, Any]:
+    """decode → derive → record from a candump log, as a multiple of real time.
+
+    The log is written once and replayed ``runs`` times; the figure is the
+    median run (the machine is shared, and one run can land on a busy moment).
+    """
+    log(f"replay: writing a {seconds:.0f} s candump log, then replaying it {runs}×")
     sim = load_sim_config(None, {"rig_id": RIG})
     rig = VirtualRig(sim, keep_truth=False)
     path = workdir / "replay.log"
@@ -297,20 +303,26 @@ def replay(seconds: float, workdir: Path, log: Callable[[str], None]) -> dict[st
             for m in rig.step_block(1000):
                 w.on_message_received(m)
     frames = list(can.LogReader(str(path)))
-    cfg = RigConfig(rig_id=RIG, zenoh={"enabled": False},
-                    recording={"directory": str(workdir / "replay")})
     cal = load_calibration(write_virtual_calibration(sim, RIG, workdir / "replay"), rig_id=RIG)
     slice_n = 4096
-    t0 = time.perf_counter()
-    c0 = time.process_time()
-    with daemon_session(cfg, None, cal) as s:  # type: ignore[arg-type]
-        for i in range(0, len(frames), slice_n):
-            s.daemon.process(frames[i:i + slice_n])
-        s.daemon.finish()
-        summ = s.daemon.summary()
-    wall = time.perf_counter() - t0
-    return {"replay_realtime_factor": seconds / wall, "replay_frames": len(frames),
-            "replay_cpu_s": time.process_time() - c0, "replay_samples": summ["samples"],
+    factors, cpu = [], []
+    summ: dict[str, Any] = {}
+    for k in range(runs):
+        cfg = RigConfig(rig_id=RIG, zenoh={"enabled": False},
+                        recording={"directory": str(workdir / "replay" / f"run{k}")})
+        gc.collect()
+        t0 = time.perf_counter()
+        c0 = time.process_time()
+        with daemon_session(cfg, None, cal) as s:  # type: ignore[arg-type]
+            for i in range(0, len(frames), slice_n):
+                s.daemon.process(frames[i:i + slice_n])
+            s.daemon.finish()
+            summ = s.daemon.summary()
+        factors.append(seconds / (time.perf_counter() - t0))
+        cpu.append(time.process_time() - c0)
+    return {"replay_realtime_factor": float(np.median(factors)),
+            "replay_realtime_factor_runs": factors, "replay_frames": len(frames),
+            "replay_cpu_s": float(np.median(cpu)), "replay_samples": summ["samples"],
             "replay_log_bytes": path.stat().st_size}
 
 
@@ -320,6 +332,13 @@ def sim_speed(seconds: float) -> float:
     for _ in range(round(seconds)):
         rig.step_block(1000)
     return seconds / (time.perf_counter() - t0)
+
+
+def sim_speeds(seconds: float = 4.0, runs: int = 5) -> dict[str, Any]:
+    """The simulator as fast as possible: the median of ``runs`` runs, and each run."""
+    gc.collect()
+    f = [sim_speed(seconds) for _ in range(runs)]
+    return {"sim_realtime_factor": float(np.median(f)), "sim_realtime_factor_runs": f}
 
 
 def science(workdir: Path, log: Callable[[str], None]) -> dict[str, float]:
@@ -355,8 +374,8 @@ def run(seconds: float = 10.0, warmup: float = 2.0, seed: int = 1,
         if "replay" in want:
             res.update(replay(60.0, wd, log))
         if "sim" in want:
-            log("simulator as fast as possible")
-            res["sim_realtime_factor"] = sim_speed(20.0)
+            log("simulator as fast as possible (5 runs)")
+            res.update(sim_speeds())
         if "science" in want:
             res.update(science(wd, log))
     if "ours" in live:

@@ -46,11 +46,11 @@ def run(args: argparse.Namespace) -> int:
 ROWS = (
     ("live_cpu_fraction", "{:.3f}", "daemon CPU (cores) during live 1 kHz session"),
     ("recv_us_per_frame", "{:.1f}", "virtual-bus recv cost, µs per frame"),
-    ("replay_realtime_factor", "{:.0f}×", "candump replay: decode → derive → record"),
+    ("replay_realtime_factor", "{:.0f}×", "candump replay: decode → derive → record (median of 3)"),
     ("latency_p50_ms", "{:.2f}", "frame arrival → Zenoh subscriber, p50 (ms)"),
     ("latency_p99_ms", "{:.2f}", "frame arrival → Zenoh subscriber, p99 (ms)"),
     ("lost_samples", "{}", "samples lost in the live session"),
-    ("sim_realtime_factor", "{:.0f}×", "simulator as fast as possible"),
+    ("sim_realtime_factor", "{:.0f}×", "simulator as fast as possible (median of 5)"),
     ("analyze_s", "{:.1f}", "analyze a 60 s recording (s)"),
     ("discover_s", "{:.1f}", "discover on a 60 s recording (s)"),
     ("naive_cpu_fraction", "{:.3f}", "naive per-frame daemon CPU (cores)"),
