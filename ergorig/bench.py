@@ -359,18 +359,56 @@ def science(workdir: Path, log: Callable[[str], None]) -> dict[str, float]:
     return {"analyze_s": t1 - t0, "discover_s": t2 - t1}
 
 
+_LIVE = ("ours", "ours_record_only", "naive", "can_logger")
+
+
+def combine_rounds(rounds: list[dict[str, Any]]) -> dict[str, Any]:
+    """One live phase from its interleaved rounds: the median round's figures.
+
+    CPU and latency are the medians over rounds (a round that lands on a busy
+    moment of a shared machine does not decide the figure); lost samples and
+    missing samples are summed, maxima are maxima.  Every round is kept.
+    """
+    out: dict[str, Any] = {"kind": rounds[0]["kind"], "transport": rounds[0]["transport"],
+                           "rounds": rounds}
+    cpu = [r["cpu_fraction"] for r in rounds]
+    out["cpu_fraction"] = float(np.median(cpu))
+    mid = rounds[int(np.argsort(cpu)[len(cpu) // 2])]
+    out["threads"] = mid["threads"]
+    for k in ("latency_p50_ms", "latency_p99_ms"):
+        vals = [r[k] for r in rounds if k in r]
+        if vals:
+            out[k] = float(np.median(vals))
+    for k in ("latency_max_ms", "sim_late_ms_max"):
+        vals = [r[k] for r in rounds if k in r]
+        if vals:
+            out[k] = float(max(vals))
+    for k in ("lost_samples", "samples", "subscriber_messages", "subscriber_missing_samples",
+              "bad_frames"):
+        vals = [r[k] for r in rounds if k in r]
+        if vals:
+            out[k] = int(sum(vals))
+    return out
+
+
 def run(seconds: float = 10.0, warmup: float = 2.0, seed: int = 1,
-        log: Callable[[str], None] = lambda s: None, phases: tuple[str, ...] | None = None
-        ) -> dict[str, Any]:
-    want = set(phases or ("ours", "ours_record_only", "naive", "can_logger", "replay", "sim",
-                          "science"))
+        log: Callable[[str], None] = lambda s: None, phases: tuple[str, ...] | None = None,
+        rounds: int = 3) -> dict[str, Any]:
+    """Every phase; the live ones interleaved in ``rounds`` rounds of ``seconds / rounds``."""
+    want = set(phases or (*_LIVE, "replay", "sim", "science"))
     res: dict[str, Any] = {}
     live: dict[str, Any] = {}
+    rounds = max(1, rounds)
     with tempfile.TemporaryDirectory(prefix="ergorig-bench-") as d:
         wd = Path(d)
-        for kind in ("ours", "ours_record_only", "naive", "can_logger"):
-            if kind in want:
-                live[kind] = _live(kind, seconds, warmup, seed, wd, log)
+        per: dict[str, list[dict[str, Any]]] = {k: [] for k in _LIVE if k in want}
+        for r in range(rounds):
+            for kind in per:
+                rd = wd / f"round{r}"
+                rd.mkdir(exist_ok=True)
+                log(f"round {r + 1}/{rounds}")
+                per[kind].append(_live(kind, seconds / rounds, warmup, seed, rd, log))
+        live = {k: combine_rounds(v) for k, v in per.items()}
         if "replay" in want:
             res.update(replay(60.0, wd, log))
         if "sim" in want:
@@ -412,6 +450,7 @@ def run(seconds: float = 10.0, warmup: float = 2.0, seed: int = 1,
     res["machine"] = machine()
     res["live_phases"] = live
     res["seconds_per_phase"] = seconds
+    res["rounds"] = rounds
     return res
 
 

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
-from ergorig.cli_util import CHECKS_FAILED, OK, emit_json, stderr_log
+from ergorig.cli_util import CHECKS_FAILED, OK, USAGE, emit_json, stderr_log
 
 PHASES = ("ours", "ours_record_only", "naive", "can_logger", "replay", "sim", "science")
 
@@ -18,8 +19,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "Prints a table (or --json with the documented keys).  Exit 1 if a target "
                     "is missed.  See docs/performance.md.")
     p.add_argument("--seconds", type=float, default=10.0, metavar="S",
-                   help="measured seconds per live phase (10)")
-    p.add_argument("--warmup", type=float, default=2.0, metavar="S", help="per live phase (2)")
+                   help="measured seconds per live phase, over all rounds (10)")
+    p.add_argument("--warmup", type=float, default=2.0, metavar="S",
+                   help="per live phase and round (2)")
+    p.add_argument("--rounds", type=int, default=3, metavar="N",
+                   help="interleave the live phases in N rounds of S/N seconds each and "
+                        "report the median round (3)")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--only", action="append", choices=PHASES, metavar="PHASE",
                    help=f"run only these phases (repeatable): {', '.join(PHASES)}")
@@ -33,8 +38,11 @@ def run(args: argparse.Namespace) -> int:
 
     log = stderr_log(args.json)
 
+    if args.rounds < 1:
+        print(f"ergorig bench: --rounds {args.rounds}: expected 1 or more", file=sys.stderr)
+        return USAGE
     res = bench.run(args.seconds, args.warmup, args.seed, log,
-                    tuple(args.only) if args.only else None)
+                    tuple(args.only) if args.only else None, rounds=args.rounds)
     if args.json:
         emit_json(res)
     else:
