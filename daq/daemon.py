@@ -214,6 +214,8 @@ class Daemon:
         self._status_seq = 0
         self._started = clock()
         self._held_since = 0.0
+        self._rec_batch: list[Any] | None = None   # the slice's items, while process() runs
+        self._rec_owner = 0
 
     # ------------------------------------------------------------------ loop
     def run(self, stop: threading.Event | None = None, duration_s: float | None = None) -> None:
@@ -333,9 +335,20 @@ class Daemon:
 
     # ------------------------------------------------------------------ batch
     def process(self, msgs: Sequence[can.Message]) -> None:
-        n = len(msgs)
-        if n == 0:
+        if not msgs:
             return
+        # What this slice records goes to the recorder in one hand-over at the end.
+        batch: list[Any] = []
+        self._rec_batch, self._rec_owner = batch, threading.get_ident()
+        try:
+            self._process(msgs, batch)
+        finally:
+            self._rec_batch = None
+            if self.rec is not None:
+                self.rec.put_all(batch)
+
+    def _process(self, msgs: Sequence[can.Message], batch: list[Any]) -> None:
+        n = len(msgs)
         self._held_since = time.perf_counter()
         self.n.frames += n
         ids = np.fromiter((m.arbitration_id for m in msgs), dtype=np.int64, count=n)
@@ -360,7 +373,7 @@ class Daemon:
             ts_log = ts - self._ts_corr
         id_list = ids.tolist()
         if self.rec is not None:
-            self.rec.put(Frames(ts, id_list, [m.is_extended_id for m in msgs], datas,
+            batch.append(Frames(ts, id_list, [m.is_extended_id for m in msgs], datas,
                                 err.tolist(), self._log_ns_ts(ts_log)))
         if err.any():
             self.n.error_frames += int(err.sum())
@@ -416,7 +429,11 @@ class Daemon:
     def _record(self, item: Columns | Event) -> None:
         """To the recorder, and (decimated) to the live view."""
         if self.rec is not None:
-            self.rec.put(item)
+            b = self._rec_batch
+            if b is not None and threading.get_ident() == self._rec_owner:
+                b.append(item)          # the slice thread, within process()
+            else:
+                self.rec.put(item)
         v = self.view
         if v is not None:
             if isinstance(item, Columns):

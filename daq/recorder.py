@@ -126,6 +126,11 @@ class Recorder:
         if not self._closed:
             self._q.put(item)
 
+    def put_all(self, items: list[Columns | Frames | Event]) -> None:
+        """Queue a slice's items at once: one wake-up of the writer thread, not one each."""
+        if not self._closed and items:
+            self._q.put(items)
+
     # --------------------------------------------------------------- writer thread
     def _run(self) -> None:
         while True:
@@ -135,9 +140,11 @@ class Recorder:
                 item = None
             if item is _STOP:
                 break
-            if item is not None and self.failed is None:
+            for one in (item if isinstance(item, list) else () if item is None else (item,)):
+                if self.failed is not None:
+                    break
                 try:
-                    self._write(item)
+                    self._write(one)
                 except (OSError, RuntimeError) as e:
                     self._fail(e)
                 # Hand the GIL back between items (each is one slice of one channel,
