@@ -202,13 +202,15 @@ class Codec:
         n, width = data.shape
         if width != lay.dlc:
             raise DecodeError(f"{lay.name}: batch of width {width}, expected {lay.dlc}")
+        if n <= _SCALAR_ROWS:
+            return self._decode_rows(lay, data)
         padded = np.zeros((n, 8), dtype=np.uint8)
         padded[:, :width] = data
         words = padded.view("<u8").ravel()
         out: dict[str, np.ndarray] = {}
         for s in lay.signals:
             raw = (words >> np.uint64(s.start)) & np.uint64((1 << s.length) - 1)
-            if s.name in ("Seq", "Checksum", "Status", "State", "ErrorCode", "Mode", "NodeId"):
+            if s.name in _INTEGER_SIGNALS:
                 out[s.name] = raw.astype(np.int64)
                 continue
             vals = raw.astype(np.int64)
@@ -216,6 +218,26 @@ class Codec:
                 vals = np.where(vals >= (1 << (s.length - 1)), vals - (1 << s.length), vals)
             out[s.name] = vals * s.scale + s.offset
         valid = crc8_batch(frame_id, data, lay.checksum_byte) == data[:, lay.checksum_byte]
+        return out, valid
+
+    def _decode_rows(self, lay: MessageLayout, data: np.ndarray
+                     ) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """:meth:`decode_batch` for a few rows, in plain integer work (the heartbeats'
+        one frame per slice): the same values, without numpy's per-call cost."""
+        rows = [bytes(r) for r in data]
+        words = [int.from_bytes(r, "little") for r in rows]
+        out: dict[str, np.ndarray] = {}
+        for s in lay.signals:
+            raws = [(w >> s.start) & s.mask for w in words]
+            if s.name in _INTEGER_SIGNALS:
+                out[s.name] = np.array(raws, dtype=np.int64)
+                continue
+            if s.signed:
+                half, full = 1 << (s.length - 1), 1 << s.length
+                raws = [r - full if r >= half else r for r in raws]
+            out[s.name] = np.array(raws, dtype=np.int64) * s.scale + s.offset
+        ck = lay.checksum_byte
+        valid = np.array([crc8(lay.frame_id, r, ck) == r[ck] for r in rows], dtype=bool)
         return out, valid
 
     def encode_batch(self, name: str, values: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -273,6 +295,8 @@ class Codec:
 
 
 _SCALAR_ROWS = 4    # up to this many rows, plain integer work beats numpy's per-call cost
+#: Signals decoded as their raw integer (counters, states, codes), not scaled.
+_INTEGER_SIGNALS = frozenset({"Seq", "Checksum", "Status", "State", "ErrorCode", "Mode", "NodeId"})
 
 
 @cache

@@ -100,6 +100,31 @@ def test_few_rows_encode_exactly_as_the_vectorised_path(vals, name):
         assert bytes(one[0]) == bytes(many[i])
 
 
+@settings(max_examples=200, deadline=None)
+@given(data=st.data(), fid=st.sampled_from(sorted(CODEC.layouts)))
+def test_few_rows_decode_exactly_as_the_vectorised_path(data, fid):
+    # Heartbeats arrive one per slice and take the few-row path; both paths must
+    # agree on every value and on the checksum verdict, for any bytes at all.
+    lay = CODEC.layouts[fid]
+    rows = data.draw(st.lists(st.binary(min_size=lay.dlc, max_size=lay.dlc), min_size=1,
+                              max_size=C._SCALAR_ROWS))
+    good = data.draw(st.booleans())
+    if good:   # half the time, frames with a valid checksum
+        rows = [r[:lay.checksum_byte] + bytes([C.crc8(fid, r, lay.checksum_byte)])
+                + r[lay.checksum_byte + 1:] for r in rows]
+    mat = np.frombuffer(b"".join(rows), np.uint8).reshape(len(rows), lay.dlc)
+    few, few_ok = CODEC.decode_batch(fid, mat)
+    pad = np.vstack([mat] * (C._SCALAR_ROWS + 1))          # enough rows for numpy's path
+    many, many_ok = CODEC.decode_batch(fid, pad)
+    n = len(rows)
+    np.testing.assert_array_equal(few_ok, many_ok[:n])
+    assert few_ok.all() if good else True
+    assert few.keys() == many.keys()
+    for k in few:
+        assert few[k].dtype == many[k].dtype, k
+        np.testing.assert_array_equal(few[k], many[k][:n])
+
+
 def test_bad_lengths_and_ids_are_clear_errors():
     with pytest.raises(DecodeError, match="DLC"):
         CODEC.decode(C.ENCODER, b"\0" * 7)
