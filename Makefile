@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 DURATION ?= 20
 
-.PHONY: demo test lint types imports browser pytest bench soak reproduce clean
+.PHONY: demo test lint types imports browser pytest bench bench-pytest soak reproduce clean
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "ergorig needs Python >= 3.11"'
@@ -47,6 +47,11 @@ browser:
 
 bench: $(STAMP)
 	$(BIN)/ergorig bench
+
+# The same phases under pytest-benchmark (its JSON keeps a history: --benchmark-autosave).
+bench-pytest: $(STAMP)
+	$(BIN)/python -m pip install -q --disable-pip-version-check 'pytest-benchmark>=4'
+	$(BIN)/python -m pytest benchmarks/bench_daemon.py -n 0 --benchmark-only
 
 soak: $(STAMP)
 	$(BIN)/python -m benchmarks.soak --minutes $${MINUTES:-30} --json

@@ -287,14 +287,9 @@ def recv_cost(n: int = 30000) -> float:
         rx.shutdown()
 
 
-def replay(seconds: float, workdir: Path, log: Callable[[str], None], runs: int = 3
-           ) -> dict[str, Any]:
-    """decode → derive → record from a candump log, as a multiple of real time.
-
-    The log is written once and replayed ``runs`` times; the figure is the
-    median run (the machine is shared, and one run can land on a busy moment).
-    """
-    log(f"replay: writing a {seconds:.0f} s candump log, then replaying it {runs}×")
+def replay_log(seconds: float, workdir: Path) -> tuple[Path, list[can.Message], Any]:
+    """A ``seconds`` candump log of the virtual rig (written with python-can's
+    ``Logger``, read back with its ``LogReader``) and the rig's calibration."""
     sim = load_sim_config(None, {"rig_id": RIG})
     rig = VirtualRig(sim, keep_truth=False)
     path = workdir / "replay.log"
@@ -304,25 +299,41 @@ def replay(seconds: float, workdir: Path, log: Callable[[str], None], runs: int 
                 w.on_message_received(m)
     frames = list(can.LogReader(str(path)))
     cal = load_calibration(write_virtual_calibration(sim, RIG, workdir / "replay"), rig_id=RIG)
+    return path, frames, cal
+
+
+def replay_once(frames: list[can.Message], cal: Any, outdir: Path) -> dict[str, Any]:
+    """decode → derive → record of ``frames`` in 4,096-frame slices, from opening
+    the session until the MCAP is finalised: wall and CPU seconds, and the summary."""
+    cfg = RigConfig(rig_id=RIG, zenoh={"enabled": False}, recording={"directory": str(outdir)})
     slice_n = 4096
-    factors, cpu = [], []
-    summ: dict[str, Any] = {}
-    for k in range(runs):
-        cfg = RigConfig(rig_id=RIG, zenoh={"enabled": False},
-                        recording={"directory": str(workdir / "replay" / f"run{k}")})
-        gc.collect()
-        t0 = time.perf_counter()
-        c0 = time.process_time()
-        with daemon_session(cfg, None, cal) as s:  # type: ignore[arg-type]
-            for i in range(0, len(frames), slice_n):
-                s.daemon.process(frames[i:i + slice_n])
-            s.daemon.finish()
-            summ = s.daemon.summary()
-        factors.append(seconds / (time.perf_counter() - t0))
-        cpu.append(time.process_time() - c0)
+    gc.collect()
+    t0 = time.perf_counter()
+    c0 = time.process_time()
+    with daemon_session(cfg, None, cal) as s:  # type: ignore[arg-type]
+        for i in range(0, len(frames), slice_n):
+            s.daemon.process(frames[i:i + slice_n])
+        s.daemon.finish()
+        summ = s.daemon.summary()
+    return {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
+            "summary": summ}
+
+
+def replay(seconds: float, workdir: Path, log: Callable[[str], None], runs: int = 3
+           ) -> dict[str, Any]:
+    """decode → derive → record from a candump log, as a multiple of real time.
+
+    The log is written once and replayed ``runs`` times; the figure is the
+    median run (the machine is shared, and one run can land on a busy moment).
+    """
+    log(f"replay: writing a {seconds:.0f} s candump log, then replaying it {runs}×")
+    path, frames, cal = replay_log(seconds, workdir)
+    done = [replay_once(frames, cal, workdir / "replay" / f"run{k}") for k in range(runs)]
+    factors = [seconds / r["wall_s"] for r in done]
     return {"replay_realtime_factor": float(np.median(factors)),
             "replay_realtime_factor_runs": factors, "replay_frames": len(frames),
-            "replay_cpu_s": float(np.median(cpu)), "replay_samples": summ["samples"],
+            "replay_cpu_s": float(np.median([r["cpu_s"] for r in done])),
+            "replay_samples": done[-1]["summary"]["samples"],
             "replay_log_bytes": path.stat().st_size}
 
 
