@@ -224,7 +224,7 @@ class Codec:
                      ) -> tuple[dict[str, np.ndarray], np.ndarray]:
         """:meth:`decode_batch` for a few rows, in plain integer work (the heartbeats'
         one frame per slice): the same values, without numpy's per-call cost."""
-        rows = [bytes(r) for r in data]
+        rows = [r.tobytes() for r in data]
         words = [int.from_bytes(r, "little") for r in rows]
         out: dict[str, np.ndarray] = {}
         for s in lay.signals:

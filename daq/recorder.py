@@ -140,7 +140,8 @@ class Recorder:
                 item = None
             if item is _STOP:
                 break
-            for one in (item if isinstance(item, list) else () if item is None else (item,)):
+            batch = () if item is None else item if isinstance(item, list) else (item,)
+            for one in batch:
                 if self.failed is not None:
                     break
                 try:
