@@ -6,7 +6,8 @@ Every figure comes from one run on this machine (see docs/performance.md):
   an in-process python-can ``virtual`` channel: our daemon (with a separate
   Zenoh subscriber process measuring latency), our daemon recording only,
   the naive per-frame daemon (:mod:`ergorig.bench_naive`), and python-can's
-  own ``Notifier`` + ``Logger``;
+  own ``Notifier`` + ``Logger``; interleaved in rounds, each reported as its
+  median round (:func:`combine_rounds`);
 * CPU per phase is read per thread from ``/proc/self/task``: everything in
   the process except the simulator's thread and the benchmark's clock;
 * the receive cost per frame of the virtual bus (to project SocketCAN);
@@ -377,8 +378,9 @@ def combine_rounds(rounds: list[dict[str, Any]]) -> dict[str, Any]:
     """One live phase from its interleaved rounds: the median round's figures.
 
     CPU and latency are the medians over rounds (a round that lands on a busy
-    moment of a shared machine does not decide the figure); lost samples and
-    missing samples are summed, maxima are maxima.  Every round is kept.
+    moment of a shared machine does not decide the figure), and the per-thread
+    CPU is the median round's (the upper middle one for an even count); lost
+    and missing samples are summed, maxima are maxima.  Every round is kept.
     """
     out: dict[str, Any] = {"kind": rounds[0]["kind"], "transport": rounds[0]["transport"],
                            "rounds": rounds}
@@ -414,10 +416,11 @@ def run(seconds: float = 10.0, warmup: float = 2.0, seed: int = 1,
         wd = Path(d)
         per: dict[str, list[dict[str, Any]]] = {k: [] for k in _LIVE if k in want}
         for r in range(rounds):
+            if per:
+                log(f"round {r + 1}/{rounds} of the live phases")
+            rd = wd / f"round{r}"
+            rd.mkdir()
             for kind in per:
-                rd = wd / f"round{r}"
-                rd.mkdir(exist_ok=True)
-                log(f"round {r + 1}/{rounds}")
                 per[kind].append(_live(kind, seconds / rounds, warmup, seed, rd, log))
         live = {k: combine_rounds(v) for k, v in per.items()}
         if "replay" in want:
