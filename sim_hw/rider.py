@@ -55,6 +55,7 @@ class Rider:
         self.T_m = T_guess
         self._T_cycle = T_guess
         self._a2 = cfg.mean_torque_shape[1]
+        self._a1, _, self._a4 = cfg.mean_torque_shape   # fixed for the session
         self._half = -1
         self._half_t0 = 0.0
         self._theta_half0 = 0.0
@@ -90,7 +91,7 @@ class Rider:
         self._half, self._half_t0, self._theta_half0 = half, t, theta
 
     def leg_torque(self, theta_leg: float, strength: float) -> float:
-        a1, _, a4 = self.cfg.mean_torque_shape
+        a1, a4 = self._a1, self._a4
         x = theta_leg - self.theta_p
         Tm = max(self.T_m + self._T_cycle, 0.0)
         return 0.5 * Tm * strength * (1 + a1 * math.cos(x) + self._a2 * math.cos(2 * x)

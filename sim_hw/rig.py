@@ -15,6 +15,7 @@ true curve.  The truth itself stays available in :attr:`VirtualRig.truth`.
 from __future__ import annotations
 
 import math
+import operator
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -213,30 +214,41 @@ class VirtualRig:
         Frame timestamps are ``t_wall0 + k·dt`` when given, else simulated time.
         """
         k0 = self.k
-        th1 = np.empty(n)
-        th2 = np.empty(n)
-        tq = np.empty(n)
-        rs = np.empty(n)
-        forces = np.empty((n, 6))
+        # Per step in Python lists (a numpy element store costs more than the
+        # arithmetic here); the arrays are built once per block.
+        th1_l: list[float] = []
+        th2_l: list[float] = []
+        tq_l: list[float] = []
+        rs_l: list[float] = []
+        forces_l: list[tuple[float, ...]] = []
+        rider, four = self.rider, self.n == 4
         for i in range(n):
             t = (k0 + i) * DT
             x = self.x
-            th1[i], th2[i] = x[0], x[1] if self.n == 4 else x[0]
+            th1_l.append(x[0])
+            th2_l.append(x[1] if four else x[0])
             if self._held is not None:
                 th = x[0]
-                f = (self._hold_torque, 0.0, math.pi / 2 - th, 0.0, 0.0, math.pi / 2 - th - math.pi)
-                forces[i] = f
-                tq[i] = self._hold_torque
-                rs[i] = 0.0
+                forces_l.append((self._hold_torque, 0.0, math.pi / 2 - th, 0.0, 0.0,
+                                 math.pi / 2 - th - math.pi))
+                tq_l.append(self._hold_torque)
+                rs_l.append(0.0)
                 self._advance_held()
                 continue
-            self.rider.update(t + self._t_int0, x[0])
-            f = self.rider.forces(x[0])
-            forces[i] = f
+            rider.update(t + self._t_int0, x[0])
+            f = rider.forces(x[0])
+            forces_l.append(f)
             self._servo_step()
-            tq[i] = f[0] + f[3]
-            rs[i] = self._resist(x[self.n - 1])
-            self._advance(t, tq[i], rs[i])
+            u = f[0] + f[3]
+            r = self._resist(x[self.n - 1])
+            tq_l.append(u)
+            rs_l.append(r)
+            self._advance(t, u, r)
+        th1 = np.array(th1_l, dtype=float)
+        th2 = np.array(th2_l, dtype=float)
+        tq = np.array(tq_l, dtype=float)
+        rs = np.array(rs_l, dtype=float)
+        forces = np.array(forces_l, dtype=float).reshape(n, 6)
         self.k += n
         ts = (k0 + np.arange(n)) * DT
         if self.keep_truth:
@@ -260,7 +272,7 @@ class VirtualRig:
             return
         x, n = self.x, self.n
         phi, g0m1, g1 = self.phi, self.g0m1, self.g1
-        base = [sum(phi[i][j] * x[j] for j in range(n)) + g0m1[i][0] * u0 + g0m1[i][1] * r0
+        base = [sum(map(operator.mul, phi[i], x)) + g0m1[i][0] * u0 + g0m1[i][1] * r0
                 for i in range(n)]
         xp = [base[i] + g1[i][0] * u0 + g1[i][1] * r0 for i in range(n)]
         u1 = self.rider.total_torque(xp[0])
