@@ -81,6 +81,13 @@ class SignalLayout:
     def mask(self) -> int:
         return (1 << self.length) - 1
 
+    def raw_of(self, word: int) -> int:
+        """This signal's raw integer in a frame's little-endian payload word."""
+        raw = (word >> self.start) & self.mask
+        if self.signed and raw >> (self.length - 1):
+            raw -= 1 << self.length
+        return raw
+
     @property
     def raw_range(self) -> tuple[int, int]:
         """The raw integer range the signal's bits can carry."""
@@ -183,13 +190,7 @@ class Codec:
         if data[lay.checksum_byte] != crc8(frame_id, data, lay.checksum_byte):
             raise DecodeError(f"{lay.name}: checksum mismatch")
         word = int.from_bytes(data, "little")
-        out = {}
-        for s in lay.signals:
-            raw = (word >> s.start) & ((1 << s.length) - 1)
-            if s.signed and raw >> (s.length - 1):
-                raw -= 1 << s.length
-            out[s.name] = raw * s.scale + s.offset
-        return out
+        return {s.name: s.raw_of(word) * s.scale + s.offset for s in lay.signals}
 
     # ------------------------------------------------------------ batches
     def decode_batch(self, frame_id: int, data: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:
@@ -228,14 +229,11 @@ class Codec:
         words = [int.from_bytes(r, "little") for r in rows]
         out: dict[str, np.ndarray] = {}
         for s in lay.signals:
-            raws = [(w >> s.start) & s.mask for w in words]
-            if s.name in _INTEGER_SIGNALS:
-                out[s.name] = np.array(raws, dtype=np.int64)
-                continue
-            if s.signed:
-                half, full = 1 << (s.length - 1), 1 << s.length
-                raws = [r - full if r >= half else r for r in raws]
-            out[s.name] = np.array(raws, dtype=np.int64) * s.scale + s.offset
+            if s.name in _INTEGER_SIGNALS:     # raw and unsigned, as the batch path
+                out[s.name] = np.array([(w >> s.start) & s.mask for w in words], dtype=np.int64)
+            else:
+                out[s.name] = (np.array([s.raw_of(w) for w in words], dtype=np.int64)
+                               * s.scale + s.offset)
         ck = lay.checksum_byte
         valid = np.array([crc8(lay.frame_id, r, ck) == r[ck] for r in rows], dtype=bool)
         return out, valid

@@ -73,7 +73,7 @@ def _payload_matrix(datas: list[bytes], dlc: np.ndarray) -> np.ndarray:
     if bool((dlc == 8).all()):
         return np.frombuffer(b"".join(datas), dtype=np.uint8).reshape(n, 8)
     mat = np.zeros((n, 8), dtype=np.uint8)
-    for length in np.unique(dlc).tolist():
+    for length in sorted(set(dlc.tolist())):
         if length == 0:
             continue
         sel = dlc == length
@@ -214,8 +214,6 @@ class Daemon:
         self._status_seq = 0
         self._started = clock()
         self._held_since = 0.0
-        self._rec_batch: list[Any] | None = None   # the slice's items, while process() runs
-        self._rec_owner = 0
 
     # ------------------------------------------------------------------ loop
     def run(self, stop: threading.Event | None = None, duration_s: float | None = None) -> None:
@@ -332,23 +330,21 @@ class Daemon:
             self._next_status = now + self.cfg.status_interval_s
             self.publish_status()
             self._send_node_status(now)
+            if self.rec is not None:
+                self.rec.commit()
 
     # ------------------------------------------------------------------ batch
     def process(self, msgs: Sequence[can.Message]) -> None:
-        if not msgs:
-            return
-        # What this slice records goes to the recorder in one hand-over at the end.
-        batch: list[Any] = []
-        self._rec_batch, self._rec_owner = batch, threading.get_ident()
-        try:
-            self._process(msgs, batch)
-        finally:
-            self._rec_batch = None
-            if self.rec is not None:
-                self.rec.put_all(batch)
-
-    def _process(self, msgs: Sequence[can.Message], batch: list[Any]) -> None:
         n = len(msgs)
+        if n == 0:
+            return
+        try:
+            self._process(msgs, n)
+        finally:
+            if self.rec is not None:
+                self.rec.commit()    # the slice's recordings, in one hand-over
+
+    def _process(self, msgs: Sequence[can.Message], n: int) -> None:
         self._held_since = time.perf_counter()
         self.n.frames += n
         ids = np.fromiter((m.arbitration_id for m in msgs), dtype=np.int64, count=n)
@@ -371,16 +367,15 @@ class Daemon:
             self._ts_corr = float(self._ts_corr[-1])
         else:
             ts_log = ts - self._ts_corr
-        id_list = ids.tolist()
         if self.rec is not None:
-            batch.append(Frames(ts, id_list, [m.is_extended_id for m in msgs], datas,
+            self.rec.put(Frames(ts, ids.tolist(), [m.is_extended_id for m in msgs], datas,
                                 err.tolist(), self._log_ns_ts(ts_log)))
         if err.any():
             self.n.error_frames += int(err.sum())
         mat = _payload_matrix(datas, dlc)
         self._yield()
         ok = ~err
-        for fid in sorted(set(id_list) if not err.any() else set(ids[ok].tolist())):
+        for fid in sorted(set(ids[ok].tolist())):
             sel = ok & (ids == fid)
             lay = self.codec.layouts.get(fid)
             if lay is None:
@@ -429,11 +424,7 @@ class Daemon:
     def _record(self, item: Columns | Event) -> None:
         """To the recorder, and (decimated) to the live view."""
         if self.rec is not None:
-            b = self._rec_batch
-            if b is not None and threading.get_ident() == self._rec_owner:
-                b.append(item)          # the slice thread, within process()
-            else:
-                self.rec.put(item)
+            self.rec.put(item)
         v = self.view
         if v is not None:
             if isinstance(item, Columns):

@@ -118,18 +118,30 @@ class Recorder:
         self._w.flush()
         self._last_flush = time.monotonic()
         self._closed = False
+        self._plock = threading.Lock()
+        self._pending: list[Columns | Frames | Event] = []
         self._thread = threading.Thread(target=self._run, name="mcap-recorder", daemon=True)
         self._thread.start()
 
     # --------------------------------------------------------------- producer side
     def put(self, item: Columns | Frames | Event) -> None:
-        if not self._closed:
-            self._q.put(item)
+        """Add a batch.  It goes to the writer thread at the next :meth:`commit`, or
+        by itself within ``flush_interval_s / 4``."""
+        with self._plock:
+            if not self._closed:
+                self._pending.append(item)
 
-    def put_all(self, items: list[Columns | Frames | Event]) -> None:
-        """Queue a slice's items at once: one wake-up of the writer thread, not one each."""
-        if not self._closed and items:
+    def commit(self) -> None:
+        """Hand everything put so far to the writer thread in one wake-up (the daemon
+        commits once per slice, not once per channel)."""
+        items = self._take()
+        if items:
             self._q.put(items)
+
+    def _take(self) -> list[Columns | Frames | Event]:
+        with self._plock:
+            items, self._pending = self._pending, []
+        return items
 
     # --------------------------------------------------------------- writer thread
     def _run(self) -> None:
@@ -137,11 +149,10 @@ class Recorder:
             try:
                 item = self._q.get(timeout=self.flush_interval / 4)
             except queue.Empty:
-                item = None
+                item = self._take()      # put but never committed: written all the same
             if item is _STOP:
                 break
-            batch = () if item is None else item if isinstance(item, list) else (item,)
-            for one in batch:
+            for one in item:
                 if self.failed is not None:
                     break
                 try:
@@ -189,9 +200,11 @@ class Recorder:
 
     def close(self) -> None:
         """Drain the queue and finalise the file (summary, indexes)."""
-        if self._closed:
-            return
-        self._closed = True
+        with self._plock:
+            if self._closed:
+                return
+            self._closed = True
+        self.commit()
         self._q.put(_STOP)
         self._thread.join()
         try:

@@ -411,7 +411,8 @@ def run(seconds: float = 10.0, warmup: float = 2.0, seed: int = 1,
     want = set(phases or (*_LIVE, "replay", "sim", "science"))
     res: dict[str, Any] = {}
     live: dict[str, Any] = {}
-    rounds = max(1, rounds)
+    if rounds < 1:
+        raise ValueError(f"rounds={rounds}: expected 1 or more")
     with tempfile.TemporaryDirectory(prefix="ergorig-bench-") as d:
         wd = Path(d)
         per: dict[str, list[dict[str, Any]]] = {k: [] for k in _LIVE if k in want}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import logging
 import math
@@ -74,8 +75,6 @@ def setup_logging(verbose: int) -> None:
 
 def stderr_log(json_mode: bool, prefix: str = "… ") -> Callable[[str], None]:
     """Progress lines on stderr; quiet under --json unless stderr is a terminal."""
-    import sys
-
     from rich.console import Console
 
     err = Console(stderr=True)
@@ -94,3 +93,26 @@ def emit(out: dict[str, Any], as_json: bool) -> None:
     else:
         for k, v in out.items():
             print(f"{k}: {v}")
+
+
+def number(kind: type[int] | type[float], *, above: float | None = None,
+           at_least: float | None = None) -> Callable[[str], Any]:
+    """An argparse ``type`` for a bounded number: ``--rounds 0`` is a usage error
+    (exit 2) that names the option, the range and the value given."""
+    what = "an integer" if kind is int else "a number"
+    if above is not None:
+        what += f" above {above:g}"
+    elif at_least is not None:
+        what += f" of {at_least:g} or more"
+
+    def parse(text: str) -> int | float:
+        try:
+            v = kind(text)
+        except ValueError:
+            v = math.nan
+        if not math.isfinite(v) or (above is not None and not v > above) \
+                or (at_least is not None and not v >= at_least):
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+        return v
+
+    return parse

@@ -54,8 +54,8 @@ class Rider:
         self.integral = 0.0
         self.T_m = T_guess
         self._T_cycle = T_guess
-        self._a2 = cfg.mean_torque_shape[1]
-        self._a1, _, self._a4 = cfg.mean_torque_shape   # fixed for the session
+        # a1 and a4 are fixed for the session; a2 varies from one revolution to the next.
+        self._a1, self._a2, self._a4 = cfg.mean_torque_shape
         self._half = -1
         self._half_t0 = 0.0
         self._theta_half0 = 0.0

@@ -3,7 +3,6 @@ python-can virtual bus, a Zenoh session or an open MCAP recorder."""
 
 from __future__ import annotations
 
-import socket
 import threading
 import time
 import weakref
@@ -76,6 +75,6 @@ def no_leaks(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
 
 @pytest.fixture
 def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    from ergorig.session import free_loopback_port
+
+    return free_loopback_port()

@@ -5,6 +5,8 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
+
 from ergorig.bench import combine_rounds
 
 
@@ -26,8 +28,14 @@ def test_a_phase_is_its_median_round_and_losses_add_up():
     assert out["rounds"] == rounds
 
 
-def test_rounds_below_one_is_a_usage_error():
-    p = subprocess.run([sys.executable, "-m", "ergorig.main", "bench", "--rounds", "0"],
+@pytest.mark.parametrize("argv, says", [
+    (["bench", "--rounds", "0"], "argument --rounds: expected an integer of 1 or more, got '0'"),
+    (["bench", "--seconds", "-1"], "argument --seconds: expected a number above 0, got '-1'"),
+    (["virtual-rig", "--duration", "nan"],
+     "argument --duration: expected a number above 0, got 'nan'"),
+])
+def test_out_of_range_numbers_are_usage_errors(argv, says):
+    p = subprocess.run([sys.executable, "-m", "ergorig.main", *argv],
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 2
-    assert "--rounds 0" in p.stderr and "expected 1 or more" in p.stderr
+    assert says in p.stderr

@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import sys
 
-from ergorig.cli_util import CHECKS_FAILED, OK, USAGE, emit_json, stderr_log
+from ergorig.cli_util import CHECKS_FAILED, OK, emit_json, number, stderr_log
 
 PHASES = ("ours", "ours_record_only", "naive", "can_logger", "replay", "sim", "science")
 
@@ -16,31 +15,28 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Run the live 1 kHz virtual rig through our daemon, through the naive "
                     "per-frame daemon and through python-can's logger on the same seeded "
                     "traffic; replay a candump log; time the simulator, analyze and discover.  "
-                    "Prints a table (or --json with the documented keys).  Exit 1 if a target "
-                    "is missed.  See docs/performance.md.")
-    p.add_argument("--seconds", type=float, default=10.0, metavar="S",
+                    "Prints a table (or --json with the documented keys).  Exit 0 if every "
+                    "target is met, 1 if one is missed, 2 on bad arguments.  See "
+                    "docs/performance.md.")
+    p.add_argument("--seconds", type=number(float, above=0), default=10.0, metavar="S",
                    help="measured seconds per live phase, over all rounds (10)")
-    p.add_argument("--warmup", type=float, default=2.0, metavar="S",
+    p.add_argument("--warmup", type=number(float, at_least=0), default=2.0, metavar="S",
                    help="per live phase and round (2)")
-    p.add_argument("--rounds", type=int, default=3, metavar="N",
+    p.add_argument("--rounds", type=number(int, at_least=1), default=3, metavar="N",
                    help="interleave the live phases in N rounds of S/N seconds each and "
                         "report the median round (3)")
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=int, default=1, help="the virtual rig's seed (1)")
     p.add_argument("--only", action="append", choices=PHASES, metavar="PHASE",
                    help=f"run only these phases (repeatable): {', '.join(PHASES)}")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true",
+                   help="print every figure as JSON (progress stays on stderr)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-
     from ergorig import bench
 
     log = stderr_log(args.json)
-
-    if args.rounds < 1:
-        print(f"ergorig bench: --rounds {args.rounds}: expected 1 or more", file=sys.stderr)
-        return USAGE
     res = bench.run(args.seconds, args.warmup, args.seed, log,
                     tuple(args.only) if args.only else None, rounds=args.rounds)
     if args.json:
@@ -54,11 +50,11 @@ def run(args: argparse.Namespace) -> int:
 ROWS = (
     ("live_cpu_fraction", "{:.3f}", "daemon CPU (cores) during live 1 kHz session"),
     ("recv_us_per_frame", "{:.1f}", "virtual-bus recv cost, µs per frame"),
-    ("replay_realtime_factor", "{:.0f}×", "candump replay: decode → derive → record (median of 3)"),
+    ("replay_realtime_factor", "{:.0f}×", "candump replay: decode → derive → record"),
     ("latency_p50_ms", "{:.2f}", "frame arrival → Zenoh subscriber, p50 (ms)"),
     ("latency_p99_ms", "{:.2f}", "frame arrival → Zenoh subscriber, p99 (ms)"),
     ("lost_samples", "{}", "samples lost in the live session"),
-    ("sim_realtime_factor", "{:.0f}×", "simulator as fast as possible (median of 5)"),
+    ("sim_realtime_factor", "{:.0f}×", "simulator as fast as possible"),
     ("analyze_s", "{:.1f}", "analyze a 60 s recording (s)"),
     ("discover_s", "{:.1f}", "discover on a 60 s recording (s)"),
     ("naive_cpu_fraction", "{:.3f}", "naive per-frame daemon CPU (cores)"),
@@ -82,6 +78,9 @@ def show(res: dict) -> None:
             continue
         tg = res["targets"].get(key)
         mark = "" if tg is None else ("[green]met[/]" if tg["met"] else "[red]MISSED[/]")
+        runs = res.get(f"{key}_runs")
+        if runs:
+            what = f"{what} (median of {len(runs)} runs)"
         t.add_row(key, fmt.format(res[key]), tg["target"] if tg else "", mark, what)
     c.print(t)
     if "socketcan_projection_cpu_fraction" in res:

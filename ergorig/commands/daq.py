@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import threading
 
-from ergorig.cli_util import OK, emit_json
+from ergorig.cli_util import OK, emit_json, number
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -22,7 +22,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--uncalibrated", action="store_true",
                    help="record without T_Eff; the recording is marked uncalibrated")
     r.add_argument("--zenoh-listen", action="append", metavar="EP")
-    r.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    r.add_argument("--duration", type=number(float, above=0), metavar="S",
+                   help="stop after S seconds")
     r.add_argument("--subject", default=None)
     r.add_argument("--condition", default=None)
     r.add_argument("--out", metavar="DIR", help="overrides [recording.directory]")

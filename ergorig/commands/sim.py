@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import threading
 
-from ergorig.cli_util import OK, emit_json
+from ergorig.cli_util import OK, emit_json, number
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -16,7 +16,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                                     "simulator config (e.g. interface remote, channel "
                                     "ws://127.0.0.1:54701/ with `ergorig bus-server`).")
     r.add_argument("--config", metavar="sim.yaml")
-    r.add_argument("--duration", type=float, metavar="S")
+    r.add_argument("--duration", type=number(float, above=0), metavar="S",
+                   help="simulated seconds (default: the sim config's duration_s, else until stopped)")
     r.add_argument("--truth-out", metavar="F.npz",
                    help="save the simulator's ground truth (t, angle, torque) for validation")
     r.add_argument("--json", action="store_true")

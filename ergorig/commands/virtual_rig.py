@@ -6,7 +6,7 @@ import argparse
 import sys
 from typing import Any
 
-from ergorig.cli_util import OK, emit_json
+from ergorig.cli_util import OK, emit_json, number
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -16,7 +16,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "acquisition daemon in one process: frames on a private python-can virtual "
                     "channel, samples published on Zenoh (loopback), everything recorded to "
                     "MCAP.  Prints a summary at the end.")
-    p.add_argument("--duration", type=float, default=20.0, metavar="S", help="seconds (20)")
+    p.add_argument("--duration", type=number(float, above=0), default=20.0, metavar="S",
+                   help="seconds (20)")
     p.add_argument("--out", default="recordings", metavar="DIR", help="recording directory")
     p.add_argument("--config", metavar="F", help="rig config YAML (daemon side)")
     p.add_argument("--sim-config", metavar="F", help="simulator config YAML (docs/simulator.md)")
