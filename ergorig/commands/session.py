@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     from calibration.ui import stdin_ask as ask
     from ergorig.study import run_session
 
-    log = stderr_log(args.json, prefix='')
+    log = stderr_log(args.json, prefix="")
 
     display = None
     if args.display_port is not None:
