@@ -17,11 +17,12 @@ a corrupted id also fails.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import cache
 from importlib.resources import files
 from pathlib import Path
+from typing import Any
 
 import cantools
 import numpy as np
@@ -191,6 +192,40 @@ class Codec:
             raise DecodeError(f"{lay.name}: checksum mismatch")
         word = int.from_bytes(data, "little")
         return {s.name: s.raw_of(word) * s.scale + s.offset for s in lay.signals}
+
+    def frame_decoder(self, frame_id: int, names: Sequence[str]
+                      ) -> Callable[[bytes | bytearray], tuple[float, ...] | None]:
+        """A checked decoder of one frame's ``names``, generated from the DBC layout.
+
+        It returns the physical values in the order of ``names`` (``raw * scale
+        + offset``, as :meth:`decode`), or None when the length or the checksum
+        is wrong.  The CRC lookups and each signal's shift, mask and sign are
+        unrolled into straight-line Python compiled once per message, so a frame
+        costs no per-signal loop: this is the live path's per-frame decode.
+        """
+        lay = self.layout(frame_id)
+        sig = [lay.signal(n) for n in names]
+        ck = lay.checksum_byte
+        lines = ["def decode(d, T=T, from_bytes=int.from_bytes):",
+                 f"    if len(d) != {lay.dlc}:",
+                 "        return None",
+                 f"    c = {_crc_after_id(frame_id)}"]
+        lines += [f"    c = T[c ^ d[{i}]]" for i in range(lay.dlc) if i != ck]
+        lines += [f"    if c ^ 0xFF != d[{ck}]:",
+                  "        return None",
+                  f"    w = from_bytes(d, {'little'!r})"]
+        out = []
+        for k, s in enumerate(sig):
+            lines.append(f"    r{k} = (w >> {s.start}) & {s.mask:#x}")
+            if s.signed:
+                lines.append(f"    if r{k} >> {s.length - 1}:")
+                lines.append(f"        r{k} -= {1 << s.length:#x}")
+            out.append(f"r{k} * {s.scale!r} + {s.offset!r}")
+        lines.append(f"    return ({', '.join(out)},)")
+        scope: dict[str, Any] = {"T": _CRC_LIST}
+        exec(compile("\n".join(lines), f"<{self.source.name}:{lay.name}>", "exec"), scope)
+        fn: Callable[[bytes | bytearray], tuple[float, ...] | None] = scope["decode"]
+        return fn
 
     # ------------------------------------------------------------ batches
     def decode_batch(self, frame_id: int, data: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:

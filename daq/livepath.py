@@ -49,27 +49,6 @@ def arrival(m: can.Message, t_recv: float) -> float:
     return ts if t_recv - _WALL_S < ts <= t_recv + 0.002 else t_recv
 
 
-def _compile(lay: C.MessageLayout, names: tuple[str, ...]) -> Callable[[int], tuple[float, ...]]:
-    """A scalar decoder for ``names`` of one message (an unpacked 64-bit word in)."""
-    sig = [lay.signal(n) for n in names]
-    parts = []
-    for s in sig:
-        mask = (1 << s.length) - 1
-        parts.append((s.start, mask, s.signed, 1 << (s.length - 1), 1 << s.length,
-                      s.scale, s.offset))
-
-    def decode(word: int) -> tuple[float, ...]:
-        out = []
-        for start, mask, signed, half, full, scale, offset in parts:
-            raw = (word >> start) & mask
-            if signed and raw >= half:
-                raw -= full
-            out.append(raw * scale + offset)
-        return tuple(out)
-
-    return decode
-
-
 class LivePath:
     """Per-sample torque and angle, published as soon as a sample is complete."""
 
@@ -84,15 +63,12 @@ class LivePath:
         self.publish = publish
         self.on_sample = on_sample   # (sample index, torque, samples since the last one)
         self._last_done: int | None = None
-        self._crc = C._CRC_LIST
-        self._lay: dict[int, tuple[int, int, int, Callable[[int], tuple[float, ...]]]] = {}
-        for fid, names in ((C.ENCODER, ("Seq", "CrankAngle", "PedalAngleR", "PedalAngleL")),
-                           (C.PEDAL_R, ("Seq", "ForceNormal", "ForceTangential", "Status")),
-                           (C.PEDAL_L, ("Seq", "ForceNormal", "ForceTangential", "Status"))):
-            lay = codec.layout(fid)
-            self._lay[fid] = (lay.dlc, lay.checksum_byte, C._crc_after_id(fid),
-                              _compile(lay, names))
-        self._slot = {C.ENCODER: 0, C.PEDAL_R: 1, C.PEDAL_L: 2}
+        # Per id: its slot in a sample and its checked decoder, generated from the DBC.
+        self._dec: dict[int, tuple[int, Callable[[bytes | bytearray], Any]]] = {
+            fid: (j, codec.frame_decoder(fid, names)) for j, (fid, names) in enumerate((
+                (C.ENCODER, ("Seq", "CrankAngle", "PedalAngleR", "PedalAngleL")),
+                (C.PEDAL_R, ("Seq", "ForceNormal", "ForceTangential", "Status")),
+                (C.PEDAL_L, ("Seq", "ForceNormal", "ForceTangential", "Status"))))}
         self.pending: dict[int, list[Any]] = {}
         self.newest: int | None = None
         self.index0: int | None = None
@@ -107,20 +83,13 @@ class LivePath:
     def feed_one(self, m: can.Message, t_recv: float | None = None) -> None:
         """Feed one frame received at ``t_recv`` (now, if not given); publish its sample
         if this frame completes it."""
-        spec = self._lay.get(m.arbitration_id)
+        spec = self._dec.get(m.arbitration_id)
         if spec is None or m.is_error_frame:
             return
-        dlc, ck, c, dec = spec
-        data = m.data
-        if len(data) != dlc:
+        j, dec = spec
+        vals = dec(m.data)
+        if vals is None:                    # wrong length or checksum: the slice path counts it
             return
-        crc = self._crc
-        for i in range(dlc):
-            if i != ck:
-                c = crc[c ^ data[i]]
-        if c ^ 0xFF != data[ck]:
-            return
-        vals = dec(int.from_bytes(data, "little"))
         a = self._abs(int(vals[0]))
         if self.index0 is None:
             self.index0 = a
@@ -135,7 +104,6 @@ class LivePath:
                                       arrival(m, time.time() if t_recv is None else t_recv)]
             if len(self.pending) > _KEEP:   # waited too long: the slice path has it
                 del self.pending[min(self.pending)]
-        j = self._slot[m.arbitration_id]
         if slot[j] is None:
             slot[j] = vals
             if slot[0] is not None and slot[1] is not None and slot[2] is not None:

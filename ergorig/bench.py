@@ -5,8 +5,10 @@ Every figure comes from one run on this machine (see docs/performance.md):
 * live phases, each on the same seeded virtual-rig traffic paced at 1 kHz on
   an in-process python-can ``virtual`` channel: our daemon (with a separate
   Zenoh subscriber process measuring latency), our daemon recording only,
-  the naive per-frame daemon (:mod:`ergorig.bench_naive`), and python-can's
-  own ``Notifier`` + ``Logger``; interleaved in rounds, each reported as its
+  the naive per-frame daemon (:mod:`ergorig.bench_naive`), the floor (a
+  loop that only receives each frame and puts each sample, which bounds the
+  naive ÷ ours ratio any design can reach here), and python-can's own
+  ``Notifier`` + ``Logger``; interleaved in rounds, each reported as its
   median round (:func:`combine_rounds`);
 * CPU per phase is read per thread from ``/proc/self/task``: everything in
   the process except the simulator's thread and the benchmark's clock;
@@ -167,16 +169,18 @@ def _live(kind: str, seconds: float, warmup: float, seed: int, workdir: Path,
                 out["samples"] = summ["samples"]
                 out["bad_frames"] = (summ["counters"]["bad_checksum"]
                                      + summ["counters"]["bad_dlc"])
-            elif kind == "naive":
+            elif kind in ("naive", "floor"):
                 import zenoh
 
                 from daq.config import ZenohConfig
                 from daq.publisher import zenoh_config
-                from ergorig.bench_naive import NaiveDaemon
+                from ergorig.bench_naive import FloorLoop, NaiveDaemon
 
                 zs = zenoh.open(zenoh_config(ZenohConfig(listen=[endpoint])))
                 try:
-                    nd = NaiveDaemon(bus, zs, RIG, workdir / "naive.mcap")
+                    nd: NaiveDaemon | FloorLoop = (
+                        NaiveDaemon(bus, zs, RIG, workdir / "naive.mcap") if kind == "naive"
+                        else FloorLoop(bus, zs, RIG))
                     sub = _subscriber(endpoint)
                     runner.start()
                     win.exclude.add(_native_id(runner))
@@ -371,7 +375,7 @@ def science(workdir: Path, log: Callable[[str], None]) -> dict[str, float]:
     return {"analyze_s": t1 - t0, "discover_s": t2 - t1}
 
 
-_LIVE = ("ours", "ours_record_only", "naive", "can_logger")
+_LIVE = ("ours", "ours_record_only", "naive", "floor", "can_logger")
 
 
 def combine_rounds(rounds: list[dict[str, Any]]) -> dict[str, Any]:
@@ -451,6 +455,19 @@ def run(seconds: float = 10.0, warmup: float = 2.0, seed: int = 1,
         res["naive_cpu_fraction"] = live["naive"]["cpu_fraction"]
         if "ours" in live:
             res["naive_over_ours_cpu"] = res["naive_cpu_fraction"] / res["live_cpu_fraction"]
+    if "floor" in live:
+        # The least any daemon that publishes each sample at once spends here, so
+        # naive ÷ floor is the most that naive ÷ ours can be on this transport.
+        res["floor_cpu_fraction"] = live["floor"]["cpu_fraction"]
+        if "naive" in live:
+            res["naive_over_floor_cpu"] = res["naive_cpu_fraction"] / res["floor_cpu_fraction"]
+        if "ours" in live:
+            res["ours_above_floor_cpu_fraction"] = (res["live_cpu_fraction"]
+                                                    - res["floor_cpu_fraction"])
+            if "naive" in live:
+                res["naive_above_floor_over_ours"] = (
+                    (res["naive_cpu_fraction"] - res["floor_cpu_fraction"])
+                    / max(res["ours_above_floor_cpu_fraction"], 1e-6))
     if "can_logger" in live and "ours_record_only" in live:
         res["can_logger_cpu_fraction"] = live["can_logger"]["cpu_fraction"]
         res["ours_record_only_cpu_fraction"] = live["ours_record_only"]["cpu_fraction"]

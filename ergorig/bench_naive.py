@@ -1,11 +1,18 @@
-"""The obvious way to write the daemon, kept as the benchmark's baseline.
+"""The benchmark's two baselines: the obvious way to write the daemon, and the floor.
 
+:class:`NaiveDaemon` is the obvious way.
 Per frame: ``bus.recv()``, ``cantools`` ``decode_message`` signal by signal,
 the raw frame written to MCAP.  Per sample (once its three frames are in):
 the crank torque, then one Zenoh put and one MCAP message per signal, all on
 the receive thread.  It computes what our daemon's live path computes
 (torque and angle of each sample), with the same physics, so that the
 benchmark compares designs on identical traffic — not a straw man.
+
+:class:`FloorLoop` is the least that any daemon publishing every sample as
+it completes can spend on a transport: ``bus.recv`` per frame and one Zenoh
+put per sample, with nothing decoded, checked, derived or recorded.  Run
+beside the other two on the same traffic, it bounds what a design can gain:
+``naive ÷ floor`` is the highest ``naive ÷ ours`` that is possible there.
 """
 
 from __future__ import annotations
@@ -18,11 +25,13 @@ from pathlib import Path
 from typing import Any
 
 import can
+import orjson
 import zenoh
 from mcap.writer import CompressionType, Writer
 
 from daq import codec as C
 from daq.livepath import arrival
+from daq.topics import key
 from pipeline.crank import crank_torque
 
 
@@ -90,3 +99,35 @@ class NaiveDaemon:
     def close(self) -> None:
         self.w.finish()
         self._fh.close()
+
+
+class FloorLoop:
+    """``bus.recv`` per frame and, on each encoder frame (one per sample), one put on
+    ``crank/sample`` of a payload shaped like the daemon's, through a publisher
+    declared as the daemon declares it.  The values are placeholders: the
+    point is the cost of the wake-ups and the puts, not the science."""
+
+    def __init__(self, bus: can.BusABC, session: zenoh.Session, rig_id: str, dt: float = 1e-3):
+        self.bus = bus
+        self.dt = dt
+        self.pub = session.declare_publisher(
+            key(rig_id, "crank/sample"), encoding=zenoh.Encoding.APPLICATION_JSON,
+            congestion_control=zenoh.CongestionControl.DROP)
+        self.samples = 0
+        self.frames = 0
+
+    def run(self, stop: threading.Event) -> None:
+        bus, put, dumps = self.bus, self.pub.put, orjson.dumps
+        while not stop.is_set():
+            m = bus.recv(timeout=0.05)
+            if m is None:
+                continue
+            self.frames += 1
+            if m.arbitration_id == C.ENCODER:
+                i = self.samples
+                put(dumps({"seq": [i], "t": [i * self.dt], "torque": [0.0], "angle": [0.0],
+                           "flags": [0], "t_rx": arrival(m, time.time())}))
+                self.samples += 1
+
+    def close(self) -> None:
+        self.pub.undeclare()

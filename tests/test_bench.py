@@ -39,3 +39,59 @@ def test_out_of_range_numbers_are_usage_errors(argv, says):
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 2
     assert says in p.stderr
+
+
+def test_the_floor_puts_one_sample_per_encoder_frame_and_nothing_else(free_port):
+    # The floor bounds naive ÷ ours, so it must do exactly its stated work on the
+    # same traffic: every sample out, once, in order, shaped like ours.
+    import json
+    import threading
+    import time
+
+    import can
+    import orjson
+    import zenoh
+
+    from daq import codec as C
+    from daq.config import ZenohConfig
+    from daq.publisher import zenoh_config
+    from ergorig.bench_naive import FloorLoop
+    from ergorig.virtual_rig import load_sim_config
+    from sim_hw.rig import VirtualRig
+
+    frames = VirtualRig(load_sim_config(None, {"rig_id": "bench"}), keep_truth=False
+                        ).step_block(300)
+    n_enc = sum(m.arbitration_id == C.ENCODER for m in frames)
+    ep = f"tcp/127.0.0.1:{free_port}"
+    got: list[dict] = []
+    tx = can.Bus(interface="virtual", channel="floor-test", preserve_timestamps=True)
+    rx = can.Bus(interface="virtual", channel="floor-test")
+    pub_s = zenoh.open(zenoh_config(ZenohConfig(listen=[ep])))
+    sub_s = zenoh.open(zenoh.Config.from_json5(json.dumps({
+        "mode": "client", "connect": {"endpoints": [ep]},
+        "scouting": {"multicast": {"enabled": False}}})))
+    try:
+        sub = sub_s.declare_subscriber("ergorig/bench/crank/sample",
+                                       lambda s: got.append(orjson.loads(s.payload.to_bytes())))
+        loop = FloorLoop(rx, pub_s, "bench")
+        stop = threading.Event()
+        t = threading.Thread(target=loop.run, args=(stop,))
+        t.start()
+        time.sleep(0.3)          # the subscriber's declaration reaches the publisher
+        for m in frames:
+            tx.send(m)
+        end = time.monotonic() + 10
+        while len(got) < n_enc and time.monotonic() < end:
+            time.sleep(0.01)
+        stop.set()
+        t.join()
+        loop.close()
+        sub.undeclare()
+    finally:
+        sub_s.close()
+        pub_s.close()
+        tx.shutdown()
+        rx.shutdown()
+    assert loop.frames == len(frames) and loop.samples == n_enc == 300
+    assert [g["seq"][0] for g in got] == list(range(300))
+    assert set(got[0]) == {"seq", "t", "torque", "angle", "flags", "t_rx"}

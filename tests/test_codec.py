@@ -125,6 +125,27 @@ def test_few_rows_decode_exactly_as_the_vectorised_path(data, fid):
         np.testing.assert_array_equal(few[k], many[k][:n])
 
 
+@settings(max_examples=300, deadline=None)
+@given(data=st.data(), fid=st.sampled_from(sorted(CODEC.layouts)))
+def test_generated_frame_decoder_agrees_with_decode_on_any_bytes(data, fid):
+    # The live path's straight-line decoder, generated from the DBC: the same
+    # values as Codec.decode, and None exactly where decode raises.
+    lay = CODEC.layouts[fid]
+    names = [s.name for s in lay.signals]
+    dec = CODEC.frame_decoder(fid, names)
+    n = data.draw(st.sampled_from([lay.dlc, lay.dlc, lay.dlc - 1, lay.dlc + 1]))
+    raw = bytearray(data.draw(st.binary(min_size=n, max_size=n)))
+    if n == lay.dlc and data.draw(st.booleans()):
+        raw[lay.checksum_byte] = C.crc8(fid, raw, lay.checksum_byte)
+    try:
+        want = CODEC.decode(fid, raw)
+    except DecodeError:
+        assert dec(raw) is None
+    else:
+        assert dec(raw) == tuple(want[k] for k in names)
+        assert dec(bytes(raw)) == dec(raw)
+
+
 def test_bad_lengths_and_ids_are_clear_errors():
     with pytest.raises(DecodeError, match="DLC"):
         CODEC.decode(C.ENCODER, b"\0" * 7)

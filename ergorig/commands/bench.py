@@ -6,15 +6,16 @@ import argparse
 
 from ergorig.cli_util import CHECKS_FAILED, OK, emit_json, number, stderr_log
 
-PHASES = ("ours", "ours_record_only", "naive", "can_logger", "replay", "sim", "science")
+PHASES = ("ours", "ours_record_only", "naive", "floor", "can_logger", "replay", "sim", "science")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "bench", help="measure CPU, latency, throughput against the naive daemon",
         description="Run the live 1 kHz virtual rig through our daemon, through the naive "
-                    "per-frame daemon and through python-can's logger on the same seeded "
-                    "traffic; replay a candump log; time the simulator, analyze and discover.  "
+                    "per-frame daemon, through the floor (receive each frame, put each "
+                    "sample, nothing else) and through python-can's logger on the same "
+                    "seeded traffic; replay a candump log; time the simulator, analyze and discover.  "
                     "Prints a table (or --json with the documented keys).  Exit 0 if every "
                     "target is met, 1 if one is missed, 2 on bad arguments.  See "
                     "docs/performance.md.")
@@ -59,6 +60,10 @@ ROWS = (
     ("discover_s", "{:.1f}", "discover on a 60 s recording (s)"),
     ("naive_cpu_fraction", "{:.3f}", "naive per-frame daemon CPU (cores)"),
     ("naive_over_ours_cpu", "{:.1f}×", "naive ÷ ours"),
+    ("floor_cpu_fraction", "{:.3f}", "floor: recv per frame + one put per sample, nothing else"),
+    ("naive_over_floor_cpu", "{:.1f}×", "naive ÷ floor: the most naive ÷ ours can be here"),
+    ("ours_above_floor_cpu_fraction", "{:.3f}", "ours − floor: decode, derive, record, batches"),
+    ("naive_above_floor_over_ours", "{:.1f}×", "(naive − floor) ÷ (ours − floor)"),
     ("can_logger_cpu_fraction", "{:.3f}", "python-can Notifier + Logger CPU (cores)"),
     ("ours_record_only_cpu_fraction", "{:.3f}", "our daemon, recording only (cores)"),
     ("can_logger_over_ours_cpu", "{:.2f}×", "python-can logger ÷ ours (recording only)"),
