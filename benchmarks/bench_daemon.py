@@ -66,7 +66,7 @@ def test_simulator_one_second(benchmark: Any) -> None:
     assert len(frames) >= 3000
 
 
-@pytest.mark.parametrize("kind", ["ours", "naive"])
+@pytest.mark.parametrize("kind", ["ours", "naive", "floor"])
 def test_live_phase(benchmark: Any, kind: str, tmp_path: Path) -> None:
     out = benchmark.pedantic(bench._live, args=(kind, 6.0, 2.0, 1, tmp_path, lambda s: None),
                              rounds=1, iterations=1)

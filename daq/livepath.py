@@ -4,9 +4,9 @@ The vectorised path (:meth:`daq.daemon.Daemon.process`) has a fixed cost of
 a few hundred µs per call, whatever the batch size, so the daemon runs it on
 slices of ``slice_s`` (100 ms).  That would add up to 100 ms of latency to the
 live data, so the receive loop hands each frame here first: encoder and
-pedal frames are checked (DLC, CRC) and decoded with plain integer work
-compiled from the same DBC layouts, and as soon as a sample's three frames
-are in, its crank torque and angle — through the same pure
+pedal frames are checked (DLC, CRC) and decoded by straight-line decoders
+generated from the same DBC layouts (:meth:`daq.codec.Codec.frame_decoder`),
+and as soon as a sample's three frames are in, its crank torque and angle — through the same pure
 :func:`pipeline.crank.crank_torque` — go out in one put on
 ``crank/sample``.  Nothing is recorded here: the slice path records every
 sample and publishes the complete, flagged ``crank/torque`` and
