@@ -127,3 +127,24 @@ def test_energy_balance_of_the_rigid_model():
     w_out = p.T_Eff * (x[-1, 0] - x[0, 0])
     dke = 0.5 * p.I_Eff * (x[-1, 1] ** 2 - x[0, 1] ** 2)
     assert w_in == pytest.approx(dke + w_out, rel=1e-5)
+
+
+def test_crank_torque_is_one_function_for_a_sample_and_for_arrays():
+    # The live path calls it on one sample's floats, the slice path on arrays:
+    # the same torque either way, and the forces round-trip.
+    from pipeline.crank import crank_torque, pedal_forces
+
+    rng = np.random.default_rng(3)
+    n = 2000
+    fn_r, ft_r, fn_l, ft_l = rng.uniform(-900, 900, (4, n))
+    phi_r, phi_l = rng.uniform(-2 * np.pi, 4 * np.pi, (2, n))
+    arr = crank_torque(fn_r, ft_r, phi_r, fn_l, ft_l, phi_l, 0.17)
+    one = [crank_torque(float(a), float(b), float(c), float(d), float(e), float(f), 0.17)
+           for a, b, c, d, e, f in zip(fn_r, ft_r, phi_r, fn_l, ft_l, phi_l, strict=True)]
+    assert all(isinstance(x, float) for x in one)
+    np.testing.assert_allclose(one, arr, rtol=0, atol=1e-9)
+    # A pure tangential push of 100 N on the right arm alone is 17 N·m.
+    f_perp, f_rad = np.full(n, 100.0), np.zeros(n)
+    fn, ft = pedal_forces(f_perp, f_rad, phi_r)
+    np.testing.assert_allclose(crank_torque(fn, ft, phi_r, 0.0, 0.0, 0.0, 0.17), 17.0,
+                               atol=1e-9)
