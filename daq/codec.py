@@ -198,10 +198,11 @@ class Codec:
         """A checked decoder of one frame's ``names``, generated from the DBC layout.
 
         It returns the physical values in the order of ``names`` (``raw * scale
-        + offset``, as :meth:`decode`), or None when the length or the checksum
-        is wrong.  The CRC lookups and each signal's shift, mask and sign are
-        unrolled into straight-line Python compiled once per message, so a frame
-        costs no per-signal loop: this is the live path's per-frame decode.
+        + offset``, as :meth:`decode`; an unscaled signal as its integer), or
+        None when the length or the checksum is wrong.  The CRC lookups and each
+        signal's shift, mask and sign are unrolled into straight-line Python
+        compiled once per message, so a frame costs no per-signal loop: this is
+        the live path's per-frame decode.
         """
         lay = self.layout(frame_id)
         sig = [lay.signal(n) for n in names]
@@ -220,7 +221,8 @@ class Codec:
             if s.signed:
                 lines.append(f"    if r{k} >> {s.length - 1}:")
                 lines.append(f"        r{k} -= {1 << s.length:#x}")
-            out.append(f"r{k} * {s.scale!r} + {s.offset!r}")
+            unscaled = s.scale == 1.0 and s.offset == 0.0     # counters, states: the integer
+            out.append(f"r{k}" if unscaled else f"r{k} * {s.scale!r} + {s.offset!r}")
         lines.append(f"    return ({', '.join(out)},)")
         scope: dict[str, Any] = {"T": _CRC_LIST}
         exec(compile("\n".join(lines), f"<{self.source.name}:{lay.name}>", "exec"), scope)
@@ -358,10 +360,23 @@ def frame_bits(dlc: int, stuffing: bool = False) -> float:
     return float(bits)
 
 
+#: The rig's frames on the bus at their nominal rates (Hz), as docs/wire-protocol.md
+#: lists them (SERVO_CMD only runs with inertia emulation, so it is not counted).
+NOMINAL_RATES_HZ: dict[int, float] = {
+    ENCODER: 1000.0, PEDAL_R: 1000.0, PEDAL_L: 1000.0, BRAKE_POT: 100.0, BRAKE_CMD: 100.0,
+    **{h: 10.0 for h in HEARTBEATS}, NODE_STATUS: 1.0}
+
+
 def bus_load(bitrate: float = 1_000_000, stuffing: bool = False) -> dict[str, float]:
     """Bus load (fraction) of the rig's traffic at its nominal rates."""
-    rates = {ENCODER: 1000.0, PEDAL_R: 1000.0, PEDAL_L: 1000.0, BRAKE_POT: 100.0,
-             BRAKE_CMD: 100.0, **{h: 10.0 for h in HEARTBEATS}, NODE_STATUS: 4.0}
     codec = load_codec()
-    bps = sum(r * frame_bits(codec.layout(i).dlc, stuffing) for i, r in rates.items())
+    bps = sum(r * frame_bits(codec.layout(i).dlc, stuffing) for i, r in NOMINAL_RATES_HZ.items())
     return {"bits_per_s": bps, "load": bps / bitrate}
+
+
+def received_frames_per_s() -> float:
+    """Frames a second the daemon receives at the nominal rates: those that the DBC has
+    another node than the DAQ send."""
+    db = load_codec().db
+    return sum(r for i, r in NOMINAL_RATES_HZ.items()
+               if "DAQ" not in db.get_message_by_frame_id(i).senders)

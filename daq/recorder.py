@@ -2,7 +2,7 @@
 
 * Every raw CAN frame goes to ``/can/frames``, in columnar messages of one
   processing slice each (≈ 50 ms: equal-length arrays ``timestamp``, ``id``,
-  ``data``...), which keeps the recorder's per-message cost off 3,100 frames
+  ``data``...), which keeps the recorder's per-message cost off 3,140 frames
   a second.  Each derived signal gets its own channel with one message per
   sample (JSON Schema encoding, so Foxglove plots them).
 * A metadata record ``ergorig`` holds the rig id, subject and condition,

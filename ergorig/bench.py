@@ -444,7 +444,7 @@ def run(seconds: float = 10.0, warmup: float = 2.0, seed: int = 1,
             if k in o:
                 res[k] = o[k]
         res["recv_us_per_frame"] = recv_cost()
-        frames_per_s = 3 * 1000 + 100
+        frames_per_s = C.received_frames_per_s()
         res["frames_per_s"] = frames_per_s
         # Project a SocketCAN lab PC: swap our measured virtual-bus receive cost for
         # the public 70–110 µs per frame of python-can's SocketCAN recv.

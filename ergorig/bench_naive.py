@@ -25,13 +25,12 @@ from pathlib import Path
 from typing import Any
 
 import can
-import orjson
 import zenoh
 from mcap.writer import CompressionType, Writer
 
 from daq import codec as C
 from daq.livepath import arrival
-from daq.topics import key
+from daq.publisher import Publisher
 from pipeline.crank import crank_torque
 
 
@@ -103,21 +102,19 @@ class NaiveDaemon:
 
 class FloorLoop:
     """``bus.recv`` per frame and, on each encoder frame (one per sample), one put on
-    ``crank/sample`` of a payload shaped like the daemon's, through a publisher
-    declared as the daemon declares it.  The values are placeholders: the
+    ``crank/sample`` of a payload shaped like the daemon's, through the daemon's
+    own :class:`~daq.publisher.Publisher`.  The values are placeholders: the
     point is the cost of the wake-ups and the puts, not the science."""
 
     def __init__(self, bus: can.BusABC, session: zenoh.Session, rig_id: str, dt: float = 1e-3):
         self.bus = bus
         self.dt = dt
-        self.pub = session.declare_publisher(
-            key(rig_id, "crank/sample"), encoding=zenoh.Encoding.APPLICATION_JSON,
-            congestion_control=zenoh.CongestionControl.DROP)
+        self.pub = Publisher(session, rig_id)
         self.samples = 0
         self.frames = 0
 
     def run(self, stop: threading.Event) -> None:
-        bus, put, dumps = self.bus, self.pub.put, orjson.dumps
+        bus, put = self.bus, self.pub.put_batch
         while not stop.is_set():
             m = bus.recv(timeout=0.05)
             if m is None:
@@ -125,9 +122,10 @@ class FloorLoop:
             self.frames += 1
             if m.arbitration_id == C.ENCODER:
                 i = self.samples
-                put(dumps({"seq": [i], "t": [i * self.dt], "torque": [0.0], "angle": [0.0],
-                           "flags": [0], "t_rx": arrival(m, time.time())}))
+                put("crank/sample", {"seq": [i], "t": [i * self.dt], "torque": [0.0],
+                                     "angle": [0.0], "flags": [0],
+                                     "t_rx": arrival(m, time.time())})
                 self.samples += 1
 
     def close(self) -> None:
-        self.pub.undeclare()
+        self.pub.close()
