@@ -25,6 +25,8 @@ import time
 
 import numpy as np
 
+from ergorig.cli_util import number
+
 
 def _work(mode: str, stop: threading.Event) -> None:
     while not stop.is_set():
@@ -66,8 +68,9 @@ def period_ms(mode: str, seconds: float) -> dict[str, float]:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.gil_handover",
                                 description=__doc__.split("\n\n")[0])
-    p.add_argument("--seconds", type=float, default=3.0, help="per case (default 3)")
-    p.add_argument("--switch-interval", type=float, default=None,
+    p.add_argument("--seconds", type=number(float, above=0), default=3.0,
+                   help="per case (default 3)")
+    p.add_argument("--switch-interval", type=number(float, above=0), default=None,
                    help="sys.setswitchinterval for the run, s (default: the interpreter's)")
     p.add_argument("--json", action="store_true", help="print JSON")
     a = p.parse_args(argv)

@@ -464,10 +464,11 @@ def run(seconds: float = 10.0, warmup: float = 2.0, seed: int = 1,
         if "ours" in live:
             res["ours_above_floor_cpu_fraction"] = (res["live_cpu_fraction"]
                                                     - res["floor_cpu_fraction"])
-            if "naive" in live:
-                res["naive_above_floor_over_ours"] = (
+            if "naive" in live and res["ours_above_floor_cpu_fraction"] > 0:
+                # What the two designs cost for the work they choose how to do.
+                res["naive_over_ours_above_floor"] = (
                     (res["naive_cpu_fraction"] - res["floor_cpu_fraction"])
-                    / max(res["ours_above_floor_cpu_fraction"], 1e-6))
+                    / res["ours_above_floor_cpu_fraction"])
     if "can_logger" in live and "ours_record_only" in live:
         res["can_logger_cpu_fraction"] = live["can_logger"]["cpu_fraction"]
         res["ours_record_only_cpu_fraction"] = live["ours_record_only"]["cpu_fraction"]

@@ -63,7 +63,7 @@ ROWS = (
     ("floor_cpu_fraction", "{:.3f}", "floor: recv per frame + one put per sample, nothing else"),
     ("naive_over_floor_cpu", "{:.1f}×", "naive ÷ floor: the most naive ÷ ours can be here"),
     ("ours_above_floor_cpu_fraction", "{:.3f}", "ours − floor: decode, derive, record, batches"),
-    ("naive_above_floor_over_ours", "{:.1f}×", "(naive − floor) ÷ (ours − floor)"),
+    ("naive_over_ours_above_floor", "{:.1f}×", "(naive − floor) ÷ (ours − floor)"),
     ("can_logger_cpu_fraction", "{:.3f}", "python-can Notifier + Logger CPU (cores)"),
     ("ours_record_only_cpu_fraction", "{:.3f}", "our daemon, recording only (cores)"),
     ("can_logger_over_ours_cpu", "{:.2f}×", "python-can logger ÷ ours (recording only)"),
