@@ -60,6 +60,7 @@ TWO_PI = 2 * math.pi
 
 
 _STOP = object()    # ends the slice thread
+SLICE_BACKLOG = 4   # slices queued for the slice thread at most (0.4 s in real time)
 
 
 #: The slice thread hands the GIL over after holding it this long (see Daemon._yield).
@@ -230,16 +231,27 @@ class Daemon:
         poll = 0.01 if control is not None else 0.05   # a brake to release needs a watchdog
         pending: list[can.Message] = []
         due = math.inf
-        slices: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        # Bounded: a slice thread that falls behind holds the receive loop back (and,
+        # as fast as possible, the simulator through the bus queue) instead of letting
+        # cycles, and so the road load's cadence, lag ever further behind the samples.
+        slices: queue.Queue[Any] = queue.Queue(maxsize=SLICE_BACKLOG)
         worker_error: list[BaseException] = []
         worker = threading.Thread(target=self._slices, args=(slices, worker_error),
                                   name="daq-slices", daemon=True)
         worker.start()
 
+        def put(item: Any) -> None:
+            while worker.is_alive():          # a slice thread that died takes nothing more
+                try:
+                    slices.put(item, timeout=0.1)
+                    return
+                except queue.Full:
+                    continue
+
         def hand_over(frames: list[can.Message]) -> None:
             if live is not None and self.index0 is None:
                 self.index0 = live.index0     # the live path saw the session's first sample
-            slices.put(frames)
+            put(frames)
 
         while not stop.is_set():
             now = clock()
@@ -280,19 +292,19 @@ class Daemon:
             if pending and (len(pending) >= 4096 or clock() >= due):
                 hand_over(pending)
                 pending = []
-            elif idle:
-                slices.put(None)    # heartbeats and status while the bus is quiet
+            elif idle and slices.empty():
+                put(None)           # heartbeats and status while the bus is quiet
             if worker_error:
                 break
         if pending:
             hand_over(pending)
-        slices.put(_STOP)
+        put(_STOP)
         worker.join()
         if worker_error:
             raise worker_error[0]
         self.finish()
 
-    def _slices(self, q: queue.SimpleQueue[Any], errors: list[BaseException]) -> None:
+    def _slices(self, q: queue.Queue[Any], errors: list[BaseException]) -> None:
         """The slice thread: the vectorised path and the housekeeping, off the receive loop."""
         while True:
             item = q.get()
