@@ -69,14 +69,28 @@ def test_rider_page_in_headless_chromium_during_a_live_session(tmp_path: Path):
             except (OSError, StopIteration):
                 time.sleep(0.1)
         assert page is not None, "Chromium did not open the page"
-        time.sleep(5.0)      # the trial is recording; the page follows it over SSE
-        shown = asyncio.run(_evaluate(page["webSocketDebuggerUrl"], """JSON.stringify({
-            cadence: document.getElementById('cadence').textContent,
-            target: document.getElementById('target').textContent,
-            band: document.getElementById('band').className,
-            elapsed: document.getElementById('elapsed').textContent,
-            remaining: document.getElementById('remaining').textContent,
-            power: document.getElementById('power').textContent})"""))
+        # Readiness, not a fixed wait: the page follows the recording trial over SSE;
+        # read it once it shows a cadence and a running clock (the test's timeout
+        # bounds a page that never does).
+        shown = None
+        while th.is_alive():
+            try:
+                shown = asyncio.run(_evaluate(page["webSocketDebuggerUrl"],
+                                              """JSON.stringify({
+                    cadence: document.getElementById('cadence').textContent,
+                    target: document.getElementById('target').textContent,
+                    band: document.getElementById('band').className,
+                    elapsed: document.getElementById('elapsed').textContent,
+                    remaining: document.getElementById('remaining').textContent,
+                    power: document.getElementById('power').textContent})"""))
+            except KeyError:          # the page's script has not run yet
+                time.sleep(0.2)
+                continue
+            now = json.loads(shown)
+            if now["cadence"].replace(".", "", 1).isdigit() and now["elapsed"] not in \
+                    ("0:00", "0:01", "0:02") and now["power"].endswith(" W"):
+                break
+            time.sleep(0.2)
     finally:
         browser.terminate()
         browser.wait(timeout=20)
