@@ -1,8 +1,13 @@
 """Calibration files: versioned YAML, validated, hashed, with an age limit.
 
 A file holds one rig's calibrations (any of ``pot``, ``stiffness``, ``tare``,
-``tdc``) with who made them and when.  Its content hash (SHA-256 of the
-exact bytes) is recorded in every recording that used it.
+``tdc``), each section with who made it and when (its own ``date`` and
+``operator``), so that a fresh tare never makes an old pot curve look new.
+The top-level ``date`` is when the file last changed; a section without a
+date of its own (files written before sections were dated) is as old as the
+file says, and :meth:`LoadedCalibration.undated` names it.  Ages are checked
+per section, where the section is used.  The content hash (SHA-256 of the
+exact bytes) is recorded in every recording that used the file.
 """
 
 from __future__ import annotations
@@ -29,7 +34,17 @@ class FitQuality(StrictModel):
     n_points: int | None = Field(None, ge=0)
 
 
-class PotCalibration(StrictModel):
+SECTIONS = ("pot", "stiffness", "tare", "tdc")
+
+
+class Section(StrictModel):
+    """What every section carries: when it was measured, and by whom."""
+
+    date: dt.datetime | None = None
+    operator: str | None = None
+
+
+class PotCalibration(Section):
     form: str
     coefficients: list[float]
     valid_range_V: tuple[float, float] = (0.0, 5.0)
@@ -50,17 +65,17 @@ class PotCalibration(StrictModel):
         return self
 
 
-class StiffnessCalibration(StrictModel):
+class StiffnessCalibration(Section):
     K_Eff: float = Field(gt=0, le=1e7)
     r2: float | None = Field(None, ge=-1, le=1)
     hysteresis_Nm: float | None = Field(None, ge=0)
 
 
-class TareCalibration(StrictModel):
+class TareCalibration(Section):
     offsets_N: tuple[float, float, float, float]  # right normal, right tangential, left n, left t
 
 
-class TdcCalibration(StrictModel):
+class TdcCalibration(Section):
     offset_deg: float = Field(ge=-180, le=180)
 
 
@@ -88,9 +103,11 @@ class LoadedCalibration:
     """A validated calibration file, with its hash; implements the daemon's
     ``TEffCalibration`` protocol."""
 
-    def __init__(self, model: CalibrationFile, source_name: str, source_text: str):
+    def __init__(self, model: CalibrationFile, source_name: str, source_text: str,
+                 source_path: str | None = None):
         self.model = model
         self.source_name = source_name
+        self.source_path = source_path or source_name
         self.source_text = source_text
         self.content_hash = "sha256:" + hashlib.sha256(source_text.encode()).hexdigest()
 
@@ -109,22 +126,59 @@ class LoadedCalibration:
     def tdc_offset_deg(self) -> float | None:
         return self.model.tdc.offset_deg if self.model.tdc is not None else None
 
-    def age_days(self, now: dt.datetime | None = None) -> float:
+    def section_date(self, section: str | None = None) -> dt.datetime:
+        """When ``section`` was measured (the file's date for an undated one, or for None)."""
+        own = getattr(self.model, section).date if section and getattr(self.model, section) \
+            else None
+        d = own or self.model.date
+        return d if d.tzinfo else d.replace(tzinfo=dt.UTC)
+
+    def age_days(self, section: str | None = None, now: dt.datetime | None = None) -> float:
         now = now or dt.datetime.now(dt.UTC)
-        d = self.model.date if self.model.date.tzinfo else self.model.date.replace(tzinfo=dt.UTC)
-        return (now - d).total_seconds() / 86400.0
+        return (now - self.section_date(section)).total_seconds() / 86400.0
+
+    def present(self) -> list[str]:
+        return [n for n in SECTIONS if getattr(self.model, n) is not None]
+
+    def undated(self) -> list[str]:
+        """Sections without a date of their own (their age is the file's)."""
+        return [n for n in self.present() if getattr(self.model, n).date is None]
+
+    def check_age(self, max_age_days: float, sections: tuple[str, ...] = SECTIONS,
+                  uncalibrated_option: bool = False) -> None:
+        """Refuse an expired (or future-dated) section among those in use."""
+        alt = ", or start with --uncalibrated" if uncalibrated_option else ""
+        for name in sections:
+            if getattr(self.model, name) is None:
+                continue
+            age = self.age_days(name)
+            where = f"{name}.date" if getattr(self.model, name).date else "date"
+            if age > max_age_days:
+                raise CalibrationError(
+                    f"{self.source_path} [{where}]: the {name} calibration is {age:.0f} days "
+                    f"old, older than the limit of {max_age_days:g} days (recalibrate it: "
+                    f"`ergorig calibrate {name}`{alt})")
+            if age < -1:
+                raise CalibrationError(f"{self.source_path} [{where}]: the {name} calibration's "
+                                       f"date {self.section_date(name)} is in the future")
 
 
 def load_calibration(path: str | Path, rig_id: str | None = None,
-                     max_age_days: float | None = None, require_pot: bool = True
+                     max_age_days: float | None = None, require_pot: bool = True,
+                     sections: tuple[str, ...] = SECTIONS, uncalibrated_option: bool = False
                      ) -> LoadedCalibration:
-    """Load and check a calibration file; every problem is a CalibrationError."""
+    """Load and check a calibration file; every problem is a CalibrationError.
+
+    With ``max_age_days``, each of ``sections`` present in the file (those the
+    caller uses) must be younger than that.  ``uncalibrated_option``: the
+    caller has ``--uncalibrated``, and the messages offer it."""
+    alt = ", or start with --uncalibrated" if uncalibrated_option else ""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise CalibrationError(f"{p}: calibration file not found (run `ergorig calibrate pot`, "
-                               "or start with --uncalibrated)") from None
+                               f"{alt})") from None
     except (OSError, UnicodeDecodeError) as e:
         raise CalibrationError(f"{p}: cannot read: {e}") from None
     try:
@@ -137,18 +191,12 @@ def load_calibration(path: str | Path, rig_id: str | None = None,
         model = validate(CalibrationFile, data, str(p))
     except ConfigError as e:
         raise CalibrationError(str(e)) from None
-    cal = LoadedCalibration(model, p.name, text)
+    cal = LoadedCalibration(model, p.name, text, str(p))
     if rig_id is not None and model.rig_id != rig_id:
         raise CalibrationError(f"{p} [rig_id]: calibration is for rig {model.rig_id!r}, "
                                f"this rig is {rig_id!r}")
     if require_pot and model.pot is None:
         raise CalibrationError(f"{p} [pot]: no potentiometer calibration in this file")
     if max_age_days is not None:
-        age = cal.age_days()
-        if age > max_age_days:
-            raise CalibrationError(f"{p} [date]: calibration is {age:.0f} days old, older than "
-                                   f"the limit of {max_age_days:g} days (recalibrate, or "
-                                   "start with --uncalibrated)")
-        if age < -1:
-            raise CalibrationError(f"{p} [date]: calibration date {model.date} is in the future")
+        cal.check_age(max_age_days, sections, uncalibrated_option)
     return cal

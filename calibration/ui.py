@@ -7,38 +7,68 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from calibration.wizard import PlanPoint, Point, Result
+from calibration.wizard import PlanPoint, Point, Result, format_value
+from pipeline.errors import CalibrationError
 
 
 class ConsoleOperator:
-    """Prompts on the terminal; answers are typed (Enter, a/r/q, s)."""
+    """Prompts on the terminal; answers are typed (Enter, a/r/q, s).
+
+    On a terminal the wait for steady state redraws one line in place.  When
+    answers come from a pipe instead, the wizard says so before the first step,
+    and the end of the input stops it cleanly (nothing written) rather than
+    being taken for an answer."""
 
     def __init__(self, console: Any, ask: Callable[[str], str] = input,
-                 act: Callable[[PlanPoint], int | None] | None = None):
+                 act: Callable[[PlanPoint], int | None] | None = None,
+                 interactive: bool | None = None):
         self.c = console
         self.ask = ask
         self.act = act            # the virtual rig's operator, when there is no rig to touch
-        self._last = -1.0
+        self._last: tuple[str, float] | None = None
+        self._line_open = False
+        self.interactive = sys.stdin.isatty() if interactive is None else interactive
+        if not self.interactive:
+            self.c.print("note: standard input is not a terminal; answers are read from it "
+                         "line by line, and if it ends before the last step the wizard stops "
+                         "and writes nothing", highlight=False)
 
     def _input(self, prompt: str) -> str:
+        self._close_line()
         try:
             return self.ask(prompt).strip().lower()
         except EOFError:
-            return "q"
+            raise CalibrationError("standard input ended before the wizard finished: nothing "
+                                   "was written (run it at a terminal, or --scripted PLAN for "
+                                   "an unattended virtual run)") from None
+
+    def _close_line(self) -> None:
+        if self._line_open:
+            self.c.file.write("\n")
+            self._line_open = False
 
     def instruct(self, step: int, total: int, text: str, point: PlanPoint) -> int | None:
         self.c.print(f"\n[bold]Step {step}/{total}[/]: {text}.")
         self._input("Press Enter when ready (Ctrl-C aborts, nothing is written) ")
-        self._last = -1.0
+        self._last = None
         return self.act(point) if self.act else None
 
     def progress(self, text: str, fraction: float) -> None:
-        if fraction != self._last:
-            self._last = fraction
-            bar = "#" * int(20 * min(max(fraction, 0.0), 1.0))
-            self.c.print(f"  waiting for steady state [{bar:<20}] {text}", highlight=False)
+        prev, self._last = self._last, (text, fraction)
+        if prev == self._last:
+            return
+        bar = "#" * int(20 * min(max(fraction, 0.0), 1.0))
+        line = f"  waiting for steady state [{bar:<20}] {text}"
+        if self.c.is_terminal:
+            # One line, redrawn in place (carriage return, clear to end of line).
+            self.c.file.write("\r\x1b[2K" + line[: max(self.c.width - 1, 20)])
+            self.c.file.flush()
+            self._line_open = True
+        elif prev is None or prev[1] != fraction:
+            self.c.print(line, highlight=False)
 
     def review_point(self, point: Point) -> str:
+        self._close_line()
         self.c.print(f"  measured: {point.detail}", highlight=False)
         while True:
             a = self._input("  [a]ccept, [r]edo or [q]uit? [a] ") or "a"
@@ -46,6 +76,7 @@ class ConsoleOperator:
                 return {"a": "accept", "r": "redo", "q": "quit"}[a[0]]
 
     def problem(self, message: str) -> str:
+        self._close_line()
         self.c.print(f"  [red]problem:[/] {message}")
         while True:
             a = self._input("  [r]edo this point, [s]kip it, or [q]uit? [r] ") or "r"
@@ -53,7 +84,8 @@ class ConsoleOperator:
                 return {"r": "redo", "s": "skip", "q": "quit"}[a[0]]
 
     def confirm_write(self, summary: str) -> bool:
-        self.c.print(summary)
+        self._close_line()
+        self.c.print(summary, highlight=False)
         return (self._input("Write the calibration file? [Y/n] ") or "y")[0] == "y"
 
 
@@ -87,12 +119,12 @@ def review_table(result: Result) -> Any:
     t = Table(title=f"{result.kind} calibration points")
     keys = list(result.points[0].values) if result.points else []
     for k in ["#", *keys]:
-        t.add_column(k)
+        t.add_column(k, justify="right")
     res = result.fit.get("residuals_Nm")
     if res:
         t.add_column("residual (N·m)")
     for i, p in enumerate(result.points):
-        row = [str(i + 1), *(f"{p.values[k]:.4g}" for k in keys)]
+        row = [str(i + 1), *(format_value(k, p.values[k]) for k in keys)]
         if res:
             row.append(f"{res[i]:+.3f}")
         t.add_row(*row)

@@ -1,7 +1,7 @@
 """The calibration wizard: steps, live data over Zenoh, steady state, fit, file.
 
 The wizard never opens the bus: it subscribes to the running daemon's
-topics (``ergorig/<rig>/**``).  What happens at the rig between steps is an
+topics (``ergorig/<rig>/<topic>``).  What happens at the rig between steps is an
 :class:`Operator`'s business — a person at a terminal
 (:class:`ConsoleOperator`), or, on the virtual rig, a virtual operator that
 turns the simulated brake and tells the simulated rider what to do.
@@ -15,12 +15,14 @@ Ctrl-C leaves no half-written file.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
 import math
 import os
 import tempfile
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,7 +33,7 @@ import orjson
 import yaml
 from pydantic import Field
 
-from calibration.files import load_calibration
+from calibration.files import SECTIONS, load_calibration
 from pipeline import calfit
 from pipeline.config import StrictModel, read_yaml, validate
 from pipeline.cycles import segment_cycles
@@ -39,6 +41,11 @@ from pipeline.errors import CalibrationError
 
 Kind = Literal["pot", "stiffness", "tare", "tdc"]
 POT_RANGE_V = (0.05, 6.4)
+# The topics a measurement reads, and how much of each the wizard keeps at most:
+# 3 minutes at 1 kHz covers a point's settling and its longest wait (40 cycles at 20 rpm).
+WIZARD_TOPICS = ("crank/angle", "crank/torque", "load/t_eff", "pedals")
+MAX_WINDOW_SAMPLES = 180_000
+FILE_MODE = 0o640     # a calibration file: the operator writes, the daemon's group reads
 
 
 # --------------------------------------------------------------------------- plans
@@ -57,6 +64,8 @@ class Plan(StrictModel):
                                  "the first and last steady cycle (a rider still settling)")
     max_wait_cycles: int = Field(40, ge=5, le=1000, description="give up waiting for steady "
                                                                   "pedalling after this many")
+    max_wait_s: float = Field(120.0, gt=0, le=600, description="give up on a point that has "
+                              "not settled after this much recorded time (any kind)")
     hold_s: float = Field(1.0, gt=0, le=30, description="steady hold per stiffness/tare/tdc point")
     points: list[PlanPoint] = Field(default_factory=list)
 
@@ -65,7 +74,9 @@ DEFAULT_PLANS: dict[str, dict[str, Any]] = {
     "pot": {"kind": "pot", "points": [
         {"brake_level": lv, "cadence_rpm": c}
         # Up the brake at 60 rpm, then down it at 90: small changes between points.
-        for c, lvs in ((60, (2, 3.5, 5, 6.5, 8, 9.5)), (90, (9.5, 8, 6.5, 5, 3.5, 2)))
+        # Levels 2–12 span about 6–36 N·m on the paper's rig: Table 1's 20.7 and
+        # 28.7 N·m with margin either side.
+        for c, lvs in ((60, (2, 4, 6, 8, 10, 12)), (90, (12, 10, 8, 6, 4, 2)))
         for lv in lvs]},
     "stiffness": {"kind": "stiffness", "points": [
         {"torque_Nm": t} for t in (0, 10, 20, 30, 40, 50, 40, 30, 20, 10, 0)]},
@@ -98,47 +109,97 @@ def instruction(kind: str, p: PlanPoint) -> str:
 
 # --------------------------------------------------------------------------- data
 class RigLink:
-    """Everything the daemon publishes for one rig, gathered for the wizard."""
+    """What the wizard needs of the daemon's stream for one rig, in bounded buffers.
 
-    def __init__(self, session: Any, rig_id: str):
+    Only the topics a measurement reads are kept (:data:`WIZARD_TOPICS`), as
+    one numpy chunk per received batch.  :meth:`forget_before` drops what the
+    current point no longer needs (the wizard calls it at each new point), and
+    no topic ever holds more than ``max_samples``: memory stays flat however
+    long a calibration runs, and each poll costs the window, not the history.
+    """
+
+    def __init__(self, session: Any, rig_id: str, max_samples: int = MAX_WINDOW_SAMPLES):
         self.rig_id = rig_id
+        self.max_samples = max_samples
         self._lock = threading.Lock()
-        self.cols: dict[str, dict[str, list]] = {}
+        self._chunks: dict[str, deque[dict[str, np.ndarray]]] = {t: deque() for t in WIZARD_TOPICS}
+        self._held: dict[str, int] = dict.fromkeys(WIZARD_TOPICS, 0)
+        self._from_seq = 0
+        self._latest_seq = -1
         self.status: dict[str, Any] = {}
         self.last_rx = 0.0
-        self._sub = session.declare_subscriber(f"ergorig/{rig_id}/**", self._on)
+        # One subscription per topic read: the daemon's other streams never reach us.
+        self._subs = [session.declare_subscriber(f"ergorig/{rig_id}/{t}", self._on)
+                      for t in (*WIZARD_TOPICS, "status")]
 
     def _on(self, s: Any) -> None:
-        topic = str(s.key_expr).split("/", 2)[2]
-        msg = orjson.loads(s.payload.to_bytes())
-        with self._lock:
-            self.last_rx = time.monotonic()
-            if topic == "status":
+        self.ingest(str(s.key_expr).split("/", 2)[2], s.payload.to_bytes())
+
+    def ingest(self, topic: str, payload: bytes | dict[str, Any]) -> None:
+        """One message of the daemon's, as received (JSON bytes) or decoded."""
+        if topic != "status" and topic not in self._chunks:
+            with self._lock:
+                self.last_rx = time.monotonic()
+            return
+        msg = orjson.loads(payload) if isinstance(payload, bytes) else payload
+        if topic == "status":
+            with self._lock:
+                self.last_rx = time.monotonic()
                 if "event" not in msg:
                     self.status = msg
+            return
+        chunk: dict[str, np.ndarray] = {}
+        for k, v in msg.items():
+            try:
+                chunk[k] = np.asarray(v if isinstance(v, list) else [v], dtype=float)
+            except (TypeError, ValueError):
+                continue        # a non-numeric field: the wizard reads none
+        if "seq" not in chunk or not chunk["seq"].size:
+            return
+        n = min(len(v) for v in chunk.values())
+        chunk = {k: v[:n] for k, v in chunk.items()}
+        with self._lock:
+            self.last_rx = time.monotonic()
+            if topic == "crank/torque":
+                self._latest_seq = max(self._latest_seq, int(chunk["seq"][-1]))
+            if chunk["seq"][-1] < self._from_seq:
                 return
-            if topic == "crank/sample":
-                return
-            store = self.cols.setdefault(topic, {})
-            for k, v in msg.items():
-                store.setdefault(k, []).extend(v if isinstance(v, list) else [v])
+            q = self._chunks[topic]
+            q.append(chunk)
+            self._held[topic] += n
+            while self._held[topic] - len(q[0]["seq"]) >= self.max_samples:
+                self._held[topic] -= len(q.popleft()["seq"])
+
+    def forget_before(self, seq: int) -> None:
+        """The current point starts at ``seq``: drop every batch wholly before it."""
+        with self._lock:
+            self._from_seq = seq
+            for topic, q in self._chunks.items():
+                while q and q[0]["seq"][-1] < seq:
+                    self._held[topic] -= len(q.popleft()["seq"])
+
+    def held_samples(self) -> int:
+        """Samples held over all topics (bounded by ``max_samples`` per topic)."""
+        with self._lock:
+            return sum(self._held.values())
 
     def arrays(self, topic: str, since_seq: int = 0) -> dict[str, np.ndarray]:
         with self._lock:
-            d = {k: np.array(v, dtype=float) for k, v in self.cols.get(topic, {}).items()}
-        if not d or "seq" not in d:
+            chunks = list(self._chunks.get(topic, ()))
+        if not chunks:
             return {}
-        n = min(len(v) for v in d.values())
-        keep = d["seq"][:n] >= since_seq
-        return {k: v[:n][keep] for k, v in d.items()}
+        keys = set.intersection(*(set(c) for c in chunks))
+        d = {k: np.concatenate([c[k] for c in chunks]) for k in keys}
+        keep = d["seq"] >= since_seq
+        return {k: v[keep] for k, v in d.items()}
 
     def latest_seq(self) -> int:
         with self._lock:
-            s = self.cols.get("crank/torque", {}).get("seq")
-            return int(s[-1]) if s else -1
+            return self._latest_seq
 
     def close(self) -> None:
-        self._sub.undeclare()
+        for sub in self._subs:
+            sub.undeclare()
 
 
 # --------------------------------------------------------------------------- points
@@ -275,7 +336,41 @@ def tdc_point(link: RigLink, since: int, plan: Plan) -> Point | Wait:
         return Wait("hold the crank still", 0.5)
     current = float(link.status.get("tdc_offset_deg") or 0.0)
     reading = float(_wrap180(a["value"][0] + np.mean(dev) + current))
-    return Point({"offset_deg": reading}, f"encoder reads {reading:.3f}° at TDC")
+    return Point({"offset_deg": reading},
+                 f"encoder reads {format_value('offset_deg', reading)}° at TDC")
+
+
+# --------------------------------------------------------------------------- display
+# Decimals per quantity, fine enough for what a point resolves (a 0.2° deflection
+# at a stiffness point, a millivolt of pot): one format everywhere it is shown.
+_DECIMALS = {"pot_V": 3, "T_Eff_Nm": 2, "cadence_rpm": 1, "cadence_change_rpm": 2,
+             "angle_deg": 3, "torque_Nm": 2, "offset_deg": 3, "fn_r": 2, "ft_r": 2,
+             "fn_l": 2, "ft_l": 2, "K_Eff": 0, "r2": 4, "hysteresis_Nm": 2,
+             "validation_error_pct_fs": 2}
+
+
+def format_value(key: str, value: float) -> str:
+    """A point's or a fit's number as the wizard shows it (no ``-0.000``, no ``e-12``)."""
+    d = _DECIMALS.get(key, 3)
+    text = f"{value:+.{d}f}" if key == "cadence_change_rpm" else f"{value:.{d}f}"
+    if float(text) == 0.0:
+        text = f"{0.0:.{d}f}"
+    return text
+
+
+def fit_summary(fit: dict[str, Any]) -> str:
+    """The fit's headline numbers, one line, for the review before writing."""
+    parts = []
+    for k, v in fit.items():
+        if k == "form":
+            parts.append(f"form {v}")
+        elif k == "offsets_N":
+            parts.append("offsets " + ", ".join(f"{x:+.2f}" for x in v) + " N")
+        elif k in ("validation_error_pct_fs", "r2", "K_Eff", "hysteresis_Nm", "offset_deg"):
+            unit = {"validation_error_pct_fs": " % FS", "K_Eff": " N·m/rad",
+                    "hysteresis_Nm": " N·m", "offset_deg": "°"}.get(k, "")
+            parts.append(f"{k} {format_value(k, v)}{unit}")
+    return ", ".join(parts)
 
 
 # --------------------------------------------------------------------------- operator
@@ -319,6 +414,8 @@ class Wizard:
 
     def _measure(self, kind: str, since: int, plan: Plan) -> Point:
         t0 = self.clock()
+        self.link.forget_before(since)
+        limit = since + round(plan.max_wait_s * 1000)
         while True:
             if self.clock() - max(self.link.last_rx, t0) > self.no_data_timeout_s:
                 raise CalibrationError(
@@ -336,7 +433,14 @@ class Wizard:
             else:
                 r = tdc_point(self.link, since, plan)
             if isinstance(r, Point):
+                # The poll may land after the last cycle; show the count complete.
+                self.op.progress(f"{plan.cycles}/{plan.cycles} whole cycles, steady"
+                                 if kind == "pot" else f"held {plan.hold_s:g} s, steady", 1.0)
                 return r
+            if self.link.latest_seq() > limit:
+                raise CalibrationError(
+                    f"the point did not settle within {plan.max_wait_s:g} s ({r.why}); "
+                    "check the rig and redo it")
             self.op.progress(r.why, r.progress)
             time.sleep(0.1)
 
@@ -439,18 +543,30 @@ def write_file(path: Path, rig_id: str, operator: str, result: Result,
                ) -> str:
     """Merge the new section into the file, atomically; returns its content hash."""
     doc: dict[str, Any] = dict(previous or {})
-    doc.update({"schema_version": 1, "rig_id": rig_id,
-                "date": dt.datetime.now(dt.UTC).replace(microsecond=0).isoformat(),
-                "operator": operator})
+    now = dt.datetime.now(dt.UTC).replace(microsecond=0).isoformat()
+    if previous:
+        # Sections written before sections were dated keep the date the file had
+        # then, so that this run's date is not taken for theirs.
+        for name in SECTIONS:
+            sec = doc.get(name)
+            if isinstance(sec, dict) and "date" not in sec and name != result.kind:
+                doc[name] = {"date": previous.get("date"), **sec}
+    doc.update({"schema_version": 1, "rig_id": rig_id, "date": now, "operator": operator})
     if sensor_ids:
         doc["sensor_ids"] = {**doc.get("sensor_ids", {}), **sensor_ids}
-    doc[result.kind] = result.section
+    doc[result.kind] = {"date": now, "operator": operator, **result.section}
     text = yaml.safe_dump(doc, sort_keys=False)
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.exists() and previous is None:
         os.replace(path, path.with_name(path.name + ".bad"))
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
+        # 0640, in the group the file had: the daemon (user ergorig, in that group)
+        # reads what an operator writes, and nobody else does.
+        os.fchmod(fd, FILE_MODE)
+        if path.exists():
+            with contextlib.suppress(OSError):
+                os.fchown(fd, -1, path.stat().st_gid)
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
             f.flush()

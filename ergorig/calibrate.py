@@ -11,6 +11,7 @@ This module may import :mod:`sim_hw` for that reason.
 from __future__ import annotations
 
 import contextlib
+import math
 import tempfile
 import threading
 import uuid
@@ -22,11 +23,21 @@ import can
 
 from calibration import ui
 from calibration.files import load_calibration
-from calibration.wizard import PlanPoint, RigLink, Wizard, load_plan, read_existing, write_file
+from calibration.wizard import (
+    PlanPoint,
+    RigLink,
+    Wizard,
+    fit_summary,
+    load_plan,
+    read_existing,
+    write_file,
+)
 from daq.config import RigConfig, ZenohConfig
 from daq.publisher import open_session
 from ergorig.session import daemon_session, free_loopback_port
 from pipeline.config import load_config
+
+SIM_PACE = 3.0     # times real time, at most, for the calibration's virtual rig
 
 
 @contextlib.contextmanager
@@ -41,8 +52,10 @@ def virtual_rig(sim_config: str | None, rig_id: str, workdir: Path, kind: str,
 
     sim = load_sim_config(sim_config, {"rig_id": rig_id})
     ep = f"tcp/127.0.0.1:{free_loopback_port()}"
+    # Nothing records: the wizard reads the live stream, and no one reads a file.
     cfg = RigConfig(rig_id=rig_id, zenoh={"listen": [ep]}, live_path=False,
-                    recording={"directory": str(workdir), "condition": "calibration"},
+                    recording={"enabled": False, "directory": str(workdir),
+                               "condition": "calibration"},
                     bus={"send_status": False})
     rig = VirtualRig(sim, crank_length=cfg.crank_length_m, keep_truth=False)
     ch = f"cal-{uuid.uuid4().hex[:8]}"
@@ -50,7 +63,9 @@ def virtual_rig(sim_config: str | None, rig_id: str, workdir: Path, kind: str,
     sbus = can.Bus(interface="virtual", channel=ch)
     stop = threading.Event()       # the daemon
     sim_stop = threading.Event()   # the simulator stops first, while the daemon still drains
-    runner = SimRunner(rig, sbus, realtime=False, stop=sim_stop, block=20)
+    # Paced: the wizard must see every batch the daemon publishes, and a rig
+    # simulated faster than its subscriber reads only fills Zenoh's queues.
+    runner = SimRunner(rig, sbus, realtime=False, stop=sim_stop, block=20, pace=SIM_PACE)
     lock = threading.Lock()
 
     def act(p: PlanPoint) -> int | None:
@@ -60,7 +75,7 @@ def virtual_rig(sim_config: str | None, rig_id: str, workdir: Path, kind: str,
             elif kind == "tare":
                 rig.hold(0.0)            # feet off, cranks still
             elif p.torque_Nm is not None:
-                rig.hold(p.torque_Nm)
+                rig.hold(p.torque_Nm, math.pi / 2)   # right crank horizontal, forward
             elif p.brake_level is not None or p.cadence_rpm is not None:
                 rig.release()
                 if p.brake_level is not None:
@@ -126,11 +141,7 @@ def run(kind: str, *, rig_id: str, config: str | None, out: str | None, plan_pat
         console.print(ui.review_table(result))
         for w in result.warnings:
             console.print(f"[yellow]warning:[/] {w}")
-    summary = "  ".join(f"{k}={v:.5g}" if isinstance(v, float) else f"{k}={v}"
-                        for k, v in result.fit.items()
-                        if k in ("form", "validation_error_pct_fs", "r2", "K_Eff",
-                                 "hysteresis_Nm", "offset_deg"))
-    if not op.confirm_write(f"fit: {summary}\nfile: {target}"):
+    if not op.confirm_write(f"fit: {fit_summary(result.fit)}\nfile: {target}"):
         out_d["file"] = None
         return out_d
     out_d["file"] = str(target)

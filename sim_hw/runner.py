@@ -4,7 +4,8 @@ Real-time mode paces frames on the 1 kHz sample clock (frames of sample k
 are sent at t_start + (k+1)·1 ms, as hardware sends a sample once it has
 been measured).  As-fast-as-possible mode sends blocks back to back with
 simulated timestamps; a bounded receive queue on the daemon's side gives
-back-pressure.
+back-pressure; ``pace`` caps it at that many times real time, for a consumer
+that must see every batch (the calibration wizard's live subscription).
 """
 
 from __future__ import annotations
@@ -26,8 +27,9 @@ log = logging.getLogger(__name__)
 class SimRunner(threading.Thread):
     def __init__(self, rig: VirtualRig, bus: can.BusABC, *, realtime: bool = True,
                  duration_s: float | None = None, stop: threading.Event | None = None,
-                 block: int | None = None):
+                 block: int | None = None, pace: float | None = None):
         super().__init__(name="virtual-rig", daemon=True)
+        self.pace = pace
         self.rig = rig
         self.bus = bus
         self.realtime = realtime
@@ -75,6 +77,10 @@ class SimRunner(threading.Thread):
                 for f in frames:
                     f.timestamp += shift
             else:
+                if self.pace is not None:
+                    ahead = start + (k + n) * DT / self.pace - time.perf_counter()
+                    if ahead > 0:
+                        time.sleep(ahead)
                 frames = self.rig.step_block(n)
             if self.injector is not None:
                 frames = self.injector.apply(frames, k)

@@ -144,12 +144,12 @@ def _link_with(t: np.ndarray, rpm: np.ndarray, torque: float, pot_v: float) -> R
     link = RigLink(_Session(), "virtual")
     theta = np.cumsum(rpm * 2 * np.pi / 60 * 0.001)
     seq = np.arange(len(t))
-    link.cols["crank/angle"] = {"seq": list(seq), "t": list(t),
-                                "value": list(np.degrees(theta) % 360)}
-    link.cols["crank/torque"] = {"seq": list(seq), "t": list(t), "value": [torque] * len(t)}
+    link.ingest("crank/angle", {"seq": list(seq), "t": list(t),
+                                "value": list(np.degrees(theta) % 360)})
+    link.ingest("crank/torque", {"seq": list(seq), "t": list(t), "value": [torque] * len(t)})
     pt = t[::10]
-    link.cols["load/t_eff"] = {"seq": list(seq[::10]), "t": list(pt), "value": [None] * len(pt),
-                               "pot_V": [pot_v] * len(pt)}
+    link.ingest("load/t_eff", {"seq": list(seq[::10]), "t": list(pt), "value": [None] * len(pt),
+                               "pot_V": [pot_v] * len(pt)})
     return link
 
 

@@ -18,7 +18,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "wizard talks to the running daemon over Zenoh and never opens the bus.  "
                     "--virtual runs against a virtual rig started here; --scripted PLAN runs "
                     "unattended on it.  See docs/calibration.md.")
-    p.add_argument("kind", choices=["pot", "stiffness", "tare", "tdc"])
+    p.add_argument("kind", choices=["pot", "stiffness", "tare", "tdc"],
+                   help="pot: potentiometer → T_Eff; stiffness: K_Eff with the rear wheel locked; "
+                        "tare: pedal force offsets; tdc: the encoder's top-dead-centre offset")
     p.add_argument("--rig", required=True, metavar="ID", help="rig id (as in the rig config)")
     p.add_argument("--config", metavar="F", help="rig config YAML (I_Eff, calibration.file)")
     p.add_argument("--out", metavar="F", help="calibration file to update (default: "
@@ -30,11 +32,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "settings (true pot curve, wind friction, stiffness)")
     p.add_argument("--connect", metavar="EP", help="the daemon's Zenoh endpoint "
                    "(default: the config's zenoh.listen)")
-    p.add_argument("--operator", default=None, help="name recorded in the file")
+    p.add_argument("--operator", default=None, help="name recorded in the file (default: the "
+                   "login name)")
     p.add_argument("--new", action="store_true",
                    help="start a fresh file if the existing one is corrupt (kept as .bad)")
     p.add_argument("--report", metavar="DIR", help="write the fit/residual plot here")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
 
