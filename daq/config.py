@@ -42,8 +42,9 @@ class RecordingConfig(StrictModel):
     flush_interval_s: float = Field(1.0, gt=0.05, le=10.0,
                                     description="a crash loses at most about this much")
     compression: Literal["zstd", "lz4", "none"] = "zstd"
-    subject: str = ""
-    condition: str = ""
+    # Ids that become part of a file name: no separators, no "..", no spaces.
+    subject: str = Field("", pattern=r"^([A-Za-z0-9][A-Za-z0-9_.+-]{0,63})?$")
+    condition: str = Field("", pattern=r"^([A-Za-z0-9][A-Za-z0-9_.+-]{0,63})?$")
     filename: str | None = Field(None, pattern=r"^[A-Za-z0-9_.-]{1,120}$", description="exact "
                                  "file stem (a study session names its trials); never overwrites")
     extra: dict[str, str] = Field(default_factory=dict, description="more metadata (study, "

@@ -138,7 +138,9 @@ class ControlServer:
         elif cmd == "setpoint":
             _only(body, {"T_Eff_Nm"})
             v = body.get("T_Eff_Nm")
-            if v is not None and not (isinstance(v, int | float) and 0 <= v <= 100):
+            # A JSON true is not 1 N·m: booleans are refused, as are NaN and infinities.
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)
+                                  or not 0 <= v <= 100):
                 raise ConfigError(f"setpoint: T_Eff_Nm {v!r} outside 0–100 N·m")
             ctl.set_setpoint(None if v is None else float(v))
         elif cmd == "scenario":
@@ -161,6 +163,22 @@ def _reason(e: BaseException) -> str:
     return str(e)
 
 
+def endpoint_listening(endpoint: str, timeout: float = 1.0) -> bool:
+    """Whether a TCP (or TLS) Zenoh endpoint accepts a connection at all: tells
+    "nothing there" from "there, but refused us"."""
+    import socket
+
+    proto, _, addr = endpoint.partition("/")
+    host, _, port = addr.rpartition(":")
+    if proto not in ("tcp", "tls") or not port.isdigit():
+        return True          # not a kind we can probe: let the caller's reason stand
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            return True
+    except OSError:
+        return False
+
+
 def request(connect: str, rig_id: str, command: str, body: dict[str, Any] | None,
             user: str | None, password: str | None, timeout: float = 3.0,
             opener: Callable[[zenoh.Config], zenoh.Session] = zenoh.open) -> dict[str, Any]:
@@ -168,8 +186,13 @@ def request(connect: str, rig_id: str, command: str, body: dict[str, Any] | None
     try:
         s = opener(client_config(connect, user, password))
     except Exception as e:
-        return {"accepted": False, "reason": f"cannot connect to {connect}: {e} (without valid "
-                "credentials the control session refuses the connection)", "refused_by": "auth"}
+        if not endpoint_listening(connect):
+            return {"accepted": False, "reason": f"nothing is listening at {connect} (is the "
+                    "daemon running, with control enabled, and is --connect its control "
+                    "endpoint?)", "refused_by": "network"}
+        return {"accepted": False, "reason": f"{connect} refused the session: {e} (the control "
+                "session refuses a connection without valid credentials: check --user and "
+                "--password-file)", "refused_by": "auth"}
     try:
         replies = list(s.get(f"ergorig/{rig_id}/control/{command}",
                              payload=orjson.dumps(body or {}), timeout=timeout))

@@ -19,7 +19,7 @@ import zenoh
 
 from daq.config import ZenohConfig
 from daq.topics import key
-from pipeline.errors import ConfigError
+from pipeline.errors import ConfigError, LinkError
 
 log = logging.getLogger(__name__)
 
@@ -52,8 +52,12 @@ def open_session(cfg: ZenohConfig, listen: list[str] | None = None) -> zenoh.Ses
     except ConfigError:
         raise
     except Exception as e:
-        raise ConfigError(f"cannot open zenoh session on {listen or cfg.listen}: {e} "
-                          "(is another daemon listening on that endpoint?)") from None
+        eps = listen if listen is not None else cfg.listen
+        if eps:
+            raise LinkError(f"cannot listen on Zenoh endpoint {', '.join(eps)}: {e} (is another "
+                            "daemon or router already listening there?)") from None
+        raise LinkError(f"cannot reach Zenoh endpoint {', '.join(cfg.connect) or '(none)'}: {e} "
+                        "(is the daemon running, and is --connect its endpoint?)") from None
 
 
 class Publisher:

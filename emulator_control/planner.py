@@ -36,6 +36,39 @@ def road_stiffness(chainring_teeth: int = 52) -> float:
     return 1.0 / (1.0 / k_chain + 1.0 / K_OTHER)
 
 
+# The physical range of each input of a road situation, (low, high, unit): outside
+# it a plan describes no rider on a road.  The CLI's options take their ranges
+# from here.
+ROAD_RANGES: dict[str, tuple[float, float, str]] = {
+    "cadence": (10.0, 200.0, "rpm"),
+    "rider_mass": (20.0, 200.0, "kg"),
+    "bike_mass": (3.0, 50.0, "kg"),
+    "wheel_radius": (0.15, 0.45, "m"),
+    "grade": (-0.25, 0.25, "rise/run"),
+    "wind_mps": (-30.0, 30.0, "m/s"),
+    "inertia": (0.5, 500.0, "kg·m²"),
+    "power": (1.0, 2500.0, "W"),
+}
+MAX_RIDER_POWER_W = 2500.0    # beyond a sprinter's peak: a plan asking more is a typo
+
+
+def check_rider_can(p: RoadPlan) -> RoadPlan:
+    """Refuse a road situation no rider could ride (a user's plan; the control loop,
+    which follows a rider wherever they go, does not call this)."""
+    if p.work_rate_W > MAX_RIDER_POWER_W:
+        raise ConfigError(f"this situation needs {p.work_rate_W:.0f} W at the crank "
+                          f"({p.T_Eff:.0f} N·m), more than a rider produces (at most about "
+                          f"{MAX_RIDER_POWER_W:.0f} W): check the grade, the wind and the gear")
+    return p
+
+
+def check_range(name: str, value: float) -> float:
+    lo, hi, unit = ROAD_RANGES[name]
+    if not lo <= value <= hi:
+        raise ConfigError(f"{name} {value:g} {unit}: expected {lo:g} … {hi:g} {unit}")
+    return value
+
+
 @dataclass
 class RoadPlan:
     model: str
@@ -67,10 +100,15 @@ def plan_road(gear: str, cadence: float, *, model: Literal["eq5", "eq4", "martin
               rider_mass: float = 77.8, bike_mass: float = 12.3, wheel_radius: float | None = None,
               grade: float = 0.0, wind_mps: float = 0.0, CdA: float = 0.5, Crr: float = 0.0045,
               ) -> RoadPlan:
-    if not 10 <= cadence <= 200:
-        raise ConfigError(f"cadence {cadence} rpm: expected 10 … 200")
+    check_range("cadence", cadence)
+    check_range("rider_mass", rider_mass)
+    check_range("bike_mass", bike_mass)
+    check_range("grade", grade)
+    check_range("wind_mps", wind_mps)
+    if wheel_radius is not None:
+        check_range("wheel_radius", wheel_radius)
     front, g = _teeth(gear)
-    R = wheel_radius or eq.WHEEL_RADIUS
+    R = eq.WHEEL_RADIUS if wheel_radius is None else wheel_radius
     speed = eq.road_speed(g, cadence) * R / eq.WHEEL_RADIUS
     w = eq.rpm_to_rad_s(cadence)
     terms = None
@@ -105,8 +143,9 @@ def plan_road(gear: str, cadence: float, *, model: Literal["eq5", "eq4", "martin
 
 def plan_equivalent(inertia: float, cadence: float, power: float) -> dict[str, Any]:
     """The road situation a lab setup emulates (the paper's discussion example)."""
-    if inertia <= 0 or power <= 0:
-        raise ConfigError("plan equivalent: inertia and power must be > 0")
+    check_range("inertia", inertia)
+    check_range("cadence", cadence)
+    check_range("power", power)
     g = eq.gear_for_inertia(inertia)
     front, back = eq.nearest_teeth(g)
     T_lab = power / eq.rpm_to_rad_s(cadence)

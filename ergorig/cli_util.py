@@ -6,8 +6,11 @@ import argparse
 import json
 import logging
 import math
+import os
+import re
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
+from pathlib import Path
 from typing import Any
 
 from pipeline.errors import (
@@ -16,6 +19,7 @@ from pipeline.errors import (
     ConfigError,
     ErgorigError,
     InputDataError,
+    LinkError,
     ProtocolError,
     RecordingError,
 )
@@ -29,6 +33,10 @@ INTERRUPTED = 130
 
 
 def code_for(e: BaseException) -> int:
+    """The rule: 2 for what the user gave (arguments, config, calibration, input file),
+    3 for what the environment did (bus, network, disk), 1 for a check that failed."""
+    if isinstance(e, LinkError):
+        return RUNTIME
     if isinstance(e, ConfigError | CalibrationError | InputDataError | ProtocolError):
         return USAGE
     if isinstance(e, AnalysisError):
@@ -96,14 +104,19 @@ def emit(out: dict[str, Any], as_json: bool) -> None:
 
 
 def number(kind: type[int] | type[float], *, above: float | None = None,
-           at_least: float | None = None) -> Callable[[str], Any]:
+           at_least: float | None = None, at_most: float | None = None,
+           unit: str = "") -> Callable[[str], Any]:
     """An argparse ``type`` for a bounded number: ``--rounds 0`` is a usage error
     (exit 2) that names the option, the range and the value given."""
     what = "an integer" if kind is int else "a number"
+    u = f" {unit}" if unit else ""
     if above is not None:
-        what += f" above {above:g}"
+        what += f" above {above:g}{u}"
     elif at_least is not None:
-        what += f" of {at_least:g} or more"
+        what += f" of {at_least:g}{u} or more" if at_most is None else \
+            f" from {at_least:g} to {at_most:g}{u}"
+    if at_most is not None and at_least is None:
+        what += f" up to {at_most:g}{u}" if above is None else f" and up to {at_most:g}{u}"
 
     def parse(text: str) -> int | float:
         try:
@@ -111,8 +124,92 @@ def number(kind: type[int] | type[float], *, above: float | None = None,
         except ValueError:
             v = math.nan
         if not math.isfinite(v) or (above is not None and not v > above) \
-                or (at_least is not None and not v >= at_least):
+                or (at_least is not None and not v >= at_least) \
+                or (at_most is not None and not v <= at_most):
             raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
         return v
 
     return parse
+
+
+def in_range(bounds: tuple[float, float, str]) -> Callable[[str], Any]:
+    """:func:`number` from a ``(low, high, unit)`` range of the physics' own table."""
+    lo, hi, unit = bounds
+    return number(float, at_least=lo, at_most=hi, unit=unit)
+
+
+# --------------------------------------------------------------------------- outputs
+# The rule (docs/cli.md): a file named by an option is never written over unless
+# --force is given, and never when it is one of the command's inputs; a report
+# directory is the command's own and its figures are replaced.  Both are checked
+# before any work is done.
+def output_file(path: str | Path, option: str, *, force: bool = False,
+                inputs: Iterable[str | Path] = (), suffixes: tuple[str, ...] = ()) -> Path:
+    """Check an output file before the work: suffix, not an input, not existing
+    (unless ``force``), its directory writable.  Every refusal names the option."""
+    p = Path(path)
+    if suffixes and p.suffix.lower() not in suffixes:
+        raise ConfigError(f"{option} {p}: expected a file ending in {' or '.join(suffixes)}")
+    for i in inputs:
+        if Path(i).exists() and p.exists() and os.path.samefile(p, i):
+            raise ConfigError(f"{option} {p}: that is the command's input; it is never "
+                              "written over")
+    if p.is_dir():
+        raise ConfigError(f"{option} {p}: is a directory; give a file name")
+    if p.exists() and not force:
+        raise ConfigError(f"{option} {p}: exists; pass --force to replace it")
+    parent = p.parent if str(p.parent) else Path(".")
+    if parent.exists() and not os.access(parent, os.W_OK):
+        raise ConfigError(f"{option} {p}: directory {parent} is not writable")
+    return p
+
+
+def output_dir(path: str | Path, option: str) -> Path:
+    """A directory to write into, created now: before the work, not after it."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ConfigError(f"{option} {p}: exists and is not a directory")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(f"{option} {p}: cannot create the directory: {e.strerror}") from None
+    if not os.access(p, os.W_OK):
+        raise ConfigError(f"{option} {p}: the directory is not writable")
+    return p
+
+
+IDENTIFIER = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}$")   # as RecordingConfig's
+
+
+def identifier(option: str) -> Callable[[str], str]:
+    """An argparse ``type`` for an id that becomes part of a file name (subject,
+    condition): no separators, no ``..``, no spaces."""
+    def parse(text: str) -> str:
+        if not IDENTIFIER.match(text) or ".." in text:
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: expected letters, digits, '-', '_', '.' or '+', starting with a "
+                "letter or digit, at most 64 characters (it names files)")
+        return text
+    return parse
+
+
+class DefaultsFormatter(argparse.HelpFormatter):
+    """Help that shows an option's default when it has a meaningful one and the
+    help text does not already say it."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        d = action.default
+        if (action.option_strings and d is not None and d is not False and d is not argparse.SUPPRESS
+                and "default" not in text and "%(default)" not in text):
+            text += " (default: %(default)s)"
+        return text
+
+
+def use_defaults_formatter(parser: argparse.ArgumentParser) -> None:
+    """Every parser and subparser of the CLI shows defaults the same way."""
+    parser.formatter_class = DefaultsFormatter
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for sp in a.choices.values():
+                use_defaults_formatter(sp)

@@ -8,7 +8,7 @@ import importlib
 import sys
 
 from ergorig import __version__
-from ergorig.cli_util import INTERRUPTED, fail, setup_logging
+from ergorig.cli_util import INTERRUPTED, fail, setup_logging, use_defaults_formatter
 
 COMMANDS = ("virtual_rig", "daq", "sim", "bus_server", "export", "analyze", "reproduce", "discover", "plan",
             "bench", "calibrate", "control", "recover", "zenoh_router", "session", "study")
@@ -27,6 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
     for name in COMMANDS:
         mod = importlib.import_module(f"ergorig.commands.{name}")
         mod.register(sub)
+    use_defaults_formatter(p)
     return p
 
 

@@ -32,7 +32,7 @@ from daq.publisher import Publisher, open_session
 from daq.recorder import Recorder
 from ergorig import __version__
 from pipeline.config import load_config
-from pipeline.errors import CalibrationError, ConfigError
+from pipeline.errors import CalibrationError, ConfigError, LinkError
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +48,9 @@ def load_rig_config(path: str | None, overrides: dict[str, Any] | None = None) -
     return load_config(RigConfig, path, env_prefix=ENV_PREFIX, overrides=overrides)
 
 
+DAEMON_SECTIONS = ("pot", "tare", "tdc")    # what the daemon applies; each must be in date
+
+
 def resolve_calibration(cfg: RigConfig, path: str | None, uncalibrated: bool
                         ) -> LoadedCalibration | None:
     """The daemon refuses a missing, invalid or expired calibration unless told."""
@@ -60,7 +63,8 @@ def resolve_calibration(cfg: RigConfig, path: str | None, uncalibrated: bool
         raise CalibrationError("no calibration file configured ([calibration.file] in the rig "
                                "config, or --calibration); start with --uncalibrated to record "
                                "without T_Eff")
-    return load_calibration(p, rig_id=cfg.rig_id, max_age_days=cfg.calibration.max_age_days)
+    return load_calibration(p, rig_id=cfg.rig_id, max_age_days=cfg.calibration.max_age_days,
+                            sections=DAEMON_SECTIONS, uncalibrated_option=True)
 
 
 def open_bus(cfg: RigConfig, **extra: Any) -> can.BusABC:
@@ -74,7 +78,8 @@ def open_bus(cfg: RigConfig, **extra: Any) -> can.BusABC:
     try:
         return can.Bus(**kwargs)
     except (can.CanError, OSError, ValueError, ImportError) as e:
-        raise ConfigError(f"cannot open CAN bus {b.interface}:{b.channel}: {e}") from None
+        raise LinkError(f"cannot open CAN bus {b.interface}:{b.channel}: {e} (is the adapter "
+                        "plugged in and up? docs/lab-guide.md shows the bring-up)") from None
 
 
 def recording_path(directory: str | Path, rig_id: str, subject: str = "", condition: str = ""
@@ -184,24 +189,36 @@ def daemon_session(cfg: RigConfig, bus: can.BusABC, cal: LoadedCalibration | Non
 
 
 @contextlib.contextmanager
-def stop_on_signals(stop: threading.Event) -> Iterator[None]:
-    """SIGINT/SIGTERM set ``stop`` (the loop then finalises the recording)."""
+def stop_on_signals(stop: threading.Event) -> Iterator[list[int]]:
+    """SIGINT/SIGTERM set ``stop`` (the loop then finalises the recording).
+
+    Yields a list that holds the signal that stopped the run, if one did: the
+    command exits 130 after Ctrl-C (SIGINT, interrupted by the operator) and 0
+    after SIGTERM (how a service is stopped), with the recording finalised in
+    both cases (docs/cli.md)."""
+    got: list[int] = []
     if threading.current_thread() is not threading.main_thread():
-        yield
+        yield got
         return
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
 
     def handler(signum: int, frame: Any) -> None:
         log.warning("signal %d: stopping and finalising the recording", signum)
+        got.append(signum)
         stop.set()
 
     for s in old:
         signal.signal(s, handler)
     try:
-        yield
+        yield got
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+
+
+def exit_code_for(signals: list[int]) -> int:
+    """0, or 130 when Ctrl-C (SIGINT) stopped the run."""
+    return 130 if signal.SIGINT in signals else 0
 
 
 @contextlib.contextmanager

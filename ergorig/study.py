@@ -31,7 +31,7 @@ from typing import Any, Literal
 from pydantic import Field, model_validator
 
 from pipeline.config import StrictModel, read_yaml, validate
-from pipeline.errors import ConfigError, InputDataError
+from pipeline.errors import ConfigError, InputDataError, LinkError
 
 
 class Condition(StrictModel):
@@ -412,7 +412,7 @@ def _virtual_trial(proto: Protocol, c: Condition, subject: str, trial: int, sdir
         try:
             zs = open_session(ZenohConfig(mode="client", listen=[], connect=[ep]))
             break
-        except ConfigError:
+        except LinkError:          # the trial's daemon is not listening yet
             if not th.is_alive():
                 break
             _time.sleep(0.05)

@@ -18,7 +18,13 @@ import yaml
 
 from calibration.files import load_calibration
 from daq.config import RigConfig
-from ergorig.session import daemon_session, estop_controls, stop_on_signals
+from ergorig.session import (
+    DAEMON_SECTIONS,
+    daemon_session,
+    estop_controls,
+    exit_code_for,
+    stop_on_signals,
+)
 from pipeline.config import load_config, read_yaml, validate
 from sim_hw.config import SimConfig, with_preset
 from sim_hw.rig import VirtualRig
@@ -72,7 +78,8 @@ def run_virtual_rig(duration_s: float, out_dir: str | Path, *, config: str | Non
     # A calibration file given (e.g. one the wizard wrote) is used as on a real rig;
     # otherwise the simulator's own true curve is written and used.
     cal = load_calibration(calibration or write_virtual_calibration(sim, cfg.rig_id, out),
-                           rig_id=cfg.rig_id, max_age_days=cfg.calibration.max_age_days)
+                           rig_id=cfg.rig_id, max_age_days=cfg.calibration.max_age_days,
+                           sections=DAEMON_SECTIONS)
     channel = f"ergorig-{uuid.uuid4().hex[:8]}"
     rig = VirtualRig(sim, crank_length=cfg.crank_length_m, keep_truth=False)
     stop = threading.Event()
@@ -83,8 +90,8 @@ def run_virtual_rig(duration_s: float, out_dir: str | Path, *, config: str | Non
                          rx_queue_size=0 if realtime else (loop or 20000))
     sim_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
     try:
-        with daemon_session(cfg, daemon_bus, cal, zenoh_listen) as s, stop_on_signals(stop), \
-                estop_controls(s.daemon):
+        with daemon_session(cfg, daemon_bus, cal, zenoh_listen) as s, \
+                stop_on_signals(stop) as signals, estop_controls(s.daemon):
             runner = SimRunner(rig, sim_bus, realtime=realtime, duration_s=duration_s, stop=stop,
                                block=(4 if cfg.emulation.enabled else 20) if loop and not realtime
                                else None)
@@ -109,6 +116,8 @@ def run_virtual_rig(duration_s: float, out_dir: str | Path, *, config: str | Non
         daemon_bus.shutdown()
     summary["elapsed_s"] = elapsed
     summary["simulated_s"] = rig.k / 1000.0
+    summary["source"] = "virtual rig"
+    summary["exit_code"] = exit_code_for(signals)
     summary["sim_late_ms_max"] = runner.late_ms_max
     if runner.injector is not None:
         summary["injected"] = dict(runner.injector.injected)

@@ -12,11 +12,13 @@ from typing import Any
 import numpy as np
 
 from pipeline import analysis as an
+from pipeline.errors import ConfigError
 from pipeline.models import DriveParams
 from pipeline.recording import Recording
 from pipeline.transfer import RAD2DEG, transition_rpm
 
 SWEEP_SPREAD_RPM = 15.0
+TARGET_TOLERANCE = 0.05   # a selection further than 5 % from the asked-for cadence is warned
 
 
 @dataclass
@@ -29,6 +31,20 @@ class Analysis:
     response_fit: an.ResponseFit
     sweep: bool
     nominal: dict[str, Any]
+    target_rpm: float | None = None
+
+    @property
+    def warnings(self) -> list[str]:
+        """What the caller should know: a target cadence no cycle run came near."""
+        out = []
+        got = self.rc.cadence_rpm
+        if self.target_rpm is not None and abs(got - self.target_rpm) > \
+                TARGET_TOLERANCE * self.target_rpm:
+            out.append(f"target cadence {self.target_rpm:g} rpm: the closest run of cycles is "
+                       f"at {got:.1f} rpm (the recording's cycles span "
+                       f"{min(c.cadence_rpm for c in self.rc.all_cycles):.1f}–"
+                       f"{max(c.cadence_rpm for c in self.rc.all_cycles):.1f} rpm)")
+        return out
 
     @property
     def phase_inverted(self) -> bool:
@@ -81,12 +97,17 @@ class Analysis:
                         "rms_error_deg_per_Nm": rf.rms_error},
             },
             "nominal": self.nominal,
+            "warnings": self.warnings,
         }
 
 
 def analyze(rec: Recording, target_rpm: float | None = None, torque_budget: float = 1.0,
             cycles_per_point: int = 3) -> Analysis:
     """Fit the rigid and compliant models to a recording."""
+    if torque_budget < 0:
+        raise ConfigError(f"torque_budget {torque_budget:g} N·m: expected 0 or more")
+    if target_rpm is not None and not target_rpm > 0:
+        raise ConfigError(f"target cadence {target_rpm:g} rpm: expected above 0")
     nom = rec.nominal
     rc = an.representative_cycle(rec, target_rpm)
     rigid = an.fit_cycle(rc, DriveParams.from_total(nom.I_Eff, nom.I_Crk), torque_budget)
@@ -103,7 +124,7 @@ def analyze(rec: Recording, target_rpm: float | None = None, torque_budget: floa
     rf = an.fit_frequency_response(pts, p0, free)
     comp = an.fit_cycle(rc, rf.params, torque_budget)
     return Analysis(source=rec.source, rc=rc, rigid=rigid, compliant=comp, response=pts,
-                    response_fit=rf, sweep=sweep, nominal=nom.model_dump())
+                    response_fit=rf, sweep=sweep, nominal=nom.model_dump(), target_rpm=target_rpm)
 
 
 def model_bode_curves(a: Analysis, rpm: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:

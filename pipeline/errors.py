@@ -28,6 +28,11 @@ class CalibrationError(ErgorigError, ValueError):
     """A calibration file is missing, invalid, expired or does not fit."""
 
 
+class LinkError(ErgorigError, ConnectionError):
+    """A bus or a network endpoint cannot be opened or reached (the environment, not
+    what the user gave): a CAN adapter that is down, a Zenoh port already in use."""
+
+
 class RecordingError(ErgorigError):
     """A recording cannot be written, finalised or recovered."""
 

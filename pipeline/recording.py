@@ -158,6 +158,31 @@ def read_csv(path: str | Path, sidecar: str | Path | None = None) -> Recording:
                      metadata={k: v for k, v in sc.model_dump().items() if k != "model"})
 
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def mcap_problem(path: Path, e: BaseException) -> str:
+    """Why an MCAP file could not be read, and what would help: only the hints
+    that are true of this file (an unfinalised recording is what recover mends)."""
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as fh:
+            head = fh.read(len(MCAP_MAGIC))
+            fh.seek(max(size - len(MCAP_MAGIC), 0))
+            tail = fh.read()
+    except OSError as err:
+        return f"cannot read: {err.strerror}"
+    if size == 0:
+        return "the file is empty (0 bytes)"
+    if head != MCAP_MAGIC:
+        return "not an MCAP file (it does not start with the MCAP magic)"
+    if tail != MCAP_MAGIC:
+        return ("the recording was never finalised (no footer: the daemon was killed or the "
+                "disk filled); `ergorig recover` makes it readable")
+    detail = str(e) or type(e).__name__
+    return f"corrupt MCAP ({detail})"
+
+
 def read_mcap(path: str | Path) -> Recording:
     """Read torque and angle from one of our MCAP recordings (finalised or not)."""
     from mcap.exceptions import McapError
@@ -184,8 +209,7 @@ def read_mcap(path: str | Path) -> Recording:
                 if m.name == "ergorig":
                     meta = dict(m.metadata)
     except (McapError, OSError, ValueError, KeyError) as e:
-        raise InputDataError(f"{p}: cannot read MCAP ({e}); if the daemon was killed, "
-                             "run `ergorig recover` first") from None
+        raise InputDataError(f"{p}: {mcap_problem(p, e)}") from None
     ts, tv = seq_t["/crank/torque"]
     as_, av = seq_t["/crank/angle"]
     if not ts:

@@ -77,7 +77,9 @@ def recover(src: Path, dst: Path) -> Recovered:
                     why = "the file was complete"
                     break
         except Exception as e:  # a truncated or corrupt record ends what can be trusted
-            why = f"{type(e).__name__}: {e}"
+            why = ("the file ends inside a record (it was never finalised)"
+                   if type(e).__name__ == "EndOfFile" else
+                   f"a corrupt record ({str(e) or type(e).__name__})")
         w.finish()
     if n == 0 and not channels:
         dst.unlink(missing_ok=True)

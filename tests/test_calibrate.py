@@ -179,6 +179,6 @@ def test_too_few_points_and_non_monotonic_curve_are_refused():
 def test_no_data_from_the_rig_is_a_clear_error(tmp_path: Path, capsys, free_port: int):
     code = main(["calibrate", "tdc", "--rig", "virtual", "--connect",
                  f"tcp/127.0.0.1:{free_port}", "--out", str(tmp_path / "c.yaml"), "--json"])
-    assert code == 2
+    assert code == 3          # the environment, not the input: nothing is listening there
     out = capsys.readouterr().out
-    assert "no data" in out or "cannot open zenoh" in out
+    assert "cannot reach Zenoh endpoint" in out and "is the daemon running" in out

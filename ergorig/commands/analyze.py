@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ergorig.cli_util import OK, emit_json
+from ergorig.cli_util import OK, emit_json, number, output_dir, stderr_log
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -18,12 +18,15 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "with its YAML sidecar (docs/interchange.md).")
     p.add_argument("recording", metavar="REC", help=".mcap or .csv")
     p.add_argument("--sidecar", metavar="F", help="sidecar YAML (default: REC with .yaml)")
-    p.add_argument("--target-cadence", type=float, metavar="RPM",
-                   help="cadence whose 10 cycles are analysed (default: the median)")
-    p.add_argument("--torque-budget", type=float, default=1.0, metavar="NM",
-                   help="rms torque change the optimiser may make (1 N·m, as the paper)")
-    p.add_argument("--report", metavar="DIR", help="write Fig. 3/4- and Fig. 5-style PNGs")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--target-cadence", type=number(float, at_least=10, at_most=200, unit="rpm"),
+                   metavar="RPM", help="cadence whose 10 cycles are analysed, 10–200 rpm "
+                   "(default: the median); a target far from every cycle is warned about")
+    p.add_argument("--torque-budget", type=number(float, at_least=0, at_most=20, unit="N·m"),
+                   default=1.0, metavar="NM", help="rms torque change the optimiser may make, "
+                   "0–20 N·m (default 1 N·m, as the paper)")
+    p.add_argument("--report", metavar="DIR", help="write Fig. 3/4- and Fig. 5-style PNGs here "
+                   "(a directory; checked before the analysis runs)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
 
@@ -31,14 +34,19 @@ def run(args: argparse.Namespace) -> int:
     from pipeline.analyze import analyze
     from pipeline.recording import read
 
+    log = stderr_log(args.json)
+    d = output_dir(args.report, "--report") if args.report else None
+    log(f"reading {args.recording}")
     rec = read(args.recording, args.sidecar)
+    log("selecting and averaging cycles, fitting the rigid and compliant models")
     a = analyze(rec, args.target_cadence, args.torque_budget)
     out = a.to_dict()
-    if args.report:
+    for w in out["warnings"]:
+        log(f"warning: {w}")
+    if d is not None:
         from ergorig import figures
 
-        d = Path(args.report)
-        d.mkdir(parents=True, exist_ok=True)
+        log(f"drawing figures in {d}")
         stem = Path(args.recording).stem
         out["report"] = {
             "trajectories": str(figures.trajectories(a, d / f"{stem}-trajectories.png", stem)),

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import math
 import os
 from pathlib import Path
 
-from ergorig.cli_util import OK, RUNTIME, USAGE, emit_json
+from emulator_control.planner import ROAD_RANGES
+from ergorig.cli_util import OK, RUNTIME, USAGE, emit_json, in_range
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -18,19 +20,26 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "not allowed.  See docs/control.md.")
     p.add_argument("command", choices=["setpoint", "scenario", "estop", "resume", "mark",
                                        "session/start", "session/stop", "session/mark",
-                                       "session/status"])
+                                       "session/status"],
+                   help="what to ask: a T_Eff setpoint, a road scenario, an e-stop, resume after "
+                        "one, a mark in the recording, or a study session's start/stop/mark/status")
     p.add_argument("value", nargs="?", help="setpoint: T_Eff in N·m ('road' to follow the "
                    "scenario); mark: the label")
-    p.add_argument("--rig", required=True, metavar="ID")
-    p.add_argument("--connect", default="tcp/127.0.0.1:7448", metavar="EP")
-    p.add_argument("--user", default=os.environ.get("ERGORIG_CONTROL_USER"))
+    p.add_argument("--rig", required=True, metavar="ID", help="the rig's id")
+    p.add_argument("--connect", default="tcp/127.0.0.1:7448", metavar="EP",
+                   help="the daemon's control endpoint (control_api.listen in the rig config)")
+    p.add_argument("--user", default=os.environ.get("ERGORIG_CONTROL_USER"),
+                   help="operator user name (default: $ERGORIG_CONTROL_USER)")
     p.add_argument("--password-file", metavar="F",
                    help="file holding the password (or ERGORIG_CONTROL_PASSWORD)")
-    p.add_argument("--gear")
-    p.add_argument("--model", choices=["eq5", "eq4", "martin"])
-    p.add_argument("--grade", type=float)
-    p.add_argument("--wind", type=float, metavar="MPS")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--gear", help="scenario: road gear, chainring/cog teeth, e.g. 52/17")
+    p.add_argument("--model", choices=["eq5", "eq4", "martin"], help="scenario: road model "
+                   "(as for `plan road`)")
+    p.add_argument("--grade", type=in_range(ROAD_RANGES["grade"]), metavar="G",
+                   help="scenario: road grade as rise/run, e.g. 0.02 for 2 %%")
+    p.add_argument("--wind", type=in_range(ROAD_RANGES["wind_mps"]), metavar="MPS",
+                   help="scenario: headwind, m/s (negative: tailwind)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
 
@@ -43,9 +52,14 @@ def run(args: argparse.Namespace) -> int:
         if args.value is None:
             raise ConfigError("control setpoint: give T_Eff in N·m, or 'road'")
         try:
-            body = {"T_Eff_Nm": None if args.value == "road" else float(args.value)}
+            value = None if args.value == "road" else float(args.value)
         except ValueError:
             raise ConfigError(f"control setpoint: {args.value!r} is not a number") from None
+        # NaN would travel as JSON null, which means "the scenario's road load".
+        if value is not None and not (math.isfinite(value) and 0 <= value <= 100):
+            raise ConfigError(f"control setpoint: {args.value!r}: expected a T_Eff from 0 to "
+                              "100 N·m, or 'road'")
+        body = {"T_Eff_Nm": value}
     elif args.command == "scenario":
         body = {k: v for k, v in (("gear", args.gear), ("model", args.model),
                                   ("grade", args.grade), ("wind_mps", args.wind))

@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import threading
+from typing import Any
 
-from ergorig.cli_util import OK, emit_json, number
+from ergorig.cli_util import emit_json, identifier, number
+
+log = logging.getLogger("ergorig.daq")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -17,15 +21,21 @@ def register(sub: argparse._SubParsersAction) -> None:
                                     "lab PC), publish on Zenoh and record to MCAP.  Refuses a "
                                     "missing, invalid or expired calibration unless "
                                     "--uncalibrated.")
-    r.add_argument("--config", required=True, metavar="rig.yaml")
+    r.add_argument("--config", required=True, metavar="rig.yaml", help="rig config (bus, "
+                   "calibration, zenoh, recording; deploy/config/lab-socketcan.yaml)")
     r.add_argument("--calibration", metavar="F", help="overrides [calibration.file]")
     r.add_argument("--uncalibrated", action="store_true",
                    help="record without T_Eff; the recording is marked uncalibrated")
-    r.add_argument("--zenoh-listen", action="append", metavar="EP")
+    r.add_argument("--zenoh-listen", action="append", metavar="EP",
+                   help="Zenoh listen endpoint, e.g. tcp/127.0.0.1:7447 (overrides "
+                        "[zenoh.listen]); repeatable")
     r.add_argument("--duration", type=number(float, above=0), metavar="S",
-                   help="stop after S seconds")
-    r.add_argument("--subject", default=None)
-    r.add_argument("--condition", default=None)
+                   help="stop after S seconds (default: run until SIGINT/SIGTERM)")
+    r.add_argument("--subject", default=None, type=identifier("--subject"), metavar="ID",
+                   help="subject id recorded in the file name and metadata (letters, digits, "
+                        "'-', '_', '.', '+'; at most 64)")
+    r.add_argument("--condition", default=None, type=identifier("--condition"), metavar="ID",
+                   help="condition id, as --subject")
     r.add_argument("--out", metavar="DIR", help="overrides [recording.directory]")
     r.add_argument("--json", action="store_true", help="print the final summary as JSON")
     r.set_defaults(func=run)
@@ -36,6 +46,7 @@ def run(args: argparse.Namespace) -> int:
     from ergorig.session import (
         daemon_session,
         estop_controls,
+        exit_code_for,
         load_rig_config,
         open_bus,
         resolve_calibration,
@@ -54,18 +65,44 @@ def run(args: argparse.Namespace) -> int:
     bus = open_bus(cfg)
     stop = threading.Event()
     try:
-        with daemon_session(cfg, bus, cal, args.zenoh_listen) as s, stop_on_signals(stop), \
-                estop_controls(s.daemon):
+        with daemon_session(cfg, bus, cal, args.zenoh_listen) as s, \
+                stop_on_signals(stop) as signals, estop_controls(s.daemon):
+            watch = threading.Thread(target=warn_if_silent, args=(s.daemon, stop, cfg),
+                                     name="no-frames-watch", daemon=True)
+            watch.start()
             s.daemon.run(stop=stop, duration_s=args.duration)
+            stop.set()
+            watch.join()
             summary = s.daemon.summary()
     finally:
         bus.shutdown()
-    summary.update(rig_id=cfg.rig_id, elapsed_s=float("nan"),
-                   simulated_s=summary["samples"] / cfg.sample_rate_hz,
+    summary.update(rig_id=cfg.rig_id, source=f"bus {cfg.bus.interface}:{cfg.bus.channel}",
+                   elapsed_s=None, simulated_s=None,
+                   recorded_s=summary["samples"] / cfg.sample_rate_hz,
                    zenoh_listen=(args.zenoh_listen or cfg.zenoh.listen) if cfg.zenoh.enabled
                    else None)
+    if summary["frames"] == 0:
+        summary.setdefault("warnings", []).append(no_frames_warning(cfg))
+    code = exit_code_for(signals)
+    summary["exit_code"] = code
     if args.json:
         emit_json(summary)
     else:
         print_summary(summary)
-    return OK
+    return code
+
+
+SILENT_AFTER_S = 3.0     # no frame at all by then: the operator is told while it runs
+
+
+def no_frames_warning(cfg: Any) -> str:
+    b = cfg.bus
+    return (f"no CAN frames arrived on {b.interface}:{b.channel}: is the adapter up "
+            f"(`ip -details link show {b.channel}`), are the nodes powered, and is the "
+            "bitrate right? The recording holds no samples")
+
+
+def warn_if_silent(daemon: Any, stop: threading.Event, cfg: Any) -> None:
+    """Log once if no frame has arrived ``SILENT_AFTER_S`` after the start."""
+    if not stop.wait(SILENT_AFTER_S) and daemon.n.frames == 0:
+        log.warning(no_frames_warning(cfg))

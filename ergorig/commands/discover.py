@@ -18,9 +18,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "speed_dependent_resistance, inertia_error, sensor_delay) on held-out "
                     "cycles, and report what earns its place.  See docs/discovery.md.")
     p.add_argument("recording", nargs="?", metavar="REC", help=".mcap or .csv (+ .yaml sidecar)")
-    p.add_argument("--sidecar", metavar="F")
+    p.add_argument("--sidecar", metavar="F", help="sidecar YAML of an interchange CSV "
+                   "(default: REC with .yaml)")
     p.add_argument("--report", metavar="DIR", help="plots: mismatch, harmonics, trajectories")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--demo", action="store_true",
                    help="make a concealed-effect recording on the virtual rig and run on it")
     p.add_argument("--demo-effect", default="drivetrain_compliance", metavar="NAME",

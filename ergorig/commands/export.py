@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ergorig.cli_util import OK, emit
+from ergorig.cli_util import OK, emit, output_file
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -17,11 +17,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="Write t_s,crank_angle_deg,crank_torque_Nm and its sidecar "
                                    "(docs/interchange.md); --candump/--asc write the raw frames "
                                    "as logs that python-can's player replays.")
-    p.add_argument("recording", metavar="REC.mcap")
-    p.add_argument("--csv", metavar="OUT.csv")
-    p.add_argument("--candump", metavar="OUT.log")
-    p.add_argument("--asc", metavar="OUT.asc")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("recording", metavar="REC.mcap", help="an ergorig recording")
+    p.add_argument("--csv", metavar="OUT.csv", help="interchange CSV; its sidecar is written "
+                   "beside it as OUT.yaml")
+    p.add_argument("--candump", metavar="OUT.log", help="raw frames as a candump log")
+    p.add_argument("--asc", metavar="OUT.asc", help="raw frames as a Vector ASC log")
+    p.add_argument("--force", action="store_true", help="replace output files that exist "
+                   "(never the input)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
 
@@ -77,12 +80,23 @@ def write_can_log(mcap_path: Path, out: Path) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.errors import ConfigError
+    from pipeline.errors import ConfigError, InputDataError
     from pipeline.recording import read_mcap
 
     if not (args.csv or args.candump or args.asc):
         raise ConfigError("export: give at least one of --csv, --candump, --asc")
     src = Path(args.recording)
+    if not src.is_file():
+        raise InputDataError(f"{src}: no such recording")
+    # Every output is checked before anything is read or written.
+    outs = {"--candump": (args.candump, (".log",)), "--asc": (args.asc, (".asc",)),
+            "--csv": (args.csv, (".csv",))}
+    for opt, (path, suffixes) in outs.items():
+        if path:
+            output_file(path, opt, force=args.force, inputs=[src], suffixes=suffixes)
+    if args.csv:
+        output_file(Path(args.csv).with_suffix(".yaml"), "--csv (its sidecar)", force=args.force,
+                    inputs=[src])
     out: dict[str, object] = {"recording": str(src)}
     if args.csv:
         rec = read_mcap(src)

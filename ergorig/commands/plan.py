@@ -4,50 +4,88 @@ from __future__ import annotations
 
 import argparse
 
-from ergorig.cli_util import OK, emit_json
+from ergorig.cli_util import OK, emit_json, in_range
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from emulator_control.planner import ROAD_RANGES as R
+
+    def rng(name: str) -> str:
+        lo, hi, unit = R[name]
+        return f"{lo:g}–{hi:g} {unit}"
+
     p = sub.add_parser("plan", help="plan an emulation: road ↔ ergometer equivalence",
-                       description="Dynamic equivalence (paper eqs. 3–7, Table 2) and the "
-                                   "Martin et al. (1998) road-load model.")
+                       description="Dynamic equivalence between road riding and the lab "
+                                   "(paper eqs. 3–7, Table 2) and the Martin et al. (1998) "
+                                   "road-load model: what a road situation asks of the "
+                                   "ergometer, this rig's settings for it, and the road "
+                                   "situation a lab setup emulates.")
     ps = p.add_subparsers(dest="plan_command", metavar="WHAT", required=True)
-    r = ps.add_parser("road", help="I_Eff, T_Eff, work rate, speed, K_Eff and ω_z of a road "
-                                   "situation")
-    r.add_argument("--gear", required=True, help="chainring/cog, e.g. 52/17")
-    r.add_argument("--cadence", type=float, required=True, metavar="RPM")
+    r = ps.add_parser("road", help="I_Eff, T_Eff, work rate, speed, K_Eff and ω_z of a road situation",
+                      description="A road situation's effective inertia and resistance at the "
+                                  "crank (eq. 5/6, or eq. 4 with the Martin road load), its "
+                                  "drivetrain stiffness and transition cadence ω_z.")
+    r.add_argument("--gear", required=True, help="chainring/cog teeth, e.g. 52/17")
+    r.add_argument("--cadence", type=in_range(R["cadence"]), required=True, metavar="RPM",
+                   help=f"pedalling cadence, rpm ({rng('cadence')})")
     r.add_argument("--model", choices=["eq5", "eq4", "martin"], default="eq5",
                    help="eq5: the paper's simplified form (nominal rider); eq4: explicit masses "
                         "with the Martin road load; martin: the same, named for clarity")
-    r.add_argument("--rider-mass", type=float, default=77.8)
-    r.add_argument("--bike-mass", type=float, default=12.3)
-    r.add_argument("--wheel-radius", type=float)
-    r.add_argument("--grade", type=float, default=0.0, help="rise/run")
-    r.add_argument("--wind", type=float, default=0.0, metavar="MPS", help="headwind, m/s")
-    r.add_argument("--json", action="store_true")
+    r.add_argument("--rider-mass", type=in_range(R["rider_mass"]), default=77.8, metavar="KG",
+                   help=f"rider mass, kg ({rng('rider_mass')}; eq4/martin)")
+    r.add_argument("--bike-mass", type=in_range(R["bike_mass"]), default=12.3, metavar="KG",
+                   help=f"bicycle mass, kg ({rng('bike_mass')}; eq4/martin)")
+    r.add_argument("--wheel-radius", type=in_range(R["wheel_radius"]), metavar="M",
+                   help=f"wheel radius, m ({rng('wheel_radius')}; default 0.343, the paper's "
+                        "tyre; eq4/martin)")
+    r.add_argument("--grade", type=in_range(R["grade"]), default=0.0, metavar="G",
+                   help=f"road grade as rise/run, e.g. 0.02 for 2 %% ({rng('grade')}; "
+                        "eq4/martin)")
+    r.add_argument("--wind", type=in_range(R["wind_mps"]), default=0.0, metavar="MPS",
+                   help=f"headwind, m/s; negative is a tailwind ({rng('wind_mps')}; "
+                        "eq4/martin)")
+    r.add_argument("--json", action="store_true", help="print one JSON object")
     r.set_defaults(func=run_road)
-    g = ps.add_parser("ergometer", help="this rig's settings for a road situation: flywheel "
-                                        "stage, chain, brake potentiometer setpoint")
+    g = ps.add_parser("ergometer", help="this rig's settings for a road situation: flywheel stage, chain, "
+                           "brake potentiometer setpoint",
+                      description="This rig's flywheel stage, chain and brake potentiometer "
+                                  "setpoint (through the calibration's inverse) that emulate "
+                                  "a road situation.  An expired pot calibration is refused, "
+                                  "as the daemon refuses it.")
     g.add_argument("--rig", metavar="RIG.yaml", help="rig config (its ergometer: section lists "
                    "the stages and chains; default: the paper's rig)")
     g.add_argument("--calibration", metavar="F", help="calibration file for the pot setpoint "
                    "(default: the rig config's calibration.file)")
-    g.add_argument("--gear", required=True)
-    g.add_argument("--cadence", type=float, required=True, metavar="RPM")
-    g.add_argument("--model", choices=["eq5", "eq4", "martin"], default="eq5")
-    g.add_argument("--json", action="store_true")
+    g.add_argument("--gear", required=True, help="road gear to emulate, chainring/cog teeth, "
+                                                 "e.g. 52/17")
+    g.add_argument("--cadence", type=in_range(R["cadence"]), required=True, metavar="RPM",
+                   help=f"road cadence to emulate, rpm ({rng('cadence')})")
+    g.add_argument("--model", choices=["eq5", "eq4", "martin"], default="eq5",
+                   help="road model, as for `plan road`")
+    g.add_argument("--json", action="store_true", help="print one JSON object")
     g.set_defaults(func=run_ergometer)
-    e = ps.add_parser("equivalent", help="the road situation a lab setup emulates")
-    e.add_argument("--inertia", type=float, required=True, metavar="KGM2")
-    e.add_argument("--cadence", type=float, required=True, metavar="RPM")
-    e.add_argument("--power", type=float, required=True, metavar="W")
-    e.add_argument("--json", action="store_true")
+    e = ps.add_parser("equivalent", help="the road situation a lab setup emulates",
+                      description="The road gear that gives a lab setup's inertia (eq. 5), the "
+                                  "resistance that gear has in still air, and the headwind "
+                                  "that would make up the lab's resistance (the paper's "
+                                  "discussion example: 5.2 kg·m², 90 rpm, 200 W).")
+    e.add_argument("--inertia", type=in_range(R["inertia"]), required=True, metavar="KGM2",
+                   help=f"the lab setup's I_Eff, kg·m² ({rng('inertia')})")
+    e.add_argument("--cadence", type=in_range(R["cadence"]), required=True, metavar="RPM",
+                   help=f"cadence, rpm ({rng('cadence')})")
+    e.add_argument("--power", type=in_range(R["power"]), required=True, metavar="W",
+                   help=f"work rate, W ({rng('power')})")
+    e.add_argument("--json", action="store_true", help="print one JSON object")
     e.set_defaults(func=run_equivalent)
-    t = ps.add_parser("table2", help="the paper's Table 2: I_Eff of laboratory situations")
-    t.add_argument("--json", action="store_true")
+    t = ps.add_parser("table2", help="the paper's Table 2: I_Eff of laboratory situations",
+                      description="The paper's Table 2, computed: I_Eff of laboratory pedalling "
+                                  "situations at 42/28 and 52/13.")
+    t.add_argument("--json", action="store_true", help="print one JSON object")
     t.set_defaults(func=run_table2)
-    m = ps.add_parser("martin-example", help="the Martin et al. worked example, term by term")
-    m.add_argument("--json", action="store_true")
+    m = ps.add_parser("martin-example", help="the Martin et al. worked example, term by term",
+                      description="The Martin et al. (1998) road-load model's worked example, "
+                                  "term by term, with units.")
+    m.add_argument("--json", action="store_true", help="print one JSON object")
     m.set_defaults(func=run_martin)
 
 
@@ -62,11 +100,11 @@ def _table(title: str, rows: list[tuple[str, str]]) -> None:
 
 
 def run_road(a: argparse.Namespace) -> int:
-    from emulator_control.planner import plan_road
+    from emulator_control.planner import check_rider_can, plan_road
 
-    p = plan_road(a.gear, a.cadence, model=a.model, rider_mass=a.rider_mass,
-                  bike_mass=a.bike_mass, wheel_radius=a.wheel_radius, grade=a.grade,
-                  wind_mps=a.wind)
+    p = check_rider_can(plan_road(a.gear, a.cadence, model=a.model, rider_mass=a.rider_mass,
+                                  bike_mass=a.bike_mass, wheel_radius=a.wheel_radius,
+                                  grade=a.grade, wind_mps=a.wind))
     if a.json:
         emit_json(p.to_dict())
         return OK
@@ -76,7 +114,7 @@ def run_road(a: argparse.Namespace) -> int:
             ("transition ω_z", f"{p.transition_rpm:.1f} rpm"), ("rigid model", p.note)]
     for k, v in (p.terms_W or {}).items():
         if k != "total":
-            rows.append((f"  {k}", f"{v:.2f}" + (" m/s" if k == "air_speed" else " W")))
+            rows.append((f"  {k}", f"{v:.2f} {martin_unit(k)}"))
     _table(f"road riding, {p.gear} at {p.cadence_rpm:g} rpm ({p.model})", rows)
     return OK
 
@@ -116,8 +154,14 @@ def run_martin(a: argparse.Namespace) -> int:
     if a.json:
         emit_json(t)
         return OK
-    _table("Martin et al. (1998) worked example", [(k, f"{v:.3f}") for k, v in t.items()])
+    _table("Martin et al. (1998) worked example",
+           [(k, f"{v:.3f} {martin_unit(k)}") for k, v in t.items()])
     return OK
+
+
+def martin_unit(term: str) -> str:
+    """The unit of a Martin et al. worked-example term (powers, and the air speed)."""
+    return "m/s" if term == "air_speed" else "W"
 
 
 def run_ergometer(args: argparse.Namespace) -> int:
@@ -130,7 +174,9 @@ def run_ergometer(args: argparse.Namespace) -> int:
     cal_path = args.calibration or cfg.calibration.file
     curve = None
     if cal_path:
-        cal = load_calibration(cal_path, rig_id=cfg.rig_id)
+        # As the daemon would: an expired pot curve gives no setpoint.
+        cal = load_calibration(cal_path, rig_id=cfg.rig_id,
+                               max_age_days=cfg.calibration.max_age_days, sections=("pot",))
         pot = cal.model.pot
         assert pot is not None
         curve = (pot.form, list(pot.coefficients), tuple(pot.valid_range_V))

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import os
 from dataclasses import asdict
 from pathlib import Path
 
-from ergorig.cli_util import OK, emit
+from ergorig.cli_util import OK, emit, output_file
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -16,16 +17,30 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    "finalised and write a new, indexed MCAP with the same "
                                    "channels, metadata and attachments.  At most about the last "
                                    "flush interval (1 s) is missing.")
-    p.add_argument("recording", metavar="FILE.mcap")
-    p.add_argument("-o", "--out", required=True, metavar="OUT.mcap")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("recording", metavar="FILE.mcap", help="the unfinished recording (read only)")
+    p.add_argument("-o", "--out", required=True, metavar="OUT.mcap",
+                   help="the recovered file to write (never the input)")
+    p.add_argument("--force", action="store_true", help="replace OUT.mcap if it exists")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from pipeline.errors import InputDataError
     from pipeline.recover import recover
 
-    r = recover(Path(args.recording), Path(args.out))
+    src = Path(args.recording)
+    if not src.is_file():
+        raise InputDataError(f"{src}: no such recording")
+    dst = output_file(args.out, "--out", force=args.force, inputs=[src], suffixes=(".mcap",))
+    if dst.exists():
+        # --force: recover beside it, then replace it, so a failed run keeps the old file.
+        tmp = dst.with_name(f".{dst.name}.partial")
+        tmp.unlink(missing_ok=True)
+        r = recover(src, tmp)
+        os.replace(tmp, dst)
+    else:
+        r = recover(src, dst)
     out = {"recording": args.recording, "out": args.out, **asdict(r)}
     if r.first_log_time_ns is not None and r.last_log_time_ns is not None:
         out["span_s"] = (r.last_log_time_ns - r.first_log_time_ns) / 1e9

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ergorig.cli_util import CHECKS_FAILED, OK, emit_json, stderr_log
+from ergorig.cli_util import CHECKS_FAILED, OK, emit_json, number, stderr_log
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -15,9 +15,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "configurations (compliant truth, K ≈ 3000 N·m/rad), analyse them, and check "
                     "the paper's findings.  Exit 1 if a check fails.")
     p.add_argument("--report", metavar="DIR", help="write figures (Figs. 3–5) and recordings")
-    p.add_argument("--workers", type=int, metavar="N", help="parallel simulations (cores)")
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--workers", type=number(int, at_least=1), metavar="N",
+                   help="parallel simulations (default: one per core, at most one per case)")
+    p.add_argument("--seed", type=int, default=1, help="seed of the simulated riders (the same "
+                   "seed gives the same recordings)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
 

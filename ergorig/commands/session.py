@@ -6,11 +6,13 @@ import argparse
 import getpass
 from pathlib import Path
 
-from ergorig.cli_util import OK, emit_json, stderr_log
+from ergorig.cli_util import OK, emit_json, identifier, stderr_log
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("session", help="protocol-driven study sessions")
+    p = sub.add_parser("session", help="protocol-driven study sessions",
+                       description="Run one subject's trials from a study protocol: order, "
+                                   "instructions, recording, quality check and redo.")
     ps = p.add_subparsers(dest="session_command", metavar="WHAT", required=True)
     r = ps.add_parser("run", help="walk through one subject's trials",
                       description="For each condition of the protocol (in its recorded, "
@@ -20,12 +22,16 @@ def register(sub: argparse._SubParsersAction) -> None:
                                   "with full metadata, a quality check and a redo.  Interrupted "
                                   "sessions resume from session.json; nothing recorded is "
                                   "touched.  See docs/study.md.")
-    r.add_argument("--protocol", required=True, metavar="P.yaml")
-    r.add_argument("--subject", required=True)
-    r.add_argument("--out", default="studies", metavar="DIR")
+    r.add_argument("--protocol", required=True, metavar="P.yaml",
+                   help="study protocol (deploy/study/*.yaml)")
+    r.add_argument("--subject", required=True, type=identifier("--subject"), metavar="ID",
+                   help="subject id; names the subject's directory and files (letters, digits, "
+                        "'-', '_', '.', '+'; at most 64)")
+    r.add_argument("--out", default="studies", metavar="DIR", help="study directory root")
     r.add_argument("--virtual", action="store_true", help="the virtual rig and rider")
     r.add_argument("--scripted", action="store_true", help="no prompts (CI)")
-    r.add_argument("--operator", default=None)
+    r.add_argument("--operator", default=None, help="operator name stored in every trial "
+                   "(default: the login name)")
     r.add_argument("--notes", default="", help="operator notes stored in every trial")
     r.add_argument("--config", metavar="F", help="rig config YAML")
     r.add_argument("--display-port", type=int, metavar="PORT",
@@ -35,7 +41,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--control-listen", metavar="EP", help="accept session/start|stop|mark "
                    "requests over Zenoh here (the rig config's control_api users and "
                    "operators; e.g. tcp/127.0.0.1:7449)")
-    r.add_argument("--json", action="store_true")
+    r.add_argument("--json", action="store_true", help="print one JSON object")
     r.set_defaults(func=run)
 
 

@@ -9,18 +9,22 @@ from ergorig.cli_util import OK, emit_json, number
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("sim", help="the virtual rig as its own process")
+    p = sub.add_parser("sim", help="the virtual rig as its own process",
+                       description="The virtual rig (simulated rider, drive and sensors) as its "
+                                   "own process, sending the CAN frames the real hardware "
+                                   "would on a configured bus.")
     ssub = p.add_subparsers(dest="sim_command", metavar="ACTION", required=True)
     r = ssub.add_parser("run", help="emit the rig's CAN frames on the configured bus",
                         description="Run the virtual rig and send its frames on the bus in the "
                                     "simulator config (e.g. interface remote, channel "
                                     "ws://127.0.0.1:54701/ with `ergorig bus-server`).")
-    r.add_argument("--config", metavar="sim.yaml")
+    r.add_argument("--config", metavar="sim.yaml", help="simulator config (docs/simulator.md; "
+                   "default: the paper's road-riding emulator on a virtual bus)")
     r.add_argument("--duration", type=number(float, above=0), metavar="S",
                    help="simulated seconds (default: the sim config's duration_s, else until stopped)")
     r.add_argument("--truth-out", metavar="F.npz",
                    help="save the simulator's ground truth (t, angle, torque) for validation")
-    r.add_argument("--json", action="store_true")
+    r.add_argument("--json", action="store_true", help="print one JSON object")
     r.set_defaults(func=run)
 
 

@@ -5,11 +5,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ergorig.cli_util import CHECKS_FAILED, OK, emit_json, stderr_log
+from ergorig.cli_util import CHECKS_FAILED, OK, emit_json, number, stderr_log
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("study", help="study-level analysis")
+    p = sub.add_parser("study", help="study-level analysis",
+                       description="Analyse a whole study directory: every trial, every "
+                                   "subject, the paper's comparisons across conditions.")
     ps = p.add_subparsers(dest="study_command", metavar="WHAT", required=True)
     a = ps.add_parser("analyze", help="every trial, each subject's representative cycle, "
                                       "the average across subjects, the paper's comparisons",
@@ -19,11 +21,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                                   "spread, compare conditions at the same cadence, and write an "
                                   "HTML report with figures and the tables as CSV.  Exit 1 if "
                                   "one of the paper's findings is not reproduced.")
-    a.add_argument("study_dir", metavar="STUDY_DIR")
-    a.add_argument("--report", metavar="DIR")
-    a.add_argument("--workers", type=int)
+    a.add_argument("study_dir", metavar="STUDY_DIR", help="a study directory (session run's "
+                   "<out>/<study>)")
+    a.add_argument("--report", metavar="DIR", help="HTML report, figures and CSV tables here "
+                   "(none unless given)")
+    a.add_argument("--workers", type=number(int, at_least=1), metavar="N",
+                   help="local Dask worker processes (default: one per core)")
     a.add_argument("--scheduler", metavar="ADDR", help="a Dask distributed scheduler")
-    a.add_argument("--json", action="store_true")
+    a.add_argument("--json", action="store_true", help="print one JSON object")
     a.set_defaults(func=run)
 
 

@@ -24,13 +24,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--calibration", metavar="F", help="calibration file for the daemon "
                    "(default: the simulator's true curve)")
     p.add_argument("--preset", choices=["road", "monark"], help="Table 1 drive configuration")
-    p.add_argument("--rig-id", metavar="ID")
+    p.add_argument("--rig-id", metavar="ID", help="rig id used in keys and file names "
+                   "(default: the config's rig_id, 'virtual')")
     p.add_argument("--zenoh-listen", action="append", metavar="EP",
                    help="Zenoh listen endpoint (default tcp/127.0.0.1:7447); repeatable")
     p.add_argument("--fast", action="store_true",
                    help="as fast as possible with simulated timestamps (not paced)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress lines on stderr (one a second by default)")
     p.set_defaults(func=run)
 
 
@@ -41,14 +43,17 @@ def _progress_printer(enabled: bool) -> Any:
 
     console = Console(stderr=True)
     last = [-1.0]
+    finished = [False]
 
     def show(t: float, total: float, daemon: Any) -> None:
-        if t - last[0] < 1.0 and t < total:
+        # Once a second, and the end once: no line before there is something to show.
+        if finished[0] or (t - last[0] < 1.0 and t < total) or not daemon.torque_n:
             return
         last[0] = t
+        finished[0] = t >= total
         st = daemon.n
         cad = f"{daemon.cadences[-1]:5.1f}" if daemon.cadences else "  -  "
-        tq = daemon.torque_sum / daemon.torque_n if daemon.torque_n else float("nan")
+        tq = daemon.torque_sum / daemon.torque_n
         console.print(f"[{t:5.1f}/{total:.0f} s] samples {st.samples:7d}  cadence {cad} rpm  "
                       f"mean torque {tq:5.1f} N·m  drops {daemon.asm.counts.dropped_samples}",
                       highlight=False)
@@ -68,17 +73,21 @@ def run(args: argparse.Namespace) -> int:
                                    or (not args.no_progress and not args.json)))
     if args.json:
         emit_json(summary)
-        return OK
-    print_summary(summary)
-    return OK
+    else:
+        print_summary(summary)
+    return int(summary.get("exit_code", OK))
 
 
 def print_summary(s: dict[str, Any]) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    t = Table(title=f"virtual rig {s['rig_id']}: {s['simulated_s']:.1f} s simulated "
-                    f"in {s['elapsed_s']:.1f} s", show_header=False)
+    if s.get("source", "virtual rig") == "virtual rig":
+        title = (f"virtual rig {s['rig_id']}: {s['simulated_s']:.1f} s simulated "
+                 f"in {s['elapsed_s']:.1f} s")
+    else:
+        title = f"rig {s['rig_id']} on {s['source']}: {s['recorded_s']:.1f} s recorded"
+    t = Table(title=title, show_header=False)
     rr = s["residual_range_deg"]
     rows = [
         ("samples", f"{s['samples']}"),
@@ -94,4 +103,7 @@ def print_summary(s: dict[str, Any]) -> None:
     ]
     for k, v in rows:
         t.add_row(k, v)
-    Console().print(t)
+    c = Console()
+    c.print(t)
+    for w in s.get("warnings", []):
+        c.print(f"[yellow]warning:[/] {w}", highlight=False)

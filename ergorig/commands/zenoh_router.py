@@ -14,7 +14,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="Open a Zenoh session in router mode from a JSON5 config "
                                    "(TLS, mTLS, ACL as in deploy/zenoh/) and keep it up until "
                                    "SIGINT/SIGTERM.  Equivalent to zenohd -c F.")
-    p.add_argument("--config", required=True, metavar="F")
+    p.add_argument("--config", required=True, metavar="F", help="Zenoh router config "
+                   "(JSON5; deploy/zenoh/)")
     p.set_defaults(func=run)
 
 
