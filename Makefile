@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 DURATION ?= 20
 
-.PHONY: demo test lint types imports browser pytest bench bench-pytest soak reproduce clean
+.PHONY: demo test test-loaded lint types imports browser pytest bench bench-pytest soak reproduce clean
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "ergorig needs Python >= 3.11"'
@@ -32,6 +32,13 @@ pytest: $(STAMP)
 	$(BIN)/pytest
 
 test: lint types imports browser pytest
+
+# The suite beside two busy loops, as on a shared, loaded machine: it must pass
+# there too (readiness waits, no wall-time bounds).  The loops stop with it.
+test-loaded: $(STAMP)
+	@yes > /dev/null & a=$$!; yes > /dev/null & b=$$!; \
+	  trap 'kill $$a $$b 2>/dev/null' EXIT INT TERM; \
+	  $(MAKE) test
 
 # The rider-display test drives a real headless Chromium from the distribution's
 # packages.  Installed here when possible (root and apt); otherwise that one test skips.
