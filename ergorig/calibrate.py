@@ -42,10 +42,12 @@ SIM_PACE = 3.0     # times real time, at most, for the calibration's virtual rig
 
 @contextlib.contextmanager
 def virtual_rig(sim_config: str | None, rig_id: str, workdir: Path, kind: str,
-                cal: Any = None) -> Iterator[tuple[str, Callable[[PlanPoint], int | None], Any]]:
+                cal: Any = None) -> Iterator[tuple[str, Callable[[PlanPoint], int | None], Any,
+                                                 list[Callable[[], int]]]]:
     """A virtual rig (simulator + daemon with the current calibration file, if
-    any, as on a real rig) publishing on a free loopback port, as fast as
-    possible; yields (endpoint, act, rig)."""
+    any, as on a real rig) publishing on a free loopback port, paced and gated by
+    the wizard's reading; yields (endpoint, act, rig, gate): put the wizard's ``latest_seq`` in
+    ``gate[0]`` and the simulator waits for it."""
     from ergorig.virtual_rig import load_sim_config
     from sim_hw.rig import VirtualRig
     from sim_hw.runner import SimRunner
@@ -65,7 +67,11 @@ def virtual_rig(sim_config: str | None, rig_id: str, workdir: Path, kind: str,
     sim_stop = threading.Event()   # the simulator stops first, while the daemon still drains
     # Paced: the wizard must see every batch the daemon publishes, and a rig
     # simulated faster than its subscriber reads only fills Zenoh's queues.
-    runner = SimRunner(rig, sbus, realtime=False, stop=sim_stop, block=20, pace=SIM_PACE)
+    # Gated as well: never more than two seconds ahead of what the wizard has received
+    # (its link, set by the caller through ``rig.gate``; until then, from the start).
+    gate: list[Callable[[], int]] = [lambda: -1]
+    runner = SimRunner(rig, sbus, realtime=False, stop=sim_stop, block=20, pace=SIM_PACE,
+                       gate=lambda: gate[0]())
     lock = threading.Lock()
 
     def act(p: PlanPoint) -> int | None:
@@ -91,7 +97,7 @@ def virtual_rig(sim_config: str | None, rig_id: str, workdir: Path, kind: str,
             th.start()
             runner.start()
             try:
-                yield ep, act, rig
+                yield ep, act, rig, gate
             finally:
                 sim_stop.set()
                 runner.join()
@@ -115,8 +121,8 @@ def run(kind: str, *, rig_id: str, config: str | None, out: str | None, plan_pat
             work = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="ergorig-cal-")))
             current = (load_calibration(target, rig_id=rig_id, require_pot=False)
                        if previous is not None else None)
-            ep, act_, rig = stack.enter_context(virtual_rig(sim_config, rig_id, work, kind,
-                                                            current))
+            ep, act_, rig, gate = stack.enter_context(virtual_rig(sim_config, rig_id, work,
+                                                                  kind, current))
             act: Callable[[PlanPoint], int | None] | None = act_
             I_Eff = float(rig.cfg.drive.I_Eff)
         else:
@@ -127,6 +133,8 @@ def run(kind: str, *, rig_id: str, config: str | None, out: str | None, plan_pat
         stack.callback(session.close)
         link = RigLink(session, rig_id)
         stack.callback(link.close)
+        if scripted or virtual:
+            gate[0] = link.latest_seq
         op: Any = (ui.ScriptedOperator(act, log) if scripted and act is not None
                    else ui.ConsoleOperator(console, ask, act))
         wiz = Wizard(link, op, I_Eff=I_Eff, no_data_timeout_s=5.0)

@@ -4,8 +4,10 @@ Real-time mode paces frames on the 1 kHz sample clock (frames of sample k
 are sent at t_start + (k+1)·1 ms, as hardware sends a sample once it has
 been measured).  As-fast-as-possible mode sends blocks back to back with
 simulated timestamps; a bounded receive queue on the daemon's side gives
-back-pressure; ``pace`` caps it at that many times real time, for a consumer
-that must see every batch (the calibration wizard's live subscription).
+back-pressure; ``pace`` caps it at that many times real time, and ``gate``
+(the last sample a consumer downstream has seen) holds it at most
+``GATE_LEAD`` samples ahead of that consumer: the calibration wizard's live
+subscription sees every batch, and nothing queues up for it.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 
 import can
 
@@ -23,13 +26,17 @@ from sim_hw.rig import DT, VirtualRig
 
 log = logging.getLogger(__name__)
 
+GATE_LEAD = 2000    # samples the simulator may run ahead of a gated consumer
+
 
 class SimRunner(threading.Thread):
     def __init__(self, rig: VirtualRig, bus: can.BusABC, *, realtime: bool = True,
                  duration_s: float | None = None, stop: threading.Event | None = None,
-                 block: int | None = None, pace: float | None = None):
+                 block: int | None = None, pace: float | None = None,
+                 gate: Callable[[], int] | None = None):
         super().__init__(name="virtual-rig", daemon=True)
         self.pace = pace
+        self.gate = gate
         self.rig = rig
         self.bus = bus
         self.realtime = realtime
@@ -77,6 +84,9 @@ class SimRunner(threading.Thread):
                 for f in frames:
                     f.timestamp += shift
             else:
+                while self.gate is not None and self.gate() < k - GATE_LEAD \
+                        and not self.stop_event.is_set():
+                    time.sleep(0.005)
                 if self.pace is not None:
                     ahead = start + (k + n) * DT / self.pace - time.perf_counter()
                     if ahead > 0:
