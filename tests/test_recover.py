@@ -36,16 +36,31 @@ def test_kill_9_then_recover_loses_at_most_about_a_second(tmp_path: Path, free_p
             seen.extend(json.loads(s.payload.to_bytes())["seq"])
 
     try:
-        time.sleep(2.0)
-        with zenoh.open(zenoh_config(ZenohConfig(mode="client", listen=[], connect=[ep]))) as zs:
+        # Readiness, not a fixed sleep: connect once the daemon listens (the test's
+        # timeout bounds one that never does), kill once 5 s of samples have arrived.
+        zs = None
+        while zs is None:
+            assert p.poll() is None, "the virtual rig exited before it listened"
+            try:
+                zs = zenoh.open(zenoh_config(ZenohConfig(mode="client", listen=[],
+                                                         connect=[ep])))
+            except zenoh.ZError:
+                time.sleep(0.1)
+        with zs:
             sub = zs.declare_subscriber("ergorig/virtual/crank/torque", on)
-            time.sleep(5.0)
+            while True:
+                with lock:
+                    if len(seen) >= 5000:
+                        break
+                assert p.poll() is None, "the virtual rig exited early"
+                time.sleep(0.05)
             os.kill(p.pid, signal.SIGKILL)
-            p.wait(timeout=10)
+            p.wait()
             sub.undeclare()
     finally:
         if p.poll() is None:
             p.kill()
+        p.wait()                  # always reaped, whatever failed above
     (src,) = tmp_path.glob("*.mcap")
     with open(src, "rb") as fh:
         try:                                          # not finalised: no usable summary
