@@ -152,17 +152,25 @@ def plot(result: Result, out: Path) -> Path | None:
         rpm = np.array([p.values["cadence_rpm"] for p in result.points])
         lo, hi = f["valid_range_V"]
         v = np.linspace(lo, hi, 200)
-        for r in sorted(set(np.round(rpm / 5) * 5)):
+        # One colour and marker per cadence, in the fit, the points and the residuals:
+        # hollow markers so that a 60 rpm point is not hidden under a 90 rpm one.
+        groups = np.round(rpm / 5) * 5
+        markers = "osD^v<>"
+        for j, r in enumerate(sorted(set(groups))):
+            col = f"C{j % 10}"      # matplotlib's default cycle: distinct on white
             w = r * 2 * np.pi / 60
-            ax.plot(v, potcurve.evaluate(f["form"], f["coefficients"], v, w),
+            ax.plot(v, potcurve.evaluate(f["form"], f["coefficients"], v, w), color=col,
                     label=f"fit at {r:.0f} rpm")
-        sc = ax.scatter(V, T, c=rpm, cmap="viridis", zorder=3)
-        fig.colorbar(sc, ax=ax, label="cadence (rpm)")
+            m = groups == r
+            mk = markers[j % len(markers)]
+            ax.scatter(V[m], T[m], facecolors="none", edgecolors=[col], marker=mk, s=50,
+                       zorder=3, label=f"points at {r:.0f} rpm")
+            bx.scatter(V[m], np.asarray(f["residuals_Nm"])[m], facecolors="none",
+                       edgecolors=[col], marker=mk, s=40, zorder=3)
         ax.set(xlabel="potentiometer (V)", ylabel="T_Eff (N·m)",
                title=f"{f['form']}: r² {f['r2']:.4f}, held-out error "
                      f"{f['validation_error_pct_fs']:.2f} % FS")
         bx.axhline(0, color="k", lw=0.5)
-        bx.stem(V, f["residuals_Nm"])
         bx.set(xlabel="potentiometer (V)", ylabel="residual (N·m)")
     else:
         f = result.fit

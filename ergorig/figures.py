@@ -25,14 +25,15 @@ def trajectories(a: Analysis, path: Path, title: str) -> Path:
     """Crank torque on top, crank-angle residual below (the paper's Figs. 3/4)."""
     rc = a.rc
     ang = rc.tau * 360.0
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7, 7), sharex=True)
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
     ax1.plot(ang, rc.torque_smooth, **STYLE["measured"])
     ax1.fill_between(ang, rc.torque - rc.torque_sd, rc.torque + rc.torque_sd, color="0.85",
                      label="±1 sd over cycles")
     ax1.plot(ang, a.rigid.torque, **STYLE["rigid"])
     ax1.plot(ang, a.compliant.torque, **STYLE["compliant"])
     ax1.set_ylabel("crank torque (N·m)")
-    ax1.legend(loc="upper right", fontsize=8)
+    # Legends beside the axes: inside they covered the second torque peak.
+    ax1.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0, fontsize=8)
     ax2.plot(ang, rc.residual_smooth * RAD2DEG, **STYLE["measured"])
     ax2.plot(ang, a.rigid.residual * RAD2DEG,
              **{**STYLE["rigid"], "label": f"noncompliant, rms {a.rigid.rms_deg:.3f}°"})
@@ -41,13 +42,18 @@ def trajectories(a: Analysis, path: Path, title: str) -> Path:
     ax2.set_ylabel("crank angle residual (deg)")
     ax2.set_xlabel("crank angle from TDC (deg)")
     ax2.set_xticks(range(0, 361, 90))
-    ax2.legend(loc="upper right", fontsize=8)
+    ax2.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0, fontsize=8)
     fig.suptitle(f"{title}\n{rc.cadence_rpm:.1f} rpm, mean torque {rc.torque.mean():.1f} N·m, "
                  f"10 cycles")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return path
+
+
+def _pm(value: float, se: float | None, fmt: str) -> str:
+    """``value ± se`` (the standard error when the fit gave one)."""
+    return f"{value:{fmt}}" + (f" ± {se:{fmt}}" if se is not None and np.isfinite(se) else "")
 
 
 def bode(analyses: list[tuple[str, Analysis]], path: Path) -> Path:
@@ -70,15 +76,19 @@ def bode(analyses: list[tuple[str, Analysis]], path: Path) -> Path:
         cp = a.compliant.params
         wz = transition_rpm(cp.K_Eff, cp.I_Eff)
         for ax in (g_ax, p_ax):
-            ax.axvline(wz, color="0.6", lw=1)
-        g_ax.set_title(f"{title}\nfit: I={cp.I_Eff:.1f} kg·m², K={cp.K_Eff:.0f} N·m/rad, "
-                       f"C={cp.C_Eff:.1f}; ω_z ≈ {wz:.0f} rpm", fontsize=10)
+            ax.axvline(wz, color="0.6", lw=1, label=f"ω_z ≈ {wz:.0f} rpm (eq. 7, fitted K, I)")
+        p_ax.annotate(f"ω_z ≈ {wz:.0f} rpm", (wz, 10), xytext=(4, 0), textcoords="offset points",
+                      fontsize=8, color="0.4", va="center")
+        se = a.response_fit.stderr
+        g_ax.set_title(f"{title}\nfit: I = {_pm(cp.I_Eff, se.get('I_Eff'), '.1f')} kg·m², "
+                       f"K = {_pm(cp.K_Eff, se.get('K_Eff'), '.0f')} N·m/rad,\n"
+                       f"C = {_pm(cp.C_Eff, se.get('C_Eff'), '.2f')} N·m·s/rad", fontsize=10)
         g_ax.set_ylabel("gain (dB re 1°/N·m)")
         p_ax.set_ylabel("phase (deg)")
         p_ax.set_ylim(-200, 20)
         p_ax.set_xlabel("cadence (rpm)")
         g_ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return path

@@ -530,20 +530,30 @@ def write_report(out: dict[str, Any], report: Path) -> dict[str, str]:
     x = np.linspace(0, 360, 360, endpoint=False)
     figs = {}
     for c, v in conds.items():
-        fig, (ax, bx) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+        # As the paper's Figs. 3/4: crank torque on top, the residual below, with both
+        # models' residuals (means across subjects); legends beside the axes.
+        fig, (bx, ax) = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
+        bx.plot(x, v["torque_mean_Nm"], color="black", lw=2, label="mean across subjects")
+        bx.set(ylabel="crank torque (N·m)", title=f"{c}: {v['cadence_rpm']:.1f} rpm, "
+               f"{v['n']} subjects")
+        bx.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0, fontsize=7)
         m, sd = np.array(v["residual_mean_deg"]), np.array(v["residual_sd_deg"])
-        ax.fill_between(x, m - sd, m + sd, alpha=0.25, label="± sd across subjects")
-        ax.plot(x, m, lw=2, label=f"mean of {v['n']} subjects")
+        ax.fill_between(x, m - sd, m + sd, color="0.85", label="± sd across subjects")
         for s, r in zip(v["subjects"], v["residual_by_subject_deg"], strict=True):
-            ax.plot(x, r, lw=0.7, alpha=0.7, label=s)
-        ax.set(ylabel="crank-angle residual (deg)", title=f"{c}: {v['cadence_rpm']:.1f} rpm")
-        ax.legend(fontsize=7, ncol=3)
-        bx.plot(x, v["torque_mean_Nm"])
-        bx.set(xlabel="crank angle (deg)", ylabel="crank torque (N·m)")
+            ax.plot(x, r, lw=0.6, alpha=0.6, label=s)
+        ax.plot(x, m, color="black", lw=2, label="experiment (mean)")
+        if "rigid_residual_mean_deg" in v:
+            ax.plot(x, v["rigid_residual_mean_deg"], color="tab:red", ls=":", lw=2,
+                    label="noncompliant model")
+            ax.plot(x, v["compliant_residual_mean_deg"], color="tab:blue", ls="--", lw=2,
+                    label="compliant model")
+        ax.set(xlabel="crank angle from TDC (deg)", ylabel="crank-angle residual (deg)",
+               xticks=range(0, 361, 90))
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0, fontsize=7)
         fig.tight_layout()
         buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=90)
-        fig.savefig(report / f"{c}.png", dpi=90)
+        fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
+        fig.savefig(report / f"{c}.png", dpi=90, bbox_inches="tight")
         plt.close(fig)
         figs[c] = base64.b64encode(buf.getvalue()).decode()
     files = {}

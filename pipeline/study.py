@@ -42,6 +42,8 @@ def trial(path: str) -> dict[str, Any]:
         rc = a.rc
         out.update(ok=True, cadence_rpm=rc.cadence_rpm,
                    residual_deg=_on_grid(rc.tau, np.degrees(rc.residual_smooth)),
+                   rigid_residual_deg=_on_grid(rc.tau, np.degrees(a.rigid.residual)),
+                   compliant_residual_deg=_on_grid(rc.tau, np.degrees(a.compliant.residual)),
                    torque_Nm=_on_grid(rc.tau, rc.torque_smooth),
                    rigid_rms_deg=d["models"]["rigid"]["rms_deg"],
                    compliant_rms_deg=d["models"]["compliant"]["rms_deg"],
@@ -63,10 +65,14 @@ def aggregate(trials: list[dict[str, Any]], pairs: list[tuple[str, str]] | None 
     conds: dict[str, dict[str, Any]] = {}
     for (c, _s), t in sorted(latest.items()):
         conds.setdefault(c, {"subjects": [], "residual": [], "torque": [], "rigid": [],
-                             "compliant": [], "cadence": [], "K": []})
+                             "compliant": [], "cadence": [], "K": [], "rigid_curve": [],
+                             "compliant_curve": []})
         e = conds[c]
         e["subjects"].append(t["subject"])
         e["residual"].append(t["residual_deg"])
+        e["rigid_curve"].append(t.get("rigid_residual_deg", [math.nan] * len(t["residual_deg"])))
+        e["compliant_curve"].append(t.get("compliant_residual_deg",
+                                          [math.nan] * len(t["residual_deg"])))
         e["torque"].append(t["torque_Nm"])
         e["rigid"].append(t["rigid_rms_deg"])
         e["compliant"].append(t["compliant_rms_deg"])
@@ -80,6 +86,8 @@ def aggregate(trials: list[dict[str, Any]], pairs: list[tuple[str, str]] | None 
             "residual_mean_deg": r.mean(axis=0).tolist(), "residual_sd_deg": r.std(axis=0).tolist(),
             "residual_by_subject_deg": r.tolist(),
             "torque_mean_Nm": np.mean(e["torque"], axis=0).tolist(),
+            "rigid_residual_mean_deg": np.mean(e["rigid_curve"], axis=0).tolist(),
+            "compliant_residual_mean_deg": np.mean(e["compliant_curve"], axis=0).tolist(),
             "residual_rms_deg": float(np.sqrt(np.mean(r.mean(axis=0) ** 2))),
             "cadence_rpm": float(np.mean(e["cadence"])),
             "rigid_rms_deg": [float(np.mean(e["rigid"])), float(np.std(e["rigid"]))],
