@@ -79,20 +79,31 @@ def run(report: Path | None = None, workers: int | None = None, progress: Any = 
     try:
         todo = jobs(rec_dir, seed)
         paths: dict[str, str] = {}
+        # Every stage reports: simulations, analyses, then the figures.
+        steps = 2 * len(todo) + (1 if report is not None else 0)
+        done = [0]
+
+        def step(what: str) -> None:
+            done[0] += 1
+            if progress:
+                progress(done[0], steps, what)
+
         workers = workers or min(len(todo), os.cpu_count() or 1)
         with ProcessPoolExecutor(max_workers=workers) as pool:
-            for i, (name, path) in enumerate(pool.map(_simulate, todo)):
+            for name, path in pool.map(_simulate, todo):
                 paths[name] = path
-                if progress:
-                    progress(i + 1, len(todo), name)
+                step(f"simulated {name}")
         analyses: dict[str, Analysis] = {}
         for c in CASES:
             analyses[c.name] = analyze(read_mcap(paths[c.name]), c.rpm)
+            step(f"analysed {c.name}")
         for s in ("road", "monark"):
             analyses[f"sweep-{s}"] = analyze(read_mcap(paths[f"sweep-{s}"]))
+            step(f"analysed sweep-{s}")
         result = summarise(analyses)
         if report is not None:
             result["report"] = figures(analyses, base)
+            step(f"figures in {base}")
         result["recordings"] = paths if report is not None else None
         return result
     finally:

@@ -84,4 +84,4 @@ def print_analysis(o: dict) -> None:
     c.print(t)
     if "report" in o:
         for v in o["report"].values():
-            c.print(f"figure: {v}")
+            c.print(f"figure: {v}", soft_wrap=True, highlight=False)

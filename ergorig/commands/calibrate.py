@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import getpass
 
-from ergorig.cli_util import OK, emit_json, stderr_log
+from ergorig.cli_util import OK, emit_json, output_dir, stderr_log
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -52,13 +52,15 @@ def run(args: argparse.Namespace) -> int:
         args.kind, rig_id=args.rig, config=args.config, out=args.out,
         plan_path=args.scripted or args.plan, operator_name=args.operator or getpass.getuser(),
         scripted=bool(args.scripted), virtual=args.virtual, sim_config=args.sim_config,
-        connect=args.connect, new=args.new, report=args.report,
+        connect=args.connect, new=args.new,
+        report=str(output_dir(args.report, "--report")) if args.report else None,
         console=Console(stderr=args.json), log=log)
     if args.json:
         emit_json(out)
     else:
         c = Console()
-        c.print(f"calibration file: {out['file'] or '(not written)'}")
+        c.print(f"calibration file: {out['file'] or '(not written)'}", soft_wrap=True,
+                highlight=False)
         if out.get("plot"):
-            c.print(f"plot: {out['plot']}")
+            c.print(f"plot: {out['plot']}", soft_wrap=True, highlight=False)
     return OK

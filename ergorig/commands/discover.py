@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
-from ergorig.cli_util import OK, emit_json
+from ergorig.cli_util import OK, emit_json, output_dir
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -42,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
         if not args.json or sys.stderr.isatty():
             err.print(f"… {msg}", highlight=False)
 
-    out_dir = Path(args.report) if args.report else None
+    out_dir = output_dir(args.report, "--report") if args.report else None
     truth = None
     if args.demo:
         d, sc, path = comp.run_demo(args.demo_effect, args.seed, out_dir, progress)
@@ -73,7 +72,12 @@ def show(o: dict) -> None:
     if "demo" in o:
         c.print(f"[bold]demo[/]: concealed {o['demo']['concealed']} {o['demo']['truth']}")
     c.print(o["summary"])
-    t = Table("effect", "parameters", "held-out rms after (°)", "evidence z")
+    # Effect names are never cut ("drivetrain_complia…"): the other columns wrap.
+    t = Table()
+    t.add_column("effect", no_wrap=True,
+                 min_width=max((len(e["name"]) for e in o["effects"]), default=6))
+    for head in ("parameters", "held-out rms after (°)", "evidence z"):
+        t.add_column(head)
     for e in o["effects"]:
         ps = ", ".join(f"{k}={v:.4g}" + (f"±{o_se:.2g}" if (o_se := e['stderr'].get(k)) else "")
                        for k, v in e["params"].items())
@@ -84,4 +88,4 @@ def show(o: dict) -> None:
             f"{o['noise_floor_deg']:.4f}°; explained: {o['residual_explained']}; "
             f"{o['elapsed_s']:.1f} s")
     for v in (o.get("report") or {}).values():
-        c.print(f"figure: {v}")
+        c.print(f"figure: {v}", soft_wrap=True, highlight=False)

@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
-from ergorig.cli_util import CHECKS_FAILED, OK, emit_json, number, stderr_log
+from ergorig.cli_util import CHECKS_FAILED, OK, emit_json, number, output_dir, stderr_log
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -28,10 +27,11 @@ def run(args: argparse.Namespace) -> int:
 
     log = stderr_log(args.json, prefix="")
 
-    def progress(i: int, n: int, name: str) -> None:
-        log(f"[{i}/{n}] simulated {name}")
+    def progress(i: int, n: int, what: str) -> None:
+        log(f"[{i}/{n}] {what}")
 
-    res = reproduce.run(Path(args.report) if args.report else None, args.workers, progress,
+    report = output_dir(args.report, "--report") if args.report else None
+    res = reproduce.run(report, args.workers, progress,
                         args.seed)
     if args.json:
         emit_json(res)
@@ -65,4 +65,4 @@ def show(res: dict) -> None:
         mark = "[green]PASS[/]" if ch["passed"] else "[red]FAIL[/]"
         c.print(f"{mark} {ch['check']}: {ch['detail']}")
     for name, p in (res.get("report") or {}).items():
-        c.print(f"figure {name}: {p}")
+        c.print(f"figure {name}: {p}", soft_wrap=True, highlight=False)

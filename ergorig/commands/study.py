@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ergorig.cli_util import CHECKS_FAILED, OK, emit_json, number, stderr_log
+from ergorig.cli_util import CHECKS_FAILED, OK, emit_json, number, output_dir, stderr_log
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -42,10 +42,11 @@ def run(args: argparse.Namespace) -> int:
     def progress(i: int, n: int, what: str) -> None:
         log(f"[{i}/{n}] {Path(what).name}")
 
+    report = output_dir(args.report, "--report") if args.report else None
     out = analyze_study(Path(args.study_dir), workers=args.workers, scheduler=args.scheduler,
                         progress=progress)
-    if args.report:
-        out["report"] = write_report(out, Path(args.report))
+    if report is not None:
+        out["report"] = write_report(out, report)
     if args.json:
         slim = {k: v for k, v in out.items() if k != "conditions"}
         slim["conditions"] = {c: {k: v for k, v in d.items()
@@ -63,5 +64,5 @@ def run(args: argparse.Namespace) -> int:
         for f in out["failed"]:
             c.print(f"not used: {f['file']}: {f['reason']}")
         if "report" in out:
-            c.print(f"report: {out['report']['html']}")
+            c.print(f"report: {out['report']['html']}", soft_wrap=True, highlight=False)
     return OK if all(f["passed"] for f in out["findings"]) else CHECKS_FAILED
