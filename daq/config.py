@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from pipeline.config import StrictModel
 
@@ -21,8 +21,21 @@ class BusConfig(StrictModel):
     channel: str = "ergorig"
     bitrate: int = Field(1_000_000, ge=10_000, le=1_000_000)
     options: dict[str, Any] = Field(default_factory=dict,
-                                    description="extra keyword arguments for can.Bus")
+                                    description="extra keyword arguments for can.Bus (never "
+                                                "the interface, channel or bitrate)")
     send_status: bool = Field(True, description="broadcast NODE_STATUS (0x780) at 1 Hz")
+
+    @field_validator("options")
+    @classmethod
+    def _options_cannot_override(cls, v: dict[str, Any]) -> dict[str, Any]:
+        # can.Bus takes interface/bustype/channel/bitrate as keywords too: an option
+        # must never change what the typed fields say (udp_multicast stays out).
+        clash = sorted(k for k in v if k.lower() in ("interface", "bustype", "channel",
+                                                    "bitrate", "context"))
+        if clash:
+            raise ValueError(f"options {clash}: the bus's interface, channel and bitrate are "
+                             "set by bus.interface, bus.channel and bus.bitrate, not options")
+        return v
 
 
 

@@ -36,6 +36,15 @@ COMMANDS = ("setpoint", "scenario", "estop", "resume", "mark")
 
 
 def _password(users_file: str, user: str) -> str:
+    # Plaintext passwords: refused unless only the owner (and its group) can read them.
+    try:
+        mode = Path(users_file).stat().st_mode & 0o777
+    except OSError as e:
+        raise ConfigError(f"{users_file} [control_api.users_file]: cannot read: {e}") from None
+    if mode & 0o037:
+        raise ConfigError(f"{users_file} [control_api.users_file]: mode {mode:04o} lets other "
+                          "users read (or anyone write) plaintext passwords; "
+                          f"`chmod 0640 {users_file}` (or 0600)")
     try:
         lines = Path(users_file).read_text(encoding="utf-8").splitlines()
     except OSError as e:

@@ -97,3 +97,11 @@ def test_every_shipped_config_validates():
     for unit in [*root.glob("*.service"), *root.glob("*/*.service")]:
         text = unit.read_text()
         assert "[Service]" in text and "ExecStart=" in text, unit
+
+
+@pytest.mark.parametrize("key", ["interface", "Interface", "bustype", "channel", "bitrate"])
+def test_bus_options_never_override_the_typed_fields(tmp_path: Path, key: str):
+    f = tmp_path / "rig.yaml"
+    f.write_text(f"bus:\n  interface: socketcan\n  options: {{{key}: udp_multicast}}\n")
+    with pytest.raises(ConfigError, match=r"bus.options.*set by bus.interface"):
+        load_config(RigConfig, f)

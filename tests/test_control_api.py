@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from daq.config import ZenohConfig
+from daq.config import ControlApiConfig, ZenohConfig
 from daq.control_api import request
 from daq.publisher import zenoh_config
 from ergorig.main import main
@@ -29,6 +29,7 @@ def test_control_needs_an_operator_identity(tmp_path: Path, free_port: int, caps
         cport = s.getsockname()[1]
     users = tmp_path / "users.txt"
     users.write_text("ergorig-daemon:d-secret\noperator:op-secret\nreader:rd-secret\n")
+    users.chmod(0o600)      # plaintext passwords: a readable file is refused
     ctl_ep, data_ep = f"tcp/127.0.0.1:{cport}", f"tcp/127.0.0.1:{free_port}"
     result: dict = {}
     th = threading.Thread(target=lambda: result.update(run_virtual_rig(
@@ -93,3 +94,17 @@ def test_control_session_is_never_open_without_a_users_file():
 
     with pytest.raises(ConfigError, match="users_file"):
         server_config(ControlApiConfig(enabled=True), "virtual")
+
+
+def test_a_users_file_others_can_read_is_refused(tmp_path: Path):
+    from daq.control_api import server_config
+    from pipeline.errors import ConfigError
+
+    users = tmp_path / "users.txt"
+    users.write_text("ergorig-daemon:d\noperator:op\n")
+    users.chmod(0o644)
+    cfg = ControlApiConfig(enabled=True, users_file=str(users))
+    with pytest.raises(ConfigError, match=r"mode 0644 .*chmod 0640"):
+        server_config(cfg, "lab1")
+    users.chmod(0o640)
+    server_config(cfg, "lab1")     # the group may read it (the daemon's group)

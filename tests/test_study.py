@@ -147,6 +147,7 @@ def test_session_control_over_zenoh_under_the_control_acl(tmp_path: Path):
         ep = f"tcp/127.0.0.1:{so.getsockname()[1]}"
     users = tmp_path / "users.txt"
     users.write_text("ergorig-daemon:d\noperator:op\nreader:rd\n")
+    users.chmod(0o600)      # plaintext passwords: a readable file is refused
     ctl = SessionControl(ControlApiConfig(enabled=True, users_file=str(users)), "virtual", ep)
     proto = _protocol(tmp_path)
     doc = yaml.safe_load(proto.read_text())
