@@ -92,6 +92,9 @@ def test_scripted_stiffness_recovers_K(tmp_path: Path, capsys):
     assert code == 0
     assert out["K_Eff"] == pytest.approx(4200.0, rel=0.05) and out["r2"] > 0.99
     assert load_calibration(out["file"], require_pot=False).model.stiffness is not None
+    # The steps say "crank horizontal, forward": the virtual operator holds it there
+    # (the encoder reads 90° plus the deflection, a fraction of a degree).
+    assert all(abs(p["angle_deg"] - 90.0) < 2.0 for p in out["points"]), out["points"]
 
 
 @pytest.mark.timeout(200)

@@ -88,7 +88,8 @@ def test_a_point_that_cannot_settle_fails_with_its_reason():
 
 
 @pytest.mark.timeout(400)
-def test_unattended_pot_calibration_with_wind_and_another_curve_finishes_small(tmp_path: Path):
+def test_unattended_pot_calibration_with_wind_and_another_curve_finishes_small(tmp_path: Path,
+                                                                               capsys):
     """The shipped plan, wind friction on and a true curve of its own: the run ends,
     its memory stays under 300 MB, the curve is recovered within 2 % FS, and the
     result covers Table 1 (plan ergometer gives a setpoint for 28.7 N·m)."""
@@ -122,6 +123,8 @@ def test_unattended_pot_calibration_with_wind_and_another_curve_finishes_small(t
     for cadence in ("60", "75"):
         assert main(["plan", "ergometer", "--calibration", str(out), "--gear", "52/17",
                      "--cadence", cadence, "--json"]) == 0
+        plan = json.loads(capsys.readouterr().out)
+        assert plan["pot_setpoint_V"] is not None, plan["pot_note"]
 
 
 def _doc(date: str) -> dict:
@@ -184,6 +187,34 @@ def test_piped_answers_are_announced_and_their_end_writes_nothing():
             op.review_point(Point({"offset_deg": 0.1}, "encoder reads 0.100° at TDC"))
     finally:
         c.file.close()
+
+
+def test_the_wait_redraws_one_line_on_a_terminal():
+    import io
+
+    from rich.console import Console
+
+    buf = io.StringIO()
+    op = ConsoleOperator(Console(file=buf, force_terminal=True, width=100), lambda p: "",
+                         interactive=True)
+    for i in range(5):
+        op.progress(f"{i}/10 whole cycles", i / 10)
+    op.progress("10/10 whole cycles, steady", 1.0)
+    text = buf.getvalue()
+    assert text.count("\r\x1b[2K") == 6 and text.count("\n") == 0    # one line, redrawn
+    assert text.endswith("10/10 whole cycles, steady")
+
+
+def test_a_target_cadence_far_from_every_cycle_is_warned(tmp_path: Path, capsys):
+    from ergorig.virtual_rig import run_virtual_rig
+
+    s = run_virtual_rig(16.0, tmp_path / "rec", realtime=False,
+                        overrides={"zenoh": {"enabled": False}})
+    code, out = _run(capsys, "analyze", s["mcap"], "--target-cadence", "120")
+    assert code == 0
+    assert any("target cadence 120 rpm" in w and "60." in w for w in out["warnings"])
+    code, out = _run(capsys, "analyze", s["mcap"], "--target-cadence", "60")
+    assert code == 0 and out["warnings"] == []
 
 
 def test_piped_stdin_is_said_up_front(tmp_path: Path):
