@@ -53,6 +53,7 @@ from daq.derive import AngleUnwrapper, CycleTracker, TEffCalibration, apply_tare
 from daq.livepath import LivePath
 from daq.publisher import Publisher
 from daq.recorder import Columns, Event, Frames, Recorder
+from daq.validate import EncoderGlitches
 from pipeline.errors import ProtocolError
 
 log = logging.getLogger(__name__)
@@ -197,8 +198,7 @@ class Daemon:
         self._last_ts = 0.0
         self._bus_down = False
         self._ts_corr: Any = 0.0
-        self._enc_last: float | None = None      # last plausible encoder reading, deg
-        self._enc_last_i = 0
+        self.glitches = EncoderGlitches()   # the slice thread's (the live path has its own)
         self._stuck = {"r": [math.nan, math.nan, 0], "l": [math.nan, math.nan, 0]}
         self.last_hb: dict[int, tuple[float, float]] = {}   # (wall, data time) last seen
         self.hb_lost: set[int] = set()
@@ -578,7 +578,8 @@ class Daemon:
         v = s.values
         if self.tare is not None:
             apply_tare(v, self.tare)
-        glitch = self._encoder_glitches(s.index, v["crank_deg"])
+        glitch = self.glitches.mark(s.index, v["crank_deg"])
+        self.n.encoder_glitches = self.glitches.count
         stuck = self._stuck_channels(v)
         self._yield()
         theta = self.unwrap(v["crank_deg"])
@@ -616,33 +617,6 @@ class Daemon:
         self._yield()
         for c in self.tracker.feed(s.index, s.index * self.dt, theta):
             self._cycle(c)
-
-    def _encoder_glitches(self, index: np.ndarray, crank_deg: np.ndarray) -> np.ndarray:
-        """Readings that jump implausibly (> 10° a sample; 200 rpm is 1.2°) from the last
-        plausible one are glitches: flagged, counted, their angle set to NaN (never
-        replaced).  In place on ``crank_deg``."""
-        out = np.zeros(len(crank_deg), dtype=bool)
-        ok = np.flatnonzero(np.isfinite(crank_deg))
-        if len(ok) == 0:
-            return out
-        d = np.diff(crank_deg[ok], prepend=crank_deg[ok[0]] if self._enc_last is None
-                    else self._enc_last)
-        gap = np.diff(index[ok], prepend=index[ok[0]] if self._enc_last is None
-                      else self._enc_last_i)
-        if np.all(np.abs((d + 180.0) % 360.0 - 180.0) <= 10.0 * np.maximum(gap, 1)):
-            self._enc_last, self._enc_last_i = float(crank_deg[ok[-1]]), int(index[ok[-1]])
-            return out
-        for j in ok.tolist():   # rare: walk it with the last plausible reading as reference
-            a, i = float(crank_deg[j]), int(index[j])
-            if self._enc_last is not None:
-                jump = abs((a - self._enc_last + 180.0) % 360.0 - 180.0)
-                if jump > 10.0 * max(i - self._enc_last_i, 1) and i - self._enc_last_i < 50:
-                    out[j] = True
-                    crank_deg[j] = math.nan
-                    self.n.encoder_glitches += 1
-                    continue
-            self._enc_last, self._enc_last_i = a, i
-        return out
 
     def _stuck_channels(self, v: dict[str, np.ndarray]) -> np.ndarray:
         """A dynamometer whose two forces repeat bit for bit for 50 samples is stuck

@@ -30,7 +30,8 @@ from typing import Any
 import can
 
 from daq import codec as C
-from daq.assembler import FLAG_SATURATED
+from daq.assembler import FLAG_ENC_GLITCH, FLAG_SATURATED
+from daq.validate import EncoderGlitches
 from pipeline.crank import crank_torque
 
 TWO_PI = 2 * math.pi
@@ -74,6 +75,9 @@ class LivePath:
         self.index0: int | None = None
         self._done: set[int] = set()   # recent samples already out (duplicates are ignored)
         self.samples = 0
+        # The slice path's rule, in this thread's own instance: a glitched angle is
+        # nulled and flagged here exactly as on crank/angle.
+        self.glitches = EncoderGlitches()
 
     def _abs(self, seq: int) -> int:
         # The assembler's unwrap (nearest to the newest), so that indices agree.
@@ -116,10 +120,14 @@ class LivePath:
         o = self.tare
         tq = float(crank_torque(fn_r - o[0], ft_r - o[1], math.radians(phi_r),
                                 fn_l - o[2], ft_l - o[3], math.radians(phi_l), self.L))
-        ang = math.degrees((math.radians(crank_deg) - math.radians(self.tdc)) % TWO_PI)
         assert self.index0 is not None
         i = a - self.index0
         flags = FLAG_SATURATED if (int(st_r) | int(st_l)) & 1 else 0
+        if self.glitches.is_glitch(a, crank_deg):
+            ang: float | None = None
+            flags |= FLAG_ENC_GLITCH
+        else:
+            ang = math.degrees((math.radians(crank_deg) - math.radians(self.tdc)) % TWO_PI)
         if self.on_sample is not None:
             gap = 1 if self._last_done is None else max(a - self._last_done, 1)
             self.on_sample(i, tq, gap)
