@@ -136,6 +136,8 @@ class Counters:
     bad_dlc: int = 0
     bad_checksum: int = 0
     error_frames: int = 0
+    extended_frames: int = 0      # 29-bit ids: never data here, whatever their number
+    remote_frames: int = 0        # RTR: no payload to decode
     bus_errors: int = 0
     samples: int = 0
     cycles: int = 0
@@ -384,9 +386,16 @@ class Daemon:
                                 err.tolist(), self._log_ns_ts(ts_log)))
         if err.any():
             self.n.error_frames += int(err.sum())
+        # Our DBC has 11-bit data frames only: an extended frame whose 29-bit id
+        # equals one of ours (a spoof, or another network's traffic) and a remote
+        # frame are counted on their own and never decoded.
+        ext = np.fromiter((m.is_extended_id for m in msgs), dtype=bool, count=n) & ~err
+        rtr = np.fromiter((m.is_remote_frame for m in msgs), dtype=bool, count=n) & ~err & ~ext
+        self.n.extended_frames += int(ext.sum())
+        self.n.remote_frames += int(rtr.sum())
         mat = _payload_matrix(datas, dlc)
         self._yield()
-        ok = ~err
+        ok = ~err & ~ext & ~rtr
         for fid in sorted(set(ids[ok].tolist())):
             sel = ok & (ids == fid)
             lay = self.codec.layouts.get(fid)
@@ -448,6 +457,8 @@ class Daemon:
     def _control_frame(self, m: can.Message) -> None:
         """Per frame, when controlling: the watchdog's clock, and the loop on
         every potentiometer frame (no slice delay)."""
+        if m.is_extended_id or m.is_remote_frame or m.is_error_frame:
+            return        # never data (counted by the slice path)
         fid = m.arbitration_id
         if fid in DATA_IDS:
             self._last_data = self.clock()
@@ -752,6 +763,8 @@ class Daemon:
             "bad_dlc": self.n.bad_dlc,
             "bad_checksum": self.n.bad_checksum,
             "error_frames": self.n.error_frames,
+            "extended_frames": self.n.extended_frames,
+            "remote_frames": self.n.remote_frames,
             "bus_errors": self.n.bus_errors,
             "cycles": self.n.cycles,
             "cycles_with_gaps": self.n.cycles_with_gaps,

@@ -88,8 +88,8 @@ class LivePath:
         """Feed one frame received at ``t_recv`` (now, if not given); publish its sample
         if this frame completes it."""
         spec = self._dec.get(m.arbitration_id)
-        if spec is None or m.is_error_frame:
-            return
+        if spec is None or m.is_error_frame or m.is_extended_id or m.is_remote_frame:
+            return                          # never data: the slice path counts them
         j, dec = spec
         vals = dec(m.data)
         if vals is None:                    # wrong length or checksum: the slice path counts it

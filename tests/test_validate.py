@@ -90,3 +90,52 @@ def test_glitches_are_flagged_on_the_live_stream_too(tmp_path: Path, free_port: 
         (lv, lf), (bv, bf) = live[k], batch[k]
         assert bool(lf & FLAG_ENC_GLITCH) == bool(bf & FLAG_ENC_GLITCH), k
         assert (lv is None) == (bv is None), k
+
+
+def test_extended_remote_and_error_frames_are_never_data(tmp_path: Path):
+    """An extended frame whose 29-bit id equals ENCODER's (0x100), sent before the
+    genuine frame, does not win: it, a remote frame and an error frame are each
+    counted on their own, on both paths."""
+    import can
+
+    from daq import codec as C
+    from daq.config import RigConfig
+    from daq.livepath import LivePath
+    from ergorig.session import daemon_session
+    from tests.helpers import mcap_channel
+    from tests.test_livepath import frames
+
+    codec = C.load_codec()
+    msgs: list[can.Message] = []
+    for k in range(300):
+        f = frames(codec, k, crank=(k * 0.36) % 360)
+        if k == 100:
+            spoof = codec.encode("ENCODER", {"Seq": k, "CrankAngle": 200.0, "PedalAngleR": 60.0,
+                                             "PedalAngleL": 250.0})
+            msgs.append(can.Message(arbitration_id=C.ENCODER, data=spoof, is_extended_id=True))
+            msgs.append(can.Message(arbitration_id=C.ENCODER, is_remote_frame=True, dlc=8,
+                                    is_extended_id=False))
+            msgs.append(can.Message(arbitration_id=C.ENCODER, is_error_frame=True))
+        msgs.extend(f)
+    for i, m in enumerate(msgs):
+        m.timestamp = 1000.0 + i * 1e-4
+    live: list[dict] = []
+    lp = LivePath(codec, 0.17, 0.0, None, 0.001, lambda t, d: live.append(d))
+    for m in msgs:
+        lp.feed_one(m, 1000.0)
+    cfg = RigConfig(zenoh={"enabled": False}, live_path=False,
+                    recording={"directory": str(tmp_path)})
+    with can.Bus(interface="virtual", channel="ext-test") as bus, \
+            daemon_session(cfg, bus, None) as s:
+        s.daemon.process(msgs)
+        s.daemon.finish()
+        summary = s.daemon.summary()
+        path = s.recorder.path if s.recorder is not None else None
+    assert path is not None
+    c = summary["counters"]
+    assert (c["extended_frames"], c["remote_frames"], c["error_frames"]) == (1, 1, 1)
+    assert c["encoder_glitches"] == 0 and c["unknown_id"] == 0 and c["bad_dlc"] == 0
+    angle = {m["seq"]: m["value"] for m in mcap_channel(path, "/crank/angle")}
+    assert abs(angle[100] - 36.0) < 0.05                  # the genuine reading won
+    by_seq = {d["seq"][0]: d["angle"][0] for d in live}
+    assert abs(by_seq[100] - 36.0) < 0.05 and len(by_seq) == 300
