@@ -45,6 +45,7 @@ from pipeline.errors import RecordingError
 
 log = logging.getLogger(__name__)
 
+_SDK_LOGGER = "foxglove.log_sink_set"    # where foxglove-sdk reports a failed write
 _COMPRESSION = {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "none": None}
 
 
@@ -101,6 +102,7 @@ class Recorder:
                                          writer_options=opts)
         except Exception as e:  # foxglove raises its own error types
             raise RecordingError(f"{self.path}: cannot create: {e}") from None
+        logging.getLogger(_SDK_LOGGER).addFilter(self._sdk_log)
         self._chan: dict[str, foxglove.Channel] = {}
         for topic, schema in SCHEMAS.items():
             self._chan[topic] = foxglove.Channel(
@@ -170,13 +172,25 @@ class Recorder:
                     self._fail(e)
                 self._last_flush = time.monotonic()
 
-    def _fail(self, e: BaseException) -> None:
-        full = getattr(e, "errno", None) == errno.ENOSPC
+    def _fail(self, e: BaseException | str) -> None:
+        if self.failed is not None:
+            return                      # said once
+        full = getattr(e, "errno", None) == errno.ENOSPC or "StorageFull" in str(e)
         with contextlib.suppress(OSError):
             st = os.statvfs(self.path.parent)
             full = full or st.f_bavail * st.f_frsize < 1 << 20
         self.failed = f"{self.path}: recording stopped: " + ("disk full" if full else str(e))
         log.error(self.failed)
+
+    def _sdk_log(self, record: logging.LogRecord) -> bool:
+        """The SDK reports a failed write as a warning per message (thousands a second
+        once the disk is full): the first one stops the recording, with our one error
+        line; none is passed on."""
+        msg = record.getMessage()
+        if "error logging message" not in msg:
+            return True
+        self._fail(msg.split("error logging message:", 1)[-1].strip())
+        return False
 
     def _write(self, item: Any) -> None:
         if isinstance(item, Columns):
@@ -215,6 +229,7 @@ class Recorder:
         for ch in self._chan.values():
             with contextlib.suppress(Exception):
                 ch.close()
+        logging.getLogger(_SDK_LOGGER).removeFilter(self._sdk_log)
 
 
 _STOP = object()

@@ -216,8 +216,13 @@ def stop_on_signals(stop: threading.Event) -> Iterator[list[int]]:
             signal.signal(s, h)
 
 
-def exit_code_for(signals: list[int]) -> int:
-    """0, or 130 when Ctrl-C (SIGINT) stopped the run."""
+def exit_code_for(signals: list[int], summary: dict[str, Any] | None = None) -> int:
+    """A session's exit code (docs/cli.md): 3 when its recording failed (a full
+    disk: acquisition went on, the file did not), else 130 when Ctrl-C (SIGINT)
+    stopped it, else 0."""
+    rec = ((summary or {}).get("counters") or {}).get("recording") or {}
+    if rec.get("error"):
+        return 3
     return 130 if signal.SIGINT in signals else 0
 
 

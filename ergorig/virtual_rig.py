@@ -117,7 +117,7 @@ def run_virtual_rig(duration_s: float, out_dir: str | Path, *, config: str | Non
     summary["elapsed_s"] = elapsed
     summary["simulated_s"] = rig.k / 1000.0
     summary["source"] = "virtual rig"
-    summary["exit_code"] = exit_code_for(signals)
+    summary["exit_code"] = exit_code_for(signals, summary)
     summary["sim_late_ms_max"] = runner.late_ms_max
     if runner.injector is not None:
         summary["injected"] = dict(runner.injector.injected)

@@ -34,12 +34,15 @@ def test_disk_full_stops_recording_not_acquisition(tmp_path: Path, free_port: in
                         "--out", str(tmp_path), "--zenoh-listen", f"tcp/127.0.0.1:{free_port}",
                         "--json", "--no-progress"],
                        capture_output=True, text=True, timeout=100)
-    assert p.returncode == 0, p.stderr
+    assert p.returncode == 3, p.stderr          # docs/cli.md: a disk failure is exit 3
     s = json.loads(p.stdout)
     assert s["samples"] == 10000 and s["drops"] == 0          # acquisition went on
     err = s["counters"]["recording"]["error"]
-    assert err and "recording stopped" in err
+    assert err and "recording stopped" in err and s["exit_code"] == 3
     assert "recording stopped" in p.stderr and "acquisition and publishing continue" in p.stderr
+    # Said once by the recorder and once by the daemon, not once per failed message.
+    assert "AttemptedWriteAfterFailure" not in p.stderr
+    assert p.stderr.count("recording stopped") == 2
 
 
 @pytest.mark.timeout(120)

@@ -83,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
                    else None)
     if summary["frames"] == 0:
         summary.setdefault("warnings", []).append(no_frames_warning(cfg))
-    code = exit_code_for(signals)
+    code = exit_code_for(signals, summary)
     summary["exit_code"] = code
     if args.json:
         emit_json(summary)
