@@ -143,7 +143,7 @@ class ControlServer:
         if cmd == "estop":
             self.daemon.safety_release("e-stop (control request)")
         elif cmd == "resume":
-            ctl.resume()
+            self.daemon.resume_control()
         elif cmd == "setpoint":
             _only(body, {"T_Eff_Nm"})
             v = body.get("T_Eff_Nm")

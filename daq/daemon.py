@@ -99,6 +99,10 @@ class LoadControl(Protocol):
 
     def release(self, t: float, reason: str) -> Any: ...
 
+    def resume(self, t: float) -> Any:
+        """Out of a release: the command that puts the brake back (bumpless)."""
+        ...
+
     def status(self) -> dict[str, Any]: ...
 
 
@@ -522,6 +526,15 @@ class Daemon:
         log.warning("brake released: %s", reason)
         self._command(self.control.release(self._ctrl_t, reason))
         self.event("brake_released", reason=reason, **info)
+
+    def resume_control(self) -> None:
+        """After an e-stop or a watchdog release: the brake back where the loop had it
+        (the controller's resume command, sent at once), and say so everywhere."""
+        if self.control is None:
+            return
+        self._command(self.control.resume(self._ctrl_t))
+        log.warning("brake control resumed")
+        self.event("brake_resumed")
 
     def _command(self, cmd: Any) -> None:
         with self._cmd_lock:      # the loop and a control request may both command

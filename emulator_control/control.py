@@ -47,6 +47,7 @@ class RoadLoadController:
         self.cfg = cfg
         self.position = cfg.position_min_pct
         self.integral = cfg.position_min_pct
+        self._before_release = (self.position, self.integral)
         self.target = math.nan
         self.rpm = math.nan
         self.last_t: float | None = None
@@ -110,16 +111,26 @@ class RoadLoadController:
 
     def release(self, t: float, reason: str) -> Command:
         """Brake off, latched until :meth:`resume`."""
+        if not self.released:      # the first release keeps where the loop was
+            self._before_release = (self.position, self.integral)
         self.released = True
         self.reason = reason
         self.position = 0.0
         self.integral = self.cfg.position_min_pct
         return Command(t, 0.0, MODE_RELEASE, self.target, math.nan, reason)
 
-    def resume(self) -> None:
+    def resume(self, t: float = 0.0) -> Command:
+        """Back in control, bumplessly: the actuator returns to where the loop held it
+        before the release, and the loop goes on from there toward the target in
+        force.  The returned command must be sent: with the brake released the
+        potentiometer reads below its connected range (T_Eff null), so no
+        measurement would ever restart the loop by itself."""
         self.released = False
         self.reason = ""
         self.last_t = None
+        lo = self.cfg.position_min_pct
+        self.position, self.integral = getattr(self, "_before_release", (lo, lo))
+        return Command(t, self.position, MODE_POSITION, self.target, math.nan, "resumed")
 
     def status(self) -> dict[str, object]:
         return {"enabled": True, "released": self.released, "reason": self.reason,

@@ -78,7 +78,8 @@ def test_pi_limits_antiwindup_and_latched_release():
     r = c.release(10.03, "e-stop")
     assert r.mode == MODE_RELEASE and r.position_pct == 0.0
     assert c.update(10.04, 5.0) is None                           # latched
-    c.resume()
+    back = c.resume(10.045)                 # bumpless: where the loop had it
+    assert back.mode == MODE_POSITION and back.position_pct == down.position_pct
     assert c.update(10.05, 5.0) is not None
     with pytest.raises(ConfigError):
         RoadLoadController(ControlConfig(position_min_pct=50, position_max_pct=40))

@@ -108,3 +108,87 @@ def test_a_users_file_others_can_read_is_refused(tmp_path: Path):
         server_config(cfg, "lab1")
     users.chmod(0o640)
     server_config(cfg, "lab1")     # the group may read it (the daemon's group)
+
+
+@pytest.mark.timeout(180)
+def test_resume_after_an_estop_puts_the_brake_back(tmp_path: Path, free_port: int):
+    """e-stop, then resume: brake position commands and T_Eff come back (with the
+    brake released the pot reads below its connected range, T_Eff null, so only
+    the resume command itself can restart the loop)."""
+    import socket
+
+    with socket.socket() as so:
+        so.bind(("127.0.0.1", 0))
+        ctl_ep = f"tcp/127.0.0.1:{so.getsockname()[1]}"
+    data_ep = f"tcp/127.0.0.1:{free_port}"
+    users = tmp_path / "users.txt"
+    users.write_text("ergorig-daemon:d\noperator:op\n")
+    users.chmod(0o600)
+    box: dict = {}
+    result: dict = {}
+    th = threading.Thread(target=lambda: result.update(run_virtual_rig(
+        300.0, tmp_path, zenoh_listen=[data_ep], started=lambda d, stop: box.update(stop=stop),
+        overrides={"control": {"enabled": True, "T_Eff_setpoint_Nm": 18.0,
+                               "frame_timeout_s": 3.0},
+                   "control_api": {"enabled": True, "listen": [ctl_ep],
+                                   "users_file": str(users)}})))
+    th.start()
+    values: list = []
+    commands: list = []
+    lock = threading.Lock()
+
+    def on(s: zenoh.Sample) -> None:
+        d = json.loads(s.payload.to_bytes())
+        with lock:
+            values.extend(d["value"])
+
+    def on_cmd(s: zenoh.Sample) -> None:
+        with lock:
+            commands.append(json.loads(s.payload.to_bytes())["mode"])
+
+    def wait_for(pred) -> None:            # readiness on the data itself; the test's
+        while True:                        # timeout bounds a state never reached
+            with lock:
+                if pred(values):
+                    return
+            assert th.is_alive(), "the virtual rig stopped early"
+            time.sleep(0.05)
+
+    try:
+        while not request(ctl_ep, "virtual", "mark", {"label": "ready"}, "operator",
+                          "op")["accepted"]:
+            time.sleep(0.1)
+        zs = None
+        while zs is None:
+            try:
+                zs = zenoh.open(zenoh_config(ZenohConfig(mode="client", listen=[],
+                                                         connect=[data_ep])))
+            except zenoh.ZError:
+                time.sleep(0.1)
+        with zs:
+            sub = zs.declare_subscriber("ergorig/virtual/load/t_eff", on)
+            sub2 = zs.declare_subscriber("ergorig/virtual/control/brake", on_cmd)
+            # The loop holds the brake (a second of position commands), then the e-stop.
+            wait_for(lambda v: commands.count(1) > 100 and all(x is not None for x in v[-20:]))
+            assert request(ctl_ep, "virtual", "estop", {}, "operator", "op")["accepted"]
+            wait_for(lambda v: len(v) > 20 and all(x is None for x in v[-20:]))
+            assert request(ctl_ep, "virtual", "resume", {}, "operator", "op")["accepted"]
+            wait_for(lambda v: all(x is not None for x in v[-50:]))
+            with lock:
+                back = [x for x in values[-50:]]
+            sub.undeclare()
+            sub2.undeclare()
+    finally:
+        if "stop" in box:
+            box["stop"].set()
+        th.join()
+    # T_Eff measured again, and heading for the setpoint in force (18 N·m).
+    assert all(x is not None for x in back)
+    assert back[-1] > back[0] or abs(back[-1] - 18.0) < 3.0
+    ev = mcap_channel(Path(result["mcap"]), "/events")
+    assert [e["event"] for e in ev if e.get("event") in ("brake_released", "brake_resumed")] \
+        == ["brake_released", "brake_resumed"]
+    brake = mcap_channel(Path(result["mcap"]), "/control/brake")
+    modes = [int(c["mode"]) for c in brake]
+    last_release = max(i for i, m in enumerate(modes) if m == 0)
+    assert sum(1 for m in modes[last_release:] if m == 1) > 50   # position commands again
