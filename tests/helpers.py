@@ -35,3 +35,34 @@ def mcap_channel(path: Path, topic: str) -> list[dict]:
     with open(path, "rb") as fh:
         return [orjson.loads(m.data) for _s, _c, m in
                 make_reader(fh).iter_messages(topics=[topic])]
+
+
+class NoTransport:
+    """A stand-in Zenoh session for RigLink in pure tests: subscriptions that are
+    never called (the test feeds the link itself, through ``ingest``)."""
+
+    def declare_subscriber(self, key: str, cb: Any) -> Any:
+        class Subscription:
+            def undeclare(self) -> None:
+                pass
+        return Subscription()
+
+
+def client_when_listening(endpoint: str, alive: Any = lambda: True) -> Any:
+    """A Zenoh client session on ``endpoint``, opened once something listens there
+    (readiness, not a fixed sleep; the test's timeout bounds a daemon that never
+    does).  ``alive()`` false means the process meant to listen has gone."""
+    import time
+
+    import zenoh
+
+    from daq.config import ZenohConfig
+    from daq.publisher import zenoh_config
+
+    while True:
+        assert alive(), f"nothing will listen on {endpoint}: its process has gone"
+        try:
+            return zenoh.open(zenoh_config(ZenohConfig(mode="client", listen=[],
+                                                       connect=[endpoint])))
+        except zenoh.ZError:
+            time.sleep(0.05)

@@ -16,6 +16,7 @@ from calibration.files import load_calibration
 from calibration.wizard import Plan, Point, RigLink, Wizard, pot_point
 from ergorig.main import main
 from pipeline.errors import CalibrationError
+from tests.helpers import NoTransport
 
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy" / "calibration"
 TRUE = (1.5, 8.0, 0.4)          # the simulator's default true pot curve (N·m of band vs V)
@@ -133,18 +134,8 @@ def test_plan_errors_name_the_file_and_field(tmp_path: Path, capsys):
     assert str(bad) in msg and "brake_level" in msg
 
 
-class _Session:
-    """A stand-in transport for RigLink in pure tests: it only records the callback."""
-
-    def declare_subscriber(self, key, cb):
-        class S:
-            def undeclare(self):
-                pass
-        return S()
-
-
 def _link_with(t: np.ndarray, rpm: np.ndarray, torque: float, pot_v: float) -> RigLink:
-    link = RigLink(_Session(), "virtual")
+    link = RigLink(NoTransport(), "virtual")
     theta = np.cumsum(rpm * 2 * np.pi / 60 * 0.001)
     seq = np.arange(len(t))
     link.ingest("crank/angle", {"seq": list(seq), "t": list(t),
@@ -169,7 +160,7 @@ def test_unsteady_pedalling_and_pot_out_of_range_are_clear():
 
 
 def test_too_few_points_and_non_monotonic_curve_are_refused():
-    wiz = Wizard(RigLink(_Session(), "virtual"), None, I_Eff=101.6)  # type: ignore[arg-type]
+    wiz = Wizard(RigLink(NoTransport(), "virtual"), None, I_Eff=101.6)  # type: ignore[arg-type]
     pts = [Point({"pot_V": v, "T_Eff_Nm": 3 + 8 * v, "cadence_rpm": 60.0}, "") for v in (1, 2, 3)]
     with pytest.raises(CalibrationError, match="need at least 4"):
         wiz.fit("pot", pts, None)

@@ -17,7 +17,7 @@ from daq.control_api import request
 from daq.publisher import zenoh_config
 from ergorig.main import main
 from ergorig.virtual_rig import run_virtual_rig
-from tests.helpers import mcap_channel
+from tests.helpers import client_when_listening, mcap_channel
 
 
 @pytest.mark.timeout(120)
@@ -158,14 +158,7 @@ def test_resume_after_an_estop_puts_the_brake_back(tmp_path: Path, free_port: in
         while not request(ctl_ep, "virtual", "mark", {"label": "ready"}, "operator",
                           "op")["accepted"]:
             time.sleep(0.1)
-        zs = None
-        while zs is None:
-            try:
-                zs = zenoh.open(zenoh_config(ZenohConfig(mode="client", listen=[],
-                                                         connect=[data_ep])))
-            except zenoh.ZError:
-                time.sleep(0.1)
-        with zs:
+        with client_when_listening(data_ep, th.is_alive) as zs:
             sub = zs.declare_subscriber("ergorig/virtual/load/t_eff", on)
             sub2 = zs.declare_subscriber("ergorig/virtual/control/brake", on_cmd)
             # The loop holds the brake (a second of position commands), then the e-stop.

@@ -32,17 +32,10 @@ from calibration.wizard import (
 )
 from ergorig.main import main
 from pipeline.errors import CalibrationError, ConfigError
+from tests.helpers import NoTransport
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE_CAL = ROOT / "deploy" / "calibration" / "example-rig.yaml"
-
-
-class _Session:
-    def declare_subscriber(self, key, cb):
-        class S:
-            def undeclare(self):
-                pass
-        return S()
 
 
 def _run(capsys, *argv: str) -> tuple[int, dict]:
@@ -53,7 +46,7 @@ def _run(capsys, *argv: str) -> tuple[int, dict]:
 
 # --------------------------------------------------------------------------- the wizard
 def test_the_wizards_buffers_are_bounded_and_forget_the_last_point():
-    link = RigLink(_Session(), "virtual", max_samples=5000)
+    link = RigLink(NoTransport(), "virtual", max_samples=5000)
     for k in range(0, 50_000, 100):
         seq = np.arange(k, k + 100)
         link.ingest("crank/torque", {"seq": seq.tolist(), "t": (seq / 1000).tolist(),
@@ -68,7 +61,7 @@ def test_the_wizards_buffers_are_bounded_and_forget_the_last_point():
 
 
 def test_a_point_that_cannot_settle_fails_with_its_reason():
-    link = RigLink(_Session(), "virtual")
+    link = RigLink(NoTransport(), "virtual")
     link.ingest("status", {"tdc_offset_deg": 0.0})
     seq = np.arange(0, 12_000)
     moving = (seq * 0.36) % 360        # a crank that never holds still

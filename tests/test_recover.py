@@ -15,10 +15,8 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
-from daq.config import ZenohConfig
-from daq.publisher import zenoh_config
 from ergorig.main import main
-from tests.helpers import mcap_channel
+from tests.helpers import client_when_listening, mcap_channel
 
 
 @pytest.mark.timeout(120)
@@ -38,15 +36,7 @@ def test_kill_9_then_recover_loses_at_most_about_a_second(tmp_path: Path, free_p
     try:
         # Readiness, not a fixed sleep: connect once the daemon listens (the test's
         # timeout bounds one that never does), kill once 5 s of samples have arrived.
-        zs = None
-        while zs is None:
-            assert p.poll() is None, "the virtual rig exited before it listened"
-            try:
-                zs = zenoh.open(zenoh_config(ZenohConfig(mode="client", listen=[],
-                                                         connect=[ep])))
-            except zenoh.ZError:
-                time.sleep(0.1)
-        with zs:
+        with client_when_listening(ep, lambda: p.poll() is None) as zs:
             sub = zs.declare_subscriber("ergorig/virtual/crank/torque", on)
             while True:
                 with lock:

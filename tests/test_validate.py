@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -14,9 +13,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from daq.assembler import FLAG_ENC_GLITCH
-from daq.config import ZenohConfig
-from daq.publisher import zenoh_config
 from daq.validate import EncoderGlitches
+from tests.helpers import client_when_listening
 
 
 @settings(max_examples=200, deadline=None)
@@ -62,12 +60,7 @@ def test_glitches_are_flagged_on_the_live_stream_too(tmp_path: Path, free_port: 
                 streams[topic][k] = (v, f)
 
     def started(daemon, stop) -> None:
-        while "session" not in box:             # readiness: the daemon listens
-            try:
-                box["session"] = zenoh.open(zenoh_config(ZenohConfig(
-                    mode="client", listen=[], connect=[ep])))
-            except zenoh.ZError:
-                time.sleep(0.05)
+        box["session"] = client_when_listening(ep)
         box["subs"] = [box["session"].declare_subscriber(f"ergorig/virtual/{t}", on)
                        for t in streams]
 
