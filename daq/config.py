@@ -16,6 +16,11 @@ from pipeline.config import StrictModel
 ENV_PREFIX = "ERGORIG_"
 
 
+# An id that becomes part of a file name (subject, condition): no separators, no
+# spaces; the CLI's --subject/--condition use the same pattern (and refuse "..").
+ID_PATTERN = r"[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}"
+
+
 class BusConfig(StrictModel):
     interface: Literal["socketcan", "virtual", "remote", "pcan", "kvaser", "slcan", "gs_usb"] = "virtual"
     channel: str = "ergorig"
@@ -55,9 +60,8 @@ class RecordingConfig(StrictModel):
     flush_interval_s: float = Field(1.0, gt=0.05, le=10.0,
                                     description="a crash loses at most about this much")
     compression: Literal["zstd", "lz4", "none"] = "zstd"
-    # Ids that become part of a file name: no separators, no "..", no spaces.
-    subject: str = Field("", pattern=r"^([A-Za-z0-9][A-Za-z0-9_.+-]{0,63})?$")
-    condition: str = Field("", pattern=r"^([A-Za-z0-9][A-Za-z0-9_.+-]{0,63})?$")
+    subject: str = Field("", pattern=f"^({ID_PATTERN})?$")
+    condition: str = Field("", pattern=f"^({ID_PATTERN})?$")
     filename: str | None = Field(None, pattern=r"^[A-Za-z0-9_.-]{1,120}$", description="exact "
                                  "file stem (a study session names its trials); never overwrites")
     extra: dict[str, str] = Field(default_factory=dict, description="more metadata (study, "

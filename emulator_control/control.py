@@ -128,8 +128,7 @@ class RoadLoadController:
         self.released = False
         self.reason = ""
         self.last_t = None
-        lo = self.cfg.position_min_pct
-        self.position, self.integral = getattr(self, "_before_release", (lo, lo))
+        self.position, self.integral = self._before_release
         return Command(t, self.position, MODE_POSITION, self.target, math.nan, "resumed")
 
     def status(self) -> dict[str, object]:

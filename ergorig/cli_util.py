@@ -13,6 +13,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
+from daq.config import ID_PATTERN
 from pipeline.errors import (
     AnalysisError,
     CalibrationError,
@@ -178,7 +179,7 @@ def output_dir(path: str | Path, option: str) -> Path:
     return p
 
 
-IDENTIFIER = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}$")   # as RecordingConfig's
+IDENTIFIER = re.compile(f"^{ID_PATTERN}$")      # RecordingConfig's, from its one home
 
 
 def identifier(option: str) -> Callable[[str], str]:

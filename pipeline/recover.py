@@ -17,6 +17,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from pipeline.errors import InputDataError
+from pipeline.recording import MCAP_MAGIC
 
 
 @dataclass
@@ -38,7 +39,7 @@ def recover(src: Path, dst: Path) -> Recovered:
         fh = open(src, "rb")  # noqa: SIM115 - closed below
     except OSError as e:
         raise InputDataError(f"{src}: cannot read: {e.strerror}") from None
-    if fh.read(8) != b"\x89MCAP0\r\n":
+    if fh.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
         fh.close()
         raise InputDataError(f"{src}: not an MCAP file (no MCAP magic at the start)")
     fh.seek(0)

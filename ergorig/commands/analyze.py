@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ergorig.cli_util import OK, emit_json, number, output_dir, stderr_log
+from emulator_control.planner import ROAD_RANGES
+from ergorig.cli_util import OK, emit_json, in_range, number, output_dir, stderr_log
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -18,7 +19,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "with its YAML sidecar (docs/interchange.md).")
     p.add_argument("recording", metavar="REC", help=".mcap or .csv")
     p.add_argument("--sidecar", metavar="F", help="sidecar YAML (default: REC with .yaml)")
-    p.add_argument("--target-cadence", type=number(float, at_least=10, at_most=200, unit="rpm"),
+    p.add_argument("--target-cadence", type=in_range(ROAD_RANGES["cadence"]),
                    metavar="RPM", help="cadence whose 10 cycles are analysed, 10–200 rpm "
                    "(default: the median); a target far from every cycle is warned about")
     p.add_argument("--torque-budget", type=number(float, at_least=0, at_most=20, unit="N·m"),
