@@ -91,10 +91,12 @@ def test_unattended_pot_calibration_with_wind_and_another_curve_finishes_small(t
     sim = tmp_path / "sim.yaml"
     sim.write_text(yaml.safe_dump({"drive": {"wind_c2": wind}, "brake": {"pot_curve": truth}}))
     out = tmp_path / "cal.yaml"
-    code = ("import json, resource, sys; from ergorig.main import main; "
+    # The peak of this process alone: VmHWM starts afresh at exec, whereas Linux
+    # carries ru_maxrss over from the parent (here the test worker, itself large).
+    code = ("import json, re, sys; from ergorig.main import main; "
             "rc = main(sys.argv[1:]); "
-            "print(json.dumps({'rc': rc, 'maxrss_kB': "
-            "resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}), file=sys.stderr)")
+            "hwm = int(re.search(r'VmHWM:\\s+(\\d+)', open('/proc/self/status').read())[1]); "
+            "print(json.dumps({'rc': rc, 'maxrss_kB': hwm}), file=sys.stderr)")
     p = subprocess.run([sys.executable, "-c", code, "calibrate", "pot", "--rig", "virtual",
                         "--scripted", str(ROOT / "deploy/calibration/pot-plan.yaml"),
                         "--sim-config", str(sim), "--out", str(out), "--json"],
