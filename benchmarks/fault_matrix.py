@@ -37,6 +37,12 @@ CASES: dict[str, tuple[dict[str, Any], str, bool]] = {
                                      "duration_s": 2.0}, "heartbeat_lost.brake", False),
     "adapter clock jump (+5 s)": ({"kind": "clock_jump", "at_s": 3.0, "jump_s": 5.0},
                                   "timestamp_jumps", False),
+    "jumped sequence counter (+500)": ({"kind": "seq_jump", "node": "encoder",
+                                        "probability": 0.0005, "seq_offset": 500},
+                                       "seq_outliers", True),
+    "node counter reset (pedal_r)": ({"kind": "seq_reset", "node": "pedal_r", "at_s": 3.0},
+                                     "seq_realigned.pedal_r", False),
+    "bus outage (2 s)": ({"outage": {"at_s": 2.0, "duration_s": 2.0}}, "bus_outages", True),
 }
 
 
@@ -53,16 +59,50 @@ def run_case(name: str, workdir: Path) -> dict[str, Any]:
     from ergorig.virtual_rig import run_virtual_rig
 
     fault, key, loses = CASES[name]
+    faults: dict[str, Any] = ({"outages": [fault["outage"]]} if "outage" in fault
+                              else {"inject": [fault]})
     s = run_virtual_rig(SECONDS, workdir, realtime=False,
                         overrides={"zenoh": {"enabled": False}},
-                        sim_overrides={"faults": {"inject": [fault], "seed": 11}})
+                        sim_overrides={"faults": {**faults, "seed": 11}})
     c = s["counters"]
-    injected = int(s.get("injected", {}).get(fault["kind"], 0))
+    injected = int(s.get("injected", {}).get(fault.get("kind", "outage"), 0))
     affected = int(s.get("affected_samples", 0)) if loses else 0
     lost_good = N - s["samples"] + (s["dropped_samples"] + s["incomplete_samples"] - affected)
-    return {"fault": name, "injected": injected, "counted": counter(c, key), "counter": key,
+    events, flags = _events_and_flags(Path(s["mcap"]))
+    return {"fault": name, "kind": fault.get("kind", "outage"), "injected": injected,
+            "counted": counter(c, key), "counter": key, "events": events, "flags": flags,
             "affected_samples": affected, "lost_good_samples": lost_good,
             "samples": s["samples"]}
+
+
+def _events_and_flags(mcap: Path) -> tuple[list[str], list[int]]:
+    """The events the daemon raised, and the flag bits set on ``/crank/torque``."""
+    import orjson
+    from mcap.reader import make_reader
+
+    events: set[str] = set()
+    bits = 0
+    with open(mcap, "rb") as fh:
+        for _s, ch, m in make_reader(fh).iter_messages(topics=["/events", "/crank/torque"]):
+            d = orjson.loads(m.data)
+            if ch.topic == "/events":
+                events.add(d["event"])
+            else:
+                bits |= int(d["flags"])
+    return sorted(events), [b for b in (1, 2, 4, 8, 16, 32) if bits & b]
+
+
+def table(rows: list[dict[str, Any]]) -> list[str]:
+    """The matrix as docs/faults.md prints it (the test compares the two)."""
+    out = ["| fault | kind | injected | counted | counter | events | flags | samples hit "
+           "| good samples lost |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        ev = ", ".join(f"`{e}`" for e in r["events"]) or "—"
+        fl = ", ".join(str(b) for b in r["flags"]) or "—"
+        out.append(f"| {r['fault']} | `{r['kind']}` | {r['injected']} | {r['counted']} | "
+                   f"`{r['counter']}` | {ev} | {fl} | {r['affected_samples']} | "
+                   f"{r['lost_good_samples']} |")
+    return out
 
 
 def main() -> int:
@@ -70,11 +110,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as d:
         for i, name in enumerate(CASES):
             rows.append(run_case(name, Path(d) / str(i)))
-    print("| fault | injected | counted | counter | samples hit | good samples lost |")
-    print("|---|---|---|---|---|---|")
-    for r in rows:
-        print(f"| {r['fault']} | {r['injected']} | {r['counted']} | `{r['counter']}` | "
-              f"{r['affected_samples']} | {r['lost_good_samples']} |")
+    print("\n".join(table(rows)))
     return 0 if all(r["injected"] == r["counted"] and r["lost_good_samples"] == 0
                     for r in rows) else 1
 

@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from daq.sequence import SeqClock
+
 ENC, PR, PL = 1, 2, 4
 ALL = ENC | PR | PL
 FLAG_NO_ENC, FLAG_NO_PR, FLAG_NO_PL, FLAG_SATURATED = 1, 2, 4, 8
@@ -37,7 +39,10 @@ class AssemblerCounts:
     incomplete_samples: int = 0
     missing_frames: dict[str, int] = field(default_factory=lambda: {"encoder": 0, "pedal_r": 0,
                                                                     "pedal_l": 0})
-    seq_resyncs: int = 0
+    seq_resyncs: int = 0   # a jump beyond the buffer (a long outage): the cursor restarts
+    seq_outliers: int = 0  # frames whose counter was wrong once (daq.sequence)
+    seq_realigned: dict[str, int] = field(default_factory=lambda: {"encoder": 0, "pedal_r": 0,
+                                                                   "pedal_l": 0})
     reordered: int = 0     # frames that arrived after a later sample's frame of the same kind
     cut_at_stop: int = 0   # the newest sample, cut by the stop itself (not a loss)
 
@@ -63,7 +68,7 @@ class Samples:
 
 
 class SampleAssembler:
-    def __init__(self, window: int = 20, capacity: int = 8192):
+    def __init__(self, window: int = 20, capacity: int = 8192, dt: float = 0.001):
         if capacity <= 2 * window:
             raise ValueError("capacity must exceed twice the window")
         self.window = window
@@ -78,6 +83,8 @@ class SampleAssembler:
         self.newest_by_kind = {ENC: -1, PR: -1, PL: -1}
         self.counts = AssemblerCounts()
         self._pending_flush: Samples | None = None
+        # Each node's counter onto the sample index, outliers held back (daq.sequence).
+        self.seq = SeqClock(window, dt)
 
     def unwrap(self, seq: np.ndarray) -> np.ndarray:
         """Absolute sample indices of 16-bit sequence counters (nearest to the newest)."""
@@ -92,7 +99,11 @@ class SampleAssembler:
         """Add frames of one kind (``ENC``/``PR``/``PL``) with their decoded fields."""
         if len(seq) == 0:
             return
-        absx = self._unwrap(seq)
+        absx, ts, values = self.seq.map(kind, seq, ts, values)
+        self.counts.seq_outliers = self.seq.outliers
+        self.counts.seq_realigned = self.seq.realigned
+        if len(absx) == 0:
+            return
         # Out of order within the window is normal on a busy bus; it is counted, not an error.
         prev = np.maximum.accumulate(np.concatenate([[self.newest_by_kind[kind]], absx]))[:-1]
         self.counts.reordered += int((absx < prev).sum())
@@ -153,6 +164,9 @@ class SampleAssembler:
         wire when acquisition stopped — is left out and counted as ``cut_at_stop``
         rather than as an incomplete sample.
         """
+        if at_stop:
+            self.seq.flush()
+            self.counts.seq_outliers = self.seq.outliers
         flushed = self._pending_flush
         self._pending_flush = None
         if self.cursor is None or self.newest < self.cursor:

@@ -53,7 +53,7 @@ from daq.derive import AngleUnwrapper, CycleTracker, TEffCalibration, apply_tare
 from daq.livepath import LivePath
 from daq.publisher import Publisher
 from daq.recorder import Columns, Event, Frames, Recorder
-from daq.validate import EncoderGlitches
+from daq.validate import EncoderGlitches, StuckChannels
 from pipeline.errors import ProtocolError
 
 log = logging.getLogger(__name__)
@@ -153,6 +153,7 @@ class Counters:
     saturated_samples: int = 0
     pot_out_of_range: int = 0
     timestamp_jumps: int = 0
+    bus_outages: int = 0
 
 
 class Daemon:
@@ -174,7 +175,7 @@ class Daemon:
         self.clock = clock
         self.dt = 1.0 / cfg.sample_rate_hz
         self.L = cfg.crank_length_m
-        self.asm = SampleAssembler(window=cfg.reorder_window)
+        self.asm = SampleAssembler(window=cfg.reorder_window, dt=self.dt)
         # The calibration file's TDC and tare win over the rig config's defaults.
         tdc = calibration.tdc_offset_deg() if calibration is not None else None
         self.unwrap_offset_deg = cfg.tdc_offset_deg if tdc is None else tdc
@@ -195,17 +196,19 @@ class Daemon:
             self.live = LivePath(self.codec, self.L, self.unwrap_offset_deg, self.tare, self.dt,
                                  publisher.put_batch if publisher is not None and cfg.live_path
                                  else None,
-                                 self._servo_sample if servo is not None else None)
+                                 self._servo_sample if servo is not None else None,
+                                 window=cfg.reorder_window)
         self.n = Counters()
         self.index0: int | None = None
         self.t0_ns: int | None = None
         self.ts0: float | None = None
         self.last_omega = math.nan
         self._last_ts = 0.0
+        self._last_enc: tuple[int, float] | None = None   # (Seq, ts) of the last encoder frame
         self._bus_down = False
         self._ts_corr: Any = 0.0
         self.glitches = EncoderGlitches()   # the slice thread's (the live path has its own)
-        self._stuck = {"r": [math.nan, math.nan, 0], "l": [math.nan, math.nan, 0]}
+        self.stuck = StuckChannels()        # likewise
         self.last_hb: dict[int, tuple[float, float]] = {}   # (wall, data time) last seen
         self.hb_lost: set[int] = set()
         self._next_status = clock() + cfg.status_interval_s
@@ -375,9 +378,15 @@ class Daemon:
             self.t0_ns = time.time_ns()
             self._last_ts = float(ts[0])
         # An adapter clock that jumps is counted, and the log times carry on smoothly.
+        # A gap that the sample counter shows too is an outage, not a jump: it stays.
         d = np.diff(np.concatenate([[self._last_ts], ts]))
         jumps = (d > 1.0) | (d < -0.1)
         self._last_ts = float(ts[-1])
+        if jumps.any():
+            for j in np.flatnonzero(d > 1.0).tolist():
+                if self._is_outage(msgs, j, float(d[j])):
+                    jumps[j] = False
+        self._last_enc = self._enc_before(msgs, n) or self._last_enc
         if jumps.any():
             self.n.timestamp_jumps += int(jumps.sum())
             self._ts_corr = self._ts_corr + np.cumsum(np.where(jumps, d, 0.0))
@@ -417,7 +426,45 @@ class Daemon:
             fts = ts[good_len][valid]
             self._dispatch(fid, vals, fts)
             self._yield()
+        self._seq_events()
         self._emit(self.asm.pop_ready())
+
+    def _seq_events(self) -> None:
+        for e in self.asm.seq.events:
+            self.event(e.kind, **e.info)
+        self.asm.seq.events.clear()
+
+    def _enc_at(self, m: can.Message) -> tuple[int, float] | None:
+        """The sample counter and time of a valid encoder frame."""
+        if m.arbitration_id != C.ENCODER or m.is_extended_id or m.is_remote_frame \
+                or m.is_error_frame:
+            return None
+        try:
+            return int(self.codec.decode(C.ENCODER, bytes(m.data))["Seq"]), float(m.timestamp)
+        except ProtocolError:
+            return None
+
+    def _enc_before(self, msgs: Sequence[can.Message], j: int) -> tuple[int, float] | None:
+        for i in range(j - 1, max(j - 16, 0) - 1, -1):
+            e = self._enc_at(msgs[i])
+            if e is not None:
+                return e
+        return None
+
+    def _is_outage(self, msgs: Sequence[can.Message], j: int, gap_s: float) -> bool:
+        """Whether a forward timestamp gap before frame ``j`` is the bus falling silent:
+        the sample counter advanced by as much.  Counted, and said as an event."""
+        before = self._enc_before(msgs, j) or self._last_enc
+        after = next((e for e in map(self._enc_at, msgs[j:j + 16]) if e is not None), None)
+        if before is None or after is None:
+            return False
+        dt_s = after[1] - before[1]
+        k = round(dt_s / self.dt)
+        if abs(((k - (after[0] - before[0])) + 32768) % 65536 - 32768) > 2 + 0.01 * k:
+            return False
+        self.n.bus_outages += 1
+        self.event("bus_outage", duration_s=round(dt_s, 4), samples=k - 1)
+        return True
 
     def _dispatch(self, fid: int, v: dict[str, np.ndarray], ts: np.ndarray) -> None:
         if len(ts) == 0:
@@ -604,7 +651,11 @@ class Daemon:
             apply_tare(v, self.tare)
         glitch = self.glitches.mark(s.index, v["crank_deg"])
         self.n.encoder_glitches = self.glitches.count
-        stuck = self._stuck_channels(v)
+        stuck = self.stuck.mark(v)
+        self.n.stuck_episodes = self.stuck.episodes
+        for pedal in self.stuck.new_episodes:
+            self.event("sensor_stuck", pedal=pedal)
+        self.stuck.new_episodes.clear()
         self._yield()
         theta = self.unwrap(v["crank_deg"])
         torque = torque_of(v, self.L)
@@ -641,31 +692,6 @@ class Daemon:
         self._yield()
         for c in self.tracker.feed(s.index, s.index * self.dt, theta):
             self._cycle(c)
-
-    def _stuck_channels(self, v: dict[str, np.ndarray]) -> np.ndarray:
-        """A dynamometer whose two forces repeat bit for bit for 50 samples is stuck
-        (with its noise, a live one never does): flagged from then on, one episode
-        counted per pedal until it moves again."""
-        out = np.zeros(len(v["fn_r"]), dtype=bool)
-        for side in ("r", "l"):
-            fn, ft = v[f"fn_{side}"], v[f"ft_{side}"]
-            st = self._stuck[side]
-            same = np.empty(len(fn), dtype=bool)
-            same[0] = fn[0] == st[0] and ft[0] == st[1]
-            same[1:] = (fn[1:] == fn[:-1]) & (ft[1:] == ft[:-1])
-            if not same.any():
-                st[0], st[1], st[2] = fn[-1], ft[-1], 0
-                continue
-            run = int(st[2])
-            for j, eq in enumerate(same.tolist()):
-                run = run + 1 if eq else 0
-                if run == 49:          # the 50th identical sample
-                    self.n.stuck_episodes += 1
-                    self.event("sensor_stuck", pedal="right" if side == "r" else "left")
-                if run >= 49:
-                    out[j] = True
-            st[0], st[1], st[2] = fn[-1], ft[-1], run
-        return out
 
     def _cycle(self, c: Any) -> None:
         self.n.cycles += 1
@@ -765,6 +791,9 @@ class Daemon:
             "duplicates": a.duplicates,
             "late_frames": a.late,
             "seq_resyncs": a.seq_resyncs,
+            "seq_outliers": a.seq_outliers,
+            "seq_realigned": dict(a.seq_realigned),
+            "bus_outages": self.n.bus_outages,
             "reordered_frames": a.reordered,
             "encoder_glitches": self.n.encoder_glitches,
             "stuck_episodes": self.n.stuck_episodes,
@@ -813,6 +842,7 @@ class Daemon:
         counted as ``cut_at_stop`` by the assembler; its frames are in ``/can/frames``.
         """
         s = self.asm.pop_ready(force=True, at_stop=True)
+        self._seq_events()
         self._emit(s)
         self.state = "stopped"
         self.publish_status()

@@ -30,12 +30,14 @@ from typing import Any
 import can
 
 from daq import codec as C
-from daq.assembler import FLAG_ENC_GLITCH, FLAG_SATURATED
-from daq.validate import EncoderGlitches
+from daq.assembler import ENC, FLAG_ENC_GLITCH, FLAG_SATURATED, FLAG_STUCK, PL, PR
+from daq.sequence import SeqClock
+from daq.validate import EncoderGlitches, StuckChannels
 from pipeline.crank import crank_torque
 
 TWO_PI = 2 * math.pi
 _KEEP = 32   # samples waiting for their other frames (older ones go to the slice path)
+_KIND = (ENC, PR, PL)   # a frame's slot in a sample → its node in daq.sequence
 _WALL_S = 0.25   # a frame timestamp this close to the receive time is on the wall clock
 
 
@@ -56,7 +58,8 @@ class LivePath:
     def __init__(self, codec: C.Codec, crank_length: float, tdc_offset_deg: float,
                  tare: tuple[float, float, float, float] | None, dt: float,
                  publish: Callable[[str, dict[str, Any]], None] | None,
-                 on_sample: Callable[[int, float, int], None] | None = None):
+                 on_sample: Callable[[int, float, int], None] | None = None,
+                 window: int = 20):
         self.L = crank_length
         self.tdc = tdc_offset_deg
         self.tare = tare or (0.0, 0.0, 0.0, 0.0)
@@ -78,11 +81,8 @@ class LivePath:
         # The slice path's rule, in this thread's own instance: a glitched angle is
         # nulled and flagged here exactly as on crank/angle.
         self.glitches = EncoderGlitches()
-
-    def _abs(self, seq: int) -> int:
-        # The assembler's unwrap (nearest to the newest), so that indices agree.
-        ref = self.newest if self.newest is not None else seq
-        return ref + ((seq - ref + 32768) & 0xFFFF) - 32768
+        self.seq = SeqClock(window, dt)
+        self.stuck = StuckChannels()
 
     def feed_one(self, m: can.Message, t_recv: float | None = None) -> None:
         """Feed one frame received at ``t_recv`` (now, if not given); publish its sample
@@ -94,7 +94,14 @@ class LivePath:
         vals = dec(m.data)
         if vals is None:                    # wrong length or checksum: the slice path counts it
             return
-        a = self._abs(int(vals[0]))
+        t_rx = arrival(m, time.time() if t_recv is None else t_recv)
+        # The slice path's sequence rule, in this thread's own instance: an outlier
+        # counter is held and dropped, a reset node re-indexed, on both paths alike.
+        for a, _, (jj, vv, tt) in self.seq.feed(_KIND[j], int(vals[0]), m.timestamp,
+                                                (j, vals, t_rx)):
+            self._place(a, jj, vv, tt)
+
+    def _place(self, a: int, j: int, vals: Any, t_rx: float) -> None:
         if self.index0 is None:
             self.index0 = a
         if self.newest is None or a > self.newest:
@@ -104,8 +111,7 @@ class LivePath:
             if a in self._done:
                 return                      # a duplicate of a sample already out
             # Only a sample's first frame needs the time.
-            slot = self.pending[a] = [None, None, None,
-                                      arrival(m, time.time() if t_recv is None else t_recv)]
+            slot = self.pending[a] = [None, None, None, t_rx]
             if len(self.pending) > _KEEP:   # waited too long: the slice path has it
                 del self.pending[min(self.pending)]
         if slot[j] is None:
@@ -123,6 +129,8 @@ class LivePath:
         assert self.index0 is not None
         i = a - self.index0
         flags = FLAG_SATURATED if (int(st_r) | int(st_l)) & 1 else 0
+        if self.stuck.is_stuck(fn_r, ft_r, fn_l, ft_l):
+            flags |= FLAG_STUCK
         if self.glitches.is_glitch(a, crank_deg):
             ang: float | None = None
             flags |= FLAG_ENC_GLITCH

@@ -1,4 +1,5 @@
-"""Sample validation shared by the live path and the slice path.
+"""Sample validation shared by the live path and the slice path: encoder
+glitches and stuck force channels.
 
 Thread ownership: none of its own.  Each path (the receive thread's
 :class:`daq.livepath.LivePath`, the slice thread's
@@ -19,6 +20,9 @@ GLITCH_DEG_PER_SAMPLE = 10.0
 # ... unless the last plausible reading is this many samples old (after a gap,
 # any angle is plausible).
 GLITCH_MEMORY_SAMPLES = 50
+# A dynamometer whose two forces repeat bit for bit for this many samples is stuck
+# (with its noise, a live one never does).
+STUCK_SAMPLES = 50
 
 
 class EncoderGlitches:
@@ -63,3 +67,51 @@ class EncoderGlitches:
                 out[j] = True
                 crank_deg[j] = math.nan
         return out
+
+
+class StuckChannels:
+    """A pedal whose two forces repeat bit for bit for ``STUCK_SAMPLES`` samples is
+    stuck: flagged from then on, one episode counted per pedal until it moves again."""
+
+    def __init__(self) -> None:
+        self._st = {"r": [math.nan, math.nan, 0], "l": [math.nan, math.nan, 0]}
+        self.episodes = 0
+        self.new_episodes: list[str] = []    # "right"/"left", for the owner to drain
+
+    def is_stuck(self, fn_r: float, ft_r: float, fn_l: float, ft_l: float) -> bool:
+        """One sample, in order."""
+        out = False
+        for side, fn, ft in (("r", fn_r, ft_r), ("l", fn_l, ft_l)):
+            st = self._st[side]
+            run = int(st[2]) + 1 if (fn == st[0] and ft == st[1]) else 0
+            st[0], st[1], st[2] = fn, ft, run
+            if run == STUCK_SAMPLES - 1:
+                self._episode(side)
+            out = out or run >= STUCK_SAMPLES - 1
+        return out
+
+    def mark(self, v: dict[str, np.ndarray]) -> np.ndarray:
+        """The same rule over a batch of samples: a boolean mask."""
+        out = np.zeros(len(v["fn_r"]), dtype=bool)
+        for side in ("r", "l"):
+            fn, ft = v[f"fn_{side}"], v[f"ft_{side}"]
+            st = self._st[side]
+            same = np.empty(len(fn), dtype=bool)
+            same[0] = fn[0] == st[0] and ft[0] == st[1]
+            same[1:] = (fn[1:] == fn[:-1]) & (ft[1:] == ft[:-1])
+            if not same.any():
+                st[0], st[1], st[2] = fn[-1], ft[-1], 0
+                continue
+            run = int(st[2])
+            for j, eq in enumerate(same.tolist()):
+                run = run + 1 if eq else 0
+                if run == STUCK_SAMPLES - 1:
+                    self._episode(side)
+                if run >= STUCK_SAMPLES - 1:
+                    out[j] = True
+            st[0], st[1], st[2] = fn[-1], ft[-1], run
+        return out
+
+    def _episode(self, side: str) -> None:
+        self.episodes += 1
+        self.new_episodes.append("right" if side == "r" else "left")

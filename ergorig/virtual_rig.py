@@ -119,9 +119,7 @@ def run_virtual_rig(duration_s: float, out_dir: str | Path, *, config: str | Non
     summary["source"] = "virtual rig"
     summary["exit_code"] = exit_code_for(signals, summary)
     summary["sim_late_ms_max"] = runner.late_ms_max
-    if runner.injector is not None:
-        summary["injected"] = dict(runner.injector.injected)
-        summary["affected_samples"] = len(runner.injector.affected)
+    summary.update(runner.fault_report())
     summary["rig_id"] = cfg.rig_id
     summary["zenoh_listen"] = (zenoh_listen or cfg.zenoh.listen) if cfg.zenoh.enabled else None
     return summary

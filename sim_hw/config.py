@@ -113,7 +113,7 @@ class Outage(StrictModel):
 
 FAULT_KINDS = ("drop", "burst", "duplicate", "reorder", "corrupt", "unknown_id", "wrong_dlc",
                "error_frame", "stuck", "saturate", "encoder_glitch", "pot_disconnect",
-               "heartbeat_loss", "clock_jump")
+               "heartbeat_loss", "clock_jump", "seq_jump", "seq_reset")
 
 
 class Fault(StrictModel):
@@ -122,7 +122,7 @@ class Fault(StrictModel):
 
     kind: Literal["drop", "burst", "duplicate", "reorder", "corrupt", "unknown_id", "wrong_dlc",
                   "error_frame", "stuck", "saturate", "encoder_glitch", "pot_disconnect",
-                  "heartbeat_loss", "clock_jump"]
+                  "heartbeat_loss", "clock_jump", "seq_jump", "seq_reset"]
     probability: float = Field(0.0, ge=0, le=0.2, description="per frame (per sample for "
                                "encoder_glitch, unknown_id, error_frame)")
     at_s: float = Field(0.0, ge=0, le=86400)
@@ -131,6 +131,15 @@ class Fault(StrictModel):
     channel: Literal["pedal_r", "pedal_l"] = "pedal_r"
     node: Literal["encoder", "pedal_r", "pedal_l", "brake"] = "brake"
     jump_s: float = Field(5.0, ge=-1e6, le=1e6, description="clock_jump: adapter clock step")
+    seq_offset: int = Field(500, ge=1, le=65535, description="seq_jump: added to one frame's "
+                            "sequence counter (with a valid checksum)")
+
+    @model_validator(mode="after")
+    def _node_for_seq(self) -> Fault:
+        if self.kind in ("seq_jump", "seq_reset") and self.node == "brake":
+            raise ValueError(f"{self.kind}: node must be encoder, pedal_r or pedal_l "
+                             "(the nodes whose frames carry a sample's counter)")
+        return self
 
 
 class FaultConfig(StrictModel):

@@ -23,6 +23,7 @@ from sim_hw.config import Fault, FaultConfig
 DATA = (C.ENCODER, C.PEDAL_R, C.PEDAL_L)
 _NODE = {"encoder": 0x701, "pedal_r": 0x702, "pedal_l": 0x703, "brake": 0x704}
 _CHAN = {"pedal_r": C.PEDAL_R, "pedal_l": C.PEDAL_L}
+_DATA_OF = {"encoder": C.ENCODER, **_CHAN, "brake": -1}
 
 
 class FaultInjector:
@@ -37,6 +38,7 @@ class FaultInjector:
         self._stuck: dict[int, dict[str, float]] = {}
         self._hb_episodes: set[int] = set()
         self._jumped = False
+        self._reset_at: dict[int, int] = {}
 
     def apply(self, frames: list[can.Message], k0: int) -> list[can.Message]:
         if not self.faults and not self._held:
@@ -127,6 +129,17 @@ class FaultInjector:
                 self._hb_episodes.add(id(f))
                 self.injected[kind] += 1      # one episode
             return []
+        if kind == "seq_jump" and fid == _DATA_OF[f.node] and r.random() < f.probability:
+            v = self.codec.decode(fid, bytes(m.data))
+            self.injected[kind] += 1
+            self.affected.add(k)              # that frame cannot be placed: its sample misses it
+            return [self._reencode(m, v, {"Seq": (int(v["Seq"]) + f.seq_offset) & 0xFFFF})]
+        if kind == "seq_reset" and fid == _DATA_OF[f.node] and t >= f.at_s:
+            v = self.codec.decode(fid, bytes(m.data))
+            k0 = self._reset_at.setdefault(id(f), int(v["Seq"]))   # the node restarts at 0
+            if int(v["Seq"]) == k0:
+                self.injected[kind] += 1      # one episode
+            return [self._reencode(m, v, {"Seq": (int(v["Seq"]) - k0) & 0xFFFF})]
         if kind == "clock_jump" and t >= f.at_s:
             if not self._jumped:
                 self._jumped = True

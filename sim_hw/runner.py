@@ -16,6 +16,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable
+from typing import Any
 
 import can
 
@@ -48,7 +49,9 @@ class SimRunner(threading.Thread):
         self.error: BaseException | None = None
         self.late_ms_max = 0.0
         self.commands = 0
-        self.suppressed = 0
+        self.suppressed = 0        # frames an outage kept off the bus
+        self.silent_samples = 0    # samples they belonged to
+        self.outages = 0           # episodes
         self.injector = (FaultInjector(rig.cfg.faults, rig.codec) if rig.cfg.faults.inject
                          else None)
         self.bad_commands = 0
@@ -68,6 +71,7 @@ class SimRunner(threading.Thread):
         start = time.perf_counter()
         wall0 = time.time()
         send = self.bus.send
+        was_silent = False
         while not self.stop_event.is_set() and (n_total is None or k < n_total):
             n = self.block if n_total is None else min(self.block, n_total - k)
             if self.realtime:
@@ -92,16 +96,34 @@ class SimRunner(threading.Thread):
                     if ahead > 0:
                         time.sleep(ahead)
                 frames = self.rig.step_block(n)
-            if self.injector is not None:
-                frames = self.injector.apply(frames, k)
-            if self._silent(k, n):
+            silent = self._silent(k, n)
+            if self.injector is not None and not silent:   # what never reaches the bus
+                frames = self.injector.apply(frames, k)    # is not injected into
+            if silent:
                 self.suppressed += len(frames)
+                self.silent_samples += n
+                if not was_silent:
+                    self.outages += 1
+                was_silent = True
                 frames = []
+            else:
+                was_silent = False
             for f in frames:
                 send(f)
             self.sent += len(frames)
             k += n
             self._commands()
+
+    def fault_report(self) -> dict[str, Any]:
+        """What was injected, exactly, and how many samples it removed or spoiled
+        (empty when nothing was)."""
+        inj = self.injector
+        if inj is None and not self.outages:
+            return {}
+        return {"injected": {**(dict(inj.injected) if inj is not None else {}),
+                             **({"outage": self.outages} if self.outages else {})},
+                "affected_samples": (len(inj.affected) if inj is not None else 0)
+                + self.silent_samples}
 
     def _silent(self, k: int, n: int) -> bool:
         """Whether samples k … k+n fall in an injected outage (the whole block is)."""

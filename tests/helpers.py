@@ -66,3 +66,17 @@ def client_when_listening(endpoint: str, alive: Any = lambda: True) -> Any:
                                                        connect=[endpoint])))
         except zenoh.ZError:
             time.sleep(0.05)
+
+
+def wait_port(port: int, alive: Any = lambda: True) -> None:
+    """Return once something accepts on 127.0.0.1:``port`` (readiness, not a sleep;
+    the test's timeout bounds a process that never listens)."""
+    import socket
+    import time
+
+    while True:
+        assert alive(), f"nothing will listen on port {port}: its process has gone"
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.05)

@@ -53,9 +53,9 @@ def test_lost_sample_and_duplicates_and_late_frames():
     keep = [i for i in range(30) if i != 10]
     for k in (ENC, PR, PL):
         _feed(a, k, keep)
-    _feed(a, ENC, [5, 6])            # duplicates of already-held frames
+    _feed(a, ENC, [28, 29])          # duplicates of already-held frames
     s1 = a.pop_ready()
-    _feed(a, PR, [3])                # late: sample 3 was already emitted
+    _feed(a, PR, [28])               # late: sample 28 was already emitted
     s2 = a.pop_ready(force=True)
     idx = np.concatenate([s1.index, s2.index])
     assert np.array_equal(idx, np.arange(30))

@@ -62,7 +62,8 @@ def run(args: argparse.Namespace) -> int:
         bus.shutdown()
     if runner.error is not None:
         raise runner.error
-    out = {"frames_sent": runner.sent, "samples": rig.k, "late_ms_max": runner.late_ms_max}
+    out = {"frames_sent": runner.sent, "samples": rig.k, "late_ms_max": runner.late_ms_max,
+           **runner.fault_report()}
     if args.truth_out:
         from typing import Any
 

@@ -1,0 +1,239 @@
+"""Sequence counters that lie, and a bus that falls silent (docs/faults.md).
+
+The rule (:mod:`daq.sequence`) alone, then the faults injected by a simulator
+in its own process onto a bus server, with the daemon and an independent
+Zenoh subscriber in theirs: the live ``crank/sample`` and the batched
+``crank/angle`` must agree sample by sample, and no good sample may be lost.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from mcap.reader import make_reader
+
+from daq.assembler import ENC, PL, PR
+from daq.sequence import SeqClock
+from ergorig.virtual_rig import load_sim_config, write_virtual_calibration
+from tests.helpers import wait_port
+
+DT = 0.001
+
+
+def _feed_sample(c: SeqClock, k: int, seq: dict[int, int]) -> dict[int, list[int]]:
+    """The three frames of sample ``k``, each node with its own counter value."""
+    out: dict[int, list[int]] = {}
+    for node in (ENC, PR, PL):
+        out[node] = [a for a, _, _ in c.feed(node, seq.get(node, k) & 0xFFFF, 100.0 + k * DT)]
+    return out
+
+
+def test_one_outlier_counter_does_not_move_the_clock():
+    c = SeqClock(window=20, dt=DT)
+    placed: dict[int, list[int]] = {ENC: [], PR: [], PL: []}
+    for k in range(200):
+        got = _feed_sample(c, k, {ENC: k + 500} if k == 100 else {})
+        for node, idx in got.items():
+            placed[node].extend(idx)
+    assert placed[PR] == placed[PL] == list(range(200))
+    assert placed[ENC] == [k for k in range(200) if k != 100]      # refused, not moved
+    assert c.outliers == 1 and c.realigned["encoder"] == 0
+    assert [e.kind for e in c.events] == ["seq_outlier"]
+    assert c.events[0].info == {"node": "encoder", "seq": [600], "expected_seq": 100}
+
+
+def test_a_node_that_restarts_at_zero_is_reindexed_within_a_few_frames():
+    c = SeqClock(window=20, dt=DT)
+    placed: dict[int, list[int]] = {ENC: [], PR: [], PL: []}
+    for k in range(12_000, 12_400):
+        seq = {PR: k - 12_200} if k >= 12_200 else {}
+        for node, idx in _feed_sample(c, k, seq).items():
+            placed[node].extend(idx)
+    assert placed[PR] == placed[ENC] == list(range(12_000, 12_400))   # nothing lost
+    assert c.realigned == {"encoder": 0, "pedal_r": 1, "pedal_l": 0} and c.outliers == 0
+    ev = c.events[0]
+    assert ev.kind == "seq_realigned" and ev.info["node"] == "pedal_r"
+    assert ev.info["reason"] == "counter reset" and ev.info["index_shift"] == 12_200
+
+
+def test_every_node_restarting_together_carries_on_after_the_last_sample():
+    c = SeqClock(window=20, dt=DT)
+    placed = []
+    for k in range(300):
+        seq = {n: k - 150 for n in (ENC, PR, PL)} if k >= 150 else {}
+        placed.append(_feed_sample(c, k, seq))
+    idx = [i for p in placed for i in p[ENC]]
+    assert idx == list(range(300)) and sum(c.realigned.values()) == 3
+
+
+def test_a_gap_that_the_timestamps_show_is_a_gap_not_a_resync():
+    c = SeqClock(window=20, dt=DT)
+    got = []
+    for k in [*range(100), *range(2100, 2200)]:
+        got.append(_feed_sample(c, k, {})[PL])
+    assert [i for g in got for i in g] == [*range(100), *range(2100, 2200)]
+    assert c.outliers == 0 and sum(c.realigned.values()) == 0 and not c.events
+
+
+def test_the_batch_path_and_the_frame_path_agree():
+    """The assembler's vector step and the live path's per-frame step: one rule."""
+    rng = np.random.default_rng(3)
+    k = np.arange(3000)
+    seq = k.copy()
+    seq[rng.choice(3000, 6, replace=False)] += 500          # outliers
+    seq[2000:] -= 2000                                       # a reset
+    ts = 5.0 + k * DT
+    one, batch = SeqClock(20, DT), SeqClock(20, DT)
+    for c in (one, batch):   # another node, heard at the start: a clock to place a reset on
+        c.nodes[PR].last_raw, c.nodes[PR].last_abs, c.nodes[PR].last_ts = 0, 0, 5.0
+    a = [i for j in range(3000) for i, _, _ in one.feed(ENC, int(seq[j]) & 0xFFFF, float(ts[j]))]
+    b: list[int] = []
+    for sl in np.array_split(np.arange(3000), 37):
+        idx, _, _ = batch.map(ENC, seq[sl] & 0xFFFF, ts[sl], (ts[sl],))
+        b.extend(idx.tolist())
+    assert a == b
+    assert one.outliers == batch.outliers == 6 and one.realigned == batch.realigned
+    assert batch.realigned["encoder"] == 1
+
+
+# Written against zenoh's own API only, as another lab tool would be.
+SUBSCRIBER = textwrap.dedent("""
+    import json, sys, zenoh
+    ep, rig = sys.argv[1], sys.argv[2]
+    conf = zenoh.Config.from_json5(json.dumps({
+        "mode": "client", "connect": {"endpoints": [ep]},
+        "scouting": {"multicast": {"enabled": False}}}))
+    live, batch, events = {}, {}, []
+    def cb(s):
+        topic = str(s.key_expr).split("/", 2)[2]
+        d = json.loads(s.payload.to_bytes())
+        if topic == "crank/sample":
+            for k, v, f in zip(d["seq"], d["angle"], d["flags"]):
+                live[k] = (v, f)
+        elif topic == "crank/angle":
+            for k, v, f in zip(d["seq"], d["value"], d["flags"]):
+                batch[k] = (v, f)
+        elif "event" in d:
+            events.append(d["event"])
+        else:
+            print("samples", d["samples"], flush=True)
+    with zenoh.open(conf) as s:
+        subs = [s.declare_subscriber(f"ergorig/{rig}/" + t, cb)
+                for t in ("crank/sample", "crank/angle", "status")]
+        print("ready", flush=True)
+        sys.stdin.read()   # until the test closes our stdin
+        for sub in subs:
+            sub.undeclare()
+    print(json.dumps({"live": live, "batch": batch, "events": events}), flush=True)
+""")
+ERGORIG = [sys.executable, "-m", "ergorig.main"]
+
+
+@pytest.mark.crossprocess
+@pytest.mark.timeout(300)
+def test_lying_counters_and_an_outage_from_another_process(tmp_path: Path, free_port: int):
+    """A jumped counter (items 3), a node reset (4) and a 1 s outage (5), injected by
+    a simulator in its own process: nothing good lost, nothing unflagged that is bad,
+    the live and batch streams agree, and the raw frames' log times keep the gap."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        bus_port = int(s.getsockname()[1])
+    ep, ws = f"tcp/127.0.0.1:{free_port}", f"ws://127.0.0.1:{bus_port}/"
+    cal = write_virtual_calibration(load_sim_config(None), "seqrig", tmp_path)
+    rig_yaml = tmp_path / "rig.yaml"
+    rig_yaml.write_text(yaml.safe_dump({
+        "rig_id": "seqrig", "bus": {"interface": "remote", "channel": ws},
+        "zenoh": {"listen": [ep]}, "recording": {"directory": str(tmp_path / "rec")},
+        "calibration": {"file": str(cal)}}))
+    sim_yaml = tmp_path / "sim.yaml"
+    sim_yaml.write_text(yaml.safe_dump({
+        "rig_id": "seqrig", "bus": {"interface": "remote", "channel": ws},
+        "faults": {"seed": 5, "outages": [{"at_s": 4.0, "duration_s": 1.0}], "inject": [
+            {"kind": "seq_jump", "node": "encoder", "probability": 0.001, "seq_offset": 500},
+            {"kind": "seq_reset", "node": "pedal_r", "at_s": 2.5}]}}))
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    procs: list[subprocess.Popen] = []
+
+    def start(args: list[str], stdin: int | None = None) -> subprocess.Popen:
+        p = subprocess.Popen(args, stdin=stdin, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True, env=env, cwd=tmp_path)
+        procs.append(p)
+        return p
+
+    try:
+        start([*ERGORIG, "bus-server", "--port", str(bus_port)])
+        wait_port(bus_port)
+        daemon = start([*ERGORIG, "daq", "run", "--config", str(rig_yaml), "--json"])
+        wait_port(free_port)
+        sub = start([sys.executable, "-c", SUBSCRIBER, ep, "seqrig"], stdin=subprocess.PIPE)
+        assert sub.stdout is not None and sub.stdout.readline().strip() == "ready"
+        sim = start([*ERGORIG, "sim", "run", "--config", str(sim_yaml), "--duration", "7",
+                     "--json"])
+        sim_out, sim_err = sim.communicate()
+        assert sim.returncode == 0, sim_err
+        while True:     # readiness: the daemon's status says it has every sample
+            line = sub.stdout.readline()
+            assert line, "the subscriber stopped"
+            if line.startswith("samples") and int(line.split()[1]) >= 6998:
+                break
+        daemon.send_signal(signal.SIGTERM)
+        d_out, d_err = daemon.communicate()
+        assert daemon.returncode == 0, d_err
+        sub_out, _ = sub.communicate(input="")
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.terminate()
+                try:
+                    p.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+            for f in (p.stdout, p.stderr):
+                if f:
+                    f.close()
+    summary = json.loads(d_out)
+    c = summary["counters"]
+    jumped = json.loads(sim_out)["injected"]["seq_jump"]
+    assert jumped >= 3
+    assert c["seq_outliers"] == jumped and c["seq_realigned"]["pedal_r"] == 1
+    assert c["bus_outages"] == 1 and c["timestamp_jumps"] == 0 and c["late_frames"] == 0
+    # Lost: the 1,000 silent samples and the outliers' samples, nothing else.
+    assert c["dropped_samples"] == 1000
+    assert c["incomplete_samples"] == jumped
+    got = json.loads(sub_out.strip().splitlines()[-1])
+    kinds = [e["event"] for e in got["events"]]
+    assert kinds.count("seq_outlier") == jumped and kinds.count("bus_outage") == 1
+    assert [e["node"] for e in got["events"] if e["event"] == "seq_realigned"] == ["pedal_r"]
+    live = {int(k): v for k, v in got["live"].items()}
+    batch = {int(k): v for k, v in got["batch"].items()}
+    assert len(live) > 5500
+    for k, (angle, flags) in live.items():
+        assert flags == 0 and angle is not None, k     # only complete, good samples go live
+        b_angle, b_flags = batch[k]
+        assert b_flags == 0 and abs(b_angle - angle) < 1e-6, k
+    # After the reset the live path went on at the session's index, not a stale one.
+    assert max(live) > 6900 and all(0 <= k < 7000 for k in live)
+    # The raw frames' log times keep the outage, on the derived channels' clock.
+    mcap = Path(summary["mcap"])
+    with open(mcap, "rb") as fh:
+        times: dict[str, list[int]] = {"/can/frames": [], "/crank/angle": []}
+        for _s, ch, m in make_reader(fh).iter_messages(topics=list(times)):
+            times[ch.topic].append(m.log_time)
+    fr = np.diff(np.array(times["/can/frames"])) / 1e9
+    assert fr.max() == pytest.approx(1.0, abs=0.15)
+    after_raw = np.array(times["/can/frames"])[1:][np.argmax(fr)]
+    ang = np.array(times["/crank/angle"])
+    first_after = ang[np.searchsorted(ang, ang[0] + int(4.95e9))]
+    assert abs(after_raw - first_after) / 1e9 < 0.15
