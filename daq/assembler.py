@@ -14,6 +14,7 @@ Everything is vectorised per batch of frames: no per-frame Python work.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -68,7 +69,7 @@ class Samples:
 
 
 class SampleAssembler:
-    def __init__(self, window: int = 20, capacity: int = 8192, dt: float = 0.001):
+    def __init__(self, window: int = 20, capacity: int = 8192):
         if capacity <= 2 * window:
             raise ValueError("capacity must exceed twice the window")
         self.window = window
@@ -84,7 +85,7 @@ class SampleAssembler:
         self.counts = AssemblerCounts()
         self._pending_flush: Samples | None = None
         # Each node's counter onto the sample index, outliers held back (daq.sequence).
-        self.seq = SeqClock(window, dt)
+        self.seq = SeqClock(window)
 
     def unwrap(self, seq: np.ndarray) -> np.ndarray:
         """Absolute sample indices of 16-bit sequence counters (nearest to the newest)."""
@@ -97,13 +98,55 @@ class SampleAssembler:
 
     def add(self, kind: int, seq: np.ndarray, values: tuple[np.ndarray, ...], ts: np.ndarray) -> None:
         """Add frames of one kind (``ENC``/``PR``/``PL``) with their decoded fields."""
-        if len(seq) == 0:
+        self.add_frames([(kind, seq, values, ts, np.arange(len(seq)))])
+
+    def add_frames(self, parts: list[tuple[int, np.ndarray, tuple[np.ndarray, ...], np.ndarray,
+                                           np.ndarray]]) -> None:
+        """Add one slice's data frames: ``(kind, seq, values, ts, position)`` per kind,
+        ``position`` being each frame's place in arrival order.
+
+        Each node's counter goes through the sequence rule (:mod:`daq.sequence`): in
+        one vector step per node when every node simply continues, else frame by
+        frame in arrival order, as the live path sees them."""
+        parts = [p for p in parts if len(p[1])]
+        if not parts:
             return
-        absx, ts, values = self.seq.map(kind, seq, ts, values)
-        self.counts.seq_outliers = self.seq.outliers
-        self.counts.seq_realigned = self.seq.realigned
-        if len(absx) == 0:
-            return
+        clock = self.seq
+        raws = [clock.continues(kind, seq) for kind, seq, *_ in parts]
+        if all(r is not None for r in raws):
+            leads = _leader(parts, [r + clock.nodes[p[0]].offset for p, r in  # type: ignore
+                                    zip(parts, raws, strict=True)])
+            for (kind, _seq, values, ts, _pos), raw in zip(parts, raws, strict=True):
+                assert raw is not None
+                self._place(kind, clock.take(kind, raw, leads.get(kind)), values, ts)
+        else:
+            kinds = np.concatenate([np.full(len(p[1]), p[0]) for p in parts])
+            seqs = np.concatenate([p[1] for p in parts])
+            pos = np.concatenate([p[4] for p in parts])
+            row = np.concatenate([np.arange(len(p[1])) for p in parts])
+            by_kind = {p[0]: p for p in parts}
+            got: dict[int, list[tuple[int, Any]]] = {p[0]: [] for p in parts}
+            for j in np.argsort(pos, kind="stable").tolist():
+                kind = int(kinds[j])
+                p = by_kind[kind]
+                r = int(row[j])
+                item = (tuple(v[r] for v in p[2]), float(p[3][r]))
+                for a, it in clock.feed(kind, int(seqs[j]), item):
+                    got.setdefault(kind, []).append((a, it))
+            for kind, placed in got.items():
+                if not placed:
+                    continue
+                p = by_kind[kind]
+                absx = np.fromiter((a for a, _ in placed), dtype=np.int64, count=len(placed))
+                vals = tuple(np.array([it[0][i] for _, it in placed], dtype=v.dtype)
+                             for i, v in enumerate(p[2]))
+                tss = np.array([it[1] for _, it in placed])
+                self._place(kind, absx, vals, tss)
+        self.counts.seq_outliers = clock.outliers
+        self.counts.seq_realigned = clock.realigned
+
+    def _place(self, kind: int, absx: np.ndarray, values: tuple[np.ndarray, ...],
+               ts: np.ndarray) -> None:
         # Out of order within the window is normal on a busy bus; it is counted, not an error.
         prev = np.maximum.accumulate(np.concatenate([[self.newest_by_kind[kind]], absx]))[:-1]
         self.counts.reordered += int((absx < prev).sum())
@@ -213,6 +256,22 @@ class SampleAssembler:
         names = [n for f in FIELDS.values() for n in f]
         return Samples(np.zeros(0, np.int64), np.zeros(0, np.uint8),
                        {n: np.zeros(0) for n in names}, np.zeros(0))
+
+
+def _leader(parts: list[Any], idx: list[np.ndarray]) -> dict[int, bool]:
+    """Which node's frame of a sample comes first on the bus (from the newest sample
+    every node has in this slice): the sequence rule's ``leads``."""
+    if len(parts) < 2:
+        return {}
+    j = min(int(i.max()) for i in idx)
+    first: dict[int, int] = {}
+    for p, i in zip(parts, idx, strict=True):
+        hit = np.flatnonzero(i == j)
+        if not len(hit):
+            return {}
+        first[p[0]] = int(p[4][hit[0]])
+    lead = min(first, key=lambda k: first[k])
+    return {k: k == lead for k in first}
 
 
 def concat(parts: list[Samples]) -> Samples:

@@ -156,6 +156,14 @@ class Counters:
     bus_outages: int = 0
 
 
+# The data frames' node in the assembler, and the fields it takes from each.
+_KIND_OF = {C.ENCODER: ENC, C.PEDAL_R: PR, C.PEDAL_L: PL}
+_NAME_OF = {C.ENCODER: "encoder", C.PEDAL_R: "pedal_r", C.PEDAL_L: "pedal_l"}
+_FIELDS_OF = {C.ENCODER: ("CrankAngle", "PedalAngleR", "PedalAngleL"),
+              C.PEDAL_R: ("ForceNormal", "ForceTangential", "Status"),
+              C.PEDAL_L: ("ForceNormal", "ForceTangential", "Status")}
+
+
 class Daemon:
     def __init__(self, cfg: RigConfig, bus: can.BusABC | None, *,
                  calibration: TEffCalibration | None = None,
@@ -175,7 +183,7 @@ class Daemon:
         self.clock = clock
         self.dt = 1.0 / cfg.sample_rate_hz
         self.L = cfg.crank_length_m
-        self.asm = SampleAssembler(window=cfg.reorder_window, dt=self.dt)
+        self.asm = SampleAssembler(window=cfg.reorder_window)
         # The calibration file's TDC and tare win over the rig config's defaults.
         tdc = calibration.tdc_offset_deg() if calibration is not None else None
         self.unwrap_offset_deg = cfg.tdc_offset_deg if tdc is None else tdc
@@ -204,6 +212,7 @@ class Daemon:
         self.ts0: float | None = None
         self.last_omega = math.nan
         self._last_ts = 0.0
+        self._last_rx: float | None = None   # when the slice thread last had frames
         self._last_enc: tuple[int, float] | None = None   # (Seq, ts) of the last encoder frame
         self._bus_down = False
         self._ts_corr: Any = 0.0
@@ -367,6 +376,7 @@ class Daemon:
 
     def _process(self, msgs: Sequence[can.Message], n: int) -> None:
         self._held_since = time.perf_counter()
+        self._last_rx = self.clock()
         self.n.frames += n
         ids = np.fromiter((m.arbitration_id for m in msgs), dtype=np.int64, count=n)
         ts = np.fromiter((m.timestamp for m in msgs), dtype=np.float64, count=n)
@@ -409,6 +419,8 @@ class Daemon:
         mat = _payload_matrix(datas, dlc)
         self._yield()
         ok = ~err & ~ext & ~rtr
+        parts: list[Any] = []     # the data frames, for the assembler in one go
+        others: list[Any] = []
         for fid in sorted(set(ids[ok].tolist())):
             sel = ok & (ids == fid)
             lay = self.codec.layouts.get(fid)
@@ -424,8 +436,19 @@ class Daemon:
             if not valid.all():
                 vals = {k: v[valid] for k, v in vals.items()}
             fts = ts[good_len][valid]
-            self._dispatch(fid, vals, fts)
+            kind = _KIND_OF.get(fid)
+            if kind is not None:
+                self.n.by_kind[_NAME_OF[fid]] += len(fts)
+                parts.append((kind, vals["Seq"], tuple(vals[f].astype(float) for f in _FIELDS_OF[fid]), fts,
+                              np.flatnonzero(good_len)[valid]))
+            else:
+                others.append((fid, vals, fts))
             self._yield()
+        # The samples first: a heartbeat or pot frame is then judged on this slice's
+        # data clock, not the last one's.
+        self.asm.add_frames(parts)
+        for fid, vals, fts in others:
+            self._dispatch(fid, vals, fts)
         self._seq_events()
         self._emit(self.asm.pop_ready())
 
@@ -470,18 +493,7 @@ class Daemon:
         if len(ts) == 0:
             return
         k = self.n.by_kind
-        if fid == C.ENCODER:
-            k["encoder"] += len(ts)
-            self.asm.add(ENC, v["Seq"], (v["CrankAngle"], v["PedalAngleR"], v["PedalAngleL"]), ts)
-        elif fid == C.PEDAL_R:
-            k["pedal_r"] += len(ts)
-            self.asm.add(PR, v["Seq"], (v["ForceNormal"], v["ForceTangential"],
-                                        v["Status"].astype(float)), ts)
-        elif fid == C.PEDAL_L:
-            k["pedal_l"] += len(ts)
-            self.asm.add(PL, v["Seq"], (v["ForceNormal"], v["ForceTangential"],
-                                        v["Status"].astype(float)), ts)
-        elif fid == C.BRAKE_POT:
+        if fid == C.BRAKE_POT:
             k["brake_pot"] += len(ts)
             self._pot(v, ts)
         elif fid in C.HEARTBEATS:
@@ -756,15 +768,19 @@ class Daemon:
         return max(self.asm.newest, 0) * self.dt
 
     def _check_heartbeats(self, now: float) -> None:
-        """Lost when a node has been silent for the timeout by the wall clock (a dead
-        bus) or by the data's own clock (as fast as possible, a replay)."""
+        """Lost when a node has been silent for the timeout by the data's own clock
+        (the other nodes' samples go on), or by the wall clock while the whole bus is
+        quiet (a dead bus has no data clock).  A slow machine or a replay slower than
+        real time, whose frames keep coming, loses no heartbeat."""
         data_now = self._data_now()
+        timeout = self.cfg.heartbeat_timeout_s
+        quiet = self._last_rx is None or now - self._last_rx > timeout
         for fid, name in C.HEARTBEATS.items():
             seen = self.last_hb.get(fid)
             if seen is None or fid in self.hb_lost:
                 continue
             wall, data = seen
-            if max(now - wall, data_now - data) > self.cfg.heartbeat_timeout_s:
+            if data_now - data > timeout or (quiet and now - wall > timeout):
                 self.hb_lost.add(fid)
                 self.n.heartbeat_lost[name] += 1
                 self.event("heartbeat_lost", node=name)

@@ -81,7 +81,7 @@ class LivePath:
         # The slice path's rule, in this thread's own instance: a glitched angle is
         # nulled and flagged here exactly as on crank/angle.
         self.glitches = EncoderGlitches()
-        self.seq = SeqClock(window, dt)
+        self.seq = SeqClock(window)
         self.stuck = StuckChannels()
 
     def feed_one(self, m: can.Message, t_recv: float | None = None) -> None:
@@ -97,8 +97,7 @@ class LivePath:
         t_rx = arrival(m, time.time() if t_recv is None else t_recv)
         # The slice path's sequence rule, in this thread's own instance: an outlier
         # counter is held and dropped, a reset node re-indexed, on both paths alike.
-        for a, _, (jj, vv, tt) in self.seq.feed(_KIND[j], int(vals[0]), m.timestamp,
-                                                (j, vals, t_rx)):
+        for a, (jj, vv, tt) in self.seq.feed(_KIND[j], int(vals[0]), (j, vals, t_rx)):
             self._place(a, jj, vv, tt)
 
     def _place(self, a: int, j: int, vals: Any, t_rx: float) -> None:

@@ -3,9 +3,10 @@
 Stage: assemble (the first step of it).  Thread ownership: none of its own.
 Each path holds its own instance, as with :mod:`daq.validate`: the slice
 thread's :class:`daq.assembler.SampleAssembler` and the receive thread's
-:class:`daq.livepath.LivePath`.  Both see the same frames of a node in the
-same order, so a frame is refused, held or re-indexed on ``crank/sample``
-exactly as on the batched streams.
+:class:`daq.livepath.LivePath`.  Both feed it a node's frames in arrival
+order (the slice path interleaves the nodes whenever a decision depends on
+it), so a frame is refused, held or re-indexed on ``crank/sample`` exactly
+as on the batched streams.
 
 The rule (docs/faults.md):
 
@@ -16,19 +17,21 @@ The rule (docs/faults.md):
   firmware glitch) must not move the sample clock: when the node's next
   frame continues its old sequence, the suspect is discarded and counted as
   an outlier (``seq_outliers``, event ``seq_outlier`` naming the node).
-- ``CONFIRM`` consecutive suspects confirm a new sequence.  Their frame
-  timestamps then say where they belong: the other nodes' newest sample,
-  advanced by the time since it.  When the node's own counter agrees (every
-  node jumped together, as after an outage) it is kept; when it does not (a
-  node that power-cycled and counts from 0 again, or one that jumped alone)
-  the node is re-indexed onto the others' clock (``seq_realigned``, event
-  ``seq_realigned``).  The held frames are then released, so a reset loses
-  nothing but frames still in flight.
+- ``CONFIRM`` consecutive suspects confirm a new sequence.  The other nodes
+  say where it belongs.  If they jumped too (their own suspects agree, as
+  after an outage) the node's counter is kept: the counters say how many
+  samples the silence took.  If they carried on, the node alone jumped or
+  restarted at 0 (a power cycle): it is re-indexed onto their newest sample
+  (``seq_realigned``, event ``seq_realigned``).  The held frames are then
+  released, so a reset loses nothing but the frames in flight.
+
+Frame timestamps are not used: an adapter stamps on its own clock, and a
+simulator running faster than real time on python-can's virtual bus stamps
+frames as they are sent, so their spacing says nothing about samples.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -44,8 +47,8 @@ class _Node:
     offset: int = 0                  # session index = unwrapped counter + offset
     last_raw: int | None = None      # the newest unwrapped counter taken
     last_abs: int = -1
-    last_ts: float = math.nan
-    run: list[tuple[int, int, float, Any]] = field(default_factory=list)  # (raw, seq, ts, item)
+    leads: bool = False              # its frame of a sample comes before the other nodes'
+    run: list[tuple[int, int, Any]] = field(default_factory=list)   # suspects: (raw, seq, item)
 
 
 @dataclass
@@ -57,64 +60,55 @@ class SeqEvent:
 class SeqClock:
     """Sample indices of frames, by node (``ENC``/``PR``/``PL`` of the assembler)."""
 
-    def __init__(self, window: int, dt: float):
+    def __init__(self, window: int):
         self.window = window
-        self.dt = dt
         self.nodes: dict[int, _Node] = {k: _Node() for k in NODE_NAMES}
         self.outliers = 0
         self.realigned = {name: 0 for name in NODE_NAMES.values()}
         self.events: list[SeqEvent] = []     # for the owner to drain
 
     # ------------------------------------------------------------- per frame
-    def feed(self, kind: int, seq: int, ts: float, item: Any = None
-             ) -> list[tuple[int, float, Any]]:
-        """One frame: the ``(index, ts, item)`` that are now placed (none while it is
-        held, several when it confirms a held run)."""
+    def feed(self, kind: int, seq: int, item: Any = None) -> list[tuple[int, Any]]:
+        """One frame, in arrival order: the ``(index, item)`` now placed (none while it
+        is held, several when it confirms a held run)."""
         n = self.nodes[kind]
+        if n.last_raw is None and not n.run:
+            return [self._take(kind, seq, item)]      # a node's first frame
         w = self.window
-        if n.last_raw is None:
-            ref = self._reference(kind)
-            if ref is None or abs(seq - self._estimate(ref, ts)) <= w:
-                return [self._take(n, seq, seq, ts, item)]
-            raw = seq
-        else:
-            raw = n.last_raw + ((seq - n.last_raw + 32768) & 0xFFFF) - 32768
+        ref = n.last_raw if n.last_raw is not None else n.run[0][0]
+        raw = ref + ((seq - ref + 32768) & 0xFFFF) - 32768
         if n.run:
             step = (seq - n.run[-1][1]) & 0xFFFF
             if 1 <= step <= w:
-                n.run.append((n.run[-1][0] + step, seq, ts, item))
+                n.run.append((n.run[-1][0] + step, seq, item))
                 return self._confirm(kind) if len(n.run) >= CONFIRM else []
             self._outliers(kind)
         if n.last_raw is not None and -w <= raw - n.last_raw <= w:
-            return [self._take(n, raw, seq, ts, item)]
-        n.run.append((raw, seq, ts, item))
+            return [self._take(kind, raw, item)]
+        n.run.append((raw, seq, item))
         return []
 
     # ------------------------------------------------------------- per batch
-    def map(self, kind: int, seq: np.ndarray, ts: np.ndarray, values: tuple[np.ndarray, ...]
-            ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
-        """A batch of one node's frames: ``(index, ts, values)`` of those placed now.
-        A batch that continues the node's sequence (the usual one) is one vector step."""
+    def continues(self, kind: int, seq: np.ndarray) -> np.ndarray | None:
+        """The unwrapped counters of a batch of one node's frames if the batch simply
+        continues its sequence (the usual case, decided in one vector step), else None."""
         n = self.nodes[kind]
-        if not n.run and n.last_raw is not None and len(seq):
-            raw = n.last_raw + ((seq.astype(np.int64) - n.last_raw + 32768) & 0xFFFF) - 32768
-            newest = np.maximum.accumulate(np.concatenate([[n.last_raw], raw]))[:-1]
-            d = raw - newest
-            if bool(((d >= -self.window) & (d <= self.window)).all()):
-                j = int(np.argmax(raw))
-                if raw[j] >= n.last_raw:
-                    n.last_raw = int(raw[j])
-                    n.last_abs = n.last_raw + n.offset
-                    n.last_ts = float(ts[j])
-                return raw + n.offset, ts, values
-        out: list[tuple[int, float, Any]] = []
-        for j in range(len(seq)):
-            out.extend(self.feed(kind, int(seq[j]), float(ts[j]), tuple(v[j] for v in values)))
-        idx = np.fromiter((o[0] for o in out), dtype=np.int64, count=len(out))
-        tso = np.fromiter((o[1] for o in out), dtype=np.float64, count=len(out))
-        vals = tuple(np.array([o[2][i] for o in out], dtype=v.dtype)
-                     for i, v in enumerate(values))
-        return idx, tso, vals
+        if n.run or n.last_raw is None or not len(seq):
+            return None
+        raw = n.last_raw + ((seq.astype(np.int64) - n.last_raw + 32768) & 0xFFFF) - 32768
+        newest = np.maximum.accumulate(np.concatenate([[n.last_raw], raw]))[:-1]
+        d = raw - newest
+        return raw if bool(((d >= -self.window) & (d <= self.window)).all()) else None
+
+    def take(self, kind: int, raw: np.ndarray, leads: bool | None) -> np.ndarray:
+        """Commit a batch :meth:`continues` accepted: its session indices."""
+        n = self.nodes[kind]
+        top = int(raw.max())
+        if n.last_raw is None or top >= n.last_raw:
+            n.last_raw, n.last_abs = top, top + n.offset
+        if leads is not None:
+            n.leads = leads
+        return raw + n.offset
 
     def flush(self) -> None:
         """At the end: suspects never confirmed are outliers."""
@@ -123,20 +117,18 @@ class SeqClock:
                 self._outliers(k)
 
     # ------------------------------------------------------------- internals
-    def _take(self, n: _Node, raw: int, seq: int, ts: float, item: Any
-              ) -> tuple[int, float, Any]:
+    def _others(self, kind: int) -> list[_Node]:
+        return [m for k, m in self.nodes.items() if k != kind and m.last_raw is not None]
+
+    def _take(self, kind: int, raw: int, item: Any) -> tuple[int, Any]:
+        n = self.nodes[kind]
+        a = raw + n.offset
         if n.last_raw is None or raw >= n.last_raw:
-            n.last_raw, n.last_abs, n.last_ts = raw, raw + n.offset, ts
-        return raw + n.offset, ts, item
-
-    def _reference(self, kind: int) -> _Node | None:
-        """The other node heard from most recently (its newest sample and time)."""
-        others = [m for k, m in self.nodes.items() if k != kind and m.last_raw is not None
-                  and math.isfinite(m.last_ts)]
-        return max(others, key=lambda m: m.last_ts) if others else None
-
-    def _estimate(self, ref: _Node, ts: float) -> int:
-        return ref.last_abs + round((ts - ref.last_ts) / self.dt)
+            n.last_raw, n.last_abs = raw, a
+            others = self._others(kind)
+            if others:
+                n.leads = max(m.last_abs for m in others) < a
+        return a, item
 
     def _outliers(self, kind: int) -> None:
         n = self.nodes[kind]
@@ -146,24 +138,35 @@ class SeqClock:
             "node": NODE_NAMES[kind], "seq": [r[1] for r in n.run], "expected_seq": expected}))
         n.run.clear()
 
-    def _confirm(self, kind: int) -> list[tuple[int, float, Any]]:
+    def _confirm(self, kind: int) -> list[tuple[int, Any]]:
         n = self.nodes[kind]
-        raw0, seq0, ts0, _ = n.run[0]
-        own = raw0 + n.offset
-        ref = self._reference(kind)
-        if ref is not None:
-            est = self._estimate(ref, ts0)
-            tol = self.window + 0.02 * abs(ts0 - ref.last_ts) / self.dt
-            if abs(own - est) > tol:
-                shift = est - own
-                n.offset += shift
-                name = NODE_NAMES[kind]
-                self.realigned[name] += 1
-                behind = n.last_raw is not None and raw0 < n.last_raw
-                self.events.append(SeqEvent("seq_realigned", {
-                    "node": name, "seq": seq0, "index_shift": shift,
-                    "reason": "counter reset" if behind and seq0 < CONFIRM + self.window
-                    else "counter jumped"}))
+        w = self.window
+        own = n.run[-1][0] + n.offset          # where the node's counter puts its newest frame
+        others = self._others(kind)
+        with_it = [m for k, m in self.nodes.items() if k != kind and m.run
+                   and abs(m.run[-1][0] + m.offset - own) <= w + CONFIRM]
+        newest = max((m.last_abs for m in self.nodes.values() if m.last_raw is not None),
+                     default=-1)
+        if with_it or not others:
+            # Every node jumped together: an outage keeps its counters; a rig-wide
+            # restart (behind what was placed) carries on after the newest sample.
+            target = own if own >= newest - w else newest + len(n.run)
+        elif abs(max(m.last_abs for m in others) - own) <= w:
+            target = own                       # back in step with the others
+        else:
+            target = max(m.last_abs for m in others) + (1 if n.leads else 0)
+        if target != own:
+            shift = target - own
+            for k, m in self.nodes.items():    # nodes that jumped together move together
+                if m is n or any(m is x for x in with_it):
+                    m.offset += shift
+                    self.realigned[NODE_NAMES[k]] += 1
+                    first = m.run[0]
+                    behind = m.last_raw is not None and first[0] < m.last_raw
+                    self.events.append(SeqEvent("seq_realigned", {
+                        "node": NODE_NAMES[k], "seq": first[1], "index_shift": shift,
+                        "reason": "counter reset" if behind and first[1] <= w
+                        else "counter jumped"}))
         run, n.run = n.run, []
         n.last_raw = None          # the run is the node's sequence from now on
-        return [self._take(n, raw, seq, ts, item) for raw, seq, ts, item in run]
+        return [self._take(kind, raw, item) for raw, _seq, item in run]

@@ -21,8 +21,8 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 
-from daq.assembler import ENC, PL, PR
-from daq.sequence import SeqClock
+from daq.assembler import ENC, PL, PR, SampleAssembler
+from daq.sequence import NODE_NAMES, SeqClock
 from ergorig.virtual_rig import load_sim_config, write_virtual_calibration
 from tests.helpers import wait_port
 
@@ -33,12 +33,12 @@ def _feed_sample(c: SeqClock, k: int, seq: dict[int, int]) -> dict[int, list[int
     """The three frames of sample ``k``, each node with its own counter value."""
     out: dict[int, list[int]] = {}
     for node in (ENC, PR, PL):
-        out[node] = [a for a, _, _ in c.feed(node, seq.get(node, k) & 0xFFFF, 100.0 + k * DT)]
+        out[node] = [a for a, _ in c.feed(node, seq.get(node, k) & 0xFFFF)]
     return out
 
 
 def test_one_outlier_counter_does_not_move_the_clock():
-    c = SeqClock(window=20, dt=DT)
+    c = SeqClock(window=20)
     placed: dict[int, list[int]] = {ENC: [], PR: [], PL: []}
     for k in range(200):
         got = _feed_sample(c, k, {ENC: k + 500} if k == 100 else {})
@@ -52,7 +52,7 @@ def test_one_outlier_counter_does_not_move_the_clock():
 
 
 def test_a_node_that_restarts_at_zero_is_reindexed_within_a_few_frames():
-    c = SeqClock(window=20, dt=DT)
+    c = SeqClock(window=20)
     placed: dict[int, list[int]] = {ENC: [], PR: [], PL: []}
     for k in range(12_000, 12_400):
         seq = {PR: k - 12_200} if k >= 12_200 else {}
@@ -66,7 +66,7 @@ def test_a_node_that_restarts_at_zero_is_reindexed_within_a_few_frames():
 
 
 def test_every_node_restarting_together_carries_on_after_the_last_sample():
-    c = SeqClock(window=20, dt=DT)
+    c = SeqClock(window=20)
     placed = []
     for k in range(300):
         seq = {n: k - 150 for n in (ENC, PR, PL)} if k >= 150 else {}
@@ -75,8 +75,8 @@ def test_every_node_restarting_together_carries_on_after_the_last_sample():
     assert idx == list(range(300)) and sum(c.realigned.values()) == 3
 
 
-def test_a_gap_that_the_timestamps_show_is_a_gap_not_a_resync():
-    c = SeqClock(window=20, dt=DT)
+def test_every_node_jumping_together_is_a_gap_not_a_resync():
+    c = SeqClock(window=20)
     got = []
     for k in [*range(100), *range(2100, 2200)]:
         got.append(_feed_sample(c, k, {})[PL])
@@ -84,25 +84,53 @@ def test_a_gap_that_the_timestamps_show_is_a_gap_not_a_resync():
     assert c.outliers == 0 and sum(c.realigned.values()) == 0 and not c.events
 
 
-def test_the_batch_path_and_the_frame_path_agree():
-    """The assembler's vector step and the live path's per-frame step: one rule."""
+@pytest.mark.parametrize("node", [ENC, PR, PL])
+def test_a_node_that_jumped_alone_lands_on_its_own_samples(node: int):
+    """Whichever node comes first on the bus, it lands on the samples the others are
+    at (no one-sample slip), and its held frames are not lost."""
+    c = SeqClock(window=20)
+    placed: dict[int, list[int]] = {ENC: [], PR: [], PL: []}
+    for k in range(400):
+        for n_, idx in _feed_sample(c, k, {node: k + 7000} if k >= 200 else {}).items():
+            placed[n_].extend(idx)
+    assert placed[node] == list(range(400)) and c.realigned[NODE_NAMES[node]] == 1
+
+
+def test_the_assembler_and_the_live_path_agree_frame_for_frame():
+    """The slice path (vector and frame-by-frame steps) and the live path's frames,
+    through one rule: the same indices for a reset, outliers and a gap."""
     rng = np.random.default_rng(3)
-    k = np.arange(3000)
-    seq = k.copy()
-    seq[rng.choice(3000, 6, replace=False)] += 500          # outliers
-    seq[2000:] -= 2000                                       # a reset
-    ts = 5.0 + k * DT
-    one, batch = SeqClock(20, DT), SeqClock(20, DT)
-    for c in (one, batch):   # another node, heard at the start: a clock to place a reset on
-        c.nodes[PR].last_raw, c.nodes[PR].last_abs, c.nodes[PR].last_ts = 0, 0, 5.0
-    a = [i for j in range(3000) for i, _, _ in one.feed(ENC, int(seq[j]) & 0xFFFF, float(ts[j]))]
-    b: list[int] = []
-    for sl in np.array_split(np.arange(3000), 37):
-        idx, _, _ = batch.map(ENC, seq[sl] & 0xFFFF, ts[sl], (ts[sl],))
-        b.extend(idx.tolist())
-    assert a == b
-    assert one.outliers == batch.outliers == 6 and one.realigned == batch.realigned
-    assert batch.realigned["encoder"] == 1
+    n = 4000
+    seq = {ENC: np.arange(n), PR: np.arange(n), PL: np.arange(n)}
+    seq[ENC][rng.choice(2900, 6, replace=False)] += 500        # outliers
+    seq[PR][2000:] -= 2000                                     # pedal_r power-cycles
+    keep = np.ones(n, bool)
+    keep[3000:3400] = False                                    # a 0.4 s outage, every node
+    ks = np.flatnonzero(keep)
+    one = SeqClock(20)
+    want: dict[int, list[int]] = {ENC: [], PR: [], PL: []}
+    for k in ks.tolist():
+        for node in (ENC, PR, PL):
+            want[node].extend(a for a, _ in one.feed(node, int(seq[node][k]) & 0xFFFF))
+    asm = SampleAssembler(window=20)
+    got: dict[int, list[int]] = {ENC: [], PR: [], PL: []}
+    names = ((ENC, "crank_deg"), (PR, "fn_r"), (PL, "fn_l"))
+
+    def collect(s) -> None:
+        for node, name in names:
+            got[node].extend(s.index[np.isfinite(s.values[name])].tolist())
+
+    for sl in np.array_split(ks, 53):
+        parts = [(node, seq[node][sl] & 0xFFFF, (sl.astype(float), sl * 0.0, sl * 0.0),
+                  sl * DT, np.arange(len(sl)) * 3 + j) for j, node in enumerate((ENC, PR, PL))]
+        asm.add_frames(parts)
+        collect(asm.pop_ready())
+    collect(asm.pop_ready(force=True))
+    for node in (ENC, PR, PL):
+        assert sorted(want[node]) == got[node], node
+    assert asm.seq.outliers == one.outliers == 6
+    assert asm.seq.realigned == one.realigned == {"encoder": 0, "pedal_r": 1, "pedal_l": 0}
+    assert want[PR] == ks.tolist()                               # nothing lost to the reset
 
 
 # Written against zenoh's own API only, as another lab tool would be.
