@@ -6,7 +6,7 @@ Returns plain data (:class:`Analysis`, with :meth:`Analysis.to_dict` for
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -32,11 +32,13 @@ class Analysis:
     sweep: bool
     nominal: dict[str, Any]
     target_rpm: float | None = None
+    input_warnings: list[str] = field(default_factory=list)
 
     @property
     def warnings(self) -> list[str]:
-        """What the caller should know: a target cadence no cycle run came near."""
-        out = []
+        """What the caller should know: samples left out of the recording, a target
+        cadence no cycle run came near."""
+        out = list(self.input_warnings)
         got = self.rc.cadence_rpm
         if self.target_rpm is not None and abs(got - self.target_rpm) > \
                 TARGET_TOLERANCE * self.target_rpm:
@@ -124,7 +126,8 @@ def analyze(rec: Recording, target_rpm: float | None = None, torque_budget: floa
     rf = an.fit_frequency_response(pts, p0, free)
     comp = an.fit_cycle(rc, rf.params, torque_budget)
     return Analysis(source=rec.source, rc=rc, rigid=rigid, compliant=comp, response=pts,
-                    response_fit=rf, sweep=sweep, nominal=nom.model_dump(), target_rpm=target_rpm)
+                    response_fit=rf, sweep=sweep, nominal=nom.model_dump(), target_rpm=target_rpm,
+                    input_warnings=rec.warnings)
 
 
 def model_bode_curves(a: Analysis, rpm: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:

@@ -28,6 +28,18 @@ from pipeline.errors import ConfigError, InputDataError
 
 CSV_COLUMNS = ("t_s", "crank_angle_deg", "crank_torque_Nm")
 
+# What no measurement can be.  The dynamometers report at most ±1638.4 N per
+# axis (ergorig.dbc's declared range; tests/test_recording_limits.py checks the
+# two agree) on a crank of at most 0.25 m (the rig config's bound): both pedals
+# at full scale give this crank torque, N·m.  Beyond it a value is not a reading.
+DBC_FORCE_LIMIT_N = 1638.4
+MAX_CRANK_LENGTH_M = 0.25
+MAX_CRANK_TORQUE_NM = 2 * math.hypot(DBC_FORCE_LIMIT_N, DBC_FORCE_LIMIT_N) * MAX_CRANK_LENGTH_M
+# No rider turns a crank faster than this (track sprint cadences peak near 250):
+# an angle that moves further than it allows between samples, and straight back,
+# is a glitch, not a crank.
+MAX_CADENCE_RPM = 300.0
+
 
 class NominalModel(StrictModel):
     kind: Literal["rigid", "compliant"] = "rigid"
@@ -61,10 +73,55 @@ class Recording:
     nominal: NominalModel
     source: str
     metadata: dict[str, Any] = field(default_factory=dict)
+    excluded: dict[str, int] = field(default_factory=dict)   # impossible samples set to NaN
 
     @property
     def duration_s(self) -> float:
         return float(self.t[-1] - self.t[0]) if len(self.t) else 0.0
+
+    @property
+    def warnings(self) -> list[str]:
+        """What was left out of the data, and why (never silently)."""
+        out = []
+        if self.excluded.get("torque"):
+            out.append(f"{self.excluded['torque']} torque sample(s) beyond ±"
+                       f"{MAX_CRANK_TORQUE_NM:.0f} N·m (what the dynamometers can report) "
+                       "excluded")
+        if self.excluded.get("angle"):
+            out.append(f"{self.excluded['angle']} crank-angle sample(s) that jumped further "
+                       f"than {MAX_CADENCE_RPM:.0f} rpm allows and back excluded")
+        return out
+
+
+def angle_spikes(angle_deg: np.ndarray, fs: float) -> np.ndarray:
+    """Samples whose angle moved further from both neighbours than ``MAX_CADENCE_RPM``
+    allows (a glitch; a crank cannot do that): a boolean mask.  Wrapped or
+    unwrapped angles alike; NaN neighbours are skipped over."""
+    out = np.zeros(len(angle_deg), dtype=bool)
+    ok = np.flatnonzero(np.isfinite(angle_deg))
+    if len(ok) < 3:
+        return out
+    a = angle_deg[ok]
+    step = (np.diff(a) + 180.0) % 360.0 - 180.0
+    limit = MAX_CADENCE_RPM * 6.0 / fs * np.diff(ok)    # deg per sample interval × gap
+    big = np.abs(step) > np.maximum(limit, 1e-9)
+    spike = big[:-1] & big[1:] & (np.abs(step[:-1] + step[1:]) <= np.maximum(
+        limit[:-1] + limit[1:], 1e-9))
+    out[ok[1:-1][spike]] = True
+    return out
+
+
+def _exclude_impossible(rec: Recording) -> Recording:
+    """Impossible samples of a recording set to NaN and counted (``rec.excluded``)."""
+    tq = np.abs(rec.torque) > MAX_CRANK_TORQUE_NM
+    ang = angle_spikes(np.degrees(rec.angle), rec.sample_rate_hz)
+    if tq.any():
+        rec.torque = np.where(tq, np.nan, rec.torque)
+        rec.excluded["torque"] = int(tq.sum())
+    if ang.any():
+        rec.angle = np.where(ang, np.nan, rec.angle)
+        rec.excluded["angle"] = int(ang.sum())
+    return rec
 
 
 def unwrap_deg(angle_deg: np.ndarray) -> np.ndarray:
@@ -132,6 +189,11 @@ def read_csv(path: str | Path, sidecar: str | Path | None = None) -> Recording:
                 for name, v in zip(CSV_COLUMNS, vals, strict=True):
                     if not math.isfinite(v):
                         raise InputDataError(f"{p}:{lineno} [{name}]: {v} is not a finite number")
+                if abs(vals[2]) > MAX_CRANK_TORQUE_NM:
+                    raise InputDataError(
+                        f"{p}:{lineno} [crank_torque_Nm]: {vals[2]:g} N·m is beyond what a "
+                        f"crank dynamometer can measure (±{MAX_CRANK_TORQUE_NM:.0f} N·m); "
+                        "fix or remove the line")
                 rows.append(vals)
     except UnicodeDecodeError:
         raise InputDataError(f"{p}: not a text CSV file") from None
@@ -153,9 +215,9 @@ def read_csv(path: str | Path, sidecar: str | Path | None = None) -> Recording:
     if len(gaps):
         raise InputDataError(f"{p}:{gaps[0] + 3} [t_s]: gap of {dt[gaps[0]]:.6g} s "
                              f"(> 1.5 sample intervals); export gaps as separate files")
-    return Recording(t=t - t[0], angle=unwrap_deg(ang), torque=tq, sample_rate_hz=fs,
-                     nominal=sc.model, source=str(p),
-                     metadata={k: v for k, v in sc.model_dump().items() if k != "model"})
+    return _exclude_impossible(Recording(
+        t=t - t[0], angle=unwrap_deg(ang), torque=tq, sample_rate_hz=fs, nominal=sc.model,
+        source=str(p), metadata={k: v for k, v in sc.model_dump().items() if k != "model"}))
 
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -227,5 +289,6 @@ def read_mcap(path: str | Path) -> Recording:
         nominal = NominalModel(**drive) if drive else NominalModel(I_Eff=101.6, T_Eff=20.7)
     except (ValueError, TypeError) as e:
         raise InputDataError(f"{p} [metadata.nominal_model]: {e}") from None
-    return Recording(t=np.arange(n) / fs, angle=unwrap_deg(ang), torque=torque,
-                     sample_rate_hz=fs, nominal=nominal, source=str(p), metadata=meta)
+    return _exclude_impossible(Recording(
+        t=np.arange(n) / fs, angle=unwrap_deg(ang), torque=torque, sample_rate_hz=fs,
+        nominal=nominal, source=str(p), metadata=meta))

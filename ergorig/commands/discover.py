@@ -51,6 +51,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         raise ConfigError("discover: give a recording, or --demo")
     out = d.to_dict()
+    for w in out["warnings"]:
+        err.print(f"warning: {w}", highlight=False)
     if truth:
         out["demo"] = truth
     if out_dir:

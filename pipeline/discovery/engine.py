@@ -66,6 +66,7 @@ class Discovery:
     batch: dd.CycleBatch = field(repr=False)
     elapsed_s: float = 0.0
     white_noise_deg: float = 0.0
+    input_warnings: list[str] = field(default_factory=list)   # samples left out, and why
 
     def to_dict(self) -> dict[str, Any]:
         nom = self.base.spec.nominal
@@ -89,6 +90,7 @@ class Discovery:
             "location_after": self.location_after,
             "steps": self.steps,
             "elapsed_s": self.elapsed_s,
+            "warnings": self.input_warnings,
         }
 
 
@@ -366,6 +368,7 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
                      steps=steps, effects=effects, residual_explained=explained,
                      unexplained=unexplained, location_before=loc_before,
                      location_after=loc_after, batch=b,
-                     elapsed_s=time.perf_counter() - t_start, white_noise_deg=white)
+                     elapsed_s=time.perf_counter() - t_start, white_noise_deg=white,
+                     input_warnings=rec.warnings)
 
 
