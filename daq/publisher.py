@@ -24,11 +24,37 @@ from pipeline.errors import ConfigError, LinkError
 log = logging.getLogger(__name__)
 
 
-def zenoh_config(cfg: ZenohConfig, listen: list[str] | None = None) -> zenoh.Config:
-    """Build a zenoh Config from ours (``config_file`` wins if given)."""
+def data_acl(rig_id: str) -> dict[str, Any]:
+    """The daemon's data session's access control: anyone may subscribe; nobody but
+    the daemon itself may put, delete or answer queries under ``ergorig/<rig>/**``.
+
+    The rules act on ingress, so the daemon's own puts (local) go out while a
+    forged put from any connected client or peer is dropped on arrival and reaches
+    no subscriber.  Control has its own authenticated session
+    (:func:`daq.control_api.server_config`)."""
+    return {
+        "enabled": True, "default_permission": "allow",
+        "rules": [{"id": "only-the-daemon-writes", "permission": "deny", "flows": ["ingress"],
+                   "messages": ["put", "delete", "declare_queryable", "reply"],
+                   "key_exprs": [f"ergorig/{rig_id}", f"ergorig/{rig_id}/**"]}],
+        "subjects": [{"id": "anyone"}],
+        "policies": [{"rules": ["only-the-daemon-writes"], "subjects": ["anyone"]}],
+    }
+
+
+def zenoh_config(cfg: ZenohConfig, listen: list[str] | None = None,
+                 rig_id: str | None = None) -> zenoh.Config:
+    """Build a zenoh Config from ours (``config_file`` wins if given).
+
+    ``rig_id`` marks the daemon's own data session: it gets :func:`data_acl`, also
+    under a ``config_file`` that enables no access control of its own."""
     if cfg.config_file:
         try:
-            return zenoh.Config.from_file(cfg.config_file)
+            conf_ = zenoh.Config.from_file(cfg.config_file)
+            if rig_id is not None and \
+                    json.loads(conf_.get_json("access_control/enabled")) is not True:
+                conf_.insert_json5("access_control", json.dumps(data_acl(rig_id)))
+            return conf_
         except Exception as e:  # zenoh raises its own ZError
             raise ConfigError(f"{cfg.config_file}: invalid zenoh config: {e}") from None
     conf: dict[str, Any] = {
@@ -40,15 +66,19 @@ def zenoh_config(cfg: ZenohConfig, listen: list[str] | None = None) -> zenoh.Con
         conf["listen"] = {"endpoints": eps}
     if cfg.connect:
         conf["connect"] = {"endpoints": cfg.connect}
+    if rig_id is not None:
+        conf["access_control"] = data_acl(rig_id)
     try:
         return zenoh.Config.from_json5(json.dumps(conf))
     except Exception as e:
         raise ConfigError(f"zenoh configuration {conf}: {e}") from None
 
 
-def open_session(cfg: ZenohConfig, listen: list[str] | None = None) -> zenoh.Session:
+def open_session(cfg: ZenohConfig, listen: list[str] | None = None,
+                 rig_id: str | None = None) -> zenoh.Session:
+    """A Zenoh session; ``rig_id`` for the daemon's own data session (:func:`data_acl`)."""
     try:
-        return zenoh.open(zenoh_config(cfg, listen))
+        return zenoh.open(zenoh_config(cfg, listen, rig_id))
     except ConfigError:
         raise
     except Exception as e:

@@ -131,7 +131,7 @@ def daemon_session(cfg: RigConfig, bus: can.BusABC, cal: LoadedCalibration | Non
     with stack:
         pub = None
         if cfg.zenoh.enabled:
-            zs = open_session(cfg.zenoh, zenoh_listen)
+            zs = open_session(cfg.zenoh, zenoh_listen, rig_id=cfg.rig_id)
             stack.callback(zs.close)
             pub = Publisher(zs, cfg.rig_id)
             stack.callback(pub.close)
