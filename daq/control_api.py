@@ -21,6 +21,7 @@ import json
 import logging
 import threading
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -94,12 +95,42 @@ def server_config(cfg: ControlApiConfig, rig_id: str) -> zenoh.Config:
         raise ConfigError(f"control_api: invalid Zenoh configuration: {e}") from None
 
 
-def client_config(connect: str, user: str | None, password: str | None) -> zenoh.Config:
+def client_config(connect: str, user: str | None, password: str | None,
+                  tls: TlsFiles | None = None) -> zenoh.Config:
+    """A control client: user/password, or (``tls``, on a ``tls/`` endpoint) the lab
+    CA and this operator's certificate and key, for mTLS (deploy/zenoh/README.md)."""
     conf: dict[str, Any] = {"mode": "client", "connect": {"endpoints": [connect]},
                             "scouting": {"multicast": {"enabled": False}}}
+    transport: dict[str, Any] = {}
     if user:
-        conf["transport"] = {"auth": {"usrpwd": {"user": user, "password": password or ""}}}
+        transport["auth"] = {"usrpwd": {"user": user, "password": password or ""}}
+    if tls is not None:
+        if not connect.startswith("tls/"):
+            raise ConfigError(f"--connect {connect}: certificates need a tls/ endpoint "
+                              "(e.g. tls/127.0.0.1:7448)")
+        link: dict[str, Any] = {"root_ca_certificate": tls.ca, "verify_name_on_connect": True}
+        if tls.cert or tls.key:
+            if not (tls.cert and tls.key):
+                raise ConfigError("--tls-cert and --tls-key go together (mTLS: this "
+                                  "operator's certificate and its private key)")
+            link.update(connect_certificate=tls.cert, connect_private_key=tls.key,
+                        enable_mtls=True)
+        for what, f in (("--tls-ca", tls.ca), ("--tls-cert", tls.cert), ("--tls-key", tls.key)):
+            if f and not Path(f).is_file():
+                raise ConfigError(f"{what} {f}: no such file")
+        transport["link"] = {"tls": link}
+    if transport:
+        conf["transport"] = transport
     return zenoh.Config.from_json5(json.dumps(conf))
+
+
+@dataclass(frozen=True)
+class TlsFiles:
+    """The lab CA, and this client's certificate and key (PEM files)."""
+
+    ca: str
+    cert: str | None = None
+    key: str | None = None
 
 
 class ControlServer:
@@ -190,18 +221,22 @@ def endpoint_listening(endpoint: str, timeout: float = 1.0) -> bool:
 
 def request(connect: str, rig_id: str, command: str, body: dict[str, Any] | None,
             user: str | None, password: str | None, timeout: float = 3.0,
-            opener: Callable[[zenoh.Config], zenoh.Session] = zenoh.open) -> dict[str, Any]:
+            opener: Callable[[zenoh.Config], zenoh.Session] = zenoh.open,
+            tls: TlsFiles | None = None) -> dict[str, Any]:
     """Send one control request; the daemon's reply, or why there is none."""
+    conf = client_config(connect, user, password, tls)
     try:
-        s = opener(client_config(connect, user, password))
+        s = opener(conf)
     except Exception as e:
         if not endpoint_listening(connect):
             return {"accepted": False, "reason": f"nothing is listening at {connect} (is the "
                     "daemon running, with control enabled, and is --connect its control "
                     "endpoint?)", "refused_by": "network"}
+        how = ("--tls-ca/--tls-cert/--tls-key (a certificate the lab CA signed, for the "
+               "name in --connect)" if tls is not None else "--user and --password-file")
         return {"accepted": False, "reason": f"{connect} refused the session: {e} (the control "
-                "session refuses a connection without valid credentials: check --user and "
-                "--password-file)", "refused_by": "auth"}
+                f"session refuses a connection without valid credentials: check {how})",
+                "refused_by": "auth"}
     try:
         replies = list(s.get(f"ergorig/{rig_id}/control/{command}",
                              payload=orjson.dumps(body or {}), timeout=timeout))

@@ -32,6 +32,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="operator user name (default: $ERGORIG_CONTROL_USER)")
     p.add_argument("--password-file", metavar="F",
                    help="file holding the password (or ERGORIG_CONTROL_PASSWORD)")
+    p.add_argument("--tls-ca", metavar="PEM", help="the lab CA certificate: connect over TLS "
+                   "(a tls/ endpoint) and check the daemon's certificate against it")
+    p.add_argument("--tls-cert", metavar="PEM", help="this operator's certificate, for mTLS "
+                   "(its CN is the identity the ACL checks; deploy/zenoh/README.md)")
+    p.add_argument("--tls-key", metavar="PEM", help="the private key of --tls-cert")
     p.add_argument("--gear", help="scenario: road gear, chainring/cog teeth, e.g. 52/17")
     p.add_argument("--model", choices=["eq5", "eq4", "martin"], help="scenario: road model "
                    "(as for `plan road`)")
@@ -72,7 +77,15 @@ def run(args: argparse.Namespace) -> int:
             password = Path(args.password_file).read_text(encoding="utf-8").strip()
         except OSError as e:
             raise ConfigError(f"{args.password_file}: cannot read the password: {e}") from None
-    out = request(args.connect, args.rig, args.command, body, args.user, password)
+    tls = None
+    if args.tls_ca or args.tls_cert or args.tls_key:
+        from daq.control_api import TlsFiles
+
+        if not args.tls_ca:
+            raise ConfigError("--tls-cert/--tls-key need --tls-ca (the lab CA that signed the "
+                              "daemon's certificate)")
+        tls = TlsFiles(args.tls_ca, args.tls_cert, args.tls_key)
+    out = request(args.connect, args.rig, args.command, body, args.user, password, tls=tls)
     if args.json:
         emit_json(out)
     else:
