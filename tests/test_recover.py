@@ -69,3 +69,78 @@ def test_kill_9_then_recover_loses_at_most_about_a_second(tmp_path: Path, free_p
     recovered = [m["seq"] for m in mcap_channel(out, "/crank/torque")]
     assert recovered == list(range(recovered[0], recovered[-1] + 1))   # nothing invented
     assert recovered[-1] >= last_published - 1200                      # ≤ ~1 s + one slice
+
+
+def _top_records(data: bytes) -> list[tuple[int, int, int]]:
+    import struct
+
+    pos, out = 8, []
+    while pos + 9 <= len(data):
+        op = data[pos]
+        ln = struct.unpack_from("<Q", data, pos + 1)[0]
+        out.append((op, pos, ln))
+        if op == 0x02:
+            break
+        pos += 9 + ln
+    return out
+
+
+@pytest.fixture(scope="module")
+def session_25s(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from ergorig.virtual_rig import run_virtual_rig
+
+    d = tmp_path_factory.mktemp("rec25")
+    s = run_virtual_rig(25.0, d, realtime=False, overrides={"zenoh": {"enabled": False},
+                                                            "recording": {"chunk_size": 65536}})
+    return Path(s["mcap"])
+
+
+def _count(path: Path) -> int:
+    with open(path, "rb") as fh:
+        return sum(1 for _ in make_reader(fh).iter_messages())
+
+
+@pytest.mark.parametrize("where", ["payload", "length"])
+def test_one_flipped_byte_loses_only_its_chunk(session_25s: Path, tmp_path: Path, where: str,
+                                               capsys):
+    """A byte flipped in the middle chunk's data (its CRC fails) or in its length
+    field (the framing is lost): every intact chunk after it is recovered, and the
+    loss is reported with the time span it held."""
+    data = bytearray(session_25s.read_bytes())
+    chunks = [r for r in _top_records(bytes(data)) if r[0] == 0x06]
+    assert len(chunks) >= 8
+    _op, pos, ln = chunks[len(chunks) // 2]
+    at = pos + 9 + ln // 2 if where == "payload" else pos + 3
+    data[at] ^= 0x5A
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    out = tmp_path / "fixed.mcap"
+    assert main(["recover", str(bad), "-o", str(out), "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    total = _count(session_25s)
+    assert r["messages"] == _count(out)
+    assert len(r["damaged"]) == 1 and r["damaged"][0]["offset"] == pos
+    assert r["warnings"] and f"offset {pos}" in r["warnings"][0]
+    # One chunk of many is lost, nothing else (was: everything after the flip).
+    assert total * (1 - 2 / len(chunks)) < r["messages"] < total
+    assert r["span_s"] > 24.0
+    if where == "payload":
+        d = r["damaged"][0]
+        assert 0 < (d["to_ns"] - d["from_ns"]) / 1e9 < 1.5    # about a flush interval
+
+
+def test_a_file_killed_before_its_first_chunk_keeps_its_metadata(session_25s: Path,
+                                                                  tmp_path: Path, capsys):
+    data = session_25s.read_bytes()
+    first_chunk = next(pos for op, pos, _ in _top_records(data) if op == 0x06)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:first_chunk + 100])
+    out = tmp_path / "meta.mcap"
+    assert main(["recover", str(cut), "-o", str(out), "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert (r["messages"], r["metadata"], r["attachments"]) == (0, 1, 2)
+    assert "never finalised" in r["stopped_because"] and r["damaged"] == []
+    with open(out, "rb") as fh:
+        reader = make_reader(fh)
+        assert [m.name for m in reader.iter_metadata()] == ["ergorig"]
+        assert {a.name for a in reader.iter_attachments()} >= {"ergorig.dbc"}

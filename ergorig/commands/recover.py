@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 from dataclasses import asdict
 from pathlib import Path
 
@@ -26,8 +27,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from daq.recover import recover
     from pipeline.errors import InputDataError
-    from pipeline.recover import recover
 
     src = Path(args.recording)
     if not src.is_file():
@@ -41,8 +42,17 @@ def run(args: argparse.Namespace) -> int:
         os.replace(tmp, dst)
     else:
         r = recover(src, dst)
-    out = {"recording": args.recording, "out": args.out, **asdict(r)}
+    out = {"recording": args.recording, "out": args.out, **asdict(r), "lost_bytes": r.lost_bytes}
     if r.first_log_time_ns is not None and r.last_log_time_ns is not None:
         out["span_s"] = (r.last_log_time_ns - r.first_log_time_ns) / 1e9
+    out["warnings"] = [
+        f"lost {d.bytes} bytes at offset {d.offset}: {d.reason}"
+        + (f", log times {(d.from_ns - r.first_log_time_ns) / 1e9:.2f}–"
+           f"{(d.to_ns - r.first_log_time_ns) / 1e9:.2f} s into the recording"
+           if d.from_ns is not None and d.to_ns is not None and r.first_log_time_ns is not None
+           else "") for d in r.damaged]
+    if not args.json:
+        for msg in out["warnings"]:
+            print(f"warning: {msg}", file=sys.stderr)
     emit(out, args.json)
     return OK
