@@ -18,17 +18,22 @@ import can
 import numpy as np
 
 from daq import codec as C
+from pipeline.errors import ProtocolError
 from sim_hw.config import Fault, FaultConfig
 
 DATA = (C.ENCODER, C.PEDAL_R, C.PEDAL_L)
 _NODE = {"encoder": 0x701, "pedal_r": 0x702, "pedal_l": 0x703, "brake": 0x704}
 _CHAN = {"pedal_r": C.PEDAL_R, "pedal_l": C.PEDAL_L}
+# The faults that decode a frame and encode it again with a valid checksum.
+_REENCODES = {"stuck", "saturate", "encoder_glitch", "pot_disconnect", "seq_jump", "seq_reset"}
 _DATA_OF = {"encoder": C.ENCODER, **_CHAN, "brake": -1}
 
 
 class FaultInjector:
     def __init__(self, cfg: FaultConfig, codec: C.Codec, dt: float = 0.001):
-        self.faults = cfg.inject
+        # A frame is held back for reordering as it finally is: after every other fault
+        # has had its say (a node that reset never sends its old counter late).
+        self.faults = sorted(cfg.inject, key=lambda f: f.kind == "reorder")
         self.codec = codec
         self.dt = dt
         self.rng = np.random.default_rng(cfg.seed)
@@ -39,6 +44,7 @@ class FaultInjector:
         self._hb_episodes: set[int] = set()
         self._jumped = False
         self._reset_at: dict[int, int] = {}
+        self.trace: list[tuple[str, int, int]] | None = None   # (kind, sample, id), if wanted
 
     def apply(self, frames: list[can.Message], k0: int) -> list[can.Message]:
         if not self.faults and not self._held:
@@ -52,7 +58,10 @@ class FaultInjector:
             t = k * self.dt
             ms = [m]
             for f in self.faults:
+                before = sum(self.injected.values())
                 ms = [x for y in ms for x in self._one(f, y, k, t)]
+                if self.trace is not None and sum(self.injected.values()) != before:
+                    self.trace.append((f.kind, k, m.arbitration_id))
             out.extend(ms)
             # Frames held back for reordering go out after the next sample's frames.
             while self._held and self._held[0][0] <= k and m.arbitration_id == C.PEDAL_L:
@@ -64,6 +73,8 @@ class FaultInjector:
 
     def _one(self, f: Fault, m: can.Message, k: int, t: float) -> list[can.Message]:
         fid = m.arbitration_id
+        if f.kind in _REENCODES and not self._decodes(m):
+            return [m]        # already spoiled by another fault: a sensor cannot spoil it more
         r = self.rng
         kind = f.kind
         if kind == "drop" and fid in DATA and r.random() < f.probability:
@@ -103,10 +114,11 @@ class FaultInjector:
                                    arbitration_id=0, data=b"")]
         if kind == "stuck" and fid == _CHAN[f.channel] and self._active(f, t):
             v = self.codec.decode(fid, bytes(m.data))
-            held = self._stuck.setdefault(id(f), {"ForceNormal": v["ForceNormal"],
-                                                  "ForceTangential": v["ForceTangential"]})
-            if k == int(f.at_s / self.dt):
-                self.injected[kind] += 1      # one episode
+            held = self._stuck.get(id(f))
+            if held is None:                  # the episode's first frame: one episode
+                held = self._stuck[id(f)] = {"ForceNormal": v["ForceNormal"],
+                                             "ForceTangential": v["ForceTangential"]}
+                self.injected[kind] += 1
             self.affected.add(k)
             return [self._reencode(m, v, held)]
         if kind == "saturate" and fid == _CHAN[f.channel] and self._active(f, t):
@@ -146,6 +158,15 @@ class FaultInjector:
                 self.injected[kind] += 1
             return [_copy(m, timestamp=m.timestamp + f.jump_s)]
         return [m]
+
+    def _decodes(self, m: can.Message) -> bool:
+        if m.is_error_frame or m.arbitration_id not in self.codec.layouts:
+            return False
+        try:
+            self.codec.decode(m.arbitration_id, bytes(m.data))
+            return True
+        except ProtocolError:
+            return False
 
     def _reencode(self, m: can.Message, v: dict[str, float], change: dict[str, float]
                   ) -> can.Message:
