@@ -22,7 +22,7 @@ GLITCH_DEG_PER_SAMPLE = 10.0
 GLITCH_MEMORY_SAMPLES = 50
 # A dynamometer whose two forces repeat bit for bit for this many samples is stuck
 # (with its noise, a live one never does).
-STUCK_SAMPLES = 50
+STUCK_SAMPLES = 5
 
 
 class EncoderGlitches:
@@ -94,7 +94,12 @@ class StuckChannels:
         """The same rule over a batch of samples: a boolean mask."""
         out = np.zeros(len(v["fn_r"]), dtype=bool)
         for side in ("r", "l"):
-            fn, ft = v[f"fn_{side}"], v[f"ft_{side}"]
+            # A sample whose frame is missing says nothing either way (the live path
+            # never sees it): the run goes on across it.
+            ok = np.flatnonzero(np.isfinite(v[f"fn_{side}"]) & np.isfinite(v[f"ft_{side}"]))
+            if not len(ok):
+                continue
+            fn, ft = v[f"fn_{side}"][ok], v[f"ft_{side}"][ok]
             st = self._st[side]
             same = np.empty(len(fn), dtype=bool)
             same[0] = fn[0] == st[0] and ft[0] == st[1]
@@ -103,7 +108,7 @@ class StuckChannels:
                 st[0], st[1], st[2] = fn[-1], ft[-1], 0
                 continue
             run = int(st[2])
-            for j, eq in enumerate(same.tolist()):
+            for j, eq in zip(ok.tolist(), same.tolist(), strict=True):
                 run = run + 1 if eq else 0
                 if run == STUCK_SAMPLES - 1:
                     self._episode(side)
