@@ -25,6 +25,8 @@ CASES: dict[str, tuple[dict[str, Any], str, bool]] = {
     "unknown ids": ({"kind": "unknown_id", "probability": 0.005}, "unknown_id", False),
     "wrong DLC": ({"kind": "wrong_dlc", "probability": 0.002}, "bad_dlc", True),
     "error frames": ({"kind": "error_frame", "probability": 0.005}, "error_frames", False),
+    "extended-id spoofs of 0x100": ({"kind": "extended_spoof", "probability": 0.005},
+                                    "extended_frames", False),
     "stuck force channel": ({"kind": "stuck", "at_s": 2.0, "duration_s": 1.0},
                             "stuck_episodes", False),
     "saturated force channel": ({"kind": "saturate", "at_s": 2.0, "duration_s": 0.5},

@@ -113,7 +113,7 @@ class Outage(StrictModel):
 
 FAULT_KINDS = ("drop", "burst", "duplicate", "reorder", "corrupt", "unknown_id", "wrong_dlc",
                "error_frame", "stuck", "saturate", "encoder_glitch", "pot_disconnect",
-               "heartbeat_loss", "clock_jump", "seq_jump", "seq_reset")
+               "heartbeat_loss", "clock_jump", "seq_jump", "seq_reset", "extended_spoof")
 
 
 class Fault(StrictModel):
@@ -122,9 +122,9 @@ class Fault(StrictModel):
 
     kind: Literal["drop", "burst", "duplicate", "reorder", "corrupt", "unknown_id", "wrong_dlc",
                   "error_frame", "stuck", "saturate", "encoder_glitch", "pot_disconnect",
-                  "heartbeat_loss", "clock_jump", "seq_jump", "seq_reset"]
+                  "heartbeat_loss", "clock_jump", "seq_jump", "seq_reset", "extended_spoof"]
     probability: float = Field(0.0, ge=0, le=0.2, description="per frame (per sample for "
-                               "encoder_glitch, unknown_id, error_frame)")
+                               "encoder_glitch, unknown_id, error_frame, extended_spoof)")
     at_s: float = Field(0.0, ge=0, le=86400)
     duration_s: float = Field(0.0, ge=0, le=3600)
     samples: int = Field(0, ge=0, le=100000, description="burst: consecutive samples lost")

@@ -108,6 +108,15 @@ class FaultInjector:
             self.injected[kind] += 1
             return [m, can.Message(timestamp=m.timestamp, arbitration_id=0x555,
                                    data=bytes(8), is_extended_id=False)]
+        if kind == "extended_spoof" and fid == C.ENCODER and r.random() < f.probability:
+            # Another network's (or an attacker's) 29-bit frame whose id equals ENCODER's,
+            # with a valid checksum and a wrong angle, just before the genuine one.
+            v = self.codec.decode(fid, bytes(m.data)) if self._decodes(m) else None
+            if v is not None:
+                self.injected[kind] += 1
+                spoof = self._reencode(m, v, {"CrankAngle": (v["CrankAngle"] + 180.0) % 360.0})
+                return [can.Message(timestamp=m.timestamp, arbitration_id=fid,
+                                    is_extended_id=True, data=spoof.data), m]
         if kind == "error_frame" and fid == C.ENCODER and r.random() < f.probability:
             self.injected[kind] += 1
             return [m, can.Message(timestamp=m.timestamp, is_error_frame=True,

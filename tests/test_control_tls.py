@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import shutil
 import subprocess
+import sys
 import threading
 from pathlib import Path
 
@@ -110,10 +111,14 @@ def test_mtls_operator_accepted_reader_and_foreign_ca_refused(tmp_path: Path, fr
                      f"tls/localhost:{cport}", "--tls-ca", str(lab[0]), "--tls-cert",
                      str(op[0]), "--tls-key", str(op[1]), "--json"]) == 0
         assert json.loads(capsys.readouterr().out)["accepted"] is True
-        assert main(["control", "mark", "x", "--rig", "virtual", "--connect",
-                     f"tls/localhost:{cport}", "--tls-ca", str(lab[0]), "--tls-cert",
-                     str(reader[0]), "--tls-key", str(reader[1]), "--json"]) == 3
-        capsys.readouterr()
+        # From other processes, as another program on the lab network would try.
+        for cert, why in ((reader, "acl"), (impostor, "auth")):
+            p = subprocess.run([sys.executable, "-m", "ergorig.main", "control", "setpoint",
+                                "19", "--rig", "virtual", "--connect", f"tls/localhost:{cport}",
+                                "--tls-ca", str(lab[0]), "--tls-cert", str(cert[0]),
+                                "--tls-key", str(cert[1]), "--json"],
+                               capture_output=True, text=True)
+            assert p.returncode == 3 and json.loads(p.stdout)["refused_by"] == why, p
         assert main(["control", "mark", "x", "--rig", "virtual", "--connect",
                      f"tcp/127.0.0.1:{cport}", "--tls-ca", str(lab[0]), "--json"]) == 2
         assert "tls/ endpoint" in json.loads(capsys.readouterr().out)["error"]

@@ -37,6 +37,7 @@ FAULT = {
     "clock_jump": {"at_s": 1.0, "jump_s": 5.0},
     "seq_jump": {"node": "encoder", "probability": 0.002},
     "seq_reset": {"node": "pedal_l", "at_s": 1.2},
+    "extended_spoof": {"probability": 0.01},
 }
 MISSING = FLAG_NO_ENC | FLAG_NO_PR | FLAG_NO_PL
 

@@ -169,9 +169,10 @@ ERGORIG = [sys.executable, "-m", "ergorig.main"]
 @pytest.mark.crossprocess
 @pytest.mark.timeout(300)
 def test_lying_counters_and_an_outage_from_another_process(tmp_path: Path, free_port: int):
-    """A jumped counter (items 3), a node reset (4) and a 1 s outage (5), injected by
-    a simulator in its own process: nothing good lost, nothing unflagged that is bad,
-    the live and batch streams agree, and the raw frames' log times keep the gap."""
+    """Encoder glitches (#17 item 1), extended-id spoofs of 0x100 (2), a jumped
+    counter (3), a node reset (4) and a 1 s outage (5), injected by a simulator in
+    its own process: nothing good lost, nothing unflagged that is bad, the live and
+    batch streams agree, and the raw frames' log times keep the gap."""
     import socket
 
     with socket.socket() as s:
@@ -189,7 +190,9 @@ def test_lying_counters_and_an_outage_from_another_process(tmp_path: Path, free_
         "rig_id": "seqrig", "bus": {"interface": "remote", "channel": ws},
         "faults": {"seed": 5, "outages": [{"at_s": 4.0, "duration_s": 1.0}], "inject": [
             {"kind": "seq_jump", "node": "encoder", "probability": 0.001, "seq_offset": 500},
-            {"kind": "seq_reset", "node": "pedal_r", "at_s": 2.5}]}}))
+            {"kind": "seq_reset", "node": "pedal_r", "at_s": 2.5},
+            {"kind": "encoder_glitch", "probability": 0.002},
+            {"kind": "extended_spoof", "probability": 0.002}]}}))
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     procs: list[subprocess.Popen] = []
 
@@ -235,6 +238,9 @@ def test_lying_counters_and_an_outage_from_another_process(tmp_path: Path, free_
     c = summary["counters"]
     jumped = json.loads(sim_out)["injected"]["seq_jump"]
     assert jumped >= 3
+    injected = json.loads(sim_out)["injected"]
+    assert c["extended_frames"] == injected["extended_spoof"] > 0
+    assert c["encoder_glitches"] == injected["encoder_glitch"] > 0
     assert c["seq_outliers"] == jumped and c["seq_realigned"]["pedal_r"] == 1
     assert c["bus_outages"] == 1 and c["timestamp_jumps"] == 0 and c["late_frames"] == 0
     # Lost: the 1,000 silent samples and the outliers' samples, nothing else.
@@ -247,10 +253,16 @@ def test_lying_counters_and_an_outage_from_another_process(tmp_path: Path, free_
     live = {int(k): v for k, v in got["live"].items()}
     batch = {int(k): v for k, v in got["batch"].items()}
     assert len(live) > 5500
+    glitched = 0
     for k, (angle, flags) in live.items():
-        assert flags == 0 and angle is not None, k     # only complete, good samples go live
         b_angle, b_flags = batch[k]
-        assert b_flags == 0 and abs(b_angle - angle) < 1e-6, k
+        assert flags == b_flags, k                      # flagged alike on both paths
+        if flags:
+            assert flags == 16 and angle is None and b_angle is None, k   # a glitch, nulled
+            glitched += 1
+        else:
+            assert abs(b_angle - angle) < 1e-6, k       # the genuine reading, not a spoof
+    assert glitched >= injected["encoder_glitch"] - 3
     # After the reset the live path went on at the session's index, not a stale one.
     assert max(live) > 6900 and all(0 <= k < 7000 for k in live)
     # The raw frames' log times keep the outage, on the derived channels' clock.
