@@ -63,9 +63,11 @@ def run_virtual_rig(duration_s: float, out_dir: str | Path, *, config: str | Non
                     overrides: dict[str, Any] | None = None,
                     sim_overrides: dict[str, Any] | None = None,
                     progress: Any = None, calibration: str | None = None,
-                    started: Any = None) -> dict[str, Any]:
+                    started: Any = None, keep: dict[str, Any] | None = None) -> dict[str, Any]:
     """``started(daemon, stop)`` is called once the session runs (a study session uses
-    it to stop a trial early or to mark it)."""
+    it to stop a trial early or to mark it).  ``keep``, a dict, gets the simulator's
+    ``rig`` (with its ground truth) and ``runner`` (with its fault injector), for a
+    check against the truth."""
     out = Path(out_dir)
     ov: dict[str, Any] = {"recording": {"directory": str(out)}}
     if rig_id:
@@ -81,7 +83,7 @@ def run_virtual_rig(duration_s: float, out_dir: str | Path, *, config: str | Non
                            rig_id=cfg.rig_id, max_age_days=cfg.calibration.max_age_days,
                            sections=DAEMON_SECTIONS)
     channel = f"ergorig-{uuid.uuid4().hex[:8]}"
-    rig = VirtualRig(sim, crank_length=cfg.crank_length_m, keep_truth=False)
+    rig = VirtualRig(sim, crank_length=cfg.crank_length_m, keep_truth=keep is not None)
     stop = threading.Event()
     # As fast as possible, a bounded queue gives back-pressure; a small one when the
     # daemon closes a loop over the bus (the queue is the loop's delay).
@@ -98,6 +100,8 @@ def run_virtual_rig(duration_s: float, out_dir: str | Path, *, config: str | Non
             watcher = threading.Thread(target=_stop_when_drained,
                                        args=(runner, s.daemon, stop, progress, duration_s),
                                        name="drain-watcher", daemon=True)
+            if keep is not None:
+                keep.update(rig=rig, runner=runner)
             t0 = time.perf_counter()
             runner.start()
             watcher.start()
