@@ -156,6 +156,10 @@ class Counters:
     bus_outages: int = 0
 
 
+# A silence of the whole bus at least this long, which the sample counter shows too,
+# is an outage (counted, an event); a shorter one is only the samples it lost.
+OUTAGE_MIN_S = 0.1
+
 # The data frames' node in the assembler, and the fields it takes from each.
 _KIND_OF = {C.ENCODER: ENC, C.PEDAL_R: PR, C.PEDAL_L: PL}
 _NAME_OF = {C.ENCODER: "encoder", C.PEDAL_R: "pedal_r", C.PEDAL_L: "pedal_l"}
@@ -392,8 +396,9 @@ class Daemon:
         d = np.diff(np.concatenate([[self._last_ts], ts]))
         jumps = (d > 1.0) | (d < -0.1)
         self._last_ts = float(ts[-1])
-        if jumps.any():
-            for j in np.flatnonzero(d > 1.0).tolist():
+        gaps = d > OUTAGE_MIN_S
+        if gaps.any():
+            for j in np.flatnonzero(gaps).tolist():
                 if self._is_outage(msgs, j, float(d[j])):
                     jumps[j] = False
         self._last_enc = self._enc_before(msgs, n) or self._last_enc

@@ -48,7 +48,9 @@ class _Node:
     last_raw: int | None = None      # the newest unwrapped counter taken
     last_abs: int = -1
     leads: bool = False              # its frame of a sample comes before the other nodes'
-    run: list[tuple[int, int, Any]] = field(default_factory=list)   # suspects: (raw, seq, item)
+    # Suspects, as candidate runs of consecutive counters: [(raw, seq, item), ...].
+    # More than one, because a genuine new sequence may be interleaved with an outlier.
+    runs: list[list[tuple[int, int, Any]]] = field(default_factory=list)
 
 
 @dataclass
@@ -72,20 +74,25 @@ class SeqClock:
         """One frame, in arrival order: the ``(index, item)`` now placed (none while it
         is held, several when it confirms a held run)."""
         n = self.nodes[kind]
-        if n.last_raw is None and not n.run:
+        if n.last_raw is None and not n.runs:
             return [self._take(kind, seq, item)]      # a node's first frame
         w = self.window
-        ref = n.last_raw if n.last_raw is not None else n.run[0][0]
+        ref = n.last_raw if n.last_raw is not None else n.runs[0][0][0]
         raw = ref + ((seq - ref + 32768) & 0xFFFF) - 32768
-        if n.run:
-            step = (seq - n.run[-1][1]) & 0xFFFF
-            if 1 <= step <= w:
-                n.run.append((n.run[-1][0] + step, seq, item))
-                return self._confirm(kind) if len(n.run) >= CONFIRM else []
-            self._outliers(kind)
         if n.last_raw is not None and -w <= raw - n.last_raw <= w:
+            if raw > n.last_raw and n.runs:
+                self._outliers(kind)      # the old sequence goes on: the suspects were wrong
+            # (A late frame of the old sequence leaves the suspects be: they may still
+            # be confirmed, as after an outage that held a reordered frame back.)
             return [self._take(kind, raw, item)]
-        n.run.append((raw, seq, item))
+        for run in n.runs:
+            step = (seq - run[-1][1]) & 0xFFFF
+            if 1 <= step <= w:
+                run.append((run[-1][0] + step, seq, item))
+                return self._confirm(kind, run) if len(run) >= CONFIRM else []
+        n.runs.append([(raw, seq, item)])
+        if len(n.runs) > CONFIRM:         # bounded: the oldest candidate was an outlier
+            self._outliers(kind, [n.runs.pop(0)])
         return []
 
     # ------------------------------------------------------------- per batch
@@ -93,7 +100,7 @@ class SeqClock:
         """The unwrapped counters of a batch of one node's frames if the batch simply
         continues its sequence (the usual case, decided in one vector step), else None."""
         n = self.nodes[kind]
-        if n.run or n.last_raw is None or not len(seq):
+        if n.runs or n.last_raw is None or not len(seq):
             return None
         raw = n.last_raw + ((seq.astype(np.int64) - n.last_raw + 32768) & 0xFFFF) - 32768
         newest = np.maximum.accumulate(np.concatenate([[n.last_raw], raw]))[:-1]
@@ -113,7 +120,7 @@ class SeqClock:
     def flush(self) -> None:
         """At the end: suspects never confirmed are outliers."""
         for k, n in self.nodes.items():
-            if n.run:
+            if n.runs:
                 self._outliers(k)
 
     # ------------------------------------------------------------- internals
@@ -130,43 +137,54 @@ class SeqClock:
                 n.leads = max(m.last_abs for m in others) < a
         return a, item
 
-    def _outliers(self, kind: int) -> None:
+    def _outliers(self, kind: int, runs: list[list[tuple[int, int, Any]]] | None = None
+                  ) -> None:
+        """Suspect runs that were never confirmed (all of the node's, by default)."""
         n = self.nodes[kind]
-        self.outliers += len(n.run)
+        if runs is None:
+            runs, n.runs = n.runs, []
+        seqs = [r[1] for run in runs for r in run]
+        if not seqs:
+            return
+        self.outliers += len(seqs)
         expected = None if n.last_raw is None else (n.last_raw + 1) & 0xFFFF
         self.events.append(SeqEvent("seq_outlier", {
-            "node": NODE_NAMES[kind], "seq": [r[1] for r in n.run], "expected_seq": expected}))
-        n.run.clear()
+            "node": NODE_NAMES[kind], "seq": seqs, "expected_seq": expected}))
 
-    def _confirm(self, kind: int) -> list[tuple[int, Any]]:
+    def _confirm(self, kind: int, run: list[tuple[int, int, Any]]) -> list[tuple[int, Any]]:
         n = self.nodes[kind]
         w = self.window
-        own = n.run[-1][0] + n.offset          # where the node's counter puts its newest frame
+        own = run[-1][0] + n.offset            # where the node's counter puts its newest frame
         others = self._others(kind)
-        with_it = [m for k, m in self.nodes.items() if k != kind and m.run
-                   and abs(m.run[-1][0] + m.offset - own) <= w + CONFIRM]
+        with_it: dict[int, list[tuple[int, int, Any]]] = {}   # other nodes that jumped too
+        for k, m in self.nodes.items():
+            if k != kind:
+                for r in m.runs:
+                    if abs(r[-1][0] + m.offset - own) <= w + CONFIRM:
+                        with_it[k] = r
+                        break
         newest = max((m.last_abs for m in self.nodes.values() if m.last_raw is not None),
                      default=-1)
         if with_it or not others:
             # Every node jumped together: an outage keeps its counters; a rig-wide
             # restart (behind what was placed) carries on after the newest sample.
-            target = own if own >= newest - w else newest + len(n.run)
+            target = own if own >= newest - w else newest + len(run)
         elif abs(max(m.last_abs for m in others) - own) <= w:
             target = own                       # back in step with the others
         else:
             target = max(m.last_abs for m in others) + (1 if n.leads else 0)
         if target != own:
             shift = target - own
-            for k, m in self.nodes.items():    # nodes that jumped together move together
-                if m is n or any(m is x for x in with_it):
-                    m.offset += shift
-                    self.realigned[NODE_NAMES[k]] += 1
-                    first = m.run[0]
-                    behind = m.last_raw is not None and first[0] < m.last_raw
-                    self.events.append(SeqEvent("seq_realigned", {
-                        "node": NODE_NAMES[k], "seq": first[1], "index_shift": shift,
-                        "reason": "counter reset" if behind and first[1] <= w
-                        else "counter jumped"}))
-        run, n.run = n.run, []
+            for k, r in [(kind, run), *with_it.items()]:   # nodes that jumped together
+                m = self.nodes[k]                          # move together
+                m.offset += shift
+                self.realigned[NODE_NAMES[k]] += 1
+                behind = m.last_raw is not None and r[0][0] < m.last_raw
+                self.events.append(SeqEvent("seq_realigned", {
+                    "node": NODE_NAMES[k], "seq": r[0][1], "index_shift": shift,
+                    "reason": "counter reset" if behind and r[0][1] <= w
+                    else "counter jumped"}))
+        n.runs.remove(run)
+        self._outliers(kind)                   # any other candidate was wrong
         n.last_raw = None          # the run is the node's sequence from now on
         return [self._take(kind, raw, item) for raw, _seq, item in run]

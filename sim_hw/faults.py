@@ -157,9 +157,10 @@ class FaultInjector:
             return [self._reencode(m, v, {"Seq": (int(v["Seq"]) + f.seq_offset) & 0xFFFF})]
         if kind == "seq_reset" and fid == _DATA_OF[f.node] and t >= f.at_s:
             v = self.codec.decode(fid, bytes(m.data))
-            k0 = self._reset_at.setdefault(id(f), int(v["Seq"]))   # the node restarts at 0
-            if int(v["Seq"]) == k0:
-                self.injected[kind] += 1      # one episode
+            if id(f) not in self._reset_at:   # the node restarts at 0: one episode
+                self._reset_at[id(f)] = int(v["Seq"])
+                self.injected[kind] += 1
+            k0 = self._reset_at[id(f)]
             return [self._reencode(m, v, {"Seq": (int(v["Seq"]) - k0) & 0xFFFF})]
         if kind == "clock_jump" and t >= f.at_s:
             if not self._jumped:

@@ -133,6 +133,29 @@ def test_the_assembler_and_the_live_path_agree_frame_for_frame():
     assert want[PR] == ks.tolist()                               # nothing lost to the reset
 
 
+def test_a_late_frame_of_the_old_sequence_does_not_spoil_a_new_one():
+    """After an outage, a frame held back from before it (a reorder) arrives among
+    the first new frames: it is late, and the new sequence is still confirmed."""
+    c = SeqClock(window=20)
+    placed = []
+    for k in range(100):
+        placed += [a for a, _ in c.feed(PR, k)]
+    for seq in (2100, 98, 2101, 2102, 2103):
+        placed += [a for a, _ in c.feed(PR, seq)]
+    assert placed[-4:] == [2100, 2101, 2102, 2103] and 98 in placed[100:]
+    assert c.outliers == 0
+
+
+def test_an_outlier_among_a_new_sequences_first_frames_is_the_only_loss():
+    c = SeqClock(window=20)
+    placed = []
+    for k in range(100):
+        placed += [a for a, _ in c.feed(ENC, k)]
+    for seq in (2100, 2101 + 18_667, 2102, 2103):
+        placed += [a for a, _ in c.feed(ENC, seq & 0xFFFF)]
+    assert placed[100:] == [2100, 2102, 2103] and c.outliers == 1
+
+
 # Written against zenoh's own API only, as another lab tool would be.
 SUBSCRIBER = textwrap.dedent("""
     import json, sys, zenoh
