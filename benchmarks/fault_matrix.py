@@ -82,12 +82,15 @@ def _events_and_flags(mcap: Path) -> tuple[list[str], list[int]]:
     import orjson
     from mcap.reader import make_reader
 
+    from contract import streams as S
+
     events: set[str] = set()
     bits = 0
     with open(mcap, "rb") as fh:
-        for _s, ch, m in make_reader(fh).iter_messages(topics=["/events", "/crank/torque"]):
+        for _s, ch, m in make_reader(fh).iter_messages(topics=[S.EVENTS.ch,
+                                                                           S.CRANK_TORQUE.ch]):
             d = orjson.loads(m.data)
-            if ch.topic == "/events":
+            if ch.topic == S.EVENTS.ch:
                 events.add(d["event"])
             else:
                 bits |= int(d["flags"])

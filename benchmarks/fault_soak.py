@@ -83,6 +83,7 @@ def schedule(seconds: float, seed: int) -> dict[str, Any]:
 def run(seconds: float, seed: int = 1, workdir: Path | None = None) -> dict[str, Any]:
     import zenoh
 
+    from contract import streams as S
     from daq.config import ZenohConfig
     from daq.publisher import zenoh_config
     from ergorig.session import free_loopback_port
@@ -107,7 +108,7 @@ def run(seconds: float, seed: int = 1, workdir: Path | None = None) -> dict[str,
                 box["session"] = zenoh.open(zenoh_config(conf))
             except zenoh.ZError:
                 threading.Event().wait(0.05)
-        box["sub"] = box["session"].declare_subscriber("ergorig/virtual/crank/sample", on)
+        box["sub"] = box["session"].declare_subscriber(S.CRANK_SAMPLE.key("virtual"), on)
 
     keep: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix="ergorig-fault-soak-") as tmp:
@@ -122,7 +123,7 @@ def run(seconds: float, seed: int = 1, workdir: Path | None = None) -> dict[str,
             if "session" in box:
                 box["session"].close()
         mcap = Path(summ["mcap"])
-        torque, angle = _channel(mcap, "/crank/torque"), _channel(mcap, "/crank/angle")
+        torque, angle = _channel(mcap, S.CRANK_TORQUE.ch), _channel(mcap, S.CRANK_ANGLE.ch)
         onset = _stuck_onsets(mcap)
     truth = keep["rig"].truth.arrays()
     affected = keep["runner"].injector.affected

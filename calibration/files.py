@@ -20,9 +20,9 @@ import numpy as np
 import yaml
 from pydantic import Field, field_validator, model_validator
 
+from contract.config import StrictModel, validate
+from contract.errors import CalibrationError, ConfigError
 from pipeline import potcurve
-from pipeline.config import StrictModel, validate
-from pipeline.errors import CalibrationError, ConfigError
 
 SCHEMA_VERSION = 1
 

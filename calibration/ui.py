@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from calibration.wizard import PlanPoint, Point, Result, format_value
-from pipeline.errors import CalibrationError
+from contract.errors import CalibrationError
 
 
 class ConsoleOperator:

@@ -34,16 +34,17 @@ import yaml
 from pydantic import Field
 
 from calibration.files import SECTIONS, load_calibration
+from contract import streams as S
+from contract.config import StrictModel, read_yaml, validate
+from contract.errors import CalibrationError
 from pipeline import calfit
-from pipeline.config import StrictModel, read_yaml, validate
 from pipeline.cycles import segment_cycles
-from pipeline.errors import CalibrationError
 
 Kind = Literal["pot", "stiffness", "tare", "tdc"]
 POT_RANGE_V = (0.05, 6.4)
 # The topics a measurement reads, and how much of each the wizard keeps at most:
 # 3 minutes at 1 kHz covers a point's settling and its longest wait (40 cycles at 20 rpm).
-WIZARD_TOPICS = ("crank/angle", "crank/torque", "load/t_eff", "pedals")
+WIZARD_TOPICS = (S.CRANK_ANGLE.topic, S.CRANK_TORQUE.topic, S.LOAD_T_EFF.topic, S.PEDALS.topic)
 MAX_WINDOW_SAMPLES = 180_000
 FILE_MODE = 0o640     # a calibration file: the operator writes, the daemon's group reads
 
@@ -129,20 +130,20 @@ class RigLink:
         self.status: dict[str, Any] = {}
         self.last_rx = 0.0
         # One subscription per topic read: the daemon's other streams never reach us.
-        self._subs = [session.declare_subscriber(f"ergorig/{rig_id}/{t}", self._on)
-                      for t in (*WIZARD_TOPICS, "status")]
+        self._subs = [session.declare_subscriber(S.key(rig_id, t), self._on)
+                      for t in (*WIZARD_TOPICS, S.STATUS.topic)]
 
     def _on(self, s: Any) -> None:
         self.ingest(str(s.key_expr).split("/", 2)[2], s.payload.to_bytes())
 
     def ingest(self, topic: str, payload: bytes | dict[str, Any]) -> None:
         """One message of the daemon's, as received (JSON bytes) or decoded."""
-        if topic != "status" and topic not in self._chunks:
+        if topic != S.STATUS.topic and topic not in self._chunks:
             with self._lock:
                 self.last_rx = time.monotonic()
             return
         msg = orjson.loads(payload) if isinstance(payload, bytes) else payload
-        if topic == "status":
+        if topic == S.STATUS.topic:
             with self._lock:
                 self.last_rx = time.monotonic()
                 if "event" not in msg:
@@ -160,7 +161,7 @@ class RigLink:
         chunk = {k: v[:n] for k, v in chunk.items()}
         with self._lock:
             self.last_rx = time.monotonic()
-            if topic == "crank/torque":
+            if topic == S.CRANK_TORQUE.topic:
                 self._latest_seq = max(self._latest_seq, int(chunk["seq"][-1]))
             if chunk["seq"][-1] < self._from_seq:
                 return
@@ -220,8 +221,8 @@ class Wait:
 def aligned(link: RigLink, since: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(t, angle_deg, torque)`` on the samples both topics delivered, in the
     last unbroken run (the live stream may drop a batch; a gap is never bridged)."""
-    a = link.arrays("crank/angle", since)
-    tq = link.arrays("crank/torque", since)
+    a = link.arrays(S.CRANK_ANGLE.topic, since)
+    tq = link.arrays(S.CRANK_TORQUE.topic, since)
     if not a or not tq:
         return np.zeros(0), np.zeros(0), np.zeros(0)
     sa, ia = np.unique(a["seq"], return_index=True)
@@ -263,7 +264,7 @@ def pot_point(link: RigLink, since: int, plan: Plan, I_Eff: float) -> Point | Wa
             raise CalibrationError(f"cadence still drifting ({change:+.1f} rpm over "
                                    f"{plan.cycles} cycles): hold a steady cadence and redo")
         return Wait(f"cadence settling ({change:+.2f} rpm drift)", 0.8)
-    pot = link.arrays("load/t_eff", settle)
+    pot = link.arrays(S.LOAD_T_EFF.topic, settle)
     inwin = (pot.get("t", np.zeros(0)) >= last[0].t0) & (pot.get("t", np.zeros(0)) <= last[-1].t1)
     if not inwin.any():
         raise CalibrationError("no potentiometer frames during the point (is the brake "
@@ -278,7 +279,7 @@ def pot_point(link: RigLink, since: int, plan: Plan, I_Eff: float) -> Point | Wa
                  f"(cadence change {change:+.2f} rpm corrected)")
 
 
-def _steady_hold(link: RigLink, since: int, plan: Plan, topic: str = "crank/angle"
+def _steady_hold(link: RigLink, since: int, plan: Plan, topic: str = S.CRANK_ANGLE.topic
                  ) -> dict[str, np.ndarray] | Wait:
     settle = since + round(min(plan.settle_s, 0.5) * 1000)
     need = round(plan.hold_s * 1000)
@@ -313,7 +314,7 @@ def stiffness_point(link: RigLink, since: int, plan: Plan) -> Point | Wait:
 
 
 def tare_point(link: RigLink, since: int, plan: Plan) -> Point | Wait:
-    p = _steady_hold(link, since, plan, "pedals")
+    p = _steady_hold(link, since, plan, S.PEDALS.topic)
     if isinstance(p, Wait):
         return p
     tare = link.status.get("tare_N") or [0.0, 0.0, 0.0, 0.0]

@@ -18,12 +18,13 @@ from typing import Any
 
 import numpy as np
 
+from contract.streams import FLAG_NO_ENC, FLAG_NO_PL, FLAG_NO_PR, FLAG_SATURATED
 from daq.sequence import SeqClock
 
-ENC, PR, PL = 1, 2, 4
+# A sample's parts, as bits: the encoder's and each pedal's frame.  A missing part's
+# flag (contract.streams) is the same bit.
+ENC, PR, PL = FLAG_NO_ENC, FLAG_NO_PR, FLAG_NO_PL
 ALL = ENC | PR | PL
-FLAG_NO_ENC, FLAG_NO_PR, FLAG_NO_PL, FLAG_SATURATED = 1, 2, 4, 8
-FLAG_ENC_GLITCH, FLAG_STUCK = 16, 32
 
 FIELDS = {
     ENC: ("crank_deg", "phi_r_deg", "phi_l_deg"),

@@ -27,7 +27,7 @@ from typing import Any
 import cantools
 import numpy as np
 
-from pipeline.errors import DecodeError, ProtocolError
+from contract.errors import DecodeError, ProtocolError
 
 DBC_PATH = Path(str(files("daq").joinpath("ergorig.dbc")))
 

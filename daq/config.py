@@ -1,6 +1,6 @@
 """Typed configuration of the acquisition daemon (``rig.yaml``).
 
-Loaded with :func:`pipeline.config.load_config`; environment overrides use
+Loaded with :func:`contract.config.load_config`; environment overrides use
 the prefix ``ERGORIG_`` (``ERGORIG_ZENOH__LISTEN='[tcp/127.0.0.1:7448]'``).
 Every key is documented in ``docs/configuration.md``.
 """
@@ -11,7 +11,10 @@ from typing import Any, Literal
 
 from pydantic import Field, field_validator
 
-from pipeline.config import StrictModel
+from contract import paper
+from contract.config import StrictModel
+from contract.drive import PAPER_ROAD, NominalDrive
+from contract.limits import MAX_CRANK_LENGTH_M
 
 ENV_PREFIX = "ERGORIG_"
 
@@ -68,17 +71,6 @@ class RecordingConfig(StrictModel):
                                   "trial, protocol hash, operator notes)")
 
 
-class NominalDrive(StrictModel):
-    """The lab's nominal model of this rig, stored in every recording for analysis."""
-
-    kind: Literal["rigid", "compliant"] = "rigid"
-    I_Eff: float = Field(101.6, gt=0, le=500)
-    T_Eff: float = Field(20.7, ge=0, le=200)
-    I_Crk: float = Field(0.06, gt=0, le=5)
-    K_Eff: float | None = Field(None, gt=0)
-    C_Eff: float | None = Field(None, ge=0)
-
-
 class CalibrationRef(StrictModel):
     file: str | None = None
     max_age_days: float = Field(180.0, gt=0, le=3650)
@@ -112,7 +104,7 @@ def _paper_stages() -> list[GearStage]:
 
 
 def _paper_chains() -> list[ChainOption]:
-    return [ChainOption(name="standard 1/2-inch chain", K_Eff_Nm_per_rad=3000.0)]
+    return [ChainOption(name="standard 1/2-inch chain", K_Eff_Nm_per_rad=paper.K_EFF_CHAIN)]
 
 
 class ErgometerConfig(StrictModel):
@@ -146,8 +138,9 @@ class EmulationConfig(StrictModel):
     """Inertia emulation with a servo motor on the flywheel (model following)."""
 
     enabled: bool = False
-    I_Eff_target: float = Field(101.6, gt=0, le=500, description="the inertia to feel, kg m^2")
-    T_Eff_target: float = Field(20.7, ge=0, le=200, description="the virtual plant's "
+    I_Eff_target: float = Field(paper.I_EFF_ROAD, gt=0, le=500,
+                                description="the inertia to feel, kg m^2")
+    T_Eff_target: float = Field(paper.T_EFF_60RPM, ge=0, le=200, description="the virtual plant's "
                                 "resistance, N m (the physical brake should be set to it)")
 
 
@@ -183,7 +176,7 @@ class LiveViewConfig(StrictModel):
 
 class RigConfig(StrictModel):
     rig_id: str = Field("virtual", pattern=r"^[A-Za-z0-9_-]{1,32}$")
-    crank_length_m: float = Field(0.170, gt=0.1, le=0.25)
+    crank_length_m: float = Field(paper.CRANK_LENGTH_M, gt=0.1, le=MAX_CRANK_LENGTH_M)
     tdc_offset_deg: float = Field(0.0, ge=-180, le=180,
                                   description="encoder reading at true TDC (calibrate tdc)")
     sample_rate_hz: float = Field(1000.0, gt=0, le=10_000)
@@ -198,7 +191,7 @@ class RigConfig(StrictModel):
     zenoh: ZenohConfig = ZenohConfig()
     recording: RecordingConfig = RecordingConfig()
     calibration: CalibrationRef = CalibrationRef()
-    drive: NominalDrive = NominalDrive()
+    drive: NominalDrive = PAPER_ROAD
     control: ControlConfig = ControlConfig()
     ergometer: ErgometerConfig = ErgometerConfig()
     control_api: ControlApiConfig = ControlApiConfig()

@@ -29,8 +29,9 @@ import orjson
 import zenoh
 from pydantic import ValidationError
 
+from contract import streams as S
+from contract.errors import ConfigError, ErgorigError
 from daq.config import ControlApiConfig, Scenario
-from pipeline.errors import ConfigError, ErgorigError
 
 log = logging.getLogger(__name__)
 COMMANDS = ("setpoint", "scenario", "estop", "resume", "mark")
@@ -68,7 +69,7 @@ def server_config(cfg: ControlApiConfig, rig_id: str) -> zenoh.Config:
     if not cfg.users_file:
         raise ConfigError("control_api.users_file: control over Zenoh needs authentication "
                           "(a usrpwd dictionary file); it is never open to anyone")
-    ke = f"ergorig/{rig_id}/control/**"
+    ke = S.key(rig_id, f"{S.CONTROL}/**")
     conf = {
         "mode": "peer",
         "listen": {"endpoints": cfg.listen},
@@ -140,7 +141,7 @@ class ControlServer:
         self.daemon = daemon
         self.rig_id = rig_id
         self._lock = threading.Lock()
-        self._q = session.declare_queryable(f"ergorig/{rig_id}/control/**", self._on_query)
+        self._q = session.declare_queryable(S.key(rig_id, f"{S.CONTROL}/**"), self._on_query)
 
     def _on_query(self, q: zenoh.Query) -> None:
         cmd = str(q.key_expr).rsplit("/", 1)[-1]
@@ -238,7 +239,7 @@ def request(connect: str, rig_id: str, command: str, body: dict[str, Any] | None
                 f"session refuses a connection without valid credentials: check {how})",
                 "refused_by": "auth"}
     try:
-        replies = list(s.get(f"ergorig/{rig_id}/control/{command}",
+        replies = list(s.get(S.key(rig_id, f"{S.CONTROL}/{command}"),
                              payload=orjson.dumps(body or {}), timeout=timeout))
     finally:
         s.close()

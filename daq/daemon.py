@@ -38,23 +38,17 @@ from typing import Any, Protocol
 import can
 import numpy as np
 
+from contract import streams as S
+from contract.errors import ProtocolError
+from contract.streams import FLAG_ENC_GLITCH, FLAG_SATURATED, FLAG_STUCK
 from daq import codec as C
-from daq.assembler import (
-    ENC,
-    FLAG_ENC_GLITCH,
-    FLAG_SATURATED,
-    FLAG_STUCK,
-    PL,
-    PR,
-    SampleAssembler,
-)
+from daq.assembler import ENC, PL, PR, SampleAssembler
 from daq.config import RigConfig
 from daq.derive import AngleUnwrapper, CycleTracker, TEffCalibration, apply_tare, torque_of
 from daq.livepath import LivePath
 from daq.publisher import Publisher
 from daq.recorder import Columns, Event, Frames, Recorder
 from daq.validate import EncoderGlitches, StuckChannels
-from pipeline.errors import ProtocolError
 
 log = logging.getLogger(__name__)
 TWO_PI = 2 * math.pi
@@ -622,9 +616,9 @@ class Daemon:
                "measured_Nm": None if not math.isfinite(cmd.measured_Nm) else cmd.measured_Nm,
                "reason": cmd.reason}
         if self._sinks:
-            self._record(Event("/control/brake", time.time_ns(), obj))
+            self._record(Event(S.CONTROL_BRAKE.ch, time.time_ns(), obj))
         if self.pub is not None:
-            self.pub.put_json("control/brake", obj)
+            self.pub.put_json(S.CONTROL_BRAKE.topic, obj)
 
     def _pot(self, v: dict[str, np.ndarray], ts: np.ndarray) -> None:
         if len(ts) == 0:   # every pot frame of this batch failed its checksum
@@ -645,9 +639,9 @@ class Daemon:
             self.t_eff_last = float(t_eff[-1])
         fields = {"seq": idx, "t": t, "value": t_eff, "pot_V": volts}
         if self.pub is not None:
-            self.pub.put_batch("load/t_eff", fields)
+            self.pub.put_batch(S.LOAD_T_EFF.topic, fields)
         if self._sinks:
-            self._record(Columns("/load/t_eff", self._log_ns(t), fields))
+            self._record(Columns(S.LOAD_T_EFF.ch, self._log_ns(t), fields))
 
     def _rel_index(self, seq: np.ndarray) -> np.ndarray:
         # Pot frames carry the sample counter; place them on the session's index.
@@ -687,12 +681,12 @@ class Daemon:
         self._yield()
         pub = self.pub
         if pub is not None:
-            pub.put_batch("crank/torque", {"seq": idx, "t": t, "value": torque, "flags": flags})
-            pub.put_batch("crank/angle", {"seq": idx, "t": t, "value": angle_deg, "flags": flags})
+            pub.put_batch(S.CRANK_TORQUE.topic, {"seq": idx, "t": t, "value": torque, "flags": flags})
+            pub.put_batch(S.CRANK_ANGLE.topic, {"seq": idx, "t": t, "value": angle_deg, "flags": flags})
         if self._sinks:
-            self._record(Columns("/crank/torque", lt, {"seq": idx, "t": t, "value": torque,
+            self._record(Columns(S.CRANK_TORQUE.ch, lt, {"seq": idx, "t": t, "value": torque,
                                                   "flags": flags}))
-            self._record(Columns("/crank/angle", lt, {"seq": idx, "t": t, "value": angle_deg,
+            self._record(Columns(S.CRANK_ANGLE.ch, lt, {"seq": idx, "t": t, "value": angle_deg,
                                                  "flags": flags}))
         if pub is not None or self._sinks:
             pedals = {
@@ -703,9 +697,9 @@ class Daemon:
                 "status_r": np.nan_to_num(v["st_r"], nan=-1).astype(np.int64),
                 "status_l": np.nan_to_num(v["st_l"], nan=-1).astype(np.int64)}
             if pub is not None:
-                pub.put_batch("pedals", pedals)
+                pub.put_batch(S.PEDALS.topic, pedals)
             if self._sinks:
-                self._record(Columns("/pedals", lt, pedals))
+                self._record(Columns(S.PEDALS.ch, lt, pedals))
         self._yield()
         for c in self.tracker.feed(s.index, s.index * self.dt, theta):
             self._cycle(c)
@@ -731,14 +725,14 @@ class Daemon:
         t1 = c.t1 - self.index0 * self.dt
         cyc = np.full(len(idx), c.k)
         if self.pub is not None:
-            self.pub.put_batch("crank/residual", {"seq": idx, "t": t, "value": res_deg,
+            self.pub.put_batch(S.CRANK_RESIDUAL.topic, {"seq": idx, "t": t, "value": res_deg,
                                                   "cycle": c.k})
-            self.pub.put_batch("crank/cadence", {"seq": int(idx[-1]), "t": t1, "value": rpm,
+            self.pub.put_batch(S.CRANK_CADENCE.topic, {"seq": int(idx[-1]), "t": t1, "value": rpm,
                                                  "cycle": c.k})
         if self._sinks:
-            self._record(Columns("/crank/residual", self._log_ns(t),
+            self._record(Columns(S.CRANK_RESIDUAL.ch, self._log_ns(t),
                                  {"seq": idx, "t": t, "value": res_deg, "cycle": cyc}))
-            self._record(Columns("/crank/cadence", self._log_ns(np.array([t1])),
+            self._record(Columns(S.CRANK_CADENCE.ch, self._log_ns(np.array([t1])),
                                  {"seq": np.array([idx[-1]]), "t": np.array([t1]),
                                   "value": np.array([rpm]), "cycle": np.array([c.k])}))
 
@@ -794,9 +788,9 @@ class Daemon:
         log.info("event %s %s", kind, info)
         obj = {"event": kind, **info, "t": time.time()}
         if self._sinks:
-            self._record(Event("/events", time.time_ns(), obj))
+            self._record(Event(S.EVENTS.ch, time.time_ns(), obj))
         if self.pub is not None:
-            self.pub.put_json("status", {"event": obj})
+            self.pub.put_json(S.STATUS.topic, {"event": obj})
 
     def status(self) -> dict[str, Any]:
         a = self.asm.counts
@@ -851,9 +845,9 @@ class Daemon:
             self._recording_reported = True
             log.error("%s — acquisition and publishing continue", self.rec.failed)
         if self.pub is not None:
-            self.pub.put_json("status", st)
+            self.pub.put_json(S.STATUS.topic, st)
         if self._sinks:
-            self._record(Event("/status", time.time_ns(), st))
+            self._record(Event(S.STATUS.ch, time.time_ns(), st))
 
     def finish(self) -> None:
         """Emit every pending sample (flagging what never arrived) and a final status.

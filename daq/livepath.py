@@ -29,8 +29,10 @@ from typing import Any
 
 import can
 
+from contract import streams as S
+from contract.streams import FLAG_ENC_GLITCH, FLAG_SATURATED, FLAG_STUCK
 from daq import codec as C
-from daq.assembler import ENC, FLAG_ENC_GLITCH, FLAG_SATURATED, FLAG_STUCK, PL, PR
+from daq.assembler import ENC, PL, PR
 from daq.sequence import SeqClock
 from daq.validate import EncoderGlitches, StuckChannels
 from pipeline.crank import crank_torque
@@ -140,7 +142,7 @@ class LivePath:
             self.on_sample(i, tq, gap)
         self._last_done = a
         if self.publish is not None:
-            self.publish("crank/sample", {"seq": [i], "t": [i * self.dt], "torque": [tq],
+            self.publish(S.CRANK_SAMPLE.topic, {"seq": [i], "t": [i * self.dt], "torque": [tq],
                                           "angle": [ang], "flags": [flags], "t_rx": t_rx})
         done = self._done
         done.add(a)

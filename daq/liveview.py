@@ -21,12 +21,14 @@ import foxglove
 import numpy as np
 import orjson
 
-from daq.topics import SCHEMAS
-from pipeline.errors import ConfigError
+from contract import streams as S
+from contract.errors import ConfigError
+from contract.streams import SCHEMAS
 
 log = logging.getLogger(__name__)
-LIVE_CHANNELS = ("/crank/torque", "/crank/angle", "/crank/residual", "/crank/cadence",
-                 "/load/t_eff", "/control/brake", "/status", "/events")
+LIVE_CHANNELS = tuple(s.ch for s in (S.CRANK_TORQUE, S.CRANK_ANGLE, S.CRANK_RESIDUAL,
+                                     S.CRANK_CADENCE, S.LOAD_T_EFF, S.CONTROL_BRAKE, S.STATUS,
+                                     S.EVENTS))
 
 
 class LiveView:
@@ -51,7 +53,7 @@ class LiveView:
         if ch is None or len(log_ns) == 0 or not ch.has_sinks():
             return
         idx = np.asarray(fields["seq"])
-        keep = np.flatnonzero(idx % self.every == 0) if channel != "/crank/cadence" \
+        keep = np.flatnonzero(idx % self.every == 0) if channel != S.CRANK_CADENCE.ch \
             else np.arange(len(idx))
         cols = {k: np.asarray(v)[keep].tolist() if np.ndim(v) else [v] * len(keep)
                 for k, v in fields.items()}

@@ -17,9 +17,10 @@ from typing import Any
 import orjson
 import zenoh
 
+from contract import streams as S
+from contract.errors import ConfigError, LinkError
+from contract.streams import key
 from daq.config import ZenohConfig
-from daq.topics import key
-from pipeline.errors import ConfigError, LinkError
 
 log = logging.getLogger(__name__)
 
@@ -36,7 +37,7 @@ def data_acl(rig_id: str) -> dict[str, Any]:
         "enabled": True, "default_permission": "allow",
         "rules": [{"id": "only-the-daemon-writes", "permission": "deny", "flows": ["ingress"],
                    "messages": ["put", "delete", "declare_queryable", "reply"],
-                   "key_exprs": [f"ergorig/{rig_id}", f"ergorig/{rig_id}/**"]}],
+                   "key_exprs": [S.key(rig_id), S.rig_wildcard(rig_id)]}],
         "subjects": [{"id": "anyone"}],
         "policies": [{"rules": ["only-the-daemon-writes"], "subjects": ["anyone"]}],
     }
@@ -102,7 +103,7 @@ class Publisher:
     def _pub(self, topic: str) -> zenoh.Publisher:
         p = self._pubs.get(topic)
         if p is None:
-            data = topic != "status"
+            data = topic != S.STATUS.topic
             # Not "express": measured side by side (ergorig bench), Zenoh's own
             # transmission queue costs less CPU at the same latency (p50 ≈ 0.2 ms).
             p = self.session.declare_publisher(

@@ -40,8 +40,9 @@ import numpy as np
 import orjson
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
-from daq.topics import SCHEMAS
-from pipeline.errors import RecordingError
+from contract import streams as S
+from contract.errors import RecordingError
+from contract.streams import SCHEMAS
 
 log = logging.getLogger(__name__)
 
@@ -205,7 +206,7 @@ class Recorder:
             row = {"timestamp": item.timestamp, "id": item.ids, "extended": item.extended,
                    "dlc": [len(d) for d in item.data], "data": [d.hex() for d in item.data],
                    "error": item.error}
-            self._chan["/can/frames"].log(_dumps(row), log_time=int(item.log_time_ns[0]))
+            self._chan[S.CAN_FRAMES.ch].log(_dumps(row), log_time=int(item.log_time_ns[0]))
             self.messages += 1
             self.frames += len(item.ids)
         elif isinstance(item, Event):

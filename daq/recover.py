@@ -30,7 +30,7 @@ from mcap.exceptions import EndOfFile
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from pipeline.errors import InputDataError
+from contract.errors import InputDataError
 from pipeline.recording import MCAP_MAGIC
 
 _OPS = set(range(0x01, 0x10))      # the MCAP record opcodes

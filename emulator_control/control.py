@@ -22,9 +22,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from contract.errors import ConfigError
 from daq.config import ControlConfig, Scenario
 from emulator_control.planner import plan_road
-from pipeline.errors import ConfigError
 
 MODE_RELEASE, MODE_POSITION = 0, 1
 

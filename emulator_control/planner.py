@@ -15,17 +15,18 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from typing import Any, Literal
 
+from contract import paper
+from contract.errors import CalibrationError, ConfigError
 from daq.config import ErgometerConfig
 from pipeline import calfit, roadload
 from pipeline import equivalence as eq
-from pipeline.errors import CalibrationError, ConfigError
 from pipeline.transfer import transition_rpm
 
 # The paper measured 3000 N·m/rad at 52/18 (rear wheel locked) and computed
 # 8650 N·m/rad for the chain alone.  The chain part scales with the
 # chainring radius squared; the rest (sprockets, axles, frame) is taken as
 # fixed about the crank.
-K_ROAD_52_18 = 3000.0
+K_ROAD_52_18 = paper.K_EFF_CHAIN
 K_CHAIN_52 = 8650.0
 K_OTHER = 1.0 / (1.0 / K_ROAD_52_18 - 1.0 / K_CHAIN_52)
 

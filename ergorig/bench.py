@@ -40,6 +40,7 @@ import can
 import numpy as np
 
 from calibration.files import load_calibration
+from contract import streams as S
 from daq import codec as C
 from daq.config import RigConfig
 from ergorig.session import daemon_session, free_loopback_port
@@ -243,7 +244,7 @@ def _native_id(t: threading.Thread) -> int:
 
 def _subscriber(endpoint: str) -> subprocess.Popen[str]:
     p = subprocess.Popen([sys.executable, "-m", "ergorig.bench_sub", "--connect", endpoint,
-                          "--key", f"ergorig/{RIG}/crank/**"],
+                          "--key", S.rig_wildcard(RIG, S.CRANK)],
                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     assert p.stdout is not None
     line = p.stdout.readline()

@@ -28,6 +28,8 @@ import can
 import zenoh
 from mcap.writer import CompressionType, Writer
 
+from contract import paper
+from contract import streams as S
 from daq import codec as C
 from daq.livepath import arrival
 from daq.publisher import Publisher
@@ -36,7 +38,7 @@ from pipeline.crank import crank_torque
 
 class NaiveDaemon:
     def __init__(self, bus: can.BusABC, session: zenoh.Session | None, rig_id: str, out: Path,
-                 crank_length: float = 0.170):
+                 crank_length: float = paper.CRANK_LENGTH_M):
         self.bus = bus
         self.db = C.load_codec().db
         self.L = crank_length
@@ -47,7 +49,7 @@ class NaiveDaemon:
         self.w.start(profile="", library="naive")
         sid = self.w.register_schema(name="any", encoding="jsonschema", data=b"{}")
         self.ch = {t: self.w.register_channel(topic=t, message_encoding="json", schema_id=sid)
-                   for t in ("/can/frames", "/crank/torque", "/crank/angle")}
+                   for t in (S.CAN_FRAMES.ch, S.CRANK_TORQUE.ch, S.CRANK_ANGLE.ch)}
         self.parts: dict[int, dict[int, dict]] = {}
         self.samples = 0
         self.frames = 0
@@ -61,7 +63,7 @@ class NaiveDaemon:
             t_rx = arrival(m, time.time())   # as ours: the frame's arrival
             self.frames += 1
             ns = time.time_ns()
-            self.w.add_message(self.ch["/can/frames"], log_time=ns, publish_time=ns,
+            self.w.add_message(self.ch[S.CAN_FRAMES.ch], log_time=ns, publish_time=ns,
                                data=json.dumps({"timestamp": m.timestamp, "id": m.arbitration_id,
                                                 "data": bytes(m.data).hex()}).encode())
             if m.arbitration_id not in (C.ENCODER, C.PEDAL_R, C.PEDAL_L):
@@ -88,10 +90,10 @@ class NaiveDaemon:
         ang = float(e["CrankAngle"])
         self.samples += 1
         ns = time.time_ns()
-        for topic, val in (("crank/torque", tq), ("crank/angle", ang)):
+        for topic, val in ((S.CRANK_TORQUE.topic, tq), (S.CRANK_ANGLE.topic, ang)):
             payload = json.dumps({"seq": [seq], "value": [val], "t_rx": t_rx}).encode()
             if self.session is not None:
-                self.session.put(f"ergorig/{self.rig_id}/{topic}", payload)
+                self.session.put(S.key(self.rig_id, topic), payload)
             self.w.add_message(self.ch["/" + topic], log_time=ns, publish_time=ns,
                                data=json.dumps({"seq": seq, "value": val}).encode())
 
@@ -122,7 +124,7 @@ class FloorLoop:
             self.frames += 1
             if m.arbitration_id == C.ENCODER:
                 i = self.samples
-                put("crank/sample", {"seq": [i], "t": [i * self.dt], "torque": [0.0],
+                put(S.CRANK_SAMPLE.topic, {"seq": [i], "t": [i * self.dt], "torque": [0.0],
                                      "angle": [0.0], "flags": [0],
                                      "t_rx": arrival(m, time.time())})
                 self.samples += 1

@@ -32,10 +32,10 @@ from calibration.wizard import (
     read_existing,
     write_file,
 )
+from contract.config import load_config
 from daq.config import RigConfig, ZenohConfig
 from daq.publisher import open_session
 from ergorig.session import daemon_session, free_loopback_port
-from pipeline.config import load_config
 
 SIM_PACE = 3.0     # times real time, at most, for the calibration's virtual rig
 

@@ -13,8 +13,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
-from daq.config import ID_PATTERN
-from pipeline.errors import (
+from contract.errors import (
     AnalysisError,
     CalibrationError,
     ConfigError,
@@ -24,6 +23,7 @@ from pipeline.errors import (
     ProtocolError,
     RecordingError,
 )
+from daq.config import ID_PATTERN
 
 # Exit codes, documented in docs/cli.md.
 OK = 0

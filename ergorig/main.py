@@ -41,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.write("ergorig: interrupted\n")
         return INTERRUPTED
     except Exception as e:  # every ErgorigError is reported cleanly, with its exit code
-        from pipeline.errors import ErgorigError
+        from contract.errors import ErgorigError
         if not isinstance(e, ErgorigError) and args.verbose:
             raise
         return fail(e, getattr(args, "json", False))

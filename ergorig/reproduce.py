@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from contract import paper
 from ergorig.virtual_rig import load_sim_config, record_simulation
 from pipeline.analyze import Analysis, analyze
 from pipeline.recording import read_mcap
@@ -34,10 +35,10 @@ class Condition:
 
 
 CASES = (
-    Condition("road-60", "Road bicycle 52/17, 60 rpm / 130 W", "road", 20.7, 60),
-    Condition("monark-60", "Monark ergometer, 60 rpm / 130 W", "monark", 20.7, 60),
-    Condition("road-75", "Road bicycle 52/17, 75 rpm / 225 W", "road", 28.7, 75),
-    Condition("monark-75", "Monark ergometer, 75 rpm / 225 W", "monark", 28.7, 75),
+    Condition("road-60", "Road bicycle 52/17, 60 rpm / 130 W", "road", paper.T_EFF_60RPM, 60),
+    Condition("monark-60", "Monark ergometer, 60 rpm / 130 W", "monark", paper.T_EFF_60RPM, 60),
+    Condition("road-75", "Road bicycle 52/17, 75 rpm / 225 W", "road", paper.T_EFF_75RPM, 75),
+    Condition("monark-75", "Monark ergometer, 75 rpm / 225 W", "monark", paper.T_EFF_75RPM, 75),
 )
 SWEEP_RPM = (20, 25, 30, 40, 50, 60, 75, 90, 100)
 

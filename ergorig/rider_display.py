@@ -21,6 +21,8 @@ from typing import Any
 
 import orjson
 
+from contract import streams as S
+
 log = logging.getLogger(__name__)
 
 PAGE = """<!doctype html><html><head><meta charset="utf-8">
@@ -137,12 +139,12 @@ class RiderDisplay:
         self.unfollow()
 
         def on(s: Any) -> None:
-            topic = str(s.key_expr).rsplit("/", 2)
+            key = str(s.key_expr)
             msg = json.loads(s.payload.to_bytes())
             with self._lock:
-                if topic[-1] == "cadence":
+                if key == cadence_key:
                     self.state["cadence_rpm"] = msg["value"]
-                elif topic[-1] == "torque":
+                elif key == torque_key:
                     # Power over the last second (about a crank cycle), not one batch.
                     self._torque.extend(x for x in msg["value"] if x is not None)
                     c = self.state["cadence_rpm"]
@@ -150,8 +152,8 @@ class RiderDisplay:
                         self.state["power_W"] = (sum(self._torque) / len(self._torque)
                                                  * c * 2 * math.pi / 60)
 
-        self._sub = [session.declare_subscriber(f"ergorig/{rig_id}/crank/{t}", on)
-                     for t in ("cadence", "torque")]
+        cadence_key, torque_key = S.CRANK_CADENCE.key(rig_id), S.CRANK_TORQUE.key(rig_id)
+        self._sub = [session.declare_subscriber(k, on) for k in (cadence_key, torque_key)]
 
     def unfollow(self) -> None:
         for s in self._sub or []:

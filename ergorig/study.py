@@ -30,8 +30,10 @@ from typing import Any, Literal
 
 from pydantic import Field, model_validator
 
-from pipeline.config import StrictModel, read_yaml, validate
-from pipeline.errors import ConfigError, InputDataError, LinkError
+from contract import paper
+from contract import streams as S
+from contract.config import StrictModel, read_yaml, validate
+from contract.errors import ConfigError, InputDataError, LinkError
 
 
 class Condition(StrictModel):
@@ -39,7 +41,8 @@ class Condition(StrictModel):
     title: str = ""
     setup: str = Field("", description="what the operator changes by hand (flywheel, chain)")
     inertia_kgm2: float = Field(gt=0, le=500, description="the configuration's I_Eff")
-    K_Eff: float | None = Field(3000.0, gt=0, description="drivetrain stiffness (virtual rig)")
+    K_Eff: float | None = Field(paper.K_EFF_CHAIN, gt=0,
+                                description="drivetrain stiffness (virtual rig)")
     T_Eff_Nm: float | None = Field(None, ge=0, le=100, description="brake setting (applied "
                                    "by road-load control on a real rig)")
     cadence_rpm: float = Field(gt=20, le=150)
@@ -186,7 +189,8 @@ class SessionControl:
         self.stop_trial: Any = None
         self.state: dict[str, Any] = {"phase": "idle"}
         self._s = zenoh.open(server_config(api.model_copy(update={"listen": [listen]}), rig_id))
-        self._q = self._s.declare_queryable(f"ergorig/{rig_id}/control/session/*", self._on)
+        self._q = self._s.declare_queryable(S.key(rig_id, f"{S.CONTROL}/session/*"),
+                                            self._on)
 
     def _on(self, q: Any) -> None:
         cmd = str(q.key_expr).rsplit("/", 1)[-1]
@@ -381,7 +385,7 @@ def _virtual_trial(proto: Protocol, c: Condition, subject: str, trial: int, sdir
           "recording": {"subject": subject, "condition": c.name, "filename": stem,
                         "extra": extra},
           "drive": {"kind": "rigid", "I_Eff": c.inertia_kgm2,
-                    "T_Eff": c.T_Eff_Nm if c.T_Eff_Nm is not None else 20.7}}
+                    "T_Eff": c.T_Eff_Nm if c.T_Eff_Nm is not None else paper.T_EFF_60RPM}}
     hook = control.attach if control is not None else None
     if display is None:
         return run_virtual_rig(c.duration_s, sdir, config=config, realtime=realtime,

@@ -17,6 +17,7 @@ import can
 import yaml
 
 from calibration.files import load_calibration
+from contract.config import load_config, read_yaml, validate
 from daq.config import RigConfig
 from ergorig.session import (
     DAEMON_SECTIONS,
@@ -25,7 +26,6 @@ from ergorig.session import (
     exit_code_for,
     stop_on_signals,
 )
-from pipeline.config import load_config, read_yaml, validate
 from sim_hw.config import SimConfig, with_preset
 from sim_hw.rig import VirtualRig
 from sim_hw.runner import SimRunner
@@ -73,7 +73,7 @@ def run_virtual_rig(duration_s: float, out_dir: str | Path, *, config: str | Non
     if rig_id:
         ov["rig_id"] = rig_id
     if overrides:
-        from pipeline.config import deep_merge
+        from contract.config import deep_merge
         ov = deep_merge(ov, overrides)
     cfg = load_config(RigConfig, config, env_prefix="ERGORIG_", overrides=ov)
     sim = load_sim_config(sim_config, {"rig_id": cfg.rig_id, **(sim_overrides or {})})

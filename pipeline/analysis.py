@@ -27,9 +27,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.optimize import least_squares
 
+from contract import paper
+from contract.errors import AnalysisError
 from pipeline import cycles as cy
 from pipeline import fourier
-from pipeline.errors import AnalysisError
 from pipeline.models import DriveParams, simulate_lti
 from pipeline.recording import Recording
 from pipeline.transfer import RAD2DEG, g2
@@ -319,7 +320,8 @@ def fit_frequency_response(pts: ResponsePoints, p0: DriveParams,
     """
     if len(pts.H) < 1:
         raise AnalysisError("no frequency-response points to fit")
-    start = {"I_Eff": p0.I_Eff, "K_Eff": p0.K_Eff if math.isfinite(p0.K_Eff) else 3000.0,
+    start = {"I_Eff": p0.I_Eff,
+             "K_Eff": p0.K_Eff if math.isfinite(p0.K_Eff) else paper.K_EFF_CHAIN,
              "C_Eff": max(p0.C_Eff, 0.5)}
 
     def build(x: np.ndarray) -> DriveParams:

@@ -20,9 +20,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from contract.errors import CalibrationError
 from pipeline import potcurve
 from pipeline.cycles import Cycle
-from pipeline.errors import CalibrationError
 
 TWO_PI = 2 * math.pi
 

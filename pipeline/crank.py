@@ -23,10 +23,12 @@ from typing import Any
 
 import numpy as np
 
+from contract import paper
+
 #: A value or an array of values: every function here is elementwise.
 Num = np.ndarray | float
 
-DEFAULT_CRANK_LENGTH = 0.170  # m, the paper's crank arm
+DEFAULT_CRANK_LENGTH = paper.CRANK_LENGTH_M  # m, the paper's crank arm
 
 
 def effective_force(fn: Num, ft: Num, phi: Num) -> Any:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.errors import AnalysisError
+from contract.errors import AnalysisError
 
 TWO_PI = 2 * math.pi
 

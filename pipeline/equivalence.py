@@ -12,7 +12,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from pipeline.errors import ConfigError
+from contract import paper
+from contract.errors import ConfigError
 
 # Eq. (5)/(6) coefficients, verbatim from the paper.
 I_EFF_0 = 3.456e-2         # kg m²
@@ -28,7 +29,7 @@ DRIVETRAIN_EFFICIENCY = 0.95
 WHEEL_RADIUS = SPEED_PER_G_RPM * 60.0 / (2 * math.pi)  # ≈ 0.343 m
 
 MONARK_GEAR = 52 / 14      # the Monark's fixed 3.7:1
-MONARK_I_EFF = 5.2         # kg m² (Table 1/2)
+MONARK_I_EFF = paper.I_EFF_MONARK   # kg m² (Table 1/2)
 
 
 def rpm_to_rad_s(rpm: float) -> float:

@@ -26,7 +26,7 @@ from functools import lru_cache
 import numpy as np
 import scipy.linalg
 
-from pipeline.errors import ConfigError
+from contract.errors import ConfigError
 
 FloatArray = np.ndarray
 

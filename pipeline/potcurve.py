@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.errors import CalibrationError
+from contract.errors import CalibrationError
 
 FORMS: dict[str, int] = {"linear": 2, "quadratic": 3, "linear+cadence2": 3,
                          "quadratic+cadence2": 4}

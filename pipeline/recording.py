@@ -6,7 +6,7 @@ The interchange format is what other labs can produce:
   constant sample rate; the angle wrapped to [0, 360) with 0 at TDC, or
   unwrapped; the torque bilateral.
 * ``REC.yaml`` (same stem) with ``sample_rate_hz`` and the lab's nominal
-  ``model`` (see :class:`NominalModel`).
+  ``model`` (see :class:`NominalDrive`).
 
 Every malformed input raises :class:`InputDataError` naming the file and
 the line or field.
@@ -17,42 +17,25 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import orjson
 from pydantic import Field
 
-from pipeline.config import StrictModel, read_yaml, validate
-from pipeline.errors import ConfigError, InputDataError
+from contract import streams as S
+from contract.config import StrictModel, read_yaml, validate
+from contract.drive import PAPER_ROAD, NominalDrive
+from contract.errors import ConfigError, InputDataError
+from contract.limits import MAX_CADENCE_RPM, MAX_CRANK_TORQUE_NM
+from contract.streams import FLAG_SATURATED
 
 CSV_COLUMNS = ("t_s", "crank_angle_deg", "crank_torque_Nm")
-
-# What no measurement can be.  The dynamometers report at most ±1638.4 N per
-# axis (ergorig.dbc's declared range; tests/test_recording_limits.py checks the
-# two agree) on a crank of at most 0.25 m (the rig config's bound): both pedals
-# at full scale give this crank torque, N·m.  Beyond it a value is not a reading.
-DBC_FORCE_LIMIT_N = 1638.4
-MAX_CRANK_LENGTH_M = 0.25
-MAX_CRANK_TORQUE_NM = 2 * math.hypot(DBC_FORCE_LIMIT_N, DBC_FORCE_LIMIT_N) * MAX_CRANK_LENGTH_M
-# No rider turns a crank faster than this (track sprint cadences peak near 250):
-# an angle that moves further than it allows between samples, and straight back,
-# is a glitch, not a crank.
-MAX_CADENCE_RPM = 300.0
-
-
-class NominalModel(StrictModel):
-    kind: Literal["rigid", "compliant"] = "rigid"
-    I_Eff: float = Field(gt=0, le=1000, description="kg m^2")
-    T_Eff: float = Field(ge=0, le=500, description="N m")
-    I_Crk: float = Field(0.06, gt=0, le=10, description="kg m^2, crank-side inertia")
-    K_Eff: float | None = Field(None, gt=0, description="N m/rad")
-    C_Eff: float | None = Field(None, ge=0, description="N m s/rad")
 
 
 class Sidecar(StrictModel):
     sample_rate_hz: float = Field(gt=0, le=100_000)
-    model: NominalModel
+    model: NominalDrive
     source: str | None = None
     subject: str | None = None
     condition: str | None = None
@@ -70,7 +53,7 @@ class Recording:
     angle: np.ndarray
     torque: np.ndarray
     sample_rate_hz: float
-    nominal: NominalModel
+    nominal: NominalDrive
     source: str
     metadata: dict[str, Any] = field(default_factory=dict)
     excluded: dict[str, int] = field(default_factory=dict)   # impossible samples set to NaN
@@ -252,7 +235,7 @@ def read_mcap(path: str | Path) -> Recording:
 
     p = Path(path)
     seq_t: dict[str, tuple[list[int], list[float | None]]] = {
-        "/crank/torque": ([], []), "/crank/angle": ([], [])}
+        S.CRANK_TORQUE.ch: ([], []), S.CRANK_ANGLE.ch: ([], [])}
     saturated: list[int] = []
     meta: dict[str, Any] = {}
     try:
@@ -263,7 +246,7 @@ def read_mcap(path: str | Path) -> Recording:
                 s, v = seq_t[channel.topic]
                 s.append(d["seq"])
                 v.append(d["value"])
-                if d.get("flags", 0) & 8:     # a saturated force channel: not a measurement
+                if d.get("flags", 0) & FLAG_SATURATED:   # a force at full scale: not a reading
                     saturated.append(d["seq"])
             fh.seek(0)
             reader = make_reader(fh)
@@ -272,8 +255,8 @@ def read_mcap(path: str | Path) -> Recording:
                     meta = dict(m.metadata)
     except (McapError, OSError, ValueError, KeyError) as e:
         raise InputDataError(f"{p}: {mcap_problem(p, e)}") from None
-    ts, tv = seq_t["/crank/torque"]
-    as_, av = seq_t["/crank/angle"]
+    ts, tv = seq_t[S.CRANK_TORQUE.ch]
+    as_, av = seq_t[S.CRANK_ANGLE.ch]
     if not ts:
         raise InputDataError(f"{p}: no /crank/torque messages")
     n = max(max(ts), max(as_)) + 1
@@ -286,7 +269,7 @@ def read_mcap(path: str | Path) -> Recording:
     fs = float(meta.get("sample_rate_hz", 1000.0))
     try:
         drive = orjson.loads(meta["nominal_model"]) if "nominal_model" in meta else {}
-        nominal = NominalModel(**drive) if drive else NominalModel(I_Eff=101.6, T_Eff=20.7)
+        nominal = NominalDrive(**drive) if drive else PAPER_ROAD
     except (ValueError, TypeError) as e:
         raise InputDataError(f"{p} [metadata.nominal_model]: {e}") from None
     return _exclude_impossible(Recording(

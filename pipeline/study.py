@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from contract.errors import ErgorigError
 from pipeline.analyze import analyze
-from pipeline.errors import ErgorigError
 from pipeline.recording import read_mcap
 
 GRID = 360   # points per cycle on the common crank-angle grid

@@ -14,7 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.errors import ConfigError
+from contract import paper
+from contract.errors import ConfigError
 
 LIBRARY = ("drivetrain_compliance", "freewheel_decoupling", "speed_dependent_resistance",
            "inertia_error", "sensor_delay")
@@ -51,7 +52,7 @@ def scenario(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
     if preset is None:
         preset = "road" if ("drivetrain_compliance" in eff and rng.random() < 0.7) \
             else ("monark" if rng.random() < 0.6 else "road")
-    I_nom = 101.6 if preset == "road" else 5.2
+    I_nom = paper.I_EFF_ROAD if preset == "road" else paper.I_EFF_MONARK
     I_crk = float(rng.uniform(0.04, 0.09))
     T = float(rng.uniform(15, 28))
     drive: dict[str, Any] = {"I_Eff": I_nom, "I_Crk": I_crk, "K_Eff": None}

@@ -12,13 +12,14 @@ from typing import Any, Literal
 
 from pydantic import Field, model_validator
 
-from pipeline.config import StrictModel
+from contract import paper
+from contract.config import StrictModel
 
 
 class DriveConfig(StrictModel):
-    I_Eff: float = Field(101.6, gt=0, le=500, description="total inertia, kg m^2")
+    I_Eff: float = Field(paper.I_EFF_ROAD, gt=0, le=500, description="total inertia, kg m^2")
     I_Crk: float = Field(0.06, gt=0, le=5, description="crank-side inertia, kg m^2")
-    K_Eff: float | None = Field(3000.0, gt=0, le=1e7,
+    K_Eff: float | None = Field(paper.K_EFF_CHAIN, gt=0, le=1e7,
                                 description="drivetrain stiffness, N m/rad; null = rigid")
     C_Eff: float = Field(2.0, ge=0, le=1e4, description="drivetrain damping, N m s/rad")
     wind_c2: float = Field(0.0, ge=0, le=1.0,
@@ -40,7 +41,7 @@ class DriveConfig(StrictModel):
 
 
 class BrakeConfig(StrictModel):
-    T_Eff: float = Field(20.7, ge=0, le=100, description="resistance set by the band brake, N m")
+    T_Eff: float = Field(paper.T_EFF_60RPM, ge=0, le=100, description="resistance set by the band brake, N m")
     # The true potentiometer curve T_band = a0 + a1 V + a2 V^2 (V in volts).
     pot_curve: tuple[float, float, float] = (1.5, 8.0, 0.4)
     pot_noise_V: float = Field(0.002, ge=0, le=0.5)
@@ -169,9 +170,9 @@ class SimConfig(StrictModel):
 
 PRESETS: dict[str, dict[str, float]] = {
     # Table 1: the road-riding emulator (16.4:1 three-stage flywheel gearing).
-    "road": {"I_Eff": 101.6, "K_Eff": 3000.0},
+    "road": {"I_Eff": paper.I_EFF_ROAD, "K_Eff": paper.K_EFF_CHAIN},
     # Table 1: the Monark-like configuration (3.7:1 single stage).
-    "monark": {"I_Eff": 5.2, "K_Eff": 3000.0},
+    "monark": {"I_Eff": paper.I_EFF_MONARK, "K_Eff": paper.K_EFF_CHAIN},
 }
 
 

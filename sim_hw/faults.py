@@ -17,8 +17,8 @@ from collections import defaultdict
 import can
 import numpy as np
 
+from contract.errors import ProtocolError
 from daq import codec as C
-from pipeline.errors import ProtocolError
 from sim_hw.config import Fault, FaultConfig
 
 DATA = (C.ENCODER, C.PEDAL_R, C.PEDAL_L)

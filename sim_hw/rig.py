@@ -22,11 +22,11 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 
+from contract.errors import ConfigError
 from daq import codec as C
 from daq.codec import Codec
 from pipeline import freewheel as fw
 from pipeline.crank import DEFAULT_CRANK_LENGTH, pedal_forces
-from pipeline.errors import ConfigError
 from pipeline.models import DriveParams, _foh
 from sim_hw.config import SimConfig
 from sim_hw.rider import Rider, plan_target

@@ -20,8 +20,8 @@ from typing import Any
 
 import can
 
+from contract.errors import ProtocolError
 from daq import codec as C
-from pipeline.errors import ProtocolError
 from sim_hw.faults import FaultInjector
 from sim_hw.rig import DT, VirtualRig
 

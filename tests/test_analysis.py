@@ -10,11 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from contract.drive import NominalDrive
 from ergorig.main import main
 from pipeline import analysis as an
 from pipeline import cycles as cy
 from pipeline.models import DriveParams
-from pipeline.recording import NominalModel, Recording
+from pipeline.recording import Recording
 from pipeline.transfer import g2
 from tests.independent_sim import record
 
@@ -33,7 +34,7 @@ def _steady_recording(p: DriveParams, rpm: float = 60.0, seconds: float = 14.0,
     theta = theta - theta[0] + 1e-6
     meas = torque if torque_error is None else torque + torque_error(t)
     return Recording(t=t, angle=theta, torque=meas, sample_rate_hz=1000.0,
-                     nominal=NominalModel(I_Eff=p.I_Eff, T_Eff=20.0, I_Crk=p.I_Crk),
+                     nominal=NominalDrive(I_Eff=p.I_Eff, T_Eff=20.0, I_Crk=p.I_Crk),
                      source="synthetic")
 
 

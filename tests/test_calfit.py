@@ -10,9 +10,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from contract.errors import CalibrationError
 from pipeline import calfit, potcurve
 from pipeline import cycles as cy
-from pipeline.errors import CalibrationError
 
 RNG = np.random.default_rng(4)
 

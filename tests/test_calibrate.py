@@ -14,8 +14,8 @@ import yaml
 
 from calibration.files import load_calibration
 from calibration.wizard import Plan, Point, RigLink, Wizard, pot_point
+from contract.errors import CalibrationError
 from ergorig.main import main
-from pipeline.errors import CalibrationError
 from tests.helpers import NoTransport
 
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy" / "calibration"

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from contract.errors import DecodeError
 from daq import codec as C
-from pipeline.errors import DecodeError
 
 CODEC = C.load_codec()
 

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pytest
 
+from contract.config import load_config
+from contract.errors import ConfigError
 from daq.config import RigConfig
 from ergorig.virtual_rig import load_sim_config
-from pipeline.config import load_config
-from pipeline.errors import ConfigError
 
 
 def test_unknown_key_names_file_and_field(tmp_path: Path):

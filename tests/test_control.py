@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from contract.errors import ConfigError
 from daq.config import ControlConfig
 from emulator_control.control import MODE_POSITION, MODE_RELEASE, RoadLoadController
 from emulator_control.planner import plan_road
 from ergorig.virtual_rig import run_virtual_rig
-from pipeline.errors import ConfigError
 from tests.helpers import mcap_channel
 
 

@@ -88,17 +88,17 @@ def test_control_needs_an_operator_identity(tmp_path: Path, free_port: int, caps
 
 
 def test_control_session_is_never_open_without_a_users_file():
+    from contract.errors import ConfigError
     from daq.config import ControlApiConfig
     from daq.control_api import server_config
-    from pipeline.errors import ConfigError
 
     with pytest.raises(ConfigError, match="users_file"):
         server_config(ControlApiConfig(enabled=True), "virtual")
 
 
 def test_a_users_file_others_can_read_is_refused(tmp_path: Path):
+    from contract.errors import ConfigError
     from daq.control_api import server_config
-    from pipeline.errors import ConfigError
 
     users = tmp_path / "users.txt"
     users.write_text("ergorig-daemon:d\noperator:op\n")

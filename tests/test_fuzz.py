@@ -1,7 +1,7 @@
 """Fuzzing the inputs the outside world controls: only clear, typed errors.
 
 Bounded (a few hundred examples each) so that CI stays fast; every failure
-must be an :class:`~pipeline.errors.ErgorigError` with a message, never a
+must be an :class:`~contract.errors.ErgorigError` with a message, never a
 crash or a traceback from deep inside.
 """
 
@@ -15,10 +15,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from calibration.files import load_calibration
+from contract.config import load_config
+from contract.errors import DecodeError, ErgorigError
 from daq import codec as C
 from daq.config import RigConfig
-from pipeline.config import load_config
-from pipeline.errors import DecodeError, ErgorigError
 from pipeline.recording import read
 
 CODEC = C.load_codec()

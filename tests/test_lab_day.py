@@ -30,8 +30,8 @@ from calibration.wizard import (
     format_value,
     write_file,
 )
+from contract.errors import CalibrationError, ConfigError
 from ergorig.main import main
-from pipeline.errors import CalibrationError, ConfigError
 from tests.helpers import NoTransport
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -15,8 +15,8 @@ import can
 import numpy as np
 import pytest
 
+from contract.streams import FLAG_MISSING
 from daq import codec as C
-from daq.assembler import FLAG_NO_ENC, FLAG_NO_PL, FLAG_NO_PR
 from daq.config import RigConfig
 from daq.livepath import LivePath
 from ergorig.session import daemon_session
@@ -39,7 +39,7 @@ FAULT = {
     "seq_reset": {"node": "pedal_l", "at_s": 1.2},
     "extended_spoof": {"probability": 0.01},
 }
-MISSING = FLAG_NO_ENC | FLAG_NO_PR | FLAG_NO_PL
+MISSING = FLAG_MISSING
 
 
 def test_every_kind_is_driven():

@@ -54,7 +54,7 @@ def test_martin_road_model_and_bad_input():
     p = plan_road("52/17", 60, model="martin", grade=0.02, wind_mps=3.0)
     assert p.terms_W is not None and p.terms_W["potential"] > 0
     assert p.T_Eff == pytest.approx(p.work_rate_W / (60 * 2 * 3.14159265 / 60), rel=1e-6)
-    from pipeline.errors import ConfigError
+    from contract.errors import ConfigError
     with pytest.raises(ConfigError, match="cadence"):
         plan_road("52/17", 500)
     with pytest.raises(ConfigError, match="gear"):

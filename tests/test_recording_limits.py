@@ -17,11 +17,12 @@ import numpy as np
 import pytest
 import yaml
 
+from contract import limits as L
+from contract.errors import InputDataError
 from daq import codec as C
 from daq.config import RigConfig
 from ergorig.main import main
 from pipeline import recording as R
-from pipeline.errors import InputDataError
 
 
 def test_the_limit_is_the_dbcs_declared_range():
@@ -29,8 +30,8 @@ def test_the_limit_is_the_dbcs_declared_range():
     for msg in ("PEDAL_R", "PEDAL_L"):
         for sig in ("ForceNormal", "ForceTangential"):
             s = db.get_message_by_name(msg).get_signal_by_name(sig)
-            assert max(abs(s.minimum), abs(s.maximum)) == R.DBC_FORCE_LIMIT_N
-    assert RigConfig.model_fields["crank_length_m"].metadata[1].le == R.MAX_CRANK_LENGTH_M
+            assert max(abs(s.minimum), abs(s.maximum)) == L.DBC_FORCE_LIMIT_N
+    assert RigConfig.model_fields["crank_length_m"].metadata[1].le == L.MAX_CRANK_LENGTH_M
 
 
 def _csv(tmp_path: Path, torque_at: dict[int, float], spikes: tuple[int, ...] = ()) -> Path:

@@ -10,9 +10,9 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 
+from contract.errors import ConfigError
 from ergorig.main import main
 from ergorig.study import analyze_study, load_protocol, run_session
-from pipeline.errors import ConfigError
 
 SHIPPED = Path(__file__).resolve().parents[1] / "deploy" / "study" / "table1.yaml"
 

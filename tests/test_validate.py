@@ -12,7 +12,7 @@ import zenoh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from daq.assembler import FLAG_ENC_GLITCH
+from contract.streams import FLAG_ENC_GLITCH
 from daq.validate import EncoderGlitches
 from tests.helpers import client_when_listening
 

@@ -32,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
 
     from can_remote.server import RemoteServer
 
-    from pipeline.errors import ConfigError
+    from contract.errors import ConfigError
 
     try:
         loopback = ipaddress.ip_address(args.host).is_loopback

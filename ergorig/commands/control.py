@@ -49,8 +49,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from contract.errors import ConfigError
     from daq.control_api import request
-    from pipeline.errors import ConfigError
 
     body: dict[str, object] = {}
     if args.command == "setpoint":

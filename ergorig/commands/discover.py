@@ -32,8 +32,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
+    from contract.errors import ConfigError
     from ergorig import discover as comp
-    from pipeline.errors import ConfigError
 
     err = Console(stderr=True)
 

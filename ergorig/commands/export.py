@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from contract import streams as S
 from ergorig.cli_util import OK, emit, output_file
 
 
@@ -66,7 +67,7 @@ def write_can_log(mcap_path: Path, out: Path) -> int:
 
     n = 0
     with open(mcap_path, "rb") as fh, can.Logger(str(out)) as logger:
-        for _s, _c, m in make_reader(fh).iter_messages(topics=["/can/frames"]):
+        for _s, _c, m in make_reader(fh).iter_messages(topics=[S.CAN_FRAMES.ch]):
             d = orjson.loads(m.data)
             if not isinstance(d["id"], list):     # one frame per message
                 d = {k: [v] for k, v in d.items()}
@@ -80,7 +81,7 @@ def write_can_log(mcap_path: Path, out: Path) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.errors import ConfigError, InputDataError
+    from contract.errors import ConfigError, InputDataError
     from pipeline.recording import read_mcap
 
     if not (args.csv or args.candump or args.asc):

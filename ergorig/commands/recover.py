@@ -27,8 +27,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from contract.errors import InputDataError
     from daq.recover import recover
-    from pipeline.errors import InputDataError
 
     src = Path(args.recording)
     if not src.is_file():

@@ -61,9 +61,9 @@ def run(args: argparse.Namespace) -> int:
         log(f"rider display: {display.url}")
     control = None
     if args.control_listen:
+        from contract.config import load_config
         from daq.config import RigConfig
         from ergorig.study import SessionControl
-        from pipeline.config import load_config
 
         cfg = load_config(RigConfig, args.config, env_prefix="ERGORIG_")
         control = SessionControl(cfg.control_api, "virtual" if args.virtual else cfg.rig_id,

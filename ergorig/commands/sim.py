@@ -31,9 +31,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import can
 
+    from contract.errors import ConfigError
     from ergorig.session import stop_on_signals
     from ergorig.virtual_rig import load_sim_config
-    from pipeline.errors import ConfigError
     from sim_hw.rig import VirtualRig
     from sim_hw.runner import SimRunner
 

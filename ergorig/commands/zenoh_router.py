@@ -22,7 +22,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import zenoh
 
-    from pipeline.errors import ConfigError
+    from contract.errors import ConfigError
 
     try:
         conf = zenoh.Config.from_file(args.config)

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from contract.errors import AnalysisError
 from pipeline import cycles as cy
-from pipeline.errors import AnalysisError
 from pipeline.recording import Recording
 
 TWO_PI = 2 * math.pi

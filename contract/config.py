@@ -22,7 +22,7 @@ from typing import Any, TypeVar
 import yaml
 from pydantic import BaseModel, ConfigDict, ValidationError
 
-from pipeline.errors import ConfigError
+from contract.errors import ConfigError
 
 M = TypeVar("M", bound=BaseModel)
 

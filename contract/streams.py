@@ -1,0 +1,171 @@
+"""The streams: Zenoh key suffixes, MCAP channels, their JSON schemas, fields with
+units, and the flag bits.  Named once here; the daemon, the recorder, the live
+view, analysis, calibration, the rider display, the tests and
+``docs/data-schema.md`` all read them from this table.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+# Flag bits of a sample (``flags`` on crank/sample, crank/torque, crank/angle).
+FLAG_NO_ENC = 1          # the encoder frame is missing
+FLAG_NO_PR = 2           # the right pedal's frame is missing
+FLAG_NO_PL = 4           # the left pedal's frame is missing
+FLAG_SATURATED = 8       # a force channel at full scale: not a measurement
+FLAG_ENC_GLITCH = 16     # the encoder reading jumped implausibly: angle nulled
+FLAG_STUCK = 32          # a pedal's forces repeat bit for bit: stuck channel
+FLAG_MISSING = FLAG_NO_ENC | FLAG_NO_PR | FLAG_NO_PL
+FLAGS = {"no_encoder": FLAG_NO_ENC, "no_pedal_r": FLAG_NO_PR, "no_pedal_l": FLAG_NO_PL,
+         "saturated": FLAG_SATURATED, "encoder_glitch": FLAG_ENC_GLITCH, "stuck": FLAG_STUCK}
+
+
+def key(rig_id: str, suffix: str = "") -> str:
+    """``ergorig/<rig>/<suffix>``: the one place rig keys are built."""
+    return f"ergorig/{rig_id}/{suffix}" if suffix else f"ergorig/{rig_id}"
+
+
+def rig_wildcard(rig_id: str, prefix: str = "") -> str:
+    """Every key of one rig (``ergorig/<rig>/**``), or under ``prefix`` of it
+    (``crank`` → ``ergorig/<rig>/crank/**``)."""
+    return f"ergorig/{rig_id}/{prefix}/**" if prefix else f"ergorig/{rig_id}/**"
+
+
+CRANK = "crank"          # the prefix of every crank stream
+
+
+@dataclass(frozen=True)
+class Stream:
+    """One stream: published on ``ergorig/<rig>/<suffix>`` (if ``suffix``), recorded
+    on ``channel`` (if given), with its JSON ``schema``; ``fields`` name → unit."""
+
+    suffix: str | None
+    channel: str | None
+    schema: dict[str, Any]
+    fields: dict[str, str] = field(default_factory=dict)
+    flags: tuple[str, ...] = ()     # which FLAGS can be set on it
+
+    @property
+    def topic(self) -> str:
+        """The key suffix (a stream that is published)."""
+        assert self.suffix is not None, f"{self.channel} is recorded, not published"
+        return self.suffix
+
+    @property
+    def ch(self) -> str:
+        """The MCAP channel (a stream that is recorded)."""
+        assert self.channel is not None, f"{self.suffix} is published, not recorded"
+        return self.channel
+
+    def key(self, rig_id: str) -> str:
+        return key(rig_id, self.topic)
+
+
+_SAMPLE = {
+    "type": "object",
+    "properties": {
+        "seq": {"type": "integer", "description": "1 kHz sample counter since the session start"},
+        "t": {"type": "number", "description": "s since the session's first sample"},
+        "value": {"type": ["number", "null"]},
+        "flags": {"type": "integer", "description": "bit0 encoder, bit1 right pedal, bit2 left "
+                                                    "pedal frame missing; bit3 force saturated; "
+                                                    "bit4 encoder glitch; bit5 stuck channel"},
+    },
+    "required": ["seq", "t", "value"],
+}
+
+
+def _with(unit: str, extra: dict | None = None) -> dict:
+    s = json.loads(json.dumps(_SAMPLE))
+    s["properties"]["value"]["description"] = unit
+    if extra:
+        s["properties"].update(extra)
+    return s
+
+
+_ALL_FLAGS = tuple(FLAGS)
+_PEDALS_SCHEMA = {
+    "type": "object",
+    "description": "both pedal dynamometers of one sample (after tare); _r right, _l left",
+    "properties": {
+        "seq": {"type": "integer"}, "t": {"type": "number"},
+        **{f"{q}_{side}{u}": {"type": ["number", "null"], "description": d}
+           for side in ("r", "l")
+           for q, u, d in (("normal", "_N", "force normal to the pedal surface, N"),
+                           ("tangential", "_N", "force along the pedal, N"),
+                           ("angle", "_deg", "pedal angle from the crank arm, deg"))},
+        "status_r": {"type": "integer"}, "status_l": {"type": "integer"},
+    },
+}
+
+CRANK_SAMPLE = Stream("crank/sample", None, {
+    "type": "object",
+    "description": "each complete sample at once (low latency; not recorded)",
+    "properties": {"seq": {"type": "array"}, "t": {"type": "array"},
+                   "torque": {"type": "array", "description": "N m"},
+                   "angle": {"type": "array", "description": "deg from TDC, null if glitched"},
+                   "flags": {"type": "array"}, "t_rx": {"type": "number"}}},
+    {"torque": "N m", "angle": "deg", "t_rx": "s (wall clock)"}, _ALL_FLAGS)
+CRANK_TORQUE = Stream("crank/torque", "/crank/torque", _with("bilateral crank torque, N m"),
+                      {"value": "N m"}, _ALL_FLAGS)
+CRANK_ANGLE = Stream("crank/angle", "/crank/angle",
+                     _with("crank angle from TDC, deg, [0, 360)"), {"value": "deg"}, _ALL_FLAGS)
+CRANK_RESIDUAL = Stream("crank/residual", "/crank/residual",
+                        _with("crank-angle residual, deg", {"cycle": {"type": "integer"}}),
+                        {"value": "deg"})
+CRANK_CADENCE = Stream("crank/cadence", "/crank/cadence",
+                       _with("cadence of the completed cycle, rpm",
+                             {"cycle": {"type": "integer"}}), {"value": "rpm"})
+LOAD_T_EFF = Stream("load/t_eff", "/load/t_eff",
+                    _with("effective resistance torque from the calibrated potentiometer, N m",
+                          {"pot_V": {"type": "number"}}), {"value": "N m", "pot_V": "V"})
+PEDALS = Stream("pedals", "/pedals", _PEDALS_SCHEMA,
+                {f"{q}_{s}{u}": unit for s in ("r", "l") for q, u, unit in
+                 (("normal", "_N", "N"), ("tangential", "_N", "N"), ("angle", "_deg", "deg"))})
+STATUS = Stream("status", "/status", {"type": "object", "description": "daemon counters and "
+                                      "state"})
+EVENTS = Stream(None, "/events", {"type": "object", "description": "state changes and "
+                                  "operator marks"})
+CONTROL_BRAKE = Stream("control/brake", "/control/brake", {
+    "type": "object",
+    "description": "every brake command the daemon sent (road-load control)",
+    "properties": {
+        "t": {"type": "number", "description": "s, session time of the pot sample"},
+        "position_pct": {"type": "number"}, "mode": {"type": "integer",
+                                                    "description": "0 release, 1 position"},
+        "target_Nm": {"type": ["number", "null"]}, "measured_Nm": {"type": ["number", "null"]},
+        "reason": {"type": "string"},
+    },
+}, {"position_pct": "%", "target_Nm": "N m", "measured_Nm": "N m"})
+CAN_FRAMES = Stream(None, "/can/frames", {
+    "type": "object",
+    "description": "raw CAN frames of one processing slice, as equal-length arrays",
+    "properties": {
+        "timestamp": {"type": "array", "items": {"type": "number"},
+                      "description": "adapter timestamp, s"},
+        "id": {"type": "array", "items": {"type": "integer"}},
+        "extended": {"type": "array", "items": {"type": "boolean"}},
+        "dlc": {"type": "array", "items": {"type": "integer"}},
+        "data": {"type": "array", "items": {"type": "string"}, "description": "hex"},
+        "error": {"type": "array", "items": {"type": "boolean"}},
+    },
+})
+CONTROL = "control"      # the control session's keys: ergorig/<rig>/control/<command>
+
+STREAMS = (CRANK_SAMPLE, PEDALS, CRANK_TORQUE, CRANK_ANGLE, CRANK_RESIDUAL, CRANK_CADENCE,
+           LOAD_T_EFF, STATUS, EVENTS, CONTROL_BRAKE, CAN_FRAMES)
+# The data the daemon publishes in batches or per sample (not status or control).
+DATA_TOPICS = tuple(s.suffix for s in (CRANK_SAMPLE, PEDALS, CRANK_TORQUE, CRANK_ANGLE,
+                                       CRANK_RESIDUAL, CRANK_CADENCE, LOAD_T_EFF)
+                    if s.suffix is not None)
+# MCAP channel → JSON schema, for the recorder and the live view.
+SCHEMAS: dict[str, dict] = {s.channel: s.schema for s in STREAMS if s.channel is not None}
+
+
+def by_suffix(suffix: str) -> Stream:
+    for s in STREAMS:
+        if s.suffix == suffix:
+            return s
+    raise KeyError(suffix)
