@@ -25,14 +25,15 @@ import can
 import yaml
 
 from calibration.files import LoadedCalibration, load_calibration
+from contract.config import load_config
+from contract.drive import NominalDrive
+from contract.errors import CalibrationError, ConfigError, LinkError
 from daq.codec import DBC_PATH, load_codec
 from daq.config import ENV_PREFIX, RigConfig
 from daq.daemon import Daemon
 from daq.publisher import Publisher, open_session
 from daq.recorder import Recorder
 from ergorig import __version__
-from pipeline.config import load_config
-from pipeline.errors import CalibrationError, ConfigError, LinkError
 
 log = logging.getLogger(__name__)
 
@@ -95,6 +96,20 @@ def recording_path(directory: str | Path, rig_id: str, subject: str = "", condit
     return p
 
 
+def nominal_drive(cfg: RigConfig, cal: LoadedCalibration | None) -> NominalDrive:
+    """The recording's nominal drive: the rig config's, with the stiffness the
+    calibration wizard measured (``K_Eff_source: measured``) when the calibration
+    file has one; a K_Eff the config gives itself is ``configured``."""
+    d = cfg.drive
+    st = cal.model.stiffness if cal is not None else None
+    if st is not None:
+        return d.model_copy(update={"kind": "compliant", "K_Eff": st.K_Eff,
+                                    "K_Eff_source": "measured"})
+    if d.K_Eff is not None and d.K_Eff_source is None:
+        return d.model_copy(update={"K_Eff_source": "configured"})
+    return d
+
+
 def metadata(cfg: RigConfig, cal: LoadedCalibration | None) -> dict[str, str]:
     dbc = DBC_PATH.read_bytes()
     r = cfg.recording
@@ -108,7 +123,7 @@ def metadata(cfg: RigConfig, cal: LoadedCalibration | None) -> dict[str, str]:
         "uncalibrated": "false" if cal else "true",
         "sample_rate_hz": str(cfg.sample_rate_hz),
         "crank_length_m": str(cfg.crank_length_m),
-        "nominal_model": json.dumps(cfg.drive.model_dump(exclude_none=True)),
+        "nominal_model": json.dumps(nominal_drive(cfg, cal).model_dump(exclude_none=True)),
         "dbc_sha256": hashlib.sha256(dbc).hexdigest(),
         "ergorig_version": __version__,
         "started": dt.datetime.now(dt.UTC).isoformat(),

@@ -11,8 +11,9 @@ from typing import Any
 
 import numpy as np
 
+from contract import paper
+from contract.errors import ConfigError
 from pipeline import analysis as an
-from pipeline.errors import ConfigError
 from pipeline.models import DriveParams
 from pipeline.recording import Recording
 from pipeline.transfer import RAD2DEG, transition_rpm
@@ -33,12 +34,18 @@ class Analysis:
     nominal: dict[str, Any]
     target_rpm: float | None = None
     input_warnings: list[str] = field(default_factory=list)
+    K_Eff_start: tuple[float, str] = (paper.K_EFF_CHAIN, "assumed")   # (N m/rad, source)
 
     @property
     def warnings(self) -> list[str]:
         """What the caller should know: samples left out of the recording, a target
         cadence no cycle run came near."""
         out = list(self.input_warnings)
+        k, source = self.K_Eff_start
+        if source == "assumed":
+            out.append(f"no K_Eff measured or configured for this rig: the compliant fit "
+                       f"starts from the paper's chain, {k:g} N·m/rad (run `ergorig "
+                       "calibrate stiffness` to measure it)")
         got = self.rc.cadence_rpm
         if self.target_rpm is not None and abs(got - self.target_rpm) > \
                 TARGET_TOLERANCE * self.target_rpm:
@@ -85,7 +92,9 @@ class Analysis:
                               "params": {"I_Eff": cp.I_Eff, "K_Eff": cp.K_Eff, "C_Eff": cp.C_Eff,
                                          "I_Crk": cp.I_Crk, "T_Eff": self.compliant.params.T_Eff},
                               "stderr": rf.stderr,
-                              "transition_rpm": transition_rpm(cp.K_Eff, cp.I_Eff)},
+                              "transition_rpm": transition_rpm(cp.K_Eff, cp.I_Eff),
+                              "K_Eff_start": {"value": self.K_Eff_start[0],
+                                              "source": self.K_Eff_start[1]}},
             },
             "bode": {
                 "source": "cadence sweep" if self.sweep else "harmonics of the averaged cycle",
@@ -120,14 +129,20 @@ def analyze(rec: Recording, target_rpm: float | None = None, torque_budget: floa
     if sweep:
         pts = an.sweep_points(rec, cycles_per_point)
         free = ("I_Eff", "K_Eff", "C_Eff")
-    k0 = nom.K_Eff if nom.K_Eff else 3000.0
+    # The compliant fit starts from the recording's K_Eff (measured by the stiffness
+    # step, or configured); without one it says it starts from the paper's chain.
+    k_source: str
+    if nom.K_Eff:
+        k0, k_source = nom.K_Eff, nom.K_Eff_source or "configured"
+    else:
+        k0, k_source = paper.K_EFF_CHAIN, "assumed"
     c0 = nom.C_Eff if nom.C_Eff is not None else 1.0
     p0 = DriveParams.from_total(nom.I_Eff, nom.I_Crk, K_Eff=k0, C_Eff=c0)
     rf = an.fit_frequency_response(pts, p0, free)
     comp = an.fit_cycle(rc, rf.params, torque_budget)
     return Analysis(source=rec.source, rc=rc, rigid=rigid, compliant=comp, response=pts,
                     response_fit=rf, sweep=sweep, nominal=nom.model_dump(), target_rpm=target_rpm,
-                    input_warnings=rec.warnings)
+                    input_warnings=rec.warnings, K_Eff_start=(k0, k_source))
 
 
 def model_bode_curves(a: Analysis, rpm: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
