@@ -191,9 +191,18 @@ class RigConfig(StrictModel):
     zenoh: ZenohConfig = ZenohConfig()
     recording: RecordingConfig = RecordingConfig()
     calibration: CalibrationRef = CalibrationRef()
-    drive: NominalDrive = PAPER_ROAD
+    drive: NominalDrive = Field(PAPER_ROAD, description="the lab's nominal model of this rig; "
+                                "keys not given are the paper's road emulator's (Table 1)")
     control: ControlConfig = ControlConfig()
     ergometer: ErgometerConfig = ErgometerConfig()
     control_api: ControlApiConfig = ControlApiConfig()
     emulation: EmulationConfig = EmulationConfig()
     live_view: LiveViewConfig = LiveViewConfig()
+
+    @field_validator("drive", mode="before")
+    @classmethod
+    def _drive_from_paper(cls, v: Any) -> Any:
+        # A partial drive section keeps the rest of the paper's road emulator.
+        if isinstance(v, dict):
+            return {**PAPER_ROAD.model_dump(exclude_none=True), **v}
+        return v

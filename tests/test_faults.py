@@ -16,6 +16,7 @@ DOC = Path(__file__).resolve().parents[1] / "docs" / "faults.md"
 def _doc_rows() -> dict[str, str]:
     text = DOC.read_text()
     part = text[text.index("## The matrix"):]
+    part = part[:part.index("\n## ", 3)]
     return {line.split("|")[1].strip(): line for line in part.splitlines()
             if line.startswith("| ") and not line.startswith("| fault ")}
 

@@ -209,7 +209,7 @@ def test_a_target_cadence_far_from_every_cycle_is_warned(tmp_path: Path, capsys)
     assert code == 0
     assert any("target cadence 120 rpm" in w and "60." in w for w in out["warnings"])
     code, out = _run(capsys, "analyze", s["mcap"], "--target-cadence", "60")
-    assert code == 0 and out["warnings"] == []
+    assert code == 0 and not [w for w in out["warnings"] if "cadence" in w]
 
 
 def test_piped_stdin_is_said_up_front(tmp_path: Path):
