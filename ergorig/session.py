@@ -12,6 +12,7 @@ import datetime as dt
 import hashlib
 import json
 import logging
+import os
 import signal
 import socket
 import sys
@@ -257,6 +258,7 @@ def estop_controls(daemon: Daemon) -> Iterator[None]:
         old = signal.getsignal(signal.SIGUSR1)
         signal.signal(signal.SIGUSR1, lambda *_: estop("SIGUSR1"))
         restore = old
+        log.warning("road-load control is on: `kill -USR1 %d` is the e-stop", os.getpid())
     if sys.stdin is not None and sys.stdin.isatty():
         def keys() -> None:
             for line in sys.stdin:

@@ -77,7 +77,10 @@ def test_the_floor_puts_one_sample_per_encoder_frame_and_nothing_else(free_port)
         stop = threading.Event()
         t = threading.Thread(target=loop.run, args=(stop,))
         t.start()
-        time.sleep(0.3)          # the subscriber's declaration reaches the publisher
+        probe = pub_s.declare_publisher("ergorig/bench/crank/sample")
+        while not probe.matching_status.matching:   # readiness: the subscription arrived
+            time.sleep(0.005)
+        probe.undeclare()
         for m in frames:
             tx.send(m)
         end = time.monotonic() + 10

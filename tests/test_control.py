@@ -136,7 +136,6 @@ def test_estop_signal_releases_the_brake(tmp_path: Path):
     import signal
     import subprocess
     import sys
-    import time
 
     import yaml
 
@@ -148,7 +147,10 @@ def test_estop_signal_releases_the_brake(tmp_path: Path):
                           "--out", str(tmp_path), "--config", str(cfg), "--json",
                           "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True)
-    time.sleep(3.5)
+    assert p.stderr is not None
+    for line in p.stderr:       # readiness: the e-stop handler is installed
+        if "is the e-stop" in line:
+            break
     os.kill(p.pid, signal.SIGUSR1)
     out, err = p.communicate(timeout=60)
     assert p.returncode == 0, err

@@ -17,7 +17,7 @@ from daq.control_api import request
 from daq.publisher import zenoh_config
 from ergorig.main import main
 from ergorig.virtual_rig import run_virtual_rig
-from tests.helpers import client_when_listening, mcap_channel
+from tests.helpers import client_when_listening, mcap_channel, wait_port
 
 
 @pytest.mark.timeout(120)
@@ -38,8 +38,8 @@ def test_control_needs_an_operator_identity(tmp_path: Path, free_port: int, caps
                    "control_api": {"enabled": True, "listen": [ctl_ep],
                                    "users_file": str(users)}})))
     th.start()
-    time.sleep(3.0)
     try:
+        wait_port(cport, th.is_alive)     # readiness: the control session listens
         # No credentials, a wrong password: the control session refuses the connection.
         assert request(ctl_ep, "virtual", "setpoint", {"T_Eff_Nm": 15}, None, None)[
             "refused_by"] == "auth"
@@ -49,13 +49,21 @@ def test_control_needs_an_operator_identity(tmp_path: Path, free_port: int, caps
         r = request(ctl_ep, "virtual", "setpoint", {"T_Eff_Nm": 15}, "reader", "rd-secret")
         assert r["accepted"] is False and r["refused_by"] == "acl"
         # The operator: a bad value is refused with a reason, a good one accepted.
+        while request(ctl_ep, "virtual", "mark", {"label": "ready"}, "operator",
+                      "op-secret").get("refused_by"):
+            time.sleep(0.05)                # readiness: the control queryable answers
         bad = request(ctl_ep, "virtual", "setpoint", {"T_Eff_Nm": 500}, "operator", "op-secret")
         assert bad["accepted"] is False and "outside 0–100" in bad["reason"]
         worse = request(ctl_ep, "virtual", "scenario", {"gear": "52/17", "colour": "red"},
                         "operator", "op-secret")
         assert worse["accepted"] is False and "colour" in worse["reason"]
-        ok = request(ctl_ep, "virtual", "setpoint", {"T_Eff_Nm": 15.0}, "operator", "op-secret")
-        assert ok["accepted"] is True and ok["control"]["target_Nm"] == 15.0
+        while True:      # the loop takes the target once it knows the cadence (a cycle)
+            ok = request(ctl_ep, "virtual", "setpoint", {"T_Eff_Nm": 15.0}, "operator",
+                         "op-secret")
+            assert ok["accepted"] is True
+            if ok["control"]["target_Nm"] == 15.0:
+                break
+            time.sleep(0.1)
         # The CLI, as an operator would use it.
         pw = tmp_path / "pw"
         pw.write_text("op-secret\n")
@@ -70,7 +78,8 @@ def test_control_needs_an_operator_identity(tmp_path: Path, free_port: int, caps
         client = ZenohConfig(mode="client", listen=[], connect=[data_ep])
         with zenoh.open(zenoh_config(client)) as s:
             sub = s.declare_subscriber("ergorig/virtual/crank/torque", got.append)
-            time.sleep(0.6)
+            while not got:                  # the test's timeout bounds data that never comes
+                time.sleep(0.02)
             sub.undeclare()
         assert got
         assert request(ctl_ep, "virtual", "estop", {}, "operator", "op-secret")["accepted"]

@@ -10,7 +10,6 @@ import socket
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +18,7 @@ import yaml
 
 from ergorig.virtual_rig import load_sim_config, write_virtual_calibration
 from pipeline import cycles as cy
-from tests.helpers import mcap_channel
+from tests.helpers import mcap_channel, wait_port
 
 pytestmark = [pytest.mark.crossprocess, pytest.mark.timeout(300)]
 ERGORIG = [sys.executable, "-m", "ergorig.main"]
@@ -40,11 +39,13 @@ SUBSCRIBER = textwrap.dedent("""
             counts["torque"] += len(d["seq"]); last["torque"] = d["value"][-1]
         elif topic == "crank/residual":
             counts["residual"] += len(d["seq"])
-        elif topic == "status":
+        elif topic == "status" and "event" not in d:
             counts["status"] += 1
+            # The daemon's status reaches us: our subscription is in place (readiness),
+            # and says how many samples it has.
+            print("samples", d["samples"], flush=True)
     with zenoh.open(conf) as s:
         sub = s.declare_subscriber("ergorig/**", cb)
-        print("ready", flush=True)
         sys.stdin.read()   # until the test closes our stdin
         sub.undeclare()
     print(json.dumps({"counts": counts, "last": last}), flush=True)
@@ -55,16 +56,6 @@ def _port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
-
-
-def _wait_port(port: int, timeout: float = 15.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.1)
-    raise TimeoutError(f"nothing listening on 127.0.0.1:{port}")
 
 
 def test_sim_daemon_and_subscriber_in_separate_processes(tmp_path: Path):
@@ -96,18 +87,21 @@ def test_sim_daemon_and_subscriber_in_separate_processes(tmp_path: Path):
 
     try:
         start([*ERGORIG, "bus-server", "--port", str(bus_port)])
-        _wait_port(bus_port)
+        wait_port(bus_port)
         daemon = start([*ERGORIG, "daq", "run", "--config", str(rig_yaml), "--json"])
-        _wait_port(z_port)
+        wait_port(z_port, lambda: daemon.poll() is None)
         sub = start([sys.executable, "-c", SUBSCRIBER, ep], stdin=subprocess.PIPE)
-        assert sub.stdout is not None and sub.stdout.readline().strip() == "ready"
-        time.sleep(0.5)
+        assert sub.stdout is not None and sub.stdout.readline().startswith("samples")
         sim = start([*ERGORIG, "sim", "run", "--config", str(sim_yaml), "--duration", "6",
                      "--truth-out", str(truth_path), "--json"])
         sim_out, sim_err = sim.communicate(timeout=120)
         assert sim.returncode == 0, sim_err
         assert json.loads(sim_out)["samples"] == 6000
-        time.sleep(1.0)
+        while True:     # readiness: the daemon's status says it has every sample
+            line = sub.stdout.readline()
+            assert line, "the subscriber stopped"
+            if line.startswith("samples") and int(line.split()[1]) >= 5999:
+                break
         daemon.send_signal(signal.SIGTERM)
         d_out, d_err = daemon.communicate(timeout=30)
         assert daemon.returncode == 0, d_err

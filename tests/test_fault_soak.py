@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks.fault_soak import EPISODE, RATE, run
+from ergorig.fault_soak import EPISODE, RATE, run
 from sim_hw.config import FAULT_KINDS
 
 

@@ -57,9 +57,14 @@ def test_live_view_streams_decimated_channels(tmp_path: Path):
         8.0, tmp_path, overrides={"zenoh": {"enabled": False},
                                   "live_view": {"enabled": True, "port": port}})))
     th.start()
-    time.sleep(1.5)
     want = {"/crank/torque", "/crank/cadence", "/load/t_eff", "/crank/residual"}
-    got = asyncio.run(_client(port, want, 5.0))
+    while True:                           # readiness: the live view accepts a client
+        assert th.is_alive(), "the virtual rig stopped before its live view listened"
+        try:
+            got = asyncio.run(_client(port, want, 5.0))
+            break
+        except OSError:
+            time.sleep(0.05)
     th.join(timeout=60)
     assert res["drops"] == 0                         # a viewer never costs a sample
     for t in want:

@@ -15,6 +15,7 @@ import zenoh
 from daq.config import ZenohConfig
 from daq.publisher import zenoh_config
 from ergorig.virtual_rig import run_virtual_rig
+from tests.helpers import wait_port
 
 _LIMITED = """
 import resource, signal, sys
@@ -53,7 +54,7 @@ def test_zenoh_peers_coming_and_going_do_not_disturb_acquisition(tmp_path: Path,
     th = threading.Thread(target=lambda: res.update(run_virtual_rig(8.0, tmp_path,
                                                                     zenoh_listen=[ep])))
     th.start()
-    time.sleep(1.0)
+    wait_port(free_port, th.is_alive)     # readiness: the daemon's endpoint listens
     got = 0
     for i in range(12):                     # twelve clients and peers, each for ~0.4 s
         mode = "client" if i % 2 else "peer"

@@ -169,8 +169,11 @@ def test_session_control_over_zenoh_under_the_control_acl(tmp_path: Path):
         log=lines.append, control=ctl, max_redos=0)))
     th.start()
     try:
-        time.sleep(1.0)
-        st = request(ep, "virtual", "session/status", {}, "operator", "op")
+        while True:     # readiness: the session answers, and waits for its start
+            st = request(ep, "virtual", "session/status", {}, "operator", "op")
+            if st["accepted"] and st["session"]["phase"] == "waiting":
+                break
+            time.sleep(0.05)
         assert st["accepted"] and st["session"]["phase"] == "waiting"
         assert request(ep, "virtual", "session/start", {}, "reader", "rd")["refused_by"] == "acl"
         assert request(ep, "virtual", "session/start", {}, "operator", "op")["accepted"]
