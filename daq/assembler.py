@@ -1,5 +1,7 @@
 """Assemble 1 kHz samples from encoder and pedal frames by sequence counter.
 
+Stage: assemble.  Thread ownership: the slice thread (``daq-slices``) only.
+
 Frames of one sample share a 16-bit ``Seq``.  The assembler unwraps it to an
 absolute sample index, tolerates reordering within ``window`` samples,
 counts duplicates and late frames, and emits samples strictly in order.  A

@@ -1,5 +1,7 @@
 """The pure frame codec, compiled from the one DBC file.
 
+Stage: decode.  Thread ownership: none (pure; its compiled tables are read-only).
+
 No I/O, no bus: bytes ↔ typed values.  It is shared by the acquisition
 daemon and the simulator.
 

@@ -1,5 +1,7 @@
 """Typed configuration of the acquisition daemon (``rig.yaml``).
 
+Stage: none (read once at start-up).  Thread ownership: immutable models.
+
 Loaded with :func:`contract.config.load_config`; environment overrides use
 the prefix ``ERGORIG_`` (``ERGORIG_ZENOH__LISTEN='[tcp/127.0.0.1:7448]'``).
 Every key is documented in ``docs/configuration.md``.

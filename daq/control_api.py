@@ -1,5 +1,8 @@
 """Control requests over Zenoh: ``ergorig/<rig>/control/<command>``.
 
+Stage: control (its input).  Thread ownership: handlers run on Zenoh's threads and
+reach the daemon only through its locked command methods.
+
 The daemon answers Zenoh *queries* (``get``) on a separate, authenticated
 session (:class:`daq.config.ControlApiConfig`).  Each request is validated;
 the reply is JSON ``{"accepted": bool, "reason": str, "control": {...}}``.

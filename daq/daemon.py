@@ -1,5 +1,11 @@
 """The 1 kHz acquisition daemon.
 
+Stages: receive (the receive loop's thread) → decode → assemble and validate →
+derive → detect faults → output (the slice thread, ``daq-slices``); control and
+status beside them.  Thread ownership: the receive thread owns the live path and
+the control frames; the slice thread owns everything else; values cross as
+slices through a bounded queue, and commands through ``_cmd_lock``.
+
 Receive loop: one ``recv`` per frame, nothing else per frame.  When
 publishing, each frame first goes to the low-latency
 :class:`~daq.livepath.LivePath`, which publishes a sample's torque and angle

@@ -1,5 +1,7 @@
 """Streaming derivations on assembled samples: angle, torque, cycles, residual.
 
+Stage: derive.  Thread ownership: the slice thread only.
+
 The equations live in :mod:`pipeline` (crank geometry, the residual); this
 module only keeps the state a stream needs between batches.
 """

@@ -1,5 +1,8 @@
 """The daemon's low-latency path: each complete sample published at once.
 
+Stages: decode, assemble and validate, derive and output, per frame.  Thread
+ownership: the receive thread only (its own instances of the shared rules).
+
 The vectorised path (:meth:`daq.daemon.Daemon.process`) has a fixed cost of
 a few hundred µs per call, whatever the batch size, so the daemon runs it on
 slices of ``slice_s`` (100 ms).  That would add up to 100 ms of latency to the

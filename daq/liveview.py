@@ -1,5 +1,8 @@
 """The operator's live view: a Foxglove WebSocket server (foxglove-sdk).
 
+Stage: output (a sink of the slice thread).  Thread ownership: fed by the slice
+thread; the SDK's server runs on its own threads.
+
 Open Foxglove, *Open connection* → ``ws://127.0.0.1:8765``, and load
 ``deploy/foxglove/ergorig-live.json`` (plots of torque, residual, cadence
 and T_Eff).  The server binds 127.0.0.1 by default.

@@ -1,5 +1,8 @@
 """Zenoh publishing of derived signals.
 
+Stage: output.  Thread ownership: called from the slice thread (batches) and the
+receive thread (``crank/sample``); each topic's publisher is declared once.
+
 Defaults are loopback-only and multicast scouting is off (the default
 scouting group leaves the machine).  Payloads are JSON, encoding
 ``application/json``: a batch ``{"seq": [...], "t": [...], "value": [...]}``

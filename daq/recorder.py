@@ -1,5 +1,8 @@
 """MCAP recording, off the receive loop.
 
+Stage: output.  Thread ownership: the slice thread hands batches over; the
+recorder's own writer thread owns the file.
+
 * Every raw CAN frame goes to ``/can/frames``, in columnar messages of one
   processing slice each (≈ 50 ms: equal-length arrays ``timestamp``, ``id``,
   ``data``...), which keeps the recorder's per-message cost off 3,140 frames

@@ -1,6 +1,8 @@
 """Sample validation shared by the live path and the slice path: encoder
 glitches and stuck force channels.
 
+Stage: assemble and validate.
+
 Thread ownership: none of its own.  Each path (the receive thread's
 :class:`daq.livepath.LivePath`, the slice thread's
 :class:`daq.daemon.Daemon`) holds its own instance; both see the same
