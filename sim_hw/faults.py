@@ -57,11 +57,15 @@ class FaultInjector:
                 k += 1
             t = k * self.dt
             ms = [m]
+            trace = self.trace
             for f in self.faults:
+                if trace is None:
+                    ms = [x for y in ms for x in self._one(f, y, k, t)]
+                    continue
                 before = sum(self.injected.values())
                 ms = [x for y in ms for x in self._one(f, y, k, t)]
-                if self.trace is not None and sum(self.injected.values()) != before:
-                    self.trace.append((f.kind, k, m.arbitration_id))
+                if sum(self.injected.values()) != before:
+                    trace.append((f.kind, k, m.arbitration_id))
             out.extend(ms)
             # Frames held back for reordering go out after the next sample's frames.
             while self._held and self._held[0][0] <= k and m.arbitration_id == C.PEDAL_L:
