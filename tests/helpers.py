@@ -80,3 +80,51 @@ def wait_port(port: int, alive: Any = lambda: True) -> None:
             if s.connect_ex(("127.0.0.1", port)) == 0:
                 return
         time.sleep(0.05)
+
+
+class Processes:
+    """Processes a test starts (text pipes, unbuffered), each stopped and reaped on
+    exit: terminated, killed if it will not go, its pipes closed."""
+
+    def __init__(self, cwd: Path):
+        import os
+
+        self.cwd = cwd
+        self.env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        self.procs: list[Any] = []
+
+    def start(self, args: list[str], stdin: int | None = None) -> Any:
+        import subprocess
+
+        p = subprocess.Popen(args, stdin=stdin, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True, env=self.env, cwd=self.cwd)
+        self.procs.append(p)
+        return p
+
+    def __enter__(self) -> Processes:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        import subprocess
+
+        for p in self.procs:
+            if p.poll() is None:
+                p.terminate()
+                try:
+                    p.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+            for f in (p.stdout, p.stderr):
+                if f:
+                    f.close()
+
+
+def until_samples(sub: Any, n: int) -> None:
+    """Read a subscriber's ``samples N`` lines (from the daemon's status) until N ≥ n:
+    readiness for stopping the daemon with every sample in."""
+    while True:
+        line = sub.stdout.readline()
+        assert line, "the subscriber stopped"
+        if line.startswith("samples") and int(line.split()[1]) >= n:
+            return

@@ -4,7 +4,6 @@ subscriber, each its own process, all on loopback."""
 from __future__ import annotations
 
 import json
-import os
 import signal
 import socket
 import subprocess
@@ -18,7 +17,7 @@ import yaml
 
 from ergorig.virtual_rig import load_sim_config, write_virtual_calibration
 from pipeline import cycles as cy
-from tests.helpers import mcap_channel, wait_port
+from tests.helpers import Processes, mcap_channel, until_samples, wait_port
 
 pytestmark = [pytest.mark.crossprocess, pytest.mark.timeout(300)]
 ERGORIG = [sys.executable, "-m", "ergorig.main"]
@@ -76,16 +75,8 @@ def test_sim_daemon_and_subscriber_in_separate_processes(tmp_path: Path):
                                         "sensors": {"force_noise_N": 0.0},
                                         "bus": {"interface": "remote", "channel": ws}}))
     truth_path = tmp_path / "truth.npz"
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    procs: list[subprocess.Popen] = []
-
-    def start(args: list[str], stdin: int | None = None) -> subprocess.Popen:
-        p = subprocess.Popen(args, stdin=stdin, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                             text=True, env=env, cwd=tmp_path)
-        procs.append(p)
-        return p
-
-    try:
+    with Processes(tmp_path) as procs:
+        start = procs.start
         start([*ERGORIG, "bus-server", "--port", str(bus_port)])
         wait_port(bus_port)
         daemon = start([*ERGORIG, "daq", "run", "--config", str(rig_yaml), "--json"])
@@ -97,27 +88,11 @@ def test_sim_daemon_and_subscriber_in_separate_processes(tmp_path: Path):
         sim_out, sim_err = sim.communicate(timeout=120)
         assert sim.returncode == 0, sim_err
         assert json.loads(sim_out)["samples"] == 6000
-        while True:     # readiness: the daemon's status says it has every sample
-            line = sub.stdout.readline()
-            assert line, "the subscriber stopped"
-            if line.startswith("samples") and int(line.split()[1]) >= 5999:
-                break
+        until_samples(sub, 5999)    # readiness: the daemon's status says it has every sample
         daemon.send_signal(signal.SIGTERM)
         d_out, d_err = daemon.communicate(timeout=30)
         assert daemon.returncode == 0, d_err
         sub_out, _ = sub.communicate(input="", timeout=30)
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                p.terminate()
-                try:
-                    p.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
-            for f in (p.stdout, p.stderr):
-                if f:
-                    f.close()
     summary = json.loads(d_out)
     assert summary["samples"] == 6000 and summary["drops"] == 0
     assert summary["counters"]["bad_checksum"] == 0

@@ -9,7 +9,6 @@ Zenoh subscriber in theirs: the live ``crank/sample`` and the batched
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -24,7 +23,7 @@ from mcap.reader import make_reader
 from daq.assembler import ENC, PL, PR, SampleAssembler
 from daq.sequence import NODE_NAMES, SeqClock
 from ergorig.virtual_rig import load_sim_config, write_virtual_calibration
-from tests.helpers import wait_port
+from tests.helpers import Processes, until_samples, wait_port
 
 DT = 0.001
 
@@ -180,7 +179,6 @@ SUBSCRIBER = textwrap.dedent("""
     with zenoh.open(conf) as s:
         subs = [s.declare_subscriber(f"ergorig/{rig}/" + t, cb)
                 for t in ("crank/sample", "crank/angle", "status")]
-        print("ready", flush=True)
         sys.stdin.read()   # until the test closes our stdin
         for sub in subs:
             sub.undeclare()
@@ -216,47 +214,24 @@ def test_lying_counters_and_an_outage_from_another_process(tmp_path: Path, free_
             {"kind": "seq_reset", "node": "pedal_r", "at_s": 2.5},
             {"kind": "encoder_glitch", "probability": 0.002},
             {"kind": "extended_spoof", "probability": 0.002}]}}))
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    procs: list[subprocess.Popen] = []
-
-    def start(args: list[str], stdin: int | None = None) -> subprocess.Popen:
-        p = subprocess.Popen(args, stdin=stdin, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                             text=True, env=env, cwd=tmp_path)
-        procs.append(p)
-        return p
-
-    try:
+    with Processes(tmp_path) as procs:
+        start = procs.start
         start([*ERGORIG, "bus-server", "--port", str(bus_port)])
         wait_port(bus_port)
         daemon = start([*ERGORIG, "daq", "run", "--config", str(rig_yaml), "--json"])
         wait_port(free_port)
         sub = start([sys.executable, "-c", SUBSCRIBER, ep, "seqrig"], stdin=subprocess.PIPE)
-        assert sub.stdout is not None and sub.stdout.readline().strip() == "ready"
+        # Readiness: the daemon's first status reached the subscriber.
+        assert sub.stdout is not None and sub.stdout.readline().startswith("samples")
         sim = start([*ERGORIG, "sim", "run", "--config", str(sim_yaml), "--duration", "7",
                      "--json"])
         sim_out, sim_err = sim.communicate()
         assert sim.returncode == 0, sim_err
-        while True:     # readiness: the daemon's status says it has every sample
-            line = sub.stdout.readline()
-            assert line, "the subscriber stopped"
-            if line.startswith("samples") and int(line.split()[1]) >= 6998:
-                break
+        until_samples(sub, 6998)    # readiness: the daemon's status says it has every sample
         daemon.send_signal(signal.SIGTERM)
         d_out, d_err = daemon.communicate()
         assert daemon.returncode == 0, d_err
         sub_out, _ = sub.communicate(input="")
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                p.terminate()
-                try:
-                    p.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
-            for f in (p.stdout, p.stderr):
-                if f:
-                    f.close()
     summary = json.loads(d_out)
     c = summary["counters"]
     jumped = json.loads(sim_out)["injected"]["seq_jump"]
