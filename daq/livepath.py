@@ -99,13 +99,21 @@ class LivePath:
         vals = dec(m.data)
         if vals is None:                    # wrong length or checksum: the slice path counts it
             return
-        t_rx = arrival(m, time.time() if t_recv is None else t_recv)
         # The slice path's sequence rule, in this thread's own instance: an outlier
         # counter is held and dropped, a reset node re-indexed, on both paths alike.
-        for a, (jj, vv, tt) in self.seq.feed(_KIND[j], int(vals[0]), (j, vals, t_rx)):
-            self._place(a, jj, vv, tt)
+        kind = _KIND[j]
+        a = self.seq.index(kind, vals[0])
+        if a is not None:                   # the usual frame, in one step
+            self._place(a, j, vals, m, t_recv)
+            return
+        t_rx = arrival(m, time.time() if t_recv is None else t_recv)
+        for a, (jj, vv, tt) in self.seq.feed(kind, int(vals[0]), (j, vals, t_rx)):
+            self._place(a, jj, vv, None, tt)
 
-    def _place(self, a: int, j: int, vals: Any, t_rx: float) -> None:
+    def _place(self, a: int, j: int, vals: Any, m: can.Message | None, t: float | None
+               ) -> None:
+        """Frame ``j`` of sample ``a``; ``t`` is when it was received (``m`` given) or
+        its arrival time already worked out (a held frame, ``m`` None)."""
         if self.index0 is None:
             self.index0 = a
         if self.newest is None or a > self.newest:
@@ -115,6 +123,8 @@ class LivePath:
             if a in self._done:
                 return                      # a duplicate of a sample already out
             # Only a sample's first frame needs the time.
+            t_rx = (arrival(m, time.time() if t is None else t) if m is not None
+                    else float(t))  # type: ignore[arg-type]
             slot = self.pending[a] = [None, None, None, t_rx]
             if len(self.pending) > _KEEP:   # waited too long: the slice path has it
                 del self.pending[min(self.pending)]

@@ -68,6 +68,25 @@ class SeqClock:
         self.outliers = 0
         self.realigned = {name: 0 for name in NODE_NAMES.values()}
         self.events: list[SeqEvent] = []     # for the owner to drain
+        self._pair = {k: tuple(m for kk, m in self.nodes.items() if kk != k) for k in NODE_NAMES}
+
+    # ------------------------------------------------------ per frame, usual case
+    def index(self, kind: int, seq: int) -> int | None:
+        """The usual frame in one step: one that continues its node's sequence gets its
+        index; None means it needs :meth:`feed` (a suspect, or the node's first)."""
+        n = self.nodes[kind]
+        lr = n.last_raw
+        if lr is None or n.runs:
+            return None
+        d = ((seq - lr + 32768) & 0xFFFF) - 32768
+        if d > self.window or d < -self.window:
+            return None
+        a = lr + d + n.offset
+        if d >= 0:
+            n.last_raw, n.last_abs = lr + d, a
+            o1, o2 = self._pair[kind]
+            n.leads = a > o1.last_abs and a > o2.last_abs
+        return a
 
     # ------------------------------------------------------------- per frame
     def feed(self, kind: int, seq: int, item: Any = None) -> list[tuple[int, Any]]:
@@ -132,9 +151,8 @@ class SeqClock:
         a = raw + n.offset
         if n.last_raw is None or raw >= n.last_raw:
             n.last_raw, n.last_abs = raw, a
-            others = self._others(kind)
-            if others:
-                n.leads = max(m.last_abs for m in others) < a
+            o1, o2 = self._pair[kind]     # (a node not heard from has last_abs -1)
+            n.leads = a > o1.last_abs and a > o2.last_abs
         return a, item
 
     def _outliers(self, kind: int, runs: list[list[tuple[int, int, Any]]] | None = None
