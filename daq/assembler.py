@@ -135,7 +135,7 @@ class SampleAssembler:
                 r = int(row[j])
                 item = (tuple(v[r] for v in p[2]), float(p[3][r]))
                 for a, it in clock.feed(kind, int(seqs[j]), item):
-                    got.setdefault(kind, []).append((a, it))
+                    got[kind].append((a, it))
             for kind, placed in got.items():
                 if not placed:
                     continue

@@ -79,7 +79,6 @@ class LivePath:
                 (C.PEDAL_R, ("Seq", "ForceNormal", "ForceTangential", "Status")),
                 (C.PEDAL_L, ("Seq", "ForceNormal", "ForceTangential", "Status"))))}
         self.pending: dict[int, list[Any]] = {}
-        self.newest: int | None = None
         self.index0: int | None = None
         self._done: set[int] = set()   # recent samples already out (duplicates are ignored)
         self.samples = 0
@@ -116,8 +115,6 @@ class LivePath:
         its arrival time already worked out (a held frame, ``m`` None)."""
         if self.index0 is None:
             self.index0 = a
-        if self.newest is None or a > self.newest:
-            self.newest = a
         slot = self.pending.get(a)
         if slot is None:
             if a in self._done:

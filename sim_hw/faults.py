@@ -26,7 +26,7 @@ _NODE = {"encoder": 0x701, "pedal_r": 0x702, "pedal_l": 0x703, "brake": 0x704}
 _CHAN = {"pedal_r": C.PEDAL_R, "pedal_l": C.PEDAL_L}
 # The faults that decode a frame and encode it again with a valid checksum.
 _REENCODES = {"stuck", "saturate", "encoder_glitch", "pot_disconnect", "seq_jump", "seq_reset"}
-_DATA_OF = {"encoder": C.ENCODER, **_CHAN, "brake": -1}
+_DATA_OF = {"encoder": C.ENCODER, **_CHAN}   # the nodes whose frames carry the Seq
 
 
 class FaultInjector:
@@ -154,12 +154,12 @@ class FaultInjector:
                 self._hb_episodes.add(id(f))
                 self.injected[kind] += 1      # one episode
             return []
-        if kind == "seq_jump" and fid == _DATA_OF[f.node] and r.random() < f.probability:
+        if kind == "seq_jump" and fid == _DATA_OF.get(f.node) and r.random() < f.probability:
             v = self.codec.decode(fid, bytes(m.data))
             self.injected[kind] += 1
             self.affected.add(k)              # that frame cannot be placed: its sample misses it
             return [self._reencode(m, v, {"Seq": (int(v["Seq"]) + f.seq_offset) & 0xFFFF})]
-        if kind == "seq_reset" and fid == _DATA_OF[f.node] and t >= f.at_s:
+        if kind == "seq_reset" and fid == _DATA_OF.get(f.node) and t >= f.at_s:
             v = self.codec.decode(fid, bytes(m.data))
             if id(f) not in self._reset_at:   # the node restarts at 0: one episode
                 self._reset_at[id(f)] = int(v["Seq"])
