@@ -447,13 +447,16 @@ class Daemon:
                 parts.append((kind, vals["Seq"], tuple(vals[f].astype(float) for f in _FIELDS_OF[fid]), fts,
                               np.flatnonzero(good_len)[valid]))
             else:
-                others.append((fid, vals, fts))
+                others.append((fid, vals, fts, np.flatnonzero(good_len)[valid]))
             self._yield()
         # The samples first: a heartbeat or pot frame is then judged on this slice's
-        # data clock, not the last one's.
+        # data clock, not the last one's.  A frame's place on it is interpolated by its
+        # position in the slice (frames of the nodes are interleaved sample by sample).
+        before = max(self.asm.newest, 0)
         self.asm.add_frames(parts)
-        for fid, vals, fts in others:
-            self._dispatch(fid, vals, fts)
+        after = max(self.asm.newest, 0)
+        for fid, vals, fts, pos in others:
+            self._dispatch(fid, vals, fts, (before + (after - before) * pos / n) * self.dt)
         self._seq_events()
         self._emit(self.asm.pop_ready())
 
@@ -494,7 +497,8 @@ class Daemon:
         self.event("bus_outage", duration_s=round(dt_s, 4), samples=k - 1)
         return True
 
-    def _dispatch(self, fid: int, v: dict[str, np.ndarray], ts: np.ndarray) -> None:
+    def _dispatch(self, fid: int, v: dict[str, np.ndarray], ts: np.ndarray,
+                  data_t: np.ndarray | None = None) -> None:
         if len(ts) == 0:
             return
         k = self.n.by_kind
@@ -503,7 +507,19 @@ class Daemon:
             self._pot(v, ts)
         elif fid in C.HEARTBEATS:
             k["heartbeat"] += len(ts)
-            self.last_hb[fid] = (self.clock(), self._data_now())
+            name = C.HEARTBEATS[fid]
+            seen = self.last_hb.get(fid)
+            d = data_t if data_t is not None else np.full(len(ts), self._data_now())
+            if seen is not None and fid not in self.hb_lost:
+                # A silence longer than the timeout by the data's clock, begun and ended
+                # within what this slice brought (a large slice, a loaded machine), is
+                # a loss all the same.
+                gaps = np.diff(np.concatenate([[seen[1]], d]))
+                if (gaps > self.cfg.heartbeat_timeout_s).any():
+                    self.hb_lost.add(fid)
+                    self.n.heartbeat_lost[name] += 1
+                    self.event("heartbeat_lost", node=name)
+            self.last_hb[fid] = (self.clock(), float(d[-1]))
             if fid in self.hb_lost:
                 self.hb_lost.discard(fid)
                 self.event("heartbeat_restored", node=C.HEARTBEATS[fid])
