@@ -46,6 +46,7 @@ class Stream:
     schema: dict[str, Any]
     fields: dict[str, str] = field(default_factory=dict)
     flags: tuple[str, ...] = ()     # which FLAGS can be set on it
+    live: bool = False    # published sample by sample by the daemon's low-latency path
 
     @property
     def topic(self) -> str:

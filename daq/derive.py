@@ -1,19 +1,25 @@
-"""Streaming derivations on assembled samples: angle, torque, cycles, residual.
+"""Streaming derivations on validated samples: angle, torque, cycles, residual, T_Eff.
 
-Stage: derive.  Thread ownership: the slice thread only.
+Stage: derive.  Thread ownership: the slice thread only (the live path keeps
+its own per-sample derivation of torque and angle through the same
+:func:`pipeline.crank.crank_torque`).
 
-The equations live in :mod:`pipeline` (crank geometry, the residual); this
-module only keeps the state a stream needs between batches.
+The equations live in :mod:`pipeline` (crank geometry, the residual, the
+potentiometer curve); this module only keeps the state a stream needs between
+batches: :class:`CrankDerive` turns a validated batch into a
+:class:`CrankBatch` with the cycles it completed, :class:`LoadDerive` turns
+potentiometer frames into T_Eff.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 
+from contract.streams import FLAG_SATURATED
 from pipeline import cycles as cy
 from pipeline.crank import crank_torque
 
@@ -128,3 +134,90 @@ class CycleTracker:
             keep = cycles[-1].i1 - 1   # the sample before the last TDC opens the next cycle
             self.idx, self.t, self.th = self.idx[keep:], self.t[keep:], self.th[keep:]
         return out
+
+
+@dataclass
+class CrankBatch:
+    """One batch of samples, derived: the session's index and time, crank torque
+    (N·m) and angle (deg from TDC, [0, 360)), flags, the tared pedal fields, and the
+    cycles it completed."""
+
+    idx: np.ndarray
+    t: np.ndarray
+    torque: np.ndarray
+    angle_deg: np.ndarray
+    flags: np.ndarray
+    values: dict[str, np.ndarray]
+    cycles: list[Cycle] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.idx)
+
+    @property
+    def saturated(self) -> int:
+        return int(((self.flags & FLAG_SATURATED) != 0).sum())
+
+
+@dataclass(frozen=True)
+class Cycle:
+    """A completed cycle on the session's index and clock."""
+
+    k: int
+    idx: np.ndarray
+    t: np.ndarray
+    t1: float
+    residual_deg: np.ndarray
+    cadence_rpm: float
+    gaps: int
+
+
+class CrankDerive:
+    def __init__(self, crank_length: float, dt: float, tdc_offset_deg: float):
+        self.L = crank_length
+        self.dt = dt
+        self.unwrap = AngleUnwrapper(tdc_offset_deg)
+        self.tracker = CycleTracker()
+
+    def derive(self, index: np.ndarray, idx: np.ndarray, values: dict[str, np.ndarray],
+               flags: np.ndarray) -> CrankBatch:
+        """``index`` absolute, ``idx`` on the session (they differ by a constant)."""
+        theta = self.unwrap(values["crank_deg"])
+        torque = torque_of(values, self.L)
+        angle = np.degrees(np.mod(theta, TWO_PI))
+        base = int(index[0] - idx[0]) if len(idx) else 0
+        cycles = [Cycle(c.k, c.index - base, c.t - base * self.dt, c.t1 - base * self.dt,
+                        np.degrees(c.residual), c.cadence_rpm, c.gaps)
+                  for c in self.tracker.feed(index, index * self.dt, theta)]
+        return CrankBatch(idx, idx * self.dt, torque, angle, flags, values, cycles)
+
+
+# A connected potentiometer reads inside this; below it floats low, above it is shorted.
+POT_CONNECTED_V = (0.02, 6.5)
+
+
+@dataclass
+class LoadBatch:
+    idx: np.ndarray
+    t: np.ndarray
+    t_eff: np.ndarray      # N·m; NaN where unknown
+    volts: np.ndarray      # NaN where out of range
+
+
+class LoadDerive:
+    """Potentiometer frames → T_Eff through the calibration, at the last cycle's speed."""
+
+    def __init__(self, cal: TEffCalibration | None, dt: float):
+        self.cal = cal
+        self.dt = dt
+        self.out_of_range = 0
+
+    def derive(self, idx: np.ndarray, volts: np.ndarray, omega: float) -> LoadBatch:
+        bad = (volts < POT_CONNECTED_V[0]) | (volts > POT_CONNECTED_V[1])
+        if bad.any():
+            self.out_of_range += int(bad.sum())
+            volts = np.where(bad, np.nan, volts)
+        # Before the first whole cycle the speed is unknown (NaN): a curve with a
+        # cadence term then gives NaN, one without gives T_Eff at once.
+        t_eff = (self.cal.t_eff(volts, np.full(len(volts), omega)) if self.cal is not None
+                 else np.full(len(volts), np.nan))
+        return LoadBatch(idx, idx * self.dt, t_eff, volts)

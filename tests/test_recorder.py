@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 
-from daq.daemon import _payload_matrix
+from daq.decode import payload_matrix as _payload_matrix
 from daq.recorder import Columns, Recorder, _rows
 
 floats = st.floats(allow_nan=True, allow_infinity=False, width=64)

@@ -47,13 +47,13 @@ def _progress_printer(enabled: bool) -> Any:
 
     def show(t: float, total: float, daemon: Any) -> None:
         # Once a second, and the end once: no line before there is something to show.
-        if finished[0] or (t - last[0] < 1.0 and t < total) or not daemon.torque_n:
+        if finished[0] or (t - last[0] < 1.0 and t < total) or not daemon.tally.torque_n:
             return
         last[0] = t
         finished[0] = t >= total
-        st = daemon.n
-        cad = f"{daemon.cadences[-1]:5.1f}" if daemon.cadences else "  -  "
-        tq = daemon.torque_sum / daemon.torque_n
+        st = daemon.tally
+        cad = f"{daemon.tally.cadences[-1]:5.1f}" if daemon.tally.cadences else "  -  "
+        tq = st.torque_sum / st.torque_n
         console.print(f"[{t:5.1f}/{total:.0f} s] samples {st.samples:7d}  cadence {cad} rpm  "
                       f"mean torque {tq:5.1f} N·m  drops {daemon.asm.counts.dropped_samples}",
                       highlight=False)

@@ -1,0 +1,240 @@
+"""The daemon's decode stage: one slice of raw frames → counted, decoded batches.
+
+Stage: decode.  Thread ownership: the slice thread only.
+
+Per slice: the frames' timestamps are repaired onto the log clock (an adapter
+clock that jumps is counted and smoothed over; a silence that the encoder's
+sample counter shows too is a bus outage, and stays); error, extended
+(29-bit) and remote frames are counted and never decoded; the rest is grouped
+by id and decoded in one vectorised call per id, bad DLCs, checksums and
+unknown ids counted.  The result is a :class:`Decoded` batch: the raw frames
+for the recorder, the data frames for the assembler, the other frames
+(potentiometer, heartbeats) with their places in the slice, and the events.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+import numpy as np
+
+from contract.errors import ProtocolError
+from daq import codec as C
+from daq.assembler import ENC, PL, PR
+from daq.recorder import Frames
+
+# A silence of the whole bus at least this long, which the sample counter shows too,
+# is an outage (counted, an event); a shorter one is only the samples it lost.
+OUTAGE_MIN_S = 0.1
+
+# The data frames' node in the assembler, and the fields it takes from each.
+KIND_OF = {C.ENCODER: ENC, C.PEDAL_R: PR, C.PEDAL_L: PL}
+NAME_OF = {C.ENCODER: "encoder", C.PEDAL_R: "pedal_r", C.PEDAL_L: "pedal_l"}
+FIELDS_OF = {C.ENCODER: ("CrankAngle", "PedalAngleR", "PedalAngleL"),
+             C.PEDAL_R: ("ForceNormal", "ForceTangential", "Status"),
+             C.PEDAL_L: ("ForceNormal", "ForceTangential", "Status")}
+
+#: A data frame group for the assembler: (node, Seq, fields, timestamps, places in slice).
+DataPart = tuple[int, np.ndarray, tuple[np.ndarray, ...], np.ndarray, np.ndarray]
+#: Any other frame group: (id, decoded fields, timestamps, places in slice).
+OtherPart = tuple[int, dict[str, np.ndarray], np.ndarray, np.ndarray]
+
+
+@dataclass
+class FrameCounts:
+    frames: int = 0
+    by_kind: dict[str, int] = field(default_factory=lambda: {
+        "encoder": 0, "pedal_r": 0, "pedal_l": 0, "brake_pot": 0, "heartbeat": 0, "other": 0})
+    unknown_id: int = 0
+    bad_dlc: int = 0
+    bad_checksum: int = 0
+    error_frames: int = 0
+    extended_frames: int = 0      # 29-bit ids: never data here, whatever their number
+    remote_frames: int = 0        # RTR: no payload to decode
+    timestamp_jumps: int = 0
+    bus_outages: int = 0
+
+
+@dataclass
+class Decoded:
+    """One slice, decoded."""
+
+    n: int
+    raw: Frames                       # every frame, for /can/frames
+    data: list[DataPart]              # encoder and pedal frames
+    others: list[OtherPart]           # potentiometer, heartbeats, the rest
+    events: list[tuple[str, dict[str, Any]]] = field(default_factory=list)
+
+
+class LogClock:
+    """The session's log-time base: adapter timestamps and sample times → ns."""
+
+    def __init__(self) -> None:
+        self.t0_ns: int | None = None
+        self.ts0: float | None = None
+
+    def start(self, ts0: float) -> None:
+        if self.ts0 is None:
+            self.ts0 = ts0
+            self.t0_ns = time.time_ns()
+
+    def of_t(self, t: np.ndarray) -> np.ndarray:
+        """Log times of session times ``t`` (s since the first sample)."""
+        base = self.t0_ns if self.t0_ns is not None else time.time_ns()
+        return base + np.rint(np.asarray(t) * 1e9).astype(np.int64)
+
+    def of_ts(self, ts: np.ndarray) -> np.ndarray:
+        """Log times of (repaired) adapter timestamps."""
+        base = self.t0_ns if self.t0_ns is not None else time.time_ns()
+        ts0 = self.ts0 if self.ts0 is not None else float(ts[0])
+        return base + np.rint((ts - ts0) * 1e9).astype(np.int64)
+
+
+def payload_matrix(datas: list[bytes], dlc: np.ndarray) -> np.ndarray:
+    """The payloads as an ``(N, 8)`` uint8 matrix, zero-padded: joined per length in C
+    rather than padded frame by frame."""
+    n = len(datas)
+    if bool((dlc == 8).all()):
+        return np.frombuffer(b"".join(datas), dtype=np.uint8).reshape(n, 8)
+    mat = np.zeros((n, 8), dtype=np.uint8)
+    for length in sorted(set(dlc.tolist())):
+        if length == 0:
+            continue
+        sel = dlc == length
+        rows = np.frombuffer(b"".join(itertools.compress(datas, sel.tolist())),
+                             dtype=np.uint8).reshape(-1, length)
+        w = min(length, 8)
+        mat[sel, :w] = rows[:, :w]
+    return mat
+
+
+class FrameDecoder:
+    """Slices of frames → :class:`Decoded`; owns the frame counters and the log clock."""
+
+    def __init__(self, codec: C.Codec, dt: float, clock: LogClock,
+                 pause: Callable[[], None] = lambda: None):
+        self.codec = codec
+        self.dt = dt
+        self.clock = clock
+        self.pause = pause              # hands the GIL over between pieces of work
+        self.n = FrameCounts()
+        self._last_ts: float | None = None
+        self._ts_corr: Any = 0.0
+        self._last_enc: tuple[int, float] | None = None   # (Seq, ts) of the last encoder frame
+
+    def decode(self, msgs: Sequence[can.Message]) -> Decoded:
+        n = len(msgs)
+        self.n.frames += n
+        ids = np.fromiter((m.arbitration_id for m in msgs), dtype=np.int64, count=n)
+        ts = np.fromiter((m.timestamp for m in msgs), dtype=np.float64, count=n)
+        datas = [bytes(m.data) for m in msgs]
+        dlc = np.fromiter((len(d) for d in datas), dtype=np.int64, count=n)
+        err = np.fromiter((m.is_error_frame for m in msgs), dtype=bool, count=n)
+        ext_all = [m.is_extended_id for m in msgs]
+        events: list[tuple[str, dict[str, Any]]] = []
+        ts_log = self._repair(msgs, ts, events)
+        raw = Frames(ts, ids.tolist(), ext_all, datas, err.tolist(), self.clock.of_ts(ts_log))
+        # Our DBC has 11-bit data frames only: an extended frame whose 29-bit id
+        # equals one of ours (a spoof, or another network's traffic) and a remote
+        # frame are counted on their own and never decoded.
+        ext = np.array(ext_all, dtype=bool) & ~err
+        rtr = np.fromiter((m.is_remote_frame for m in msgs), dtype=bool, count=n) & ~err & ~ext
+        self.n.error_frames += int(err.sum())
+        self.n.extended_frames += int(ext.sum())
+        self.n.remote_frames += int(rtr.sum())
+        mat = payload_matrix(datas, dlc)
+        self.pause()
+        ok = ~err & ~ext & ~rtr
+        data: list[DataPart] = []
+        others: list[OtherPart] = []
+        for fid in sorted(set(ids[ok].tolist())):
+            sel = ok & (ids == fid)
+            lay = self.codec.layouts.get(fid)
+            if lay is None:
+                self.n.unknown_id += int(sel.sum())
+                continue
+            good_len = sel & (dlc == lay.dlc)
+            self.n.bad_dlc += int(sel.sum() - good_len.sum())
+            if not good_len.any():
+                continue
+            vals, valid = self.codec.decode_batch(fid, mat[good_len, : lay.dlc])
+            self.n.bad_checksum += int((~valid).sum())
+            if not valid.all():
+                vals = {k: v[valid] for k, v in vals.items()}
+            fts = ts[good_len][valid]
+            pos = np.flatnonzero(good_len)[valid]
+            kind = KIND_OF.get(fid)
+            if kind is not None:
+                self.n.by_kind[NAME_OF[fid]] += len(fts)
+                data.append((kind, vals["Seq"],
+                             tuple(vals[f].astype(float) for f in FIELDS_OF[fid]), fts, pos))
+            else:
+                self.n.by_kind["brake_pot" if fid == C.BRAKE_POT else
+                               "heartbeat" if fid in C.HEARTBEATS else "other"] += len(fts)
+                others.append((fid, vals, fts, pos))
+            self.pause()
+        return Decoded(n, raw, data, others, events)
+
+    # ------------------------------------------------------------ the log clock
+    def _repair(self, msgs: Sequence[can.Message], ts: np.ndarray,
+                events: list[tuple[str, dict[str, Any]]]) -> np.ndarray:
+        """Adapter timestamps → log timestamps.  A clock that jumps is counted and the
+        log times carry on smoothly; a gap that the sample counter shows too is an
+        outage, not a jump: it stays."""
+        if self._last_ts is None:
+            self.clock.start(float(ts[0]))
+            self._last_ts = float(ts[0])
+        d = np.diff(np.concatenate([[self._last_ts], ts]))
+        jumps = (d > 1.0) | (d < -0.1)
+        self._last_ts = float(ts[-1])
+        gaps = d > OUTAGE_MIN_S
+        if gaps.any():
+            for j in np.flatnonzero(gaps).tolist():
+                if self._is_outage(msgs, j, events):
+                    jumps[j] = False
+        self._last_enc = self._enc_before(msgs, len(msgs)) or self._last_enc
+        if jumps.any():
+            self.n.timestamp_jumps += int(jumps.sum())
+            self._ts_corr = self._ts_corr + np.cumsum(np.where(jumps, d, 0.0))
+            ts_log = ts - self._ts_corr
+            self._ts_corr = float(self._ts_corr[-1])
+            return ts_log
+        return ts - self._ts_corr
+
+    def _enc_at(self, m: can.Message) -> tuple[int, float] | None:
+        """The sample counter and time of a valid encoder frame."""
+        if m.arbitration_id != C.ENCODER or m.is_extended_id or m.is_remote_frame \
+                or m.is_error_frame:
+            return None
+        try:
+            return int(self.codec.decode(C.ENCODER, bytes(m.data))["Seq"]), float(m.timestamp)
+        except ProtocolError:
+            return None
+
+    def _enc_before(self, msgs: Sequence[can.Message], j: int) -> tuple[int, float] | None:
+        for i in range(j - 1, max(j - 16, 0) - 1, -1):
+            e = self._enc_at(msgs[i])
+            if e is not None:
+                return e
+        return None
+
+    def _is_outage(self, msgs: Sequence[can.Message], j: int,
+                   events: list[tuple[str, dict[str, Any]]]) -> bool:
+        """Whether a forward timestamp gap before frame ``j`` is the bus falling silent:
+        the sample counter advanced by as much.  Counted, and said as an event."""
+        before = self._enc_before(msgs, j) or self._last_enc
+        after = next((e for e in map(self._enc_at, msgs[j:j + 16]) if e is not None), None)
+        if before is None or after is None:
+            return False
+        dt_s = after[1] - before[1]
+        k = round(dt_s / self.dt)
+        if abs(((k - (after[0] - before[0])) + 32768) % 65536 - 32768) > 2 + 0.01 * k:
+            return False
+        self.n.bus_outages += 1
+        events.append(("bus_outage", {"duration_s": round(dt_s, 4), "samples": k - 1}))
+        return True

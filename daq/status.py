@@ -1,0 +1,77 @@
+"""The daemon's status part: what it has seen, as counters, a status and a summary.
+
+Part: status (beside the stages).  Thread ownership: the slice thread feeds it
+the derived batches (:meth:`Tally.samples`, :meth:`Tally.load`) and builds
+the status from the stages' own counters; the summary is read once the
+threads have stopped.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from daq.derive import CrankBatch, LoadBatch
+
+
+@dataclass
+class Tally:
+    """The accumulators of the derived streams."""
+
+    samples: int = 0
+    saturated_samples: int = 0
+    torque_sum: float = 0.0
+    torque_n: int = 0
+    cycles: int = 0
+    cycles_with_gaps: int = 0
+    cadences: list[float] = field(default_factory=list)
+    res_min: float = math.inf
+    res_max: float = -math.inf
+    t_eff_last: float = math.nan
+
+    def crank(self, b: CrankBatch) -> None:
+        self.samples += len(b)
+        self.saturated_samples += b.saturated
+        good = np.isfinite(b.torque)
+        self.torque_sum += float(b.torque[good].sum())
+        self.torque_n += int(good.sum())
+        for c in b.cycles:
+            self.cycles += 1
+            self.cycles_with_gaps += bool(c.gaps)
+            self.cadences.append(c.cadence_rpm)
+            if len(c.residual_deg):
+                self.res_min = min(self.res_min, float(c.residual_deg.min()))
+                self.res_max = max(self.res_max, float(c.residual_deg.max()))
+
+    def load(self, b: LoadBatch) -> None:
+        if len(b.t_eff):
+            self.t_eff_last = float(b.t_eff[-1])
+
+    @property
+    def cadence_rpm(self) -> float | None:
+        return self.cadences[-1] if self.cadences else None
+
+    @property
+    def mean_torque(self) -> float | None:
+        return self.torque_sum / self.torque_n if self.torque_n else None
+
+
+def summary(st: dict[str, Any], tally: Tally, mcap: str | None) -> dict[str, Any]:
+    """The end-of-session summary from the final status and the tally."""
+    cad = np.array(tally.cadences)
+    return {
+        "samples": st["samples"],
+        "frames": st["frames"],
+        "drops": st["dropped_samples"] + st["incomplete_samples"],
+        "dropped_samples": st["dropped_samples"],
+        "incomplete_samples": st["incomplete_samples"],
+        "cycles": st["cycles"],
+        "mean_cadence_rpm": float(cad.mean()) if len(cad) else None,
+        "mean_torque_Nm": tally.mean_torque,
+        "residual_range_deg": [tally.res_min, tally.res_max] if tally.cycles else None,
+        "mcap": mcap,
+        "counters": st,
+    }
