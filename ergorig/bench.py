@@ -5,7 +5,7 @@ Every figure comes from one run on this machine (see docs/performance.md):
 * live phases, each on the same seeded virtual-rig traffic paced at 1 kHz on
   an in-process python-can ``virtual`` channel: our daemon (with a separate
   Zenoh subscriber process measuring latency), our daemon recording only,
-  the naive per-frame daemon (:mod:`ergorig.bench_naive`), the floor (a
+  the naive per-frame daemon (:mod:`benchmarks.bench_naive`), the floor (a
   loop that only receives each frame and puts each sample, which bounds the
   naive ÷ ours ratio any design can reach here), and python-can's own
   ``Notifier`` + ``Logger``; interleaved in rounds, each reported as its
@@ -173,9 +173,9 @@ def _live(kind: str, seconds: float, warmup: float, seed: int, workdir: Path,
             elif kind in ("naive", "floor"):
                 import zenoh
 
+                from benchmarks.bench_naive import FloorLoop, NaiveDaemon
                 from daq.config import ZenohConfig
                 from daq.publisher import zenoh_config
-                from ergorig.bench_naive import FloorLoop, NaiveDaemon
 
                 zs = zenoh.open(zenoh_config(ZenohConfig(listen=[endpoint])))
                 try:
@@ -243,7 +243,7 @@ def _native_id(t: threading.Thread) -> int:
 
 
 def _subscriber(endpoint: str) -> subprocess.Popen[str]:
-    p = subprocess.Popen([sys.executable, "-m", "ergorig.bench_sub", "--connect", endpoint,
+    p = subprocess.Popen([sys.executable, "-m", "benchmarks.bench_sub", "--connect", endpoint,
                           "--key", S.rig_wildcard(RIG, S.CRANK)],
                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     assert p.stdout is not None

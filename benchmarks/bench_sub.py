@@ -1,4 +1,4 @@
-"""The benchmark's separate Zenoh subscriber process (``python -m ergorig.bench_sub``).
+"""The benchmark's separate Zenoh subscriber process (``python -m benchmarks.bench_sub``).
 
 It connects to the daemon's loopback endpoint, subscribes to a key, and for
 every message that carries ``t_rx`` (the per-sample stream) (the wall time the sample's first frame
@@ -20,7 +20,7 @@ import zenoh
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m ergorig.bench_sub")
+    p = argparse.ArgumentParser(prog="python -m benchmarks.bench_sub")
     p.add_argument("--connect", required=True, help="zenoh endpoint, e.g. tcp/127.0.0.1:7447")
     p.add_argument("--key", required=True)
     a = p.parse_args(argv)
