@@ -49,7 +49,8 @@ class NaiveDaemon:
         self.w.start(profile="", library="naive")
         sid = self.w.register_schema(name="any", encoding="jsonschema", data=b"{}")
         self.ch = {t: self.w.register_channel(topic=t, message_encoding="json", schema_id=sid)
-                   for t in (S.CAN_FRAMES.ch, S.CRANK_TORQUE.ch, S.CRANK_ANGLE.ch)}
+                   for t in (S.CAN_FRAMES.ch, S.LEGACY_CHANNELS["torque"],
+                             S.LEGACY_CHANNELS["angle"])}
         self.parts: dict[int, dict[int, dict]] = {}
         self.samples = 0
         self.frames = 0

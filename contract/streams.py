@@ -64,15 +64,16 @@ class Stream:
         return key(rig_id, self.topic)
 
 
+_FLAGS_FIELD = {"type": "integer", "description": "bit0 encoder, bit1 right pedal, bit2 left "
+                                                 "pedal frame missing; bit3 force saturated; "
+                                                 "bit4 encoder glitch; bit5 stuck channel"}
 _SAMPLE = {
     "type": "object",
     "properties": {
         "seq": {"type": "integer", "description": "1 kHz sample counter since the session start"},
         "t": {"type": "number", "description": "s since the session's first sample"},
         "value": {"type": ["number", "null"]},
-        "flags": {"type": "integer", "description": "bit0 encoder, bit1 right pedal, bit2 left "
-                                                    "pedal frame missing; bit3 force saturated; "
-                                                    "bit4 encoder glitch; bit5 stuck channel"},
+        "flags": _FLAGS_FIELD,
     },
     "required": ["seq", "t", "value"],
 }
@@ -101,17 +102,39 @@ _PEDALS_SCHEMA = {
     },
 }
 
-CRANK_SAMPLE = Stream("crank/sample", None, {
+_PEDAL_FIELDS = {f"{q}_{side}{u}": unit for side in ("r", "l") for q, u, unit in
+                 (("normal", "_N", "N"), ("tangential", "_N", "N"), ("angle", "_deg", "deg"))}
+_SAMPLE_SCHEMA = {
     "type": "object",
-    "description": "each complete sample at once (low latency; not recorded)",
-    "properties": {"seq": {"type": "array"}, "t": {"type": "array"},
-                   "torque": {"type": "array", "description": "N m"},
-                   "angle": {"type": "array", "description": "deg from TDC, null if glitched"},
-                   "flags": {"type": "array"}, "t_rx": {"type": "number"}}},
-    {"torque": "N m", "angle": "deg", "t_rx": "s (wall clock)"}, _ALL_FLAGS)
-CRANK_TORQUE = Stream("crank/torque", "/crank/torque", _with("bilateral crank torque, N m"),
+    "description": "one 1 kHz sample: crank torque and angle, both pedals' forces and angles "
+                   "(after tare), and its flags, together (as ROS JointState holds position, "
+                   "velocity and effort); on Zenoh the same fields as equal-length lists",
+    "properties": {
+        "seq": {"type": "integer", "description": "1 kHz sample counter since the session start"},
+        "t": {"type": "number", "description": "s since the session's first sample"},
+        "torque": {"type": ["number", "null"], "description": "bilateral crank torque, N m"},
+        "angle": {"type": ["number", "null"],
+                  "description": "crank angle from TDC, deg, [0, 360); null if glitched"},
+        "flags": _FLAGS_FIELD,
+        **{k: {"type": ["number", "null"], "description": u} for k, u in _PEDAL_FIELDS.items()},
+        "status_r": {"type": "integer", "description": "right dynamometer status, -1 missing"},
+        "status_l": {"type": "integer", "description": "left dynamometer status, -1 missing"},
+        "t_rx": {"type": "number", "description": "Zenoh only: wall time, s, when the sample's "
+                                                  "first frame arrived"},
+    },
+    "required": ["seq", "t", "torque", "angle", "flags"],
+}
+
+# Recorded once per sample on /crank/sample; published sample by sample by the live path
+# (seq, t, torque, angle, flags, t_rx), or per slice with every field when it is off.
+CRANK_SAMPLE = Stream("crank/sample", "/crank/sample", _SAMPLE_SCHEMA,
+                      {"torque": "N m", "angle": "deg", **_PEDAL_FIELDS, "t_rx": "s (wall clock)"},
+                      _ALL_FLAGS, live=True)
+# The complete, flagged streams on Zenoh, one slice (100 ms) late; in a recording they
+# are /crank/sample's fields.
+CRANK_TORQUE = Stream("crank/torque", None, _with("bilateral crank torque, N m"),
                       {"value": "N m"}, _ALL_FLAGS)
-CRANK_ANGLE = Stream("crank/angle", "/crank/angle",
+CRANK_ANGLE = Stream("crank/angle", None,
                      _with("crank angle from TDC, deg, [0, 360)"), {"value": "deg"}, _ALL_FLAGS)
 CRANK_RESIDUAL = Stream("crank/residual", "/crank/residual",
                         _with("crank-angle residual, deg", {"cycle": {"type": "integer"}}),
@@ -122,9 +145,7 @@ CRANK_CADENCE = Stream("crank/cadence", "/crank/cadence",
 LOAD_T_EFF = Stream("load/t_eff", "/load/t_eff",
                     _with("effective resistance torque from the calibrated potentiometer, N m",
                           {"pot_V": {"type": "number"}}), {"value": "N m", "pot_V": "V"})
-PEDALS = Stream("pedals", "/pedals", _PEDALS_SCHEMA,
-                {f"{q}_{s}{u}": unit for s in ("r", "l") for q, u, unit in
-                 (("normal", "_N", "N"), ("tangential", "_N", "N"), ("angle", "_deg", "deg"))})
+PEDALS = Stream("pedals", None, _PEDALS_SCHEMA, _PEDAL_FIELDS)
 STATUS = Stream("status", "/status", {"type": "object", "description": "daemon counters and "
                                       "state"})
 EVENTS = Stream(None, "/events", {"type": "object", "description": "state changes and "
@@ -163,6 +184,11 @@ DATA_TOPICS = tuple(s.suffix for s in (CRANK_SAMPLE, PEDALS, CRANK_TORQUE, CRANK
                     if s.suffix is not None)
 # MCAP channel → JSON schema, for the recorder and the live view.
 SCHEMAS: dict[str, dict] = {s.channel: s.schema for s in STREAMS if s.channel is not None}
+
+
+# Recordings made before /crank/sample (2026-12-17) hold these channels instead; the
+# readers take either.
+LEGACY_CHANNELS = {"torque": "/crank/torque", "angle": "/crank/angle", "pedals": "/pedals"}
 
 
 def by_suffix(suffix: str) -> Stream:

@@ -208,17 +208,21 @@ class Daemon:
 
     def _emit(self, b: CrankBatch) -> None:
         idx, t, v = b.idx, b.t, b.values
+        pedals = {f"{q}_{sfx}{u}": v[k.format(sfx)] for sfx in ("r", "l")
+                  for q, k, u in (("normal", "fn_{}", "_N"), ("tangential", "ft_{}", "_N"),
+                                  ("angle", "phi_{}_deg", "_deg"))}
+        status = {"status_r": np.nan_to_num(v["st_r"], nan=-1).astype(np.int64),
+                  "status_l": np.nan_to_num(v["st_l"], nan=-1).astype(np.int64)}
+        # Recorded: one message per sample with everything (the live path publishes it).
+        self.out.batch(S.CRANK_SAMPLE, {"seq": idx, "t": t, "torque": b.torque,
+                                        "angle": b.angle_deg, "flags": b.flags, **pedals,
+                                        **status}, t)
+        # Published: the complete, flagged streams a slice late.
         self.out.batch(S.CRANK_TORQUE, {"seq": idx, "t": t, "value": b.torque,
                                         "flags": b.flags}, t)
         self.out.batch(S.CRANK_ANGLE, {"seq": idx, "t": t, "value": b.angle_deg,
                                        "flags": b.flags}, t)
-        self.out.batch(S.PEDALS, {
-            "seq": idx, "t": t,
-            **{f"{q}_{sfx}{u}": v[k.format(sfx)] for sfx in ("r", "l")
-               for q, k, u in (("normal", "fn_{}", "_N"), ("tangential", "ft_{}", "_N"),
-                               ("angle", "phi_{}_deg", "_deg"))},
-            "status_r": np.nan_to_num(v["st_r"], nan=-1).astype(np.int64),
-            "status_l": np.nan_to_num(v["st_l"], nan=-1).astype(np.int64)}, t)
+        self.out.batch(S.PEDALS, {"seq": idx, "t": t, **pedals, **status}, t)
 
     def _events(self, events: list[tuple[str, dict[str, Any]]]) -> None:
         for kind, info in events:

@@ -29,7 +29,7 @@ from contract.errors import ConfigError
 from contract.streams import SCHEMAS
 
 log = logging.getLogger(__name__)
-LIVE_CHANNELS = tuple(s.ch for s in (S.CRANK_TORQUE, S.CRANK_ANGLE, S.CRANK_RESIDUAL,
+LIVE_CHANNELS = tuple(s.ch for s in (S.CRANK_SAMPLE, S.CRANK_RESIDUAL,
                                      S.CRANK_CADENCE, S.LOAD_T_EFF, S.CONTROL_BRAKE, S.STATUS,
                                      S.EVENTS))
 

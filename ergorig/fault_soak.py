@@ -6,7 +6,7 @@ A virtual-rig session of ``--minutes`` with every kind of fault
 simulator's ground truth, sample by sample:
 
 - a *good* sample (none of its frames hit by a fault) must be on the
-  recorded ``/crank/torque`` and ``/crank/angle`` unflagged;
+  recorded on ``/crank/sample`` unflagged;
 - every unflagged value, recorded or live, must equal the truth within
   what the sensors' noise and resolution allow (torque within
   ``TORQUE_TOL_NM``, angle within ``ANGLE_TOL_DEG``, a tenth of a sample's
@@ -27,6 +27,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from contract import streams as S
 
 TORQUE_TOL_NM = 5.0     # force noise gives ~0.5 N·m rms; a wrong value is far off
 ANGLE_TOL_DEG = 0.05    # resolution 0.022°; one sample at 60 rpm is 0.36°
@@ -123,7 +125,7 @@ def run(seconds: float, seed: int = 1, workdir: Path | None = None) -> dict[str,
             if "session" in box:
                 box["session"].close()
         mcap = Path(summ["mcap"])
-        torque, angle = _channel(mcap, S.CRANK_TORQUE.ch), _channel(mcap, S.CRANK_ANGLE.ch)
+        torque, angle = _channel(mcap, "torque"), _channel(mcap, "angle")
         onset = _stuck_onsets(mcap)
     truth = keep["rig"].truth.arrays()
     affected = keep["runner"].injector.affected
@@ -173,14 +175,15 @@ def run(seconds: float, seed: int = 1, workdir: Path | None = None) -> dict[str,
     }
 
 
-def _channel(mcap: Path, topic: str) -> dict[int, tuple[float | None, int]]:
+def _channel(mcap: Path, field: str) -> dict[int, tuple[float | None, int]]:
+    """One field of ``/crank/sample`` (``torque``, ``angle``) with its flags, by seq."""
     import orjson
     from mcap.reader import make_reader
 
     with open(mcap, "rb") as fh:
-        return {d["seq"]: (d["value"], d["flags"]) for d in
+        return {d["seq"]: (d[field], d["flags"]) for d in
                 (orjson.loads(m.data) for _s, _c, m in make_reader(fh).iter_messages(
-                    topics=[topic]))}
+                    topics=[S.CRANK_SAMPLE.ch]))}
 
 
 def _stuck_onsets(mcap: Path) -> set[int]:
@@ -194,7 +197,7 @@ def _stuck_onsets(mcap: Path) -> set[int]:
 
     rows: dict[int, dict[str, Any]] = {}
     with open(mcap, "rb") as fh:
-        for _s, _c, m in make_reader(fh).iter_messages(topics=["/pedals"]):
+        for _s, _c, m in make_reader(fh).iter_messages(topics=[S.CRANK_SAMPLE.ch]):
             d = orjson.loads(m.data)
             rows[d["seq"]] = d
     out: set[int] = set()

@@ -229,25 +229,33 @@ def mcap_problem(path: Path, e: BaseException) -> str:
 
 
 def read_mcap(path: str | Path) -> Recording:
-    """Read torque and angle from one of our MCAP recordings (finalised or not)."""
+    """Read torque and angle from one of our MCAP recordings (finalised or not): from
+    ``/crank/sample``, or from a recording made before it, from ``/crank/torque`` and
+    ``/crank/angle`` (:data:`contract.streams.LEGACY_CHANNELS`)."""
     from mcap.exceptions import McapError
     from mcap.reader import make_reader
 
     p = Path(path)
-    seq_t: dict[str, tuple[list[int], list[float | None]]] = {
-        S.CRANK_TORQUE.ch: ([], []), S.CRANK_ANGLE.ch: ([], [])}
+    legacy = S.LEGACY_CHANNELS
+    # channel → (field, series): one series per quantity, its (seq, value) pairs.
+    series: dict[str, tuple[list[int], list[float | None]]] = {"torque": ([], []),
+                                                               "angle": ([], [])}
+    fields_of = {S.CRANK_SAMPLE.ch: (("torque", "torque"), ("angle", "angle")),
+                 legacy["torque"]: (("torque", "value"),), legacy["angle"]: (("angle", "value"),)}
     saturated: list[int] = []
     meta: dict[str, Any] = {}
     try:
         with open(p, "rb") as fh:
             reader = make_reader(fh)
-            for _schema, channel, message in reader.iter_messages(topics=list(seq_t)):
+            for _schema, channel, message in reader.iter_messages(topics=list(fields_of)):
                 d = orjson.loads(message.data)
-                s, v = seq_t[channel.topic]
-                s.append(d["seq"])
-                v.append(d["value"])
-                if d.get("flags", 0) & FLAG_SATURATED:   # a force at full scale: not a reading
-                    saturated.append(d["seq"])
+                seq = d["seq"]
+                for name, key in fields_of[channel.topic]:
+                    s, v = series[name]
+                    s.append(seq)
+                    v.append(d[key])
+                if d.get("flags", 0) & FLAG_SATURATED and channel.topic != legacy["angle"]:
+                    saturated.append(seq)     # a force at full scale: not a reading
             fh.seek(0)
             reader = make_reader(fh)
             for m in reader.iter_metadata():
@@ -255,15 +263,17 @@ def read_mcap(path: str | Path) -> Recording:
                     meta = dict(m.metadata)
     except (McapError, OSError, ValueError, KeyError) as e:
         raise InputDataError(f"{p}: {mcap_problem(p, e)}") from None
-    ts, tv = seq_t[S.CRANK_TORQUE.ch]
-    as_, av = seq_t[S.CRANK_ANGLE.ch]
+    ts, tv = series["torque"]
+    as_, av = series["angle"]
     if not ts:
-        raise InputDataError(f"{p}: no /crank/torque messages")
-    n = max(max(ts), max(as_)) + 1
+        raise InputDataError(f"{p}: no {S.CRANK_SAMPLE.ch} (or older {legacy['torque']}) "
+                             "messages")
+    n = max(max(ts), max(as_) if as_ else 0) + 1
     torque = np.full(n, np.nan)
     ang = np.full(n, np.nan)
     torque[np.array(ts)] = np.array([np.nan if x is None else x for x in tv])
-    ang[np.array(as_)] = np.array([np.nan if x is None else x for x in av])
+    if as_:
+        ang[np.array(as_)] = np.array([np.nan if x is None else x for x in av])
     if saturated:
         torque[np.array(saturated)] = np.nan
     fs = float(meta.get("sample_rate_hz", 1000.0))

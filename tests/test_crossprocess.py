@@ -104,10 +104,10 @@ def test_sim_daemon_and_subscriber_in_separate_processes(tmp_path: Path):
     # SIGTERM finalised the file: it has its summary and all samples, and they
     # equal the other process's ground truth within the wire's quantisation.
     mcap = Path(summary["mcap"])
-    tq = mcap_channel(mcap, "/crank/torque")
+    tq = mcap_channel(mcap, "/crank/sample")
     assert len(tq) == 6000
     truth = np.load(truth_path)
-    err = np.array([m["value"] for m in tq]) - truth["torque"][[m["seq"] for m in tq]]
+    err = np.array([m["torque"] for m in tq]) - truth["torque"][[m["seq"] for m in tq]]
     assert np.abs(err).max() < 0.2
     theta = truth["theta1"]
     true_res = np.degrees(cy.residual_trace(truth["t"], theta, cy.segment_cycles(truth["t"], theta)))

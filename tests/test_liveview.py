@@ -57,7 +57,7 @@ def test_live_view_streams_decimated_channels(tmp_path: Path):
         8.0, tmp_path, overrides={"zenoh": {"enabled": False},
                                   "live_view": {"enabled": True, "port": port}})))
     th.start()
-    want = {"/crank/torque", "/crank/cadence", "/load/t_eff", "/crank/residual"}
+    want = {"/crank/sample", "/crank/cadence", "/load/t_eff", "/crank/residual"}
     while True:                           # readiness: the live view accepts a client
         assert th.is_alive(), "the virtual rig stopped before its live view listened"
         try:
@@ -69,7 +69,7 @@ def test_live_view_streams_decimated_channels(tmp_path: Path):
     assert res["drops"] == 0                         # a viewer never costs a sample
     for t in want:
         assert got[t], t
-    seqs = [m["seq"] for m in got["/crank/torque"]]
+    seqs = [m["seq"] for m in got["/crank/sample"]]
     assert all(q % 20 == 0 for q in seqs)            # 50 Hz of the 1 kHz stream
     assert 150 < len(seqs) < 300                     # ≈ 5 s × 50 Hz
     assert 40 < got["/crank/cadence"][-1]["value"] < 80

@@ -1,7 +1,7 @@
 """One validation on both paths, for every fault kind (docs/faults.md).
 
 The same faulted frames go through the live path (``crank/sample``) and the
-slice path (``/crank/angle``, ``/crank/torque``, as recorded).  Every sample
+slice path (``/crank/sample``, as recorded).  Every sample
 the live path publishes must be on the batch streams with the same flags,
 the same torque and the same angle (or null on both); a sample the batch
 streams flag for a missing frame must not be live at all.
@@ -71,8 +71,9 @@ def test_live_and_batch_agree_sample_by_sample(kind: str, tmp_path: Path):
         s.daemon.finish()
         path = s.recorder.path if s.recorder is not None else None
     assert path is not None
-    angle = {m["seq"]: (m["value"], m["flags"]) for m in mcap_channel(path, "/crank/angle")}
-    torque = {m["seq"]: m["value"] for m in mcap_channel(path, "/crank/torque")}
+    rows = mcap_channel(path, "/crank/sample")
+    angle = {m["seq"]: (m["angle"], m["flags"]) for m in rows}
+    torque = {m["seq"]: m["torque"] for m in rows}
     seen = set()
     for d in live:
         k, a, f, tq = d["seq"][0], d["angle"][0], d["flags"][0], d["torque"][0]

@@ -44,13 +44,13 @@ def test_columns_round_trip_through_the_file(tmp_path):
     value = np.sin(np.arange(n) * 0.1)
     value[7] = np.nan                                  # a missing value is recorded as null
     t0 = 1_700_000_000_000_000_000
-    rec.put(Columns("/crank/torque", t0 + np.arange(n) * 1_000_000,
+    rec.put(Columns("/crank/residual", t0 + np.arange(n) * 1_000_000,
                     {"seq": np.arange(n), "t": np.arange(n) * 0.001, "value": value,
-                     "flags": np.zeros(n, dtype=np.int64)}))
+                     "cycle": np.zeros(n, dtype=np.int64)}))
     rec.close()
     with open(path, "rb") as f:
         msgs = [(m.log_time, json.loads(m.data)) for _, ch, m in make_reader(f).iter_messages()
-                if ch.topic == "/crank/torque"]
+                if ch.topic == "/crank/residual"]
     assert [lt for lt, _ in msgs] == (t0 + np.arange(n) * 1_000_000).tolist()
     assert [d["seq"] for _, d in msgs] == list(range(n))
     assert msgs[7][1]["value"] is None

@@ -105,10 +105,10 @@ def test_an_impossible_torque_in_a_recording_is_excluded_counted_and_changes_not
             w.add_metadata(m.name, dict(m.metadata))
         for _s, ch, m in reader.iter_messages():
             data = m.data
-            if ch.topic == "/crank/torque":
+            if ch.topic == "/crank/sample":
                 d = json.loads(data)
                 if d["seq"] in (5000, 9000):
-                    d["value"] = 1e30 if d["seq"] == 5000 else 5000.0
+                    d["torque"] = 1e30 if d["seq"] == 5000 else 5000.0
                     data = json.dumps(d).encode()
             w.add_message(chans[m.channel_id], m.log_time, data, m.publish_time)
         w.finish()

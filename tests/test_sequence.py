@@ -266,12 +266,12 @@ def test_lying_counters_and_an_outage_from_another_process(tmp_path: Path, free_
     # The raw frames' log times keep the outage, on the derived channels' clock.
     mcap = Path(summary["mcap"])
     with open(mcap, "rb") as fh:
-        times: dict[str, list[int]] = {"/can/frames": [], "/crank/angle": []}
+        times: dict[str, list[int]] = {"/can/frames": [], "/crank/sample": []}
         for _s, ch, m in make_reader(fh).iter_messages(topics=list(times)):
             times[ch.topic].append(m.log_time)
     fr = np.diff(np.array(times["/can/frames"])) / 1e9
     assert fr.max() == pytest.approx(1.0, abs=0.15)
     after_raw = np.array(times["/can/frames"])[1:][np.argmax(fr)]
-    ang = np.array(times["/crank/angle"])
+    ang = np.array(times["/crank/sample"])
     first_after = ang[np.searchsorted(ang, ang[0] + int(4.95e9))]
     assert abs(after_raw - first_after) / 1e9 < 0.15

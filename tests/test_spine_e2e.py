@@ -117,12 +117,13 @@ def test_virtual_rig_realtime_publishes_and_records(tmp_path: Path, free_port: i
     assert summ is not None
     counts = {c.topic: summ.statistics.channel_message_counts.get(i, 0)
               for i, c in summ.channels.items()}
-    assert counts["/crank/torque"] >= 9990
+    assert counts["/crank/sample"] >= 9990
+    assert "/crank/torque" not in counts and "/pedals" not in counts   # one message a sample
     frames = mcap_channel(path, "/can/frames")
     assert sum(len(f["id"]) for f in frames) == result["frames"] >= 30000
     assert {a.name for a in summ.attachment_indexes} == {"ergorig.dbc", "calibration-virtual.yaml"}
     assert [m.name for m in summ.metadata_indexes] == ["ergorig"]
-    t = np.array([m["t"] for m in mcap_channel(path, "/crank/torque")])
+    t = np.array([m["t"] for m in mcap_channel(path, "/crank/sample")])
     assert np.allclose(np.diff(t), 0.001)
     with open(path, "rb") as fh:
         meta = next(make_reader(fh).iter_metadata()).metadata

@@ -128,7 +128,7 @@ def test_extended_remote_and_error_frames_are_never_data(tmp_path: Path):
     c = summary["counters"]
     assert (c["extended_frames"], c["remote_frames"], c["error_frames"]) == (1, 1, 1)
     assert c["encoder_glitches"] == 0 and c["unknown_id"] == 0 and c["bad_dlc"] == 0
-    angle = {m["seq"]: m["value"] for m in mcap_channel(path, "/crank/angle")}
+    angle = {m["seq"]: m["angle"] for m in mcap_channel(path, "/crank/sample")}
     assert abs(angle[100] - 36.0) < 0.05                  # the genuine reading won
     by_seq = {d["seq"][0]: d["angle"][0] for d in live}
     assert abs(by_seq[100] - 36.0) < 0.05 and len(by_seq) == 300
