@@ -12,7 +12,9 @@ from mcap.reader import make_reader
 
 from contract.errors import ConfigError
 from ergorig.main import main
-from ergorig.study import analyze_study, load_protocol, run_session
+from ergorig.study import run_session
+from study.analysis import analyze_study
+from study.protocol import load_protocol
 
 SHIPPED = Path(__file__).resolve().parents[1] / "deploy" / "study" / "table1.yaml"
 
@@ -139,7 +141,7 @@ def test_session_control_over_zenoh_under_the_control_acl(tmp_path: Path):
 
     from daq.config import ControlApiConfig
     from daq.control_api import request
-    from ergorig.study import SessionControl
+    from study.session import SessionControl
     from tests.helpers import mcap_channel
 
     with socket.socket() as so:

@@ -63,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     if args.control_listen:
         from contract.config import load_config
         from daq.config import RigConfig
-        from ergorig.study import SessionControl
+        from study.session import SessionControl
 
         cfg = load_config(RigConfig, args.config, env_prefix="ERGORIG_")
         control = SessionControl(cfg.control_api, "virtual" if args.virtual else cfg.rig_id,

@@ -35,7 +35,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from ergorig.study import analyze_study, write_report
+    from study.analysis import analyze_study
+    from study.report import write_report
 
     log = stderr_log(args.json, prefix="")
 
