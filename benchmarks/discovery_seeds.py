@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ergorig.discover import record_scenario
+from ergorig.parallel import fit_in_processes
 from pipeline.discovery import discover
 from pipeline.recording import read_mcap
 from sim_hw.concealed import LIBRARY, scenario
@@ -46,7 +47,7 @@ def run_case(effects: tuple[str, ...] | str, seed: int) -> dict:
     with tempfile.TemporaryDirectory() as d:
         path = record_scenario(sc, Path(d))
         t0 = time.perf_counter()
-        r = discover(read_mcap(path)).to_dict()
+        r = discover(read_mcap(path), fit_all=fit_in_processes()).to_dict()
         el = time.perf_counter() - t0
     named = [e["name"] for e in r["effects"]]
     outside = effects == "outside"

@@ -359,6 +359,7 @@ def sim_speeds(seconds: float = 4.0, runs: int = 5) -> dict[str, Any]:
 
 
 def science(workdir: Path, log: Callable[[str], None]) -> dict[str, float]:
+    from ergorig.parallel import fit_in_processes
     from pipeline.analyze import analyze
     from pipeline.discovery import discover
     from pipeline.recording import read_mcap
@@ -371,7 +372,7 @@ def science(workdir: Path, log: Callable[[str], None]) -> dict[str, float]:
     t0 = time.perf_counter()
     analyze(read_mcap(path))
     t1 = time.perf_counter()
-    discover(read_mcap(path))
+    discover(read_mcap(path), fit_all=fit_in_processes())
     t2 = time.perf_counter()
     return {"analyze_s": t1 - t0, "discover_s": t2 - t1}
 

@@ -7,6 +7,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from ergorig.parallel import fit_in_processes
 from ergorig.virtual_rig import load_sim_config, record_simulation
 from pipeline.discovery import Discovery, discover
 from pipeline.recording import read, read_mcap
@@ -19,7 +20,7 @@ def record_scenario(sc: Scenario, out_dir: Path) -> Path:
 
 
 def run_file(path: str, sidecar: str | None, progress: Any = None) -> Discovery:
-    return discover(read(path, sidecar), progress=progress)
+    return discover(read(path, sidecar), progress=progress, fit_all=fit_in_processes())
 
 
 def run_demo(effect: str, seed: int, out_dir: Path | None, progress: Any = None
@@ -32,4 +33,4 @@ def run_demo(effect: str, seed: int, out_dir: Path | None, progress: Any = None
     if progress:
         progress(f"recording a {sc.seconds:.0f} s virtual-rig session hiding: {sc.name}")
     path = record_scenario(sc, d)
-    return discover(read_mcap(path), progress=progress), sc, path
+    return discover(read_mcap(path), progress=progress, fit_all=fit_in_processes()), sc, path

@@ -11,6 +11,7 @@ import pytest
 
 from ergorig.discover import record_scenario
 from ergorig.main import main
+from ergorig.parallel import fit_in_processes
 from pipeline.discovery import discover
 from pipeline.recording import read_mcap
 from sim_hw.concealed import scenario
@@ -21,7 +22,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
 
 def _run(effects, seed: int, tmp: Path):
     sc = scenario(effects, seed)
-    return sc, discover(read_mcap(record_scenario(sc, tmp))).to_dict()
+    return sc, discover(read_mcap(record_scenario(sc, tmp)), fit_all=fit_in_processes()).to_dict()
 
 
 def test_null_recording_claims_nothing(tmp_path: Path):

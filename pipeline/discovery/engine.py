@@ -18,11 +18,8 @@
 from __future__ import annotations
 
 import math
-import multiprocessing as mp
-import os
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -251,30 +248,16 @@ def _paired(old: np.ndarray, new: np.ndarray) -> tuple[float, float]:
     return float(d.mean()), (float(d.mean()) / se if se > 0 else math.inf)
 
 
-_SHARED: dd.CycleBatch | None = None
+#: Fits candidate models on one batch: the caller may fit them in parallel
+#: (``ergorig.parallel.fit_in_processes``); by default one after another.
+FitMany = Callable[[list[Spec], dd.CycleBatch], list[Fit]]
 
 
-def _fit_shared(spec: Spec) -> Fit:
-    assert _SHARED is not None
-    return fit(spec, _SHARED)
+def fit_serially(specs: list[Spec], b: dd.CycleBatch) -> list[Fit]:
+    return [fit(s, b) for s in specs]
 
 
-def _fit_all(specs: list[Spec], b: dd.CycleBatch, workers: int) -> list[Fit]:
-    """Fit candidate models, in parallel across cores when there are several.
-    Workers are forked after the batch is set, so it is shared, not pickled."""
-    global _SHARED
-    if workers <= 1 or len(specs) <= 1 or "fork" not in mp.get_all_start_methods():
-        return [fit(s, b) for s in specs]
-    _SHARED = b
-    try:
-        with ProcessPoolExecutor(max_workers=min(workers, len(specs)),
-                                 mp_context=mp.get_context("fork")) as pool:
-            return list(pool.map(_fit_shared, specs))
-    finally:
-        _SHARED = None
-
-
-def _prune(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch, workers: int,
+def _prune(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch, fit_all: FitMany,
            steps: list[dict[str, Any]]) -> tuple[Fit, list[dict[str, Any]]]:
     """Backward elimination: an effect accepted early may be made redundant by
     later ones (a stand-in for a delay before the delay was found).  Refit the
@@ -285,7 +268,7 @@ def _prune(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch, worke
         changed = False
         effects = current.spec.effects
         reduced = [current.spec.without(e) for e in effects]
-        fits = _fit_all(reduced, b, workers)
+        fits = fit_all(reduced, b)
         for e, f in zip(effects, fits, strict=True):
             gain, z = _paired(f.val_mse_per_cycle, current.val_mse_per_cycle)
             rel = 1.0 - math.exp(-gain)
@@ -303,10 +286,11 @@ def _prune(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch, worke
 
 
 def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects: int = 3,
-             progress: Callable[[str], None] | None = None, workers: int | None = None
+             progress: Callable[[str], None] | None = None, fit_all: FitMany = fit_serially
              ) -> Discovery:
+    """``fit_all`` fits each step's candidates (the caller's to parallelise: pipeline
+    starts no processes)."""
     t_start = time.perf_counter()
-    workers = workers if workers is not None else (os.cpu_count() or 1)
     say = progress or (lambda s: None)
     b = dd.build(rec)
     nom = rec.nominal
@@ -325,7 +309,7 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
     while len(accepted) < max_effects and cand:
         trials: list[dict[str, Any]] = []
         say(f"testing {', '.join(cand)}")
-        fits = _fit_all([current.spec.plus(e) for e in cand], b, workers)
+        fits = fit_all([current.spec.plus(e) for e in cand], b)
         for e, f in zip(cand, fits, strict=True):
             gain, z = _paired(current.val_mse_per_cycle, f.val_mse_per_cycle)
             rel = 1.0 - math.exp(-gain)   # geometric-mean reduction of per-cycle mse
@@ -354,7 +338,7 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
                          "step_rms_deg": best["fit"].val_rms_deg,
                          "rel": best["rel"], "rival": rival["effect"] if rival else None,
                          "before_rms_deg": step["before_rms_deg"]})
-    current, accepted = _prune(current, accepted, b, workers, steps)
+    current, accepted = _prune(current, accepted, b, fit_all, steps)
     for a in accepted:        # parameters as in the final model
         a["fit"] = current
     noise = incoherent(current.mism, b)

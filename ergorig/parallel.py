@@ -1,0 +1,42 @@
+"""Process pools for the science, started by the CLI (``pipeline`` starts none).
+
+:func:`fit_in_processes` fits one discovery step's candidate models across
+the machine's cores.  The workers are forked after the cycle batch is set, so
+the batch is shared with them, not pickled per task; where ``fork`` is not
+available the fits run one after another.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+
+from pipeline.discovery import data as dd
+from pipeline.discovery.engine import Fit, FitMany, fit, fit_serially
+from pipeline.discovery.models import Spec
+
+_SHARED: dd.CycleBatch | None = None
+
+
+def _fit_shared(spec: Spec) -> Fit:
+    assert _SHARED is not None
+    return fit(spec, _SHARED)
+
+
+def fit_in_processes(workers: int | None = None) -> FitMany:
+    n = workers if workers is not None else (os.cpu_count() or 1)
+
+    def fit_all(specs: list[Spec], b: dd.CycleBatch) -> list[Fit]:
+        global _SHARED
+        if n <= 1 or len(specs) <= 1 or "fork" not in mp.get_all_start_methods():
+            return fit_serially(specs, b)
+        from concurrent.futures import ProcessPoolExecutor
+
+        _SHARED = b
+        try:
+            with ProcessPoolExecutor(max_workers=min(n, len(specs)),
+                                     mp_context=mp.get_context("fork")) as pool:
+                return list(pool.map(_fit_shared, specs))
+        finally:
+            _SHARED = None
+    return fit_all
