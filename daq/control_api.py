@@ -34,7 +34,7 @@ from pydantic import ValidationError
 
 from contract import streams as S
 from contract.errors import ConfigError, ErgorigError
-from daq.config import ControlApiConfig, Scenario
+from daq.config import ControlApiConfig
 
 log = logging.getLogger(__name__)
 COMMANDS = ("setpoint", "scenario", "estop", "resume", "mark")
@@ -188,7 +188,7 @@ class ControlServer:
                 raise ConfigError(f"setpoint: T_Eff_Nm {v!r} outside 0–100 N·m")
             ctl.set_setpoint(None if v is None else float(v))
         elif cmd == "scenario":
-            ctl.set_scenario(Scenario.model_validate(body))
+            ctl.set_scenario(body)     # the controller validates its own scenario
 
     def close(self) -> None:
         self._q.undeclare()

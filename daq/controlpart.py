@@ -25,7 +25,6 @@ import numpy as np
 from contract import streams as S
 from contract.errors import ProtocolError
 from daq import codec as C
-from daq.config import ControlConfig
 from daq.derive import POT_CONNECTED_V, TEffCalibration
 from daq.output import Output
 
@@ -66,6 +65,19 @@ class ServoControl(Protocol):
     def status(self) -> dict[str, Any]: ...
 
 
+class BrakeLimits(Protocol):
+    """The brake's safe range and the watchdog's timeout (``control`` in rig.yaml)."""
+
+    @property
+    def position_min_pct(self) -> float: ...
+
+    @property
+    def position_max_pct(self) -> float: ...
+
+    @property
+    def frame_timeout_s(self) -> float: ...
+
+
 class Sender:
     """Our frames onto the bus; a failure is counted and logged, never fatal."""
 
@@ -87,7 +99,7 @@ class Sender:
 
 
 class ControlPart:
-    def __init__(self, cfg: ControlConfig, dt: float, codec: C.Codec, sender: Sender,
+    def __init__(self, cfg: BrakeLimits | None, dt: float, codec: C.Codec, sender: Sender,
                  out: Output, cal: TEffCalibration | None, control: LoadControl | None,
                  servo: ServoControl | None, clock: Callable[[], float] = time.monotonic):
         self.cfg = cfg
@@ -157,7 +169,7 @@ class ControlPart:
         """Release the brake when the data frames have stopped for ``frame_timeout_s``."""
         self._drain()
         ctl = self.control
-        if ctl is None or ctl.released or self._last_data is None:
+        if ctl is None or ctl.released or self._last_data is None or self.cfg is None:
             return
         gap = self.clock() - self._last_data
         if gap > self.cfg.frame_timeout_s:
@@ -197,6 +209,7 @@ class ControlPart:
     def _command(self, cmd: Any) -> None:
         with self._lock:      # the loop and a control request may both command
             c = self.cfg
+            assert c is not None, "a brake controller needs its limits"
             pos, mode = float(cmd.position_pct), int(cmd.mode)
             if mode != 0 and not (math.isfinite(pos) and c.position_min_pct <= pos
                                   <= c.position_max_pct):

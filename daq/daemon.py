@@ -33,8 +33,8 @@ import numpy as np
 from contract import streams as S
 from daq import codec as C
 from daq.assembler import SampleAssembler
-from daq.config import RigConfig
-from daq.controlpart import ControlPart, LoadControl, Sender, ServoControl
+from daq.config import DaqConfig
+from daq.controlpart import BrakeLimits, ControlPart, LoadControl, Sender, ServoControl
 from daq.decode import FrameCounts, FrameDecoder, LogClock
 from daq.derive import CrankBatch, CrankDerive, LoadDerive, TEffCalibration
 from daq.health import HeartbeatWatch
@@ -54,13 +54,14 @@ _YIELD_S = 0.0003
 
 
 class Daemon:
-    def __init__(self, cfg: RigConfig, bus: can.BusABC | None, *,
+    def __init__(self, cfg: DaqConfig, bus: can.BusABC | None, *,
                  calibration: TEffCalibration | None = None,
                  publisher: Publisher | None = None,
                  recorder: Recorder | None = None,
                  codec: C.Codec | None = None,
                  clock: Callable[[], float] = time.monotonic,
                  control: LoadControl | None = None,
+                 brake_limits: BrakeLimits | None = None,
                  servo: ServoControl | None = None,
                  view: LiveSink | None = None):
         self.cfg = cfg
@@ -84,7 +85,9 @@ class Daemon:
         self.heartbeats = HeartbeatWatch(cfg.heartbeat_timeout_s)
         self.tally = Tally()
         self.sender = Sender(bus, self.codec)
-        self.ctl = ControlPart(cfg.control, dt, self.codec, self.sender, self.out, calibration,
+        if control is not None and brake_limits is None:
+            raise ValueError("a brake controller needs brake_limits (rig.yaml's control)")
+        self.ctl = ControlPart(brake_limits, dt, self.codec, self.sender, self.out, calibration,
                                control, servo, clock)
         self.live: LivePath | None = None
         if live_on or servo is not None:

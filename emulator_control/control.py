@@ -21,9 +21,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 from contract.errors import ConfigError
-from daq.config import ControlConfig, Scenario
+from emulator_control.config import ControlConfig, Scenario
 from emulator_control.planner import plan_road
 
 MODE_RELEASE, MODE_POSITION = 0, 1
@@ -71,8 +72,12 @@ class RoadLoadController:
         self.cfg = self.cfg.model_copy(update={"T_Eff_setpoint_Nm": T_Eff_Nm})
         self.on_cadence(self.rpm)
 
-    def set_scenario(self, scenario: Scenario) -> None:
-        """A new road to emulate; refused (ConfigError) if the planner refuses it."""
+    def set_scenario(self, scenario: Scenario | dict[str, Any]) -> None:
+        """A new road to emulate (a ``Scenario``, or its fields as sent over the control
+        API); refused (ValidationError, ConfigError) if invalid or if the planner
+        refuses it."""
+        if not isinstance(scenario, Scenario):
+            scenario = Scenario.model_validate(scenario)
         trial = self.cfg.model_copy(update={"scenario": scenario, "T_Eff_setpoint_Nm": None})
         probe = RoadLoadController(trial)
         probe.target_for(self.rpm if math.isfinite(self.rpm) else 60.0)   # raises if invalid

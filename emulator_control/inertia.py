@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 
-from daq.config import EmulationConfig
+from emulator_control.config import EmulationConfig
 
 
 class ModelFollowing:

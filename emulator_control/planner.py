@@ -17,7 +17,7 @@ from typing import Any, Literal
 
 from contract import paper
 from contract.errors import CalibrationError, ConfigError
-from daq.config import ErgometerConfig
+from emulator_control.config import ErgometerConfig
 from pipeline import calfit, roadload
 from pipeline import equivalence as eq
 from pipeline.transfer import transition_rpm

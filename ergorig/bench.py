@@ -42,7 +42,7 @@ import numpy as np
 from calibration.files import load_calibration
 from contract import streams as S
 from daq import codec as C
-from daq.config import RigConfig
+from ergorig.config import RigConfig
 from ergorig.session import daemon_session, free_loopback_port
 from ergorig.virtual_rig import load_sim_config, record_simulation, write_virtual_calibration
 from sim_hw.rig import VirtualRig

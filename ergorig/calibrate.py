@@ -33,8 +33,9 @@ from calibration.wizard import (
     write_file,
 )
 from contract.config import load_config
-from daq.config import RigConfig, ZenohConfig
+from daq.config import ZenohConfig
 from daq.publisher import open_session
+from ergorig.config import RigConfig
 from ergorig.session import daemon_session, free_loopback_port
 
 SIM_PACE = 3.0     # times real time, at most, for the calibration's virtual rig

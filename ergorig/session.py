@@ -30,11 +30,12 @@ from contract.config import load_config
 from contract.drive import NominalDrive
 from contract.errors import CalibrationError, ConfigError, LinkError
 from daq.codec import DBC_PATH, load_codec
-from daq.config import ENV_PREFIX, RigConfig
+from daq.config import ENV_PREFIX
 from daq.daemon import Daemon
 from daq.publisher import Publisher, open_session
 from daq.recorder import Recorder
 from ergorig import __version__
+from ergorig.config import RigConfig
 
 log = logging.getLogger(__name__)
 
@@ -186,7 +187,7 @@ def daemon_session(cfg: RigConfig, bus: can.BusABC, cal: LoadedCalibration | Non
             log.info("live view: ws://%s:%d (Foxglove; layout deploy/foxglove/ergorig-live.json)",
                      lv.host, view.port)
         d = Daemon(cfg, bus, calibration=cal, publisher=pub, recorder=rec, codec=load_codec(),
-                   control=control, servo=servo, view=view)
+                   control=control, brake_limits=cfg.control, servo=servo, view=view)
         if cfg.control_api.enabled:
             import zenoh
 

@@ -18,7 +18,7 @@ import yaml
 
 from calibration.files import load_calibration
 from contract.config import load_config, read_yaml, validate
-from daq.config import RigConfig
+from ergorig.config import RigConfig
 from ergorig.session import (
     DAEMON_SECTIONS,
     daemon_session,
@@ -151,7 +151,7 @@ def record_simulation(sim: SimConfig, out_dir: str | Path, seconds: float, *,
 
     Returns the MCAP path.  Used by ``reproduce``, ``discover --demo`` and tests.
     """
-    from daq.config import RigConfig
+    from ergorig.config import RigConfig
     from ergorig.session import daemon_session
 
     cfg = RigConfig(rig_id=sim.rig_id, zenoh={"enabled": False},

@@ -9,7 +9,7 @@ import pytest
 
 from contract.config import load_config
 from contract.errors import ConfigError
-from daq.config import RigConfig
+from ergorig.config import RigConfig
 from ergorig.virtual_rig import load_sim_config
 
 

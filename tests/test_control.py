@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from contract.errors import ConfigError
-from daq.config import ControlConfig
+from emulator_control.config import ControlConfig
 from emulator_control.control import MODE_POSITION, MODE_RELEASE, RoadLoadController
 from emulator_control.planner import plan_road
 from ergorig.virtual_rig import run_virtual_rig
@@ -86,7 +86,7 @@ def test_pi_limits_antiwindup_and_latched_release():
 
 
 def test_control_needs_a_calibration(tmp_path: Path):
-    from daq.config import RigConfig
+    from ergorig.config import RigConfig
     from ergorig.session import daemon_session
 
     cfg = RigConfig(zenoh={"enabled": False}, recording={"enabled": False},

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from contract.errors import InputDataError
-from daq.config import RigConfig
 from ergorig.commands.export import write_can_log, write_interchange
+from ergorig.config import RigConfig
 from ergorig.session import daemon_session
 from pipeline.recording import read_csv, read_mcap
 from sim_hw.rig import VirtualRig

@@ -18,7 +18,7 @@ from calibration.files import load_calibration
 from contract.config import load_config
 from contract.errors import DecodeError, ErgorigError
 from daq import codec as C
-from daq.config import RigConfig
+from ergorig.config import RigConfig
 from pipeline.recording import read
 
 CODEC = C.load_codec()

@@ -22,7 +22,7 @@ from mcap.reader import make_reader
 
 from calibration.files import load_calibration
 from contract import streams as S
-from daq.config import RigConfig
+from ergorig.config import RigConfig
 from ergorig.main import main
 from ergorig.session import daemon_session
 from pipeline.analyze import analyze

@@ -17,8 +17,8 @@ import pytest
 
 from contract.streams import FLAG_MISSING
 from daq import codec as C
-from daq.config import RigConfig
 from daq.livepath import LivePath
+from ergorig.config import RigConfig
 from ergorig.session import daemon_session
 from ergorig.virtual_rig import load_sim_config
 from sim_hw.config import FAULT_KINDS

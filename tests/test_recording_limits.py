@@ -20,7 +20,7 @@ import yaml
 from contract import limits as L
 from contract.errors import InputDataError
 from daq import codec as C
-from daq.config import RigConfig
+from ergorig.config import RigConfig
 from ergorig.main import main
 from pipeline import recording as R
 

@@ -103,7 +103,7 @@ def test_bus_errors_are_survived_and_reported(tmp_path: Path):
     resumes with every frame that arrives after."""
     import can
 
-    from daq.config import RigConfig
+    from ergorig.config import RigConfig
     from ergorig.session import daemon_session
     from ergorig.virtual_rig import load_sim_config
     from sim_hw.rig import VirtualRig

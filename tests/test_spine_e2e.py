@@ -13,9 +13,10 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
-from daq.config import RigConfig, ZenohConfig
+from daq.config import ZenohConfig
 from daq.daemon import Daemon
 from daq.publisher import zenoh_config
+from ergorig.config import RigConfig
 from ergorig.session import daemon_session
 from ergorig.virtual_rig import run_virtual_rig
 from pipeline.recording import read_mcap

@@ -92,8 +92,8 @@ def test_extended_remote_and_error_frames_are_never_data(tmp_path: Path):
     import can
 
     from daq import codec as C
-    from daq.config import RigConfig
     from daq.livepath import LivePath
+    from ergorig.config import RigConfig
     from ergorig.session import daemon_session
     from tests.helpers import mcap_channel
     from tests.test_livepath import frames

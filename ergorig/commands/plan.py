@@ -167,8 +167,8 @@ def martin_unit(term: str) -> str:
 def run_ergometer(args: argparse.Namespace) -> int:
     from calibration.files import load_calibration
     from contract.config import load_config
-    from daq.config import RigConfig
     from emulator_control.planner import plan_ergometer
+    from ergorig.config import RigConfig
 
     cfg = load_config(RigConfig, args.rig, env_prefix="ERGORIG_")
     cal_path = args.calibration or cfg.calibration.file

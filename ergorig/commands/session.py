@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     control = None
     if args.control_listen:
         from contract.config import load_config
-        from daq.config import RigConfig
+        from ergorig.config import RigConfig
         from study.session import SessionControl
 
         cfg = load_config(RigConfig, args.config, env_prefix="ERGORIG_")
