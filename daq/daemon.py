@@ -44,7 +44,7 @@ from daq.publisher import Publisher
 from daq.receive import Receiver, Slice
 from daq.recorder import Recorder
 from daq.samples import SampleStage, Validated
-from daq.status import Tally, summary
+from daq.status import Tally, status_of, summary
 
 log = logging.getLogger(__name__)
 TWO_PI = 2 * math.pi
@@ -279,33 +279,14 @@ class Daemon:
 
     # --------------------------------------------------------------- status
     def status(self) -> dict[str, Any]:
-        a, n, tl = self.stage.counts, self.decoder.n, self.tally
         control, emulation = self.ctl.status()
-        bus_errors = self.sender.errors + (self.receiver.bus_errors if self.receiver else 0)
-        st: dict[str, Any] = {
-            "state": self.state, "rig_id": self.cfg.rig_id,
-            "frames": n.frames, "frames_by_kind": dict(n.by_kind),
-            "samples": tl.samples,
-            "dropped_samples": a.dropped_samples, "incomplete_samples": a.incomplete_samples,
-            "missing_frames": dict(a.missing_frames), "duplicates": a.duplicates,
-            "late_frames": a.late, "seq_resyncs": a.seq_resyncs,
-            "seq_outliers": a.seq_outliers, "seq_realigned": dict(a.seq_realigned),
-            "bus_outages": n.bus_outages, "reordered_frames": a.reordered,
-            "encoder_glitches": self.stage.glitches.count,
-            "stuck_episodes": self.stage.stuck.episodes,
-            "saturated_samples": tl.saturated_samples,
-            "pot_out_of_range": self.load.out_of_range,
-            "timestamp_jumps": n.timestamp_jumps, "cut_at_stop": a.cut_at_stop,
-            "unknown_id": n.unknown_id, "bad_dlc": n.bad_dlc, "bad_checksum": n.bad_checksum,
-            "error_frames": n.error_frames, "extended_frames": n.extended_frames,
-            "remote_frames": n.remote_frames, "bus_errors": bus_errors,
-            "cycles": tl.cycles, "cycles_with_gaps": tl.cycles_with_gaps,
-            "heartbeat_lost": dict(self.heartbeats.lost),
-            "calibrated": self.cal is not None, "tdc_offset_deg": self.tdc_deg,
-            "tare_N": list(self.tare) if self.tare is not None else None,
-            "t_eff": None if math.isnan(tl.t_eff_last) else tl.t_eff_last,
-            "cadence_rpm": tl.cadence_rpm, "control": control, "emulation": emulation,
-        }
+        st = status_of(self.state, self.cfg.rig_id, self.decoder.n, self.stage, self.tally,
+                       self.load.out_of_range, self.heartbeats.lost)
+        st["bus_errors"] = self.sender.errors + (self.receiver.bus_errors if self.receiver
+                                                 else 0)
+        st.update({"calibrated": self.cal is not None, "tdc_offset_deg": self.tdc_deg,
+                   "tare_N": list(self.tare) if self.tare is not None else None,
+                   "control": control, "emulation": emulation})
         if self.rec is not None:
             st["recording"] = {"path": str(self.rec.path), "messages": self.rec.messages,
                                "error": self.rec.failed}

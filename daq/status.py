@@ -14,7 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from daq.decode import FrameCounts
 from daq.derive import CrankBatch, LoadBatch
+from daq.samples import SampleStage
 
 
 @dataclass
@@ -57,6 +59,32 @@ class Tally:
     @property
     def mean_torque(self) -> float | None:
         return self.torque_sum / self.torque_n if self.torque_n else None
+
+
+def status_of(state: str, rig_id: str, n: FrameCounts, stage: SampleStage, tl: Tally,
+              pot_out_of_range: int, heartbeat_lost: dict[str, int]) -> dict[str, Any]:
+    """The counters of every stage, as published on ``status`` (docs/faults.md)."""
+    a = stage.counts
+    return {
+        "state": state, "rig_id": rig_id,
+        "frames": n.frames, "frames_by_kind": dict(n.by_kind),
+        "samples": tl.samples,
+        "dropped_samples": a.dropped_samples, "incomplete_samples": a.incomplete_samples,
+        "missing_frames": dict(a.missing_frames), "duplicates": a.duplicates,
+        "late_frames": a.late, "seq_resyncs": a.seq_resyncs,
+        "seq_outliers": a.seq_outliers, "seq_realigned": dict(a.seq_realigned),
+        "bus_outages": n.bus_outages, "reordered_frames": a.reordered,
+        "encoder_glitches": stage.glitches.count, "stuck_episodes": stage.stuck.episodes,
+        "saturated_samples": tl.saturated_samples, "pot_out_of_range": pot_out_of_range,
+        "timestamp_jumps": n.timestamp_jumps, "cut_at_stop": a.cut_at_stop,
+        "unknown_id": n.unknown_id, "bad_dlc": n.bad_dlc, "bad_checksum": n.bad_checksum,
+        "error_frames": n.error_frames, "extended_frames": n.extended_frames,
+        "remote_frames": n.remote_frames, "bus_errors": 0,
+        "cycles": tl.cycles, "cycles_with_gaps": tl.cycles_with_gaps,
+        "heartbeat_lost": dict(heartbeat_lost),
+        "t_eff": None if math.isnan(tl.t_eff_last) else tl.t_eff_last,
+        "cadence_rpm": tl.cadence_rpm,
+    }
 
 
 def summary(st: dict[str, Any], tally: Tally, mcap: str | None) -> dict[str, Any]:
