@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +20,7 @@ from ergorig.session import daemon_session
 from ergorig.virtual_rig import run_virtual_rig
 from pipeline.recording import read_mcap
 from sim_hw.rig import VirtualRig
-from tests.helpers import mcap_channel, noiseless_sim, truth_residual
+from tests.helpers import mcap_channel, noiseless_sim, truth_residual, wait_port
 
 
 def _feed(daemon: Daemon, rig: VirtualRig, seconds: float, block: int = 7) -> None:
@@ -86,7 +85,7 @@ def test_virtual_rig_realtime_publishes_and_records(tmp_path: Path, free_port: i
     th = threading.Thread(target=run)
     th.start()
     client = ZenohConfig(mode="client", listen=[], connect=[ep])
-    time.sleep(1.0)
+    wait_port(free_port, th.is_alive)     # readiness: the daemon's endpoint listens
     with zenoh.open(zenoh_config(client)) as sub_session:
         sub = sub_session.declare_subscriber("ergorig/virtual/**", on_sample)
         th.join(timeout=60)

@@ -179,9 +179,9 @@ def test_session_control_over_zenoh_under_the_control_acl(tmp_path: Path):
         assert st["accepted"] and st["session"]["phase"] == "waiting"
         assert request(ep, "virtual", "session/start", {}, "reader", "rd")["refused_by"] == "acl"
         assert request(ep, "virtual", "session/start", {}, "operator", "op")["accepted"]
-        time.sleep(3.0)
-        assert request(ep, "virtual", "session/mark", {"label": "sprint"}, "operator",
-                       "op")["accepted"]
+        while not request(ep, "virtual", "session/mark", {"label": "sprint"}, "operator",
+                          "op")["accepted"]:
+            time.sleep(0.05)    # readiness: refused until the trial's daemon records
         assert request(ep, "virtual", "session/stop", {}, "operator", "op")["accepted"]
         th.join(timeout=60)
     finally:
@@ -258,3 +258,4 @@ def test_study_analysis_on_a_dask_cluster(tmp_path: Path):
                             progress=lambda i, n, w: seen.append(i))
     assert res["analysed"] == 2 and seen == [1, 2]
     assert [f["passed"] for f in res["findings"]] == [True, True]
+
