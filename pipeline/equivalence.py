@@ -163,6 +163,11 @@ class LabSituation:
         return self.a + self.b * g * g
 
 
+#: The Velodyne's share of road-riding inertia in the same gear (the paper's "68
+#: percent"), as its Table 2 values imply (see LAB_SITUATIONS).
+VELODYNE_RATIO = 0.6804
+
+
 def _two_point(name: str, lo: float, hi: float) -> LabSituation:
     # Solve a + b g² through the paper's Table 2 endpoints (42/28 and 52/13).
     g_lo, g_hi = 42 / 28, 52 / 13
@@ -175,8 +180,11 @@ LAB_SITUATIONS: tuple[LabSituation, ...] = (
     # Rollers: the paper cites [35] without the physical values; the quadratic
     # is the one passing through its Table 2 values.
     _two_point("Bicycle on rollers", 2.0, 13.9),
-    # Velodyne: "68 percent of the inertia of road riding in the same gear".
-    LabSituation("Velodyne trainer", 0.68 * I_EFF_0, 0.68 * I_EFF_G2),
+    # Velodyne: "68 percent of the inertia of road riding in the same gear".  Table 2
+    # prints 16.0 and 113.7; 0.68 × 167.1 is 113.6, so the paper's ratio was not 0.68
+    # exactly: 113.7 (113.65–113.75) at 52/13 needs 0.6801–0.6807, and 16.0 at 42/28
+    # is then 16.0 as well.  VELODYNE_RATIO is the middle of that range.
+    LabSituation("Velodyne trainer", VELODYNE_RATIO * I_EFF_0, VELODYNE_RATIO * I_EFF_G2),
     LabSituation("Road bicycle", I_EFF_0, I_EFF_G2),
 )
 

@@ -45,9 +45,13 @@ def test_table2():
     rows = {r["situation"]: r for r in eq.table2()}
     expect = {"Monark ergometer": (5.2, 5.2), "Bicycle on rollers": (2.0, 13.9),
               "Velodyne trainer": (16.0, 113.7), "Road bicycle": (23.5, 167.1)}
-    for name, (lo, hi) in expect.items():
-        assert rows[name]["I_Eff_min"] == pytest.approx(lo, abs=0.06)
-        assert rows[name]["I_Eff_max"] == pytest.approx(hi, abs=0.15)
+    for name, (lo, hi) in expect.items():     # to the paper's printed precision
+        assert round(rows[name]["I_Eff_min"], 1) == lo, name
+        assert round(rows[name]["I_Eff_max"], 1) == hi, name
+    # "68 percent of the inertia of road riding in the same gear", in both gears.
+    v, r = rows["Velodyne trainer"], rows["Road bicycle"]
+    for k in ("I_Eff_min", "I_Eff_max"):
+        assert v[k] / r[k] == pytest.approx(0.68, abs=0.0005)
 
 
 def test_inverse_example_monark_90rpm_200W():
@@ -57,8 +61,16 @@ def test_inverse_example_monark_90rpm_200W():
     assert g == pytest.approx(26 / 37, abs=0.002)
     assert eq.nearest_teeth(g) == (26, 37)
     assert eq.road_T_eff(g, 90) == pytest.approx(1.9, abs=0.05)
-    # The paper says 14.0 m/s; its own constants give 13.9 (rounding in the paper).
-    assert eq.headwind_for_torque(g, 90, 21.2) == pytest.approx(14.0, abs=0.15)
+    # The paper says 14.0 m/s.  With ρ = 1.185 kg/m³ — the density that, with its
+    # CdA 0.5 m², R 0.343 m and η 0.95, gives eq. 5's 1.379e-4 — it is 13.91 m/s (13.92 at
+    # 26/37 exactly); the
+    # printed 14.0 needs ρ ≈ 1.172 (docs/analysis.md).
+    assert eq.AIR_DENSITY == 1.185
+    assert round(eq.headwind_for_torque(g, 90, 21.2), 2) == 13.91
+    assert round(eq.headwind_for_torque(26 / 37, 90, 21.2), 2) == 13.92
+    k3 = 0.5 * eq.AIR_DENSITY * eq.CD_A_TOURIST * eq.SPEED_PER_G_RPM ** 2 * eq.WHEEL_RADIUS \
+        / eq.DRIVETRAIN_EFFICIENCY
+    assert k3 == pytest.approx(eq.T_EFF_G3RPM2, rel=0.001)
     assert eq.WHEEL_RADIUS == pytest.approx(0.343, abs=0.001)
 
 

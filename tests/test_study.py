@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import math
 import json
 from pathlib import Path
 
@@ -259,3 +260,18 @@ def test_study_analysis_on_a_dask_cluster(tmp_path: Path):
     assert res["analysed"] == 2 and seen == [1, 2]
     assert [f["passed"] for f in res["findings"]] == [True, True]
 
+
+@pytest.mark.parametrize("path", sorted((Path(__file__).parent.parent / "deploy" / "study")
+                                        .glob("*.yaml")), ids=lambda p: p.name)
+def test_every_shipped_protocol_holds_table1s_conditions(path: Path):
+    """The paper's Table 1: 101.6 (emulated road) or 5.2 kg·m² (Monark), at 60 rpm
+    with 20.7 N·m (130 W) or at 75 rpm with 28.7 N·m (225 W)."""
+    from contract import paper
+
+    proto, _ = load_protocol(path)
+    table1 = {60: (paper.T_EFF_60RPM, 130.0), 75: (paper.T_EFF_75RPM, 225.0)}
+    for c in proto.conditions:
+        assert c.inertia_kgm2 in (paper.I_EFF_ROAD, paper.I_EFF_MONARK), c.name
+        T, watts = table1[round(c.cadence_rpm)]
+        assert c.T_Eff_Nm == T, c.name
+        assert c.T_Eff_Nm * c.cadence_rpm * 2 * math.pi / 60 == pytest.approx(watts, rel=0.01)

@@ -1,5 +1,6 @@
 # The paper's study: each subject rides the four Table 1 conditions, one trial each,
-# in one session, in a randomised order (the seed is recorded).  On the virtual rig:
+# in one session, in a randomised order (the seed is recorded).  The loads are Table 1's:
+# 20.7 N·m at 60 rpm (130 W) and 28.7 N·m at 75 rpm (225 W).  On the virtual rig:
 #   ergorig session run --protocol deploy/study/table1.yaml --subject S01 --out studies --virtual --scripted
 study: fzd2000
 description: Fregly, Zajac & Dairaghi (2000), Table 1 conditions
@@ -18,7 +19,7 @@ conditions:
     title: road-riding emulator, 75 rpm
     setup: "flywheel: three-stage 16.4:1 gearing (101.6 kg·m²); standard chain"
     inertia_kgm2: 101.6
-    T_Eff_Nm: 20.7
+    T_Eff_Nm: 28.7
     cadence_rpm: 75
     duration_s: 30
   - name: ergo60
@@ -32,6 +33,6 @@ conditions:
     title: Monark-like ergometer, 75 rpm
     setup: "flywheel: single stage 3.7:1 (5.2 kg·m²); standard chain"
     inertia_kgm2: 5.2
-    T_Eff_Nm: 20.7
+    T_Eff_Nm: 28.7
     cadence_rpm: 75
     duration_s: 30
