@@ -12,8 +12,8 @@ generated from the same DBC layouts (:meth:`daq.codec.Codec.frame_decoder`),
 and as soon as a sample's three frames are in, its crank torque and angle — through the same pure
 :func:`pipeline.crank.crank_torque` — go out in one put on
 ``crank/sample``.  Nothing is recorded here: the slice path records every
-sample and publishes the complete, flagged ``crank/torque`` and
-``crank/angle`` streams in batches.  A sample missing a frame is never on
+sample (``/crank/sample``) and publishes the complete, flagged
+``crank/torque`` and ``crank/angle`` streams in batches.  A sample missing a frame is never on
 ``crank/sample``; it appears, flagged, on the batched topics.
 
 ``t_rx`` on ``crank/sample`` is the arrival of the sample's first frame: the

@@ -4,10 +4,12 @@ Stage: output.  Thread ownership: the slice thread hands batches over; the
 recorder's own writer thread owns the file.
 
 * Every raw CAN frame goes to ``/can/frames``, in columnar messages of one
-  processing slice each (≈ 50 ms: equal-length arrays ``timestamp``, ``id``,
-  ``data``...), which keeps the recorder's per-message cost off 3,140 frames
-  a second.  Each derived signal gets its own channel with one message per
-  sample (JSON Schema encoding, so Foxglove plots them).
+  processing slice each (``slice_s``, 100 ms: equal-length arrays
+  ``timestamp``, ``id``, ``data``...), which keeps the recorder's
+  per-message cost off 3,140 frames a second.  Each sample is one message
+  on ``/crank/sample`` with every field; the residual (per sample of a
+  completed cycle), cadence (per cycle) and T_Eff (per pot frame) have their
+  own channels (JSON Schema encoding, so Foxglove plots them).
 * A metadata record ``ergorig`` holds the rig id, subject and condition,
   the config and the calibration with its hash; the DBC and the calibration
   file are attachments.
@@ -200,9 +202,19 @@ class Recorder:
         if isinstance(item, Columns):
             log_ = self._log[item.channel]
             times = item.log_time_ns.tolist()
-            for msg, lt in zip(_rows(item.fields, len(times)), times, strict=True):
-                log_(msg, lt)
-            self.messages += len(times)
+            n = len(times)
+            # In blocks, handing the GIL back between them: a slice of /crank/sample
+            # (100 rows of 15 fields) is a few ms of work, which the receive loop
+            # must not wait behind.
+            for a in range(0, n, _BLOCK):
+                b = min(a + _BLOCK, n)
+                block = item.fields if (a, b) == (0, n) else {
+                    k: v[a:b] if np.ndim(v) else v for k, v in item.fields.items()}
+                for msg, lt in zip(_rows(block, b - a), times[a:b], strict=True):
+                    log_(msg, lt)
+                if b < n:
+                    time.sleep(0)
+            self.messages += n
         elif isinstance(item, Frames):
             if not item.ids:
                 return
@@ -237,6 +249,7 @@ class Recorder:
 
 
 _STOP = object()
+_BLOCK = 256    # rows written between two hand-overs of the GIL
 
 
 def _rows(fields: dict[str, Any], n: int) -> list[bytes]:
