@@ -24,7 +24,7 @@ from pipeline.recording import read_mcap
 from sim_hw.concealed import LIBRARY, scenario
 
 TOL = {"K_Eff": ("rel", 0.15), "delay_s": ("abs", 0.002), "I_Eff": ("rel", 0.03),
-       "I_Crk": ("rel", 0.30)}
+       "I_Crk": ("rel", 0.30), "gain": ("rel", 0.03)}
 
 
 def param_ok(name: str, got: float, want: float) -> bool:
@@ -52,7 +52,21 @@ def run_case(effects: tuple[str, ...] | str, seed: int) -> dict:
     named = [e["name"] for e in r["effects"]]
     outside = effects == "outside"
     params_ok = True
+    # An inertia error and a torque gain are one signature (T_Eff refitted): naming either
+    # is right when it is marked unidentified with the true one as its alternative, and
+    # its scale is the true one.
+    scale = {"inertia_error", "torque_sensor_gain"}
     for e in r["effects"]:
+        truth_scale = next((x for x in sc.effects if x in scale), None)
+        if e["name"] in scale and truth_scale and truth_scale != e["name"] \
+                and truth_scale in e.get("confusable_with", []):
+            named[named.index(e["name"])] = truth_scale
+            s_got = e["params"]["I_Eff"] / sc.nominal["I_Eff"] if e["name"] == "inertia_error" \
+                else e["params"]["gain"]
+            s_true = sc.truth["I_Eff"] / sc.nominal["I_Eff"] if truth_scale == "inertia_error" \
+                else sc.truth["gain"]
+            params_ok &= abs(s_got - s_true) <= 0.03 * s_true
+            continue
         for k, want in sc.truth.items():
             if k in e["params"] and k in TOL:
                 params_ok &= param_ok(k, e["params"][k], want)

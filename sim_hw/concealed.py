@@ -18,7 +18,7 @@ from contract import paper
 from contract.errors import ConfigError
 
 LIBRARY = ("drivetrain_compliance", "freewheel_decoupling", "speed_dependent_resistance",
-           "inertia_error", "sensor_delay")
+           "inertia_error", "sensor_delay", "torque_sensor_gain")
 
 
 @dataclass
@@ -79,6 +79,9 @@ def scenario(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
             ratio = float(rng.choice([-1, 1]) * rng.uniform(0.04, 0.10))
             truth["I_Eff"] = I_nom * (1 + ratio)
             drive["I_Eff"] = truth["I_Eff"]
+        elif e == "torque_sensor_gain":
+            truth["gain"] = float(1 + rng.choice([-1, 1]) * rng.uniform(0.04, 0.10))
+            sensors["torque_gain"] = truth["gain"]
         elif e == "speed_dependent_resistance":
             truth["c2"] = float(rng.uniform(0.01, 0.05)) if preset == "monark" \
                 else float(rng.uniform(0.05, 0.25))

@@ -86,6 +86,8 @@ class SensorConfig(StrictModel):
     force_offset_N: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     force_drift_N_per_s: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     torque_delay_s: float = Field(0.0, ge=0, le=0.05, description="concealed: force channel lag")
+    torque_gain: float = Field(1.0, ge=0.3, le=3.0, description="concealed: both dynamometers "
+                               "read this × the true force (1.0 = none); measured ÷ true")
     encoder_eccentricity_deg: float = Field(0.0, ge=0, le=5, description="encoder mounted off "
                                             "centre: reading error amplitude at 1/rev")
     encoder_eccentricity_phase_deg: float = Field(0.0, ge=-360, le=360)

@@ -317,6 +317,8 @@ class VirtualRig:
         fn_r, ft_r = pedal_forces(forces[:, 0] / L, forces[:, 1] / L, forces[:, 2])
         fn_l, ft_l = pedal_forces(forces[:, 3] / L, forces[:, 4] / L, forces[:, 5])
         ch = np.column_stack([fn_r, ft_r, fn_l, ft_l])
+        if s.torque_gain != 1.0:         # a concealed gain error of both dynamometers
+            ch = ch * s.torque_gain
         ch = ch + np.asarray(s.force_offset_N) + np.outer(t, s.force_drift_N_per_s)
         if s.force_noise_N > 0:
             ch = ch + rng.normal(0.0, s.force_noise_N, ch.shape)

@@ -34,7 +34,6 @@ def test_null_recording_claims_nothing(tmp_path: Path):
 @pytest.mark.parametrize("effect,seed,param,tol", [
     ("drivetrain_compliance", 12, "K_Eff", ("rel", 0.15)),
     ("sensor_delay", 13, "delay_s", ("abs", 0.002)),
-    ("inertia_error", 14, "I_Eff", ("rel", 0.03)),
     ("freewheel_decoupling", 17, "I_Crk", ("rel", 0.3)),
     ("speed_dependent_resistance", 18, "c2", ("rel", 0.3)),
 ])
@@ -46,6 +45,39 @@ def test_single_effect_named_with_its_parameter(tmp_path: Path, effect, seed, pa
     assert abs(got - want) <= (t * want if kind == "rel" else t), (got, want)
     assert r["rms_after_deg"] < r["rms_before_deg"] and r["residual_explained"], r["summary"]
     assert r["effects"][0]["evidence"]
+
+
+def _scale(e: dict, nominal_I: float) -> float:
+    p = e["params"]
+    return p["I_Eff"] / nominal_I if e["name"] == "inertia_error" else p["gain"]
+
+
+@pytest.mark.parametrize("effect,seed", [("inertia_error", 14), ("torque_sensor_gain", 19)])
+def test_an_inertia_error_and_a_torque_gain_are_reported_as_confusable(tmp_path: Path,
+                                                                      effect, seed):
+    """With T_Eff refitted the two give the same recording: whichever is named, the
+    other is its alternative, with the experiment that separates them, and neither is
+    said to be identified."""
+    sc, r = _run((effect,), seed, tmp_path)
+    I_nom = sc.nominal["I_Eff"]
+    true_scale = sc.truth["I_Eff"] / I_nom if effect == "inertia_error" else sc.truth["gain"]
+    (e,) = r["effects"]
+    assert e["name"] in ("inertia_error", "torque_sensor_gain"), r["summary"]
+    assert abs(_scale(e, I_nom) - true_scale) < 0.01
+    assert e["identified"] is False
+    (alt,) = r["alternatives"]
+    other = ({"inertia_error", "torque_sensor_gain"} - {e["name"]}).pop()
+    assert alt["instead_of"] == e["name"] and alt["effects"] == [other]
+    assert abs(alt["z"]) < 2 and alt["val_rms_deg"] < 1.5 * r["rms_after_deg"]
+    static = next(x for x in alt["separating_experiments"]
+                  if x["experiment"] == "known_static_torque")
+    tau = static["predicted_reading_Nm"]["inertia_error"]
+    assert static["predicted_difference_Nm"] == pytest.approx(abs(true_scale - 1) * tau,
+                                                              abs=0.2)
+    inert = next(x for x in alt["separating_experiments"]
+                 if x["experiment"] == "known_added_inertia")
+    assert inert["predicted_difference_deg"] > 0 and inert["added_kgm2"] > 0
+    assert "cannot tell them apart" in r["summary"]
 
 
 def test_both_members_of_a_pair_are_named(tmp_path: Path):

@@ -14,8 +14,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Simulate the nominal model (from the sidecar or the MCAP metadata) driven "
                     "by the recorded torque, locate the mismatch in crank angle, test a library "
                     "of physical effects (drivetrain_compliance, freewheel_decoupling, "
-                    "speed_dependent_resistance, inertia_error, sensor_delay) on held-out "
-                    "cycles, and report what earns its place.  See docs/discovery.md.")
+                    "speed_dependent_resistance, inertia_error, sensor_delay, "
+                    "torque_sensor_gain) on held-out cycles, and report what earns its place, "
+                    "with the confusable alternatives and the experiment that separates "
+                    "them.  See docs/discovery.md.")
     p.add_argument("recording", nargs="?", metavar="REC", help=".mcap or .csv (+ .yaml sidecar)")
     p.add_argument("--sidecar", metavar="F", help="sidecar YAML of an interchange CSV "
                    "(default: REC with .yaml)")

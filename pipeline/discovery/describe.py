@@ -116,8 +116,14 @@ def describe_effect(a: dict[str, Any], b: dd.CycleBatch, noise: float) -> dict[s
         params = {"I_Eff": v["I_Eff"]}
         evidence = (f"the mismatch is proportional to the model's own prediction, the same at "
                     "every harmonic with no phase error: I_Eff is "
-                    f"{_fmt(v['I_Eff'], se.get('I_Eff'), 'kg·m²', 2)}, "
+                    f"{_fmt(v['I_Eff'], se.get('I_Eff'), 'kg·m²', 3)}, "
                     f"{100 * (ratio - 1):+.1f} % from nominal")
+    elif name == "torque_sensor_gain":
+        params = {"gain": v["gain"]}
+        evidence = (f"the mismatch is proportional to the model's own prediction, the same at "
+                    "every harmonic with no phase error: the torque channel reads "
+                    f"{_fmt(v['gain'], se.get('gain'), '×', 3)} the true torque "
+                    f"({100 * (v['gain'] - 1):+.1f} %)")
     elif name == "sensor_delay":
         params = {"delay_s": v["delay_s"]}
         evidence = ("a phase error that grows linearly with harmonic number, gain unchanged: the "
@@ -130,7 +136,7 @@ def describe_effect(a: dict[str, Any], b: dd.CycleBatch, noise: float) -> dict[s
            "rms_before_deg": a["before_rms_deg"],
            "rms_after_deg": a.get("step_rms_deg", f.val_rms_deg),
            "z": a["z"], "relative_improvement": a["rel"], "evidence": evidence}
-    if a.get("rival"):
+    if a.get("rival") and {name, a["rival"]} != {"inertia_error", "torque_sensor_gain"}:
         out["ambiguous_with"] = a["rival"]
         out["evidence"] += (f"; {a['rival']} fits almost as well (a confusable pair): a recording "
                             "at another cadence or inertia would separate them")
@@ -151,8 +157,11 @@ def summary_text(d: Discovery) -> str:
                 f"{u.get('locked_to')}.")
     parts = []
     for e in d.effects:
-        parts.append(f"{e['name'].replace('_', ' ')}: {e['evidence']}")
-    tail = (f"Together they cut the held-out mismatch from {before:.3f}° to {after:.3f}° rms"
+        maybe = "" if e.get("identified", True) else " (or its confusable alternative, below)"
+        parts.append(f"{e['name'].replace('_', ' ')}{maybe}: {e['evidence']}")
+    alt = "".join(" " + a["words"] for a in d.alternatives)
+    verb = "Together they cut" if len(d.effects) > 1 else "It cuts"
+    tail = (f"{verb} the held-out mismatch from {before:.3f}° to {after:.3f}° rms"
             + (f", which is at the noise floor ({noise:.3f}°)." if d.residual_explained
                else f"; the noise floor is {noise:.3f}°."))
     if not d.residual_explained and d.unexplained:
@@ -160,4 +169,4 @@ def summary_text(d: Discovery) -> str:
         tail += (f" Structure remains that the library does not explain: harmonic "
                  f"{u.get('harmonic')}, near {u.get('crank_angle_deg', 0):.0f}° of crank angle, "
                  f"locked to {u.get('locked_to')}.")
-    return "The nominal model is missing " + "; ".join(parts) + ". " + tail
+    return "The nominal model is missing " + "; ".join(parts) + ". " + tail + alt

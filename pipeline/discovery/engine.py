@@ -26,15 +26,30 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
+from contract import paper
 from pipeline.discovery import data as dd
 from pipeline.discovery.describe import describe_effect, locate, summary_text
-from pipeline.discovery.models import EFFECTS, Param, Spec, mismatch, noise_response
+from pipeline.discovery.models import (
+    EFFECTS,
+    SCALE_EFFECTS,
+    Param,
+    Spec,
+    _remove_ic,
+    mismatch,
+    noise_response,
+    simulate_angle,
+)
 from pipeline.recording import Recording
 
 DEG = 180.0 / math.pi
 NOISE_RATIO = 1.35        # validation rms within this factor of the noise floor = explained
 MIN_IMPROVEMENT = 0.20    # geometric-mean reduction of per-cycle validation mean-square error
 MIN_Z = 3.0               # paired per-cycle test
+EQUAL_Z = 2.0             # two models whose paired per-cycle test is below this are equal
+MAX_SCALE = 0.25          # an inertia or torque gain further off than this is a stand-in
+ADDED_INERTIA = (0.1, 0.25, 0.5, 1.0, 2.0)   # known inertia to add, share of nominal
+DETECTABLE = 3.0          # a predicted difference this many noise floors is detectable
+HANGING_MASS_KG = 10.0    # the separating static-torque check
 
 
 @dataclass
@@ -64,6 +79,7 @@ class Discovery:
     elapsed_s: float = 0.0
     white_noise_deg: float = 0.0
     input_warnings: list[str] = field(default_factory=list)   # samples left out, and why
+    alternatives: list[dict[str, Any]] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         nom = self.base.spec.nominal
@@ -80,6 +96,8 @@ class Discovery:
             "rms_before_deg": self.base.val_rms_deg,
             "rms_after_deg": self.final.val_rms_deg,
             "effects": self.effects,
+            "alternatives": [{k: v for k, v in a.items() if k != "words"}
+                             for a in self.alternatives],
             "residual_explained": self.residual_explained,
             "unexplained": self.unexplained,
             "summary": summary_text(self),
@@ -285,6 +303,132 @@ def _prune(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch, fit_a
     return current, accepted
 
 
+def _counterpart(effect: str) -> str | None:
+    if effect not in SCALE_EFFECTS:
+        return None
+    return next(e for e in SCALE_EFFECTS if e != effect)
+
+
+def _scale_of(effect: str, spec: Spec) -> float:
+    """The scale an inertia error or torque gain puts on the rigid response."""
+    if effect == "inertia_error":
+        return spec.value("I_Eff") / spec.nominal["I_Eff"]
+    return spec.value("gain")
+
+
+def _stand_in(tr: dict[str, Any], current: Fit, b: dd.CycleBatch, fit_all: FitMany,
+              by_effect: dict[str, dict[str, Any]]) -> str:
+    """Why a scale effect beyond ±MAX_SCALE is refused ('' if it is not): unless its
+    counterpart fits the held-out cycles significantly worse, the two are the same
+    signature, and neither an inertia nor a calibrated dynamometer is that far off —
+    the scale is standing in for physics the library does not have."""
+    e = tr["effect"]
+    other = _counterpart(e)
+    s = _scale_of(e, tr["fit"].spec)
+    if other is None or abs(s - 1) <= MAX_SCALE:
+        return ""
+    rival = by_effect.get(other)
+    rf = rival["fit"] if rival is not None else fit_all([current.spec.plus(other)], b)[0]
+    _, z = _paired(rf.val_mse_per_cycle, tr["fit"].val_mse_per_cycle)
+    if z >= MIN_Z:
+        return ""           # the counterpart cannot match: the scale has its own evidence
+    return (f"{e.replace('_', ' ')} of {100 * (s - 1):+.0f} % is no better than "
+            f"{other.replace('_', ' ')} ({100 * (_scale_of(other, rf.spec) - 1):+.0f} %; paired "
+            f"z = {z:.1f}); neither is credible beyond ±{100 * MAX_SCALE:.0f} %: a stand-in "
+            "for physics the library does not have")
+
+
+def _added_inertia(final: Fit, alt: Fit, dI: float, b: dd.CycleBatch) -> float:
+    """How far apart (rms, deg) the two fitted models put the residual once a known
+    ``dI`` is added at the load: an inertia error keeps its kg·m², so its share
+    shrinks; a torque gain keeps its share.  Driven by the recorded torque."""
+    nom = final.spec.nominal
+    models = []
+    for f in (final, alt):
+        models.append(Spec({**nom, "I_Eff": nom["I_Eff"] + dI}, f.spec.effects,
+                           {**f.spec.values, **({"I_Eff": f.spec.values["I_Eff"] + dI}
+                                                if "I_Eff" in f.spec.values else {})}))
+    sim_a, bases = simulate_angle(models[0], b)
+    sim_b, _ = simulate_angle(models[1], b)
+    d = _remove_ic(np.where(b.mask, sim_a - sim_b, 0.0), bases, b.mask)
+    return float(np.sqrt((d ** 2).sum() / b.mask.sum()) * DEG)
+
+
+def _separation(final: Fit, alt: Fit, e: str, b: dd.CycleBatch,
+                noise: float) -> list[dict[str, Any]]:
+    """The experiments that tell an inertia error from a torque-sensor gain, with the
+    difference each predicts, derived from the two fitted models: the smallest known
+    inertia whose predicted difference is DETECTABLE noise floors, and a static
+    torque check."""
+    I_nom = final.spec.nominal["I_Eff"]
+    dI, rms = 0.0, 0.0
+    for share in ADDED_INERTIA:
+        dI, rms = share * I_nom, _added_inertia(final, alt, share * I_nom, b)
+        if rms >= DETECTABLE * noise:
+            break
+    g = _scale_of("torque_sensor_gain", final.spec if e == "torque_sensor_gain" else alt.spec)
+    tau = HANGING_MASS_KG * 9.80665 * paper.CRANK_LENGTH_M
+    return [
+        {"experiment": "known_added_inertia",
+         "change": f"add a known {dI:.2f} kg·m² at the load (another flywheel stage, or the "
+                   "servo's emulated inertia) and record again",
+         "why": "an inertia error keeps its kg·m² and so shrinks as a share; a torque gain "
+                "keeps its share",
+         "added_kgm2": dI, "predicted_difference_deg": rms, "noise_floor_deg": noise,
+         "detectable": rms >= DETECTABLE * noise},
+        {"experiment": "known_static_torque",
+         "change": f"hang {HANGING_MASS_KG:.0f} kg from the pedal of the locked, horizontal "
+                   f"crank ({tau:.1f} N·m at {paper.CRANK_LENGTH_M} m)",
+         "why": "checks the dynamometers' gain directly",
+         "predicted_reading_Nm": {"inertia_error": tau, "torque_sensor_gain": g * tau},
+         "predicted_difference_Nm": abs(g - 1) * tau},
+    ]
+
+
+def _alternatives(final: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
+                  fit_all: FitMany, noise: float) -> list[dict[str, Any]]:
+    """Models that fit the held-out cycles as well as the final one: each accepted
+    scale effect swapped for its counterpart.  Equal means a paired per-cycle test
+    of the held-out mean-square errors with |z| < EQUAL_Z."""
+    out = []
+    for a in accepted:
+        e = a["name"]
+        other = _counterpart(e)
+        if other is None or other in final.spec.effects:
+            continue
+        alt = fit_all([final.spec.without(e).plus(other)], b)[0]
+        _, z = _paired(final.val_mse_per_cycle, alt.val_mse_per_cycle)
+        if abs(z) >= EQUAL_Z:
+            continue
+        sep = _separation(final, alt, e, b, noise)
+        s_e, s_o = _scale_of(e, final.spec), _scale_of(other, alt.spec)
+        g_pct = 100 * ((s_o if other == "torque_sensor_gain" else s_e) - 1)
+        inert, static = sep
+        if inert["detectable"]:
+            first = (f"{inert['change'].capitalize()}: the two predict residuals "
+                     f"{inert['predicted_difference_deg']:.3f}° rms apart (noise floor "
+                     f"{noise:.3f}°). Or ")
+        else:
+            first = (f"A known inertia added at the load would not separate them here (even "
+                     f"{inert['added_kgm2']:.1f} kg·m² puts the two "
+                     f"{inert['predicted_difference_deg']:.3f}° apart, against a noise floor "
+                     f"of {noise:.3f}°). Instead, ")
+        reading = static["predicted_reading_Nm"]
+        words = (f"But {e.replace('_', ' ')} ({100 * (s_e - 1):+.1f} %) and "
+                 f"{other.replace('_', ' ')} ({100 * (s_o - 1):+.1f} %) fit the held-out cycles "
+                 f"equally well (paired per-cycle test, |z| = {abs(z):.1f} < {EQUAL_Z:.0f}): "
+                 "this recording cannot tell them apart, at any cadence or brake load. "
+                 f"{first}{static['change']}: it reads {reading['inertia_error']:.1f} N·m if "
+                 f"the sensor is right, {reading['torque_sensor_gain']:.1f} N·m if it reads "
+                 f"{g_pct:+.1f} %.")
+        out.append({"instead_of": e, "effects": list(alt.spec.effects),
+                    "params": {k: v for k, v in alt.spec.values.items() if k != "T0"},
+                    "val_rms_deg": alt.val_rms_deg, "z": z,
+                    "test": f"paired per-cycle held-out mean-square error, |z| < {EQUAL_Z:g}",
+                    "separating_experiments": sep, "words": words})
+    return out
+
+
 def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects: int = 3,
              progress: Callable[[str], None] | None = None, fit_all: FitMany = fit_serially
              ) -> Discovery:
@@ -316,6 +460,12 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
             ok, why = _plausible(e, f, b)
             trials.append({"effect": e, "fit": f, "gain": gain, "z": z, "rel": rel, "ok": ok,
                            "why": why})
+        by_effect = {tr["effect"]: tr for tr in trials}
+        for tr in trials:
+            if tr["ok"]:
+                why = _stand_in(tr, current, b, fit_all, by_effect)
+                if why:
+                    tr["ok"], tr["why"] = False, why
         trials.sort(key=lambda tr: -tr["gain"])
         step = {"before_rms_deg": current.val_rms_deg,
                 "incoherent_deg": incoherent(current.mism, b),
@@ -346,6 +496,13 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
     loc_before = locate(b, base.mism, base.spec)
     loc_after = locate(b, current.mism, current.spec)
     effects = [describe_effect(a, b, noise) for a in accepted]
+    alternatives = _alternatives(current, accepted, b, fit_all, noise)
+    for eff in effects:
+        alts = [a for a in alternatives if a["instead_of"] == eff["name"]]
+        eff["identified"] = not alts
+        if alts:
+            eff["confusable_with"] = [x for a in alts for x in a["effects"]]
+            eff.pop("ambiguous_with", None)
     unexplained = None if explained else {
         "rms_deg": current.val_rms_deg, "noise_floor_deg": noise, **loc_after["dominant"]}
     return Discovery(source=rec.source, base=base, final=current, noise_floor_deg=noise,
@@ -353,6 +510,6 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
                      unexplained=unexplained, location_before=loc_before,
                      location_after=loc_after, batch=b,
                      elapsed_s=time.perf_counter() - t_start, white_noise_deg=white,
-                     input_warnings=rec.warnings)
+                     input_warnings=rec.warnings, alternatives=alternatives)
 
 

@@ -20,7 +20,11 @@ from pipeline.discovery.data import CycleBatch
 from pipeline.models import DriveParams, _foh
 
 EFFECTS = ("drivetrain_compliance", "freewheel_decoupling", "speed_dependent_resistance",
-           "inertia_error", "sensor_delay")
+           "inertia_error", "sensor_delay", "torque_sensor_gain")
+# Effects that scale the whole rigid response: with T_Eff refitted, an inertia error
+# and a torque-sensor gain give the same recording (the model sees τ/g with I, or τ
+# with g·I).  Each is the other's confusable alternative.
+SCALE_EFFECTS = ("inertia_error", "torque_sensor_gain")
 
 
 @dataclass(frozen=True)
@@ -48,6 +52,9 @@ def effect_params(effect: str, nominal: dict[str, float]) -> list[Param]:
         return [Param("I_Eff", 0.3 * I, 3.0 * I, log=True, start=(I,))]
     if effect == "sensor_delay":
         return [Param("delay_s", 0.0, 0.05, start=(0.002, 0.008, 0.02))]
+    if effect == "torque_sensor_gain":
+        # Measured ÷ true torque of both dynamometers (the simulator's sensors.torque_gain).
+        return [Param("gain", 0.3, 3.0, log=True, start=(1.0,))]
     raise KeyError(effect)
 
 
@@ -62,7 +69,7 @@ class Spec:
     def value(self, name: str) -> float:
         if name in self.values:
             return self.values[name]
-        return {"delay_s": 0.0, "c1": 0.0, "c2": 0.0, "threshold_Nm": 0.0}.get(
+        return {"delay_s": 0.0, "c1": 0.0, "c2": 0.0, "threshold_Nm": 0.0, "gain": 1.0}.get(
             name, self.nominal.get(name, 0.0))
 
     def params(self) -> list[Param]:
@@ -161,7 +168,7 @@ def _remove_ic(r: np.ndarray, B: np.ndarray, mask: np.ndarray) -> np.ndarray:
 def simulate_angle(spec: Spec, b: CycleBatch) -> tuple[np.ndarray, np.ndarray]:
     """Simulated crank angle per cycle from zero (or steady) state, and the
     initial-condition bases to remove, ``(C, L)`` and ``(L, m)``."""
-    torque = b.torque_shifted(spec.value("delay_s"))
+    torque = b.torque_shifted(spec.value("delay_s")) / spec.value("gain")
     # The load's resistance follows its speed through the cycle; the measured
     # (smoothed) speed stands in for it, which is exact to first order.
     if "speed_dependent_resistance" in spec.effects and b.speed is not None:
