@@ -153,6 +153,18 @@ class FaultConfig(StrictModel):
     seed: int = 7
 
 
+class LoadConfig(StrictModel):
+    """A load torque that is periodic in the load's own rotation, not the crank's (a
+    rear wheel's out-of-round tyre or a rubbing brake at the wheel, a flywheel's
+    imbalance): concealed from the nominal model."""
+
+    periodic_Nm: float = Field(0.0, ge=0, le=20, description="amplitude at the crank, N m "
+                               "(0 = none)")
+    periodic_order: float = Field(3.06, gt=0.1, le=50, description="its frequency as a "
+                                  "multiple of the crank's (a wheel at 52/17: 3.06)")
+    periodic_phase_deg: float = Field(0.0, ge=-360, le=360)
+
+
 class SimConfig(StrictModel):
     preset: Literal["road", "monark", "custom"] = "road"
     seed: int = 1
@@ -163,6 +175,7 @@ class SimConfig(StrictModel):
     sensors: SensorConfig = SensorConfig()
     faults: FaultConfig = FaultConfig()
     servo: ServoConfig = ServoConfig()
+    load: LoadConfig = LoadConfig()
     realtime: bool = True
     duration_s: float | None = Field(None, gt=0, le=86400)
     bus: dict[str, Any] = Field(

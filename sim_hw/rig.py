@@ -117,9 +117,16 @@ class VirtualRig:
         self._t_int0 = n * DT
 
     # ------------------------------------------------------------------ physics
-    def _resist(self, w2: float) -> float:
+    def _resist(self, w2: float, th2: float | None = None) -> float:
+        """The load's resistance at load-side speed ``w2`` (and angle ``th2``, for a
+        load periodic in the load's rotation), N·m at the crank."""
         d = self.cfg.drive
-        return self.T_band + d.wind_c2 * w2 * w2 - self.T_motor
+        r = self.T_band + d.wind_c2 * w2 * w2 - self.T_motor
+        ld = self.cfg.load
+        if ld.periodic_Nm and th2 is not None:
+            r += ld.periodic_Nm * math.sin(ld.periodic_order * th2
+                                           + math.radians(ld.periodic_phase_deg))
+        return r
 
     def command_servo(self, speed: float, mode: int) -> None:
         """A SERVO_CMD frame: track ``speed`` (rad/s at the crank), or torque off."""
@@ -240,7 +247,7 @@ class VirtualRig:
             forces_l.append(f)
             self._servo_step()
             u = f[0] + f[3]
-            r = self._resist(x[self.n - 1])
+            r = self._resist(x[self.n - 1], x[1] if four else x[0])
             tq_l.append(u)
             rs_l.append(r)
             self._advance(t, u, r)
@@ -276,7 +283,7 @@ class VirtualRig:
                 for i in range(n)]
         xp = [base[i] + g1[i][0] * u0 + g1[i][1] * r0 for i in range(n)]
         u1 = self.rider.total_torque(xp[0])
-        r1 = self._resist(xp[n - 1])
+        r1 = self._resist(xp[n - 1], xp[1] if n == 4 else xp[0])
         self.x = [base[i] + g1[i][0] * u1 + g1[i][1] * r1 for i in range(n)]
 
     def _advance_freewheel(self, u0: float, r0: float) -> None:
