@@ -97,6 +97,22 @@ def test_out_of_library_effect_is_reported_as_unexplained(tmp_path: Path):
     assert "no effect in the library" in r["summary"]
 
 
+@pytest.mark.parametrize("preset,amp,order,seed", [("road", 5.0, 2.7, 7), ("monark", 1.0, 3.06, 6)])
+def test_a_load_turning_with_the_wheel_is_not_counted_as_noise(tmp_path: Path, preset, amp,
+                                                                order, seed):
+    """A load periodic in the wheel's rotation changes from one revolution to the next;
+    the adjacent-revolution floor alone would call it noise.  Its line is found at its
+    order, nothing in the library is named for it, and the residual is not explained."""
+    sc = scenario((), seed, preset=preset)
+    sc.sim["load"] = {"periodic_Nm": amp, "periodic_order": order}
+    r = discover(read_mcap(record_scenario(sc, tmp_path)), fit_all=fit_in_processes()).to_dict()
+    assert r["effects"] == [], r["summary"]
+    assert r["residual_explained"] is False
+    (line, *_) = r["unexplained"]["non_synchronous"]
+    assert line["order"] == pytest.approx(order, abs=2 * r["non_synchronous"]["resolution_orders"])
+    assert "not locked to the crank" in r["summary"]
+
+
 def test_cli_on_an_independent_simulators_csv(tmp_path: Path, capsys):
     csv = record(tmp_path / "lab2.csv", I_Eff=60.0, K=4000.0, C=2.0, rpm=70, seconds=30)
     assert main(["discover", str(csv), "--json", "--report", str(tmp_path / "rep")]) == 0

@@ -143,6 +143,23 @@ def describe_effect(a: dict[str, Any], b: dd.CycleBatch, noise: float) -> dict[s
     return out
 
 
+def _where(u: dict[str, Any]) -> str:
+    """Where unexplained structure lives, in words: non-crank lines first (they are
+    what the noise floor would otherwise hide), then the crank orders."""
+    out = ""
+    lines = u.get("non_synchronous") or []
+    if lines:
+        ls = ", ".join(f"{ln['order']:.2f} (≈ {ln['amplitude_deg']:.3f}°)" for ln in lines[:3])
+        out += (f" It holds line(s) at {ls} crank orders, which are not locked to the crank: "
+                "a load turning with another part of the drive (a wheel, a flywheel) at that "
+                "many turns per crank turn.")
+    out += (f" Its synchronous part is strongest at harmonic {u.get('harmonic')} "
+            f"(≈ {u.get('amplitude_deg', 0):.3f}°), peaks near "
+            f"{u.get('crank_angle_deg', 0):.0f}° of crank angle and is locked to "
+            f"{u.get('locked_to')}.")
+    return out
+
+
 def summary_text(d: Discovery) -> str:
     before, after, noise = d.base.val_rms_deg, d.final.val_rms_deg, d.noise_floor_deg
     if not d.effects:
@@ -150,11 +167,12 @@ def summary_text(d: Discovery) -> str:
             return (f"The nominal model matches the recording to {before:.3f}° rms on held-out "
                     f"cycles, at the noise floor ({noise:.3f}°): no effect is claimed.")
         u = d.unexplained or {}
+        if before <= 1.35 * noise and u.get("non_synchronous"):
+            return (f"The nominal model matches the crank-synchronous content ({before:.3f}° rms "
+                    f"on held-out cycles, noise floor {noise:.3f}°), but the recording holds "
+                    "structure that no effect in the library explains." + _where(u))
         return (f"The nominal model misses structure ({before:.3f}° rms against a noise floor of "
-                f"{noise:.3f}°) that no effect in the library explains. It is strongest at "
-                f"harmonic {u.get('harmonic')} (≈ {u.get('amplitude_deg', 0):.3f}°), peaks near "
-                f"{u.get('crank_angle_deg', 0):.0f}° of crank angle and is locked to "
-                f"{u.get('locked_to')}.")
+                f"{noise:.3f}°) that no effect in the library explains." + _where(u))
     parts = []
     for e in d.effects:
         maybe = "" if e.get("identified", True) else " (or its confusable alternative, below)"
@@ -165,8 +183,5 @@ def summary_text(d: Discovery) -> str:
             + (f", which is at the noise floor ({noise:.3f}°)." if d.residual_explained
                else f"; the noise floor is {noise:.3f}°."))
     if not d.residual_explained and d.unexplained:
-        u = d.unexplained
-        tail += (f" Structure remains that the library does not explain: harmonic "
-                 f"{u.get('harmonic')}, near {u.get('crank_angle_deg', 0):.0f}° of crank angle, "
-                 f"locked to {u.get('locked_to')}.")
+        tail += " Structure remains that the library does not explain." + _where(d.unexplained)
     return "The nominal model is missing " + "; ".join(parts) + ". " + tail + alt

@@ -28,6 +28,7 @@ from scipy.optimize import least_squares
 
 from contract import paper
 from pipeline.discovery import data as dd
+from pipeline.discovery import spectrum
 from pipeline.discovery.describe import describe_effect, locate, summary_text
 from pipeline.discovery.models import (
     EFFECTS,
@@ -43,6 +44,7 @@ from pipeline.recording import Recording
 
 DEG = 180.0 / math.pi
 NOISE_RATIO = 1.35        # validation rms within this factor of the noise floor = explained
+LINE_SHARE = 0.25         # a non-synchronous line this share of the floor (rms) counts
 MIN_IMPROVEMENT = 0.20    # geometric-mean reduction of per-cycle validation mean-square error
 MIN_Z = 3.0               # paired per-cycle test
 EQUAL_Z = 2.0             # two models whose paired per-cycle test is below this are equal
@@ -80,6 +82,7 @@ class Discovery:
     white_noise_deg: float = 0.0
     input_warnings: list[str] = field(default_factory=list)   # samples left out, and why
     alternatives: list[dict[str, Any]] = field(default_factory=list)
+    non_synchronous: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         nom = self.base.spec.nominal
@@ -92,6 +95,7 @@ class Discovery:
             "cycles": {"total": int(self.batch.n), "fit": int((self.batch.fold == 0).sum()),
                        "validation": int((self.batch.fold == 1).sum())},
             "noise_floor_deg": self.noise_floor_deg,
+            "non_synchronous": self.non_synchronous,
             "white_noise_floor_deg": self.white_noise_deg,
             "rms_before_deg": self.base.val_rms_deg,
             "rms_after_deg": self.final.val_rms_deg,
@@ -491,8 +495,20 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
     current, accepted = _prune(current, accepted, b, fit_all, steps)
     for a in accepted:        # parameters as in the final model
         a["fit"] = current
-    noise = incoherent(current.mism, b)
-    explained = current.val_rms_deg <= NOISE_RATIO * noise
+    # The noise floor must not absorb structure: a line at a non-crank order (a load
+    # turning with the wheel) differs from one revolution to the next and would pass
+    # for noise.  Its share of the adjacent-revolution differences is taken out, and
+    # the non-synchronous content is judged on its own.
+    ns = spectrum.lines(b, current.mism)
+    raw_noise = incoherent(current.mism, b)
+    line_ms = sum((ln["amplitude_deg"] ** 2 / 2) * (1 - math.cos(2 * math.pi * ln["order"]))
+                  for ln in ns["lines"])
+    noise = math.sqrt(max(raw_noise ** 2 - line_ms, white ** 2))
+    ns["lines"] = [ln for ln in ns["lines"]
+                   if ln["amplitude_deg"] / math.sqrt(2) >= LINE_SHARE * noise]
+    ns["rms_deg"] = math.sqrt(sum(ln["amplitude_deg"] ** 2 / 2 for ln in ns["lines"]))
+    ns["adjacent_revolution_floor_deg"] = raw_noise
+    explained = current.val_rms_deg <= NOISE_RATIO * noise and not ns["lines"]
     loc_before = locate(b, base.mism, base.spec)
     loc_after = locate(b, current.mism, current.spec)
     effects = [describe_effect(a, b, noise) for a in accepted]
@@ -504,12 +520,19 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
             eff["confusable_with"] = [x for a in alts for x in a["effects"]]
             eff.pop("ambiguous_with", None)
     unexplained = None if explained else {
-        "rms_deg": current.val_rms_deg, "noise_floor_deg": noise, **loc_after["dominant"]}
+        "rms_deg": current.val_rms_deg, "noise_floor_deg": noise, **loc_after["dominant"],
+        "crank_orders": sorted(({"harmonic": h["harmonic"],
+                                 "amplitude_deg": h["mismatch_amplitude_deg"]}
+                                for h in loc_after["harmonics"]),
+                               key=lambda h: -h["amplitude_deg"])[:3],
+        "non_synchronous": ns["lines"],
+        "by_cadence_rpm": loc_after["by_cadence_rpm"]}
     return Discovery(source=rec.source, base=base, final=current, noise_floor_deg=noise,
                      steps=steps, effects=effects, residual_explained=explained,
                      unexplained=unexplained, location_before=loc_before,
                      location_after=loc_after, batch=b,
                      elapsed_s=time.perf_counter() - t_start, white_noise_deg=white,
-                     input_warnings=rec.warnings, alternatives=alternatives)
+                     input_warnings=rec.warnings, alternatives=alternatives,
+                     non_synchronous=ns)
 
 
