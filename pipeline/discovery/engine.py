@@ -503,7 +503,7 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
     raw_noise = incoherent(current.mism, b)
     line_ms = sum((ln["amplitude_deg"] ** 2 / 2) * (1 - math.cos(2 * math.pi * ln["order"]))
                   for ln in ns["lines"])
-    noise = math.sqrt(max(raw_noise ** 2 - line_ms, white ** 2))
+    noise = math.sqrt(max(raw_noise ** 2 - line_ms, 0.1 * raw_noise ** 2))
     ns["lines"] = [ln for ln in ns["lines"]
                    if ln["amplitude_deg"] / math.sqrt(2) >= LINE_SHARE * noise]
     ns["rms_deg"] = math.sqrt(sum(ln["amplitude_deg"] ** 2 / 2 for ln in ns["lines"]))
