@@ -18,7 +18,7 @@ from contract import paper
 from contract.errors import ConfigError
 
 LIBRARY = ("drivetrain_compliance", "freewheel_decoupling", "speed_dependent_resistance",
-           "inertia_error", "sensor_delay", "torque_sensor_gain")
+           "inertia_error", "sensor_delay", "torque_sensor_gain", "sensor_lowpass")
 
 
 @dataclass
@@ -79,6 +79,9 @@ def scenario(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
             ratio = float(rng.choice([-1, 1]) * rng.uniform(0.04, 0.10))
             truth["I_Eff"] = I_nom * (1 + ratio)
             drive["I_Eff"] = truth["I_Eff"]
+        elif e == "sensor_lowpass":
+            truth["cutoff_hz"] = float(rng.uniform(8.0, 30.0))
+            sensors["torque_lowpass_hz"] = truth["cutoff_hz"]
         elif e == "torque_sensor_gain":
             truth["gain"] = float(1 + rng.choice([-1, 1]) * rng.uniform(0.04, 0.10))
             sensors["torque_gain"] = truth["gain"]

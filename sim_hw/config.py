@@ -88,6 +88,9 @@ class SensorConfig(StrictModel):
     torque_delay_s: float = Field(0.0, ge=0, le=0.05, description="concealed: force channel lag")
     torque_gain: float = Field(1.0, ge=0.3, le=3.0, description="concealed: both dynamometers "
                                "read this × the true force (1.0 = none); measured ÷ true")
+    torque_lowpass_hz: float | None = Field(None, gt=0.5, le=500, description="concealed: a "
+                                            "first-order low-pass on the torque sensor, "
+                                            "cut-off Hz (null = none)")
     encoder_eccentricity_deg: float = Field(0.0, ge=0, le=5, description="encoder mounted off "
                                             "centre: reading error amplitude at 1/rev")
     encoder_eccentricity_phase_deg: float = Field(0.0, ge=-360, le=360)

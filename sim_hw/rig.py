@@ -98,6 +98,7 @@ class VirtualRig:
         self.keep_truth = keep_truth
         self.truth = Truth()
         self._delay: deque[np.ndarray] = deque(maxlen=64)
+        self._lp: np.ndarray | None = None      # the force channels' low-pass state
         self.brake_override: float | None = None
         self._held: list[float] | None = None
         self.actuator_pos: float | None = None     # %, None until the first BRAKE_CMD
@@ -316,6 +317,13 @@ class VirtualRig:
         # A lagging torque channel: the whole dynamometer path (forces and the
         # pedal angles they are resolved with) lags the crank angle.
         forces = self._delayed(forces)
+        if s.torque_lowpass_hz:
+            # A concealed first-order filter on the torque sensor: on the crank-frame
+            # force components (the pedal angles they are resolved with are not
+            # filtered), so the crank torque the daemon computes is the true one filtered.
+            forces = forces.copy()
+            cols = [0, 1, 3, 4]
+            forces[:, cols] = self._lowpass(forces[:, cols], s.torque_lowpass_hz)
         phi_r = np.degrees(np.mod(forces[:, 2], TWO_PI))
         phi_l = np.degrees(np.mod(forces[:, 5], TWO_PI))
         enc = self.codec.encode_batch("ENCODER", {"Seq": seq, "CrankAngle": crank_deg,
@@ -326,6 +334,7 @@ class VirtualRig:
         ch = np.column_stack([fn_r, ft_r, fn_l, ft_l])
         if s.torque_gain != 1.0:         # a concealed gain error of both dynamometers
             ch = ch * s.torque_gain
+
         ch = ch + np.asarray(s.force_offset_N) + np.outer(t, s.force_drift_N_per_s)
         if s.force_noise_N > 0:
             ch = ch + rng.normal(0.0, s.force_noise_N, ch.shape)
@@ -363,6 +372,18 @@ class VirtualRig:
                 out.append(can.Message(timestamp=ts, arbitration_id=node, data=data,
                                        is_extended_id=False))
         return out
+
+    def _lowpass(self, ch: np.ndarray, fc: float) -> np.ndarray:
+        """y[k] = y[k−1] + a·(x[k] − y[k−1]), a = 1 − exp(−2π·fc·dt): the exact
+        discretisation of a first-order low-pass, its state kept between blocks."""
+        a = 1.0 - math.exp(-2 * math.pi * fc * DT)
+        y = np.empty_like(ch)
+        prev = ch[0].copy() if self._lp is None else self._lp
+        for k in range(len(ch)):
+            prev = prev + a * (ch[k] - prev)
+            y[k] = prev
+        self._lp = prev
+        return y
 
     def _delayed(self, ch: np.ndarray) -> np.ndarray:
         d = self.cfg.sensors.torque_delay_s / DT
