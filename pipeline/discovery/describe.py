@@ -124,6 +124,11 @@ def describe_effect(a: dict[str, Any], b: dd.CycleBatch, noise: float) -> dict[s
                     "every harmonic with no phase error: the torque channel reads "
                     f"{_fmt(v['gain'], se.get('gain'), '×', 3)} the true torque "
                     f"({100 * (v['gain'] - 1):+.1f} %)")
+    elif name == "sensor_lowpass":
+        params = {"cutoff_hz": v["cutoff_hz"]}
+        evidence = ("a phase error that grows with harmonic number while the gain falls: the "
+                    "torque channel is low-passed (first order) at "
+                    f"{_fmt(v['cutoff_hz'], se.get('cutoff_hz'), 'Hz', 1)}")
     elif name == "sensor_delay":
         params = {"delay_s": v["delay_s"]}
         evidence = ("a phase error that grows linearly with harmonic number, gain unchanged: the "
@@ -136,7 +141,8 @@ def describe_effect(a: dict[str, Any], b: dd.CycleBatch, noise: float) -> dict[s
            "rms_before_deg": a["before_rms_deg"],
            "rms_after_deg": a.get("step_rms_deg", f.val_rms_deg),
            "z": a["z"], "relative_improvement": a["rel"], "evidence": evidence}
-    if a.get("rival") and {name, a["rival"]} != {"inertia_error", "torque_sensor_gain"}:
+    if a.get("rival") and {name, a["rival"]} not in ({"inertia_error", "torque_sensor_gain"},
+                                                      {"sensor_delay", "sensor_lowpass"}):
         out["ambiguous_with"] = a["rival"]
         out["evidence"] += (f"; {a['rival']} fits almost as well (a confusable pair): a recording "
                             "at another cadence or inertia would separate them")

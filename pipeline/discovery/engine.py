@@ -31,6 +31,7 @@ from pipeline.discovery import data as dd
 from pipeline.discovery import spectrum
 from pipeline.discovery.describe import describe_effect, locate, summary_text
 from pipeline.discovery.models import (
+    CONFUSABLE,
     EFFECTS,
     SCALE_EFFECTS,
     Param,
@@ -254,6 +255,8 @@ def _plausible(effect: str, f: Fit, b: dd.CycleBatch) -> tuple[bool, str]:
         return False, "no speed dependence"
     if effect == "sensor_delay" and v.get("delay_s", 0) < 1e-3:
         return False, "delay below one sample (1 ms): not resolvable"
+    if effect == "sensor_lowpass" and v.get("cutoff_hz", 0) > 100:
+        return False, "cut-off above 100 Hz: its lag is below a sample at the crank's harmonics"
     if effect == "inertia_error":
         ratio = v["I_Eff"] / f.spec.nominal["I_Eff"]
         if abs(ratio - 1) < 0.005:
@@ -308,9 +311,7 @@ def _prune(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch, fit_a
 
 
 def _counterpart(effect: str) -> str | None:
-    if effect not in SCALE_EFFECTS:
-        return None
-    return next(e for e in SCALE_EFFECTS if e != effect)
+    return CONFUSABLE.get(effect)
 
 
 def _scale_of(effect: str, spec: Spec) -> float:
@@ -327,6 +328,8 @@ def _stand_in(tr: dict[str, Any], current: Fit, b: dd.CycleBatch, fit_all: FitMa
     signature, and neither an inertia nor a calibrated dynamometer is that far off —
     the scale is standing in for physics the library does not have."""
     e = tr["effect"]
+    if e not in SCALE_EFFECTS:
+        return ""
     other = _counterpart(e)
     s = _scale_of(e, tr["fit"].spec)
     if other is None or abs(s - 1) <= MAX_SCALE:
@@ -389,11 +392,90 @@ def _separation(final: Fit, alt: Fit, e: str, b: dd.CycleBatch,
     ]
 
 
+def _faster(b: dd.CycleBatch, k: float) -> dd.CycleBatch:
+    """The same revolutions ridden ``k`` times faster: the torque profile per crank angle
+    kept, the clock compressed (a prediction of a recording at a higher cadence)."""
+    import dataclasses
+
+    return dataclasses.replace(b, t=b.t / k, dt=b.dt / k, omega=b.omega * k,
+                               cadence=b.cadence * k,
+                               speed=None if b.speed is None else b.speed * k)
+
+
+def _apart(f1: Fit, f2: Fit, b: dd.CycleBatch) -> float:
+    """How far apart (rms, deg) two fitted models put the residual on batch ``b``."""
+    sim_a, bases = simulate_angle(f1.spec, b)
+    sim_b, _ = simulate_angle(f2.spec, b)
+    d = _remove_ic(np.where(b.mask, sim_a - sim_b, 0.0), bases, b.mask)
+    return float(np.sqrt((d ** 2).sum() / b.mask.sum()) * DEG)
+
+
+def _separate_lag(final: Fit, alt: Fit, b: dd.CycleBatch, noise: float
+                  ) -> list[dict[str, Any]]:
+    """A delay and a low-pass part where the filter's gain falls: at a higher cadence.
+    The smallest factor whose predicted difference is DETECTABLE noise floors."""
+    cad = float(np.median(b.cadence))
+    k, rms = 1.0, 0.0
+    for k in (1.5, 2.0, 2.5):
+        rms = _apart(final, alt, _faster(b, k))
+        if rms >= DETECTABLE * noise:
+            break
+    return [{"experiment": "higher_cadence",
+             "change": f"record at {k * cad:.0f} rpm ({k:g}× the median cadence, "
+                       f"{cad:.0f} rpm)",
+             "why": "a delay keeps the torque's amplitude at every harmonic; a low-pass "
+                    "cuts the higher ones, more so the faster the crank turns",
+             "cadence_rpm": k * cad, "predicted_difference_deg": rms,
+             "noise_floor_deg": noise, "detectable": rms >= DETECTABLE * noise}]
+
+
+def _words_scale(e: str, other: str, final: Fit, alt: Fit, z: float,
+                 sep: list[dict[str, Any]], noise: float) -> str:
+    s_e, s_o = _scale_of(e, final.spec), _scale_of(other, alt.spec)
+    g_pct = 100 * ((s_o if other == "torque_sensor_gain" else s_e) - 1)
+    inert, static = sep
+    if inert["detectable"]:
+        first = (f"{inert['change'].capitalize()}: the two predict residuals "
+                 f"{inert['predicted_difference_deg']:.3f}° rms apart (noise floor "
+                 f"{noise:.3f}°). Or ")
+    else:
+        first = (f"A known inertia added at the load would not separate them here (even "
+                 f"{inert['added_kgm2']:.1f} kg·m² puts the two "
+                 f"{inert['predicted_difference_deg']:.3f}° apart, against a noise floor "
+                 f"of {noise:.3f}°). Instead, ")
+    reading = static["predicted_reading_Nm"]
+    return (f"But {e.replace('_', ' ')} ({100 * (s_e - 1):+.1f} %) and "
+            f"{other.replace('_', ' ')} ({100 * (s_o - 1):+.1f} %) fit the held-out cycles "
+            f"equally well (paired per-cycle test, |z| = {abs(z):.1f} < {EQUAL_Z:.0f}): "
+            "this recording cannot tell them apart, at any cadence or brake load. "
+            f"{first}{static['change']}: it reads {reading['inertia_error']:.1f} N·m if "
+            f"the sensor is right, {reading['torque_sensor_gain']:.1f} N·m if it reads "
+            f"{g_pct:+.1f} %.")
+
+
+def _words_lag(e: str, other: str, final: Fit, alt: Fit, z: float,
+               sep: list[dict[str, Any]], noise: float) -> str:
+    def said(f: Fit, name: str) -> str:
+        if name == "sensor_delay":
+            return f"a {1e3 * f.spec.value('delay_s'):.1f} ms delay"
+        return f"a {f.spec.value('cutoff_hz'):.1f} Hz low-pass"
+    x = sep[0]
+    how = (f"{x['change'].capitalize()}: the two predict residuals "
+           f"{x['predicted_difference_deg']:.3f}° rms apart (noise floor {noise:.3f}°)."
+           if x["detectable"] else
+           f"Even {x['change']} would put them only {x['predicted_difference_deg']:.3f}° "
+           f"apart, against a noise floor of {noise:.3f}°: a longer recording or a torque "
+           "channel checked against a reference is needed.")
+    return (f"But {said(final, e)} and {said(alt, other)} on the torque channel fit the "
+            f"held-out cycles equally well (paired per-cycle test, |z| = {abs(z):.1f} < "
+            f"{EQUAL_Z:.0f}): at these cadences the filter's lag looks like a delay. {how}")
+
+
 def _alternatives(final: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
                   fit_all: FitMany, noise: float) -> list[dict[str, Any]]:
     """Models that fit the held-out cycles as well as the final one: each accepted
-    scale effect swapped for its counterpart.  Equal means a paired per-cycle test
-    of the held-out mean-square errors with |z| < EQUAL_Z."""
+    effect that has a confusable counterpart swapped for it.  Equal means a paired
+    per-cycle test of the held-out mean-square errors with |z| < EQUAL_Z."""
     out = []
     for a in accepted:
         e = a["name"]
@@ -404,27 +486,12 @@ def _alternatives(final: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
         _, z = _paired(final.val_mse_per_cycle, alt.val_mse_per_cycle)
         if abs(z) >= EQUAL_Z:
             continue
-        sep = _separation(final, alt, e, b, noise)
-        s_e, s_o = _scale_of(e, final.spec), _scale_of(other, alt.spec)
-        g_pct = 100 * ((s_o if other == "torque_sensor_gain" else s_e) - 1)
-        inert, static = sep
-        if inert["detectable"]:
-            first = (f"{inert['change'].capitalize()}: the two predict residuals "
-                     f"{inert['predicted_difference_deg']:.3f}° rms apart (noise floor "
-                     f"{noise:.3f}°). Or ")
+        if e in SCALE_EFFECTS:
+            sep = _separation(final, alt, e, b, noise)
+            words = _words_scale(e, other, final, alt, z, sep, noise)
         else:
-            first = (f"A known inertia added at the load would not separate them here (even "
-                     f"{inert['added_kgm2']:.1f} kg·m² puts the two "
-                     f"{inert['predicted_difference_deg']:.3f}° apart, against a noise floor "
-                     f"of {noise:.3f}°). Instead, ")
-        reading = static["predicted_reading_Nm"]
-        words = (f"But {e.replace('_', ' ')} ({100 * (s_e - 1):+.1f} %) and "
-                 f"{other.replace('_', ' ')} ({100 * (s_o - 1):+.1f} %) fit the held-out cycles "
-                 f"equally well (paired per-cycle test, |z| = {abs(z):.1f} < {EQUAL_Z:.0f}): "
-                 "this recording cannot tell them apart, at any cadence or brake load. "
-                 f"{first}{static['change']}: it reads {reading['inertia_error']:.1f} N·m if "
-                 f"the sensor is right, {reading['torque_sensor_gain']:.1f} N·m if it reads "
-                 f"{g_pct:+.1f} %.")
+            sep = _separate_lag(final, alt, b, noise)
+            words = _words_lag(e, other, final, alt, z, sep, noise)
         out.append({"instead_of": e, "effects": list(alt.spec.effects),
                     "params": {k: v for k, v in alt.spec.values.items() if k != "T0"},
                     "val_rms_deg": alt.val_rms_deg, "z": z,

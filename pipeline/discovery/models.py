@@ -20,11 +20,16 @@ from pipeline.discovery.data import CycleBatch
 from pipeline.models import DriveParams, _foh
 
 EFFECTS = ("drivetrain_compliance", "freewheel_decoupling", "speed_dependent_resistance",
-           "inertia_error", "sensor_delay", "torque_sensor_gain")
+           "inertia_error", "sensor_delay", "torque_sensor_gain", "sensor_lowpass")
 # Effects that scale the whole rigid response: with T_Eff refitted, an inertia error
 # and a torque-sensor gain give the same recording (the model sees τ/g with I, or τ
 # with g·I).  Each is the other's confusable alternative.
 SCALE_EFFECTS = ("inertia_error", "torque_sensor_gain")
+# Each effect and the one it is confusable with.  A first-order low-pass lags the
+# crank's low harmonics by about 1/(2π f_c), as a delay does; the two part only
+# where the filter's gain falls (higher harmonics, higher cadence).
+CONFUSABLE = {"inertia_error": "torque_sensor_gain", "torque_sensor_gain": "inertia_error",
+              "sensor_delay": "sensor_lowpass", "sensor_lowpass": "sensor_delay"}
 
 
 @dataclass(frozen=True)
@@ -52,6 +57,8 @@ def effect_params(effect: str, nominal: dict[str, float]) -> list[Param]:
         return [Param("I_Eff", 0.3 * I, 3.0 * I, log=True, start=(I,))]
     if effect == "sensor_delay":
         return [Param("delay_s", 0.0, 0.05, start=(0.002, 0.008, 0.02))]
+    if effect == "sensor_lowpass":
+        return [Param("cutoff_hz", 2.0, 200.0, log=True, start=(8.0, 20.0, 60.0))]
     if effect == "torque_sensor_gain":
         # Measured ÷ true torque of both dynamometers (the simulator's sensors.torque_gain).
         return [Param("gain", 0.3, 3.0, log=True, start=(1.0,))]
@@ -168,7 +175,8 @@ def _remove_ic(r: np.ndarray, B: np.ndarray, mask: np.ndarray) -> np.ndarray:
 def simulate_angle(spec: Spec, b: CycleBatch) -> tuple[np.ndarray, np.ndarray]:
     """Simulated crank angle per cycle from zero (or steady) state, and the
     initial-condition bases to remove, ``(C, L)`` and ``(L, m)``."""
-    torque = b.torque_shifted(spec.value("delay_s")) / spec.value("gain")
+    fc = spec.value("cutoff_hz") if "sensor_lowpass" in spec.effects else None
+    torque = b.torque_input(spec.value("delay_s"), fc) / spec.value("gain")
     # The load's resistance follows its speed through the cycle; the measured
     # (smoothed) speed stands in for it, which is exact to first order.
     if "speed_dependent_resistance" in spec.effects and b.speed is not None:
