@@ -1,4 +1,16 @@
-"""Plots of a discovery: mismatch vs crank angle, harmonics, and the fit."""
+"""Plots of a discovery: where the mismatch lives, and the fit.
+
+* ``*-mismatch.png``: held-out mismatch against crank angle, before and after,
+  with the revolution cut drawn as a boundary (each revolution's own initial
+  state is removed there, so the curve is not continuous across it);
+* ``*-harmonics.png``: the mismatch's amplitude per crank harmonic against the
+  noise floor, and the model's gain and phase errors;
+* ``*-spectrum.png``: the final mismatch's spectrum in crank orders, crank
+  orders and the lines away from them marked;
+* ``*-conditions.png``: the mismatch per revolution against cadence, and per
+  sample against the sign of the torque;
+* ``*-trajectories.png``: the averaged held-out revolution, as the paper's Fig. 3.
+"""
 
 from __future__ import annotations
 
@@ -14,6 +26,7 @@ import numpy as np
 from pipeline.discovery import Discovery
 from pipeline.discovery import data as dd
 from pipeline.discovery.describe import detrended_grid
+from pipeline.discovery.spectrum import order_spectrum
 
 DEG = 180 / math.pi
 
@@ -33,58 +46,128 @@ def report(d: Discovery, out: Path) -> dict[str, str]:
     cut_deg = float(np.degrees(b.cut))
     ang = (np.arange(360) + cut_deg) % 360
     order = np.argsort(ang)
+    # The revolution cut: the curve ends there and starts again (not a physical event).
+    brk = int(np.flatnonzero(np.diff(order) != 1)[0]) + 1 if np.any(np.diff(order) != 1) \
+        else None
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for label, m, color in (("nominal model", d.base.mism, "tab:red"),
                             ("with discovered effects", d.final.mism, "tab:blue")):
         g = _grid(d, m)[val]
-        mu, sd = g.mean(axis=0)[order], g.std(axis=0)[order]
-        ax.plot(ang[order], mu, color=color, label=f"{label}: rms {np.sqrt(np.mean(g ** 2)):.3f}°")
-        ax.fill_between(ang[order], mu - sd, mu + sd, alpha=0.2, color=color)
+        x, mu, sd = ang[order], g.mean(axis=0)[order], g.std(axis=0)[order]
+        if brk is not None:
+            x, mu, sd = (np.insert(v, brk, np.nan) for v in (x, mu, sd))
+        ax.plot(x, mu, color=color, label=f"{label}: rms {np.sqrt(np.mean(g ** 2)):.3f}°")
+        ax.fill_between(x, mu - sd, mu + sd, alpha=0.2, color=color)
+    ax.axvline(cut_deg, color="0.3", ls="--", lw=1,
+               label=f"revolution cut ({cut_deg:.0f}°, peak torque)")
     ax.axhline(0, color="0.5", lw=0.8)
     ax.set_xlabel("crank angle from TDC (deg)")
     ax.set_ylabel("mismatch, recorded − simulated (deg)")
     ax.set_xticks(range(0, 361, 45))
-    ax.set_title(f"{stem}: held-out mismatch (mean ± sd over cycles)")
+    ax.set_title(f"{stem}\nheld-out mismatch against crank angle (mean ± sd over revolutions)",
+                 fontsize=10)
     ax.legend()
     fig.tight_layout()
     paths["mismatch"] = str(out / f"{stem}-mismatch.png")
     fig.savefig(paths["mismatch"], dpi=110)
     plt.close(fig)
     # Harmonic gain and phase errors, before and after.
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    fig, (a0, a1, a2) = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
     for label, loc, mk in (("nominal", d.location_before, "o-"),
                            ("discovered", d.location_after, "s-")):
         h = loc["harmonics"]
         n = [x["harmonic"] for x in h]
+        a0.plot(n, [x["mismatch_amplitude_deg"] for x in h], mk, label=label)
         a1.plot(n, [x["model_gain_error_db"] or 0 for x in h], mk, label=label)
         a2.plot(n, [x["model_phase_error_deg"] or 0 for x in h], mk, label=label)
+    hf = d.location_after["harmonics"]
+    a0.plot([x["harmonic"] for x in hf], [x["noise_amplitude_deg"] for x in hf], "k--", lw=1,
+            label="noise floor at each harmonic (s.e. of the mean over revolutions)")
+    a0.set_ylabel("mismatch amplitude (deg)")
+    a0.set_yscale("log")
     a1.set_ylabel("gain, recorded/model (dB)")
     a2.set_ylabel("phase, recorded − model (deg)")
     a2.set_xlabel("harmonic of the crank revolution")
     for a in (a1, a2):
         a.axhline(0, color="0.5", lw=0.8)
-        a.legend()
-    a1.set_title(f"{stem}: harmonic errors of the crank-angle response")
+    for a in (a0, a1, a2):
+        a.legend(fontsize=8)
+    a0.set_title(f"{stem}\nthe mismatch per crank harmonic, and the model's errors", fontsize=10)
     fig.tight_layout()
     paths["harmonics"] = str(out / f"{stem}-harmonics.png")
     fig.savefig(paths["harmonics"], dpi=110)
+    plt.close(fig)
+    # The final mismatch in crank orders: what is locked to the crank, and what is not.
+    orders, pw, _ = order_spectrum(b, d.final.mism)
+    amp = np.sqrt(2 * pw) * DEG
+    sel = (orders > 0) & (orders <= 12.5)
+    fig, ax = plt.subplots(figsize=(8, 4.2))
+    ax.semilogy(orders[sel], np.maximum(amp[sel], 1e-6), color="tab:blue", lw=0.8)
+    for k in range(1, 13):
+        ax.axvline(k, color="0.8", lw=0.8, zorder=0)
+    for ln in d.non_synchronous.get("lines", []):
+        ax.annotate(f"{ln['order']:.2f}", (ln["order"], ln["amplitude_deg"]),
+                    textcoords="offset points", xytext=(4, 6), color="tab:red", fontsize=8)
+        ax.plot([ln["order"]], [ln["amplitude_deg"]], "v", color="tab:red")
+    ax.set_xlabel("crank order (grey: the crank's harmonics)")
+    ax.set_ylabel("mismatch amplitude (deg)")
+    ax.set_title(f"{stem}\nspectrum of the final mismatch (red: lines not locked to the crank)",
+                 fontsize=10)
+    fig.tight_layout()
+    paths["spectrum"] = str(out / f"{stem}-spectrum.png")
+    fig.savefig(paths["spectrum"], dpi=110)
+    plt.close(fig)
+    # Against conditions: cadence per revolution, torque sign per sample.
+    fig, (c1, c2) = plt.subplots(1, 2, figsize=(10, 4))
+    for label, m, color in (("nominal model", d.base.mism, "tab:red"),
+                            ("with discovered effects", d.final.mism, "tab:blue")):
+        per = np.sqrt((m ** 2).sum(axis=1) / b.mask.sum(axis=1)) * DEG
+        c1.plot(b.cadence[val], per[val], "o", ms=3, color=color, label=label)
+        neg = b.mask & (b.torque < 0)
+        pos = b.mask & (b.torque >= 0)
+        vals = [np.sqrt(np.mean(m[s_] ** 2)) * DEG if s_.any() else 0.0 for s_ in (neg, pos)]
+        off = -0.2 if color == "tab:red" else 0.2
+        c2.bar(np.arange(2) + off, vals, width=0.4, color=color, label=label)
+    if not (b.mask & (b.torque < 0)).any():
+        c2.text(0, 0, "no samples:\nthe torque never went negative", ha="center", va="bottom",
+                fontsize=8)
+    c1.axhline(d.noise_floor_deg, color="0.3", ls="--", lw=1, label="noise floor")
+    c1.set_xlabel("cadence of the revolution (rpm)")
+    c1.set_ylabel("held-out mismatch per revolution, rms (deg)")
+    c1.set_title("mismatch against cadence")
+    c2.set_xticks([0, 1], ["torque < 0", "torque ≥ 0"])
+    c2.set_ylabel("mismatch, rms (deg)")
+    c2.set_title("mismatch against the sign of the crank torque")
+    for a in (c1, c2):
+        a.legend(fontsize=8)
+    fig.suptitle(stem)
+    fig.tight_layout()
+    paths["conditions"] = str(out / f"{stem}-conditions.png")
+    fig.savefig(paths["conditions"], dpi=110)
     plt.close(fig)
     # Trajectory fit, as in the paper's Fig. 3: measured residual vs models.
     meas = _grid(d, np.where(b.mask, b.theta, 0.0))[val].mean(axis=0)[order]
     base = _grid(d, np.where(b.mask, b.theta - d.base.mism, 0.0))[val].mean(axis=0)[order]
     fin = _grid(d, np.where(b.mask, b.theta - d.final.mism, 0.0))[val].mean(axis=0)[order]
     tq = dd.on_phase_grid(b, b.torque, 360)[val].mean(axis=0)[order]
+    x = ang[order]
+    if brk is not None:     # the revolution cut: not continuous across it
+        x, meas, base, fin = (np.insert(v, brk, np.nan) for v in (x, meas, base, fin))
+        tq = np.insert(tq, brk, np.nan)
     fig, (t1, t2) = plt.subplots(2, 1, figsize=(7, 7), sharex=True)
-    t1.plot(ang[order], tq, "k")
+    t1.plot(x, tq, "k")
     t1.set_ylabel("crank torque (N·m)")
-    t2.plot(ang[order], meas, "k", lw=2, label="recorded")
-    t2.plot(ang[order], base, ":", color="tab:red", lw=2, label="nominal model")
-    t2.plot(ang[order], fin, "--", color="tab:blue", lw=2, label="with discovered effects")
+    t2.plot(x, meas, "k", lw=2, label="recorded")
+    t2.plot(x, base, ":", color="tab:red", lw=2, label="nominal model")
+    t2.plot(x, fin, "--", color="tab:blue", lw=2, label="with discovered effects")
+    for a in (t1, t2):
+        a.axvline(cut_deg, color="0.3", ls="--", lw=1)
+    t2.text(cut_deg, t2.get_ylim()[0], " revolution cut", fontsize=7, va="bottom")
     t2.set_ylabel("crank angle variation (deg)")
     t2.set_xlabel("crank angle from TDC (deg)")
     t2.set_xticks(range(0, 361, 45))
     t2.legend()
-    t1.set_title(f"{stem}: averaged held-out cycle")
+    t1.set_title(f"{stem}\naveraged held-out revolution, recorded and modelled", fontsize=10)
     fig.tight_layout()
     paths["trajectories"] = str(out / f"{stem}-trajectories.png")
     fig.savefig(paths["trajectories"], dpi=110)

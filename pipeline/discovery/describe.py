@@ -52,6 +52,10 @@ def locate(b: dd.CycleBatch, mism: np.ndarray, spec: Spec) -> dict[str, Any]:
         per_h.append({
             "harmonic": n + 1,
             "mismatch_amplitude_deg": float(abs(En[:, n].mean()) * DEG),
+            # What noise alone would leave at this harmonic in the mean over the
+            # revolutions: the standard error of the mean of its per-revolution values.
+            "noise_amplitude_deg": float(np.sqrt(np.mean(np.abs(En[:, n] - En[:, n].mean()) ** 2)
+                                                 / max(b.n - 1, 1)) * DEG),
             "model_gain_error_db": float(20 * np.log10(abs(ratio))) if ratio else None,
             "model_phase_error_deg": float(np.degrees(np.angle(ratio))) if ratio else None,
             "locked_to": "crank angle" if locked > 2 * torque_part else "torque",
