@@ -122,8 +122,12 @@ def test_cli_on_an_independent_simulators_csv(tmp_path: Path, capsys):
     assert abs(out["effects"][0]["params"]["K_Eff"] / 4000 - 1) < 0.15
     assert set(out) >= {"base_model", "noise_floor_deg", "rms_before_deg", "rms_after_deg",
                         "effects", "residual_explained", "unexplained"}
+    assert set(out["report"]) == {"mismatch", "harmonics", "spectrum", "conditions",
+                                  "trajectories"}
     for p in out["report"].values():
         assert Path(p).stat().st_size > 10_000
+    for h in out["location_after"]["harmonics"]:
+        assert h["noise_amplitude_deg"] > 0
 
 
 def test_discover_refuses_bad_input(tmp_path: Path, capsys):
