@@ -121,8 +121,18 @@ def test_one_flipped_byte_loses_only_its_chunk(session_25s: Path, tmp_path: Path
     assert r["messages"] == _count(out)
     assert len(r["damaged"]) == 1 and r["damaged"][0]["offset"] == pos
     assert r["warnings"] and f"offset {pos}" in r["warnings"][0]
-    # One chunk of many is lost, nothing else (was: everything after the flip).
-    assert total * (1 - 2 / len(chunks)) < r["messages"] < total
+    # One chunk of many is lost, nothing else (was: everything after the flip): at most
+    # the messages whose log times fall in that chunk's span.
+    with open(session_25s, "rb") as fh:
+        reader = make_reader(fh)
+        summ = reader.get_summary()
+        assert summ is not None
+        ci = next(c for c in summ.chunk_indexes if c.chunk_start_offset == pos)
+        held = sum(1 for _s, _c, m in reader.iter_messages(
+            log_time_order=True, starting_at=ci.message_start_time,
+            ending_at=ci.message_end_time))
+    assert total - held <= r["messages"] < total
+    assert held < total / 8
     assert r["span_s"] > 24.0
     if where == "payload":
         d = r["damaged"][0]
