@@ -500,6 +500,41 @@ def _alternatives(final: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
     return out
 
 
+def debias_damping(f: Fit, b: dd.CycleBatch) -> Fit:
+    """The drivetrain's damping without the errors-in-variables bias.
+
+    The measured torque drives the model, noise and all.  The noise never acted
+    on the crank, but in simulation it excites the drivetrain's mode, and least
+    squares against the recorded angle damps the mode to suppress it: ζ came out
+    1.2–4× too high, worse with more noise.  The expected part of the cost that
+    the torque noise alone contributes, Σ r(ζ)² with r the model's response to
+    white noise of the measured level (two draws), is subtracted before ζ is
+    chosen (bias-compensated least squares); K, T_Eff and the rest stay as
+    fitted."""
+    from scipy.optimize import minimize_scalar
+
+    if "drivetrain_compliance" not in f.spec.effects or b.sigma_torque <= 0:
+        return f
+    train = b.fold == 0
+    sub = _subset(b, train)
+
+    def cost(z: float) -> float:
+        sp = f.spec.with_values({"zeta": z})
+        e = float((mismatch(sp, sub)[sub.mask] ** 2).sum())
+        r = sum(float((noise_response(sp, sub, seed=s, angle=False)[sub.mask] ** 2).sum())
+                for s in (1, 2)) / 2
+        return e - r
+
+    lo, hi = 0.0, 0.7
+    res = minimize_scalar(cost, bounds=(lo, hi), method="bounded", options={"xatol": 1e-3})
+    spec = f.spec.with_values({"zeta": float(res.x)})
+    m_all = mismatch(spec, b)
+    mse = _per_cycle_mse(m_all, b.mask)
+    return Fit(spec=spec, train_rms_deg=float(np.sqrt(mse[train].mean())),
+               val_rms_deg=float(np.sqrt(mse[~train].mean())), val_mse_per_cycle=mse[~train],
+               stderr=f.stderr, at_bound=f.at_bound, mism=m_all)
+
+
 def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects: int = 3,
              progress: Callable[[str], None] | None = None, fit_all: FitMany = fit_serially
              ) -> Discovery:
@@ -560,6 +595,7 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
                          "rel": best["rel"], "rival": rival["effect"] if rival else None,
                          "before_rms_deg": step["before_rms_deg"]})
     current, accepted = _prune(current, accepted, b, fit_all, steps)
+    current = debias_damping(current, b)
     for a in accepted:        # parameters as in the final model
         a["fit"] = current
     # The noise floor must not absorb structure: a line at a non-crank order (a load

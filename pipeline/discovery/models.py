@@ -204,15 +204,16 @@ def simulate_angle(spec: Spec, b: CycleBatch) -> tuple[np.ndarray, np.ndarray]:
     return _forced_lti(p, b.dt, torque, R), _ic_bases_lti(p, b.dt, L)
 
 
-def noise_response(spec: Spec, b: CycleBatch, seed: int = 0) -> np.ndarray:
+def noise_response(spec: Spec, b: CycleBatch, seed: int = 0, angle: bool = True) -> np.ndarray:
     """The mismatch that the batch's white measurement noise alone would leave
-    with this model: angle noise plus torque noise propagated through the
-    model, with the same per-cycle initial-condition removal (rad)."""
+    with this model: angle noise (unless ``angle`` is false) plus torque noise
+    propagated through the model, with the same per-cycle initial-condition
+    removal (rad)."""
     rng = np.random.default_rng(seed)
     I, Ic = spec.I_Eff, spec.I_Crk
     p = DriveParams.from_total(I, min(Ic, 0.99 * I), K_Eff=spec.K, C_Eff=spec.C)
     nT = np.where(b.mask, rng.normal(0.0, b.sigma_torque, b.t.shape), 0.0)
-    nth = np.where(b.mask, rng.normal(0.0, b.sigma_theta, b.t.shape), 0.0)
+    nth = np.where(b.mask, rng.normal(0.0, b.sigma_theta if angle else 0.0, b.t.shape), 0.0)
     L = b.t.shape[1]
     forced = _forced_lti(p, b.dt, nT, np.zeros(b.n))
     return _remove_ic(np.where(b.mask, nth - forced, 0.0), _ic_bases_lti(p, b.dt, L), b.mask)
