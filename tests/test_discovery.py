@@ -136,3 +136,19 @@ def test_discover_refuses_bad_input(tmp_path: Path, capsys):
     (tmp_path / "x.yaml").write_text("sample_rate_hz: 1000\nmodel: {I_Eff: 5, T_Eff: 20}\n")
     assert main(["discover", str(p), "--json"]) == 2
     assert "missing column" in json.loads(capsys.readouterr().out)["error"]
+
+
+def test_damping_is_not_biased_by_torque_noise(tmp_path: Path):
+    """Errors in variables: the noisy measured torque drives the model.  With the
+    noise's own contribution taken out of the cost, ζ comes out at the truth."""
+    import math
+
+    sc = scenario(("drivetrain_compliance",), 30, preset="road")
+    sc.sim["sensors"]["force_noise_N"] = 1.7          # about 0.4 N·m of torque noise
+    d = sc.sim["drive"]
+    ic, I = sc.nominal["I_Crk"], sc.nominal["I_Eff"]
+    zeta = d["C_Eff"] / (2 * math.sqrt(d["K_Eff"] * ic * (I - ic) / I))
+    r = discover(read_mcap(record_scenario(sc, tmp_path)), fit_all=fit_in_processes()).to_dict()
+    (e,) = r["effects"]
+    assert e["name"] == "drivetrain_compliance"
+    assert abs(e["params"]["damping_ratio"] - zeta) < 0.02, (e["params"], zeta)
