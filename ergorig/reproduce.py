@@ -3,11 +3,17 @@
 Four Table 1 conditions and the 20–100 rpm frequency-response sweep for
 both drive configurations, recorded through the daemon's real path and
 analysed with :mod:`pipeline.analyze`.  The paper's findings become checks.
+
+The analysis is told what a lab would know, never the simulator's truth: the
+nominal I_Eff comes from the planner's equation for the configured flywheel
+stage (I_crank + I_fly·ratio², ``emulator_control.config.ErgometerConfig``),
+K_Eff and I_Crk are the rig config's, T_Eff is Table 1's.  The simulator may
+differ from all of them (``sim_overrides``); the checks then judge what was
+measured.
 """
 
 from __future__ import annotations
 
-import math
 import os
 import tempfile
 from concurrent.futures import ProcessPoolExecutor
@@ -18,6 +24,8 @@ from typing import Any
 import numpy as np
 
 from contract import paper
+from emulator_control.config import ErgometerConfig
+from ergorig.config import RigConfig
 from ergorig.virtual_rig import load_sim_config, record_simulation
 from pipeline.analyze import Analysis, analyze
 from pipeline.recording import read_mcap
@@ -47,28 +55,74 @@ def sweep_plan(settle_s: float = 4.0, cycles: int = 8) -> list[dict[str, float]]
     return [{"rpm": r, "duration_s": settle_s + cycles * 60.0 / r} for r in SWEEP_RPM]
 
 
-def _simulate(job: tuple[str, dict[str, Any], float, str]) -> tuple[str, str]:
-    name, sim_over, seconds, out = job
+# The configured flywheel stage of each drive (ErgometerConfig's defaults).
+STAGE_RATIO = {"road": 16.4, "monark": 3.7}
+
+
+def nominal(preset: str, T_Eff: float) -> dict[str, Any]:
+    """What the lab knows of a drive: I_Eff by the planner's equation for its stage,
+    the rig config's I_Crk and chain stiffness, Table 1's T_Eff."""
+    erg, rig = ErgometerConfig(), RigConfig()
+    ratio = STAGE_RATIO[preset]
+    return {"kind": "compliant", "T_Eff": T_Eff, "I_Crk": rig.drive.I_Crk,
+            "I_Eff": erg.crank_side_inertia_kgm2 + erg.flywheel_inertia_kgm2 * ratio ** 2,
+            "K_Eff": erg.chains[0].K_Eff_Nm_per_rad, "K_Eff_source": "configured"}
+
+
+def sources(preset: str) -> dict[str, str]:
+    erg = ErgometerConfig()
+    return {"I_Eff": f"planner: I_crank {erg.crank_side_inertia_kgm2} + I_fly "
+                     f"{erg.flywheel_inertia_kgm2} kg·m² × {STAGE_RATIO[preset]}² (the "
+                     "configured stage)",
+            "K_Eff": f"configured: {erg.chains[0].name}",
+            "I_Crk": "configured: the rig config's drive.I_Crk",
+            "T_Eff": "Table 1"}
+
+
+def _merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _simulate(job: tuple[str, dict[str, Any], float, str, dict[str, Any]]) -> tuple[str, str]:
+    name, sim_over, seconds, out, nom = job
     sim = load_sim_config(None, sim_over)
-    return name, str(record_simulation(sim, out, seconds, condition=name))
+    return name, str(record_simulation(sim, out, seconds, condition=name, nominal=nom))
 
 
-def jobs(out: Path, seed: int = 1) -> list[tuple[str, dict[str, Any], float, str]]:
+def jobs(out: Path, seed: int = 1, sim_overrides: dict[str, Any] | None = None,
+         sweeps: bool = True, per_preset: dict[str, dict[str, Any]] | None = None
+         ) -> list[tuple[str, dict[str, Any], float, str, dict[str, Any]]]:
+    def over_for(preset: str) -> dict[str, Any]:
+        return _merge(sim_overrides or {}, (per_preset or {}).get(preset, {}))
+
     js = []
     for i, c in enumerate(CASES):
-        js.append((c.name, {"preset": c.preset, "seed": seed + i, "brake": {"T_Eff": c.T_Eff},
-                            "rider": {"plan": [{"rpm": c.rpm, "duration_s": 3600}]}},
-                   c.seconds, str(out / c.name)))
+        js.append((c.name, _merge({"preset": c.preset, "seed": seed + i,
+                                   "brake": {"T_Eff": c.T_Eff},
+                                   "rider": {"plan": [{"rpm": c.rpm, "duration_s": 3600}]}},
+                                  over_for(c.preset)),
+                   c.seconds, str(out / c.name), nominal(c.preset, c.T_Eff)))
+    if not sweeps:
+        return js
     plan = sweep_plan()
     dur = sum(p["duration_s"] for p in plan)
     for j, preset in enumerate(("road", "monark")):
-        js.append((f"sweep-{preset}", {"preset": preset, "seed": seed + 10 + j,
-                                       "rider": {"plan": plan}}, dur, str(out / f"sweep-{preset}")))
+        js.append((f"sweep-{preset}", _merge({"preset": preset, "seed": seed + 10 + j,
+                                              "rider": {"plan": plan}}, over_for(preset)),
+                   dur, str(out / f"sweep-{preset}"), nominal(preset, paper.T_EFF_60RPM)))
     return js
 
 
 def run(report: Path | None = None, workers: int | None = None, progress: Any = None,
-        seed: int = 1) -> dict[str, Any]:
+        seed: int = 1, sim_overrides: dict[str, Any] | None = None,
+        sweeps: bool = True, per_preset: dict[str, dict[str, Any]] | None = None
+        ) -> dict[str, Any]:
+    """``sim_overrides`` (every case) and ``per_preset`` (``road``/``monark`` cases)
+    change the simulated rig, never what the analysis is told; ``sweeps`` False runs
+    the four Table 1 cases only (no Bode fits)."""
     tmp = None
     if report is None:
         tmp = tempfile.TemporaryDirectory(prefix="ergorig-reproduce-")
@@ -78,7 +132,7 @@ def run(report: Path | None = None, workers: int | None = None, progress: Any = 
         base.mkdir(parents=True, exist_ok=True)
     rec_dir = base / "recordings"
     try:
-        todo = jobs(rec_dir, seed)
+        todo = jobs(rec_dir, seed, sim_overrides, sweeps, per_preset)
         paths: dict[str, str] = {}
         # Every stage reports: simulations, analyses, then the figures.
         steps = 2 * len(todo) + (1 if report is not None else 0)
@@ -98,11 +152,11 @@ def run(report: Path | None = None, workers: int | None = None, progress: Any = 
         for c in CASES:
             analyses[c.name] = analyze(read_mcap(paths[c.name]), c.rpm)
             step(f"analysed {c.name}")
-        for s in ("road", "monark"):
+        for s in ("road", "monark") if sweeps else ():
             analyses[f"sweep-{s}"] = analyze(read_mcap(paths[f"sweep-{s}"]))
             step(f"analysed sweep-{s}")
         result = summarise(analyses)
-        if report is not None:
+        if report is not None and sweeps:
             result["report"] = figures(analyses, base)
             step(f"figures in {base}")
         result["recordings"] = paths if report is not None else None
@@ -113,14 +167,15 @@ def run(report: Path | None = None, workers: int | None = None, progress: Any = 
 
 
 def summarise(an: dict[str, Analysis]) -> dict[str, Any]:
-    truth = {"road": load_sim_config(None, {"preset": "road"}).drive,
-             "monark": load_sim_config(None, {"preset": "monark"}).drive}
+    """The cases, the Bode fits (when the sweeps ran) and the checks, from what was
+    measured and what the lab was told (never the simulator's truth)."""
     cases: list[dict[str, Any]] = []
     for c in CASES:
         a = an[c.name]
         cp = a.compliant.params
         cases.append({
-            "name": c.name, "title": c.title, "I_Eff": truth[c.preset].I_Eff, "T_Eff": c.T_Eff,
+            "name": c.name, "title": c.title, "I_Eff": a.nominal["I_Eff"], "T_Eff": c.T_Eff,
+            "calibrated_from": sources(c.preset),
             "cadence_rpm": a.rc.cadence_rpm,
             "rigid_rms_deg": a.rigid.rms_deg, "compliant_rms_deg": a.compliant.rms_deg,
             "phase_inverted": a.phase_inverted,
@@ -131,13 +186,15 @@ def summarise(an: dict[str, Analysis]) -> dict[str, Any]:
         })
     bode: dict[str, Any] = {}
     for s in ("road", "monark"):
+        if f"sweep-{s}" not in an:
+            continue
         a = an[f"sweep-{s}"]
-        p, t = a.compliant.params, truth[s]
+        p, nom = a.compliant.params, a.nominal
         bode[s] = {"fitted": {"I_Eff": p.I_Eff, "K_Eff": p.K_Eff, "C_Eff": p.C_Eff},
                    "stderr": a.response_fit.stderr,
-                   "truth": {"I_Eff": t.I_Eff, "K_Eff": t.K, "C_Eff": t.C_Eff},
+                   "nominal": {"I_Eff": nom["I_Eff"], "K_Eff": nom["K_Eff"]},
                    "transition_rpm": transition_rpm(p.K_Eff, p.I_Eff),
-                   "eq7_truth_rpm": transition_rpm(t.K, t.I_Eff),
+                   "eq7_nominal_rpm": transition_rpm(nom["K_Eff"], nom["I_Eff"]),
                    "points": len(a.response.H)}
     diff = {}
     for rpm in (60, 75):
@@ -166,19 +223,21 @@ def summarise(an: dict[str, Analysis]) -> dict[str, Any]:
     worst = max(float(c["compliant_rms_deg"]) for c in cases)
     check("compliant model within 0.05° rms in all four cases", worst <= 0.05,
           f"worst {worst:.4f}°")
-    wr, wm = bode["road"]["transition_rpm"], bode["monark"]["transition_rpm"]
-    check("transition frequency ≈ 25 rpm for emulated road riding", 22 <= wr <= 30,
-          f"{wr:.1f} rpm (paper 25 measured, 25.9 by eq. 7)")
-    check("transition frequency ≈ 105–115 rpm for the ergometer", 100 <= wm <= 120,
-          f"{wm:.1f} rpm (paper 105 measured, 114.7 by eq. 7)")
-    for s in ("road", "monark"):
-        f, t, se = bode[s]["fitted"], bode[s]["truth"], bode[s]["stderr"]
-        okI = abs(f["I_Eff"] / t["I_Eff"] - 1) <= 0.05
-        okK = abs(f["K_Eff"] / t["K_Eff"] - 1) <= 0.10
-        okC = abs(f["C_Eff"] - t["C_Eff"]) <= max(3 * se.get("C_Eff", 0.0), 0.5 * t["C_Eff"])
-        check(f"Bode fit recovers the simulator's I, K and C ({s})", okI and okK and okC,
-              f"I {f['I_Eff']:.2f}/{t['I_Eff']}, K {f['K_Eff']:.0f}/{t['K_Eff']:.0f}, "
-              f"C {f['C_Eff']:.2f}±{se.get('C_Eff', math.nan):.2f}/{t['C_Eff']}")
+    if bode:
+        wr, wm = bode["road"]["transition_rpm"], bode["monark"]["transition_rpm"]
+        check("transition frequency ≈ 25 rpm for emulated road riding", 22 <= wr <= 30,
+              f"{wr:.1f} rpm (paper 25 measured, 25.9 by eq. 7)")
+        check("transition frequency ≈ 105–115 rpm for the ergometer", 100 <= wm <= 120,
+              f"{wm:.1f} rpm (paper 105 measured, 114.7 by eq. 7)")
+        for s in ("road", "monark"):
+            f, nm = bode[s]["fitted"], bode[s]["nominal"]
+            okI = abs(f["I_Eff"] / nm["I_Eff"] - 1) <= 0.05
+            okK = abs(f["K_Eff"] / nm["K_Eff"] - 1) <= 0.10
+            okC = 0 <= f["C_Eff"] <= 20.0
+            check(f"Bode fit agrees with the rig's configuration ({s})", okI and okK and okC,
+                  f"measured I {f['I_Eff']:.2f} (planner {nm['I_Eff']:.2f}, within 5 %), "
+                  f"K {f['K_Eff']:.0f} (configured {nm['K_Eff']:.0f}, within 10 %), "
+                  f"C {f['C_Eff']:.2f} N·m·s/rad (a chain: 0–20)")
     return {"cases": cases, "bode": bode, "road_vs_ergometer_rms_deg": diff,
             "checks": checks, "passed": all(c["passed"] for c in checks)}
 

@@ -107,16 +107,44 @@ def test_analyze_rejects_bad_input_with_exit_code_2(tmp_path: Path, capsys):
     assert "not found" in err["error"]
 
 
+# The simulated rigs differ from everything the analysis is told by a few per cent.
+OFF_NOMINAL = {"road": {"drive": {"I_Eff": 101.6 * 1.03, "K_Eff": 3000 * 0.96, "I_Crk": 0.063}},
+               "monark": {"drive": {"I_Eff": 5.2 * 0.97, "K_Eff": 3000 * 1.04, "I_Crk": 0.057}}}
+
+
 @pytest.mark.timeout(400)
-def test_reproduce_passes_its_checks(tmp_path: Path, capsys):
-    code = main(["reproduce", "--json", "--report", str(tmp_path)])
-    out = json.loads(capsys.readouterr().out)
+def test_reproduce_passes_on_a_rig_that_is_not_its_nominal(tmp_path: Path):
+    """Told only the planner's and the rig config's values, reproduce measures the
+    simulator's own I and K (a few per cent off them) and still passes."""
+    from ergorig import reproduce
+
+    out = reproduce.run(tmp_path, per_preset=OFF_NOMINAL)
     failed = [c for c in out["checks"] if not c["passed"]]
-    assert code == 0 and out["passed"], failed
+    assert out["passed"], failed
     names = {c["name"] for c in out["cases"]}
     assert names == {"road-60", "road-75", "monark-60", "monark-75"}
     for c in out["cases"]:
-        assert set(c) >= {"name", "rigid_rms_deg", "compliant_rms_deg", "phase_inverted"}
+        assert set(c) >= {"name", "rigid_rms_deg", "compliant_rms_deg", "phase_inverted",
+                          "calibrated_from"}
         assert c["phase_inverted"] == c["name"].startswith("road")
+        assert c["I_Eff"] == pytest.approx(101.61 if c["name"].startswith("road") else 5.17,
+                                           abs=0.01)                 # the planner's value
+    for s, want in (("road", 101.6 * 1.03), ("monark", 5.2 * 0.97)):
+        b = out["bode"][s]
+        assert "truth" not in b
+        assert b["fitted"]["I_Eff"] == pytest.approx(want, rel=0.03)   # measured, not told
+        assert abs(b["fitted"]["I_Eff"] / b["nominal"]["I_Eff"] - 1) > 0.01
     assert 22 < out["bode"]["road"]["transition_rpm"] < 30
     assert all(Path(p).exists() for p in out["report"].values())
+
+
+@pytest.mark.timeout(400)
+def test_reproduce_fails_when_the_simulated_drive_is_rigid(tmp_path: Path):
+    """A mutation: with no compliance in the simulator the paper's central finding (the
+    rigid model fails for emulated road riding, phase inverted) must not pass."""
+    from ergorig import reproduce
+
+    out = reproduce.run(None, sim_overrides={"drive": {"K_Eff": None}}, sweeps=False)
+    assert out["passed"] is False
+    failed = {c["check"] for c in out["checks"] if not c["passed"]}
+    assert any(name.startswith("rigid model fails for emulated road riding") for name in failed)

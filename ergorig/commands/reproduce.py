@@ -51,12 +51,13 @@ def show(res: dict) -> None:
         t.add_row(k["title"], f"{k['rigid_rms_deg']:.3f}", f"{k['compliant_rms_deg']:.4f}",
                   "yes" if k["phase_inverted"] else "no", f"{k['compliant_K_Eff']:.0f}")
     c.print(t)
-    b = Table("drive", "I fit / true", "K fit / true", "C fit / true", "ω_z (rpm)",
-              title="Frequency response (Bode) fits")
+    b = Table("drive", "I measured / planner", "K measured / configured", "C measured",
+              "ω_z (rpm)", title="Frequency response (Bode) fits")
     for s, v in res["bode"].items():
-        f, tr = v["fitted"], v["truth"]
-        b.add_row(s, f"{f['I_Eff']:.2f} / {tr['I_Eff']}", f"{f['K_Eff']:.0f} / {tr['K_Eff']:.0f}",
-                  f"{f['C_Eff']:.2f} / {tr['C_Eff']}", f"{v['transition_rpm']:.1f}")
+        f, nm = v["fitted"], v["nominal"]
+        b.add_row(s, f"{f['I_Eff']:.2f} / {nm['I_Eff']:.2f}",
+                  f"{f['K_Eff']:.0f} / {nm['K_Eff']:.0f}", f"{f['C_Eff']:.2f}",
+                  f"{v['transition_rpm']:.1f}")
     c.print(b)
     d = res["road_vs_ergometer_rms_deg"]
     c.print(f"road vs ergometer residual rms difference: {d['60rpm']:.2f}° at 60 rpm "
