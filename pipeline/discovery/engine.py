@@ -535,6 +535,41 @@ def debias_damping(f: Fit, b: dd.CycleBatch) -> Fit:
                stderr=f.stderr, at_bound=f.at_bound, mism=m_all)
 
 
+def _trial(e: str, f: Fit, current: Fit, b: dd.CycleBatch) -> dict[str, Any]:
+    """A candidate's score against the current model: paired z, relative improvement,
+    plausibility."""
+    gain, z = _paired(current.val_mse_per_cycle, f.val_mse_per_cycle)
+    rel = 1.0 - math.exp(-gain)   # geometric-mean reduction of per-cycle mse
+    ok, why = _plausible(e, f, b)
+    return {"effect": e, "fit": f, "gain": gain, "z": z, "rel": rel, "ok": ok, "why": why}
+
+
+def _prefer_counterparts(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
+                         fit_all: FitMany, steps: list[dict[str, Any]]
+                         ) -> tuple[Fit, list[dict[str, Any]]]:
+    """Each accepted effect with a confusable counterpart (models.CONFUSABLE) against
+    that counterpart in its place: where the counterpart fits the held-out cycles
+    significantly better (paired z ≥ MIN_Z) and is plausible, it replaces the effect
+    (the search may have met only one of the two, or met the other before an effect
+    that tells them apart was in the model)."""
+    for a in list(accepted):
+        e = a["name"]
+        other = _counterpart(e)
+        if other is None or other in current.spec.effects:
+            continue
+        alt = fit_all([current.spec.without(e).plus(other)], b)[0]
+        gain, z = _paired(current.val_mse_per_cycle, alt.val_mse_per_cycle)
+        ok, _why = _plausible(other, alt, b)
+        if z >= MIN_Z and ok:
+            steps.append({"swapped": e, "for": other, "z": z,
+                          "relative_improvement": 1.0 - math.exp(-gain)})
+            current = alt
+            a.update(name=other, rival=None)
+    for a in accepted:
+        a["fit"] = current
+    return current, accepted
+
+
 def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects: int = 3,
              progress: Callable[[str], None] | None = None, fit_all: FitMany = fit_serially
              ) -> Discovery:
@@ -550,6 +585,11 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
     base_spec = Spec(nominal)
     cand = [c for c in candidates
             if not (c == "drivetrain_compliance" and math.isfinite(nominal["K_Eff"]))]
+    if math.isinf(nominal["K_Eff"]):
+        # On a rigid model a torque gain is an inertia error exactly (τ/g with I, or τ
+        # with g·I): one of the two is searched, and the swap after selection fits the
+        # other in its place.
+        cand = [c for c in cand if c != "torque_sensor_gain"]
     say("fitting the nominal model")
     current = fit(base_spec, b)
     base = current
@@ -558,14 +598,22 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
     white = noise_floor(base.spec, b)
     while len(accepted) < max_effects and cand:
         trials: list[dict[str, Any]] = []
-        say(f"testing {', '.join(cand)}")
-        fits = fit_all([current.spec.plus(e) for e in cand], b)
-        for e, f in zip(cand, fits, strict=True):
-            gain, z = _paired(current.val_mse_per_cycle, f.val_mse_per_cycle)
-            rel = 1.0 - math.exp(-gain)   # geometric-mean reduction of per-cycle mse
-            ok, why = _plausible(e, f, b)
-            trials.append({"effect": e, "fit": f, "gain": gain, "z": z, "rel": rel, "ok": ok,
-                           "why": why})
+        # A first-order low-pass looks first like a delay: it is tried only in a step
+        # where a delay helps (the swap after selection weighs the two against each
+        # other).  It is also the costliest candidate beside a freewheel.
+        first = [c for c in cand if c != "sensor_lowpass"]
+        say(f"testing {', '.join(first)}")
+        todo = [(e, f) for e, f in zip(first, fit_all([current.spec.plus(e) for e in first], b),
+                                       strict=True)]
+
+        for e, f in todo:
+            trials.append(_trial(e, f, current, b))
+        delay = next((tr for tr in trials if tr["effect"] == "sensor_delay"), None)
+        if "sensor_lowpass" in cand and delay is not None and delay["z"] >= 2.0:
+            say("testing sensor_lowpass")
+            trials.append(_trial("sensor_lowpass",
+                                 fit_all([current.spec.plus("sensor_lowpass")], b)[0],
+                                 current, b))
         by_effect = {tr["effect"]: tr for tr in trials}
         for tr in trials:
             if tr["ok"]:
@@ -596,6 +644,7 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
                          "before_rms_deg": step["before_rms_deg"]})
     current, accepted = _prune(current, accepted, b, fit_all, steps)
     current = debias_damping(current, b)
+    current, accepted = _prefer_counterparts(current, accepted, b, fit_all, steps)
     for a in accepted:        # parameters as in the final model
         a["fit"] = current
     # The noise floor must not absorb structure: a line at a non-crank order (a load
