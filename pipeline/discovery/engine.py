@@ -472,18 +472,18 @@ def _words_lag(e: str, other: str, final: Fit, alt: Fit, z: float,
 
 
 def _alternatives(final: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
-                  fit_all: FitMany, noise: float) -> list[dict[str, Any]]:
+                  noise: float, tried: dict[str, tuple[Fit, float]]) -> list[dict[str, Any]]:
     """Models that fit the held-out cycles as well as the final one: each accepted
     effect that has a confusable counterpart swapped for it.  Equal means a paired
-    per-cycle test of the held-out mean-square errors with |z| < EQUAL_Z."""
+    per-cycle test of the held-out mean-square errors with |z| < EQUAL_Z.  ``tried``
+    holds each effect's counterpart as :func:`_prefer_counterparts` fitted it."""
     out = []
     for a in accepted:
         e = a["name"]
         other = _counterpart(e)
-        if other is None or other in final.spec.effects:
+        if other is None or e not in tried:
             continue
-        alt = fit_all([final.spec.without(e).plus(other)], b)[0]
-        _, z = _paired(final.val_mse_per_cycle, alt.val_mse_per_cycle)
+        alt, z = tried[e]
         if abs(z) >= EQUAL_Z:
             continue
         if e in SCALE_EFFECTS:
@@ -546,12 +546,14 @@ def _trial(e: str, f: Fit, current: Fit, b: dd.CycleBatch) -> dict[str, Any]:
 
 def _prefer_counterparts(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
                          fit_all: FitMany, steps: list[dict[str, Any]]
-                         ) -> tuple[Fit, list[dict[str, Any]]]:
+                         ) -> tuple[Fit, list[dict[str, Any]], dict[str, tuple[Fit, float]]]:
     """Each accepted effect with a confusable counterpart (models.CONFUSABLE) against
     that counterpart in its place: where the counterpart fits the held-out cycles
     significantly better (paired z ≥ MIN_Z) and is plausible, it replaces the effect
     (the search may have met only one of the two, or met the other before an effect
-    that tells them apart was in the model)."""
+    that tells them apart was in the model).  Also returns, per kept effect, its
+    counterpart's fit and paired z (for :func:`_alternatives`)."""
+    tried: dict[str, tuple[Fit, float]] = {}
     for a in list(accepted):
         e = a["name"]
         other = _counterpart(e)
@@ -565,9 +567,20 @@ def _prefer_counterparts(current: Fit, accepted: list[dict[str, Any]], b: dd.Cyc
                           "relative_improvement": 1.0 - math.exp(-gain)})
             current = alt
             a.update(name=other, rival=None)
+        else:
+            tried[e] = (alt, z)
+    if any("swapped" in st for st in steps):
+        # The counterparts tried before a swap were fitted beside the old model: again.
+        tried = {}
+        for a in accepted:
+            other = _counterpart(a["name"])
+            if other is not None and other not in current.spec.effects:
+                alt = fit_all([current.spec.without(a["name"]).plus(other)], b)[0]
+                tried[a["name"]] = (alt, _paired(current.val_mse_per_cycle,
+                                                 alt.val_mse_per_cycle)[1])
     for a in accepted:
         a["fit"] = current
-    return current, accepted
+    return current, accepted, tried
 
 
 def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects: int = 3,
@@ -644,7 +657,7 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
                          "before_rms_deg": step["before_rms_deg"]})
     current, accepted = _prune(current, accepted, b, fit_all, steps)
     current = debias_damping(current, b)
-    current, accepted = _prefer_counterparts(current, accepted, b, fit_all, steps)
+    current, accepted, tried = _prefer_counterparts(current, accepted, b, fit_all, steps)
     for a in accepted:        # parameters as in the final model
         a["fit"] = current
     # The noise floor must not absorb structure: a line at a non-crank order (a load
@@ -664,7 +677,7 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
     loc_before = locate(b, base.mism, base.spec)
     loc_after = locate(b, current.mism, current.spec)
     effects = [describe_effect(a, b, noise) for a in accepted]
-    alternatives = _alternatives(current, accepted, b, fit_all, noise)
+    alternatives = _alternatives(current, accepted, b, noise, tried)
     for eff in effects:
         alts = [a for a in alternatives if a["instead_of"] == eff["name"]]
         eff["identified"] = not alts
