@@ -69,7 +69,7 @@ def test_an_inertia_error_and_a_torque_gain_are_reported_as_confusable(tmp_path:
     (alt,) = r["alternatives"]
     other = ({"inertia_error", "torque_sensor_gain"} - {e["name"]}).pop()
     assert alt["instead_of"] == e["name"] and alt["effects"] == [other]
-    assert abs(alt["z"]) < 2 and alt["val_rms_deg"] < 1.5 * r["rms_after_deg"]
+    assert abs(alt["z"]) < 2 or abs(alt["val_rms_deg"] / r["rms_after_deg"] - 1) < 0.01
     static = next(x for x in alt["separating_experiments"]
                   if x["experiment"] == "known_static_torque")
     tau = static["predicted_reading_Nm"]["inertia_error"]

@@ -48,7 +48,11 @@ NOISE_RATIO = 1.35        # validation rms within this factor of the noise floor
 LINE_SHARE = 0.25         # a non-synchronous line this share of the floor (rms) counts
 MIN_IMPROVEMENT = 0.20    # geometric-mean reduction of per-cycle validation mean-square error
 MIN_Z = 3.0               # paired per-cycle test
-EQUAL_Z = 2.0             # two models whose paired per-cycle test is below this are equal
+EQUAL_Z = 2.0             # two models whose paired per-cycle test is below this are equal,
+EQUAL_GAIN = 0.02         # ... or whose per-cycle errors differ by less than 2 % (the paired
+                          # z of two identical models is noise of the optimiser: 1e-10 apart
+                          # and z 2.2 was seen)
+SWAP_GAIN = 0.05          # a counterpart replaces an effect only if it is 5 % better too
 MAX_SCALE = 0.25          # an inertia or torque gain further off than this is a stand-in
 ADDED_INERTIA = (0.1, 0.25, 0.5, 1.0, 2.0)   # known inertia to add, share of nominal
 DETECTABLE = 3.0          # a predicted difference this many noise floors is detectable
@@ -429,6 +433,13 @@ def _separate_lag(final: Fit, alt: Fit, b: dd.CycleBatch, noise: float
              "noise_floor_deg": noise, "detectable": rms >= DETECTABLE * noise}]
 
 
+def _equal_words(z: float) -> str:
+    if abs(z) < EQUAL_Z:
+        return f"paired per-cycle test, |z| = {abs(z):.1f} < {EQUAL_Z:.0f}"
+    return (f"their per-cycle held-out errors within {100 * EQUAL_GAIN:g} % of each other, "
+            f"though consistently so, |z| = {abs(z):.1f}")
+
+
 def _words_scale(e: str, other: str, final: Fit, alt: Fit, z: float,
                  sep: list[dict[str, Any]], noise: float) -> str:
     s_e, s_o = _scale_of(e, final.spec), _scale_of(other, alt.spec)
@@ -446,7 +457,7 @@ def _words_scale(e: str, other: str, final: Fit, alt: Fit, z: float,
     reading = static["predicted_reading_Nm"]
     return (f"But {e.replace('_', ' ')} ({100 * (s_e - 1):+.1f} %) and "
             f"{other.replace('_', ' ')} ({100 * (s_o - 1):+.1f} %) fit the held-out cycles "
-            f"equally well (paired per-cycle test, |z| = {abs(z):.1f} < {EQUAL_Z:.0f}): "
+            f"equally well ({_equal_words(z)}): "
             "this recording cannot tell them apart, at any cadence or brake load. "
             f"{first}{static['change']}: it reads {reading['inertia_error']:.1f} N·m if "
             f"the sensor is right, {reading['torque_sensor_gain']:.1f} N·m if it reads "
@@ -467,12 +478,13 @@ def _words_lag(e: str, other: str, final: Fit, alt: Fit, z: float,
            f"apart, against a noise floor of {noise:.3f}°: a longer recording or a torque "
            "channel checked against a reference is needed.")
     return (f"But {said(final, e)} and {said(alt, other)} on the torque channel fit the "
-            f"held-out cycles equally well (paired per-cycle test, |z| = {abs(z):.1f} < "
-            f"{EQUAL_Z:.0f}): at these cadences the filter's lag looks like a delay. {how}")
+            f"held-out cycles equally well ({_equal_words(z)}): at these cadences the "
+            f"filter's lag looks like a delay. {how}")
 
 
 def _alternatives(final: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
-                  noise: float, tried: dict[str, tuple[Fit, float]]) -> list[dict[str, Any]]:
+                  noise: float, tried: dict[str, tuple[Fit, float, float]]
+                  ) -> list[dict[str, Any]]:
     """Models that fit the held-out cycles as well as the final one: each accepted
     effect that has a confusable counterpart swapped for it.  Equal means a paired
     per-cycle test of the held-out mean-square errors with |z| < EQUAL_Z.  ``tried``
@@ -483,8 +495,8 @@ def _alternatives(final: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
         other = _counterpart(e)
         if other is None or e not in tried:
             continue
-        alt, z = tried[e]
-        if abs(z) >= EQUAL_Z:
+        alt, z, gain = tried[e]
+        if abs(z) >= EQUAL_Z and abs(gain) >= EQUAL_GAIN:
             continue
         if e in SCALE_EFFECTS:
             sep = _separation(final, alt, e, b, noise)
@@ -495,7 +507,8 @@ def _alternatives(final: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
         out.append({"instead_of": e, "effects": list(alt.spec.effects),
                     "params": {k: v for k, v in alt.spec.values.items() if k != "T0"},
                     "val_rms_deg": alt.val_rms_deg, "z": z,
-                    "test": f"paired per-cycle held-out mean-square error, |z| < {EQUAL_Z:g}",
+                    "test": f"paired per-cycle held-out mean-square error: |z| < {EQUAL_Z:g}, "
+                            f"or the two within {100 * EQUAL_GAIN:g} %",
                     "separating_experiments": sep, "words": words})
     return out
 
@@ -546,14 +559,15 @@ def _trial(e: str, f: Fit, current: Fit, b: dd.CycleBatch) -> dict[str, Any]:
 
 def _prefer_counterparts(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
                          fit_all: FitMany, steps: list[dict[str, Any]]
-                         ) -> tuple[Fit, list[dict[str, Any]], dict[str, tuple[Fit, float]]]:
+                         ) -> tuple[Fit, list[dict[str, Any]],
+                                    dict[str, tuple[Fit, float, float]]]:
     """Each accepted effect with a confusable counterpart (models.CONFUSABLE) against
     that counterpart in its place: where the counterpart fits the held-out cycles
     significantly better (paired z ≥ MIN_Z) and is plausible, it replaces the effect
     (the search may have met only one of the two, or met the other before an effect
     that tells them apart was in the model).  Also returns, per kept effect, its
     counterpart's fit and paired z (for :func:`_alternatives`)."""
-    tried: dict[str, tuple[Fit, float]] = {}
+    tried: dict[str, tuple[Fit, float, float]] = {}
     for a in list(accepted):
         e = a["name"]
         other = _counterpart(e)
@@ -562,13 +576,13 @@ def _prefer_counterparts(current: Fit, accepted: list[dict[str, Any]], b: dd.Cyc
         alt = fit_all([current.spec.without(e).plus(other)], b)[0]
         gain, z = _paired(current.val_mse_per_cycle, alt.val_mse_per_cycle)
         ok, _why = _plausible(other, alt, b)
-        if z >= MIN_Z and ok:
+        if z >= MIN_Z and gain >= SWAP_GAIN and ok:
             steps.append({"swapped": e, "for": other, "z": z,
                           "relative_improvement": 1.0 - math.exp(-gain)})
             current = alt
             a.update(name=other, rival=None)
         else:
-            tried[e] = (alt, z)
+            tried[e] = (alt, z, gain)
     if any("swapped" in st for st in steps):
         # The counterparts tried before a swap were fitted beside the old model: again.
         tried = {}
@@ -576,8 +590,8 @@ def _prefer_counterparts(current: Fit, accepted: list[dict[str, Any]], b: dd.Cyc
             other = _counterpart(a["name"])
             if other is not None and other not in current.spec.effects:
                 alt = fit_all([current.spec.without(a["name"]).plus(other)], b)[0]
-                tried[a["name"]] = (alt, _paired(current.val_mse_per_cycle,
-                                                 alt.val_mse_per_cycle)[1])
+                g, zz = _paired(current.val_mse_per_cycle, alt.val_mse_per_cycle)
+                tried[a["name"]] = (alt, zz, g)
     for a in accepted:
         a["fit"] = current
     return current, accepted, tried
