@@ -157,7 +157,8 @@ class Daemon:
             self.stage.start_at(index0)
             d = self.decoder.decode(msgs)
             self.out.frames(d.raw)
-            self._events(d.events)
+            self._events(d.events + [e for k, i in d.events if k == "bus_outage"
+                                     for e in self.heartbeats.bus_silent(i["duration_s"])])
             # The samples first: a heartbeat or pot frame is then judged on this slice's
             # data clock; a frame's place on it is interpolated by its position in the
             # slice (the nodes' frames are interleaved sample by sample).

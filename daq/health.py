@@ -60,6 +60,17 @@ class HeartbeatWatch:
                 self._lose(fid, events)
         return events
 
+    def bus_silent(self, seconds: float) -> Events:
+        """The whole bus was silent this long (a bus outage): every node seen before
+        that is not already lost has lost its heartbeat, whichever slice the silence
+        fell in (placing heartbeats inside one slice could hide it)."""
+        events: Events = []
+        if seconds > self.timeout:
+            for fid in self.last:
+                if fid not in self.lost_now:
+                    self._lose(fid, events)
+        return events
+
     def _lose(self, fid: int, events: Events) -> None:
         name = C.HEARTBEATS[fid]
         self.lost_now.add(fid)
