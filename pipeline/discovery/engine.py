@@ -354,15 +354,13 @@ def _added_inertia(final: Fit, alt: Fit, dI: float, b: dd.CycleBatch) -> float:
     ``dI`` is added at the load: an inertia error keeps its kg·m², so its share
     shrinks; a torque gain keeps its share.  Driven by the recorded torque."""
     nom = final.spec.nominal
-    models = []
-    for f in (final, alt):
-        models.append(Spec({**nom, "I_Eff": nom["I_Eff"] + dI}, f.spec.effects,
-                           {**f.spec.values, **({"I_Eff": f.spec.values["I_Eff"] + dI}
-                                                if "I_Eff" in f.spec.values else {})}))
-    sim_a, bases = simulate_angle(models[0], b)
-    sim_b, _ = simulate_angle(models[1], b)
-    d = _remove_ic(np.where(b.mask, sim_a - sim_b, 0.0), bases, b.mask)
-    return float(np.sqrt((d ** 2).sum() / b.mask.sum()) * DEG)
+
+    def heavier(f: Fit) -> Spec:
+        extra = {"I_Eff": f.spec.values["I_Eff"] + dI} if "I_Eff" in f.spec.values else {}
+        return Spec({**nom, "I_Eff": nom["I_Eff"] + dI}, f.spec.effects,
+                    {**f.spec.values, **extra})
+
+    return _apart(heavier(final), heavier(alt), b)
 
 
 def _separation(final: Fit, alt: Fit, e: str, b: dd.CycleBatch,
@@ -406,10 +404,10 @@ def _faster(b: dd.CycleBatch, k: float) -> dd.CycleBatch:
                                speed=None if b.speed is None else b.speed * k)
 
 
-def _apart(f1: Fit, f2: Fit, b: dd.CycleBatch) -> float:
-    """How far apart (rms, deg) two fitted models put the residual on batch ``b``."""
-    sim_a, bases = simulate_angle(f1.spec, b)
-    sim_b, _ = simulate_angle(f2.spec, b)
+def _apart(s1: Spec, s2: Spec, b: dd.CycleBatch) -> float:
+    """How far apart (rms, deg) two models put the residual on batch ``b``."""
+    sim_a, bases = simulate_angle(s1, b)
+    sim_b, _ = simulate_angle(s2, b)
     d = _remove_ic(np.where(b.mask, sim_a - sim_b, 0.0), bases, b.mask)
     return float(np.sqrt((d ** 2).sum() / b.mask.sum()) * DEG)
 
@@ -421,7 +419,7 @@ def _separate_lag(final: Fit, alt: Fit, b: dd.CycleBatch, noise: float
     cad = float(np.median(b.cadence))
     k, rms = 1.0, 0.0
     for k in (1.5, 2.0, 2.5):
-        rms = _apart(final, alt, _faster(b, k))
+        rms = _apart(final.spec, alt.spec, _faster(b, k))
         if rms >= DETECTABLE * noise:
             break
     return [{"experiment": "higher_cadence",
