@@ -10,6 +10,8 @@ import json
 from dataclasses import dataclass, field
 from typing import Any
 
+from contract.cdr import Arrays, Layout
+
 # Flag bits of a sample (``flags`` on crank/sample, crank/torque, crank/angle).
 FLAG_NO_ENC = 1          # the encoder frame is missing
 FLAG_NO_PR = 2           # the right pedal's frame is missing
@@ -47,6 +49,9 @@ class Stream:
     fields: dict[str, str] = field(default_factory=dict)
     flags: tuple[str, ...] = ()     # which FLAGS can be set on it
     live: bool = False    # published sample by sample by the daemon's low-latency path
+    # Recorded as ROS 2 CDR messages of this layout (one per sample; contract.cdr),
+    # rather than as JSON.
+    cdr: Layout | Arrays | None = None
 
     @property
     def topic(self) -> str:
@@ -129,7 +134,10 @@ _SAMPLE_SCHEMA = {
 # (seq, t, torque, angle, flags, t_rx), or per slice with every field when it is off.
 CRANK_SAMPLE = Stream("crank/sample", "/crank/sample", _SAMPLE_SCHEMA,
                       {"torque": "N m", "angle": "deg", **_PEDAL_FIELDS, "t_rx": "s (wall clock)"},
-                      _ALL_FLAGS, live=True)
+                      _ALL_FLAGS, live=True, cdr=Layout("ergorig/msg/CrankSample", (
+                          ("seq", "int64"), ("t", "float64"), ("torque", "float64"),
+                          ("angle", "float64"), *((k, "float64") for k in _PEDAL_FIELDS),
+                          ("flags", "uint32"), ("status_r", "int32"), ("status_l", "int32"))).register())
 # The complete, flagged streams on Zenoh, one slice (100 ms) late; in a recording they
 # are /crank/sample's fields.
 CRANK_TORQUE = Stream("crank/torque", None, _with("bilateral crank torque, N m"),
@@ -138,13 +146,18 @@ CRANK_ANGLE = Stream("crank/angle", None,
                      _with("crank angle from TDC, deg, [0, 360)"), {"value": "deg"}, _ALL_FLAGS)
 CRANK_RESIDUAL = Stream("crank/residual", "/crank/residual",
                         _with("crank-angle residual, deg", {"cycle": {"type": "integer"}}),
-                        {"value": "deg"})
+                        {"value": "deg"}, cdr=Layout("ergorig/msg/CrankResidual", (
+                            ("seq", "int64"), ("t", "float64"), ("value", "float64"),
+                            ("cycle", "int64"))).register())
 CRANK_CADENCE = Stream("crank/cadence", "/crank/cadence",
                        _with("cadence of the completed cycle, rpm",
                              {"cycle": {"type": "integer"}}), {"value": "rpm"})
 LOAD_T_EFF = Stream("load/t_eff", "/load/t_eff",
                     _with("effective resistance torque from the calibrated potentiometer, N m",
-                          {"pot_V": {"type": "number"}}), {"value": "N m", "pot_V": "V"})
+                          {"pot_V": {"type": "number"}}), {"value": "N m", "pot_V": "V"},
+                    cdr=Layout("ergorig/msg/LoadTEff", (
+                        ("seq", "int64"), ("t", "float64"), ("value", "float64"),
+                        ("pot_V", "float64"))).register())
 PEDALS = Stream("pedals", None, _PEDALS_SCHEMA, _PEDAL_FIELDS)
 STATUS = Stream("status", "/status", {"type": "object", "description": "daemon counters and "
                                       "state"})
@@ -161,19 +174,24 @@ CONTROL_BRAKE = Stream("control/brake", "/control/brake", {
         "reason": {"type": "string"},
     },
 }, {"position_pct": "%", "target_Nm": "N m", "measured_Nm": "N m"})
+CAN_FRAMES_CDR = Arrays("ergorig/msg/CanFrames", (
+    ("timestamp", "float64"), ("id", "uint32"), ("extended", "bool"), ("dlc", "uint8"),
+    ("data", "uint8"), ("error", "bool")), width=(("data", 8),)).register()
 CAN_FRAMES = Stream(None, "/can/frames", {
     "type": "object",
-    "description": "raw CAN frames of one processing slice, as equal-length arrays",
+    "description": "raw CAN frames of one processing slice, as equal-length arrays "
+                   "(JSON in recordings made before 2026-12-17's CDR: data as hex strings)",
     "properties": {
         "timestamp": {"type": "array", "items": {"type": "number"},
                       "description": "adapter timestamp, s"},
         "id": {"type": "array", "items": {"type": "integer"}},
         "extended": {"type": "array", "items": {"type": "boolean"}},
         "dlc": {"type": "array", "items": {"type": "integer"}},
-        "data": {"type": "array", "items": {"type": "string"}, "description": "hex"},
+        "data": {"type": "array", "items": {"type": "integer"},
+                 "description": "8 bytes a frame, zero past its dlc"},
         "error": {"type": "array", "items": {"type": "boolean"}},
     },
-})
+}, cdr=CAN_FRAMES_CDR)
 CONTROL = "control"      # the control session's keys: ergorig/<rig>/control/<command>
 
 STREAMS = (CRANK_SAMPLE, PEDALS, CRANK_TORQUE, CRANK_ANGLE, CRANK_RESIDUAL, CRANK_CADENCE,
@@ -182,8 +200,11 @@ STREAMS = (CRANK_SAMPLE, PEDALS, CRANK_TORQUE, CRANK_ANGLE, CRANK_RESIDUAL, CRAN
 DATA_TOPICS = tuple(s.suffix for s in (CRANK_SAMPLE, PEDALS, CRANK_TORQUE, CRANK_ANGLE,
                                        CRANK_RESIDUAL, CRANK_CADENCE, LOAD_T_EFF)
                     if s.suffix is not None)
-# MCAP channel → JSON schema, for the recorder and the live view.
+# MCAP channel → JSON schema, for the recorder and the live view (which sends JSON).
 SCHEMAS: dict[str, dict] = {s.channel: s.schema for s in STREAMS if s.channel is not None}
+# MCAP channel → CDR layout, for the per-sample channels (one ROS 2 message a row).
+CDR_LAYOUTS: dict[str, Layout] = {s.channel: s.cdr for s in STREAMS
+                                  if s.channel is not None and isinstance(s.cdr, Layout)}
 
 
 # Recordings made before /crank/sample (2026-12-17) hold these channels instead; the

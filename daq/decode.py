@@ -138,7 +138,6 @@ class FrameDecoder:
         ext_all = [m.is_extended_id for m in msgs]
         events: list[tuple[str, dict[str, Any]]] = []
         ts_log = self._repair(msgs, ts, events)
-        raw = Frames(ts, ids.tolist(), ext_all, datas, err.tolist(), self.clock.of_ts(ts_log))
         # Our DBC has 11-bit data frames only: an extended frame whose 29-bit id
         # equals one of ours (a spoof, or another network's traffic) and a remote
         # frame are counted on their own and never decoded.
@@ -148,6 +147,8 @@ class FrameDecoder:
         self.n.extended_frames += int(ext.sum())
         self.n.remote_frames += int(rtr.sum())
         mat = payload_matrix(datas, dlc)
+        raw = Frames(ts, ids, np.array(ext_all, dtype=bool), dlc, mat, err,
+                     self.clock.of_ts(ts_log))
         self.pause()
         ok = ~err & ~ext & ~rtr
         data: list[DataPart] = []

@@ -7,9 +7,11 @@ recorder's own writer thread owns the file.
   processing slice each (``slice_s``, 100 ms: equal-length arrays
   ``timestamp``, ``id``, ``data``...), which keeps the recorder's
   per-message cost off 3,140 frames a second.  Each sample is one message
-  on ``/crank/sample`` with every field; the residual (per sample of a
-  completed cycle), cadence (per cycle) and T_Eff (per pot frame) have their
-  own channels (JSON Schema encoding, so Foxglove plots them).
+  on ``/crank/sample`` with every field, and the residual one per sample of
+  a completed cycle on ``/crank/residual``: both ROS 2 CDR messages
+  (:mod:`contract.cdr`), packed a block at a time.  Cadence (per cycle),
+  T_Eff (per pot frame), status and events are JSON (JSON Schema encoding).
+  Foxglove plots either.
 * A metadata record ``ergorig`` holds the rig id, subject and condition,
   the config and the calibration with its hash; the DBC and the calibration
   file are attachments.
@@ -47,7 +49,7 @@ from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
 from contract import streams as S
 from contract.errors import RecordingError
-from contract.streams import SCHEMAS
+from contract.streams import CDR_LAYOUTS
 
 log = logging.getLogger(__name__)
 
@@ -66,11 +68,15 @@ class Columns:
 
 @dataclass
 class Frames:
+    """One slice's raw frames, as arrays (``data``: N × 8 bytes, zero-padded past
+    each frame's ``dlc``)."""
+
     timestamp: np.ndarray
-    ids: list[int]
-    extended: list[bool]
-    data: list[bytes]
-    error: list[bool]
+    ids: np.ndarray
+    extended: np.ndarray
+    dlc: np.ndarray
+    data: np.ndarray
+    error: np.ndarray
     log_time_ns: np.ndarray
 
 
@@ -110,11 +116,17 @@ class Recorder:
             raise RecordingError(f"{self.path}: cannot create: {e}") from None
         logging.getLogger(_SDK_LOGGER).addFilter(self._sdk_log)
         self._chan: dict[str, foxglove.Channel] = {}
-        for topic, schema in SCHEMAS.items():
-            self._chan[topic] = foxglove.Channel(
-                topic, message_encoding="json", context=self._ctx,
-                schema=foxglove.Schema(name=topic.strip("/").replace("/", "."),
-                                       encoding="jsonschema", data=orjson.dumps(schema)))
+        for st in S.STREAMS:
+            if st.channel is None:
+                continue
+            self._chan[st.channel] = foxglove.Channel(
+                st.channel, message_encoding="json", context=self._ctx,
+                schema=foxglove.Schema(name=st.channel.strip("/").replace("/", "."),
+                                       encoding="jsonschema", data=orjson.dumps(st.schema))
+            ) if st.cdr is None else foxglove.Channel(
+                st.channel, message_encoding="cdr", context=self._ctx,
+                schema=foxglove.Schema(name=st.cdr.name, encoding="ros2msg",
+                                       data=st.cdr.msgdef()))
         # The SDK's Channel.log checks the message type on every call; its base
         # channel takes bytes directly (measured 0.5 against 1.0 µs a message).
         self._log: dict[str, Callable[[bytes, int], None]] = {
@@ -203,25 +215,27 @@ class Recorder:
             log_ = self._log[item.channel]
             times = item.log_time_ns.tolist()
             n = len(times)
-            # In blocks, handing the GIL back between them: a slice of /crank/sample
-            # (100 rows of 15 fields) is a few ms of work, which the receive loop
-            # must not wait behind.
+            lay = CDR_LAYOUTS.get(item.channel)
+            # In blocks, handing the GIL back between them: a slice of a per-sample
+            # channel is a millisecond or more of work, which the receive loop must
+            # not wait behind.
             for a in range(0, n, _BLOCK):
                 b = min(a + _BLOCK, n)
                 block = item.fields if (a, b) == (0, n) else {
                     k: v[a:b] if np.ndim(v) else v for k, v in item.fields.items()}
-                for msg, lt in zip(_rows(block, b - a), times[a:b], strict=True):
+                msgs = _rows(block, b - a) if lay is None else lay.pack(block, b - a)
+                for msg, lt in zip(msgs, times[a:b], strict=True):
                     log_(msg, lt)
                 if b < n:
                     time.sleep(0)
             self.messages += n
         elif isinstance(item, Frames):
-            if not item.ids:
+            if not len(item.ids):
                 return
-            row = {"timestamp": item.timestamp, "id": item.ids, "extended": item.extended,
-                   "dlc": [len(d) for d in item.data], "data": [d.hex() for d in item.data],
-                   "error": item.error}
-            self._chan[S.CAN_FRAMES.ch].log(_dumps(row), log_time=int(item.log_time_ns[0]))
+            msg = S.CAN_FRAMES_CDR.pack({"timestamp": item.timestamp, "id": item.ids,
+                                "extended": item.extended, "dlc": item.dlc, "data": item.data,
+                                "error": item.error})
+            self._log[S.CAN_FRAMES.ch](msg, int(item.log_time_ns[0]))
             self.messages += 1
             self.frames += len(item.ids)
         elif isinstance(item, Event):

@@ -80,16 +80,16 @@ def run_case(name: str, workdir: Path) -> dict[str, Any]:
 
 def _events_and_flags(mcap: Path) -> tuple[list[str], list[int]]:
     """The events the daemon raised, and the flag bits set on ``/crank/sample``."""
-    import orjson
     from mcap.reader import make_reader
 
+    from contract import cdr
     from contract import streams as S
 
     events: set[str] = set()
     bits = 0
     with open(mcap, "rb") as fh:
-        for _s, ch, m in make_reader(fh).iter_messages(topics=[S.EVENTS.ch, S.CRANK_SAMPLE.ch]):
-            d = orjson.loads(m.data)
+        for sc, ch, m in make_reader(fh).iter_messages(topics=[S.EVENTS.ch, S.CRANK_SAMPLE.ch]):
+            d = cdr.decode(sc, ch, m.data)
             if ch.topic == S.EVENTS.ch:
                 events.add(d["event"])
             else:

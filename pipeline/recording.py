@@ -23,6 +23,7 @@ import numpy as np
 import orjson
 from pydantic import Field
 
+from contract import cdr
 from contract import streams as S
 from contract.config import StrictModel, read_yaml, validate
 from contract.drive import PAPER_ROAD, NominalDrive
@@ -247,7 +248,13 @@ def read_mcap(path: str | Path) -> Recording:
     try:
         with open(p, "rb") as fh:
             reader = make_reader(fh)
-            for _schema, channel, message in reader.iter_messages(topics=list(fields_of)):
+            cdr_rows: list[bytes] = []
+            cdr_schema: Any = None
+            for schema, channel, message in reader.iter_messages(topics=list(fields_of)):
+                if channel.message_encoding == "cdr":
+                    cdr_rows.append(message.data)      # decoded at once, below
+                    cdr_schema = schema
+                    continue
                 d = orjson.loads(message.data)
                 seq = d["seq"]
                 for name, key in fields_of[channel.topic]:
@@ -256,6 +263,13 @@ def read_mcap(path: str | Path) -> Recording:
                     v.append(d[key])
                 if d.get("flags", 0) & FLAG_SATURATED and channel.topic != legacy["angle"]:
                     saturated.append(seq)     # a force at full scale: not a reading
+            if cdr_rows:
+                rows = cdr.parse_msgdef(cdr_schema.name, cdr_schema.data).unpack_many(cdr_rows)
+                seqs = rows["seq"].tolist()
+                for name in ("torque", "angle"):
+                    series[name][0].extend(seqs)
+                    series[name][1].extend(rows[name].tolist())
+                saturated.extend(rows["seq"][(rows["flags"] & FLAG_SATURATED) != 0].tolist())
             fh.seek(0)
             reader = make_reader(fh)
             for m in reader.iter_metadata():

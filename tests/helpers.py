@@ -29,11 +29,12 @@ def truth_residual(rig: VirtualRig) -> tuple[np.ndarray, np.ndarray]:
 
 
 def mcap_channel(path: Path, topic: str) -> list[dict]:
-    import orjson
     from mcap.reader import make_reader
 
+    from contract import cdr
+
     with open(path, "rb") as fh:
-        return [orjson.loads(m.data) for _s, _c, m in
+        return [cdr.decode(s, c, m.data) for s, c, m in
                 make_reader(fh).iter_messages(topics=[topic])]
 
 

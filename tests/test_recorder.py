@@ -10,6 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 
+from contract import cdr
+from contract import streams as S
 from daq.decode import payload_matrix as _payload_matrix
 from daq.recorder import Columns, Recorder, _rows
 
@@ -49,14 +51,47 @@ def test_columns_round_trip_through_the_file(tmp_path):
                      "cycle": np.zeros(n, dtype=np.int64)}))
     rec.close()
     with open(path, "rb") as f:
-        msgs = [(m.log_time, json.loads(m.data)) for _, ch, m in make_reader(f).iter_messages()
-                if ch.topic == "/crank/residual"]
+        msgs = [(m.log_time, cdr.decode(sc, ch, m.data))
+                for sc, ch, m in make_reader(f).iter_messages() if ch.topic == "/crank/residual"]
     assert [lt for lt, _ in msgs] == (t0 + np.arange(n) * 1_000_000).tolist()
     assert [d["seq"] for _, d in msgs] == list(range(n))
     assert msgs[7][1]["value"] is None
     got = np.array([np.nan if d["value"] is None else d["value"] for _, d in msgs])
-    np.testing.assert_array_equal(got, value)        # bit-exact floats through JSON
+    np.testing.assert_array_equal(got, value)        # bit-exact floats
     assert rec.messages == n
+
+
+def test_per_sample_channels_are_ros2_cdr_that_foxgloves_decoder_reads(tmp_path):
+    """/crank/sample is a ROS 2 message: Foxglove's own decoder (mcap-ros2-support)
+    reads every field as ours does, NaN included."""
+    from mcap_ros2.decoder import DecoderFactory
+
+    path = tmp_path / "s.mcap"
+    rec = Recorder(path, {"rig_id": "t"}, {})
+    n = 300
+    rng = np.random.default_rng(3)
+    cols: dict = {"seq": np.arange(n) + 2**40, "flags": rng.integers(0, 64, n),
+                  "status_r": np.full(n, -1), "status_l": rng.integers(0, 4, n)}
+    for f, t in S.CRANK_SAMPLE.cdr.fields:           # type: ignore[union-attr]
+        if t == "float64":
+            cols[f] = rng.normal(0, 100, n)
+    cols["torque"][5] = np.nan
+    rec.put(Columns(S.CRANK_SAMPLE.ch, np.arange(n) * 1_000_000, cols))
+    rec.close()
+    ours, theirs = [], []
+    with open(path, "rb") as f:
+        for sc, ch, m, dec in make_reader(f, decoder_factories=[DecoderFactory()]
+                                          ).iter_decoded_messages(topics=[S.CRANK_SAMPLE.ch]):
+            assert (ch.message_encoding, sc.encoding) == ("cdr", "ros2msg")
+            ours.append(cdr.decode(sc, ch, m.data))
+            theirs.append({k: getattr(dec, cdr.ros_name(k))
+                           for k in S.CRANK_SAMPLE.cdr.names})  # type: ignore[union-attr]
+    assert len(theirs) == n
+    for o, t in zip(ours, theirs, strict=True):
+        for k, v in t.items():
+            assert (o[k] is None and np.isnan(v)) or o[k] == v, k
+    assert theirs[5]["seq"] == 2**40 + 5 and np.isnan(theirs[5]["torque"])
+    np.testing.assert_array_equal([t["status_l"] for t in theirs], cols["status_l"])
 
 
 def test_payload_matrix_pads_every_length_as_frame_by_frame_padding_would():

@@ -17,7 +17,9 @@ import numpy as np
 import pytest
 import yaml
 
+from contract import cdr
 from contract import limits as L
+from contract import streams as S
 from contract.errors import InputDataError
 from daq import codec as C
 from ergorig.config import RigConfig
@@ -103,13 +105,16 @@ def test_an_impossible_torque_in_a_recording_is_excluded_counted_and_changes_not
                                          dict(c.metadata)) for cid, c in summ.channels.items()}
         for m in reader.iter_metadata():
             w.add_metadata(m.name, dict(m.metadata))
-        for _s, ch, m in reader.iter_messages():
+        lay = S.CRANK_SAMPLE.cdr
+        assert lay is not None
+        for sc, ch, m in reader.iter_messages():
             data = m.data
-            if ch.topic == "/crank/sample":
-                d = json.loads(data)
+            if ch.topic == S.CRANK_SAMPLE.ch:
+                d = cdr.decode(sc, ch, data)
                 if d["seq"] in (5000, 9000):
                     d["torque"] = 1e30 if d["seq"] == 5000 else 5000.0
-                    data = json.dumps(d).encode()
+                    data = lay.pack({k: [np.nan if v is None else v] for k, v in d.items()},
+                                    1)[0]
             w.add_message(chans[m.channel_id], m.log_time, data, m.publish_time)
         w.finish()
     clean, bad = R.read_mcap(src), R.read_mcap(forged)

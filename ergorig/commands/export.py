@@ -62,20 +62,26 @@ def write_interchange(rec: object, out: Path) -> Path:
 def write_can_log(mcap_path: Path, out: Path) -> int:
     """Raw frames from ``/can/frames`` into a candump ``.log`` or Vector ``.asc``."""
     import can
-    import orjson
     from mcap.reader import make_reader
+
+    from contract import cdr
 
     n = 0
     with open(mcap_path, "rb") as fh, can.Logger(str(out)) as logger:
-        for _s, _c, m in make_reader(fh).iter_messages(topics=[S.CAN_FRAMES.ch]):
-            d = orjson.loads(m.data)
-            if not isinstance(d["id"], list):     # one frame per message
-                d = {k: [v] for k, v in d.items()}
-            for ts, fid, ext, err, data in zip(d["timestamp"], d["id"], d["extended"],
-                                               d["error"], d["data"], strict=True):
+        for sc, ch, m in make_reader(fh).iter_messages(topics=[S.CAN_FRAMES.ch]):
+            d = cdr.decode(sc, ch, m.data)
+            if ch.message_encoding == "cdr":
+                datas = [bytes(row[:k]) for row, k in zip(d["data"], d["dlc"].tolist(),
+                                                          strict=True)]
+                cols = [d[k].tolist() for k in ("timestamp", "id", "extended", "error")]
+            else:                           # JSON, before 2026-12-17: data as hex
+                if not isinstance(d["id"], list):     # one frame per message
+                    d = {k: [v] for k, v in d.items()}
+                datas = [bytes.fromhex(x) for x in d["data"]]
+                cols = [d[k] for k in ("timestamp", "id", "extended", "error")]
+            for ts, fid, ext, err, data in zip(*cols, datas, strict=True):
                 logger(can.Message(timestamp=ts, arbitration_id=fid, is_extended_id=ext,
-                                   is_error_frame=err, data=bytes.fromhex(data),
-                                   channel="can0"))
+                                   is_error_frame=err, data=data, channel="can0"))
                 n += 1
     return n
 
