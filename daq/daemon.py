@@ -140,6 +140,8 @@ class Daemon:
         work has held it for ``_YIELD_S``: a thread waiting behind a few ms of numpy
         is otherwise delayed 4–5 ms at the 99th percentile whatever
         ``sys.setswitchinterval`` says (docs/performance.md)."""
+        if self.bus is None:
+            return          # replaying frames: there is no receive loop to hand over to
         now = time.perf_counter()
         if now - self._held_since >= _YIELD_S:
             time.sleep(0)

@@ -90,8 +90,13 @@ class Event:
 class Recorder:
     def __init__(self, path: Path, metadata: dict[str, str],
                  attachments: dict[str, tuple[str, bytes]], chunk_size: int = 256 * 1024,
-                 flush_interval_s: float = 1.0, compression: str = "zstd"):
+                 flush_interval_s: float = 1.0, compression: str = "zstd",
+                 hand_over: bool = True):
         self.path = Path(path)
+        # Hand the GIL to the receive loop between blocks of work (``time.sleep(0)``,
+        # which costs ~90 µs here: only worth it when there is a receive loop).
+        self._hand_over: Callable[[], None] = (lambda: time.sleep(0)) if hand_over \
+            else (lambda: None)
         self.flush_interval = flush_interval_s
         self._q: queue.Queue[Any] = queue.Queue()
         self.messages = 0
@@ -182,7 +187,7 @@ class Recorder:
                 # Hand the GIL back between items (each is one slice of one channel,
                 # well under a millisecond of work), so that the receive loop never
                 # waits a whole switch interval behind the recorder.
-                time.sleep(0)
+                self._hand_over()
             if self.failed is None and time.monotonic() - self._last_flush >= self.flush_interval:
                 try:
                     self._w.flush()
@@ -227,7 +232,7 @@ class Recorder:
                 for msg, lt in zip(msgs, times[a:b], strict=True):
                     log_(msg, lt)
                 if b < n:
-                    time.sleep(0)
+                    self._hand_over()
             self.messages += n
         elif isinstance(item, Frames):
             if not len(item.ids):

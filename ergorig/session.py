@@ -162,7 +162,8 @@ def daemon_session(cfg: RigConfig, bus: can.BusABC, cal: LoadedCalibration | Non
                     else recording_path(r.directory, cfg.rig_id, r.subject, r.condition))
             rec = Recorder(path,
                            metadata(cfg, cal), attachments, chunk_size=r.chunk_size,
-                           flush_interval_s=r.flush_interval_s, compression=r.compression)
+                           flush_interval_s=r.flush_interval_s, compression=r.compression,
+                           hand_over=bus is not None)
             stack.callback(rec.close)
         control = None
         if cfg.control.enabled:
