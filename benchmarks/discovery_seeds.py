@@ -87,11 +87,17 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=4)
     ap.add_argument("--first", type=int, default=100, help="first seed")
     ap.add_argument("--json", metavar="OUT")
+    ap.add_argument("--case", action="append", metavar="C",
+                    help="only this case (repeatable): an effect, two joined by '+', "
+                         "'null' or 'outside'")
     a = ap.parse_args()
     cases: list[tuple[str, ...] | str] = [(), *[(e,) for e in LIBRARY],
                                          ("drivetrain_compliance", "sensor_delay"),
                                          ("inertia_error", "speed_dependent_resistance"),
                                          "outside"]
+    if a.case:
+        cases = [() if c == "null" else c if c == "outside" else tuple(c.split("+"))
+                 for c in a.case]
     rows = []
     for seed in range(a.first, a.first + a.seeds):
         for c in cases:

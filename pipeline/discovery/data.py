@@ -45,18 +45,11 @@ class CycleBatch:
     def n(self) -> int:
         return self.t.shape[0]
 
-    def torque_input(self, delay_s: float = 0.0, cutoff_hz: float | None = None) -> np.ndarray:
-        """The true torque the measured one stands for, if the channel lags by ``delay_s``
-        and is low-passed at ``cutoff_hz`` (first order): τ + τ_c·dτ/dt, τ_c = 1/(2π f_c),
-        the filter inverted."""
-        tq = self.torque_shifted(delay_s)
-        if not cutoff_hz:
-            return tq
-        full = self.full_torque
-        d = np.gradient(full) / self.dt
-        x = self.index + delay_s / self.dt
-        dx = np.interp(x.ravel(), np.arange(len(full)), d).reshape(x.shape)
-        return np.where(self.mask, tq + dx / (2 * math.pi * cutoff_hz), 0.0)
+    def torque_input(self, delay_s: float = 0.0) -> np.ndarray:
+        """The true torque the measured one stands for, if the channel lags by
+        ``delay_s`` (a low-passed channel is modelled on the simulated angle:
+        ``models.mismatch``)."""
+        return self.torque_shifted(delay_s)
 
     def torque_shifted(self, delay_s: float) -> np.ndarray:
         """Torque at t + delay: what the angle saw if the channel lags by ``delay_s``."""

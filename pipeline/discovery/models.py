@@ -175,8 +175,8 @@ def _remove_ic(r: np.ndarray, B: np.ndarray, mask: np.ndarray) -> np.ndarray:
 def simulate_angle(spec: Spec, b: CycleBatch) -> tuple[np.ndarray, np.ndarray]:
     """Simulated crank angle per cycle from zero (or steady) state, and the
     initial-condition bases to remove, ``(C, L)`` and ``(L, m)``."""
-    fc = spec.value("cutoff_hz") if "sensor_lowpass" in spec.effects else None
-    torque = b.torque_input(spec.value("delay_s"), fc) / spec.value("gain")
+    # A low-passed torque channel is modelled on the angle (mismatch), not here.
+    torque = b.torque_input(spec.value("delay_s")) / spec.value("gain")
     # The load's resistance follows its speed through the cycle; the measured
     # (smoothed) speed stands in for it, which is exact to first order.
     if "speed_dependent_resistance" in spec.effects and b.speed is not None:
@@ -223,4 +223,28 @@ def mismatch(spec: Spec, b: CycleBatch) -> np.ndarray:
     """Recorded minus simulated crank angle per cycle, after removing each
     cycle's own initial-condition response (rad, ``(C, L)``, 0 where masked)."""
     sim, B = simulate_angle(spec, b)
+    if "sensor_lowpass" in spec.effects:
+        a = _lowpass_a(spec.value("cutoff_hz"), b.dt)
+        sim, B = _unfiltered(sim, a), _unfiltered(B.T, a).T
     return _remove_ic(np.where(b.mask, b.theta - sim, 0.0), B, b.mask)
+
+
+def _lowpass_a(cutoff_hz: float, dt: float) -> float:
+    """The simulator's first-order low-pass, y[k] = y[k−1] + a·(x[k] − y[k−1])."""
+    return 1.0 - math.exp(-2 * math.pi * cutoff_hz * dt)
+
+
+def _unfiltered(y: np.ndarray, a: float) -> np.ndarray:
+    """The low-pass undone along the last axis: x[k] = (y[k] − (1−a)·y[k−1]) / a, the
+    sample before the first extrapolated.
+
+    A low-passed torque channel is modelled on the simulated angle, not on the
+    torque.  The drive is linear and time-invariant, so the model driven by the
+    filtered (measured) torque turns the filtered true angle; undoing the filter
+    on that simulated angle, which the drive has integrated twice and so is
+    smooth, gives the true angle to compare with the recorded one.  Undoing it on
+    the measured torque instead (a derivative) multiplied the sensor's noise
+    about threefold; filtering the recorded angle would hide its noise and flatter
+    the fit."""
+    prev = np.concatenate([2 * y[..., :1] - y[..., 1:2], y[..., :-1]], axis=-1)
+    return (y - (1.0 - a) * prev) / a
