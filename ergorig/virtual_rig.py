@@ -7,6 +7,7 @@ and the daemon meet on a python-can ``virtual`` channel private to this run.
 from __future__ import annotations
 
 import datetime as dt
+import math
 import threading
 import time
 import uuid
@@ -145,9 +146,12 @@ def _stop_when_drained(runner: SimRunner, daemon: Any, stop: threading.Event, pr
 
 def record_simulation(sim: SimConfig, out_dir: str | Path, seconds: float, *,
                       nominal: dict[str, Any] | None = None, condition: str = "",
-                      block: int = 50) -> Path:
+                      block: int = 50, hold_Nm: float | None = None) -> Path:
     """Record ``seconds`` of the virtual rig through the daemon's real decode,
     derive and record path, as fast as possible (no bus, no Zenoh).
+
+    ``hold_Nm``: instead of riding, the locked crank held horizontal with that
+    torque on the right pedal (a static check, as a hanging mass gives).
 
     Returns the MCAP path.  Used by ``reproduce``, ``discover --demo`` and tests.
     """
@@ -162,6 +166,8 @@ def record_simulation(sim: SimConfig, out_dir: str | Path, seconds: float, *,
     cal = load_calibration(write_virtual_calibration(sim, cfg.rig_id, Path(out_dir)),
                            rig_id=cfg.rig_id)
     rig = VirtualRig(sim, crank_length=cfg.crank_length_m, keep_truth=False)
+    if hold_Nm is not None:
+        rig.hold(hold_Nm, math.pi / 2)
     n = round(seconds * 1000)
     with daemon_session(cfg, None, cal) as s:  # type: ignore[arg-type]
         done = 0

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
+from typing import Any
 
 from ergorig.cli_util import OK, emit_json, output_dir
 
@@ -17,7 +19,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "speed_dependent_resistance, inertia_error, sensor_delay, "
                     "torque_sensor_gain) on held-out cycles, and report what earns its place, "
                     "with the confusable alternatives and the experiment that separates "
-                    "them.  See docs/discovery.md.")
+                    "them.  With --active --rig virtual: record a baseline, and run that "
+                    "experiment and decide on it.  Exit 0 on a result, 2 on bad input.  "
+                    "See docs/discovery.md.")
     p.add_argument("recording", nargs="?", metavar="REC", help=".mcap or .csv (+ .yaml sidecar)")
     p.add_argument("--sidecar", metavar="F", help="sidecar YAML of an interchange CSV "
                    "(default: REC with .yaml)")
@@ -28,6 +32,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--demo-effect", default="drivetrain_compliance", metavar="NAME",
                    help="with --demo: an effect, two joined by '+', 'none' or 'outside'")
     p.add_argument("--seed", type=int, default=7, help="with --demo")
+    p.add_argument("--active", action="store_true",
+                   help="record a baseline on a rig, discover, and where explanations stay "
+                        "confusable run the experiment that separates them and decide on it")
+    p.add_argument("--rig", metavar="ID", help="with --active: the rig ('virtual')")
+    p.add_argument("--sim-config", metavar="F", help="with --active --rig virtual: the "
+                   "simulator config, the hidden truth (default: the simulator's defaults)")
+    p.add_argument("--config", metavar="F", help="with --active: the rig config, whose drive "
+                   "is the nominal model (default: the built-in defaults)")
+    p.add_argument("--seconds", type=float, default=75.0, metavar="S",
+                   help="with --active: each riding recording's length (default: 75)")
     p.set_defaults(func=run)
 
 
@@ -44,6 +58,11 @@ def run(args: argparse.Namespace) -> int:
             err.print(f"… {msg}", highlight=False)
 
     out_dir = output_dir(args.report, "--report") if args.report else None
+    if args.active:
+        return _active(args, out_dir, progress)
+    for flag in ("rig", "sim_config", "config"):
+        if getattr(args, flag):
+            raise ConfigError(f"discover: --{flag.replace('_', '-')} goes with --active")
     truth = None
     if args.demo:
         d, sc, path = comp.run_demo(args.demo_effect, args.seed, out_dir, progress)
@@ -65,6 +84,42 @@ def run(args: argparse.Namespace) -> int:
         emit_json(out)
         return OK
     show(out)
+    return OK
+
+
+def _active(args: argparse.Namespace, out_dir: Path | None, progress: Any) -> int:
+    from contract.errors import ConfigError
+    from ergorig import discover as comp
+
+    if args.recording or args.demo:
+        raise ConfigError("discover --active records its own baseline: give no REC or --demo")
+    if args.rig != "virtual":
+        raise ConfigError(
+            f"discover --active --rig {args.rig or '(none)'}: this version runs the loop on "
+            "--rig virtual only; on a lab rig, run the experiment that `alternatives` names "
+            "(docs/discovery.md) and discover each recording")
+    if not 20.0 <= args.seconds <= 600.0:
+        raise ConfigError(f"--seconds {args.seconds:g}: expected 20 to 600")
+    out = comp.run_active(args.sim_config, args.config, args.seconds, out_dir, progress)
+    base = out.pop("baseline_discovery")
+    if out_dir:
+        from ergorig.discovery_figures import report
+
+        out["report"] = report(base, out_dir)
+    if args.json:
+        emit_json(out)
+        return OK
+    from rich.console import Console
+
+    c = Console()
+    c.print(out["summary"], highlight=False)
+    for x in out["experiments"]:
+        c.print(f"experiment: {x['experiment']} → {x['decided'] or 'undecided'} "
+                f"(z = {x['z']:.1f}); recording {x['recording']}", soft_wrap=True,
+                highlight=False)
+    for v in (out.get("report") or {}).values():
+        c.print(f"figure: {v}", soft_wrap=True, highlight=False)
+    c.print(f"{out['elapsed_s']:.1f} s")
     return OK
 
 

@@ -57,6 +57,8 @@ MAX_SCALE = 0.25          # an inertia or torque gain further off than this is a
 ADDED_INERTIA = (0.1, 0.25, 0.5, 1.0, 2.0)   # known inertia to add, share of nominal
 DETECTABLE = 3.0          # a predicted difference this many noise floors is detectable
 HANGING_MASS_KG = 10.0    # the separating static-torque check
+STATIC_S = 10.0           # ... held this long
+STATIC_FLOOR_NM = 0.2     # ... and trusted to no better than this
 
 
 @dataclass
@@ -377,6 +379,9 @@ def _separation(final: Fit, alt: Fit, e: str, b: dd.CycleBatch,
             break
     g = _scale_of("torque_sensor_gain", final.spec if e == "torque_sensor_gain" else alt.spec)
     tau = HANGING_MASS_KG * 9.80665 * paper.CRANK_LENGTH_M
+    # The static reading's mean over STATIC_S at 1 kHz, with the torque channel's own
+    # noise; never finer than STATIC_FLOOR_NM (a tare or a mass known no better).
+    static_se = max(b.sigma_torque / math.sqrt(STATIC_S * 1000.0), STATIC_FLOOR_NM / DETECTABLE)
     return [
         {"experiment": "known_added_inertia",
          "change": f"add a known {dI:.2f} kg·m² at the load (another flywheel stage, or the "
@@ -390,7 +395,9 @@ def _separation(final: Fit, alt: Fit, e: str, b: dd.CycleBatch,
                    f"crank ({tau:.1f} N·m at {paper.CRANK_LENGTH_M} m)",
          "why": "checks the dynamometers' gain directly",
          "predicted_reading_Nm": {"inertia_error": tau, "torque_sensor_gain": g * tau},
-         "predicted_difference_Nm": abs(g - 1) * tau},
+         "torque_Nm": tau, "seconds": STATIC_S,
+         "predicted_difference_Nm": abs(g - 1) * tau, "reading_se_Nm": static_se,
+         "detectable": abs(g - 1) * tau >= DETECTABLE * static_se},
     ]
 
 

@@ -1,0 +1,94 @@
+"""Active discovery on the virtual rig: the experiment that separates two
+confusable explanations is designed from the baseline, run on the hidden rig
+with only the operator's change, and decides between them."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from contract.config import deep_merge, read_yaml
+from ergorig.main import main
+from ergorig.virtual_rig import load_sim_config, record_simulation
+from pipeline.discovery import active, discover
+from pipeline.recording import read_mcap
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
+
+ROOT = Path(__file__).resolve().parents[1]
+HIDDEN = ROOT / "deploy" / "discover"
+MONARK = str(HIDDEN / "rig-monark.yaml")
+
+
+def _cli(capsys, *args: str) -> dict:
+    assert main(["discover", "--active", "--rig", "virtual", "--json", *args]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+@pytest.mark.parametrize("hidden,name,param,truth", [
+    ("hidden-gain-8pct.yaml", "torque_sensor_gain", "gain", 1.08),
+    ("hidden-inertia-7pct.yaml", "inertia_error", "I_Eff", 5.564),
+])
+def test_a_torque_gain_is_told_from_an_inertia_error(capsys, tmp_path: Path, hidden, name,
+                                                    param, truth):
+    """The baseline alone cannot tell an 8 % gain from a 7 % inertia error (it says
+    so); the experiment it designs, run on the hidden rig, names the right one."""
+    o = _cli(capsys, "--sim-config", str(HIDDEN / hidden), "--config", MONARK,
+             "--report", str(tmp_path / "report"))
+    base = o["baseline"]
+    assert base["alternatives"], base["summary"]           # confusable on the baseline
+    assert not any(e["identified"] for e in base["effects"])
+    (x,) = o["experiments"]
+    assert set(x["pair"]) == {"inertia_error", "torque_sensor_gain"}
+    assert x["decided"] == name, o["summary"]
+    want = truth if name == "torque_sensor_gain" else 1.0
+    assert x["observed_gain"] == pytest.approx(want, abs=0.005)
+    (e,) = o["effects"]
+    assert e["name"] == name and e["identified"] and e["decided_by"] == x["experiment"]
+    assert e["params"][param] == pytest.approx(truth, rel=0.01)
+    assert o["identified"] and Path(x["recording"]).is_file()
+    assert (tmp_path / "report").is_dir()
+
+
+def test_a_known_added_inertia_decides_on_its_riding_recording(tmp_path: Path):
+    """The riding experiment's own decision: with a known flywheel stage added, an
+    inertia error keeps its kg·m² and a gain its share; the two predictions are
+    compared with the new recording (the hidden rig given only the added
+    inertia), and the gain wins."""
+    hidden = read_yaml(HIDDEN / "hidden-gain-8pct.yaml")
+    nominal = {"kind": "rigid", "I_Eff": 5.2, "T_Eff": 20.7, "I_Crk": 0.06}
+    sim = load_sim_config(None, hidden)
+    base = discover(read_mcap(record_simulation(sim, tmp_path / "b", 60.0,
+                                                       nominal=nominal)))
+    (p,) = active.plan(base)
+    inertia = next(x for x in p["alternative"]["separating_experiments"]
+                   if x["experiment"] == "known_added_inertia")
+    dI = 2.0 * nominal["I_Eff"]
+    p = {**p, "experiment": {**inertia, "added_kgm2": dI}}
+    heavier = deep_merge(hidden, {"drive": {"I_Eff": sim.drive.I_Eff + dI}})
+    rec = read_mcap(record_simulation(load_sim_config(None, heavier), tmp_path / "x", 60.0,
+                                      nominal={**nominal, "I_Eff": nominal["I_Eff"] + dI}))
+    x = active.decide(base, p, rec)
+    assert x["decided"] == "torque_sensor_gain", x
+    assert x["rms_deg"]["torque_sensor_gain"] < x["rms_deg"]["inertia_error"]
+    assert x["observed_difference_deg"] > 0
+
+
+def test_a_low_pass_is_named_not_a_delay(capsys):
+    """A 40 Hz low-pass on the torque channel lags like a 3.5 ms delay at 50–60 rpm:
+    the filter is named, at its cut-off, and never the delay in its place."""
+    o = _cli(capsys, "--sim-config", str(HIDDEN / "hidden-lowpass-40hz.yaml"), "--config",
+             MONARK)
+    names = [e["name"] for e in o["effects"]]
+    assert "sensor_lowpass" in names and "sensor_delay" not in names, o["summary"]
+    lp = next(e for e in o["effects"] if e["name"] == "sensor_lowpass")
+    assert lp["params"]["cutoff_hz"] == pytest.approx(40.0, rel=0.05)
+
+
+def test_active_refuses_what_it_cannot_run(capsys):
+    assert main(["discover", "--active", "--rig", "lab3", "--json"]) == 2
+    assert "--rig virtual only" in json.loads(capsys.readouterr().out)["error"]
+    assert main(["discover", "--sim-config", "x.yaml", "--json"]) == 2
+    assert "goes with --active" in json.loads(capsys.readouterr().out)["error"]
