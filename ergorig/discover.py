@@ -48,6 +48,11 @@ def _experiment_sim(hidden: dict[str, Any], nominal: dict[str, Any], exp: dict[s
                 {**nominal, "I_Eff": nominal["I_Eff"] + dI})
     if exp["experiment"] == "known_static_torque":
         return hidden, nominal
+    if exp["experiment"] == "wider_cadence":
+        lo, hi = (float(c) for c in exp["cadences_rpm"])
+        return (deep_merge(hidden, {"rider": {"plan": [{"rpm": lo, "duration_s": seconds / 2},
+                                                       {"rpm": hi, "duration_s": seconds / 2}]}}),
+                nominal)
     if exp["experiment"] == "higher_cadence":
         return (deep_merge(hidden, {"rider": {"plan": [{"rpm": float(exp["cadence_rpm"]),
                                                      "duration_s": seconds}]}}), nominal)

@@ -52,6 +52,30 @@ def test_a_torque_gain_is_told_from_an_inertia_error(capsys, tmp_path: Path, hid
     assert (tmp_path / "report").is_dir()
 
 
+@pytest.mark.parametrize("hidden,variant,param,truth", [
+    ("hidden-aero-c2.yaml", "aerodynamic", "c2", 0.04),
+    ("hidden-viscous-c1.yaml", "viscous", "c1", 0.6),
+])
+def test_c1_is_told_from_c2_by_a_wider_cadence_range(capsys, hidden, variant, param, truth):
+    """At 65 and 75 rpm a viscous and an aerodynamic resistance fit alike, and the
+    baseline says so; riding at the cadences it proposes decides, with the
+    difference it predicted."""
+    o = _cli(capsys, "--sim-config", str(HIDDEN / hidden), "--config", MONARK)
+    (alt,) = o["baseline"]["alternatives"]
+    assert alt["instead_of"] == "speed_dependent_resistance" and "variant" in alt
+    (x,) = o["experiments"]
+    assert x["experiment"] == "wider_cadence"
+    lo, hi = x["cadences_rpm"]
+    assert lo < 65 and hi > 75
+    assert x["decided"] is not None and variant in x["decided"], o["summary"]
+    assert x["observed_difference_deg"] == pytest.approx(x["predicted_difference_deg"], rel=0.3)
+    (e,) = o["effects"]
+    assert e["identified"] and variant in e["variant"]
+    assert e["params"][param] == pytest.approx(truth, rel=0.05)
+    other = "c1" if param == "c2" else "c2"
+    assert e["params"][other] == 0.0
+
+
 def test_a_known_added_inertia_decides_on_its_riding_recording(tmp_path: Path):
     """The riding experiment's own decision: with a known flywheel stage added, an
     inertia error keeps its kg·m² and a gain its share; the two predictions are

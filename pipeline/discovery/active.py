@@ -44,7 +44,7 @@ from pipeline.discovery.models import Spec, effect_params, mismatch
 from pipeline.recording import Recording
 
 #: The experiments the loop can run on a rig, in order of preference.
-RUNNABLE = ("known_added_inertia", "known_static_torque", "higher_cadence")
+RUNNABLE = ("known_added_inertia", "known_static_torque", "higher_cadence", "wider_cadence")
 STATIC_SETTLE_S = 1.0     # a static reading's first second is left out (the crank settles)
 
 
@@ -53,16 +53,24 @@ def plan(d: Discovery) -> list[dict[str, Any]]:
     be detectable; an alternative with none is listed with ``experiment: None``."""
     out = []
     for a in d.alternatives:
-        pair = [a["instead_of"], _swapped_in(a, d)]
+        pair = _pair(a, d)
         exps = [x for x in a["separating_experiments"]
                 if x["experiment"] in RUNNABLE and x.get("detectable")]
         chosen = exps[0] if exps else None
-        out.append({"pair": pair, "alternative": a, "experiment": chosen,
+        out.append({"pair": pair, "effect": a["instead_of"], "alternative": a,
+                    "experiment": chosen,
                     "why_not": None if chosen else
                     "no runnable experiment is predicted to separate them above the noise "
                     "floor (" + ", ".join(x["experiment"] for x in a["separating_experiments"])
                     + " considered)"})
     return out
+
+
+def _pair(a: dict[str, Any], d: Discovery) -> list[str]:
+    """The two explanations' names: effects, or one effect's two variants (c1, c2)."""
+    if "variant" in a:
+        return [f"{a['instead_of']} ({a['kept_variant']})", f"{a['instead_of']} ({a['variant']})"]
+    return [a["instead_of"], _swapped_in(a, d)]
 
 
 def _swapped_in(a: dict[str, Any], d: Discovery) -> str:
@@ -116,9 +124,10 @@ def decide(d: Discovery, planned: dict[str, Any], rec: Recording) -> dict[str, A
     floor = incoherent(mismatch(s_kept if winner != other else s_other, b), b)
     rms = {kept: float(np.sqrt(mse_kept.mean())), other: float(np.sqrt(mse_other.mean()))}
     return {
-        "pair": [kept, other], "experiment": exp["experiment"], "change": exp["change"],
-        "why": exp["why"],
+        "pair": [kept, other], "effect": planned["effect"], "experiment": exp["experiment"],
+        "change": exp["change"], "why": exp["why"],
         **({"added_kgm2": exp["added_kgm2"]} if "added_kgm2" in exp else {}),
+        **({"cadences_rpm": exp["cadences_rpm"]} if "cadences_rpm" in exp else {}),
         **({"cadence_rpm": exp["cadence_rpm"]} if "cadence_rpm" in exp else {}),
         "predicted_difference_deg": exp["predicted_difference_deg"],
         "observed_difference_deg": _apart(s_kept, s_other, b),
@@ -153,8 +162,8 @@ def decide_static(planned: dict[str, Any], rec: Recording) -> dict[str, Any]:
     margin = (abs(err[far]) - abs(err[near])) / se
     winner = near if margin >= MIN_Z and abs(err[near]) <= 0.25 * apart else None
     return {
-        "pair": [kept, other], "experiment": exp["experiment"], "change": exp["change"],
-        "why": exp["why"], "torque_Nm": exp["torque_Nm"],
+        "pair": [kept, other], "effect": planned["effect"], "experiment": exp["experiment"],
+        "change": exp["change"], "why": exp["why"], "torque_Nm": exp["torque_Nm"],
         "predicted_reading_Nm": pred, "predicted_difference_Nm": apart,
         "observed_reading_Nm": mean, "reading_se_Nm": se, "samples": len(tq),
         "observed_gain": mean / float(exp["torque_Nm"]),
@@ -172,20 +181,25 @@ def final_effects(d: Discovery, decisions: list[dict[str, Any]]) -> list[dict[st
     out = []
     for e in d.effects:
         name = e["name"]
-        dec = next((x for x in decisions if x["pair"][0] == name), None)
+        dec = next((x for x in decisions if x["effect"] == name), None)
         if dec is None or dec["decided"] is None:
             out.append({"name": name, "params": params[name],
                         "identified": dec is None and e.get("identified", True),
                         "decided_by": None if dec is None else "undecided: "
                         + dec["experiment"]})
             continue
-        win = dec["decided"]
+        kept = dec["pair"][0]
         alt = next(a for a in d.alternatives if a["instead_of"] == name)
-        names = {p.name for p in effect_params(win, d.final.spec.nominal)}
-        wp = params[name] if win == name else {k: v for k, v in alt["params"].items()
-                                                if k in names}
-        out.append({"name": win, "params": wp, "identified": True,
-                    "decided_by": dec["experiment"]})
+        if dec["decided"] == kept:
+            win, wp = name, params[name]
+        else:
+            win = dec["decided"] if "variant" not in alt else name
+            names = {p.name for p in effect_params(win, d.final.spec.nominal)}
+            wp = {k: v for k, v in alt["params"].items() if k in names}
+        row = {"name": win, "params": wp, "identified": True, "decided_by": dec["experiment"]}
+        if "variant" in alt:
+            row["variant"] = alt["kept_variant"] if dec["decided"] == kept else alt["variant"]
+        out.append(row)
     return out
 
 

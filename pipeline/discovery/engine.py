@@ -518,6 +518,88 @@ def _alternatives(final: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
     return out
 
 
+RESISTANCE_VARIANTS = {"c1": "viscous (c1·ω)", "c2": "aerodynamic (c2·ω²)"}
+
+
+def _split_resistance(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
+                      noise: float, fit_all: FitMany, steps: list[dict[str, Any]]
+                      ) -> tuple[Fit, list[dict[str, Any]]]:
+    """c1 against c2.  Over a narrow cadence range c1·ω and c2·ω² are nearly the same
+    function, so the resistance's curve is fitted well and its split is not.  Both
+    one-term models are fitted.  The two-term model stays only if it fits the
+    held-out cycles better than the better one-term model by the acceptance test
+    (paired z ≥ MIN_Z).  Otherwise the better one-term model becomes the model: on
+    its own when it beats the other by that test too, else with the other as its
+    alternative (short of MIN_Z is not told apart, the claim's own standard), and
+    the wider cadence range that separates them."""
+    e = "speed_dependent_resistance"
+    if e not in current.spec.effects:
+        return current, []
+    visc, aero = fit_all([current.spec.holding({"c2": 0.0}),
+                          current.spec.holding({"c1": 0.0})], b)
+    g, z = _paired(visc.val_mse_per_cycle, aero.val_mse_per_cycle)     # > 0: aero better
+    (best, kb), (other, ko) = ((aero, "c2"), (visc, "c1")) if g > 0 else \
+        ((visc, "c1"), (aero, "c2"))
+    g_full, z_full = _paired(best.val_mse_per_cycle, current.val_mse_per_cycle)
+    if z_full >= MIN_Z and g_full >= EQUAL_GAIN:
+        steps.append({"resistance_split": "both terms", "z_against_one_term": z_full})
+        return current, []          # both terms are needed
+    for a in accepted:
+        a["fit"] = best
+    if abs(z) >= MIN_Z and abs(g) >= EQUAL_GAIN:
+        # One term is told from the other at the acceptance test's strength: it is the
+        # model (its kind named by its zero), with nothing confusable.
+        steps.append({"resistance_split": RESISTANCE_VARIANTS[kb], "z": z})
+        return best, []
+    steps.append({"resistance_split": "undecided", "kept": RESISTANCE_VARIANTS[kb],
+                  "alternative": RESISTANCE_VARIANTS[ko], "z": z})
+    sep = _separate_resistance(best, other, b, noise)
+    x = sep[0]
+    lo, hi = float(np.min(b.cadence)), float(np.max(b.cadence))
+    how = (f"{x['change'].capitalize()}: the two predict residuals "
+           f"{x['predicted_difference_deg']:.3f}° rms apart (noise floor {noise:.3f}°)."
+           if x["detectable"] else
+           f"Even {x['change']} would put them only {x['predicted_difference_deg']:.3f}° apart "
+           f"against a noise floor of {noise:.3f}°.")
+    words = (f"But a {RESISTANCE_VARIANTS[kb]} and a {RESISTANCE_VARIANTS[ko]} resistance fit "
+             f"the held-out cycles equally well ({_equal_words(z)}) over these cadences "
+             f"({lo:.0f}–{hi:.0f} rpm): the resistance's curve is known there, its kind is "
+             f"not. {how}")
+    return best, [{"instead_of": e, "kept_variant": RESISTANCE_VARIANTS[kb],
+                   "variant": RESISTANCE_VARIANTS[ko], "effects": list(other.spec.effects),
+                   "params": {k: v for k, v in other.spec.values.items() if k != "T0"},
+                   "val_rms_deg": other.val_rms_deg, "z": z,
+                   "test": f"paired per-cycle held-out mean-square error: |z| < {EQUAL_Z:g}, "
+                           f"or the two within {100 * EQUAL_GAIN:g} %",
+                   "separating_experiments": sep, "words": words}]
+
+
+def _separate_resistance(best: Fit, other: Fit, b: dd.CycleBatch, noise: float
+                         ) -> list[dict[str, Any]]:
+    """How far apart the two resistance models put the residual when the same
+    revolutions are ridden slower and faster (the clock scaled, as
+    :func:`_faster`), with one common T_Eff shift taken out (the brake's level is
+    refitted on any recording): the narrowest widening whose difference is
+    DETECTABLE noise floors."""
+    cad = float(np.median(b.cadence))
+    rms, k_lo, k_hi = 0.0, 1.0, 1.0
+    for k_lo, k_hi in ((0.8, 1.25), (0.7, 1.4), (0.6, 1.6)):
+        slow, fast = _faster(b, k_lo), _faster(b, k_hi)
+        w = np.concatenate([slow.omega, fast.omega])
+        shift = float(np.mean(best.spec.resistance(w) - other.spec.resistance(w)))
+        s2 = other.spec.with_values({"T0": other.spec.value("T0") + shift})
+        rms = math.sqrt((_apart(best.spec, s2, slow) ** 2 + _apart(best.spec, s2, fast) ** 2) / 2)
+        if rms >= DETECTABLE * noise:
+            break
+    lo, hi = k_lo * cad, k_hi * cad
+    return [{"experiment": "wider_cadence",
+             "change": f"record at {lo:.0f} and at {hi:.0f} rpm, half the time each",
+             "why": "a viscous and an aerodynamic resistance were fitted to agree over the "
+                    "recorded cadences; outside them they part, the quadratic faster",
+             "cadences_rpm": [lo, hi], "predicted_difference_deg": rms,
+             "noise_floor_deg": noise, "detectable": rms >= DETECTABLE * noise}]
+
+
 def debias_damping(f: Fit, b: dd.CycleBatch) -> Fit:
     """The drivetrain's damping without the errors-in-variables bias.
 
@@ -679,6 +761,8 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
     current, accepted, tried = _prefer_counterparts(current, accepted, b, fit_all, steps)
     for a in accepted:        # parameters as in the final model
         a["fit"] = current
+    current, split = _split_resistance(current, accepted, b, incoherent(current.mism, b),
+                                       fit_all, steps)
     # The noise floor must not absorb structure: a line at a non-crank order (a load
     # turning with the wheel) differs from one revolution to the next and would pass
     # for noise.  Its share of the adjacent-revolution differences is taken out, and
@@ -696,12 +780,16 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
     loc_before = locate(b, base.mism, base.spec)
     loc_after = locate(b, current.mism, current.spec)
     effects = [describe_effect(a, b, noise) for a in accepted]
-    alternatives = _alternatives(current, accepted, b, noise, tried)
+    alternatives = _alternatives(current, accepted, b, noise, tried) + split
     for eff in effects:
         alts = [a for a in alternatives if a["instead_of"] == eff["name"]]
         eff["identified"] = not alts
         if alts:
-            eff["confusable_with"] = [x for a in alts for x in a["effects"]]
+            eff["confusable_with"] = [f"{x} ({a['variant']})" if "variant" in a else x
+                                      for a in alts for x in a["effects"]
+                                      if "variant" in a or x != eff["name"]]
+            if any("variant" in a for a in alts):
+                eff["variant"] = next(a["kept_variant"] for a in alts if "variant" in a)
             eff.pop("ambiguous_with", None)
     unexplained = None if explained else {
         "rms_deg": current.val_rms_deg, "noise_floor_deg": noise, **loc_after["dominant"],

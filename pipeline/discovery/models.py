@@ -72,6 +72,7 @@ class Spec:
     nominal: dict[str, float]            # I_Eff, I_Crk, T_Eff, K_Eff (inf = rigid), C_Eff
     effects: tuple[str, ...] = ()
     values: dict[str, float] = field(default_factory=dict)
+    fixed: tuple[str, ...] = ()          # parameters held at their value, not fitted
 
     def value(self, name: str) -> float:
         if name in self.values:
@@ -82,20 +83,26 @@ class Spec:
     def params(self) -> list[Param]:
         ps = [Param("T0", 0.0, 500.0, start=(self.nominal["T_Eff"],))]
         for e in self.effects:
-            ps += effect_params(e, self.nominal)
+            ps += [p for p in effect_params(e, self.nominal) if p.name not in self.fixed]
         return ps
 
     def with_values(self, vals: dict[str, float]) -> Spec:
-        return Spec(self.nominal, self.effects, {**self.values, **vals})
+        return Spec(self.nominal, self.effects, {**self.values, **vals}, self.fixed)
+
+    def holding(self, vals: dict[str, float]) -> Spec:
+        """The same model with ``vals`` fixed (not fitted)."""
+        return Spec(self.nominal, self.effects, {**self.values, **vals},
+                    tuple(dict.fromkeys((*self.fixed, *vals))))
 
     def plus(self, effect: str) -> Spec:
-        return Spec(self.nominal, (*self.effects, effect), dict(self.values))
+        return Spec(self.nominal, (*self.effects, effect), dict(self.values), self.fixed)
 
     def without(self, effect: str) -> Spec:
         """The model without ``effect`` and without its parameters."""
         drop = {p.name for p in effect_params(effect, self.nominal)}
         return Spec(self.nominal, tuple(e for e in self.effects if e != effect),
-                    {k: v for k, v in self.values.items() if k not in drop})
+                    {k: v for k, v in self.values.items() if k not in drop},
+                    tuple(f for f in self.fixed if f not in drop))
 
     # -- physical quantities ---------------------------------------------------
     @property
