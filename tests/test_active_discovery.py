@@ -111,6 +111,22 @@ def test_a_low_pass_is_named_not_a_delay(capsys):
     assert lp["params"]["cutoff_hz"] == pytest.approx(40.0, rel=0.05)
 
 
+def test_compliance_and_delay_are_fitted_together(tmp_path: Path):
+    """Alone, the compliance's damping absorbs the delay and pins at its bound (it
+    was rejected, and nothing was named); refitted with the delay that relieves
+    it, both come out at their true values."""
+    sim = load_sim_config(None, read_yaml(HIDDEN / "hidden-compliance-delay.yaml"))
+    nominal = {"kind": "rigid", "I_Eff": 5.2, "T_Eff": 20.7, "I_Crk": 0.06}
+    r = discover(read_mcap(record_simulation(sim, tmp_path, 75.0, nominal=nominal))).to_dict()
+    got = {e["name"]: e["params"] for e in r["effects"]}
+    assert set(got) == {"drivetrain_compliance", "sensor_delay"}, r["summary"]
+    assert got["drivetrain_compliance"]["K_Eff"] == pytest.approx(3000, rel=0.02)
+    assert got["drivetrain_compliance"]["C_Eff"] == pytest.approx(0.5, abs=0.2)
+    assert got["sensor_delay"]["delay_s"] == pytest.approx(0.008, abs=0.0005)
+    assert r["steps"][0]["accepted"] == "drivetrain_compliance+sensor_delay"
+    assert r["residual_explained"]
+
+
 def test_active_refuses_what_it_cannot_run(capsys):
     assert main(["discover", "--active", "--rig", "lab3", "--json"]) == 2
     assert "--rig virtual only" in json.loads(capsys.readouterr().out)["error"]

@@ -644,6 +644,38 @@ def _trial(e: str, f: Fit, current: Fit, b: dd.CycleBatch) -> dict[str, Any]:
     return {"effect": e, "fit": f, "gain": gain, "z": z, "rel": rel, "ok": ok, "why": why}
 
 
+#: An effect whose fit pins a parameter at a bound is refitted together with these:
+#: the effect whose signature the pinned parameter is absorbing (a compliance's
+#: damping takes up a torque channel's lag, and pins at its largest ζ).
+RELIEF = {"drivetrain_compliance": ("sensor_delay", "sensor_lowpass")}
+
+
+def _relieved(trials: list[dict[str, Any]], current: Fit, cand: list[str], b: dd.CycleBatch,
+              fit_all: FitMany, say: Callable[[str], None]) -> list[dict[str, Any]]:
+    """Joint trials for candidates pinned at a bound: each with the effect that would
+    relieve it (:data:`RELIEF`), fitted together; a joint trial counts as one step
+    that accepts both, and only when both are plausible."""
+    out = []
+    for tr in trials:
+        e = tr["effect"]
+        if tr["ok"] or not tr["fit"].at_bound or e not in RELIEF:
+            continue
+        for r in RELIEF[e]:
+            if r not in cand:
+                continue
+            say(f"refitting {e} together with {r} ({', '.join(tr['fit'].at_bound)} pinned)")
+            jf = fit_all([current.spec.plus(e).plus(r)], b)[0]
+            jt = _trial(e, jf, current, b)
+            ok_r, why_r = _plausible(r, jf, b)
+            if jt["ok"] and not ok_r:
+                jt["ok"], jt["why"] = False, why_r
+            jt.update(effect=f"{e}+{r}", joint=(e, r))
+            out.append(jt)
+            if jt["ok"]:
+                break
+    return out
+
+
 def _prefer_counterparts(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
                          fit_all: FitMany, steps: list[dict[str, Any]]
                          ) -> tuple[Fit, list[dict[str, Any]],
@@ -734,6 +766,7 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
                 why = _stand_in(tr, current, b, fit_all, by_effect)
                 if why:
                     tr["ok"], tr["why"] = False, why
+        trials += _relieved(trials, current, cand, b, fit_all, say)
         trials.sort(key=lambda tr: -tr["gain"])
         step = {"before_rms_deg": current.val_rms_deg,
                 "incoherent_deg": incoherent(current.mism, b),
@@ -751,11 +784,12 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
         rival = next((tr for tr in good[1:] if tr["gain"] >= 0.9 * best["gain"]), None)
         step["accepted"] = best["effect"]
         current = best["fit"]
-        cand.remove(best["effect"])
-        accepted.append({"name": best["effect"], "fit": best["fit"], "z": best["z"],
-                         "step_rms_deg": best["fit"].val_rms_deg,
-                         "rel": best["rel"], "rival": rival["effect"] if rival else None,
-                         "before_rms_deg": step["before_rms_deg"]})
+        for name in best.get("joint", (best["effect"],)):
+            cand.remove(name)
+            accepted.append({"name": name, "fit": best["fit"], "z": best["z"],
+                             "step_rms_deg": best["fit"].val_rms_deg,
+                             "rel": best["rel"], "rival": rival["effect"] if rival else None,
+                             "before_rms_deg": step["before_rms_deg"]})
     current, accepted = _prune(current, accepted, b, fit_all, steps)
     current = debias_damping(current, b)
     current, accepted, tried = _prefer_counterparts(current, accepted, b, fit_all, steps)
