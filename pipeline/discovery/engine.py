@@ -647,20 +647,25 @@ def _trial(e: str, f: Fit, current: Fit, b: dd.CycleBatch) -> dict[str, Any]:
 #: An effect whose fit pins a parameter at a bound is refitted together with these:
 #: the effect whose signature the pinned parameter is absorbing (a compliance's
 #: damping takes up a torque channel's lag, and pins at its largest ζ).
-RELIEF = {"drivetrain_compliance": ("sensor_delay", "sensor_lowpass")}
+RELIEF = {"drivetrain_compliance": (("zeta",), ("sensor_delay", "sensor_lowpass"))}
 
 
 def _relieved(trials: list[dict[str, Any]], current: Fit, cand: list[str], b: dd.CycleBatch,
               fit_all: FitMany, say: Callable[[str], None]) -> list[dict[str, Any]]:
     """Joint trials for candidates pinned at a bound: each with the effect that would
     relieve it (:data:`RELIEF`), fitted together; a joint trial counts as one step
-    that accepts both, and only when both are plausible."""
+    that accepts both, and only when both are plausible.  Only a candidate that
+    would have been accepted but for the bound, and whose pinned parameters are
+    all ones the relief can free, is tried (a compliance whose K pins too is not
+    absorbing a lag)."""
     out = []
     for tr in trials:
         e = tr["effect"]
-        if tr["ok"] or not tr["fit"].at_bound or e not in RELIEF:
+        pinned = set(tr["fit"].at_bound)
+        if tr["ok"] or not pinned or e not in RELIEF or not pinned <= set(RELIEF[e][0]) \
+                or tr["z"] < MIN_Z or tr["rel"] < MIN_IMPROVEMENT:
             continue
-        for r in RELIEF[e]:
+        for r in RELIEF[e][1]:
             if r not in cand:
                 continue
             say(f"refitting {e} together with {r} ({', '.join(tr['fit'].at_bound)} pinned)")
