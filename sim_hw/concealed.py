@@ -18,7 +18,8 @@ from contract import paper
 from contract.errors import ConfigError
 
 LIBRARY = ("drivetrain_compliance", "freewheel_decoupling", "speed_dependent_resistance",
-           "inertia_error", "sensor_delay", "torque_sensor_gain", "sensor_lowpass")
+           "inertia_error", "sensor_delay", "torque_sensor_gain", "sensor_lowpass",
+           "periodic_load")
 
 
 @dataclass
@@ -66,6 +67,7 @@ def scenario(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
         "plan": _protocol(rng, seconds),
     }
     truth: dict[str, float] = {}
+    load: dict[str, float] = {}
     nominal = {"kind": "rigid", "I_Eff": I_nom, "T_Eff": T, "I_Crk": I_crk}
     for e in eff:
         if e == "drivetrain_compliance":
@@ -95,6 +97,14 @@ def scenario(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
             drive["I_Crk"] = truth["I_Crk"]
             nominal["I_Crk"] = truth["I_Crk"]
             rider["mean_torque_shape"][1] = float(rng.uniform(1.1, 1.25))  # choppy pedalling
+        elif e == "periodic_load":
+            # A load turning with the wheel: an order between crank harmonics.
+            k = float(rng.integers(1, 5))
+            truth["order"] = k + float(rng.uniform(0.15, 0.85))
+            truth["amplitude_Nm"] = float(rng.uniform(2.0, 6.0)) if preset == "road" \
+                else float(rng.uniform(0.5, 2.0))
+            load = {"periodic_Nm": truth["amplitude_Nm"], "periodic_order": truth["order"],
+                    "periodic_phase_deg": float(rng.uniform(-180, 180))}
         elif e == "outside":
             sensors["encoder_eccentricity_deg"] = float(rng.uniform(0.15, 0.4))
             sensors["encoder_eccentricity_phase_deg"] = float(rng.uniform(0, 360))
@@ -109,6 +119,8 @@ def scenario(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
         nominal["T_Eff"] = T
     sim = {"preset": "custom", "seed": seed, "drive": drive, "brake": brake, "sensors": sensors,
            "rider": rider}
+    if load:
+        sim["load"] = load
     name = "+".join(eff) if eff else "null"
     return Scenario(name=name, effects=tuple(e for e in eff if e != "outside"), truth=truth,
                     sim=sim, nominal=nominal, seconds=seconds)

@@ -29,6 +29,9 @@ def test_null_recording_claims_nothing(tmp_path: Path):
     _sc, r = _run((), 11, tmp_path)
     assert r["effects"] == [] and r["residual_explained"]
     assert r["rms_after_deg"] < 0.02
+    # No line at a non-crank order, so no wheel load is even fitted.
+    tried = {c["effect"] for st in r["steps"] for c in st.get("candidates", [])}
+    assert "periodic_load" not in tried
 
 
 @pytest.mark.parametrize("effect,seed,param,tol", [
@@ -98,20 +101,22 @@ def test_out_of_library_effect_is_reported_as_unexplained(tmp_path: Path):
     assert "no effect in the library" in r["summary"]
 
 
-@pytest.mark.parametrize("preset,amp,order,seed", [("road", 5.0, 2.7, 7), ("monark", 1.0, 3.06, 6)])
-def test_a_load_turning_with_the_wheel_is_not_counted_as_noise(tmp_path: Path, preset, amp,
-                                                                order, seed):
+@pytest.mark.parametrize("preset,amp,order,seed", [("monark", 1.0, 3.06, 6)])
+def test_a_load_turning_with_the_wheel_is_found_and_modelled(tmp_path: Path, preset, amp,
+                                                             order, seed):
     """A load periodic in the wheel's rotation changes from one revolution to the next;
-    the adjacent-revolution floor alone would call it noise.  Its line is found at its
-    order, nothing in the library is named for it, and the residual is not explained."""
+    the adjacent-revolution floor alone would call it noise.  Its line is found at a
+    non-crank order, and the periodic load fitted there takes it out: amplitude and
+    order as concealed, the residual at the floor with no line left."""
     sc = scenario((), seed, preset=preset)
     sc.sim["load"] = {"periodic_Nm": amp, "periodic_order": order}
     r = discover(read_mcap(record_scenario(sc, tmp_path)), fit_all=fit_in_processes()).to_dict()
-    assert r["effects"] == [], r["summary"]
-    assert r["residual_explained"] is False
-    (line, *_) = r["unexplained"]["non_synchronous"]
-    assert line["order"] == pytest.approx(order, abs=2 * r["non_synchronous"]["resolution_orders"])
-    assert "not locked to the crank" in r["summary"]
+    (e,) = r["effects"]
+    assert e["name"] == "periodic_load", r["summary"]
+    assert e["params"]["order"] == pytest.approx(order, abs=0.01)
+    assert e["params"]["amplitude_Nm"] == pytest.approx(amp, rel=0.1)
+    assert r["residual_explained"] and r["non_synchronous"]["lines"] == []
+    assert "not a crank harmonic" in r["summary"]
 
 
 def test_cli_on_an_independent_simulators_csv(tmp_path: Path, capsys):

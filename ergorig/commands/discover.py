@@ -17,11 +17,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "by the recorded torque, locate the mismatch in crank angle, test a library "
                     "of physical effects (drivetrain_compliance, freewheel_decoupling, "
                     "speed_dependent_resistance, inertia_error, sensor_delay, "
-                    "torque_sensor_gain) on held-out cycles, and report what earns its place, "
-                    "with the confusable alternatives and the experiment that separates "
-                    "them.  With --active --rig virtual: record a baseline, and run that "
-                    "experiment and decide on it.  Exit 0 on a result, 2 on bad input.  "
-                    "See docs/discovery.md.")
+                    "torque_sensor_gain, sensor_lowpass, periodic_load) on held-out cycles, "
+                    "and report what earns its place, with the confusable alternatives and "
+                    "the experiment that separates them.  With --active --rig virtual: record "
+                    "a baseline, and run that experiment and decide on it.  Exit 0 on a "
+                    "result, 2 on bad input.  See docs/discovery.md.")
     p.add_argument("recording", nargs="?", metavar="REC", help=".mcap or .csv (+ .yaml sidecar)")
     p.add_argument("--sidecar", metavar="F", help="sidecar YAML of an interchange CSV "
                    "(default: REC with .yaml)")

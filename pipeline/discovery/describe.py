@@ -133,6 +133,14 @@ def describe_effect(a: dict[str, Any], b: dd.CycleBatch, noise: float) -> dict[s
         evidence = ("a phase error that grows with harmonic number while the gain falls: the "
                     "torque channel is low-passed (first order) at "
                     f"{_fmt(v['cutoff_hz'], se.get('cutoff_hz'), 'Hz', 1)}")
+    elif name == "periodic_load":
+        amp = math.hypot(v["load_a_Nm"], v["load_b_Nm"])
+        params = {"amplitude_Nm": amp, "order": v["load_order"],
+                  "phase_deg": math.degrees(math.atan2(v["load_b_Nm"], v["load_a_Nm"]))}
+        evidence = (f"a line at crank order {v['load_order']:.3f}, not a crank harmonic, that "
+                    "runs on from one revolution to the next: a load periodic in the wheel's "
+                    f"(or flywheel's) rotation, {amp:.2f} N·m at the crank, explains it "
+                    f"(wheel-to-crank ratio {v['load_order']:.3f})")
     elif name == "sensor_delay":
         params = {"delay_s": v["delay_s"]}
         evidence = ("a phase error that grows linearly with harmonic number, gain unchanged: the "

@@ -33,6 +33,7 @@ from pipeline.discovery.describe import describe_effect, locate, summary_text
 from pipeline.discovery.models import (
     CONFUSABLE,
     EFFECTS,
+    LOAD_ORDER_HINT,
     SCALE_EFFECTS,
     Param,
     Spec,
@@ -97,7 +98,8 @@ class Discovery:
             "source": self.source,
             "base_model": {"kind": "rigid" if math.isinf(nom.get("K_Eff", math.inf))
                            else "compliant", **{k: (None if v == math.inf else v)
-                                                for k, v in nom.items()},
+                                                for k, v in nom.items()
+                                                if k != LOAD_ORDER_HINT},
                            "T_Eff_refit": self.base.spec.value("T0")},
             "cycles": {"total": int(self.batch.n), "fit": int((self.batch.fold == 0).sum()),
                        "validation": int((self.batch.fold == 1).sum())},
@@ -263,6 +265,11 @@ def _plausible(effect: str, f: Fit, b: dd.CycleBatch) -> tuple[bool, str]:
         return False, "delay below one sample (1 ms): not resolvable"
     if effect == "sensor_lowpass" and v.get("cutoff_hz", 0) > 100:
         return False, "cut-off above 100 Hz: its lag is below a sample at the crank's harmonics"
+    if effect == "periodic_load":
+        order = v["load_order"]
+        if abs(order - round(order)) < 0.05:
+            return False, (f"order {order:.2f} is a crank harmonic: content locked to the "
+                           "crank, not a load turning with the wheel")
     if effect == "inertia_error":
         ratio = v["I_Eff"] / f.spec.nominal["I_Eff"]
         if abs(ratio - 1) < 0.005:
@@ -744,6 +751,7 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
     say("fitting the nominal model")
     current = fit(base_spec, b)
     base = current
+
     steps: list[dict[str, Any]] = []
     accepted: list[dict[str, Any]] = []
     white = noise_floor(base.spec, b)
@@ -753,6 +761,15 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
         # where a delay helps (the swap after selection weighs the two against each
         # other).  It is also the costliest candidate beside a freewheel.
         first = [c for c in cand if c != "sensor_lowpass"]
+        if "periodic_load" in first:
+            # A load turning with the wheel shows as a line at a non-crank order: tried
+            # only in a step whose mismatch has one, starting from its order.
+            found = spectrum.lines(b, current.mism)["lines"]
+            if found:
+                nominal[LOAD_ORDER_HINT] = max(found, key=lambda ln: ln["amplitude_deg"])[
+                    "order"]
+            else:
+                first.remove("periodic_load")
         say(f"testing {', '.join(first)}")
         todo = [(e, f) for e, f in zip(first, fit_all([current.spec.plus(e) for e in first], b),
                                        strict=True)]

@@ -20,7 +20,11 @@ from pipeline.discovery.data import CycleBatch
 from pipeline.models import DriveParams, _foh
 
 EFFECTS = ("drivetrain_compliance", "freewheel_decoupling", "speed_dependent_resistance",
-           "inertia_error", "sensor_delay", "torque_sensor_gain", "sensor_lowpass")
+           "inertia_error", "sensor_delay", "torque_sensor_gain", "sensor_lowpass",
+           "periodic_load")
+#: ``nominal`` key: the crank order of the mismatch's strongest non-crank line, where a
+#: periodic load's order starts (discovery tries the effect only when there is one).
+LOAD_ORDER_HINT = "load_order_hint"
 # Effects that scale the whole rigid response: with T_Eff refitted, an inertia error
 # and a torque-sensor gain give the same recording (the model sees τ/g with I, or τ
 # with g·I).  Each is the other's confusable alternative.
@@ -59,6 +63,14 @@ def effect_params(effect: str, nominal: dict[str, float]) -> list[Param]:
         return [Param("delay_s", 0.0, 0.05, start=(0.002, 0.008, 0.02))]
     if effect == "sensor_lowpass":
         return [Param("cutoff_hz", 2.0, 200.0, log=True, start=(8.0, 20.0, 60.0))]
+    if effect == "periodic_load":
+        # A load periodic in the wheel's (or flywheel's) rotation: a·sin + b·cos of its
+        # order times the crank angle (the chain locks the two), at the crank, N·m.
+        hint = nominal.get(LOAD_ORDER_HINT, 3.0)
+        return [Param("load_a_Nm", -20.0, 20.0, start=(0.0,)),
+                Param("load_b_Nm", -20.0, 20.0, start=(0.0,)),
+                Param("load_order", max(0.3, 0.8 * hint), min(20.0, 1.25 * hint),
+                      start=(hint,))]
     if effect == "torque_sensor_gain":
         # Measured ÷ true torque of both dynamometers (the simulator's sensors.torque_gain).
         return [Param("gain", 0.3, 3.0, log=True, start=(1.0,))]
@@ -190,6 +202,11 @@ def simulate_angle(spec: Spec, b: CycleBatch) -> tuple[np.ndarray, np.ndarray]:
         R = np.where(b.mask, spec.resistance(b.speed), 0.0)
     else:
         R = spec.resistance(b.omega)
+    if "periodic_load" in spec.effects:
+        # Its phase runs on from one revolution to the next: the absolute crank angle.
+        ph = spec.value("load_order") * (b.cut + 2 * math.pi * b.k[:, None] + b.theta)
+        per = spec.value("load_a_Nm") * np.sin(ph) + spec.value("load_b_Nm") * np.cos(ph)
+        R = np.where(b.mask, (R if R.ndim == 2 else R[:, None]) + per, 0.0)
     I, Ic = spec.I_Eff, spec.I_Crk
     L = b.t.shape[1]
     if "freewheel_decoupling" in spec.effects:
