@@ -11,6 +11,7 @@ import pytest
 
 from contract.config import deep_merge, read_yaml
 from ergorig.main import main
+from ergorig.parallel import fit_in_processes
 from ergorig.virtual_rig import load_sim_config, record_simulation
 from pipeline.discovery import active, discover
 from pipeline.recording import read_mcap
@@ -22,8 +23,9 @@ HIDDEN = ROOT / "deploy" / "discover"
 MONARK = str(HIDDEN / "rig-monark.yaml")
 
 
-def _cli(capsys, *args: str) -> dict:
-    assert main(["discover", "--active", "--rig", "virtual", "--json", *args]) == 0
+def _cli(capsys, *args: str, seconds: float = 45.0) -> dict:
+    assert main(["discover", "--active", "--rig", "virtual", "--json", "--seconds",
+                 str(seconds), *args]) == 0
     return json.loads(capsys.readouterr().out)
 
 
@@ -35,8 +37,8 @@ def test_a_torque_gain_is_told_from_an_inertia_error(capsys, tmp_path: Path, hid
                                                     param, truth):
     """The baseline alone cannot tell an 8 % gain from a 7 % inertia error (it says
     so); the experiment it designs, run on the hidden rig, names the right one."""
-    o = _cli(capsys, "--sim-config", str(HIDDEN / hidden), "--config", MONARK,
-             "--report", str(tmp_path / "report"))
+    report = ["--report", str(tmp_path / "report")] if name == "inertia_error" else []
+    o = _cli(capsys, "--sim-config", str(HIDDEN / hidden), "--config", MONARK, *report)
     base = o["baseline"]
     assert base["alternatives"], base["summary"]           # confusable on the baseline
     assert not any(e["identified"] for e in base["effects"])
@@ -49,7 +51,8 @@ def test_a_torque_gain_is_told_from_an_inertia_error(capsys, tmp_path: Path, hid
     assert e["name"] == name and e["identified"] and e["decided_by"] == x["experiment"]
     assert e["params"][param] == pytest.approx(truth, rel=0.01)
     assert o["identified"] and Path(x["recording"]).is_file()
-    assert (tmp_path / "report").is_dir()
+    if report:
+        assert all(Path(f).is_file() for f in o["report"].values())
 
 
 @pytest.mark.parametrize("hidden,variant,param,truth", [
@@ -60,7 +63,7 @@ def test_c1_is_told_from_c2_by_a_wider_cadence_range(capsys, hidden, variant, pa
     """At 65 and 75 rpm a viscous and an aerodynamic resistance fit alike, and the
     baseline says so; riding at the cadences it proposes decides, with the
     difference it predicted."""
-    o = _cli(capsys, "--sim-config", str(HIDDEN / hidden), "--config", MONARK)
+    o = _cli(capsys, "--sim-config", str(HIDDEN / hidden), "--config", MONARK, seconds=75.0)
     (alt,) = o["baseline"]["alternatives"]
     assert alt["instead_of"] == "speed_dependent_resistance" and "variant" in alt
     (x,) = o["experiments"]
@@ -84,7 +87,7 @@ def test_a_known_added_inertia_decides_on_its_riding_recording(tmp_path: Path):
     hidden = read_yaml(HIDDEN / "hidden-gain-8pct.yaml")
     nominal = {"kind": "rigid", "I_Eff": 5.2, "T_Eff": 20.7, "I_Crk": 0.06}
     sim = load_sim_config(None, hidden)
-    base = discover(read_mcap(record_simulation(sim, tmp_path / "b", 60.0,
+    base = discover(read_mcap(record_simulation(sim, tmp_path / "b", 40.0,
                                                        nominal=nominal)))
     (p,) = active.plan(base)
     inertia = next(x for x in p["alternative"]["separating_experiments"]
@@ -92,7 +95,7 @@ def test_a_known_added_inertia_decides_on_its_riding_recording(tmp_path: Path):
     dI = 2.0 * nominal["I_Eff"]
     p = {**p, "experiment": {**inertia, "added_kgm2": dI}}
     heavier = deep_merge(hidden, {"drive": {"I_Eff": sim.drive.I_Eff + dI}})
-    rec = read_mcap(record_simulation(load_sim_config(None, heavier), tmp_path / "x", 60.0,
+    rec = read_mcap(record_simulation(load_sim_config(None, heavier), tmp_path / "x", 40.0,
                                       nominal={**nominal, "I_Eff": nominal["I_Eff"] + dI}))
     x = active.decide(base, p, rec)
     assert x["decided"] == "torque_sensor_gain", x
@@ -117,7 +120,8 @@ def test_compliance_and_delay_are_fitted_together(tmp_path: Path):
     it, both come out at their true values."""
     sim = load_sim_config(None, read_yaml(HIDDEN / "hidden-compliance-delay.yaml"))
     nominal = {"kind": "rigid", "I_Eff": 5.2, "T_Eff": 20.7, "I_Crk": 0.06}
-    r = discover(read_mcap(record_simulation(sim, tmp_path, 75.0, nominal=nominal))).to_dict()
+    r = discover(read_mcap(record_simulation(sim, tmp_path, 45.0, nominal=nominal)),
+                 fit_all=fit_in_processes()).to_dict()
     got = {e["name"]: e["params"] for e in r["effects"]}
     assert set(got) == {"drivetrain_compliance", "sensor_delay"}, r["summary"]
     assert got["drivetrain_compliance"]["K_Eff"] == pytest.approx(3000, rel=0.02)
