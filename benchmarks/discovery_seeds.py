@@ -1,14 +1,18 @@
 """Discovery over many seeds: what it names on null, single-effect, paired and
 out-of-library recordings, and how often it is wrong.
 
-Run: .venv/bin/python -m benchmarks.discovery_seeds [--seeds N] [--json OUT]
-Each case is a 75 s virtual-rig recording with a randomised rider, noise,
-cadence protocol, inertia and effect parameters (sim_hw.concealed).
+Run: .venv/bin/python -m benchmarks.discovery_seeds [--seeds N] [--first S] [--case C]
+     [--seconds S] [--noise-Nm N] [--rate-hz R] [--json OUT]
+Each case is a virtual-rig recording (75 s by default) with a randomised rider,
+noise, cadence protocol, inertia and effect parameters (sim_hw.concealed);
+``--noise-Nm`` sets the torque noise, ``--rate-hz`` analyses it as a slower DAQ
+would have sampled it.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import tempfile
@@ -17,14 +21,16 @@ from pathlib import Path
 
 import numpy as np
 
+from contract import paper
 from ergorig.discover import record_scenario
 from ergorig.parallel import fit_in_processes
 from pipeline.discovery import discover
-from pipeline.recording import read_mcap
+from pipeline.recording import Recording, read_mcap
 from sim_hw.concealed import LIBRARY, scenario
 
 TOL = {"K_Eff": ("rel", 0.15), "delay_s": ("abs", 0.002), "I_Eff": ("rel", 0.03),
-       "I_Crk": ("rel", 0.30), "gain": ("rel", 0.03)}
+       "I_Crk": ("rel", 0.30), "gain": ("rel", 0.03), "cutoff_hz": ("rel", 0.10),
+       "amplitude_Nm": ("rel", 0.15), "order": ("abs", 0.02)}
 
 
 def param_ok(name: str, got: float, want: float) -> bool:
@@ -42,12 +48,26 @@ def resistance_ok(p: dict, sc) -> bool:
     return bool(np.abs((got - got.mean()) - (true - true.mean())).max() <= max(0.05 * span, 0.3))
 
 
-def run_case(effects: tuple[str, ...] | str, seed: int) -> dict:
-    sc = scenario(effects, seed)
+def _decimated(rec: Recording, rate_hz: float) -> Recording:
+    """Every k-th sample: the recording a DAQ running at ``rate_hz`` would have made
+    (sampled, not filtered: the dynamometers and encoder report instants)."""
+    k = round(rec.sample_rate_hz / rate_hz)
+    if k <= 1:
+        return rec
+    return dataclasses.replace(rec, t=rec.t[::k], angle=rec.angle[::k], torque=rec.torque[::k],
+                               sample_rate_hz=rec.sample_rate_hz / k)
+
+
+def run_case(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
+             noise_Nm: float | None = None, rate_hz: float = 1000.0) -> dict:
+    sc = scenario(effects, seed, seconds=seconds)
+    if noise_Nm is not None:
+        # Torque noise of the two dynamometers' tangential forces on the crank.
+        sc.sim["sensors"]["force_noise_N"] = noise_Nm / (paper.CRANK_LENGTH_M * math.sqrt(2))
     with tempfile.TemporaryDirectory() as d:
         path = record_scenario(sc, Path(d))
         t0 = time.perf_counter()
-        r = discover(read_mcap(path), fit_all=fit_in_processes()).to_dict()
+        r = discover(_decimated(read_mcap(path), rate_hz), fit_all=fit_in_processes()).to_dict()
         el = time.perf_counter() - t0
     named = [e["name"] for e in r["effects"]]
     outside = effects == "outside"
@@ -75,7 +95,8 @@ def run_case(effects: tuple[str, ...] | str, seed: int) -> dict:
             params_ok &= resistance_ok(e["params"], sc)
     correct = (not named and not r["residual_explained"]) if outside \
         else (sorted(named) == sorted(sc.effects) and params_ok)
-    return {"case": sc.name, "seed": seed, "named": named, "truth": sc.truth,
+    return {"case": sc.name, "seed": seed, "seconds": seconds, "noise_Nm": noise_Nm,
+            "rate_hz": rate_hz, "named": named, "truth": sc.truth,
             "params": {e["name"]: e["params"] for e in r["effects"]},
             "explained": r["residual_explained"], "correct": bool(correct),
             "rms_before": r["rms_before_deg"], "rms_after": r["rms_after_deg"],
@@ -90,6 +111,10 @@ def main() -> None:
     ap.add_argument("--case", action="append", metavar="C",
                     help="only this case (repeatable): an effect, two joined by '+', "
                          "'null' or 'outside'")
+    ap.add_argument("--seconds", type=float, default=75.0, help="recording length")
+    ap.add_argument("--noise-Nm", type=float, help="torque noise (default: the scenario's)")
+    ap.add_argument("--rate-hz", type=float, default=1000.0,
+                    help="analyse every k-th sample, as a DAQ at this rate would record")
     a = ap.parse_args()
     cases: list[tuple[str, ...] | str] = [(), *[(e,) for e in LIBRARY],
                                          ("drivetrain_compliance", "sensor_delay"),
@@ -101,7 +126,7 @@ def main() -> None:
     rows = []
     for seed in range(a.first, a.first + a.seeds):
         for c in cases:
-            row = run_case(c, seed)
+            row = run_case(c, seed, a.seconds, a.noise_Nm, a.rate_hz)
             rows.append(row)
             print(f"{row['case']:45s} seed {seed}: named {row['named']} "
                   f"{'OK' if row['correct'] else 'WRONG'}  {row['rms_before']:.3f}→"
