@@ -101,6 +101,14 @@ def test_a_known_added_inertia_decides_on_its_riding_recording(tmp_path: Path):
     assert x["decided"] == "torque_sensor_gain", x
     assert x["rms_deg"]["torque_sensor_gain"] < x["rms_deg"]["inertia_error"]
     assert x["observed_difference_deg"] > 0
+    # Something else changed as well (a 10 ms lag on the torque channel): the gain
+    # still fits better than the inertia error, but neither predicts the recording,
+    # and the pair is left undecided, with the reason.
+    lagged = deep_merge(heavier, {"sensors": {"torque_delay_s": 0.010}})
+    rec2 = read_mcap(record_simulation(load_sim_config(None, lagged), tmp_path / "y", 40.0,
+                                       nominal={**nominal, "I_Eff": nominal["I_Eff"] + dI}))
+    y = active.decide(base, p, rec2)
+    assert y["decided"] is None and "neither model predicts" in y["note"], y
 
 
 def test_a_low_pass_is_named_not_a_delay(capsys):

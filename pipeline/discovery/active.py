@@ -45,6 +45,7 @@ from pipeline.recording import Recording
 
 #: The experiments the loop can run on a rig, in order of preference.
 RUNNABLE = ("known_added_inertia", "known_static_torque", "higher_cadence", "wider_cadence")
+PREDICTS = 1.5            # a winner's rms on the experiment within this × the baseline's
 STATIC_SETTLE_S = 1.0     # a static reading's first second is left out (the crank settles)
 
 
@@ -123,6 +124,15 @@ def decide(d: Discovery, planned: dict[str, Any], rec: Recording) -> dict[str, A
     winner = other if z >= MIN_Z else kept if z <= -MIN_Z else None
     floor = incoherent(mismatch(s_kept if winner != other else s_other, b), b)
     rms = {kept: float(np.sqrt(mse_kept.mean())), other: float(np.sqrt(mse_other.mean()))}
+    # The better of two is not enough: the winner must predict the new recording about
+    # as well as the baseline's model fitted the baseline, else something else changed.
+    bar = PREDICTS * max(d.final.val_rms_deg, floor)
+    note = None
+    if winner is not None and rms[winner] > bar:
+        note = (f"{winner} fits better but leaves {rms[winner]:.3f}° rms, over {bar:.3f}° "
+                f"({PREDICTS:g} × the baseline's {d.final.val_rms_deg:.3f}° or the floor): "
+                "neither model predicts the experiment; not decided")
+        winner = None
     return {
         "pair": [kept, other], "effect": planned["effect"], "experiment": exp["experiment"],
         "change": exp["change"], "why": exp["why"],
@@ -134,8 +144,9 @@ def decide(d: Discovery, planned: dict[str, Any], rec: Recording) -> dict[str, A
         "rms_deg": rms, "noise_floor_deg": floor,
         "cycles": int(b.n), "z": z,
         "relative_improvement": 1.0 - math.exp(-abs(gain)),
-        "test": f"paired per-cycle mean-square error of the two predictions, |z| ≥ {MIN_Z:g}",
-        "decided": winner,
+        "test": f"paired per-cycle mean-square error of the two predictions, |z| ≥ {MIN_Z:g}, "
+                f"the winner within {PREDICTS:g} × the baseline's held-out rms (or the floor)",
+        "decided": winner, "note": note,
         "recording": rec.source,
     }
 
@@ -226,6 +237,7 @@ def summary(d: Discovery, decisions: list[dict[str, Any]], not_run: list[dict[st
                 f"{x['rms_deg'][kept]:.3f}° rms, {other} {x['rms_deg'][other]:.3f}° "
                 f"(noise floor {x['noise_floor_deg']:.3f}°, paired z = {x['z']:+.1f}). ")
         parts.append(head + (f"Decided: {x['decided']}." if x["decided"] else
+                             f"Still undecided: {x['note']}." if x.get("note") else
                              "Still undecided: the experiment did not separate them."))
     for n in not_run:
         parts.append(f"{n['pair'][0]} against {n['pair'][1]}: not run, {n['why']}.")
