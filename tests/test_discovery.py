@@ -92,13 +92,19 @@ def test_both_members_of_a_pair_are_named(tmp_path: Path):
     assert abs(p["sensor_delay"]["delay_s"] - sc.truth["delay_s"]) < 0.002
 
 
-def test_out_of_library_effect_is_reported_as_unexplained(tmp_path: Path):
-    _sc, r = _run("outside", 16, tmp_path)
+@pytest.mark.parametrize("seed", [16, 602])
+def test_out_of_library_effect_is_reported_as_unexplained(tmp_path: Path, seed):
+    """An off-centre encoder: nothing in the library is named for it.  On seed 602 a
+    sensor delay takes 23 % of its mismatch and passes the acceptance test, but less
+    than is left above the floor: it is reported as a partial fit, not a finding."""
+    _sc, r = _run("outside", seed, tmp_path)
     assert r["effects"] == [], r["summary"]
     assert r["residual_explained"] is False
     u = r["unexplained"]
     assert u["harmonic"] == 1 and u["locked_to"] == "crank angle"
     assert "no effect in the library" in r["summary"]
+    for p in u["partial_fits"]:
+        assert p["share_of_mismatch"] < 0.5 and "not named" in r["summary"]
 
 
 @pytest.mark.parametrize("preset,amp,order,seed", [("monark", 1.0, 3.06, 6)])

@@ -161,6 +161,18 @@ def describe_effect(a: dict[str, Any], b: dd.CycleBatch, noise: float) -> dict[s
     return out
 
 
+def _partial(u: dict[str, Any]) -> str:
+    """Library effects that would take a part of the unexplained mismatch, in words."""
+    ps = u.get("partial_fits") or []
+    if not ps:
+        return ""
+    said = "; ".join(f"a {p['effect'].replace('_', ' ')} ("
+                     + ", ".join(f"{k} {v:.4g}" for k, v in p["params"].items())
+                     + f") would take {100 * p['share_of_mismatch']:.0f} % of it" for p in ps)
+    return (f" Fitted to it, {said}: less than is left, so not named — it fits a part of "
+            "something the library does not hold.")
+
+
 def _where(u: dict[str, Any]) -> str:
     """Where unexplained structure lives, in words: non-crank lines first (they are
     what the noise floor would otherwise hide), then the crank orders."""
@@ -190,7 +202,8 @@ def summary_text(d: Discovery) -> str:
                     f"on held-out cycles, noise floor {noise:.3f}°), but the recording holds "
                     "structure that no effect in the library explains." + _where(u))
         return (f"The nominal model misses structure ({before:.3f}° rms against a noise floor of "
-                f"{noise:.3f}°) that no effect in the library explains." + _where(u))
+                f"{noise:.3f}°) that no effect in the library explains." + _where(u)
+                + _partial(u))
     parts = []
     for e in d.effects:
         maybe = "" if e.get("identified", True) else " (or its confusable alternative, below)"
@@ -201,5 +214,6 @@ def summary_text(d: Discovery) -> str:
             + (f", which is at the noise floor ({noise:.3f}°)." if d.residual_explained
                else f"; the noise floor is {noise:.3f}°."))
     if not d.residual_explained and d.unexplained:
-        tail += " Structure remains that the library does not explain." + _where(d.unexplained)
+        tail += (" Structure remains that the library does not explain." + _where(d.unexplained)
+                 + _partial(d.unexplained))
     return "The nominal model is missing " + "; ".join(parts) + ". " + tail + alt

@@ -38,6 +38,7 @@ from pipeline.discovery.models import (
     Param,
     Spec,
     _remove_ic,
+    effect_params,
     mismatch,
     noise_response,
     simulate_angle,
@@ -728,6 +729,52 @@ def _prefer_counterparts(current: Fit, accepted: list[dict[str, Any]], b: dd.Cyc
     return current, accepted, tried
 
 
+def _floor(current: Fit, b: dd.CycleBatch) -> tuple[float, dict[str, Any]]:
+    """The noise floor and the mismatch's non-synchronous lines.
+
+    The floor must not absorb structure: a line at a non-crank order (a load turning
+    with the wheel) differs from one revolution to the next and would pass for noise.
+    Its share of the adjacent-revolution differences is taken out, and the
+    non-synchronous content is judged on its own."""
+    ns = spectrum.lines(b, current.mism)
+    raw_noise = incoherent(current.mism, b)
+    line_ms = sum((ln["amplitude_deg"] ** 2 / 2) * (1 - math.cos(2 * math.pi * ln["order"]))
+                  for ln in ns["lines"])
+    noise = math.sqrt(max(raw_noise ** 2 - line_ms, 0.1 * raw_noise ** 2))
+    ns["lines"] = [ln for ln in ns["lines"]
+                   if ln["amplitude_deg"] / math.sqrt(2) >= LINE_SHARE * noise]
+    ns["rms_deg"] = math.sqrt(sum(ln["amplitude_deg"] ** 2 / 2 for ln in ns["lines"]))
+    ns["adjacent_revolution_floor_deg"] = raw_noise
+    return noise, ns
+
+
+def _partial_fits(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
+                  noise: float, steps: list[dict[str, Any]]
+                  ) -> tuple[Fit, list[dict[str, Any]], list[dict[str, Any]]]:
+    """With the residual left unexplained, an effect is named only if it took away at
+    least as much of the mismatch (in mean square) as is still left above the floor.
+    One that took less is fitting a part of something the library lacks (a delay
+    takes the lag-like share of an off-centre encoder's once-per-revolution error):
+    it is taken out of the model and reported as a partial fit, not a finding."""
+    left = current.val_rms_deg ** 2 - noise ** 2
+    out: list[dict[str, Any]] = []
+    for a in list(accepted):
+        took = a["before_rms_deg"] ** 2 - a["step_rms_deg"] ** 2
+        if took >= left:
+            continue
+        names = {p.name for p in effect_params(a["name"], current.spec.nominal)}
+        out.append({"effect": a["name"],
+                    "params": {k: v for k, v in current.spec.values.items() if k in names},
+                    "share_of_mismatch": took / (took + left),
+                    "why": "took less of the mismatch than is left unexplained"})
+        steps.append({"partial_fit": a["name"], "took_deg2": took, "left_deg2": left})
+        current = fit(current.spec.without(a["name"]), b)
+        accepted = [x for x in accepted if x["name"] != a["name"]]
+    for a in accepted:
+        a["fit"] = current
+    return current, accepted, out
+
+
 def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects: int = 3,
              progress: Callable[[str], None] | None = None, fit_all: FitMany = fit_serially
              ) -> Discovery:
@@ -819,20 +866,15 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
         a["fit"] = current
     current, split = _split_resistance(current, accepted, b, incoherent(current.mism, b),
                                        fit_all, steps)
-    # The noise floor must not absorb structure: a line at a non-crank order (a load
-    # turning with the wheel) differs from one revolution to the next and would pass
-    # for noise.  Its share of the adjacent-revolution differences is taken out, and
-    # the non-synchronous content is judged on its own.
-    ns = spectrum.lines(b, current.mism)
-    raw_noise = incoherent(current.mism, b)
-    line_ms = sum((ln["amplitude_deg"] ** 2 / 2) * (1 - math.cos(2 * math.pi * ln["order"]))
-                  for ln in ns["lines"])
-    noise = math.sqrt(max(raw_noise ** 2 - line_ms, 0.1 * raw_noise ** 2))
-    ns["lines"] = [ln for ln in ns["lines"]
-                   if ln["amplitude_deg"] / math.sqrt(2) >= LINE_SHARE * noise]
-    ns["rms_deg"] = math.sqrt(sum(ln["amplitude_deg"] ** 2 / 2 for ln in ns["lines"]))
-    ns["adjacent_revolution_floor_deg"] = raw_noise
+    noise, ns = _floor(current, b)
     explained = current.val_rms_deg <= NOISE_RATIO * noise and not ns["lines"]
+    partial: list[dict[str, Any]] = []
+    if not explained:
+        current, accepted, partial = _partial_fits(current, accepted, b, noise, steps)
+        if partial:
+            split = [a for a in split if a["instead_of"] in {x["name"] for x in accepted}]
+            noise, ns = _floor(current, b)
+            explained = False
     loc_before = locate(b, base.mism, base.spec)
     loc_after = locate(b, current.mism, current.spec)
     effects = [describe_effect(a, b, noise) for a in accepted]
@@ -854,6 +896,7 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
                                 for h in loc_after["harmonics"]),
                                key=lambda h: -h["amplitude_deg"])[:3],
         "non_synchronous": ns["lines"],
+        "partial_fits": partial,
         "by_cadence_rpm": loc_after["by_cadence_rpm"]}
     return Discovery(source=rec.source, base=base, final=current, noise_floor_deg=noise,
                      steps=steps, effects=effects, residual_explained=explained,
