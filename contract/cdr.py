@@ -1,12 +1,13 @@
 """How the per-sample channels are encoded in a recording: ROS 2 CDR.
 
 ``/crank/sample`` and ``/crank/residual`` hold one MCAP message per 1 kHz
-sample.  They are written as ROS 2 messages (``ros2msg`` schema, ``cdr``
-message encoding, little-endian, plain CDR), the encoding of every ROS 2 bag:
-Foxglove plots them (``/crank/sample.torque``), ``mcap-ros2-support`` and
-``rosbags`` decode them, and a message is a fixed-size row that numpy packs for
-a whole slice at once.  Measured against the JSON rows they replaced, in
-docs/performance.md.
+sample, ``/load/t_eff`` one per pot frame, and ``/can/frames`` one message of
+arrays per processing slice (:class:`Arrays`).  They are written as ROS 2
+messages (``ros2msg`` schema, ``cdr`` message encoding, little-endian, plain
+CDR), the encoding of every ROS 2 bag: Foxglove plots them
+(``/crank/sample.torque``), ``mcap-ros2-support`` and ``rosbags`` decode them,
+and a message is a fixed-size row that numpy packs for a whole slice at once.
+Measured against the JSON rows they replaced, in docs/performance.md.
 
 A layout lists its fields widest type first, so that every field lies on its
 natural alignment with no padding.  A missing value is NaN (JSON wrote
@@ -108,13 +109,23 @@ class Layout:
 
     def unpack(self, data: bytes) -> dict[str, Any]:
         """One message → its fields (NaN → ``None``, as JSON's ``null`` read)."""
+        _check(self.name, data[:4])
+        if len(data) < self._struct.size:
+            raise InputDataError(f"{self.name}: a message of {len(data)} bytes, expected "
+                                 f"{self._struct.size}")
         vals = self._struct.unpack(data[:self._struct.size])
         return {f: (None if isinstance(v, float) and math.isnan(v) else v)
                 for f, v in zip(self.names, vals, strict=True)}
 
     def unpack_many(self, datas: list[bytes]) -> np.ndarray:
         """Many messages → one structured array (NaN stays NaN)."""
-        return np.frombuffer(b"".join(datas), dtype=self.dtype)
+        if any(len(d) != self.dtype.itemsize for d in datas):
+            raise InputDataError(f"{self.name}: messages of other than {self.dtype.itemsize} "
+                                 "bytes")
+        rows = np.frombuffer(b"".join(datas), dtype=self.dtype)
+        if len(rows) and not (rows["_cdr"] == _HEADER_U32).all():
+            _check(self.name, next(d[:4] for d in datas if d[:4] != HEADER))
+        return rows
 
 
 @dataclass(frozen=True)
@@ -165,6 +176,7 @@ class Arrays:
 
     def unpack(self, data: bytes) -> dict[str, np.ndarray]:
         """One message → its columns as arrays (a ``width`` column as rows × width)."""
+        _check(self.name, data[:4])
         w = dict(self.width)
         out: dict[str, np.ndarray] = {}
         pos = 4
@@ -178,6 +190,13 @@ class Arrays:
             pos += k * size
             out[f] = a.reshape(-1, w[f]) if f in w else a
         return out
+
+
+def _check(name: str, head: bytes) -> None:
+    """Only plain little-endian CDR (what this module writes) is read."""
+    if head != HEADER:
+        raise InputDataError(f"{name}: CDR encapsulation {head.hex() or '(none)'}, expected "
+                             f"{HEADER.hex()} (plain little-endian CDR)")
 
 
 def _pad(buf: bytearray, align: int) -> None:

@@ -8,10 +8,10 @@ recorder's own writer thread owns the file.
   ``timestamp``, ``id``, ``data``...), which keeps the recorder's
   per-message cost off 3,140 frames a second.  Each sample is one message
   on ``/crank/sample`` with every field, and the residual one per sample of
-  a completed cycle on ``/crank/residual``: both ROS 2 CDR messages
-  (:mod:`contract.cdr`), packed a block at a time.  Cadence (per cycle),
-  T_Eff (per pot frame), status and events are JSON (JSON Schema encoding).
-  Foxglove plots either.
+  a completed cycle on ``/crank/residual``, and T_Eff one per pot frame on
+  ``/load/t_eff``: ROS 2 CDR messages (:mod:`contract.cdr`), packed a block
+  at a time, as ``/can/frames`` is.  Cadence (per cycle), status and events
+  are JSON (JSON Schema encoding).  Foxglove plots either.
 * A metadata record ``ergorig`` holds the rig id, subject and condition,
   the config and the calibration with its hash; the DBC and the calibration
   file are attachments.

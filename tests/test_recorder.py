@@ -104,3 +104,22 @@ def test_payload_matrix_pads_every_length_as_frame_by_frame_padding_would():
     eights = [bytes(range(i, i + 8)) for i in range(5)]
     np.testing.assert_array_equal(_payload_matrix(eights, np.full(5, 8)),
                                   np.array([list(range(i, i + 8)) for i in range(5)]))
+
+
+def test_cdr_that_is_not_ours_is_refused_by_name():
+    """Big-endian CDR, or a short message, is an error naming the message type, not a
+    silent misreading."""
+    import pytest
+
+    from contract.errors import InputDataError
+
+    lay = S.CRANK_RESIDUAL.cdr
+    assert isinstance(lay, cdr.Layout)
+    good = lay.pack({"seq": [1], "t": [0.0], "value": [0.5], "cycle": [0]}, 1)[0]
+    assert lay.unpack(good)["value"] == 0.5
+    with pytest.raises(InputDataError, match=r"CrankResidual: CDR encapsulation 00000000"):
+        lay.unpack(b"\x00\x00\x00\x00" + good[4:])
+    with pytest.raises(InputDataError, match="CrankResidual"):
+        lay.unpack_many([good, good[:-1]])
+    with pytest.raises(InputDataError, match="CanFrames"):
+        S.CAN_FRAMES_CDR.unpack(b"\x00\x00\x00\x00")

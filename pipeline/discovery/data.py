@@ -45,14 +45,9 @@ class CycleBatch:
     def n(self) -> int:
         return self.t.shape[0]
 
-    def torque_input(self, delay_s: float = 0.0) -> np.ndarray:
-        """The true torque the measured one stands for, if the channel lags by
-        ``delay_s`` (a low-passed channel is modelled on the simulated angle:
-        ``models.mismatch``)."""
-        return self.torque_shifted(delay_s)
-
     def torque_shifted(self, delay_s: float) -> np.ndarray:
-        """Torque at t + delay: what the angle saw if the channel lags by ``delay_s``."""
+        """Torque at t + delay: what the angle saw if the channel lags by ``delay_s`` (a
+        low-passed channel is modelled on the simulated angle: ``models.mismatch``)."""
         if delay_s == 0:
             return self.torque
         x = self.index + delay_s / self.dt

@@ -864,7 +864,7 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
     current, accepted, tried = _prefer_counterparts(current, accepted, b, fit_all, steps)
     for a in accepted:        # parameters as in the final model
         a["fit"] = current
-    current, split = _split_resistance(current, accepted, b, incoherent(current.mism, b),
+    current, split = _split_resistance(current, accepted, b, _floor(current, b)[0],
                                        fit_all, steps)
     noise, ns = _floor(current, b)
     explained = current.val_rms_deg <= NOISE_RATIO * noise and not ns["lines"]

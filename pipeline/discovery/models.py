@@ -195,7 +195,7 @@ def simulate_angle(spec: Spec, b: CycleBatch) -> tuple[np.ndarray, np.ndarray]:
     """Simulated crank angle per cycle from zero (or steady) state, and the
     initial-condition bases to remove, ``(C, L)`` and ``(L, m)``."""
     # A low-passed torque channel is modelled on the angle (mismatch), not here.
-    torque = b.torque_input(spec.value("delay_s")) / spec.value("gain")
+    torque = b.torque_shifted(spec.value("delay_s")) / spec.value("gain")
     # The load's resistance follows its speed through the cycle; the measured
     # (smoothed) speed stands in for it, which is exact to first order.
     if "speed_dependent_resistance" in spec.effects and b.speed is not None:
