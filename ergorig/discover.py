@@ -76,7 +76,7 @@ def run_active(sim_config: str | None, rig_config: str | None, seconds: float,
     say = progress or (lambda s: None)
     t0 = time.perf_counter()
     hidden = read_yaml(sim_config) if sim_config else {}
-    load_sim_config(None, hidden)              # a bad hidden config fails here, by name
+    load_sim_config(sim_config)                # a bad hidden config fails here, by file
     cfg = load_config(RigConfig, rig_config)
     nominal = cfg.drive.model_dump(exclude_none=True)
     nominal.pop("K_Eff_source", None)

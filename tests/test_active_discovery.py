@@ -139,7 +139,13 @@ def test_compliance_and_delay_are_fitted_together(tmp_path: Path):
     assert r["residual_explained"]
 
 
-def test_active_refuses_what_it_cannot_run(capsys):
+def test_active_refuses_what_it_cannot_run(capsys, tmp_path: Path):
+    bad = tmp_path / "hidden.yaml"
+    bad.write_text("sensors: {torque_gain: 9}\n", encoding="utf-8")
+    assert main(["discover", "--active", "--rig", "virtual", "--sim-config", str(bad),
+                 "--json"]) == 2
+    err = json.loads(capsys.readouterr().out)["error"]
+    assert str(bad) in err and "sensors.torque_gain" in err
     assert main(["discover", "--active", "--rig", "lab3", "--json"]) == 2
     assert "--rig virtual only" in json.loads(capsys.readouterr().out)["error"]
     assert main(["discover", "--sim-config", "x.yaml", "--json"]) == 2
