@@ -27,9 +27,13 @@ from ergorig.session import (
     exit_code_for,
     stop_on_signals,
 )
-from sim_hw.config import SimConfig, with_preset
+from sim_hw.config import PROFILES, SimConfig, with_preset
 from sim_hw.rig import VirtualRig
 from sim_hw.runner import SimRunner
+
+# The simulated lab as untidy as the paper's (rider variability, sensor noise): the
+# profile ``ergorig reproduce`` runs on (docs/simulator.md).
+PAPER_LAB = PROFILES / "paper-lab.yaml"
 
 
 def load_sim_config(path: str | None, overrides: dict[str, Any] | None = None) -> SimConfig:

@@ -8,6 +8,7 @@ field given explicitly wins.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import Field, model_validator
@@ -64,6 +65,10 @@ class Segment(StrictModel):
     T_Eff: float | None = Field(None, ge=0, le=100, description="brake setting for this segment")
 
 
+# Shipped simulator configs: labs of different tidiness (docs/simulator.md, Profiles).
+PROFILES = Path(__file__).parent / "profiles"
+
+
 class RiderConfig(StrictModel):
     mean_torque_shape: tuple[float, float, float] = Field(
         (1.0, 0.70, 0.10), description="per-leg [a1, a2, a4] relative harmonic amplitudes")
@@ -72,6 +77,16 @@ class RiderConfig(StrictModel):
     variability_Nm: float = Field(0.3, ge=0, le=20, description="cycle-to-cycle mean-torque sd, N m")
     shape_variability: float = Field(0.08, ge=0, le=0.5, description="relative sd of a2 per cycle")
     peak_jitter_deg: float = Field(3.0, ge=0, le=30, description="sd of the peak angle per cycle")
+    shape_effort_exponent: float = Field(0.0, ge=0, le=2, description="a2 grows as (mean "
+                                         "torque / shape_reference_Nm)^this: a harder effort "
+                                         "is a choppier one (0 = the shape is fixed)")
+    shape_reference_Nm: float = Field(20.7, gt=0, le=300)
+    effort_drift_Nm: float = Field(0.0, ge=0, le=20, description="sd of a slow wander of the "
+                                   "rider's effort (mean torque), N m; 0 = none")
+    cadence_wander_rpm: float = Field(0.0, ge=0, le=20, description="sd of a slow wander of the "
+                                      "cadence the rider aims at, rpm; 0 = none")
+    wander_time_s: float = Field(8.0, gt=0.5, le=600, description="correlation time of both "
+                                 "wanders (first-order, re-drawn each half revolution)")
     ankle_amplitude_deg: float = Field(12.0, ge=0, le=45)
     cadence_time_constant_s: float = Field(2.0, gt=0.2, le=30)
     warmup_s: float = Field(8.0, ge=0, le=120, description="pedalling before the recording starts")
@@ -83,6 +98,10 @@ class SensorConfig(StrictModel):
     encoder_counts: int = Field(16384, ge=256, le=65536)
     tdc_offset_deg: float = Field(0.0, ge=-180, le=180, description="encoder reading at true TDC, deg")
     force_noise_N: float = Field(1.0, ge=0, le=100)
+    force_noise_colored_N: float = Field(0.0, ge=0, le=100, description="sd of a first-order "
+                                         "(red) noise on each force channel, N; 0 = none")
+    force_noise_corner_hz: float = Field(2.0, gt=0.01, le=400, description="its corner: flat "
+                                         "below, falling 20 dB/decade above")
     force_offset_N: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     force_drift_N_per_s: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     torque_delay_s: float = Field(0.0, ge=0, le=0.05, description="concealed: force channel lag")

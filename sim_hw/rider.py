@@ -10,7 +10,13 @@ two legs, half a turn apart, cancel the odd harmonics and leave the dominant
 2nd harmonic the paper relies on.  ``T_m`` is the rider's mean-torque command,
 updated each half revolution by a PI law on cadence whose gains scale with
 the inertia the rider feels (riders adapt to the load).  Cycle-to-cycle
-variability is a random per-revolution change of ``T_m`` and of ``a2``.
+variability is a random per-revolution change of ``T_m``, of ``a2`` and of the
+peak angle.  A person also wanders slowly: the effort (an offset on ``T_m``) and
+the cadence aimed at follow first-order random processes with correlation time
+``wander_time_s``.  Both are off by default and in ``sim_hw/profiles/paper-lab.yaml``:
+through the PI law above, 2 rpm of cadence wander with 1.5 N·m of effort drift gave
+the rider on the 101.6 kg·m² drive a torque sd of 12–15 N·m across cycles, far beyond
+the paper's ±4 N·m.
 """
 
 from __future__ import annotations
@@ -63,6 +69,8 @@ class Rider:
         self.ankle = math.radians(cfg.ankle_amplitude_deg)
         self.plan_offset = 0.0  # internal time at which the cadence plan starts
         self.target_override: float | None = None   # rpm, set by a (virtual) operator
+        self.effort = 0.0      # N·m, the slow wander of effort
+        self.wander = 0.0      # rpm, the slow wander of the cadence aimed at
 
     def _update(self, t: float, theta: float) -> None:
         half = int(theta // math.pi)
@@ -73,8 +81,9 @@ class Rider:
             target, _ = plan_target(self.cfg.plan, max(t - self.plan_offset, 0.0))
             if self.target_override is not None:
                 target = self.target_override
-            err = target * TWO_PI / 60.0 - omega
             dt = t - self._half_t0
+            self._wander(dt)
+            err = (target + self.wander) * TWO_PI / 60.0 - omega
             # PI on cadence, critically damped for the felt inertia.
             self.integral += err * dt
             T = self.T_ff + self.I_feel * (2 * err / self.tau + self.integral / self.tau ** 2)
@@ -87,13 +96,27 @@ class Rider:
             c = self.cfg
             self._T_cycle = self.rng.normal(0.0, c.variability_Nm)
             self._a2 = c.mean_torque_shape[1] * (1 + self.rng.normal(0.0, c.shape_variability))
+            if c.shape_effort_exponent:
+                self._a2 *= (max(self.T_m, 1.0) / c.shape_reference_Nm) ** c.shape_effort_exponent
             self.theta_p = math.radians(c.peak_angle_deg + self.rng.normal(0.0, c.peak_jitter_deg))
         self._half, self._half_t0, self._theta_half0 = half, t, theta
+
+    def _wander(self, dt: float) -> None:
+        """Advance both slow wanders by ``dt`` (exact first-order step).  Draws nothing
+        when both are off, so a tidy rider's random stream is unchanged."""
+        c = self.cfg
+        if not (c.effort_drift_Nm or c.cadence_wander_rpm):
+            return
+        a = math.exp(-dt / c.wander_time_s)
+        q = math.sqrt(1.0 - a * a)
+        e, w = self.rng.normal(0.0, 1.0, 2)
+        self.effort = a * self.effort + q * c.effort_drift_Nm * e
+        self.wander = a * self.wander + q * c.cadence_wander_rpm * w
 
     def leg_torque(self, theta_leg: float, strength: float) -> float:
         a1, a4 = self._a1, self._a4
         x = theta_leg - self.theta_p
-        Tm = max(self.T_m + self._T_cycle, 0.0)
+        Tm = max(self.T_m + self._T_cycle + self.effort, 0.0)
         return 0.5 * Tm * strength * (1 + a1 * math.cos(x) + self._a2 * math.cos(2 * x)
                                       + a4 * math.cos(4 * x))
 

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import can
 import numpy as np
+from scipy.signal import lfilter
 
 from contract.errors import ConfigError
 from daq import codec as C
@@ -99,6 +100,7 @@ class VirtualRig:
         self.truth = Truth()
         self._delay: deque[np.ndarray] = deque(maxlen=64)
         self._lp: np.ndarray | None = None      # the force channels' low-pass state
+        self._red: np.ndarray | None = None     # their red noise's state
         self.brake_override: float | None = None
         self._held: list[float] | None = None
         self.actuator_pos: float | None = None     # %, None until the first BRAKE_CMD
@@ -338,6 +340,8 @@ class VirtualRig:
         ch = ch + np.asarray(s.force_offset_N) + np.outer(t, s.force_drift_N_per_s)
         if s.force_noise_N > 0:
             ch = ch + rng.normal(0.0, s.force_noise_N, ch.shape)
+        if s.force_noise_colored_N > 0:
+            ch = ch + self._red_noise(n, s.force_noise_colored_N, s.force_noise_corner_hz)
         # A dynamometer beyond its range clips and says so (Status bit 0).
         full = self.codec.by_name["PEDAL_R"].signal("ForceNormal").maximum or 1638.35
         sat_r = ((np.abs(ch[:, 0]) > full) | (np.abs(ch[:, 1]) > full)).astype(float)
@@ -372,6 +376,18 @@ class VirtualRig:
                 out.append(can.Message(timestamp=ts, arbitration_id=node, data=data,
                                        is_extended_id=False))
         return out
+
+    def _red_noise(self, n: int, sd: float, fc: float) -> np.ndarray:
+        """First-order (red) noise of stationary ``sd`` on the four force channels:
+        x[k] = a·x[k−1] + sd·√(1−a²)·w[k], a = exp(−2π·fc·dt), its state kept between
+        blocks.  Strain-gauge amplifiers drift slowly and are white above their corner."""
+        a = math.exp(-2 * math.pi * fc * DT)
+        w = self.rng.normal(0.0, sd * math.sqrt(1 - a * a), (n, 4))
+        if self._red is None:
+            self._red = self.rng.normal(0.0, sd, 4)
+        y, _ = lfilter([1.0], [1.0, -a], w, axis=0, zi=(a * self._red)[None, :])
+        self._red = y[-1].copy()
+        return np.asarray(y)
 
     def _lowpass(self, ch: np.ndarray, fc: float) -> np.ndarray:
         """y[k] = y[k−1] + a·(x[k] − y[k−1]), a = 1 − exp(−2π·fc·dt): the exact
