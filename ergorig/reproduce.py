@@ -10,6 +10,13 @@ stage (I_crank + I_fly·ratio², ``emulator_control.config.ErgometerConfig``),
 K_Eff and I_Crk are the rig config's, T_Eff is Table 1's.  The simulator may
 differ from all of them (``sim_overrides``); the checks then judge what was
 measured.
+
+The simulated lab is the paper's, not a tidy one: ``PAPER_LAB`` (a profile of
+simulator options, ``sim_hw/profiles/paper-lab.yaml``) gives the rider the
+cycle-to-cycle variation of torque shape and timing the paper reports (±4 N·m)
+and the sensors coloured force noise and a coarser encoder.  The checks include
+the paper's statistics of its own data, so a rig that is tidier, or untidier,
+than the paper's lab fails them.
 """
 
 from __future__ import annotations
@@ -26,7 +33,7 @@ import numpy as np
 from contract import paper
 from emulator_control.config import ErgometerConfig
 from ergorig.config import RigConfig
-from ergorig.virtual_rig import load_sim_config, record_simulation
+from ergorig.virtual_rig import PAPER_LAB, load_sim_config, read_yaml, record_simulation
 from pipeline.analyze import Analysis, analyze
 from pipeline.recording import read_mcap
 from pipeline.transfer import RAD2DEG, transition_rpm
@@ -92,11 +99,23 @@ def _simulate(job: tuple[str, dict[str, Any], float, str, dict[str, Any]]) -> tu
     return name, str(record_simulation(sim, out, seconds, condition=name, nominal=nom))
 
 
+def lab_profile(path: str | Path | None = PAPER_LAB) -> dict[str, Any]:
+    """The simulated lab's options (rider, sensors); ``None`` is the simulator's defaults."""
+    if path is None:
+        return {}
+    data = read_yaml(str(path))
+    # Validated here, so that a bad profile is named by its file before anything runs.
+    load_sim_config(str(path))
+    return data
+
+
 def jobs(out: Path, seed: int = 1, sim_overrides: dict[str, Any] | None = None,
-         sweeps: bool = True, per_preset: dict[str, dict[str, Any]] | None = None
+         sweeps: bool = True, per_preset: dict[str, dict[str, Any]] | None = None,
+         profile: dict[str, Any] | None = None
          ) -> list[tuple[str, dict[str, Any], float, str, dict[str, Any]]]:
     def over_for(preset: str) -> dict[str, Any]:
-        return _merge(sim_overrides or {}, (per_preset or {}).get(preset, {}))
+        return _merge(_merge(profile or {}, sim_overrides or {}),
+                      (per_preset or {}).get(preset, {}))
 
     js = []
     for i, c in enumerate(CASES):
@@ -118,11 +137,13 @@ def jobs(out: Path, seed: int = 1, sim_overrides: dict[str, Any] | None = None,
 
 def run(report: Path | None = None, workers: int | None = None, progress: Any = None,
         seed: int = 1, sim_overrides: dict[str, Any] | None = None,
-        sweeps: bool = True, per_preset: dict[str, dict[str, Any]] | None = None
-        ) -> dict[str, Any]:
-    """``sim_overrides`` (every case) and ``per_preset`` (``road``/``monark`` cases)
+        sweeps: bool = True, per_preset: dict[str, dict[str, Any]] | None = None,
+        profile: str | Path | None = PAPER_LAB) -> dict[str, Any]:
+    """``profile`` (a simulator config file: the lab's rider and sensors), then
+    ``sim_overrides`` (every case) and ``per_preset`` (``road``/``monark`` cases)
     change the simulated rig, never what the analysis is told; ``sweeps`` False runs
     the four Table 1 cases only (no Bode fits)."""
+    lab = lab_profile(profile)
     tmp = None
     if report is None:
         tmp = tempfile.TemporaryDirectory(prefix="ergorig-reproduce-")
@@ -132,7 +153,7 @@ def run(report: Path | None = None, workers: int | None = None, progress: Any = 
         base.mkdir(parents=True, exist_ok=True)
     rec_dir = base / "recordings"
     try:
-        todo = jobs(rec_dir, seed, sim_overrides, sweeps, per_preset)
+        todo = jobs(rec_dir, seed, sim_overrides, sweeps, per_preset, lab)
         paths: dict[str, str] = {}
         # Every stage reports: simulations, analyses, then the figures.
         steps = 2 * len(todo) + (1 if report is not None else 0)
@@ -156,6 +177,7 @@ def run(report: Path | None = None, workers: int | None = None, progress: Any = 
             analyses[f"sweep-{s}"] = analyze(read_mcap(paths[f"sweep-{s}"]))
             step(f"analysed sweep-{s}")
         result = summarise(analyses)
+        result["lab_profile"] = str(profile) if profile is not None else None
         if report is not None and sweeps:
             result["report"] = figures(analyses, base)
             step(f"figures in {base}")
@@ -164,6 +186,34 @@ def run(report: Path | None = None, workers: int | None = None, progress: Any = 
     finally:
         if tmp is not None:
             tmp.cleanup()
+
+
+# The paper's statistics of its own data (methods and discussion; docs/analysis.md).
+RESIDUAL_POWER_4H_PCT = (72.0, 88.0)
+TORQUE_POWER_10H_PCT = 99.0
+SMOOTHING_RMS_MAX_DEG = 0.03
+TORQUE_SD_NM = (3.0, 5.0)   # "±4 N·m of variability" (1 sd) over the four cases: near it
+ROAD_MINUS_ERGO_DEG = {60: 0.63, 75: 0.80}
+ROAD_MINUS_ERGO_TOL_DEG = 0.15
+
+
+def case_statistics(a: Analysis) -> dict[str, float]:
+    """What the paper reports of its own averaged data, measured the same way."""
+    rc = a.rc
+    return {"residual_power_4h_pct": 100 * rc.residual_power_cycles,
+            "residual_power_4h_mean_curve_pct": 100 * rc.residual_power,
+            "torque_power_10h_pct": 100 * rc.torque_power,
+            "torque_power_10h_cycles_pct": 100 * rc.torque_power_cycles,
+            "torque_sd_Nm": float(np.sqrt(np.mean(rc.torque_sd ** 2))),
+            "smoothing_rms_deg": rc.smoothing_rms_deg}
+
+
+def bode_points(a: Analysis) -> list[dict[str, float]]:
+    r = a.response
+    return [{"cadence_rpm": float(c), "harmonic": int(h), "omega_rad_s": float(w),
+             "gain_db": float(g), "phase_deg": float(ph)}
+            for c, h, w, g, ph in zip(r.cadence_rpm, r.harmonic, r.omega, r.gain_db, r.phase_deg,
+                                      strict=True)]
 
 
 def summarise(an: dict[str, Analysis]) -> dict[str, Any]:
@@ -183,6 +233,7 @@ def summarise(an: dict[str, Analysis]) -> dict[str, Any]:
             "compliant_torque_change_Nm": a.compliant.torque_change_rms,
             "compliant_K_Eff": cp.K_Eff, "compliant_C_Eff": cp.C_Eff,
             "residual_peak_to_peak_deg": float(np.ptp(a.rc.residual_smooth) * RAD2DEG),
+            **case_statistics(a),
         })
     bode: dict[str, Any] = {}
     for s in ("road", "monark"):
@@ -195,7 +246,7 @@ def summarise(an: dict[str, Analysis]) -> dict[str, Any]:
                    "nominal": {"I_Eff": nom["I_Eff"], "K_Eff": nom["K_Eff"]},
                    "transition_rpm": transition_rpm(p.K_Eff, p.I_Eff),
                    "eq7_nominal_rpm": transition_rpm(nom["K_Eff"], nom["I_Eff"]),
-                   "points": len(a.response.H)}
+                   "n_points": len(a.response.H), "points": bode_points(a)}
     diff = {}
     for rpm in (60, 75):
         road_rc, erg_rc = an[f"road-{rpm}"].rc, an[f"monark-{rpm}"].rc
@@ -223,6 +274,31 @@ def summarise(an: dict[str, Analysis]) -> dict[str, Any]:
     worst = max(float(c["compliant_rms_deg"]) for c in cases)
     check("compliant model within 0.05° rms in all four cases", worst <= 0.05,
           f"worst {worst:.4f}°")
+    # The data are as untidy as the paper's: neither cleaner nor noisier.
+    lo, hi = RESIDUAL_POWER_4H_PCT
+    p4 = {c["name"]: c["residual_power_4h_pct"] for c in cases}
+    check(f"4 harmonics keep {lo:.0f}–{hi:.0f} % of the residual's power in all four cases",
+          all(lo <= v <= hi for v in p4.values()),
+          ", ".join(f"{k} {v:.1f} %" for k, v in p4.items()) + " (of the ten cycles averaged)")
+    t10 = min(c["torque_power_10h_pct"] for c in cases)
+    check(f"10 harmonics keep {TORQUE_POWER_10H_PCT:.0f} % of the torque's power in all four "
+          "cases", t10 >= TORQUE_POWER_10H_PCT, f"least {t10:.2f} % (of the averaged cycle)")
+    sm = max(c["smoothing_rms_deg"] for c in cases)
+    check(f"smoothing changes the residual by less than {SMOOTHING_RMS_MAX_DEG}° rms",
+          sm < SMOOTHING_RMS_MAX_DEG, f"worst {sm:.4f}°")
+    # The paper gives one figure for its four cases; a rider's variability grows with
+    # the effort, so the mean over the cases is what is compared.
+    lo, hi = TORQUE_SD_NM
+    sd = {c["name"]: c["torque_sd_Nm"] for c in cases}
+    mean_sd = float(np.mean(list(sd.values())))
+    check(f"cycle-to-cycle torque variability near the paper's ±4 N·m (mean sd {lo:.0f}–{hi:.0f} "
+          "N·m)", lo <= mean_sd <= hi,
+          f"mean {mean_sd:.2f} N·m: " + ", ".join(f"{k} {v:.2f}" for k, v in sd.items()))
+    for rpm, want in ROAD_MINUS_ERGO_DEG.items():
+        got = diff[f"{rpm}rpm"]
+        check(f"road − ergometer residual difference at {rpm} rpm within "
+              f"{ROAD_MINUS_ERGO_TOL_DEG}° of the paper's {want}°",
+              abs(got - want) <= ROAD_MINUS_ERGO_TOL_DEG, f"{got:.3f}° rms")
     if bode:
         wr, wm = bode["road"]["transition_rpm"], bode["monark"]["transition_rpm"]
         check("transition frequency ≈ 25 rpm for emulated road riding", 22 <= wr <= 30,
@@ -238,7 +314,7 @@ def summarise(an: dict[str, Analysis]) -> dict[str, Any]:
                   f"measured I {f['I_Eff']:.2f} (planner {nm['I_Eff']:.2f}, within 5 %), "
                   f"K {f['K_Eff']:.0f} (configured {nm['K_Eff']:.0f}, within 10 %), "
                   f"C {f['C_Eff']:.2f} N·m·s/rad (a chain: 0–20)")
-    return {"cases": cases, "bode": bode, "road_vs_ergometer_rms_deg": diff,
+    return {"cases": cases, "bode": bode, "road_minus_ergo_rms_deg": diff,
             "checks": checks, "passed": all(c["passed"] for c in checks)}
 
 

@@ -56,6 +56,10 @@ class RepresentativeCycle:
     torque_power: float             # share of AC power kept
     residual_power: float
     smoothing_rms_deg: float        # rms(smoothed − unsmoothed residual)
+    # The paper's "signal power captured": the share of the power of the selected
+    # cycles themselves (mean included) that the smoothed average reproduces.
+    torque_power_cycles: float
+    residual_power_cycles: float
     cycles: list[cy.Cycle]
     all_cycles: list[cy.Cycle] = field(repr=False, default_factory=list)
 
@@ -92,6 +96,7 @@ def representative_cycle(rec: Recording, target_rpm: float | None = None, n_cycl
         r[-1] = cy.residual(rec.t[c.i1:c.i1 + 1], rec.angle[c.i1:c.i1 + 1], c.t0, c.t1, c.k)[0]
         stack.append(np.interp(cy.normalised_grid(npts), tt, r))
     st = np.vstack(stack)
+    tq_st = np.vstack([cy.resample_cycle(rec.t, rec.torque, c, npts) for c in sel])
     r_m, r_sd = st.mean(axis=0), st.std(axis=0, ddof=1)
     tq_s, tq_p = fourier.smooth(tq_m, torque_harmonics)
     r_s, r_p = fourier.smooth(r_m, residual_harmonics)
@@ -100,6 +105,8 @@ def representative_cycle(rec: Recording, target_rpm: float | None = None, n_cycl
         torque=tq_m, torque_sd=tq_sd, residual=r_m, residual_sd=r_sd,
         torque_smooth=tq_s, residual_smooth=r_s, torque_power=tq_p, residual_power=r_p,
         smoothing_rms_deg=float(np.sqrt(np.mean((r_s - r_m) ** 2)) * RAD2DEG),
+        torque_power_cycles=fourier.captured(tq_st, tq_s),
+        residual_power_cycles=fourier.captured(st, r_s),
         cycles=sel, all_cycles=cycles)
 
 

@@ -72,7 +72,10 @@ class Analysis:
                                 "available": len(rc.all_cycles)},
             "smoothing": {"torque_harmonics": 10, "torque_power": rc.torque_power,
                           "residual_harmonics": 4, "residual_power": rc.residual_power,
-                          "smoothing_rms_deg": rc.smoothing_rms_deg},
+                          "smoothing_rms_deg": rc.smoothing_rms_deg,
+                          # over the cycles averaged (the paper's 72–88 %; docs/analysis.md)
+                          "residual_power_cycles": rc.residual_power_cycles,
+                          "torque_power_cycles": rc.torque_power_cycles},
             "curves": {
                 "crank_angle_deg": (rc.tau * 360.0).tolist(),
                 "torque_Nm": rc.torque_smooth.tolist(),

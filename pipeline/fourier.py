@@ -37,6 +37,22 @@ def power_fraction(y: np.ndarray, n_harm: int) -> float:
     return float(p[1:n_harm + 1].sum() / total) if total > 0 else 1.0
 
 
+def captured(cycles: np.ndarray, smoothed: np.ndarray) -> float:
+    """Share of the power of a stack of cycles (rows, mean included) that one smoothed
+    curve reproduces: ``1 − Σ(y − s)² / Σ y²``.
+
+    This is the reading of the paper's "captured between 72 and 88 percent of the
+    signal power" that agrees with its other figures: on the averaged curve alone,
+    4 harmonics would keep > 99 % of residuals of ±1° whose smoothing changes them by
+    < 0.03° rms (the removed power is (0.03/0.5)² of it at most).  Across the cycles
+    that were averaged, what 4 harmonics of the mean miss is mostly the cycle-to-cycle
+    variation, which the paper's ±4 N·m of torque variability makes 10–30 %.
+    """
+    y = np.asarray(cycles, float)
+    total = float(np.sum(y ** 2))
+    return 1.0 - float(np.sum((y - smoothed) ** 2)) / total if total > 0 else 1.0
+
+
 def smooth(y: np.ndarray, n_harm: int) -> tuple[np.ndarray, float]:
     """Smoothed curve with ``n_harm`` harmonics, and the power fraction it keeps."""
     return synthesise(coefficients(y, n_harm), len(y)), power_fraction(y, n_harm)

@@ -123,9 +123,13 @@ def test_reproduce_passes_on_a_rig_that_is_not_its_nominal(tmp_path: Path):
     assert out["passed"], failed
     names = {c["name"] for c in out["cases"]}
     assert names == {"road-60", "road-75", "monark-60", "monark-75"}
+    assert out["lab_profile"].endswith("paper-lab.yaml")
     for c in out["cases"]:
         assert set(c) >= {"name", "rigid_rms_deg", "compliant_rms_deg", "phase_inverted",
-                          "calibrated_from"}
+                          "calibrated_from", "residual_power_4h_pct", "torque_sd_Nm",
+                          "smoothing_rms_deg"}
+        assert 72 <= c["residual_power_4h_pct"] <= 88      # the paper's range, as untidy
+        assert c["residual_power_4h_mean_curve_pct"] > 95  # the averaged curve alone
         assert c["phase_inverted"] == c["name"].startswith("road")
         assert c["I_Eff"] == pytest.approx(101.61 if c["name"].startswith("road") else 5.17,
                                            abs=0.01)                 # the planner's value
@@ -135,6 +139,11 @@ def test_reproduce_passes_on_a_rig_that_is_not_its_nominal(tmp_path: Path):
         assert b["fitted"]["I_Eff"] == pytest.approx(want, rel=0.03)   # measured, not told
         assert abs(b["fitted"]["I_Eff"] / b["nominal"]["I_Eff"] - 1) > 0.01
     assert 22 < out["bode"]["road"]["transition_rpm"] < 30
+    for s in ("road", "monark"):
+        pts = out["bode"][s]["points"]
+        assert len(pts) == out["bode"][s]["n_points"] >= 4
+        assert {"cadence_rpm", "gain_db", "phase_deg", "harmonic"} <= set(pts[0])
+    assert set(out["road_minus_ergo_rms_deg"]) == {"60rpm", "75rpm"}
     assert all(Path(p).exists() for p in out["report"].values())
 
 
@@ -148,3 +157,26 @@ def test_reproduce_fails_when_the_simulated_drive_is_rigid(tmp_path: Path):
     assert out["passed"] is False
     failed = {c["check"] for c in out["checks"] if not c["passed"]}
     assert any(name.startswith("rigid model fails for emulated road riding") for name in failed)
+
+
+@pytest.mark.timeout(400)
+def test_reproduce_fails_on_a_rig_tidier_than_the_papers_lab():
+    """A mutation of the lab, not the drive: the simulator's tidy defaults (a steady
+    rider, a 14-bit encoder) make data far cleaner than the paper's, and the checks of
+    the paper's own statistics must say so."""
+    from ergorig import reproduce
+
+    out = reproduce.run(None, sweeps=False, profile=None)
+    assert out["lab_profile"] is None
+    failed = {c["check"] for c in out["checks"] if not c["passed"]}
+    assert any(name.startswith("4 harmonics keep 72–88 %") for name in failed), failed
+    road = next(c for c in out["cases"] if c["name"] == "road-60")
+    assert road["residual_power_4h_pct"] > 90
+
+
+def test_reproduce_names_a_bad_lab_profile(tmp_path: Path, capsys):
+    bad = tmp_path / "lab.yaml"
+    bad.write_text("rider:\n  peak_jitter_deg: 99\n")
+    assert main(["reproduce", "--sim-config", str(bad), "--json"]) == 2
+    err = json.loads(capsys.readouterr().out)["error"]
+    assert "lab.yaml" in err and "peak_jitter_deg" in err

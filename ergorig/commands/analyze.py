@@ -71,7 +71,8 @@ def print_analysis(o: dict) -> None:
             f"{sel['last_k']} of {sel['available']} ({sel['t_start_s']:.1f}–{sel['t_end_s']:.1f} s)")
     c.print(f"smoothing: torque {sm['torque_harmonics']} harmonics keep "
             f"{100 * sm['torque_power']:.1f} % of AC power; residual {sm['residual_harmonics']} keep "
-            f"{100 * sm['residual_power']:.1f} % (rms change {sm['smoothing_rms_deg']:.3f}°)")
+            f"{100 * sm['residual_power']:.1f} % (rms change {sm['smoothing_rms_deg']:.3f}°); over "
+            f"the cycles averaged {100 * sm['residual_power_cycles']:.1f} % (the paper's 72–88 %)")
     t = Table("model", "residual rms (°)", "torque change rms (N·m)", "parameters")
     r, k = o["models"]["rigid"], o["models"]["compliant"]
     t.add_row("noncompliant", f"{r['rms_deg']:.3f}" + (" (phase inverted)" if r["phase_inverted"]

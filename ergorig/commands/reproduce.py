@@ -18,6 +18,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="parallel simulations (default: one per core, at most one per case)")
     p.add_argument("--seed", type=int, default=1, help="seed of the simulated riders (the same "
                    "seed gives the same recordings)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--sim-config", metavar="F", help="the simulated lab's rider and sensors "
+                   "(a simulator config; default: sim_hw/profiles/paper-lab.yaml, as untidy "
+                   "as the paper's lab)")
+    g.add_argument("--tidy", action="store_true", help="the simulator's tidy defaults instead "
+                   "(the checks of the paper's data statistics then fail)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
@@ -30,9 +36,11 @@ def run(args: argparse.Namespace) -> int:
     def progress(i: int, n: int, what: str) -> None:
         log(f"[{i}/{n}] {what}")
 
+    from ergorig.virtual_rig import PAPER_LAB
+
     report = output_dir(args.report, "--report") if args.report else None
-    res = reproduce.run(report, args.workers, progress,
-                        args.seed)
+    profile = None if args.tidy else (args.sim_config or PAPER_LAB)
+    res = reproduce.run(report, args.workers, progress, args.seed, profile=profile)
     if args.json:
         emit_json(res)
     else:
@@ -46,10 +54,12 @@ def show(res: dict) -> None:
 
     c = Console()
     t = Table("case", "rigid rms (°)", "compliant rms (°)", "phase inverted", "K fit",
-              title="Table 1 conditions")
+              "4 harm. keep", "torque sd", "smoothing rms", title="Table 1 conditions")
     for k in res["cases"]:
         t.add_row(k["title"], f"{k['rigid_rms_deg']:.3f}", f"{k['compliant_rms_deg']:.4f}",
-                  "yes" if k["phase_inverted"] else "no", f"{k['compliant_K_Eff']:.0f}")
+                  "yes" if k["phase_inverted"] else "no", f"{k['compliant_K_Eff']:.0f}",
+                  f"{k['residual_power_4h_pct']:.1f} %", f"{k['torque_sd_Nm']:.2f} N·m",
+                  f"{k['smoothing_rms_deg']:.4f}°")
     c.print(t)
     b = Table("drive", "I measured / planner", "K measured / configured", "C measured",
               "ω_z (rpm)", title="Frequency response (Bode) fits")
@@ -59,7 +69,7 @@ def show(res: dict) -> None:
                   f"{f['K_Eff']:.0f} / {nm['K_Eff']:.0f}", f"{f['C_Eff']:.2f}",
                   f"{v['transition_rpm']:.1f}")
     c.print(b)
-    d = res["road_vs_ergometer_rms_deg"]
+    d = res["road_minus_ergo_rms_deg"]
     c.print(f"road vs ergometer residual rms difference: {d['60rpm']:.2f}° at 60 rpm "
             f"(paper 0.63°), {d['75rpm']:.2f}° at 75 rpm (paper 0.80°)")
     for ch in res["checks"]:
