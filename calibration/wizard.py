@@ -500,6 +500,19 @@ class Wizard:
             s = calfit.fit_stiffness(d, T)
             fit = {"K_Eff": s.K_Eff, "r2": s.r2, "hysteresis_Nm": s.hysteresis_Nm,
                    "n_points": s.n_points, "deflection_rad": d.tolist(), "torque_Nm": T.tolist()}
+            # A static hold does not dither the encoder: each point reads a whole number
+            # of its steps, and a deflection of a few steps limits K however good r² is.
+            step = encoder_step_deg(ang)
+            span = float(np.degrees(np.ptp(d)))
+            if step is not None and span > 0:
+                fit["angle_step_deg"] = step
+                fit["K_quantisation_pct"] = 100 * step / span
+                if span / step < MIN_DEFLECTION_STEPS:
+                    warnings.append(
+                        f"the deflection spans only {span / step:.1f} encoder steps "
+                        f"({step:.4f}° each): quantisation alone allows K ±"
+                        f"{100 * step / span:.0f} %; hold larger torques or use a finer "
+                        "encoder")
             section = {"K_Eff": s.K_Eff, "r2": s.r2, "hysteresis_Nm": s.hysteresis_Nm}
         elif kind == "tare":
             if not points:
@@ -523,6 +536,22 @@ class Wizard:
 
 
 # --------------------------------------------------------------------------- files
+MIN_DEFLECTION_STEPS = 20
+
+
+def encoder_step_deg(angles_deg: np.ndarray) -> float | None:
+    """The coarsest encoder step (360°/2^k, k = 8…16) of which every reading is a whole
+    multiple, or None when none is coarser than the wire format's own (a moving or
+    dithered reading, or a fine encoder)."""
+    a = np.asarray(angles_deg, float) % 360.0
+    for k in range(8, 16):
+        q = 360.0 / 2 ** k
+        r = a / q
+        if np.all(np.abs(r - np.round(r)) < 0.02):
+            return q
+    return None
+
+
 def read_existing(path: Path, rig_id: str, new: bool) -> dict[str, Any] | None:
     """The existing file's contents to merge into, or None to start afresh."""
     if not path.exists():

@@ -96,6 +96,21 @@ def test_scripted_stiffness_recovers_K(tmp_path: Path, capsys):
     # The steps say "crank horizontal, forward": the virtual operator holds it there
     # (the encoder reads 90° plus the deflection, a fraction of a degree).
     assert all(abs(p["angle_deg"] - 90.0) < 2.0 for p in out["points"]), out["points"]
+    assert not any("encoder steps" in w for w in out["warnings"])     # 43 steps of 0.022°
+
+
+@pytest.mark.timeout(200)
+def test_stiffness_from_a_coarse_encoder_is_flagged(tmp_path: Path, capsys):
+    """A 2048-count encoder reads the 0.95° deflection at 50 N·m in 5 steps: r² still
+    looks excellent, so the wizard must say what the quantisation allows."""
+    sim = tmp_path / "sim.yaml"
+    sim.write_text(yaml.safe_dump({"sensors": {"encoder_counts": 2048}}))
+    code, out = _run(tmp_path, capsys, "stiffness", "--scripted",
+                     str(DEPLOY / "stiffness-plan.yaml"), "--sim-config", str(sim))
+    assert code == 0
+    assert out["angle_step_deg"] == pytest.approx(360 / 2048)
+    assert out["K_quantisation_pct"] > 10
+    assert any("encoder steps" in w for w in out["warnings"]), out["warnings"]
 
 
 @pytest.mark.timeout(200)
