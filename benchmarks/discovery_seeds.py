@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from contract import paper
+from contract.errors import ErgorigError
 from ergorig.discover import record_scenario
 from ergorig.parallel import fit_in_processes
 from pipeline.discovery import discover
@@ -67,7 +68,17 @@ def run_case(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
     with tempfile.TemporaryDirectory() as d:
         path = record_scenario(sc, Path(d))
         t0 = time.perf_counter()
-        r = discover(_decimated(read_mcap(path), rate_hz), fit_all=fit_in_processes()).to_dict()
+        try:
+            r = discover(_decimated(read_mcap(path), rate_hz),
+                         fit_all=fit_in_processes()).to_dict()
+        except ErgorigError as e:
+            # A refusal (too few cycles, a recording it cannot analyse) is a row: it names
+            # nothing, so it is never a false claim, and never a correct one either.
+            return {"case": sc.name, "seed": seed, "seconds": seconds, "noise_Nm": noise_Nm,
+                    "rate_hz": rate_hz, "named": [], "truth": sc.truth, "params": {},
+                    "explained": False, "correct": False, "refused": str(e),
+                    "rms_before": math.nan, "rms_after": math.nan, "noise_floor": math.nan,
+                    "discover_s": time.perf_counter() - t0}
         el = time.perf_counter() - t0
     named = [e["name"] for e in r["effects"]]
     outside = effects == "outside"
@@ -100,7 +111,7 @@ def run_case(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
             "params": {e["name"]: e["params"] for e in r["effects"]},
             "explained": r["residual_explained"], "correct": bool(correct),
             "rms_before": r["rms_before_deg"], "rms_after": r["rms_after_deg"],
-            "noise_floor": r["noise_floor_deg"], "discover_s": el}
+            "noise_floor": r["noise_floor_deg"], "discover_s": el, "refused": None}
 
 
 def main() -> None:
@@ -128,8 +139,9 @@ def main() -> None:
         for c in cases:
             row = run_case(c, seed, a.seconds, a.noise_Nm, a.rate_hz)
             rows.append(row)
+            verdict = "REFUSED" if row["refused"] else "OK" if row["correct"] else "WRONG"
             print(f"{row['case']:45s} seed {seed}: named {row['named']} "
-                  f"{'OK' if row['correct'] else 'WRONG'}  {row['rms_before']:.3f}→"
+                  f"{verdict}  {row['rms_before']:.3f}→"
                   f"{row['rms_after']:.3f}° (noise {row['noise_floor']:.3f}) "
                   f"{row['discover_s']:.1f} s", flush=True)
     by: dict[str, list[bool]] = {}
@@ -140,6 +152,9 @@ def main() -> None:
         print(f"{k:45s} {sum(v)}/{len(v)}")
     null = [r for r in rows if r["case"] == "null"]
     print(f"false discoveries on null recordings: {sum(bool(r['named']) for r in null)}/{len(null)}")
+    refused = [r for r in rows if r["refused"]]
+    print(f"refused: {len(refused)}/{len(rows)}"
+          + "".join(f"\n  {r['case']} seed {r['seed']}: {r['refused']}" for r in refused))
     print(f"max discover time: {max(r['discover_s'] for r in rows):.1f} s")
     if a.json:
         Path(a.json).write_text(json.dumps(rows, indent=1, default=lambda x: None
