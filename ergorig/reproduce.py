@@ -29,8 +29,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from contract import paper
+from contract.errors import CalibrationError
 from emulator_control.config import ErgometerConfig
 from ergorig.config import RigConfig
 from ergorig.virtual_rig import PAPER_LAB, load_sim_config, read_yaml, record_simulation
@@ -66,24 +68,120 @@ def sweep_plan(settle_s: float = 4.0, cycles: int = 8) -> list[dict[str, float]]
 STAGE_RATIO = {"road": 16.4, "monark": 3.7}
 
 
-def nominal(preset: str, T_Eff: float) -> dict[str, Any]:
-    """What the lab knows of a drive: I_Eff by the planner's equation for its stage,
-    the rig config's I_Crk and chain stiffness, Table 1's T_Eff."""
-    erg, rig = ErgometerConfig(), RigConfig()
-    ratio = STAGE_RATIO[preset]
-    return {"kind": "compliant", "T_Eff": T_Eff, "I_Crk": rig.drive.I_Crk,
-            "I_Eff": erg.crank_side_inertia_kgm2 + erg.flywheel_inertia_kgm2 * ratio ** 2,
-            "K_Eff": erg.chains[0].K_Eff_Nm_per_rad, "K_Eff_source": "configured"}
+# Flywheel wind friction, N·m·s²/rad² at the flywheel; at the crank it is this × the
+# stage ratio³ (0.0088 on the road stage, 1.0e-4 on the Monark's).  The paper's reason
+# for the potentiometer: with a large ratio "flywheel wind friction effects become
+# important".  The simulated rigs have it; the analysis is never told it.
+FLYWHEEL_WIND_C2 = 2.0e-6
 
 
-def sources(preset: str) -> dict[str, str]:
+def wind_c2(preset: str) -> float:
+    return FLYWHEEL_WIND_C2 * STAGE_RATIO[preset] ** 3
+
+
+@dataclass(frozen=True)
+class LabValues:
+    """What the lab measured or knows of one drive configuration."""
+
+    K_Eff: float
+    sources: dict[str, str]
+    calibration: str | None = None          # the wizard's file, used by the daemon
+    pot: dict[str, Any] | None = None       # the wizard's pot fit (form, coefficients, …)
+    true_pot_curve: tuple[float, float, float] | None = None   # the operator's hand
+    K_tol: float = 0.10     # how far a measured K may be from it: 10 %, or the bound the
+                            # stiffness step's encoder quantisation allows, if wider
+
+
+def configured(preset: str) -> LabValues:
+    """Without the wizard: the rig config's chain stiffness, the brake set directly."""
+    erg = ErgometerConfig()
+    return LabValues(K_Eff=erg.chains[0].K_Eff_Nm_per_rad,
+                     sources={**_fixed_sources(preset),
+                              "K_Eff": f"configured: {erg.chains[0].name}",
+                              "T_Eff": "Table 1, set on the simulated brake directly"})
+
+
+def _fixed_sources(preset: str) -> dict[str, str]:
     erg = ErgometerConfig()
     return {"I_Eff": f"planner: I_crank {erg.crank_side_inertia_kgm2} + I_fly "
                      f"{erg.flywheel_inertia_kgm2} kg·m² × {STAGE_RATIO[preset]}² (the "
                      "configured stage)",
-            "K_Eff": f"configured: {erg.chains[0].name}",
-            "I_Crk": "configured: the rig config's drive.I_Crk",
-            "T_Eff": "Table 1"}
+            "I_Crk": "configured: the rig config's drive.I_Crk"}
+
+
+def nominal(preset: str, T_Eff: float, lab: LabValues | None = None) -> dict[str, Any]:
+    """What the analysis is told of a drive: I_Eff by the planner's equation for its
+    stage, the rig config's I_Crk, K_Eff as the lab measured (or configured) it, and
+    Table 1's T_Eff."""
+    erg, rig = ErgometerConfig(), RigConfig()
+    lab = lab or configured(preset)
+    ratio = STAGE_RATIO[preset]
+    return {"kind": "compliant", "T_Eff": T_Eff, "I_Crk": rig.drive.I_Crk,
+            "I_Eff": erg.crank_side_inertia_kgm2 + erg.flywheel_inertia_kgm2 * ratio ** 2,
+            "K_Eff": lab.K_Eff,
+            "K_Eff_source": "measured" if lab.calibration is not None else "configured"}
+
+
+def _calibrate(job: tuple[str, dict[str, Any], str]) -> tuple[str, LabValues]:
+    """The lab's procedure on one drive, with the wizard as CI runs it (``--scripted``
+    on the virtual rig, the shipped plans): the pot → T_Eff curve at 60 and 90 rpm,
+    then the stiffness step on the locked rear wheel, into one calibration file."""
+    from rich.console import Console
+
+    from ergorig import calibrate
+
+    preset, sim_dict, workdir = job
+    d = Path(workdir)
+    d.mkdir(parents=True, exist_ok=True)
+    sim_file = d / f"rig-{preset}.yaml"
+    sim_file.write_text(yaml.safe_dump(sim_dict, sort_keys=False), encoding="utf-8")
+    cal_file = d / f"calibration-{preset}.yaml"
+    quiet = Console(quiet=True)
+    out: dict[str, dict[str, Any]] = {}
+    for kind in ("pot", "stiffness"):
+        out[kind] = calibrate.run(kind, rig_id="virtual", config=None, out=str(cal_file),
+                                  plan_path=None, operator_name="ergorig reproduce",
+                                  scripted=True, virtual=True, sim_config=str(sim_file),
+                                  connect=None, new=kind == "pot", report=None,
+                                  console=quiet, log=lambda _m: None)
+    pot, st = out["pot"], out["stiffness"]
+    sim = load_sim_config(str(sim_file))
+    srcs = {**_fixed_sources(preset),
+            "K_Eff": f"stiffness step (wizard, {len(st['points'])} held torques on the locked "
+                     f"rear wheel): {st['K_Eff']:.0f} N·m/rad, r² {st['r2']:.4f}",
+            "T_Eff": f"Table 1, set through the wizard's pot calibration ({pot['form']}, "
+                     f"{pot['n_points']} points at 60 and 90 rpm, held-out error "
+                     f"{pot['validation_error_pct_fs']:.2f} % FS)",
+            "calibration_file": str(cal_file)}
+    if st.get("K_quantisation_pct"):
+        srcs["K_Eff"] += (f"; the encoder's {st['angle_step_deg']:.4f}° steps allow "
+                          f"±{st['K_quantisation_pct']:.0f} %")
+    return preset, LabValues(K_Eff=float(st["K_Eff"]), sources=srcs, calibration=str(cal_file),
+                             K_tol=max(0.10, float(st.get("K_quantisation_pct") or 0) / 100),
+                             pot={k: pot[k] for k in ("form", "coefficients", "valid_range_V",
+                                                      "validation_error_pct_fs")},
+                             true_pot_curve=tuple(sim.brake.pot_curve))  # type: ignore[arg-type]
+
+
+def brake_for(lab: LabValues, T_Eff: float, rpm: float) -> float:
+    """The band friction the operator ends up with by turning the brake until the
+    calibrated T_Eff at ``rpm`` reads ``T_Eff``: the pot voltage that gives it by the
+    wizard's curve, and the band friction that voltage means on the real (simulated)
+    brake.  The wind friction the simulator adds on top is what the curve allowed for."""
+    if lab.calibration is None or lab.true_pot_curve is None:
+        return T_Eff
+    from calibration.files import load_calibration
+
+    cal = load_calibration(lab.calibration, rig_id="virtual")
+    lo, hi = cal.model.pot.valid_range_V if cal.model.pot else (0.0, 6.0)
+    v = np.linspace(lo, hi, 4001)
+    t = cal.t_eff(v, np.full_like(v, rpm * 2 * np.pi / 60))
+    if not np.nanmin(t) <= T_Eff <= np.nanmax(t):
+        raise CalibrationError(f"{lab.calibration}: T_Eff {T_Eff} N·m at {rpm} rpm is outside the "
+                            f"calibrated range {np.nanmin(t):.1f}–{np.nanmax(t):.1f} N·m")
+    V = float(np.interp(T_Eff, t, v))
+    a0, a1, a2 = lab.true_pot_curve
+    return a0 + a1 * V + a2 * V * V
 
 
 def _merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
@@ -93,10 +191,14 @@ def _merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _simulate(job: tuple[str, dict[str, Any], float, str, dict[str, Any]]) -> tuple[str, str]:
-    name, sim_over, seconds, out, nom = job
+Job = tuple[str, dict[str, Any], float, str, dict[str, Any], str | None]
+
+
+def _simulate(job: Job) -> tuple[str, str]:
+    name, sim_over, seconds, out, nom, cal = job
     sim = load_sim_config(None, sim_over)
-    return name, str(record_simulation(sim, out, seconds, condition=name, nominal=nom))
+    return name, str(record_simulation(sim, out, seconds, condition=name, nominal=nom,
+                                       calibration=cal))
 
 
 def lab_profile(path: str | Path | None = PAPER_LAB) -> dict[str, Any]:
@@ -109,40 +211,56 @@ def lab_profile(path: str | Path | None = PAPER_LAB) -> dict[str, Any]:
     return data
 
 
+def rig_dict(preset: str, seed: int, sim_overrides: dict[str, Any] | None,
+             per_preset: dict[str, dict[str, Any]] | None,
+             profile: dict[str, Any] | None) -> dict[str, Any]:
+    """The simulated rig of one drive: its preset with wind friction, the lab's
+    profile, then the overrides (the hidden truth; never what the analysis is told)."""
+    base = {"preset": preset, "seed": seed, "drive": {"wind_c2": wind_c2(preset)}}
+    return _merge(_merge(_merge(base, profile or {}), sim_overrides or {}),
+                  (per_preset or {}).get(preset, {}))
+
+
 def jobs(out: Path, seed: int = 1, sim_overrides: dict[str, Any] | None = None,
          sweeps: bool = True, per_preset: dict[str, dict[str, Any]] | None = None,
-         profile: dict[str, Any] | None = None
-         ) -> list[tuple[str, dict[str, Any], float, str, dict[str, Any]]]:
-    def over_for(preset: str) -> dict[str, Any]:
-        return _merge(_merge(profile or {}, sim_overrides or {}),
-                      (per_preset or {}).get(preset, {}))
+         profile: dict[str, Any] | None = None, labs: dict[str, LabValues] | None = None
+         ) -> list[Job]:
+    def lab_of(preset: str) -> LabValues:
+        return (labs or {}).get(preset) or configured(preset)
 
-    js = []
+    js: list[Job] = []
     for i, c in enumerate(CASES):
-        js.append((c.name, _merge({"preset": c.preset, "seed": seed + i,
-                                   "brake": {"T_Eff": c.T_Eff},
-                                   "rider": {"plan": [{"rpm": c.rpm, "duration_s": 3600}]}},
-                                  over_for(c.preset)),
-                   c.seconds, str(out / c.name), nominal(c.preset, c.T_Eff)))
+        lab = lab_of(c.preset)
+        sim = _merge(rig_dict(c.preset, seed + i, sim_overrides, per_preset, profile),
+                     {"brake": {"T_Eff": brake_for(lab, c.T_Eff, c.rpm)},
+                      "rider": {"plan": [{"rpm": c.rpm, "duration_s": 3600}]}})
+        js.append((c.name, sim, c.seconds, str(out / c.name), nominal(c.preset, c.T_Eff, lab),
+                   lab.calibration))
     if not sweeps:
         return js
     plan = sweep_plan()
     dur = sum(p["duration_s"] for p in plan)
     for j, preset in enumerate(("road", "monark")):
-        js.append((f"sweep-{preset}", _merge({"preset": preset, "seed": seed + 10 + j,
-                                              "rider": {"plan": plan}}, over_for(preset)),
-                   dur, str(out / f"sweep-{preset}"), nominal(preset, paper.T_EFF_60RPM)))
+        lab = lab_of(preset)
+        sim = _merge(rig_dict(preset, seed + 10 + j, sim_overrides, per_preset, profile),
+                     {"brake": {"T_Eff": brake_for(lab, paper.T_EFF_60RPM, 60.0)},
+                      "rider": {"plan": plan}})
+        js.append((f"sweep-{preset}", sim, dur, str(out / f"sweep-{preset}"),
+                   nominal(preset, paper.T_EFF_60RPM, lab), lab.calibration))
     return js
 
 
 def run(report: Path | None = None, workers: int | None = None, progress: Any = None,
         seed: int = 1, sim_overrides: dict[str, Any] | None = None,
         sweeps: bool = True, per_preset: dict[str, dict[str, Any]] | None = None,
-        profile: str | Path | None = PAPER_LAB) -> dict[str, Any]:
+        profile: str | Path | None = PAPER_LAB, calibrate: bool = True) -> dict[str, Any]:
     """``profile`` (a simulator config file: the lab's rider and sensors), then
     ``sim_overrides`` (every case) and ``per_preset`` (``road``/``monark`` cases)
     change the simulated rig, never what the analysis is told; ``sweeps`` False runs
-    the four Table 1 cases only (no Bode fits)."""
+    the four Table 1 cases only (no Bode fits).  ``calibrate``: first the lab's
+    procedure on each drive (pot calibration and stiffness step by the wizard), whose
+    results set the brake and tell the analysis K_Eff; otherwise the configured K_Eff
+    and the brake set directly."""
     lab = lab_profile(profile)
     tmp = None
     if report is None:
@@ -153,10 +271,10 @@ def run(report: Path | None = None, workers: int | None = None, progress: Any = 
         base.mkdir(parents=True, exist_ok=True)
     rec_dir = base / "recordings"
     try:
-        todo = jobs(rec_dir, seed, sim_overrides, sweeps, per_preset, lab)
-        paths: dict[str, str] = {}
-        # Every stage reports: simulations, analyses, then the figures.
-        steps = 2 * len(todo) + (1 if report is not None else 0)
+        presets = ("road", "monark")
+        n_cases = len(CASES) + (2 if sweeps else 0)
+        # Every stage reports: calibrations, simulations, analyses, then the figures.
+        steps = (len(presets) if calibrate else 0) + 2 * n_cases + (1 if report is not None else 0)
         done = [0]
 
         def step(what: str) -> None:
@@ -164,8 +282,20 @@ def run(report: Path | None = None, workers: int | None = None, progress: Any = 
             if progress:
                 progress(done[0], steps, what)
 
-        workers = workers or min(len(todo), os.cpu_count() or 1)
+        workers = workers or min(n_cases, os.cpu_count() or 1)
+        labs: dict[str, LabValues] = {}
+        paths: dict[str, str] = {}
         with ProcessPoolExecutor(max_workers=workers) as pool:
+            if calibrate:
+                # The lab's engineer pedals the calibration, on cue and steadily: the
+                # simulator's default rider on the lab's sensors and drives.
+                engineer = {k: v for k, v in lab.items() if k != "rider"}
+                cal_jobs = [(p, rig_dict(p, seed + 20 + i, sim_overrides, per_preset, engineer),
+                             str(base / "calibration")) for i, p in enumerate(presets)]
+                for preset, values in pool.map(_calibrate, cal_jobs):
+                    labs[preset] = values
+                    step(f"calibrated {preset} (pot curve, stiffness step)")
+            todo = jobs(rec_dir, seed, sim_overrides, sweeps, per_preset, lab, labs)
             for name, path in pool.map(_simulate, todo):
                 paths[name] = path
                 step(f"simulated {name}")
@@ -176,8 +306,11 @@ def run(report: Path | None = None, workers: int | None = None, progress: Any = 
         for s in ("road", "monark") if sweeps else ():
             analyses[f"sweep-{s}"] = analyze(read_mcap(paths[f"sweep-{s}"]))
             step(f"analysed sweep-{s}")
-        result = summarise(analyses)
+        result = summarise(analyses, {p: labs.get(p) or configured(p) for p in presets})
         result["lab_profile"] = str(profile) if profile is not None else None
+        result["calibrations"] = {p: {"K_Eff": v.K_Eff, "pot": v.pot,
+                                      "file": v.calibration if report is not None else None}
+                                  for p, v in labs.items()}
         if report is not None and sweeps:
             result["report"] = figures(analyses, base)
             step(f"figures in {base}")
@@ -195,6 +328,7 @@ SMOOTHING_RMS_MAX_DEG = 0.03
 TORQUE_SD_NM = (3.0, 5.0)   # "±4 N·m of variability" (1 sd) over the four cases: near it
 ROAD_MINUS_ERGO_DEG = {60: 0.63, 75: 0.80}
 ROAD_MINUS_ERGO_TOL_DEG = 0.15
+T_EFF_SET_TOL = 0.01        # the road stage's wind friction is 1.9 % of 28.7 N·m at 75 rpm
 
 
 def case_statistics(a: Analysis) -> dict[str, float]:
@@ -216,16 +350,20 @@ def bode_points(a: Analysis) -> list[dict[str, float]]:
                                       strict=True)]
 
 
-def summarise(an: dict[str, Analysis]) -> dict[str, Any]:
+def summarise(an: dict[str, Analysis], labs: dict[str, LabValues] | None = None
+              ) -> dict[str, Any]:
     """The cases, the Bode fits (when the sweeps ran) and the checks, from what was
     measured and what the lab was told (never the simulator's truth)."""
+    labs = labs or {p: configured(p) for p in ("road", "monark")}
     cases: list[dict[str, Any]] = []
     for c in CASES:
         a = an[c.name]
         cp = a.compliant.params
         cases.append({
             "name": c.name, "title": c.title, "I_Eff": a.nominal["I_Eff"], "T_Eff": c.T_Eff,
-            "calibrated_from": sources(c.preset),
+            "K_Eff_told": a.nominal["K_Eff"],
+            "T_Eff_measured_Nm": float(np.mean(a.rc.torque)),
+            "calibrated_from": labs[c.preset].sources,
             "cadence_rpm": a.rc.cadence_rpm,
             "rigid_rms_deg": a.rigid.rms_deg, "compliant_rms_deg": a.compliant.rms_deg,
             "phase_inverted": a.phase_inverted,
@@ -271,6 +409,13 @@ def summarise(an: dict[str, Analysis]) -> dict[str, Any]:
               not m["phase_inverted"] and m["rigid_rms_deg"] <= 0.25,
               f"rigid {m['rigid_rms_deg']:.3f}° (paper {0.12 if rpm == 60 else 0.22}°), "
               "same phase")
+    # The brake was set through the pot calibration; the rider's mean torque at a steady
+    # cadence is the resistance actually there (band friction plus wind).
+    dev = {c["name"]: c["T_Eff_measured_Nm"] / c["T_Eff"] - 1 for c in cases}
+    check(f"T_Eff as set is Table 1's within {100 * T_EFF_SET_TOL:.0f} % in all four cases",
+          all(abs(v) <= T_EFF_SET_TOL for v in dev.values()),
+          ", ".join(f"{c['name']} {c['T_Eff_measured_Nm']:.2f} N·m ({100 * dev[c['name']]:+.1f} %)"
+                    for c in cases))
     worst = max(float(c["compliant_rms_deg"]) for c in cases)
     check("compliant model within 0.05° rms in all four cases", worst <= 0.05,
           f"worst {worst:.4f}°")
@@ -308,11 +453,12 @@ def summarise(an: dict[str, Analysis]) -> dict[str, Any]:
         for s in ("road", "monark"):
             f, nm = bode[s]["fitted"], bode[s]["nominal"]
             okI = abs(f["I_Eff"] / nm["I_Eff"] - 1) <= 0.05
-            okK = abs(f["K_Eff"] / nm["K_Eff"] - 1) <= 0.10
+            ktol = labs[s].K_tol
+            okK = abs(f["K_Eff"] / nm["K_Eff"] - 1) <= ktol
             okC = 0 <= f["C_Eff"] <= 20.0
-            check(f"Bode fit agrees with the rig's configuration ({s})", okI and okK and okC,
+            check(f"Bode fit agrees with what the lab knows of the rig ({s})", okI and okK and okC,
                   f"measured I {f['I_Eff']:.2f} (planner {nm['I_Eff']:.2f}, within 5 %), "
-                  f"K {f['K_Eff']:.0f} (configured {nm['K_Eff']:.0f}, within 10 %), "
+                  f"K {f['K_Eff']:.0f} (told {nm['K_Eff']:.0f}, within {100 * ktol:.0f} %), "
                   f"C {f['C_Eff']:.2f} N·m·s/rad (a chain: 0–20)")
     return {"cases": cases, "bode": bode, "road_minus_ergo_rms_deg": diff,
             "checks": checks, "passed": all(c["passed"] for c in checks)}

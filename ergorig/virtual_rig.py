@@ -150,12 +150,16 @@ def _stop_when_drained(runner: SimRunner, daemon: Any, stop: threading.Event, pr
 
 def record_simulation(sim: SimConfig, out_dir: str | Path, seconds: float, *,
                       nominal: dict[str, Any] | None = None, condition: str = "",
-                      block: int = 50, hold_Nm: float | None = None) -> Path:
+                      block: int = 50, hold_Nm: float | None = None,
+                      calibration: str | Path | None = None) -> Path:
     """Record ``seconds`` of the virtual rig through the daemon's real decode,
     derive and record path, as fast as possible (no bus, no Zenoh).
 
     ``hold_Nm``: instead of riding, the locked crank held horizontal with that
     torque on the right pedal (a static check, as a hanging mass gives).
+
+    ``calibration``: the daemon's calibration file (a wizard's); by default the
+    simulator's true pot curve, written as one.
 
     Returns the MCAP path.  Used by ``reproduce``, ``discover --demo`` and tests.
     """
@@ -167,7 +171,8 @@ def record_simulation(sim: SimConfig, out_dir: str | Path, seconds: float, *,
                     recording={"directory": str(out_dir), "condition": condition},
                     drive=nominal or {"I_Eff": sim.drive.I_Eff, "I_Crk": sim.drive.I_Crk,
                                       "T_Eff": sim.brake.T_Eff})
-    cal = load_calibration(write_virtual_calibration(sim, cfg.rig_id, Path(out_dir)),
+    cal = load_calibration(calibration or write_virtual_calibration(sim, cfg.rig_id,
+                                                                    Path(out_dir)),
                            rig_id=cfg.rig_id)
     rig = VirtualRig(sim, crank_length=cfg.crank_length_m, keep_truth=False)
     if hold_Nm is not None:

@@ -112,10 +112,11 @@ OFF_NOMINAL = {"road": {"drive": {"I_Eff": 101.6 * 1.03, "K_Eff": 3000 * 0.96, "
                "monark": {"drive": {"I_Eff": 5.2 * 0.97, "K_Eff": 3000 * 1.04, "I_Crk": 0.057}}}
 
 
-@pytest.mark.timeout(400)
+@pytest.mark.timeout(600)
 def test_reproduce_passes_on_a_rig_that_is_not_its_nominal(tmp_path: Path):
-    """Told only the planner's and the rig config's values, reproduce measures the
-    simulator's own I and K (a few per cent off them) and still passes."""
+    """The lab's procedure on a rig a few per cent off every nominal value: the wizard's
+    pot calibration (wind friction on) sets the brake, its stiffness step gives K_Eff,
+    the planner gives I_Eff; reproduce reports those and what it measured, and passes."""
     from ergorig import reproduce
 
     out = reproduce.run(tmp_path, per_preset=OFF_NOMINAL)
@@ -124,12 +125,19 @@ def test_reproduce_passes_on_a_rig_that_is_not_its_nominal(tmp_path: Path):
     names = {c["name"] for c in out["cases"]}
     assert names == {"road-60", "road-75", "monark-60", "monark-75"}
     assert out["lab_profile"].endswith("paper-lab.yaml")
+    # The road stage's wind friction makes the cadence term of the pot curve matter.
+    assert out["calibrations"]["road"]["pot"]["form"].endswith("cadence2")
+    for s, true_K in (("road", 3000 * 0.96), ("monark", 3000 * 1.04)):
+        assert out["calibrations"][s]["K_Eff"] == pytest.approx(true_K, rel=0.15)
     for c in out["cases"]:
         assert set(c) >= {"name", "rigid_rms_deg", "compliant_rms_deg", "phase_inverted",
                           "calibrated_from", "residual_power_4h_pct", "torque_sd_Nm",
                           "smoothing_rms_deg"}
         assert 72 <= c["residual_power_4h_pct"] <= 88      # the paper's range, as untidy
         assert c["residual_power_4h_mean_curve_pct"] > 95  # the averaged curve alone
+        assert "stiffness step" in c["calibrated_from"]["K_Eff"]
+        assert "pot calibration" in c["calibrated_from"]["T_Eff"]
+        assert c["K_Eff_told"] == out["calibrations"][c["name"].split("-")[0]]["K_Eff"]
         assert c["phase_inverted"] == c["name"].startswith("road")
         assert c["I_Eff"] == pytest.approx(101.61 if c["name"].startswith("road") else 5.17,
                                            abs=0.01)                 # the planner's value
@@ -153,7 +161,8 @@ def test_reproduce_fails_when_the_simulated_drive_is_rigid(tmp_path: Path):
     rigid model fails for emulated road riding, phase inverted) must not pass."""
     from ergorig import reproduce
 
-    out = reproduce.run(None, sim_overrides={"drive": {"K_Eff": None}}, sweeps=False)
+    out = reproduce.run(None, sim_overrides={"drive": {"K_Eff": None}}, sweeps=False,
+                        calibrate=False)
     assert out["passed"] is False
     failed = {c["check"] for c in out["checks"] if not c["passed"]}
     assert any(name.startswith("rigid model fails for emulated road riding") for name in failed)
@@ -166,7 +175,7 @@ def test_reproduce_fails_on_a_rig_tidier_than_the_papers_lab():
     the paper's own statistics must say so."""
     from ergorig import reproduce
 
-    out = reproduce.run(None, sweeps=False, profile=None)
+    out = reproduce.run(None, sweeps=False, profile=None, calibrate=False)
     assert out["lab_profile"] is None
     failed = {c["check"] for c in out["checks"] if not c["passed"]}
     assert any(name.startswith("4 harmonics keep 72–88 %") for name in failed), failed

@@ -24,6 +24,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "as the paper's lab)")
     g.add_argument("--tidy", action="store_true", help="the simulator's tidy defaults instead "
                    "(the checks of the paper's data statistics then fail)")
+    p.add_argument("--configured", action="store_true", help="skip the lab's procedure (the "
+                   "wizard's pot calibration and stiffness step on each drive, about a minute): "
+                   "tell the analysis the configured K_Eff and set the brake directly")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
@@ -40,7 +43,8 @@ def run(args: argparse.Namespace) -> int:
 
     report = output_dir(args.report, "--report") if args.report else None
     profile = None if args.tidy else (args.sim_config or PAPER_LAB)
-    res = reproduce.run(report, args.workers, progress, args.seed, profile=profile)
+    res = reproduce.run(report, args.workers, progress, args.seed, profile=profile,
+                        calibrate=not args.configured)
     if args.json:
         emit_json(res)
     else:
