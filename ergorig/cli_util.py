@@ -31,6 +31,7 @@ CHECKS_FAILED = 1   # the command ran, but a stated check or target failed
 USAGE = 2           # bad arguments, config, calibration or input file
 RUNTIME = 3         # bus, network or recording failure while running
 INTERRUPTED = 130
+BROKEN_PIPE = 141     # the reader of stdout went away (128 + SIGPIPE, as a shell reports it)
 
 
 def code_for(e: BaseException) -> int:

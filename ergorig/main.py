@@ -5,10 +5,11 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from ergorig import __version__
-from ergorig.cli_util import INTERRUPTED, fail, setup_logging, use_defaults_formatter
+from ergorig.cli_util import BROKEN_PIPE, INTERRUPTED, fail, setup_logging, use_defaults_formatter
 
 COMMANDS = ("virtual_rig", "daq", "sim", "bus_server", "export", "analyze", "reproduce", "discover", "plan",
             "bench", "calibrate", "control", "recover", "zenoh_router", "session", "study")
@@ -20,7 +21,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Acquisition, analysis and control for a bicycle-ergometer laboratory "
                     "(Fregly, Zajac & Dairaghi 2000).",
         epilog="Exit codes: 0 ok, 1 a stated check failed, 2 bad input/config/calibration, "
-               "3 runtime failure (bus, network, disk), 130 interrupted.")
+               "3 runtime failure (bus, network, disk), 130 interrupted, 141 stdout's reader "
+               "went away.")
     p.add_argument("--version", action="version", version=f"ergorig {__version__}")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output (stderr)")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
@@ -40,6 +42,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         sys.stderr.write("ergorig: interrupted\n")
         return INTERRUPTED
+    except BrokenPipeError:
+        # The output's reader went away (`ergorig … --json | head`): nothing more can be
+        # said on stdout, and the interpreter's own flush at exit must not say it either.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return BROKEN_PIPE
     except Exception as e:  # every ErgorigError is reported cleanly, with its exit code
         from contract.errors import ErgorigError
         if not isinstance(e, ErgorigError) and args.verbose:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import pytest
@@ -71,3 +72,18 @@ def test_bad_config_is_exit_2_and_names_the_field(tmp_path: Path, capsys):
     rig = _rig(tmp_path, crank_lenght_m=0.17)
     assert main(["daq", "run", "--config", str(rig), "--json"]) == 2
     assert "crank_lenght_m" in json.loads(capsys.readouterr().out)["error"]
+
+
+def test_a_reader_that_goes_away_is_not_a_traceback():
+    """`ergorig … --json | head`: the pipe closes before the output is written."""
+    import subprocess
+
+    p = subprocess.Popen([sys.executable, "-m", "ergorig.main", "plan", "road", "--gear", "52/17",
+                          "--cadence", "60", "--json"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert p.stdout is not None and p.stderr is not None
+    p.stdout.close()
+    err = p.stderr.read().decode()
+    p.stderr.close()
+    assert p.wait() == 141
+    assert "Traceback" not in err, err
