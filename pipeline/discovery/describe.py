@@ -101,10 +101,25 @@ def describe_effect(a: dict[str, Any], b: dd.CycleBatch, noise: float) -> dict[s
         wz = transition_rpm(v["K_Eff"], f.spec.I_Eff)
         above = float(np.median(b.cadence)) > wz
         change = "flips from 180° to 0°" if above else "keeps 180° but its gain falls"
-        evidence = (f"the residual's phase against torque {change}"
-                    f" (transition ω_z ≈ {wz:.0f} rpm, cadence {np.median(b.cadence):.0f} rpm); "
-                    f"a torsional compliance of {_fmt(v['K_Eff'], se.get('K_Eff'), 'N·m/rad')} "
-                    "between crank and load explains it")
+        k_nom = f.spec.nominal.get("K_Eff", math.inf)
+        k_se = se.get("K_Eff") or 0.0
+        if math.isfinite(k_nom) and abs(v["K_Eff"] - k_nom) <= max(2 * k_se, 0.01 * k_nom):
+            c_nom = f.spec.nominal.get("C_Eff", 0.0)
+            evidence = (f"the drivetrain's damping is {_fmt(f.spec.C, None, 'N·m·s/rad', 2)}, not "
+                        f"the nominal {c_nom:.2f} (damping ratio {v['zeta']:.3f}); its stiffness "
+                        f"is the nominal one ({_fmt(v['K_Eff'], se.get('K_Eff'), 'N·m/rad')})")
+        elif math.isfinite(k_nom):
+            wz0 = transition_rpm(k_nom, f.spec.I_Eff)
+            evidence = (f"the drivetrain's stiffness is "
+                        f"{_fmt(v['K_Eff'], se.get('K_Eff'), 'N·m/rad')}, not the nominal "
+                        f"{k_nom:.0f}: the transition ω_z moves from {wz0:.0f} to {wz:.0f} rpm "
+                        f"(cadence {np.median(b.cadence):.0f} rpm)")
+        else:
+            evidence = (f"the residual's phase against torque {change}"
+                        f" (transition ω_z ≈ {wz:.0f} rpm, cadence {np.median(b.cadence):.0f} "
+                        f"rpm); a torsional compliance of "
+                        f"{_fmt(v['K_Eff'], se.get('K_Eff'), 'N·m/rad')} between crank and load "
+                        "explains it")
     elif name == "freewheel_decoupling":
         params = {"threshold_Nm": v["threshold_Nm"], "I_Crk": v["I_Crk"]}
         evidence = ("the mismatch is confined to the low-torque phases near TDC/BDC: a one-way "

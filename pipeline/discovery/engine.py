@@ -788,8 +788,10 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
                "K_Eff": nom.K_Eff if nom.kind == "compliant" and nom.K_Eff else math.inf,
                "C_Eff": nom.C_Eff or 0.0}
     base_spec = Spec(nominal)
-    cand = [c for c in candidates
-            if not (c == "drivetrain_compliance" and math.isfinite(nominal["K_Eff"]))]
+    # On a compliant nominal, "drivetrain_compliance" refits its stiffness and damping:
+    # a chain softer or stiffer than the nominal one moves the transition, which an
+    # inertia error (with a gain) would otherwise stand in for.
+    cand = list(candidates)
     if math.isinf(nominal["K_Eff"]):
         # On a rigid model a torque gain is an inertia error exactly (τ/g with I, or τ
         # with g·I): one of the two is searched, and the swap after selection fits the

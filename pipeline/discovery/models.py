@@ -50,7 +50,11 @@ def effect_params(effect: str, nominal: dict[str, float]) -> list[Param]:
     if effect == "drivetrain_compliance":
         # Damping as the crank-side mode's damping ratio: a chain drive is
         # lightly damped, so ζ ≤ 0.7 keeps C physical whatever K is.
-        return [Param("K_Eff", 50.0, 2e5, log=True, start=(300, 1000, 3000, 10000, 40000)),
+        k0 = nominal.get("K_Eff", math.inf)
+        starts: tuple[float, ...] = (300.0, 1000.0, 3000.0, 10000.0, 40000.0)
+        if math.isfinite(k0) and k0 not in starts:
+            starts = (*starts, k0)        # a compliant nominal: start from its stiffness too
+        return [Param("K_Eff", 50.0, 2e5, log=True, start=starts),
                 Param("zeta", 0.0, 0.7, start=(0.05, 0.3))]
     if effect == "freewheel_decoupling":
         return [Param("threshold_Nm", -3.0, 5.0, start=(0.0, 1.0)),
