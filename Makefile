@@ -64,7 +64,8 @@ soak: $(STAMP)
 	$(BIN)/python -m benchmarks.soak --minutes $${MINUTES:-30} --json
 
 reproduce: $(STAMP)
-	$(BIN)/ergorig reproduce --report out/reproduce
+	$(BIN)/ergorig reproduce --report out/reproduce; rc=$$?; \
+	  cp out/reproduce/paper-vs-project.md docs/reproduce-results.md && exit $$rc
 
 clean:
 	rm -rf $(VENV) .mypy_cache .ruff_cache .pytest_cache .hypothesis

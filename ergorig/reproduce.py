@@ -313,7 +313,10 @@ def run(report: Path | None = None, workers: int | None = None, progress: Any = 
                                   for p, v in labs.items()}
         if report is not None and sweeps:
             result["report"] = figures(analyses, base)
-            step(f"figures in {base}")
+            table = base / "paper-vs-project.md"
+            table.write_text(paper_table(result, seed), encoding="utf-8")
+            result["report"]["table"] = str(table)
+            step(f"figures and table in {base}")
         result["recordings"] = paths if report is not None else None
         return result
     finally:
@@ -462,6 +465,61 @@ def summarise(an: dict[str, Analysis], labs: dict[str, LabValues] | None = None
                   f"C {f['C_Eff']:.2f} N·m·s/rad (a chain: 0–20)")
     return {"cases": cases, "bode": bode, "road_minus_ergo_rms_deg": diff,
             "checks": checks, "passed": all(c["passed"] for c in checks)}
+
+
+PAPER_RIGID_DEG = {"road-60": 0.22, "monark-60": 0.12, "road-75": 0.41, "monark-75": 0.22}
+
+
+def paper_table(res: dict[str, Any], seed: int) -> str:
+    """Every number the paper reports beside this run's, as Markdown (``make reproduce``
+    writes it to docs/reproduce-results.md)."""
+    by = {c["name"]: c for c in res["cases"]}
+    lo, hi = RESIDUAL_POWER_4H_PCT
+    rows = [("case", "quantity", "paper", "ergorig")]
+    for name, c in by.items():
+        rows += [
+            (name, "rigid model rms error", f"{PAPER_RIGID_DEG[name]:.2f}°",
+             f"{c['rigid_rms_deg']:.3f}°" + (" (phase inverted)" if c["phase_inverted"] else "")),
+            (name, "compliant model rms error", "≤ 0.05°", f"{c['compliant_rms_deg']:.4f}°"),
+            (name, "optimiser's torque change (rigid / compliant)", "≤ 1 N·m",
+             f"{c['rigid_torque_change_Nm']:.2f} / {c['compliant_torque_change_Nm']:.2f} N·m"
+             + (" (the rigid fit is at the cap: this holds by construction)"
+                if c["rigid_torque_change_Nm"] >= 0.999 else "")),
+            (name, "T_Eff as set", f"{c['T_Eff']:.1f} N·m (Table 1)",
+             f"{c['T_Eff_measured_Nm']:.2f} N·m"),
+            (name, "residual power kept by 4 harmonics", f"{lo:.0f}–{hi:.0f} %",
+             f"{c['residual_power_4h_pct']:.1f} %"),
+            (name, "torque power kept by 10 harmonics", "99 %",
+             f"{c['torque_power_10h_pct']:.2f} %"),
+            (name, "rms change of the residual by smoothing", "< 0.03°",
+             f"{c['smoothing_rms_deg']:.4f}°"),
+            (name, "cycle-to-cycle torque variability", "±4 N·m", f"sd {c['torque_sd_Nm']:.2f} N·m"),
+        ]
+    d = res["road_minus_ergo_rms_deg"]
+    rows += [("both", "road − ergometer residual, 60 rpm", "0.63°", f"{d['60rpm']:.3f}°"),
+             ("both", "road − ergometer residual, 75 rpm", "0.80°", f"{d['75rpm']:.3f}°")]
+    paper_wz = {"road": "25 rpm measured (25.9 by eq. 7)", "monark": "105 rpm measured (114.7 "
+                "by eq. 7)"}
+    paper_I = {"road": "101.6 kg·m²", "monark": "5.2 kg·m²"}
+    for s, b in res["bode"].items():
+        f, se = b["fitted"], b["stderr"]
+        rows += [(f"sweep-{s}", "transition frequency ω_z", paper_wz[s],
+                  f"{b['transition_rpm']:.1f} rpm"),
+                 (f"sweep-{s}", "Bode fit I_Eff", paper_I[s],
+                  f"{f['I_Eff']:.2f} ± {se.get('I_Eff', float('nan')):.2f} kg·m²"),
+                 (f"sweep-{s}", "Bode fit K_Eff", "about 3000 N·m/rad",
+                  f"{f['K_Eff']:.0f} ± {se.get('K_Eff', float('nan')):.0f} N·m/rad"),
+                 (f"sweep-{s}", "Bode points (2nd harmonic)", "—", f"{b['n_points']}")]
+    failed = [c["check"] for c in res["checks"] if not c["passed"]]
+    head = (f"# `ergorig reproduce`: the paper against this project\n\n"
+            f"Written by `make reproduce` (seed {seed}, lab profile "
+            f"`{Path(res['lab_profile']).name if res.get('lab_profile') else 'tidy defaults'}`). "
+            f"{len(res['checks']) - len(failed)} of {len(res['checks'])} checks passed"
+            + (": failed " + "; ".join(failed) if failed else "") + ". docs/analysis.md says "
+            "how each number is measured.\n\n")
+    out = [f"| {' | '.join(rows[0])} |", "|" + "---|" * len(rows[0])]
+    out += [f"| {' | '.join(r)} |" for r in rows[1:]]
+    return head + "\n".join(out) + "\n"
 
 
 def figures(an: dict[str, Analysis], out: Path) -> dict[str, str]:

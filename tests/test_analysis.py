@@ -153,6 +153,9 @@ def test_reproduce_passes_on_a_rig_that_is_not_its_nominal(tmp_path: Path):
         assert {"cadence_rpm", "gain_db", "phase_deg", "harmonic"} <= set(pts[0])
     assert set(out["road_minus_ergo_rms_deg"]) == {"60rpm", "75rpm"}
     assert all(Path(p).exists() for p in out["report"].values())
+    table = Path(out["report"]["table"]).read_text(encoding="utf-8")
+    assert "| road-60 | rigid model rms error | 0.22° |" in table
+    assert "| both | road − ergometer residual, 75 rpm | 0.80° |" in table
 
 
 @pytest.mark.timeout(400)
