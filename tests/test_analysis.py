@@ -184,6 +184,10 @@ def test_reproduce_fails_on_a_rig_tidier_than_the_papers_lab():
     assert any(name.startswith("4 harmonics keep 72–88 %") for name in failed), failed
     road = next(c for c in out["cases"] if c["name"] == "road-60")
     assert road["residual_power_4h_pct"] > 90
+    # Without the pot calibration the brake is set to Table 1's value with nothing
+    # allowed for the road stage's wind friction: T_Eff as set is 1.7–1.9 % high.
+    assert any(name.startswith("T_Eff as set") for name in failed), failed
+    assert road["T_Eff_measured_Nm"] / road["T_Eff"] - 1 > 0.012
 
 
 def test_reproduce_names_a_bad_lab_profile(tmp_path: Path, capsys):

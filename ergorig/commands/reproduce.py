@@ -26,7 +26,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "(the checks of the paper's data statistics then fail)")
     p.add_argument("--configured", action="store_true", help="skip the lab's procedure (the "
                    "wizard's pot calibration and stiffness step on each drive, about a minute): "
-                   "tell the analysis the configured K_Eff and set the brake directly")
+                   "tell the analysis the configured K_Eff and set the brake directly (the "
+                   "'T_Eff as set' check then fails: nothing allows for wind friction)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
