@@ -107,6 +107,17 @@ def test_out_of_library_effect_is_reported_as_unexplained(tmp_path: Path, seed):
         assert p["share_of_mismatch"] < 0.5 and "not named" in r["summary"]
 
 
+def test_a_floor_above_the_mismatch_explains_nothing(tmp_path: Path):
+    """Seed 701's choppy freewheel recording: adjacent revolutions differ far more than
+    the held-out mismatch (a few coasting revolutions), so the "noise floor" was 8.2°
+    against a 1.48° mismatch, and the residual was called explained.  It is not."""
+    _sc, r = _run(("freewheel_decoupling",), 701, tmp_path)
+    assert r["noise_floor_deg"] > 2 * r["rms_after_deg"]
+    assert r["residual_explained"] is False
+    assert "nothing is claimed explained" in r["unexplained"]["floor_unreliable"]
+    assert "no noise floor can be given" in r["summary"]
+
+
 @pytest.mark.parametrize("preset,amp,order,seed", [("monark", 1.0, 3.06, 6)])
 def test_a_load_turning_with_the_wheel_is_found_and_modelled(tmp_path: Path, preset, amp,
                                                              order, seed):

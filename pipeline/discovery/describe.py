@@ -212,6 +212,9 @@ def summary_text(d: Discovery) -> str:
             return (f"The nominal model matches the recording to {before:.3f}° rms on held-out "
                     f"cycles, at the noise floor ({noise:.3f}°): no effect is claimed.")
         u = d.unexplained or {}
+        if u.get("floor_unreliable"):
+            return (f"The nominal model misses {before:.3f}° rms on held-out cycles, and no "
+                    f"noise floor can be given: {u['floor_unreliable']}." + _where(u))
         if before <= 1.35 * noise and u.get("non_synchronous"):
             return (f"The nominal model matches the crank-synchronous content ({before:.3f}° rms "
                     f"on held-out cycles, noise floor {noise:.3f}°), but the recording holds "
@@ -229,6 +232,9 @@ def summary_text(d: Discovery) -> str:
             + (f", which is at the noise floor ({noise:.3f}°)." if d.residual_explained
                else f"; the noise floor is {noise:.3f}°."))
     if not d.residual_explained and d.unexplained:
+        if d.unexplained.get("floor_unreliable"):
+            tail = (f"{verb} the held-out mismatch from {before:.3f}° to {after:.3f}° rms, but "
+                    f"no noise floor can be given: {d.unexplained['floor_unreliable']}.")
         tail += (" Structure remains that the library does not explain." + _where(d.unexplained)
                  + _partial(d.unexplained))
     return "The nominal model is missing " + "; ".join(parts) + ". " + tail + alt

@@ -729,6 +729,9 @@ def _prefer_counterparts(current: Fit, accepted: list[dict[str, Any]], b: dd.Cyc
     return current, accepted, tried
 
 
+FLOOR_MAX_RATIO = 2.0
+
+
 def _floor(current: Fit, b: dd.CycleBatch) -> tuple[float, dict[str, Any]]:
     """The noise floor and the mismatch's non-synchronous lines.
 
@@ -869,7 +872,13 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
     current, split = _split_resistance(current, accepted, b, _floor(current, b)[0],
                                        fit_all, steps)
     noise, ns = _floor(current, b)
-    explained = current.val_rms_deg <= NOISE_RATIO * noise and not ns["lines"]
+    # Adjacent revolutions' differences /√2 can exceed a signal's rms by √2 at most
+    # (alternating revolutions), and noise makes them equal.  A floor twice the
+    # held-out mismatch means a few revolutions carry structure (a coast, a slip) and
+    # the floor measures them, not noise.  Then nothing is "explained".
+    floor_valid = noise <= FLOOR_MAX_RATIO * current.val_rms_deg
+    explained = (current.val_rms_deg <= NOISE_RATIO * noise and not ns["lines"]
+                 and floor_valid)
     partial: list[dict[str, Any]] = []
     if not explained:
         current, accepted, partial = _partial_fits(current, accepted, b, noise, steps)
@@ -900,6 +909,12 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
         "non_synchronous": ns["lines"],
         "partial_fits": partial,
         "by_cadence_rpm": loc_after["by_cadence_rpm"]}
+    if unexplained is not None and not floor_valid:
+        unexplained["floor_unreliable"] = (
+            f"adjacent revolutions differ by {noise:.3f}° rms (/√2), over {FLOOR_MAX_RATIO:g}× "
+            f"the held-out mismatch itself ({current.val_rms_deg:.3f}°): some revolutions "
+            "differ in kind (a coast, a slip, a disturbance), and nothing is claimed "
+            "explained")
     return Discovery(source=rec.source, base=base, final=current, noise_floor_deg=noise,
                      steps=steps, effects=effects, residual_explained=explained,
                      unexplained=unexplained, location_before=loc_before,
