@@ -540,14 +540,18 @@ MIN_DEFLECTION_STEPS = 20
 
 
 def encoder_step_deg(angles_deg: np.ndarray) -> float | None:
-    """The coarsest encoder step (360°/2^k, k = 8…16) of which every reading is a whole
-    multiple, or None when none is coarser than the wire format's own (a moving or
-    dithered reading, or a fine encoder)."""
+    """The coarsest encoder step (360°/2^k, k = 8…15) of which every reading but at most
+    one is a whole multiple, or None when none is coarser than the wire format's own
+    (a moving or dithered reading, or a fine encoder).  The one allowed off the grid is
+    a hold that caught the reading changing (a mean between two steps); with eight or
+    more points a fine encoder's readings all fall on a grid twice its step by chance
+    less than 1 % of the time."""
     a = np.asarray(angles_deg, float) % 360.0
+    allowed = 1 if len(a) >= 8 else 0
     for k in range(8, 16):
         q = 360.0 / 2 ** k
         r = a / q
-        if np.all(np.abs(r - np.round(r)) < 0.02):
+        if int(np.sum(np.abs(r - np.round(r)) >= 0.02)) <= allowed:
             return q
     return None
 

@@ -21,6 +21,7 @@ than the paper's lab fails them.
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import tempfile
 from concurrent.futures import ProcessPoolExecutor
@@ -137,10 +138,18 @@ def _calibrate(job: tuple[str, dict[str, Any], str]) -> tuple[str, LabValues]:
     sim_file.write_text(yaml.safe_dump(sim_dict, sort_keys=False), encoding="utf-8")
     cal_file = d / f"calibration-{preset}.yaml"
     quiet = Console(quiet=True)
+    # The stiffness step held to 100 N·m (a rider's weight on the pedal), not the
+    # shipped plan's 50: on the paper-lab encoder 50 N·m deflects the chain by about
+    # 5 encoder steps, and the wizard's warning says to hold larger torques.
+    st_plan = d / "stiffness-plan.yaml"
+    st_plan.write_text(yaml.safe_dump({"kind": "stiffness", "points": [
+        {"torque_Nm": t} for t in (0, 20, 40, 60, 80, 100, 80, 60, 40, 20, 0)]}),
+        encoding="utf-8")
     out: dict[str, dict[str, Any]] = {}
     for kind in ("pot", "stiffness"):
         out[kind] = calibrate.run(kind, rig_id="virtual", config=None, out=str(cal_file),
-                                  plan_path=None, operator_name="ergorig reproduce",
+                                  plan_path=str(st_plan) if kind == "stiffness" else None,
+                                  operator_name="ergorig reproduce",
                                   scripted=True, virtual=True, sim_config=str(sim_file),
                                   connect=None, new=kind == "pot", report=None,
                                   console=quiet, log=lambda _m: None)
@@ -285,7 +294,11 @@ def run(report: Path | None = None, workers: int | None = None, progress: Any = 
         workers = workers or min(n_cases, os.cpu_count() or 1)
         labs: dict[str, LabValues] = {}
         paths: dict[str, str] = {}
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+        # Spawned, not forked: the calibrations open Zenoh sessions, whose runtime
+        # threads a fork would copy in whatever state they were (a forked pool hung
+        # here once a worker had opened a session before).
+        with ProcessPoolExecutor(max_workers=workers,
+                                 mp_context=multiprocessing.get_context("spawn")) as pool:
             if calibrate:
                 # The lab's engineer pedals the calibration, on cue and steadily: the
                 # simulator's default rider on the lab's sensors and drives.
