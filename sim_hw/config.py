@@ -87,6 +87,14 @@ class RiderConfig(StrictModel):
                                       "cadence the rider aims at, rpm; 0 = none")
     wander_time_s: float = Field(8.0, gt=0.5, le=600, description="correlation time of both "
                                  "wanders (first-order, re-drawn each half revolution)")
+    speed_reflex_time_s: float | None = Field(None, gt=0.05, le=5, description="a rider "
+                                              "pushes harder when the crank slows within a "
+                                              "revolution: the time constant of that push, s "
+                                              "(null = no reflex)")
+    speed_reflex_deadband: float = Field(0.15, ge=0, le=0.9, description="the reflex acts "
+                                         "below (1 − this) × the cadence aimed at")
+    speed_reflex_lag_s: float = Field(0.1, gt=0.001, le=1, description="the speed the reflex "
+                                      "feels: first-order, this time constant")
     ankle_amplitude_deg: float = Field(12.0, ge=0, le=45)
     cadence_time_constant_s: float = Field(2.0, gt=0.2, le=30)
     warmup_s: float = Field(8.0, ge=0, le=120, description="pedalling before the recording starts")

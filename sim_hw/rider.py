@@ -13,7 +13,9 @@ the inertia the rider feels (riders adapt to the load).  Cycle-to-cycle
 variability is a random per-revolution change of ``T_m``, of ``a2`` and of the
 peak angle.  A person also wanders slowly: the effort (an offset on ``T_m``) and
 the cadence aimed at follow first-order random processes with correlation time
-``wander_time_s``.  Both are off by default and in ``sim_hw/profiles/paper-lab.yaml``:
+``wander_time_s``.  Within a revolution the rider may push harder when the crank slows
+and ease when it runs on (``speed_reflex_time_s``, see :meth:`Rider._reflex`).  The
+wanders are off by default and in ``sim_hw/profiles/paper-lab.yaml``:
 through the PI law above, 2 rpm of cadence wander with 1.5 N·m of effort drift gave
 the rider on the 101.6 kg·m² drive a torque sd of 12–15 N·m across cycles, far beyond
 the paper's ±4 N·m.
@@ -71,6 +73,10 @@ class Rider:
         self.target_override: float | None = None   # rpm, set by a (virtual) operator
         self.effort = 0.0      # N·m, the slow wander of effort
         self.wander = 0.0      # rpm, the slow wander of the cadence aimed at
+        self._w_aim = 0.0      # rad/s, the cadence aimed at this half revolution
+        self._w_felt: float | None = None   # rad/s, the crank speed as the rider feels it
+        self._last: tuple[float, float] | None = None
+        self.reflex = 0.0      # N·m, the push through a slow dead centre
 
     def _update(self, t: float, theta: float) -> None:
         half = int(theta // math.pi)
@@ -83,7 +89,8 @@ class Rider:
                 target = self.target_override
             dt = t - self._half_t0
             self._wander(dt)
-            err = (target + self.wander) * TWO_PI / 60.0 - omega
+            self._w_aim = (target + self.wander) * TWO_PI / 60.0
+            err = self._w_aim - omega
             # PI on cadence, critically damped for the felt inertia.
             self.integral += err * dt
             T = self.T_ff + self.I_feel * (2 * err / self.tau + self.integral / self.tau ** 2)
@@ -118,11 +125,35 @@ class Rider:
         x = theta_leg - self.theta_p
         Tm = max(self.T_m + self._T_cycle + self.effort, 0.0)
         return 0.5 * Tm * strength * (1 + a1 * math.cos(x) + self._a2 * math.cos(2 * x)
-                                      + a4 * math.cos(4 * x))
+                                      + a4 * math.cos(4 * x)) + 0.5 * self.reflex
 
     def update(self, t: float, theta: float) -> None:
         """Advance the rider's decisions to time ``t`` at crank angle ``theta``."""
         self._update(t, theta)
+        if self.cfg.speed_reflex_time_s is not None:
+            self._reflex(t, theta)
+
+    def _reflex(self, t: float, theta: float) -> None:
+        """Within a revolution a person feels the crank slow and pushes through (or run
+        on, and eases).  On a light flywheel at 20 rpm the crank loses a third of its
+        speed at each dead centre, and a rider who pushed by angle alone swings between
+        12 and 29 rpm from one revolution to the next.  The push is part of the pedal
+        force, so the dynamometers measure it like any other."""
+        c = self.cfg
+        if self._last is not None and t > self._last[0]:
+            dt = t - self._last[0]
+            w = (theta - self._last[1]) / dt
+            if self._w_felt is None:
+                self._w_felt = w
+            else:
+                self._w_felt += (w - self._w_felt) * min(dt / c.speed_reflex_lag_s, 1.0)
+            short = (1.0 - c.speed_reflex_deadband) * self._w_aim - self._w_felt
+            over = self._w_felt - (1.0 + c.speed_reflex_deadband) * self._w_aim
+            assert c.speed_reflex_time_s is not None
+            push = (max(short, 0.0) - max(over, 0.0)) * self.I_feel / c.speed_reflex_time_s
+            # Easing off ends at no push at all; pushing harder, at the rider's strength.
+            self.reflex = min(max(push, -self.T_m), c.max_mean_torque_Nm) if self._w_aim else 0.0
+        self._last = (t, theta)
 
     def total_torque(self, theta: float) -> float:
         """Bilateral crank torque (N·m) at ``theta`` with the current decisions."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import yaml
 from scipy.signal import welch
 
 from ergorig.virtual_rig import PAPER_LAB, load_sim_config
@@ -34,3 +35,26 @@ def test_the_paper_lab_profile_is_a_valid_simulator_config():
     assert sim.rider.shape_variability > SimConfig().rider.shape_variability
     assert sim.sensors.encoder_counts == 2048
     assert sim.drive.I_Eff == SimConfig().drive.I_Eff      # the drive is the preset's
+
+
+def _revolution_cadences(reflex: float | None) -> np.ndarray:
+    """Each revolution's cadence, rpm, of the paper-lab rider on the Monark at 20 rpm."""
+    over = {"preset": "monark", "seed": 11, "brake": {"T_Eff": 20.7},
+            "rider": {"plan": [{"rpm": 20, "duration_s": 3600}], "speed_reflex_time_s": reflex}}
+    prof = yaml.safe_load(PAPER_LAB.read_text(encoding="utf-8"))
+    data = {**over, "sensors": prof["sensors"], "rider": {**prof["rider"], **over["rider"]}}
+    rig = VirtualRig(load_sim_config(None, data), keep_truth=True)
+    rig.step_block(40_000)
+    tr = rig.truth.arrays()
+    tdc = tr["t"][np.flatnonzero(np.diff(np.floor(tr["theta1"] / (2 * math.pi))) > 0)]
+    return 60.0 / np.diff(tdc)[1:]
+
+
+def test_the_paper_lab_rider_holds_20_rpm_on_the_monark():
+    """On the light flywheel a rider pushing by angle alone swings from one revolution
+    to the next; with the reflex of the paper-lab profile they hold the plateau."""
+    held = _revolution_cadences(0.3)
+    assert len(held) >= 10
+    assert np.all(np.abs(held / 20.0 - 1) < 0.10), held
+    loose = _revolution_cadences(None)
+    assert np.ptp(loose) > 2.5 * np.ptp(held), (loose, held)

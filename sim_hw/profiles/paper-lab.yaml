@@ -25,6 +25,12 @@ rider:
   shape_reference_Nm: 20.7
   # A person corrects cadence over several seconds, not every half revolution.
   cadence_time_constant_s: 6.0
+  # Within a revolution a person feels the crank slow or run on and pushes harder or
+  # eases.  Without it the rider on the Monark's light flywheel cannot hold 20–30 rpm
+  # (one revolution's cadence 12–29 rpm on the 20 rpm plateau); at 60–75 rpm the crank
+  # speed stays inside the ±5 % band and it does nothing.
+  speed_reflex_time_s: 0.3
+  speed_reflex_deadband: 0.05
 sensors:
   # A 2048-count optical encoder (0.18°); the paper does not state its resolution.
   encoder_counts: 2048
