@@ -33,7 +33,7 @@ TRUTH = {"road": {"I_Eff": paper.I_EFF_ROAD, "K_Eff": paper.K_EFF_CHAIN, "C_Eff"
 
 def one(job: tuple[str, int]) -> dict[str, Any]:
     preset, seed = job
-    plan = reproduce.sweep_plan()
+    plan = reproduce.sweep_plan(preset)
     sim_d = reproduce._merge(reproduce.rig_dict(preset, seed, None, None,
                                                 reproduce.lab_profile(PAPER_LAB)),
                              {"brake": {"T_Eff": paper.T_EFF_60RPM}, "rider": {"plan": plan}})

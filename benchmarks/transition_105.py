@@ -9,8 +9,8 @@ planner, K_Eff 3000):
 - soft-chain: K_Eff 2486 N·m/rad (−17 %);
 - heavy-flywheel: I_Eff 6.26 kg·m² (+21 % on the load side, e.g. a 4.06:1 stage
   for the nominal 3.7:1).
-For each: a 20–100 rpm sweep analysed by ``pipeline.analyze`` (the Bode fit frees
-I, K and C), and a 75 s ride at 65 then 85 rpm given to ``discover``.
+For each: the Monark sweep of ``ergorig reproduce`` (20–130 rpm) analysed by
+``pipeline.analyze`` (the Bode fit frees I, K and C), and a 75 s ride at 65 then 85 rpm given to ``discover``.
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ def causes() -> dict[str, dict[str, Any]]:
 def run(out: Path) -> dict[str, Any]:
     res: dict[str, Any] = {}
     nom = reproduce.nominal("monark", 20.7)
-    plan = reproduce.sweep_plan()
+    plan = reproduce.sweep_plan("monark")
     analyses = []
     for name, over in causes().items():
         sim = load_sim_config(None, reproduce._merge(

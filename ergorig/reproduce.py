@@ -21,6 +21,7 @@ than the paper's lab fails them.
 
 from __future__ import annotations
 
+import math
 import multiprocessing
 import os
 import tempfile
@@ -39,7 +40,7 @@ from ergorig.config import RigConfig
 from ergorig.virtual_rig import PAPER_LAB, load_sim_config, read_yaml, record_simulation
 from pipeline.analyze import Analysis, analyze
 from pipeline.recording import read_mcap
-from pipeline.transfer import RAD2DEG, transition_rpm
+from pipeline.transfer import RAD2DEG, omega_z, transition_rpm
 
 
 @dataclass(frozen=True)
@@ -58,11 +59,16 @@ CASES = (
     Condition("road-75", "Road bicycle 52/17, 75 rpm / 225 W", "road", paper.T_EFF_75RPM, 75),
     Condition("monark-75", "Monark ergometer, 75 rpm / 225 W", "monark", paper.T_EFF_75RPM, 75),
 )
-SWEEP_RPM = (20, 25, 30, 40, 50, 60, 75, 90, 100)
+# The paper's subject pedalled 20–100 rpm.  Each drive's sweep brackets its transition
+# with at least two plateaus either side: the road's (25.9 rpm by eq. 7) from 15 rpm,
+# the Monark's (114.7) up to 130.
+SWEEP_RPM = {"road": (15, 20, 25, 30, 40, 50, 60, 75, 90, 100),
+             "monark": (20, 25, 30, 40, 50, 60, 75, 90, 100, 110, 120, 130)}
 
 
-def sweep_plan(settle_s: float = 4.0, cycles: int = 8) -> list[dict[str, float]]:
-    return [{"rpm": r, "duration_s": settle_s + cycles * 60.0 / r} for r in SWEEP_RPM]
+def sweep_plan(preset: str = "road", settle_s: float = 6.0, cycles: int = 8
+               ) -> list[dict[str, float]]:
+    return [{"rpm": r, "duration_s": settle_s + cycles * 60.0 / r} for r in SWEEP_RPM[preset]]
 
 
 # The configured flywheel stage of each drive (ErgometerConfig's defaults).
@@ -247,9 +253,9 @@ def jobs(out: Path, seed: int = 1, sim_overrides: dict[str, Any] | None = None,
                    lab.calibration))
     if not sweeps:
         return js
-    plan = sweep_plan()
-    dur = sum(p["duration_s"] for p in plan)
     for j, preset in enumerate(("road", "monark")):
+        plan = sweep_plan(preset)
+        dur = sum(p["duration_s"] for p in plan)
         lab = lab_of(preset)
         sim = _merge(rig_dict(preset, seed + 10 + j, sim_overrides, per_preset, profile),
                      {"brake": {"T_Eff": brake_for(lab, paper.T_EFF_60RPM, 60.0)},
@@ -345,8 +351,6 @@ TORQUE_SD_NM = (3.0, 5.0)   # "±4 N·m of variability" (1 sd) over the four cas
 ROAD_MINUS_ERGO_DEG = {60: 0.63, 75: 0.80}
 ROAD_MINUS_ERGO_TOL_DEG = 0.15
 T_EFF_SET_TOL = 0.01        # the road stage's wind friction is 1.9 % of 28.7 N·m at 75 rpm
-
-
 def case_statistics(a: Analysis) -> dict[str, float]:
     """What the paper reports of its own averaged data, measured the same way."""
     rc = a.rc
@@ -364,6 +368,19 @@ def bode_points(a: Analysis) -> list[dict[str, float]]:
              "gain_db": float(g), "phase_deg": float(ph)}
             for c, h, w, g, ph in zip(r.cadence_rpm, r.harmonic, r.omega, r.gain_db, r.phase_deg,
                                       strict=True)]
+
+
+def bracket(a: Analysis) -> dict[str, Any]:
+    """How the sweep's points lie about the fitted model's transition (its zero,
+    √(K/I_Ref)): the points and the plateaus (cadences to the nearest 5 rpm) below and
+    above it."""
+    wz = omega_z(a.compliant.params.K_Eff, a.compliant.params.I_Ref)
+    r = a.response
+    out: dict[str, Any] = {"omega_z_rad_s": wz}
+    for side, sel in (("below", r.omega < wz), ("above", r.omega > wz)):
+        out[f"points_{side}_omega_z"] = int(sel.sum())
+        out[f"plateaus_{side}_omega_z"] = sorted({int(5 * round(c / 5)) for c in r.cadence_rpm[sel]})
+    return out
 
 
 def summarise(an: dict[str, Analysis], labs: dict[str, LabValues] | None = None
@@ -400,7 +417,8 @@ def summarise(an: dict[str, Analysis], labs: dict[str, LabValues] | None = None
                    "nominal": {"I_Eff": nom["I_Eff"], "K_Eff": nom["K_Eff"]},
                    "transition_rpm": transition_rpm(p.K_Eff, p.I_Eff),
                    "eq7_nominal_rpm": transition_rpm(nom["K_Eff"], nom["I_Eff"]),
-                   "n_points": len(a.response.H), "points": bode_points(a)}
+                   "n_points": len(a.response.H), "points": bode_points(a),
+                   **bracket(a)}
     diff = {}
     for rpm in (60, 75):
         road_rc, erg_rc = an[f"road-{rpm}"].rc, an[f"monark-{rpm}"].rc
@@ -467,6 +485,14 @@ def summarise(an: dict[str, Analysis], labs: dict[str, LabValues] | None = None
         check("transition frequency ≈ 105–115 rpm for the ergometer", 100 <= wm <= 120,
               f"{wm:.1f} rpm (paper 105 measured, 114.7 by eq. 7)")
         for s in ("road", "monark"):
+            b = bode[s]
+            lo_p, hi_p = b["plateaus_below_omega_z"], b["plateaus_above_omega_z"]
+            check(f"the {s} sweep brackets its transition: two plateaus or more either side",
+                  len(lo_p) >= 2 and len(hi_p) >= 2,
+                  f"{b['points_below_omega_z']} points below ω_z "
+                  f"({b['omega_z_rad_s'] * 15 / math.pi:.1f} rpm) at "
+                  f"{lo_p} rpm, {b['points_above_omega_z']} above at {hi_p} rpm")
+        for s in ("road", "monark"):
             f, nm = bode[s]["fitted"], bode[s]["nominal"]
             okI = abs(f["I_Eff"] / nm["I_Eff"] - 1) <= 0.05
             ktol = labs[s].K_tol
@@ -522,7 +548,9 @@ def paper_table(res: dict[str, Any], seed: int) -> str:
                   f"{f['I_Eff']:.2f} ± {se.get('I_Eff', float('nan')):.2f} kg·m²"),
                  (f"sweep-{s}", "Bode fit K_Eff", "about 3000 N·m/rad",
                   f"{f['K_Eff']:.0f} ± {se.get('K_Eff', float('nan')):.0f} N·m/rad"),
-                 (f"sweep-{s}", "Bode points (2nd harmonic)", "—", f"{b['n_points']}")]
+                 (f"sweep-{s}", "Bode points (2nd harmonic)", "—", f"{b['n_points']}"),
+                 (f"sweep-{s}", "plateaus below / above ω_z", "20–100 rpm swept",
+                  f"{b['plateaus_below_omega_z']} / {b['plateaus_above_omega_z']} rpm")]
     failed = [c["check"] for c in res["checks"] if not c["passed"]]
     head = (f"# `ergorig reproduce`: the paper against this project\n\n"
             f"Written by `make reproduce` (seed {seed}, lab profile "

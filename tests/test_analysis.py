@@ -150,6 +150,9 @@ def test_reproduce_passes_on_a_rig_that_is_not_its_nominal(tmp_path: Path):
     for s in ("road", "monark"):
         pts = out["bode"][s]["points"]
         assert len(pts) == out["bode"][s]["n_points"] >= 4
+        # The sweep brackets the transition: two plateaus or more on either side.
+        assert len(out["bode"][s]["plateaus_below_omega_z"]) >= 2
+        assert len(out["bode"][s]["plateaus_above_omega_z"]) >= 2
         assert {"cadence_rpm", "gain_db", "phase_deg", "harmonic"} <= set(pts[0])
     assert set(out["road_minus_ergo_rms_deg"]) == {"60rpm", "75rpm"}
     assert all(Path(p).exists() for p in out["report"].values())
