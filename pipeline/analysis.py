@@ -31,7 +31,7 @@ from contract import paper
 from contract.errors import AnalysisError
 from pipeline import cycles as cy
 from pipeline import fourier
-from pipeline.models import DriveParams, simulate_lti
+from pipeline.models import DriveParams, simulate_angle, simulate_lti
 from pipeline.recording import Recording
 from pipeline.transfer import RAD2DEG, g2
 
@@ -270,41 +270,104 @@ def _detrended_harmonic(t: np.ndarray, y: np.ndarray, w0: float, n: int, order: 
     return complex(sol[i], -sol[i + 1])
 
 
-def sweep_points(rec: Recording, cycles_per_point: int = 4, harmonic: int = 2,
-                 min_torque_amp: float = 1.0, max_spread: float = 0.03) -> ResponsePoints:
-    """Experimental frequency response across a cadence sweep (the paper's
-    Fig. 5 triangles), from the dominant harmonic of groups of consecutive cycles.
+# A group's point is its cycles' mean: their cadences may spread this much (peak to peak,
+# a fraction of the mean).  The model's correction below takes out what the spread and
+# any unsteadiness do to the extraction, so the bound only keeps a plateau's cycles
+# together; docs/analysis.md compares 3, 5 and 10 % over ten seeds.
+SWEEP_MAX_SPREAD = 0.05
+# The model's simulation starts this long before a group, so that its spring mode has
+# settled from the guessed initial deflection.
+PREROLL_S = 2.0
 
-    Each cycle's angle is fitted with a quadratic trend plus harmonics, the
-    torque with a linear trend plus harmonics; the complex amplitudes are
-    averaged over the group and divided.  Groups whose cycle cadences spread
-    by more than ``max_spread`` (a step between plateaus) are skipped.
-    """
+
+def sweep_groups(rec: Recording, cycles_per_point: int = 4,
+                 max_spread: float = SWEEP_MAX_SPREAD) -> list[list[cy.Cycle]]:
+    """Groups of ``cycles_per_point`` consecutive complete cycles whose cadences spread
+    by at most ``max_spread`` of their mean (a step between plateaus is not a point)."""
     cycles = [c for c in cy.segment_cycles(rec.t, rec.angle)
               if np.isfinite(rec.torque[c.i0:c.i1]).all()]
-    out: dict[str, list] = {k: [] for k in ("omega", "cadence_rpm", "harmonic", "H", "torque_amp")}
+    out = []
     for g in range(0, len(cycles) - cycles_per_point + 1, cycles_per_point):
         grp = cycles[g:g + cycles_per_point]
         if grp[-1].k - grp[0].k != cycles_per_point - 1:
             continue
         cads = np.array([c.cadence_rpm for c in grp])
-        if np.ptp(cads) > max_spread * cads.mean():
-            continue  # a cadence step inside the group: not a steady-state response
-        th_a, tq_a = [], []
+        if np.ptp(cads) <= max_spread * cads.mean():
+            out.append(grp)
+    return out
+
+
+def _model_angle(rec: Recording, i0: int, i1: int, p: DriveParams) -> tuple[int, np.ndarray]:
+    """The crank angle ``p`` would give, driven by the measured torque from ``PREROLL_S``
+    before sample ``i0`` to ``i1``; the resistance is taken as that span's mean torque."""
+    dt = 1.0 / rec.sample_rate_hz
+    a0 = max(i0 - round(PREROLL_S * rec.sample_rate_hz), 1)
+    tq = rec.torque[a0:i1 + 1]
+    ok = np.isfinite(tq)
+    R = float(np.mean(tq[ok]))
+    tq = np.where(ok, tq, R)
+    w0 = float(rec.angle[a0 + 1] - rec.angle[a0 - 1]) / (2 * dt)
+    th0 = float(rec.angle[a0])
+    if p.rigid:
+        x0 = [th0, w0]
+    else:
+        x0 = [th0, th0 - R / p.K_Eff, w0, w0]
+        # The guessed initial deflection starts the spring mode ringing.  It must have
+        # died out (e⁻⁵) by the group: an undamped fit (C pinned at 0) would ring on.
+        # Any model serves the correction; its error is second order in the model's.
+        c_min = 2 * 5 / PREROLL_S * p.I_Crk * p.I_Ref / p.I_Eff
+        p = replace(p, C_Eff=max(p.C_Eff, c_min))
+    return a0, simulate_angle(tq, dt, replace(p, T_Eff=R, c2=0.0), np.array(x0))
+
+
+def sweep_points(rec: Recording, cycles_per_point: int = 4, harmonic: int = 2,
+                 min_torque_amp: float = 1.0, max_spread: float = SWEEP_MAX_SPREAD,
+                 model: DriveParams | None = None) -> ResponsePoints:
+    """Experimental frequency response across a cadence sweep (the paper's
+    Fig. 5 triangles), from the dominant harmonic of groups of consecutive cycles.
+
+    Each cycle's angle is fitted with a quadratic trend plus harmonics, the
+    torque with a linear trend plus harmonics; the complex amplitudes are
+    averaged over the group and divided.
+
+    That ratio is the transfer function only for a steady periodic input.  A rider's
+    torque is not one: it changes from one revolution to the next and steps at each
+    half-revolution decision, and the angle's response to what the torque's basis
+    cannot hold lands partly on the angle's harmonic.  Given ``model``, the same
+    extraction is applied to the angle the model gives for the measured torque, and
+    what it finds beyond the model's own response is taken off:
+
+        H = H_measured − (H_model,extracted − G_model(jω)).
+
+    The error left is second order in how far ``model`` is from the truth; iterate
+    with the fitted model (:func:`pipeline.analyze.analyze` does, twice).
+    """
+    out: dict[str, list] = {k: [] for k in ("omega", "cadence_rpm", "harmonic", "H", "torque_amp")}
+    for grp in sweep_groups(rec, cycles_per_point, max_spread):
+        th_a, tq_a, sim_a = [], [], []
+        if model is not None:
+            a0, th_model = _model_angle(rec, grp[0].i0, grp[-1].i1, model)
         for c in grp:
             sl = slice(c.i0, c.i1)
             w0 = TWO_PI / c.period
             t = rec.t[sl] - c.t0
             th_a.append(_detrended_harmonic(t, rec.angle[sl] * RAD2DEG, w0, harmonic, 2))
             tq_a.append(_detrended_harmonic(t, rec.torque[sl], w0, harmonic, 1))
+            if model is not None:
+                sim_a.append(_detrended_harmonic(t, th_model[c.i0 - a0:c.i1 - a0] * RAD2DEG,
+                                                 w0, harmonic, 2))
         T2 = complex(np.mean(tq_a))
         if abs(T2) < min_torque_amp:
             continue
         period = float(np.mean([c.period for c in grp]))
-        out["omega"].append(harmonic * TWO_PI / period)
+        omega = harmonic * TWO_PI / period
+        H = complex(np.mean(th_a)) / T2
+        if model is not None:
+            H -= complex(np.mean(sim_a)) / T2 - complex(g2(1j * omega, model)) * RAD2DEG
+        out["omega"].append(omega)
         out["cadence_rpm"].append(60.0 / period)
         out["harmonic"].append(harmonic)
-        out["H"].append(complex(np.mean(th_a)) / T2)
+        out["H"].append(H)
         out["torque_amp"].append(abs(T2))
     return ResponsePoints(**{k: np.array(v) for k, v in out.items()})
 
@@ -323,7 +386,9 @@ def fit_frequency_response(pts: ResponsePoints, p0: DriveParams,
     (any subset) against experimental frequency-response points.
 
     Residuals are the complex errors weighted by the torque amplitude of each
-    point (its signal-to-noise).  Standard errors come from the Jacobian.
+    point (its signal-to-noise).  Standard errors are the sandwich (heteroscedasticity-
+    consistent, HC1) ones: the points' errors are not equal across cadences, and the
+    plain s²(JᵀJ)⁻¹ understated the Monark's I_Eff scatter 2.5-fold (docs/analysis.md).
     """
     if len(pts.H) < 1:
         raise AnalysisError("no frequency-response points to fit")
@@ -351,8 +416,12 @@ def fit_frequency_response(pts: ResponsePoints, p0: DriveParams,
     m, k = 2 * len(pts.H), len(free)
     dof = max(m - k, 1)
     s2 = float(sol.fun @ sol.fun) / dof
+    n = len(pts.H)
+    r2 = (sol.fun[:n] ** 2 + sol.fun[n:] ** 2) / 2      # one variance per point, re and im
+    r2 = np.concatenate([r2, r2]) * m / dof
     try:
-        cov = np.linalg.inv(sol.jac.T @ sol.jac) * s2
+        bread = np.linalg.inv(sol.jac.T @ sol.jac)
+        cov = bread @ (sol.jac.T * r2) @ sol.jac @ bread
     except np.linalg.LinAlgError:
         cov = np.full((k, k), np.inf)
     p = build(sol.x)

@@ -19,6 +19,7 @@ from pipeline.recording import Recording
 from pipeline.transfer import RAD2DEG, transition_rpm
 
 SWEEP_SPREAD_RPM = 15.0
+SWEEP_REFINEMENTS = 2   # passes of sweep_points with the fitted model (docs/analysis.md)
 TARGET_TOLERANCE = 0.05   # a selection further than 5 % from the asked-for cadence is warned
 
 
@@ -142,6 +143,12 @@ def analyze(rec: Recording, target_rpm: float | None = None, torque_budget: floa
     c0 = nom.C_Eff if nom.C_Eff is not None else 1.0
     p0 = DriveParams.from_total(nom.I_Eff, nom.I_Crk, K_Eff=k0, C_Eff=c0)
     rf = an.fit_frequency_response(pts, p0, free)
+    if sweep:
+        # Take out what the extraction adds beyond the model's response (see
+        # sweep_points); twice, each time with the model just fitted.
+        for _ in range(SWEEP_REFINEMENTS):
+            pts = an.sweep_points(rec, cycles_per_point, model=rf.params)
+            rf = an.fit_frequency_response(pts, rf.params, free)
     comp = an.fit_cycle(rc, rf.params, torque_budget)
     return Analysis(source=rec.source, rc=rc, rigid=rigid, compliant=comp, response=pts,
                     response_fit=rf, sweep=sweep, nominal=nom.model_dump(), target_rpm=target_rpm,

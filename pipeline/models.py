@@ -210,6 +210,38 @@ def simulate_lti(
     return out
 
 
+def simulate_angle(torque: FloatArray, dt: float, p: DriveParams,
+                   x0: FloatArray | None = None) -> FloatArray:
+    """The crank angle ``simulate_lti(...)[:, 0]``, by recursive filtering.
+
+    The same exact first-order-hold recurrence, run as one IIR filter per state input
+    (``C(zI − Φ)⁻¹`` from :func:`scipy.signal.ss2tf`), so it costs C speed rather than a
+    Python loop.  Its double pole at z = 1 (the free crank) makes it drift from the loop
+    by rounding: about 1e-5 rad over 60 s, a slow trend; use it on spans of seconds.
+    """
+    from scipy import signal
+
+    phi, g0, g1 = _foh(p, float(dt))
+    n = phi.shape[0]
+    u = np.empty((len(torque), 2))
+    u[:, 0] = torque
+    u[:, 1] = p.T_Eff
+    du = np.zeros_like(u)
+    du[:-1] = u[1:] - u[:-1]
+    drive = u @ (g0 - g1).T + (u + du) @ g1.T
+    x = np.zeros(n) if x0 is None else np.asarray(x0, dtype=float)
+    seq = np.vstack([x[None, :], drive[:-1]])   # x_0 = x0; x_{k+1} = Φ x_k + d_k
+    c = np.zeros((1, n))
+    c[0, 0] = 1.0
+    y = np.zeros(len(torque) + 1)
+    for j in range(n):
+        b = np.zeros((n, 1))
+        b[j, 0] = 1.0
+        num, den = signal.ss2tf(phi, b, c, np.zeros((1, 1)))
+        y += signal.lfilter(num[0], den, np.append(seq[:, j], 0.0))
+    return y[1:]
+
+
 def simulate_ode(
     t: FloatArray, torque: FloatArray, p: DriveParams, x0: FloatArray,
     rtol: float = 1e-9, atol: float = 1e-11,

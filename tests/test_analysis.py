@@ -199,3 +199,37 @@ def test_reproduce_names_a_bad_lab_profile(tmp_path: Path, capsys):
     assert main(["reproduce", "--sim-config", str(bad), "--json"]) == 2
     err = json.loads(capsys.readouterr().out)["error"]
     assert "lab.yaml" in err and "peak_jitter_deg" in err
+
+
+def test_sweep_points_corrected_by_the_model_match_the_true_transfer_function():
+    """On the virtual rig's own truth (true angle, true torque: no sensor at all) the
+    harmonic ratio is not the transfer function, because a rider's torque is not
+    periodic: it changes each revolution and steps at each half-revolution decision.
+    Corrected by the true model, the points are the transfer function; raw, they are
+    percent off.  (The sweep's bias, benchmarks/bode_bias.py, came from this.)"""
+    from contract.drive import NominalDrive
+    from ergorig import reproduce
+    from ergorig.virtual_rig import PAPER_LAB, load_sim_config
+    from pipeline.transfer import RAD2DEG
+    from sim_hw.rig import VirtualRig
+
+    plan = [{"rpm": r, "duration_s": 16.0} for r in (20, 30, 45)]
+    sim = load_sim_config(None, reproduce._merge(
+        reproduce.rig_dict("monark", 5, None, None, reproduce.lab_profile(PAPER_LAB)),
+        {"rider": {"plan": plan}, "brake": {"T_Eff": 20.7}}))
+    rig = VirtualRig(sim, keep_truth=True)
+    rig.step_block(48_000)
+    tr = rig.truth.arrays()
+    d = sim.drive
+    truth = DriveParams.from_total(d.I_Eff, d.I_Crk, K_Eff=d.K, C_Eff=d.C_Eff)
+    rec = Recording(t=tr["t"], angle=tr["theta1"] - tr["theta1"][0] + 1e-6,
+                    torque=tr["torque"], sample_rate_hz=1000.0,
+                    nominal=NominalDrive(I_Eff=d.I_Eff, T_Eff=20.7, I_Crk=d.I_Crk),
+                    source="virtual rig truth")
+    err = {}
+    for name, model in (("raw", None), ("corrected", truth)):
+        pts = an.sweep_points(rec, 3, model=model)
+        assert len(pts.H) >= 2
+        err[name] = np.abs(pts.H / (np.asarray(g2(1j * pts.omega, truth)) * RAD2DEG) - 1)
+    assert err["corrected"].max() < 0.003
+    assert err["raw"].max() > 0.01
