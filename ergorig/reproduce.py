@@ -38,6 +38,7 @@ from contract.errors import CalibrationError
 from emulator_control.config import ErgometerConfig
 from ergorig.config import RigConfig
 from ergorig.virtual_rig import PAPER_LAB, load_sim_config, read_yaml, record_simulation
+from pipeline.analysis import fit_cycle
 from pipeline.analyze import Analysis, analyze
 from pipeline.recording import read_mcap
 from pipeline.transfer import RAD2DEG, omega_z, transition_rpm
@@ -351,6 +352,18 @@ TORQUE_SD_NM = (3.0, 5.0)   # "±4 N·m of variability" (1 sd) over the four cas
 ROAD_MINUS_ERGO_DEG = {60: 0.63, 75: 0.80}
 ROAD_MINUS_ERGO_TOL_DEG = 0.15
 T_EFF_SET_TOL = 0.01        # the road stage's wind friction is 1.9 % of 28.7 N·m at 75 rpm
+COMPLIANT_MAX_DEG = 0.05    # "within 0.05°": the compliant model's fit, in and out of sample
+
+
+def held_out(fitted: Analysis, other: Analysis) -> dict[str, float]:
+    """The K/C one recording's single-cadence fit found, used on the other cadence's
+    averaged cycle: how well they predict a residual they were not fitted to."""
+    p = fitted.response_fit.params
+    fit = fit_cycle(other.rc, p)
+    return {"K_Eff": p.K_Eff, "C_Eff": p.C_Eff, "rms_deg": fit.rms_deg,
+            "own_fit_rms_deg": other.compliant.rms_deg}
+
+
 def case_statistics(a: Analysis) -> dict[str, float]:
     """What the paper reports of its own averaged data, measured the same way."""
     rc = a.rc
@@ -406,6 +419,11 @@ def summarise(an: dict[str, Analysis], labs: dict[str, LabValues] | None = None
             "residual_peak_to_peak_deg": float(np.ptp(a.rc.residual_smooth) * RAD2DEG),
             **case_statistics(a),
         })
+    # Each case's single-cadence K/C, tried on the same drive's other cadence.
+    for case in cases:
+        name = case["name"]
+        other = f"{name.split('-')[0]}-{75 if name.endswith('60') else 60}"
+        case["held_out"] = {"predicts": other, **held_out(an[name], an[other])}
     bode: dict[str, Any] = {}
     for s in ("road", "monark"):
         if f"sweep-{s}" not in an:
@@ -451,8 +469,17 @@ def summarise(an: dict[str, Analysis], labs: dict[str, LabValues] | None = None
           ", ".join(f"{c['name']} {c['T_Eff_measured_Nm']:.2f} N·m ({100 * dev[c['name']]:+.1f} %)"
                     for c in cases))
     worst = max(float(c["compliant_rms_deg"]) for c in cases)
-    check("compliant model within 0.05° rms in all four cases", worst <= 0.05,
-          f"worst {worst:.4f}°")
+    check(f"compliant model within {COMPLIANT_MAX_DEG}° rms in all four cases",
+          worst <= COMPLIANT_MAX_DEG, f"worst {worst:.4f}°")
+    # Held out: K and C from one cadence must predict the other's residual.  A model
+    # that only fits (a wrong K soaked up by the torque adjustment) fails here.
+    ho = {c["name"]: c["held_out"] for c in cases}
+    worst_ho = max(h["rms_deg"] for h in ho.values())
+    check(f"K/C fitted at one cadence predict the other's residual within {COMPLIANT_MAX_DEG}° "
+          "(held out)", worst_ho <= COMPLIANT_MAX_DEG,
+          ", ".join(f"{k} → {h['predicts']} {h['rms_deg']:.4f}° (K {h['K_Eff']:.0f}, "
+                    f"C {h['C_Eff']:.2f}; its own fit {h['own_fit_rms_deg']:.4f}°)"
+                    for k, h in ho.items()))
     # The data are as untidy as the paper's: neither cleaner nor noisier.
     lo, hi = RESIDUAL_POWER_4H_PCT
     p4 = {c["name"]: c["residual_power_4h_pct"] for c in cases}
@@ -533,6 +560,9 @@ def paper_table(res: dict[str, Any], seed: int) -> str:
             (name, "rms change of the residual by smoothing", "< 0.03°",
              f"{c['smoothing_rms_deg']:.4f}°"),
             (name, "cycle-to-cycle torque variability", "±4 N·m", f"sd {c['torque_sd_Nm']:.2f} N·m"),
+            (name, f"its K/C on {c['held_out']['predicts']} (held out)", "—",
+             f"{c['held_out']['rms_deg']:.4f}° (K {c['held_out']['K_Eff']:.0f}, "
+             f"C {c['held_out']['C_Eff']:.2f})"),
         ]
     d = res["road_minus_ergo_rms_deg"]
     rows += [("both", "road − ergometer residual, 60 rpm", "0.63°", f"{d['60rpm']:.3f}°"),

@@ -141,6 +141,9 @@ def test_reproduce_passes_on_a_rig_that_is_not_its_nominal(tmp_path: Path):
         assert c["phase_inverted"] == c["name"].startswith("road")
         assert c["I_Eff"] == pytest.approx(101.61 if c["name"].startswith("road") else 5.17,
                                            abs=0.01)                 # the planner's value
+        # Its K/C, held out: they predict the same drive's other cadence.
+        assert c["held_out"]["predicts"].split("-")[0] == c["name"].split("-")[0]
+        assert c["held_out"]["rms_deg"] <= 0.05
     for s, want in (("road", 101.6 * 1.03), ("monark", 5.2 * 0.97)):
         b = out["bode"][s]
         assert "truth" not in b
@@ -233,3 +236,20 @@ def test_sweep_points_corrected_by_the_model_match_the_true_transfer_function():
         err[name] = np.abs(pts.H / (np.asarray(g2(1j * pts.omega, truth)) * RAD2DEG) - 1)
     assert err["corrected"].max() < 0.003
     assert err["raw"].max() > 0.01
+
+
+def test_held_out_k_predicts_another_cadence_and_a_wrong_one_does_not():
+    """reproduce's held-out check: K/C from one cadence on the other cadence's cycle."""
+    from dataclasses import replace
+
+    from ergorig.reproduce import COMPLIANT_MAX_DEG, held_out
+    from pipeline.analyze import analyze
+
+    truth = DriveParams.from_total(101.6, 0.06, K_Eff=3000.0, C_Eff=2.0)
+    a60, a75 = (analyze(_steady_recording(truth, rpm=r)) for r in (60.0, 75.0))
+    ok = held_out(a60, a75)
+    assert ok["K_Eff"] == pytest.approx(3000, rel=0.01)
+    assert ok["rms_deg"] < 0.01
+    wrong = replace(a60, response_fit=replace(a60.response_fit,
+                                              params=replace(truth, K_Eff=1500.0)))
+    assert held_out(wrong, a75)["rms_deg"] > COMPLIANT_MAX_DEG
