@@ -60,7 +60,9 @@ def bode(analyses: list[tuple[str, Analysis]], path: Path) -> Path:
     """Gain and phase of residual/torque against cadence (the paper's Fig. 5)."""
     fig, axes = plt.subplots(2, len(analyses), figsize=(6 * len(analyses), 7), squeeze=False,
                              sharex=True)
-    rpm = np.linspace(10, 120, 400)
+    top = max([120.0] + [1.05 * float(a.response.cadence_rpm.max())
+                         for _, a in analyses if len(a.response.cadence_rpm)])
+    rpm = np.linspace(10, top, 400)
     for col, (title, a) in enumerate(analyses):
         curves = model_bode_curves(a, rpm)
         g_ax, p_ax = axes[0, col], axes[1, col]
@@ -80,7 +82,7 @@ def bode(analyses: list[tuple[str, Analysis]], path: Path) -> Path:
         p_ax.annotate(f"ω_z ≈ {wz:.0f} rpm", (wz, 10), xytext=(4, 0), textcoords="offset points",
                       fontsize=8, color="0.4", va="center")
         se = a.response_fit.stderr
-        g_ax.set_title(f"{title}\nfit: I = {_pm(cp.I_Eff, se.get('I_Eff'), '.1f')} kg·m², "
+        g_ax.set_title(f"{title}\nfit: I = {_pm(cp.I_Eff, se.get('I_Eff'), '.2f')} kg·m², "
                        f"K = {_pm(cp.K_Eff, se.get('K_Eff'), '.0f')} N·m/rad,\n"
                        f"C = {_pm(cp.C_Eff, se.get('C_Eff'), '.2f')} N·m·s/rad", fontsize=10)
         g_ax.set_ylabel("gain (dB re 1°/N·m)")
