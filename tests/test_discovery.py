@@ -174,3 +174,30 @@ def test_damping_is_not_biased_by_torque_noise(tmp_path: Path):
     (e,) = r["effects"]
     assert e["name"] == "drivetrain_compliance"
     assert abs(e["params"]["damping_ratio"] - zeta) < 0.02, (e["params"], zeta)
+
+
+def test_parameter_stderr_counts_cycles_not_samples():
+    """Within a revolution the mismatch's samples are far from independent; the cycle
+    is the unit.  A constant fitted to 40 cycles of strongly correlated noise: the
+    cluster-robust stderr matches the scatter of the estimate over many draws, where
+    the plain per-sample formula is far too small."""
+    import numpy as np
+
+    from pipeline.discovery.engine import _cluster_cov
+
+    rng = np.random.default_rng(5)
+    C, L = 40, 500
+    est, se_cluster, se_plain = [], [], []
+    for _ in range(200):
+        # Each cycle: a slow random wave (correlated over the whole cycle) plus white noise.
+        t = np.linspace(0, 1, L)
+        y = (rng.normal(0, 1, (C, 1)) * np.sin(np.pi * t) + rng.normal(0, 0.2, (C, L))).ravel()
+        jac = np.ones((C * L, 1))
+        a = y.mean()
+        r = y - a
+        est.append(a)
+        se_cluster.append(float(np.sqrt(_cluster_cov(jac, r, np.full(C, L))[0, 0])))
+        se_plain.append(float(np.sqrt(r @ r / (C * L - 1) / (C * L))))
+    sd = float(np.std(est))
+    assert 0.8 < np.median(se_cluster) / sd < 1.25
+    assert np.median(se_plain) / sd < 0.2

@@ -188,16 +188,7 @@ def fit(spec: Spec, b: dd.CycleBatch, starts: bool = True) -> Fit:
     final = spec.with_values(vals)
     m_all = mismatch(final, b)
     mse = _per_cycle_mse(m_all, b.mask)
-    n = int(sub.mask.sum())
-    dof = max(n - len(params), 1)
-    s2 = float(sol.fun @ sol.fun) / dof
-    # The mismatch is strongly autocorrelated within a cycle, so the sample
-    # count overstates the evidence: inflate by the samples per cycle.
-    s2 *= float(sub.mask.sum(axis=1).mean()) / 20.0
-    try:
-        cov = np.linalg.inv(sol.jac.T @ sol.jac) * s2
-    except np.linalg.LinAlgError:
-        cov = np.full((len(params), len(params)), np.inf)
+    cov = _cluster_cov(sol.jac, sol.fun, sub.mask.sum(axis=1))
     stderr, at_bound = {}, []
     for i, p in enumerate(params):
         sd = math.sqrt(max(cov[i, i], 0.0))
@@ -210,6 +201,25 @@ def fit(spec: Spec, b: dd.CycleBatch, starts: bool = True) -> Fit:
                train_rms_deg=float(np.sqrt(mse[train].mean())),
                val_rms_deg=float(np.sqrt(mse[~train].mean())),
                val_mse_per_cycle=mse[~train], stderr=stderr, at_bound=at_bound, mism=m_all)
+
+
+def _cluster_cov(jac: np.ndarray, r: np.ndarray, per_cycle: np.ndarray) -> np.ndarray:
+    """Parameter covariance, robust to the mismatch's correlation within a cycle: the
+    sandwich with each cycle one cluster, (JᵀJ)⁻¹ (Σ_c J_cᵀ r_c r_cᵀ J_c) (JᵀJ)⁻¹ × G/(G−1).
+    Samples within a revolution are far from independent, and cycles are the
+    independent unit (one estimate per cycle, as the noise floor is).  ``jac`` and
+    ``r`` are over the masked samples, cycle after cycle; ``per_cycle`` counts them."""
+    k = jac.shape[1]
+    try:
+        bread = np.linalg.inv(jac.T @ jac)
+    except np.linalg.LinAlgError:
+        return np.full((k, k), np.inf)
+    counts = per_cycle[per_cycle > 0]
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    g = np.add.reduceat(jac * r[:, None], starts, axis=0)      # one score per cycle
+    G = len(g)
+    meat = g.T @ g * (G / max(G - 1, 1))
+    return np.asarray(bread @ meat @ bread)
 
 
 def _subset(b: dd.CycleBatch, sel: np.ndarray) -> dd.CycleBatch:
