@@ -34,10 +34,11 @@ import numpy as np
 import yaml
 
 from contract import paper
+from contract.config import read_yaml
 from contract.errors import CalibrationError
 from emulator_control.config import ErgometerConfig
 from ergorig.config import RigConfig
-from ergorig.virtual_rig import PAPER_LAB, load_sim_config, read_yaml, record_simulation
+from ergorig.virtual_rig import PAPER_LAB, load_sim_config, record_simulation
 from pipeline.analysis import fit_cycle
 from pipeline.analyze import Analysis, analyze
 from pipeline.recording import read_mcap
