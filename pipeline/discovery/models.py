@@ -224,7 +224,7 @@ def simulate_angle(spec: Spec, b: CycleBatch) -> tuple[np.ndarray, np.ndarray]:
         for k in range(L):
             out[:, k] = th
             th0 = s.th1.copy()
-            fw.step(s, torque[:, k], Rk[:, k], fp, b.dt, substeps=2)
+            fw.step(s, torque[:, k], Rk[:, k], fp, b.dt, substeps=2, count=False)
             th = th + (s.th1 - th0)
         tt = np.arange(L) * b.dt
         return out, np.column_stack([np.ones(L), tt])
