@@ -68,13 +68,17 @@ def step(s: FreewheelState, T: np.ndarray, R: np.ndarray, p: FreewheelParams, dt
     # The fitters call this once per sample for every cycle at once, so each numpy
     # call here is paid some 10⁵ times per fit: what depends on the inputs only is
     # computed once per call, not once per sub-step.
-    if math.isinf(p.K_Eff):
+    rigid = math.isinf(p.K_Eff)
+    if rigid:
         a = (T - R) / ie
         holds = T - ic * a >= thr          # the contact torque, engaged
-        free1 = T * (h / ic)
-        free2 = R * (h / ir)
-        for _ in range(substeps):
-            eng = s.engaged
+        free1, free2 = T * (h / ic), R * (h / ir)
+    else:
+        K, C = p.K_Eff, p.C_Eff
+        T1, R2 = T * (h / ic), R * (h / ir)
+    for _ in range(substeps):
+        eng = s.engaged
+        if rigid:
             lock = eng & holds
             w1 = np.where(lock, s.w1 + a * h, s.w1 + free1)
             w2 = np.where(lock, w1, s.w2 - free2)
@@ -83,27 +87,17 @@ def step(s: FreewheelState, T: np.ndarray, R: np.ndarray, p: FreewheelParams, dt
                 wc = (ic * w1 + ir * w2) / ie
                 w1 = np.where(catch, wc, w1)
                 w2 = np.where(catch, wc, w2)
-            s.engaged = lock | catch
-            if count:
-                changes += int(np.count_nonzero(eng & ~holds)) + int(np.count_nonzero(catch))
-            s.th1 = s.th1 + w1 * h
-            s.w1, s.w2 = w1, w2
-        return changes
-    K, C = p.K_Eff, p.C_Eff
-    T1 = T * (h / ic)
-    R2 = R * (h / ir)
-    for _ in range(substeps):
-        eng = s.engaged
-        spring = K * s.delta + C * (s.w1 - s.w2)
-        lock = eng & (spring >= thr)
-        tx = np.where(lock, spring, 0.0)
-        w1 = s.w1 + T1 - tx * (h / ic)
-        w2 = s.w2 + tx * (h / ir) - R2
-        dw = w1 - w2
-        # While slipping the spring is unloaded; it re-engages when the crank
-        # side catches up (relative speed crosses zero upward).
-        catch = ~eng & (dw >= 0)
-        s.delta = np.where(lock, s.delta + dw * h, 0.0)
+        else:
+            spring = K * s.delta + C * (s.w1 - s.w2)
+            lock = eng & (spring >= thr)
+            tx = np.where(lock, spring, 0.0)
+            w1 = s.w1 + T1 - tx * (h / ic)
+            w2 = s.w2 + tx * (h / ir) - R2
+            dw = w1 - w2
+            # While slipping the spring is unloaded; it re-engages when the crank
+            # side catches up (relative speed crosses zero upward).
+            catch = ~eng & (dw >= 0)
+            s.delta = np.where(lock, s.delta + dw * h, 0.0)
         s.engaged = lock | catch
         if count:
             changes += int(np.count_nonzero(eng & ~lock)) + int(np.count_nonzero(catch))
