@@ -302,6 +302,8 @@ def _model_angle(rec: Recording, i0: int, i1: int, p: DriveParams) -> tuple[int,
     before sample ``i0`` to ``i1``; the resistance is taken as that span's mean torque."""
     dt = 1.0 / rec.sample_rate_hz
     a0 = max(i0 - round(PREROLL_S * rec.sample_rate_hz), 1)
+    if not np.isfinite(rec.angle[a0 - 1:a0 + 2]).all():
+        a0 = max(i0, 1)          # a gap in the angle before the group: start at it
     tq = rec.torque[a0:i1 + 1]
     ok = np.isfinite(tq)
     R = float(np.mean(tq[ok]))

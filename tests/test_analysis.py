@@ -236,6 +236,15 @@ def test_sweep_points_corrected_by_the_model_match_the_true_transfer_function():
         err[name] = np.abs(pts.H / (np.asarray(g2(1j * pts.omega, truth)) * RAD2DEG) - 1)
     assert err["corrected"].max() < 0.003
     assert err["raw"].max() > 0.01
+    # A gap in the angle where a group's model simulation would start: it starts at the
+    # group instead, and the simulated angle is still a number.
+    grp = an.sweep_groups(rec, 3)[-1]
+    angle = rec.angle.copy()
+    angle[grp[0].i0 - 2003:grp[0].i0 - 1997] = np.nan
+    holed = Recording(t=rec.t, angle=angle, torque=rec.torque, sample_rate_hz=1000.0,
+                      nominal=rec.nominal, source="virtual rig truth, with a gap")
+    _a0, th = an._model_angle(holed, grp[0].i0, grp[-1].i1, truth)
+    assert np.isfinite(th).all()
 
 
 def test_held_out_k_predicts_another_cadence_and_a_wrong_one_does_not():
