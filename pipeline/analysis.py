@@ -31,7 +31,7 @@ from contract import paper
 from contract.errors import AnalysisError
 from pipeline import cycles as cy
 from pipeline import fourier
-from pipeline.models import DriveParams, simulate_angle, simulate_lti
+from pipeline.models import DriveParams, simulate_lti, simulate_lti_angle
 from pipeline.recording import Recording
 from pipeline.transfer import RAD2DEG, g2
 
@@ -319,7 +319,7 @@ def _model_angle(rec: Recording, i0: int, i1: int, p: DriveParams) -> tuple[int,
         # Any model serves the correction; its error is second order in the model's.
         c_min = 2 * 5 / PREROLL_S * p.I_Crk * p.I_Ref / p.I_Eff
         p = replace(p, C_Eff=max(p.C_Eff, c_min))
-    return a0, simulate_angle(tq, dt, replace(p, T_Eff=R, c2=0.0), np.array(x0))
+    return a0, simulate_lti_angle(tq, dt, replace(p, T_Eff=R, c2=0.0), np.array(x0))
 
 
 def sweep_points(rec: Recording, cycles_per_point: int = 4, harmonic: int = 2,

@@ -189,14 +189,8 @@ def simulate_lti(
     -------
     (N, n) array of states.
     """
-    phi, g0, g1 = _foh(p, float(dt))
-    u = np.empty((len(torque), 2))
-    u[:, 0] = torque
-    u[:, 1] = p.T_Eff if resist is None else resist
+    phi, drive = _foh_drive(torque, dt, p, resist)
     n = phi.shape[0]
-    du = np.zeros_like(u)
-    du[:-1] = u[1:] - u[:-1]
-    drive = u @ (g0 - g1).T + (u + du) @ g1.T  # g0·u_k + g1·(u_{k+1} - u_k)
     x = np.zeros(n) if x0 is None else np.asarray(x0, dtype=float)
     out = np.empty((len(torque), n))
     out[0] = x
@@ -210,25 +204,32 @@ def simulate_lti(
     return out
 
 
-def simulate_angle(torque: FloatArray, dt: float, p: DriveParams,
-                   x0: FloatArray | None = None) -> FloatArray:
+def _foh_drive(torque: FloatArray, dt: float, p: DriveParams,
+               resist: FloatArray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Φ and the per-step input term ``d_k`` of the exact first-order-hold recurrence
+    ``x_{k+1} = Φ x_k + d_k`` (``d_k = g0·u_k + g1·(u_{k+1} − u_k)``)."""
+    phi, g0, g1 = _foh(p, float(dt))
+    u = np.empty((len(torque), 2))
+    u[:, 0] = torque
+    u[:, 1] = p.T_Eff if resist is None else resist
+    du = np.zeros_like(u)
+    du[:-1] = u[1:] - u[:-1]
+    return phi, u @ (g0 - g1).T + (u + du) @ g1.T
+
+
+def simulate_lti_angle(torque: FloatArray, dt: float, p: DriveParams,
+                       x0: FloatArray | None = None) -> FloatArray:
     """The crank angle ``simulate_lti(...)[:, 0]``, by recursive filtering.
 
-    The same exact first-order-hold recurrence, run as one IIR filter per state input
-    (``C(zI − Φ)⁻¹`` from :func:`scipy.signal.ss2tf`), so it costs C speed rather than a
-    Python loop.  Its double pole at z = 1 (the free crank) makes it drift from the loop
-    by rounding: about 1e-5 rad over 60 s, a slow trend; use it on spans of seconds.
+    The same recurrence, run as one IIR filter per state input (``C(zI − Φ)⁻¹`` from
+    :func:`scipy.signal.ss2tf`), so it costs C speed rather than a Python loop.  Its
+    double pole at z = 1 (the free crank) makes it drift from the loop by rounding:
+    about 1e-5 rad over 60 s, a slow trend; use it on spans of seconds.
     """
     from scipy import signal
 
-    phi, g0, g1 = _foh(p, float(dt))
+    phi, drive = _foh_drive(torque, dt, p)
     n = phi.shape[0]
-    u = np.empty((len(torque), 2))
-    u[:, 0] = torque
-    u[:, 1] = p.T_Eff
-    du = np.zeros_like(u)
-    du[:-1] = u[1:] - u[:-1]
-    drive = u @ (g0 - g1).T + (u + du) @ g1.T
     x = np.zeros(n) if x0 is None else np.asarray(x0, dtype=float)
     seq = np.vstack([x[None, :], drive[:-1]])   # x_0 = x0; x_{k+1} = Φ x_k + d_k
     c = np.zeros((1, n))

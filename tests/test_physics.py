@@ -10,7 +10,7 @@ import pytest
 
 from pipeline import equivalence as eq
 from pipeline import transfer as tf
-from pipeline.models import DriveParams, simulate_angle, simulate_lti, simulate_ode
+from pipeline.models import DriveParams, simulate_lti, simulate_lti_angle, simulate_ode
 
 
 @pytest.mark.parametrize("gear,rpm,I,T,W,v", [
@@ -127,7 +127,7 @@ def test_exact_lti_simulation_matches_an_ode_solver(K):
     b = simulate_ode(t, torque, p, np.array(x0))
     np.testing.assert_allclose(a[:, 0], b[:, 0], atol=2e-7)
     # The filtered form of the same recurrence: the crank angle, to rounding.
-    np.testing.assert_allclose(simulate_angle(torque, dt, p, np.array(x0)), a[:, 0], atol=1e-9)
+    np.testing.assert_allclose(simulate_lti_angle(torque, dt, p, np.array(x0)), a[:, 0], atol=1e-9)
 
 
 def test_energy_balance_of_the_rigid_model():
