@@ -68,8 +68,7 @@ SWEEP_RPM = {"road": (15, 20, 25, 30, 40, 50, 60, 75, 90, 100),
              "monark": (20, 25, 30, 40, 50, 60, 75, 90, 100, 110, 120, 130)}
 
 
-def sweep_plan(preset: str = "road", settle_s: float = 6.0, cycles: int = 8
-               ) -> list[dict[str, float]]:
+def sweep_plan(preset: str, settle_s: float = 6.0, cycles: int = 8) -> list[dict[str, float]]:
     return [{"rpm": r, "duration_s": settle_s + cycles * 60.0 / r} for r in SWEEP_RPM[preset]]
 
 
@@ -421,10 +420,9 @@ def summarise(an: dict[str, Analysis], labs: dict[str, LabValues] | None = None
             **case_statistics(a),
         })
     # Each case's single-cadence K/C, tried on the same drive's other cadence.
-    for case in cases:
-        name = case["name"]
-        other = f"{name.split('-')[0]}-{75 if name.endswith('60') else 60}"
-        case["held_out"] = {"predicts": other, **held_out(an[name], an[other])}
+    for c, case in zip(CASES, cases, strict=True):
+        other = next(o.name for o in CASES if o.preset == c.preset and o is not c)
+        case["held_out"] = {"predicts": other, **held_out(an[c.name], an[other])}
     bode: dict[str, Any] = {}
     for s in ("road", "monark"):
         if f"sweep-{s}" not in an:
