@@ -29,11 +29,17 @@ class DriveConfig(StrictModel):
     freewheel: bool = Field(False, description="one-way clutch between crank and load")
     freewheel_threshold_Nm: float = Field(0.0, ge=-5, le=5, description="contact torque at "
                                                                       "which the clutch slips")
+    backlash_deg: float = Field(0.0, ge=0, le=20, description="concealed: the chain's total "
+                                "free play at the crank, deg (a dead zone of ± half of it in "
+                                "the spring); 0 = none")
 
     @model_validator(mode="after")
     def _crk_below_total(self) -> DriveConfig:
         if self.I_Crk >= self.I_Eff:
             raise ValueError(f"I_Crk={self.I_Crk} must be below I_Eff={self.I_Eff}")
+        if self.backlash_deg and (self.K_Eff is None or self.freewheel):
+            raise ValueError(f"backlash_deg={self.backlash_deg} needs a compliant drive "
+                             "(K_Eff set) without a freewheel")
         return self
 
     @property
@@ -118,6 +124,13 @@ class SensorConfig(StrictModel):
     torque_lowpass_hz: float | None = Field(None, gt=0.5, le=500, description="concealed: a "
                                             "first-order low-pass on the torque sensor, "
                                             "cut-off Hz (null = none)")
+    clock_drift_ppm: float = Field(0.0, ge=0, le=200, description="concealed: the "
+                                   "dynamometers' clock runs fast against the encoder's by "
+                                   "this many parts per million, so the force channels' lag "
+                                   "grows by as many µs per s of recording (0 = none)")
+    force_crosstalk: float = Field(0.0, ge=-0.2, le=0.2, description="concealed: each "
+                                   "dynamometer's tangential channel also reads this "
+                                   "fraction of its normal force (0 = none)")
     encoder_eccentricity_deg: float = Field(0.0, ge=0, le=5, description="encoder mounted off "
                                             "centre: reading error amplitude at 1/rev")
     encoder_eccentricity_phase_deg: float = Field(0.0, ge=-360, le=360)

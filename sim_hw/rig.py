@@ -26,6 +26,7 @@ from scipy.signal import lfilter
 from contract.errors import ConfigError
 from daq import codec as C
 from daq.codec import Codec
+from pipeline import backlash as bl
 from pipeline import freewheel as fw
 from pipeline.crank import DEFAULT_CRANK_LENGTH, pedal_forces
 from pipeline.models import DriveParams, _foh
@@ -79,6 +80,11 @@ class VirtualRig:
             self.fw = fw.FreewheelParams(I_Crk=d.I_Crk, I_Ref=d.I_Eff - d.I_Crk,
                                          threshold_Nm=d.freewheel_threshold_Nm, K_Eff=d.K,
                                          C_Eff=d.C_Eff)
+        self.bl: bl.BacklashParams | None = None
+        if d.backlash_deg:
+            assert d.K_Eff is not None        # the config requires it
+            self.bl = bl.BacklashParams(I_Crk=d.I_Crk, I_Ref=d.I_Eff - d.I_Crk, K_Eff=d.K_Eff,
+                                        C_Eff=d.C_Eff, backlash_rad=math.radians(d.backlash_deg))
         rpm0, seg_T = plan_target(cfg.rider.plan, 0.0)
         self.T_band = seg_T if seg_T is not None else cfg.brake.T_Eff
         w0 = rpm0 * TWO_PI / 60
@@ -94,11 +100,18 @@ class VirtualRig:
         self.fws: fw.FreewheelState | None = None
         if self.fw is not None:
             self.fws = fw.FreewheelState.steady(np.array(w0), np.array(self._resist(w0)), self.fw)
+        self.bls: bl.BacklashState | None = None
+        if self.bl is not None:
+            self.bls = bl.BacklashState.steady(np.array(w0), np.array(self._resist(w0)), self.bl)
+            self.x = [float(self.bls.delta), 0.0, w0, w0]
         self.k = 0
         self._t_int0 = 0.0
         self.keep_truth = keep_truth
         self.truth = Truth()
-        self._delay: deque[np.ndarray] = deque(maxlen=64)
+        # The force channels' history, long enough for the largest lag and for an hour
+        # of clock drift.
+        self._delay: deque[np.ndarray] = deque(
+            maxlen=64 + math.ceil(cfg.sensors.clock_drift_ppm * 3.6))
         self._lp: np.ndarray | None = None      # the force channels' low-pass state
         self._red: np.ndarray | None = None     # their red noise's state
         self.brake_override: float | None = None
@@ -191,8 +204,9 @@ class VirtualRig:
         ``theta_rad`` puts the crank at that true angle first (e.g. 0 = TDC).
         The load side stays where it is; the crank settles against the
         drivetrain's stiffness (a rigid drive does not deflect)."""
-        if self.fws is not None:
-            raise ConfigError("hold: the locked-wheel mode needs a drive without freewheel")
+        if self.fws is not None or self.bls is not None:
+            raise ConfigError("hold: the locked-wheel mode needs a drive without freewheel "
+                              "or backlash")
         if self._held is None:
             th = self.x[0] if theta_rad is None else theta_rad
             lock = self.x[1] if self.n == 4 else th
@@ -280,6 +294,9 @@ class VirtualRig:
         if self.fws is not None:
             self._advance_freewheel(u0, r0)
             return
+        if self.bls is not None:
+            self._advance_backlash(u0, r0)
+            return
         x, n = self.x, self.n
         phi, g0m1, g1 = self.phi, self.g0m1, self.g1
         base = [sum(map(operator.mul, phi[i], x)) + g0m1[i][0] * u0 + g0m1[i][1] * r0
@@ -303,6 +320,16 @@ class VirtualRig:
         else:
             self.x = [th, th - float(s.delta), float(s.w1), float(s.w2)]
 
+    def _advance_backlash(self, u0: float, r0: float) -> None:
+        """Free play in the chain is nonlinear: pipeline.backlash.step, sub-stepped."""
+        s, p = self.bls, self.bl
+        assert s is not None and p is not None
+        th0 = float(s.th1)
+        bl.step(s, np.array(u0), np.array(r0), p, DT, substeps=max(8, p.substeps(DT)))
+        th = self.x[0] + float(s.th1) - th0
+        s.th1 = np.array(0.0)
+        self.x = [th, th - float(s.delta), float(s.w1), float(s.w2)]
+
     def _frames(self, k0: int, t: np.ndarray, th1: np.ndarray, forces: np.ndarray,
                 t_wall0: float | None) -> list[can.Message]:
         cfg, L, rng = self.cfg, self.L, self.rng
@@ -318,7 +345,7 @@ class VirtualRig:
         crank_deg = counts * (360.0 / s.encoder_counts)
         # A lagging torque channel: the whole dynamometer path (forces and the
         # pedal angles they are resolved with) lags the crank angle.
-        forces = self._delayed(forces)
+        forces = self._delayed(forces, t)
         if s.torque_lowpass_hz:
             # A concealed first-order filter on the torque sensor: on the crank-frame
             # force components (the pedal angles they are resolved with are not
@@ -334,6 +361,9 @@ class VirtualRig:
         fn_r, ft_r = pedal_forces(forces[:, 0] / L, forces[:, 1] / L, forces[:, 2])
         fn_l, ft_l = pedal_forces(forces[:, 3] / L, forces[:, 4] / L, forces[:, 5])
         ch = np.column_stack([fn_r, ft_r, fn_l, ft_l])
+        if s.force_crosstalk:            # a concealed normal-to-tangential crosstalk
+            ch[:, 1] += s.force_crosstalk * ch[:, 0]
+            ch[:, 3] += s.force_crosstalk * ch[:, 2]
         if s.torque_gain != 1.0:         # a concealed gain error of both dynamometers
             ch = ch * s.torque_gain
 
@@ -401,9 +431,12 @@ class VirtualRig:
         self._lp = prev
         return y
 
-    def _delayed(self, ch: np.ndarray) -> np.ndarray:
-        d = self.cfg.sensors.torque_delay_s / DT
-        if d == 0:
+    def _delayed(self, ch: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """The force channels ``torque_delay_s`` late, and later by ``clock_drift_ppm``
+        per second of recording (samples, fractional: linear interpolation)."""
+        s = self.cfg.sensors
+        d = (s.torque_delay_s + 1e-6 * s.clock_drift_ppm * t) / DT
+        if not d.any():
             return ch
         hist = np.array(self._delay) if self._delay else np.repeat(ch[:1], 0, axis=0)
         full = np.vstack([hist, ch]) if len(hist) else ch

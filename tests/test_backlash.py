@@ -1,0 +1,82 @@
+"""Drivetrain backlash: the stepper against the linear compliant model where the chain
+stays loaded, conservation of momentum through the play, and the virtual rig."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from contract.errors import ConfigError
+from ergorig.virtual_rig import load_sim_config
+from pipeline import backlash as bl
+from pipeline.models import DriveParams, simulate_lti
+from sim_hw.rig import VirtualRig
+
+P = bl.BacklashParams(I_Crk=0.06, I_Ref=5.14, K_Eff=3000.0, C_Eff=2.0,
+                      backlash_rad=math.radians(2.0))
+
+
+def _run(torque: np.ndarray, R: float, p: bl.BacklashParams, dt: float) -> tuple[np.ndarray, ...]:
+    s = bl.BacklashState.steady(np.array([2 * math.pi]), np.array([R]), p)
+    th, d, w1, w2 = (np.empty(len(torque)) for _ in range(4))
+    for k in range(len(torque)):
+        th[k], d[k], w1[k], w2[k] = s.th1[0], s.delta[0], s.w1[0], s.w2[0]
+        bl.step(s, torque[k:k + 1], np.array([R]), p, dt, substeps=16)
+    return th, d, w1, w2
+
+
+def test_a_loaded_chain_is_the_compliant_model_offset_by_half_the_play():
+    dt = 1e-3
+    t = np.arange(0, 3.0, dt)
+    torque = 20.0 * (1 + 0.6 * np.cos(4 * math.pi * t))      # never reverses
+    # The stepper holds each sample's input over the step, the linear model reads it as
+    # piecewise linear: give the stepper each step's mean, as the freewheel's test does.
+    mid = np.append(0.5 * (torque[1:] + torque[:-1]), torque[-1])
+    th, d, *_ = _run(mid, 20.0, P, dt)
+    assert d.min() > 0.5 * P.backlash_rad                   # always on the drive side
+    lin = simulate_lti(torque, dt, DriveParams(I_Crk=P.I_Crk, I_Ref=P.I_Ref, K_Eff=P.K_Eff,
+                                               C_Eff=P.C_Eff),
+                       x0=np.array([20.0 / P.K_Eff, 0.0, 2 * math.pi, 2 * math.pi]),
+                       resist=np.full(len(t), 20.0))
+    # Semi-implicit Euler against the exact discretisation: within 1e-4 rad over 3 s.
+    assert np.abs(th - (lin[:, 0] - lin[0, 0])).max() < 1e-4
+
+
+def test_a_reversing_torque_crosses_the_play_and_keeps_momentum():
+    dt = 1e-3
+    t = np.arange(0, 2.0, dt)
+    torque = 20.0 * (1 + 1.3 * np.cos(4 * math.pi * t))      # dips to −6 N·m
+    _th, d, w1, w2 = _run(torque, 0.0, P, dt)
+    h = 0.5 * P.backlash_rad
+    assert d.min() < -h < h < d.max()                       # the chain went slack, both ways
+    inside = np.abs(d) < h
+    assert 0.01 < inside.mean() < 0.5
+    # With no resistance the chain's torque is internal: the momentum changes by the
+    # crank torque's impulse alone (the input held over each step).
+    p_mom = P.I_Crk * w1 + P.I_Ref * w2
+    impulse = np.concatenate([[0.0], np.cumsum(torque[:-1]) * dt])
+    assert np.abs(p_mom - p_mom[0] - impulse).max() < 1e-9
+
+
+def test_the_virtual_rig_conceals_free_play_where_the_rider_torque_reverses():
+    cfg = load_sim_config(None, {
+        "preset": "monark", "seed": 3,
+        "drive": {"K_Eff": 3000, "C_Eff": 1.5, "I_Crk": 0.06, "backlash_deg": 2.0},
+        "rider": {"mean_torque_shape": [1.0, 1.2, 0.05], "plan": [{"rpm": 70, "duration_s": 60}]}})
+    rig = VirtualRig(cfg)
+    for _ in range(10):
+        rig.step_block(1000)
+    tr = rig.truth.arrays()
+    defl = np.degrees(tr["theta1"] - tr["theta2"])
+    assert (tr["torque"] < 0).mean() > 0.05
+    assert defl.min() < -1.0 and defl.max() > 1.0           # across the ±1° dead zone
+    assert tr["theta1"][-1] > 10 * 2 * math.pi               # and it kept pedalling
+
+
+@pytest.mark.parametrize("drive", [{"K_Eff": None, "backlash_deg": 1.0},
+                                   {"freewheel": True, "backlash_deg": 1.0}])
+def test_free_play_needs_a_chain_that_stays_engaged(drive):
+    with pytest.raises(ConfigError, match="backlash_deg"):
+        load_sim_config(None, {"drive": drive})
