@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import json
 import math
 import tempfile
@@ -27,11 +28,12 @@ from ergorig.discover import record_scenario
 from ergorig.parallel import fit_in_processes
 from pipeline.discovery import discover
 from pipeline.recording import Recording, read_mcap
-from sim_hw.concealed import LIBRARY, scenario
+from sim_hw.concealed import IMPOSSIBLE, LIBRARY, OUTSIDE, scenario
 
 TOL = {"K_Eff": ("rel", 0.15), "delay_s": ("abs", 0.002), "I_Eff": ("rel", 0.03),
        "I_Crk": ("rel", 0.30), "gain": ("rel", 0.03), "cutoff_hz": ("rel", 0.10),
-       "amplitude_Nm": ("rel", 0.15), "order": ("abs", 0.02)}
+       "amplitude_Nm": ("rel", 0.15), "order": ("abs", 0.02),
+       "backlash_deg": ("rel", 0.15)}
 
 
 def param_ok(name: str, got: float, want: float) -> bool:
@@ -81,7 +83,7 @@ def run_case(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
                     "discover_s": time.perf_counter() - t0}
         el = time.perf_counter() - t0
     named = [e["name"] for e in r["effects"]]
-    outside = effects == "outside"
+    outside = isinstance(effects, str) and effects.startswith("outside")
     params_ok = True
     # An inertia error and a torque gain are one signature (T_Eff refitted): naming either
     # is right when it is marked unidentified with the true one as its alternative, and
@@ -120,19 +122,28 @@ def main() -> None:
     ap.add_argument("--first", type=int, default=100, help="first seed")
     ap.add_argument("--json", metavar="OUT")
     ap.add_argument("--case", action="append", metavar="C",
-                    help="only this case (repeatable): an effect, two joined by '+', "
-                         "'null' or 'outside'")
+                    help="only this case (repeatable): an effect, several joined by '+', "
+                         "'null' or 'outside:NAME'")
     ap.add_argument("--seconds", type=float, default=75.0, help="recording length")
+    ap.add_argument("--set", choices=("all", "core"), default="all",
+                    help="all: null, every effect, every pair, compliance + delay + speed "
+                         "and each out-of-library fault (50 cases a seed); core: null, every "
+                         "effect, two pairs and the out-of-library faults (16)")
     ap.add_argument("--noise-Nm", type=float, help="torque noise (default: the scenario's)")
     ap.add_argument("--rate-hz", type=float, default=1000.0,
                     help="analyse every k-th sample, as a DAQ at this rate would record")
     a = ap.parse_args()
-    cases: list[tuple[str, ...] | str] = [(), *[(e,) for e in LIBRARY],
-                                         ("drivetrain_compliance", "sensor_delay"),
-                                         ("inertia_error", "speed_dependent_resistance"),
-                                         "outside"]
+    cases: list[tuple[str, ...] | str] = [
+        (), *[(e,) for e in LIBRARY],
+        *[p for p in itertools.combinations(LIBRARY, 2) if set(p) not in IMPOSSIBLE],
+        ("drivetrain_compliance", "sensor_delay", "speed_dependent_resistance"),
+        *[f"outside:{o}" for o in OUTSIDE]]
+    if a.set == "core":
+        cases = [(), *[(e,) for e in LIBRARY], ("drivetrain_compliance", "sensor_delay"),
+                 ("inertia_error", "speed_dependent_resistance"),
+                 *[f"outside:{o}" for o in OUTSIDE]]
     if a.case:
-        cases = [() if c == "null" else c if c == "outside" else tuple(c.split("+"))
+        cases = [() if c == "null" else c if c.startswith("outside") else tuple(c.split("+"))
                  for c in a.case]
     rows = []
     for seed in range(a.first, a.first + a.seeds):

@@ -27,8 +27,8 @@ def run_file(path: str, sidecar: str | None, progress: Any = None) -> Discovery:
 def run_demo(effect: str, seed: int, out_dir: Path | None, progress: Any = None
              ) -> tuple[Discovery, Scenario, Path]:
     effects: tuple[str, ...] | str = () if effect == "none" else tuple(effect.split("+"))
-    if effect == "outside":
-        effects = "outside"
+    if effect.startswith("outside"):
+        effects = effect
     sc = scenario(effects, seed)
     d = out_dir or Path(tempfile.mkdtemp(prefix="ergorig-discover-"))
     if progress:

@@ -3,8 +3,8 @@
 :func:`scenario` draws, from a seed, a simulator configuration that hides
 zero, one or two effects from the nominal model the lab would give
 (the sidecar), with a randomised rider, noise, cadence protocol and inertia.
-``outside`` conceals an effect that is not in the discovery library (an
-encoder mounted off-centre: content locked to crank angle).
+``outside:NAME`` conceals an effect that is not in the discovery library
+(:data:`OUTSIDE`); ``outside`` alone is the first of them.
 """
 
 from __future__ import annotations
@@ -19,7 +19,18 @@ from contract.errors import ConfigError
 
 LIBRARY = ("drivetrain_compliance", "freewheel_decoupling", "speed_dependent_resistance",
            "inertia_error", "sensor_delay", "torque_sensor_gain", "sensor_lowpass",
-           "periodic_load")
+           "periodic_load", "drivetrain_backlash")
+#: Effects outside the discovery library, each a real fault of a rig:
+#: - ``encoder_eccentricity``: the encoder mounted off-centre, a 1/rev error in the angle;
+#: - ``crank_locked_load``: a load locked to the crank's angle (a crank arm or chainring
+#:   that rubs once or twice a turn), which no library load (they turn with the wheel) is;
+#: - ``clock_drift``: the dynamometers' clock runs fast against the encoder's, so their
+#:   lag grows through the recording (a delay that is not a constant);
+#: - ``force_crosstalk``: each dynamometer's tangential channel reads a share of its
+#:   normal force (a torque error shaped like the push, not proportional to the torque).
+OUTSIDE = ("encoder_eccentricity", "crank_locked_load", "clock_drift", "force_crosstalk")
+#: Pairs the simulator cannot build (free play needs a chain that stays engaged).
+IMPOSSIBLE = ({"freewheel_decoupling", "drivetrain_backlash"},)
 
 
 @dataclass
@@ -44,10 +55,18 @@ def _protocol(rng: np.random.Generator, seconds: float) -> list[dict[str, float]
     return [{"rpm": float(r), "duration_s": seconds / n} for r in rpms]
 
 
+def _choppy(rider: dict[str, Any], rng: np.random.Generator) -> None:
+    """Choppy pedalling, whose crank torque turns negative near the dead centres, by a
+    rider who pushes through a crank that slows there (without the reflex the crank
+    of a freewheel can settle where the torque crosses zero and rock there)."""
+    rider["mean_torque_shape"][1] = float(rng.uniform(1.1, 1.25))
+    rider["speed_reflex_time_s"] = 0.3
+
+
 def scenario(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
              preset: str | None = None) -> Scenario:
     """A seeded random scenario hiding ``effects`` (``()`` for a null recording,
-    ``"outside"`` for an out-of-library effect)."""
+    ``"outside:NAME"`` for an out-of-library effect, :data:`OUTSIDE`)."""
     eff: tuple[str, ...] = (effects,) if isinstance(effects, str) else tuple(effects)
     rng = np.random.default_rng(seed)
     if preset is None:
@@ -96,7 +115,16 @@ def scenario(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
             drive["freewheel"] = True
             drive["I_Crk"] = truth["I_Crk"]
             nominal["I_Crk"] = truth["I_Crk"]
-            rider["mean_torque_shape"][1] = float(rng.uniform(1.1, 1.25))  # choppy pedalling
+            _choppy(rider, rng)
+        elif e == "drivetrain_backlash":
+            truth["backlash_deg"] = float(rng.uniform(0.5, 3.0))
+            drive["backlash_deg"] = truth["backlash_deg"]
+            if "drivetrain_compliance" not in eff:
+                # The lab knows its chain's stiffness; the play is what it does not know.
+                drive["K_Eff"] = float(rng.uniform(1500, 6000))
+                drive["C_Eff"] = float(rng.uniform(0.5, 4.0))
+                nominal.update(kind="compliant", K_Eff=drive["K_Eff"], C_Eff=drive["C_Eff"])
+            _choppy(rider, rng)     # play shows only where the torque reverses
         elif e == "periodic_load":
             # A load turning with the wheel: an order between crank harmonics.
             k = float(rng.integers(1, 5))
@@ -105,12 +133,22 @@ def scenario(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
                 else float(rng.uniform(0.5, 2.0))
             load = {"periodic_Nm": truth["amplitude_Nm"], "periodic_order": truth["order"],
                     "periodic_phase_deg": float(rng.uniform(-180, 180))}
-        elif e == "outside":
+        elif e in ("outside", "outside:encoder_eccentricity"):
             sensors["encoder_eccentricity_deg"] = float(rng.uniform(0.15, 0.4))
             sensors["encoder_eccentricity_phase_deg"] = float(rng.uniform(0, 360))
+        elif e == "outside:crank_locked_load":
+            load = {"periodic_Nm": float(rng.uniform(2.0, 6.0)) if preset == "road"
+                    else float(rng.uniform(0.5, 2.0)),
+                    "periodic_order": float(rng.integers(1, 3)),
+                    "periodic_phase_deg": float(rng.uniform(-180, 180))}
+        elif e == "outside:clock_drift":
+            sensors["clock_drift_ppm"] = float(rng.uniform(60, 150))
+        elif e == "outside:force_crosstalk":
+            sensors["force_crosstalk"] = float(rng.choice([-1, 1]) * rng.uniform(0.03, 0.08))
         else:
             raise ConfigError(f"unknown effect {e!r}: expected one of {', '.join(LIBRARY)}, "
-                              "two joined by '+', 'none' or 'outside'")
+                              "a combination joined by '+', 'none', 'outside' or 'outside:' "
+                              f"and one of {', '.join(OUTSIDE)}")
     # The brake is set so that the resistance at the protocol's mean cadence is T.
     c2 = drive.get("wind_c2", 0.0)
     w_mid = np.mean([p["rpm"] for p in rider["plan"]]) * 2 * np.pi / 60
@@ -121,6 +159,7 @@ def scenario(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
            "rider": rider}
     if load:
         sim["load"] = load
-    name = "+".join(eff) if eff else "null"
-    return Scenario(name=name, effects=tuple(e for e in eff if e != "outside"), truth=truth,
+    name = "+".join(eff).replace(":", "-") if eff else "null"
+    return Scenario(name=name, effects=tuple(e for e in eff if not e.startswith("outside")),
+                    truth=truth,
                     sim=sim, nominal=nominal, seconds=seconds)

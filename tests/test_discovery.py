@@ -108,10 +108,14 @@ def test_out_of_library_effect_is_reported_as_unexplained(tmp_path: Path, seed):
 
 
 def test_a_floor_above_the_mismatch_explains_nothing(tmp_path: Path):
-    """Seed 701's choppy freewheel recording: adjacent revolutions differ far more than
-    the held-out mismatch (a few coasting revolutions), so the "noise floor" was 8.2°
-    against a 1.48° mismatch, and the residual was called explained.  It is not."""
-    _sc, r = _run(("freewheel_decoupling",), 701, tmp_path)
+    """Seed 701's choppy freewheel recording by a rider without the reflex that pushes
+    through a slow dead centre: the crank stalls and rocks where the torque crosses
+    zero, so adjacent revolutions differ far more than the held-out mismatch (the
+    "noise floor" was 8.2° against a 1.48° mismatch), and the residual was called
+    explained.  It is not."""
+    sc = scenario(("freewheel_decoupling",), 701)
+    del sc.sim["rider"]["speed_reflex_time_s"]     # the rider who stalls
+    r = discover(read_mcap(record_scenario(sc, tmp_path)), fit_all=fit_in_processes()).to_dict()
     assert r["noise_floor_deg"] > 2 * r["rms_after_deg"]
     assert r["residual_explained"] is False
     assert "nothing is claimed explained" in r["unexplained"]["floor_unreliable"]

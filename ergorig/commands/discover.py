@@ -30,7 +30,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--demo", action="store_true",
                    help="make a concealed-effect recording on the virtual rig and run on it")
     p.add_argument("--demo-effect", default="drivetrain_compliance", metavar="NAME",
-                   help="with --demo: an effect, two joined by '+', 'none' or 'outside'")
+                   help="with --demo: an effect, several joined by '+', 'none', or "
+                        "'outside:' and one of encoder_eccentricity, crank_locked_load, "
+                        "clock_drift, force_crosstalk (out-of-library faults)")
     p.add_argument("--seed", type=int, default=7, help="with --demo")
     p.add_argument("--active", action="store_true",
                    help="record a baseline on a rig, discover, and where explanations stay "
