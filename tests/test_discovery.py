@@ -40,6 +40,7 @@ def test_null_recording_claims_nothing(tmp_path: Path):
     ("freewheel_decoupling", 17, "I_Crk", ("rel", 0.3)),
     ("speed_dependent_resistance", 18, "c2", ("rel", 0.3)),
     ("sensor_lowpass", 20, "cutoff_hz", ("rel", 0.1)),
+    ("drivetrain_backlash", 902, "backlash_deg", ("rel", 0.15)),
 ])
 def test_single_effect_named_with_its_parameter(tmp_path: Path, effect, seed, param, tol):
     sc, r = _run((effect,), seed, tmp_path)

@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import uniform_filter1d
 
 from contract.errors import AnalysisError
 from pipeline import cycles as cy
@@ -54,6 +55,14 @@ class CycleBatch:
         full = self.full_torque
         out = np.interp(x.ravel(), np.arange(len(full)), full).reshape(x.shape)
         return np.where(self.mask, out, 0.0)
+
+
+def reversal_share(b: CycleBatch, smooth_s: float = 0.02) -> float:
+    """The share of samples at which the measured crank torque, averaged over
+    ``smooth_s`` (so that its noise does not cross zero for it), is negative."""
+    n = max(1, round(smooth_s / b.dt))
+    sm = uniform_filter1d(b.full_torque[np.isfinite(b.full_torque)], n, mode="nearest")
+    return float((sm < 0).mean()) if len(sm) else 0.0
 
 
 def cut_angle(rec: Recording) -> float:

@@ -125,6 +125,13 @@ def describe_effect(a: dict[str, Any], b: dd.CycleBatch, noise: float) -> dict[s
         evidence = ("the mismatch is confined to the low-torque phases near TDC/BDC: a one-way "
                     f"clutch that slips below {v['threshold_Nm']:.2f} N·m with a crank-side "
                     f"inertia of {v['I_Crk']:.3f} kg·m² explains it")
+    elif name == "drivetrain_backlash":
+        params = {"backlash_deg": v["backlash_deg"], "K_Eff": f.spec.K, "C_Eff": f.spec.C}
+        evidence = (f"the crank torque reverses ({100 * dd.reversal_share(b):.0f} % of the "
+                    "samples), and where it does the crank side crosses a free play of "
+                    f"{_fmt(v['backlash_deg'], se.get('backlash_deg'), '°', 2)} in the chain "
+                    f"(a dead zone of ± half of it; stiffness {f.spec.K:.0f} N·m/rad outside "
+                    "it) on its own inertia before the load takes it up")
     elif name == "speed_dependent_resistance":
         params = {"T0": v["T0"], "c1": v["c1"], "c2": v["c2"]}
         kind = "aerodynamic (quadratic)" if v["c2"] * 40 > v["c1"] * 6 else "viscous (linear)"

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import least_squares, minimize_scalar
 
 from contract import paper
 from pipeline.discovery import data as dd
@@ -239,6 +239,11 @@ def torque_balance(b: dd.CycleBatch, I_Eff: float) -> np.ndarray:
     last = b.speed[np.arange(b.n), n - 1]
     T = b.t[np.arange(b.n), n - 1]
     return mean_t - I_Eff * (last - b.speed[:, 0]) / T
+
+
+#: Backlash is tried only on recordings whose (smoothed) crank torque is negative for
+#: at least this share of the samples.
+REVERSAL_MIN_SHARE = 0.02
 
 
 def _balance_agrees(f: Fit, b: dd.CycleBatch) -> tuple[bool, str]:
@@ -629,7 +634,6 @@ def debias_damping(f: Fit, b: dd.CycleBatch) -> Fit:
     white noise of the measured level (two draws), is subtracted before ζ is
     chosen (bias-compensated least squares); K, T_Eff and the rest stay as
     fitted."""
-    from scipy.optimize import minimize_scalar
 
     if "drivetrain_compliance" not in f.spec.effects or b.sigma_torque <= 0:
         return f
@@ -651,6 +655,14 @@ def debias_damping(f: Fit, b: dd.CycleBatch) -> Fit:
     return Fit(spec=spec, train_rms_deg=float(np.sqrt(mse[train].mean())),
                val_rms_deg=float(np.sqrt(mse[~train].mean())), val_mse_per_cycle=mse[~train],
                stderr=f.stderr, at_bound=f.at_bound, mism=m_all)
+
+
+def _candidate(e: str, spec: Spec) -> Spec:
+    """The model with candidate ``e``: free play on a rigid model comes with the spring it
+    is in (a drivetrain compliance, fitted jointly and accepted together)."""
+    if e == "drivetrain_backlash" and math.isinf(spec.K):
+        return spec.plus("drivetrain_compliance").plus(e)
+    return spec.plus(e)
 
 
 def _trial(e: str, f: Fit, current: Fit, b: dd.CycleBatch) -> dict[str, Any]:
@@ -832,12 +844,22 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
                     "order"]
             else:
                 first.remove("periodic_load")
+        for have, other in (("freewheel_decoupling", "drivetrain_backlash"),
+                            ("drivetrain_backlash", "freewheel_decoupling")):
+            if have in current.spec.effects and other in first:
+                first.remove(other)   # a chain with free play or a one-way clutch: not both
+        if "drivetrain_backlash" in first and dd.reversal_share(b) < REVERSAL_MIN_SHARE:
+            # Free play shows only where the chain's torque reverses: without a reversal
+            # the model is the compliant one, whatever the play.
+            first.remove("drivetrain_backlash")
         say(f"testing {', '.join(first)}")
-        todo = [(e, f) for e, f in zip(first, fit_all([current.spec.plus(e) for e in first], b),
-                                       strict=True)]
-
-        for e, f in todo:
-            trials.append(_trial(e, f, current, b))
+        specs = [_candidate(e, current.spec) for e in first]
+        for e, sp, f in zip(first, specs, fit_all(specs, b), strict=True):
+            tr = _trial(e, f, current, b)
+            if len(sp.effects) > len(current.spec.effects) + 1:
+                tr.update(effect="+".join(sp.effects[len(current.spec.effects):]),
+                          joint=sp.effects[len(current.spec.effects):])
+            trials.append(tr)
         delay = next((tr for tr in trials if tr["effect"] == "sensor_delay"), None)
         if "sensor_lowpass" in cand and delay is not None and delay["z"] >= 2.0:
             say("testing sensor_lowpass")
@@ -865,11 +887,15 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
             step["accepted"] = None
             break
         best = good[0]
-        rival = next((tr for tr in good[1:] if tr["gain"] >= 0.9 * best["gain"]), None)
+        # A rival is another explanation, not one of the accepted joint trial's members.
+        mine = set(best.get("joint", (best["effect"],)))
+        rival = next((tr for tr in good[1:] if tr["gain"] >= 0.9 * best["gain"]
+                      and not set(tr.get("joint", (tr["effect"],))) <= mine), None)
         step["accepted"] = best["effect"]
         current = best["fit"]
         for name in best.get("joint", (best["effect"],)):
-            cand.remove(name)
+            if name in cand:
+                cand.remove(name)
             accepted.append({"name": name, "fit": best["fit"], "z": best["z"],
                              "step_rms_deg": best["fit"].val_rms_deg,
                              "rel": best["rel"], "rival": rival["effect"] if rival else None,

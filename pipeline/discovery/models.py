@@ -15,13 +15,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pipeline import backlash as bl
 from pipeline import freewheel as fw
 from pipeline.discovery.data import CycleBatch
 from pipeline.models import DriveParams, _foh
 
 EFFECTS = ("drivetrain_compliance", "freewheel_decoupling", "speed_dependent_resistance",
            "inertia_error", "sensor_delay", "torque_sensor_gain", "sensor_lowpass",
-           "periodic_load")
+           "periodic_load", "drivetrain_backlash")
 #: ``nominal`` key: the crank order of the mismatch's strongest non-crank line, where a
 #: periodic load's order starts (discovery tries the effect only when there is one).
 LOAD_ORDER_HINT = "load_order_hint"
@@ -56,6 +57,10 @@ def effect_params(effect: str, nominal: dict[str, float]) -> list[Param]:
             starts = (*starts, k0)        # a compliant nominal: start from its stiffness too
         return [Param("K_Eff", 50.0, 2e5, log=True, start=starts),
                 Param("zeta", 0.0, 0.7, start=(0.05, 0.3))]
+    if effect == "drivetrain_backlash":
+        # Free play in the chain's spring: on a rigid model it comes with a compliance
+        # (the engine fits the two together).
+        return [Param("backlash_deg", 0.05, 10.0, log=True, start=(0.3, 1.0, 3.0))]
     if effect == "freewheel_decoupling":
         return [Param("threshold_Nm", -3.0, 5.0, start=(0.0, 1.0)),
                 Param("I_Crk", 0.02, 2.0, log=True, start=(0.1, 0.4))]
@@ -114,9 +119,13 @@ class Spec:
         return Spec(self.nominal, (*self.effects, effect), dict(self.values), self.fixed)
 
     def without(self, effect: str) -> Spec:
-        """The model without ``effect`` and without its parameters."""
-        drop = {p.name for p in effect_params(effect, self.nominal)}
-        return Spec(self.nominal, tuple(e for e in self.effects if e != effect),
+        """The model without ``effect`` and without its parameters (without the free
+        play too when ``effect`` is the spring that holds it on a rigid model)."""
+        gone = {effect}
+        if effect == "drivetrain_compliance" and math.isinf(self.nominal.get("K_Eff", math.inf)):
+            gone.add("drivetrain_backlash")
+        drop = {p.name for e in gone for p in effect_params(e, self.nominal)}
+        return Spec(self.nominal, tuple(e for e in self.effects if e not in gone),
                     {k: v for k, v in self.values.items() if k not in drop},
                     tuple(f for f in self.fixed if f not in drop))
 
@@ -228,8 +237,40 @@ def simulate_angle(spec: Spec, b: CycleBatch) -> tuple[np.ndarray, np.ndarray]:
             th = th + (s.th1 - th0)
         tt = np.arange(L) * b.dt
         return out, np.column_stack([np.ones(L), tt])
+    if "drivetrain_backlash" in spec.effects:
+        bp = bl.BacklashParams(I_Crk=Ic, I_Ref=max(I - Ic, 1e-3), K_Eff=spec.K, C_Eff=spec.C,
+                               backlash_rad=math.radians(spec.value("backlash_deg")))
+        Rk = R if R.ndim == 2 else np.broadcast_to(R[:, None], b.t.shape)
+        # The spring's state at a cycle's start is the ringing that the last reversals
+        # left, which the rigid initial-condition bases cannot remove: each cycle starts
+        # a pre-roll earlier, on the torque measured before it, long enough for a
+        # lightly damped chain's ringing from a wrong start to die away (e^-3).
+        pre = _preroll(spec, b, bp)
+        sb = bl.BacklashState.steady(b.omega.copy(), Rk[:, 0], bp, T=pre[:, 0])
+        n_sub = bp.substeps(b.dt)
+        for k in range(pre.shape[1]):
+            bl.step(sb, pre[:, k], Rk[:, 0], bp, b.dt, substeps=n_sub)
+        sb.th1 = np.zeros(b.n)
+        out = np.empty(b.t.shape)
+        for k in range(L):
+            out[:, k] = sb.th1
+            bl.step(sb, torque[:, k], Rk[:, k], bp, b.dt, substeps=n_sub)
+        tt = np.arange(L) * b.dt
+        return out, np.column_stack([np.ones(L), tt])
     p = DriveParams.from_total(I, min(Ic, 0.99 * I), K_Eff=spec.K, C_Eff=spec.C)
     return _forced_lti(p, b.dt, torque, R), _ic_bases_lti(p, b.dt, L)
+
+
+def _preroll(spec: Spec, b: CycleBatch, bp: bl.BacklashParams) -> np.ndarray:
+    """The torque the model sees (delay and gain applied) over the samples before each
+    cycle, ``(C, P)``: 3/(ζ·ω) of the chain's mode, at most a second."""
+    i_red = bp.I_Crk * bp.I_Ref / bp.I_Eff
+    w = math.sqrt(bp.K_Eff / i_red)
+    zeta = max(bp.C_Eff / (2 * math.sqrt(bp.K_Eff * i_red)), 0.01)
+    P = max(1, round(min(3.0 / (zeta * w), 1.0) / b.dt))
+    x = b.index[:, :1] - np.arange(P, 0, -1)[None, :] + spec.value("delay_s") / b.dt
+    full = b.full_torque
+    return np.interp(np.clip(x, 0, len(full) - 1), np.arange(len(full)), full) / spec.value("gain")
 
 
 def noise_response(spec: Spec, b: CycleBatch, seed: int = 0, angle: bool = True) -> np.ndarray:
