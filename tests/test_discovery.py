@@ -108,6 +108,20 @@ def test_out_of_library_effect_is_reported_as_unexplained(tmp_path: Path, seed):
         assert p["share_of_mismatch"] < 0.5 and "not named" in r["summary"]
 
 
+def test_a_delay_that_grows_through_the_recording_is_not_named(tmp_path: Path):
+    """Outside the library: the dynamometers' clock drifts against the encoder's (here
+    ~100 ppm), so their lag grows through the recording.  A constant delay takes some of
+    it; fitted on each half, it is a different delay, and nothing is named."""
+    sc, r = _run("outside:clock_drift", 920, tmp_path)
+    assert r["effects"] == [] and r["residual_explained"] is False, r["summary"]
+    d = r["unexplained"]["drifting"][0]
+    assert d["effect"] == "sensor_delay" and d["second_half"] > d["first_half"]
+    # The lag grew by the drift over the time between the halves' centres, ~37 s.
+    grown = 1e-6 * sc.sim["sensors"]["clock_drift_ppm"] * 0.5 * sc.seconds
+    assert abs((d["second_half"] - d["first_half"]) - grown) < 0.5 * grown
+    assert "is not named" in r["summary"]
+
+
 def test_a_floor_above_the_mismatch_explains_nothing(tmp_path: Path):
     """Seed 701's choppy freewheel recording by a rider without the reflex that pushes
     through a slow dead centre: the crank stalls and rocks where the torque crosses

@@ -195,6 +195,21 @@ def _partial(u: dict[str, Any]) -> str:
             "something the library does not hold.")
 
 
+def _drift(u: dict[str, Any]) -> str:
+    """Library effects whose constants drift through the recording, in words."""
+    ds = u.get("drifting") or []
+    if not ds:
+        return ""
+    said = "; ".join(
+        f"a {d['effect'].replace('_', ' ')} would fit, but its {d['param']} is "
+        f"{d['first_half']:.4g} over the recording's first half ({d['cadence_rpm'][0]:.0f} rpm) "
+        f"and {d['second_half']:.4g} over its second ({d['cadence_rpm'][1]:.0f} rpm), "
+        f"z {d['z']:.1f}" for d in ds)
+    return (f" {said[0].upper()}{said[1:]}: a constant of the drive or its sensors does not "
+            "change through a recording, so it is not named (a clock drifting, a part "
+            "warming up, or physics that changes with cadence).")
+
+
 def _where(u: dict[str, Any]) -> str:
     """Where unexplained structure lives, in words: non-crank lines first (they are
     what the noise floor would otherwise hide), then the crank orders."""
@@ -221,14 +236,14 @@ def summary_text(d: Discovery) -> str:
         u = d.unexplained or {}
         if u.get("floor_unreliable"):
             return (f"The nominal model misses {before:.3f}° rms on held-out cycles, and no "
-                    f"noise floor can be given: {u['floor_unreliable']}." + _where(u))
+                    f"noise floor can be given: {u['floor_unreliable']}." + _where(u) + _drift(u))
         if before <= 1.35 * noise and u.get("non_synchronous"):
             return (f"The nominal model matches the crank-synchronous content ({before:.3f}° rms "
                     f"on held-out cycles, noise floor {noise:.3f}°), but the recording holds "
-                    "structure that no effect in the library explains." + _where(u))
+                    "structure that no effect in the library explains." + _where(u) + _drift(u))
         return (f"The nominal model misses structure ({before:.3f}° rms against a noise floor of "
                 f"{noise:.3f}°) that no effect in the library explains." + _where(u)
-                + _partial(u))
+                + _drift(u) + _partial(u))
     parts = []
     for e in d.effects:
         maybe = "" if e.get("identified", True) else " (or its confusable alternative, below)"
@@ -243,5 +258,5 @@ def summary_text(d: Discovery) -> str:
             tail = (f"{verb} the held-out mismatch from {before:.3f}° to {after:.3f}° rms, but "
                     f"no noise floor can be given: {d.unexplained['floor_unreliable']}.")
         tail += (" Structure remains that the library does not explain." + _where(d.unexplained)
-                 + _partial(d.unexplained))
+                 + _drift(d.unexplained) + _partial(d.unexplained))
     return "The nominal model is missing " + "; ".join(parts) + ". " + tail + alt

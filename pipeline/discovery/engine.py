@@ -800,6 +800,48 @@ def _partial_fits(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch
     return current, accepted, out
 
 
+#: Parameters that are constants of a drive or its sensors: fitted on the recording's
+#: first and second halves, they must agree.
+STATIONARY = ("delay_s", "cutoff_hz", "K_Eff", "I_Eff", "gain", "backlash_deg")
+DRIFT_Z = 4.0        # halves this many combined standard errors apart ...
+DRIFT_REL = 0.25     # ... and by this share of the larger value: not a constant
+
+
+def _drifting(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
+              steps: list[dict[str, Any]]
+              ) -> tuple[Fit, list[dict[str, Any]], list[dict[str, Any]]]:
+    """Each accepted effect's constants refitted on the first and on the second half of
+    the recording (from the final model's values).  An effect whose constant differs
+    between them (:data:`DRIFT_Z` and :data:`DRIFT_REL`) is not the library's effect: a
+    delay that grows through a recording is a clock drifting, not a lag.  It is taken out
+    of the model and reported, not named."""
+    names = [n for n in STATIONARY if n in current.spec.values]
+    if not names or b.n < 24:
+        return current, accepted, []
+    first = b.k < np.median(b.k)
+    halves = [fit(current.spec, _subset(b, sel), starts=False) for sel in (first, ~first)]
+    out: list[dict[str, Any]] = []
+    for a in list(accepted):
+        own = [p.name for p in effect_params(a["name"], current.spec.nominal) if p.name in names]
+        for n in own:
+            v1, v2 = halves[0].spec.values[n], halves[1].spec.values[n]
+            se = math.hypot(halves[0].stderr.get(n, 0.0), halves[1].stderr.get(n, 0.0))
+            z = abs(v1 - v2) / se if se > 0 else math.inf
+            if z >= DRIFT_Z and abs(v1 - v2) >= DRIFT_REL * max(abs(v1), abs(v2)):
+                out.append({"effect": a["name"], "param": n, "first_half": v1,
+                            "second_half": v2, "z": z,
+                            "cadence_rpm": [float(np.median(b.cadence[first])),
+                                            float(np.median(b.cadence[~first]))]})
+                steps.append({"drifting": a["name"], "param": n, "first_half": v1,
+                              "second_half": v2, "z": z})
+                current = fit(current.spec.without(a["name"]), b)
+                accepted = [x for x in accepted if x["name"] != a["name"]]
+                break
+    for a in accepted:
+        a["fit"] = current
+    return current, accepted, out
+
+
 def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects: int = 3,
              progress: Callable[[str], None] | None = None, fit_all: FitMany = fit_serially
              ) -> Discovery:
@@ -907,6 +949,9 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
         a["fit"] = current
     current, split = _split_resistance(current, accepted, b, _floor(current, b)[0],
                                        fit_all, steps)
+    current, accepted, drifting = _drifting(current, accepted, b, steps)
+    if drifting:
+        split = [a for a in split if a["instead_of"] in {x["name"] for x in accepted}]
     noise, ns = _floor(current, b)
     # Adjacent revolutions' differences /√2 can exceed a signal's rms by √2 at most
     # (alternating revolutions), and noise makes them equal.  A floor twice the
@@ -914,7 +959,7 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
     # the floor measures them, not noise.  Then nothing is "explained".
     floor_valid = noise <= FLOOR_MAX_RATIO * current.val_rms_deg
     explained = (current.val_rms_deg <= NOISE_RATIO * noise and not ns["lines"]
-                 and floor_valid)
+                 and floor_valid and not drifting)
     partial: list[dict[str, Any]] = []
     if not explained:
         current, accepted, partial = _partial_fits(current, accepted, b, noise, steps)
@@ -944,6 +989,7 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
                                key=lambda h: -h["amplitude_deg"])[:3],
         "non_synchronous": ns["lines"],
         "partial_fits": partial,
+        "drifting": drifting,
         "by_cadence_rpm": loc_after["by_cadence_rpm"]}
     if unexplained is not None and not floor_valid:
         unexplained["floor_unreliable"] = (
