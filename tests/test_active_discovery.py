@@ -139,6 +139,24 @@ def test_compliance_and_delay_are_fitted_together(tmp_path: Path):
     assert r["residual_explained"]
 
 
+@pytest.mark.parametrize("hidden,name,param,truth", [
+    ("hidden-delay-road.yaml", "sensor_delay", "delay_s", 0.008),
+    ("hidden-damping-road.yaml", "drivetrain_compliance", "C_Eff", 8.0),
+])
+def test_a_delay_is_told_from_a_damping_below_the_transition(capsys, hidden, name, param,
+                                                             truth):
+    """Below ω_z a torque lag and a chain's damping both move the residual's phase.  On
+    the road emulator at 35–45 rpm the baseline already tells them apart, and says so:
+    the right one named, the other not, no alternative, no experiment needed."""
+    o = _cli(capsys, "--sim-config", str(HIDDEN / hidden), "--config",
+             str(HIDDEN / "rig-road-compliant.yaml"), seconds=75.0)
+    (e,) = o["effects"]
+    assert e["name"] == name and e["identified"], o["summary"]
+    assert e["params"][param] == pytest.approx(truth, rel=0.05)
+    assert o["baseline"]["alternatives"] == [] and o["experiments"] == []
+    assert o["residual_explained"]
+
+
 def test_active_refuses_what_it_cannot_run(capsys, tmp_path: Path):
     bad = tmp_path / "hidden.yaml"
     bad.write_text("sensors: {torque_gain: 9}\n", encoding="utf-8")
