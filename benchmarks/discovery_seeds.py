@@ -89,7 +89,20 @@ def run_case(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
     # is right when it is marked unidentified with the true one as its alternative, and
     # its scale is the true one.
     scale = {"inertia_error", "torque_sensor_gain"}
+    want = sorted(sc.effects)
+    both = scale <= set(sc.effects)
+    if both:
+        # Both hidden: only their product is in the data (the model sees τ/g with g·I),
+        # so one of the two, marked confusable, at the product's scale is right.
+        want = sorted([x for x in sc.effects if x not in scale] + ["scale"])
     for e in r["effects"]:
+        if both and e["name"] in scale:
+            named[named.index(e["name"])] = "scale"
+            s_got = e["params"]["I_Eff"] / sc.nominal["I_Eff"] if e["name"] == "inertia_error" \
+                else e["params"]["gain"]
+            s_true = sc.truth["gain"] * sc.truth["I_Eff"] / sc.nominal["I_Eff"]
+            params_ok &= abs(s_got - s_true) <= 0.03 * s_true and bool(e.get("confusable_with"))
+            continue
         truth_scale = next((x for x in sc.effects if x in scale), None)
         if e["name"] in scale and truth_scale and truth_scale != e["name"] \
                 and truth_scale in e.get("confusable_with", []):
@@ -107,10 +120,11 @@ def run_case(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
             # c1 and c2 trade off over a narrow cadence range: judge the curve.
             params_ok &= resistance_ok(e["params"], sc)
     correct = (not named and not r["residual_explained"]) if outside \
-        else (sorted(named) == sorted(sc.effects) and params_ok)
+        else (sorted(named) == want and params_ok)
     return {"case": sc.name, "seed": seed, "seconds": seconds, "noise_Nm": noise_Nm,
             "rate_hz": rate_hz, "named": named, "truth": sc.truth,
             "params": {e["name"]: e["params"] for e in r["effects"]},
+            "confusable": {e["name"]: e.get("confusable_with", []) for e in r["effects"]},
             "explained": r["residual_explained"], "correct": bool(correct),
             "rms_before": r["rms_before_deg"], "rms_after": r["rms_after_deg"],
             "noise_floor": r["noise_floor_deg"], "discover_s": el, "refused": None}
