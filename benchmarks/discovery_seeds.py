@@ -89,12 +89,12 @@ def run_case(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
     # is right when it is marked unidentified with the true one as its alternative, and
     # its scale is the true one.
     scale = {"inertia_error", "torque_sensor_gain"}
-    want = sorted(sc.effects)
+    expected = sorted(sc.effects)
     both = scale <= set(sc.effects)
     if both:
         # Both hidden: only their product is in the data (the model sees τ/g with g·I),
         # so one of the two, marked confusable, at the product's scale is right.
-        want = sorted([x for x in sc.effects if x not in scale] + ["scale"])
+        expected = sorted([x for x in sc.effects if x not in scale] + ["scale"])
     for e in r["effects"]:
         if both and e["name"] in scale:
             named[named.index(e["name"])] = "scale"
@@ -120,7 +120,7 @@ def run_case(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
             # c1 and c2 trade off over a narrow cadence range: judge the curve.
             params_ok &= resistance_ok(e["params"], sc)
     correct = (not named and not r["residual_explained"]) if outside \
-        else (sorted(named) == want and params_ok)
+        else (sorted(named) == expected and params_ok)
     return {"case": sc.name, "seed": seed, "seconds": seconds, "noise_Nm": noise_Nm,
             "rate_hz": rate_hz, "named": named, "truth": sc.truth,
             "params": {e["name"]: e["params"] for e in r["effects"]},
