@@ -68,6 +68,11 @@ def scenario(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
     """A seeded random scenario hiding ``effects`` (``()`` for a null recording,
     ``"outside:NAME"`` for an out-of-library effect, :data:`OUTSIDE`)."""
     eff: tuple[str, ...] = (effects,) if isinstance(effects, str) else tuple(effects)
+    for pair in IMPOSSIBLE:
+        if pair <= set(eff):
+            raise ConfigError(f"{' and '.join(sorted(pair))} cannot be concealed together: "
+                              "free play needs a chain that stays engaged, and a freewheel "
+                              "lets it go")
     rng = np.random.default_rng(seed)
     if preset is None:
         preset = "road" if ("drivetrain_compliance" in eff and rng.random() < 0.7) \

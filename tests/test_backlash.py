@@ -80,3 +80,9 @@ def test_the_virtual_rig_conceals_free_play_where_the_rider_torque_reverses():
 def test_free_play_needs_a_chain_that_stays_engaged(drive):
     with pytest.raises(ConfigError, match="backlash_deg"):
         load_sim_config(None, {"drive": drive})
+
+
+def test_a_scenario_refuses_free_play_with_a_freewheel():
+    from sim_hw.concealed import scenario
+    with pytest.raises(ConfigError, match="cannot be concealed together"):
+        scenario(("freewheel_decoupling", "drivetrain_backlash"), 1)
