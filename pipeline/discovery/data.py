@@ -51,10 +51,13 @@ class CycleBatch:
         low-passed channel is modelled on the simulated angle: ``models.mismatch``)."""
         if delay_s == 0:
             return self.torque
-        x = self.index + delay_s / self.dt
+        return np.where(self.mask, self.torque_at(self.index + delay_s / self.dt), 0.0)
+
+    def torque_at(self, x: np.ndarray) -> np.ndarray:
+        """The recording's torque at fractional sample indices ``x`` (any shape; linear
+        between samples, held beyond the ends)."""
         full = self.full_torque
-        out = np.interp(x.ravel(), np.arange(len(full)), full).reshape(x.shape)
-        return np.where(self.mask, out, 0.0)
+        return np.interp(x.ravel(), np.arange(len(full)), full).reshape(np.shape(x))
 
 
 def reversal_share(b: CycleBatch, smooth_s: float = 0.02) -> float:

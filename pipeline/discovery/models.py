@@ -269,8 +269,7 @@ def _preroll(spec: Spec, b: CycleBatch, bp: bl.BacklashParams) -> np.ndarray:
     zeta = max(bp.C_Eff / (2 * math.sqrt(bp.K_Eff * i_red)), 0.01)
     P = max(1, round(min(3.0 / (zeta * w), 1.0) / b.dt))
     x = b.index[:, :1] - np.arange(P, 0, -1)[None, :] + spec.value("delay_s") / b.dt
-    full = b.full_torque
-    return np.interp(np.clip(x, 0, len(full) - 1), np.arange(len(full)), full) / spec.value("gain")
+    return b.torque_at(x) / spec.value("gain")
 
 
 def noise_response(spec: Spec, b: CycleBatch, seed: int = 0, angle: bool = True) -> np.ndarray:
