@@ -38,7 +38,7 @@ from daq.publisher import open_session
 from ergorig.config import RigConfig
 from ergorig.session import daemon_session, free_loopback_port
 
-SIM_PACE = 3.0     # times real time, at most, for the calibration's virtual rig
+SIM_PACE = 10.0    # times real time, at most, for the calibration's virtual rig
 
 
 @contextlib.contextmanager
