@@ -18,6 +18,7 @@ import math
 import operator
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Any
 
 import can
 import numpy as np
@@ -292,10 +293,13 @@ class VirtualRig:
             if seg_T is not None:
                 self.T_band = seg_T
         if self.fws is not None:
-            self._advance_freewheel(u0, r0)
+            assert self.fw is not None
+            self._advance_nonlinear(fw.step, self.fws, self.fw, u0, r0, 8)
             return
         if self.bls is not None:
-            self._advance_backlash(u0, r0)
+            assert self.bl is not None
+            self._advance_nonlinear(bl.step, self.bls, self.bl, u0, r0,
+                                    max(8, self.bl.substeps(DT)))
             return
         x, n = self.x, self.n
         phi, g0m1, g1 = self.phi, self.g0m1, self.g1
@@ -306,29 +310,19 @@ class VirtualRig:
         r1 = self._resist(xp[n - 1], xp[1] if n == 4 else xp[0])
         self.x = [base[i] + g1[i][0] * u1 + g1[i][1] * r1 for i in range(n)]
 
-    def _advance_freewheel(self, u0: float, r0: float) -> None:
-        """The one-way clutch is nonlinear: pipeline.freewheel.step, sub-stepped."""
-        s = self.fws
-        assert s is not None and self.fw is not None
-        th0 = float(s.th1)
-        fw.step(s, np.array(u0), np.array(r0), self.fw, DT, substeps=8)
-        # Keep the linear state vector in step for truth and the rider.
-        th = self.x[0] + float(s.th1) - th0
+    def _advance_nonlinear(self, step: Any, s: Any, params: Any, u0: float, r0: float,
+                           substeps: int) -> None:
+        """A nonlinear drive (the one-way clutch, free play in the chain) steps its own
+        array-shaped state (pipeline.freewheel.step, pipeline.backlash.step), sub-stepped;
+        the linear state vector is kept in step for truth and the rider.  The state's
+        crank angle is reset after each step, so the step's own is its increment."""
+        step(s, np.array(u0), np.array(r0), params, DT, substeps=substeps)
+        th = self.x[0] + float(s.th1)
         s.th1 = np.array(0.0)
         if self.n == 2:
             self.x = [th, float(s.w2)]
         else:
             self.x = [th, th - float(s.delta), float(s.w1), float(s.w2)]
-
-    def _advance_backlash(self, u0: float, r0: float) -> None:
-        """Free play in the chain is nonlinear: pipeline.backlash.step, sub-stepped."""
-        s, p = self.bls, self.bl
-        assert s is not None and p is not None
-        th0 = float(s.th1)
-        bl.step(s, np.array(u0), np.array(r0), p, DT, substeps=max(8, p.substeps(DT)))
-        th = self.x[0] + float(s.th1) - th0
-        s.th1 = np.array(0.0)
-        self.x = [th, th - float(s.delta), float(s.w1), float(s.w2)]
 
     def _frames(self, k0: int, t: np.ndarray, th1: np.ndarray, forces: np.ndarray,
                 t_wall0: float | None) -> list[can.Message]:
