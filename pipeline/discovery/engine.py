@@ -657,14 +657,6 @@ def debias_damping(f: Fit, b: dd.CycleBatch) -> Fit:
                stderr=f.stderr, at_bound=f.at_bound, mism=m_all)
 
 
-def _candidate(e: str, spec: Spec) -> Spec:
-    """The model with candidate ``e``: free play on a rigid model comes with the spring it
-    is in (a drivetrain compliance, fitted jointly and accepted together)."""
-    if e == "drivetrain_backlash" and math.isinf(spec.K):
-        return spec.plus("drivetrain_compliance").plus(e)
-    return spec.plus(e)
-
-
 def _trial(e: str, f: Fit, current: Fit, b: dd.CycleBatch) -> dict[str, Any]:
     """A candidate's score against the current model: paired z, relative improvement,
     plausibility."""
@@ -895,7 +887,7 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
             # the model is the compliant one, whatever the play.
             first.remove("drivetrain_backlash")
         say(f"testing {', '.join(first)}")
-        specs = [_candidate(e, current.spec) for e in first]
+        specs = [current.spec.with_effect(e) for e in first]
         for e, sp, f in zip(first, specs, fit_all(specs, b), strict=True):
             tr = _trial(e, f, current, b)
             if len(sp.effects) > len(current.spec.effects) + 1:

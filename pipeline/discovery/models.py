@@ -35,6 +35,10 @@ SCALE_EFFECTS = ("inertia_error", "torque_sensor_gain")
 # where the filter's gain falls (higher harmonics, higher cadence).
 CONFUSABLE = {"inertia_error": "torque_sensor_gain", "torque_sensor_gain": "inertia_error",
               "sensor_delay": "sensor_lowpass", "sensor_lowpass": "sensor_delay"}
+#: An effect that sits in another: free play is play in a spring, so on a model
+#: without one (a rigid nominal drive, no fitted compliance) it comes with a drivetrain
+#: compliance, is fitted with it, and goes when the compliance goes.
+NEEDS = {"drivetrain_backlash": "drivetrain_compliance"}
 
 
 @dataclass(frozen=True)
@@ -118,12 +122,26 @@ class Spec:
     def plus(self, effect: str) -> Spec:
         return Spec(self.nominal, (*self.effects, effect), dict(self.values), self.fixed)
 
+    def with_effect(self, effect: str) -> Spec:
+        """The model with ``effect``, and with what it sits in (:data:`NEEDS`) when the
+        model has none."""
+        need = NEEDS.get(effect)
+        s = self.plus(need) if need is not None and not self._has(need) else self
+        return s.plus(effect)
+
+    def _has(self, need: str) -> bool:
+        # Only the spring is needed so far: a compliant nominal drive has one.
+        return need in self.effects or (need == "drivetrain_compliance"
+                                        and math.isfinite(self.nominal.get("K_Eff", math.inf)))
+
     def without(self, effect: str) -> Spec:
-        """The model without ``effect`` and without its parameters (without the free
-        play too when ``effect`` is the spring that holds it on a rigid model)."""
-        gone = {effect}
-        if effect == "drivetrain_compliance" and math.isinf(self.nominal.get("K_Eff", math.inf)):
-            gone.add("drivetrain_backlash")
+        """The model without ``effect`` and its parameters, and without any effect that
+        sat in it (:data:`NEEDS`) and is left with nothing to sit in."""
+        s = self._drop({effect})
+        orphans = {e for e in s.effects if e in NEEDS and not s._has(NEEDS[e])}
+        return s._drop(orphans) if orphans else s
+
+    def _drop(self, gone: set[str]) -> Spec:
         drop = {p.name for e in gone for p in effect_params(e, self.nominal)}
         return Spec(self.nominal, tuple(e for e in self.effects if e not in gone),
                     {k: v for k, v in self.values.items() if k not in drop},
