@@ -16,6 +16,7 @@ Every request, accepted or refused, is an event in the recording and on
 | ``estop`` | — | release the brake now (latched) |
 | ``resume`` | — | leave a latched release |
 | ``mark`` | ``{"label": "sprint 1"}`` | an operator mark in the recording |
+| ``inertia`` | ``{"I_Eff_target": 60.0}`` (0–500 kg·m²) | the servo's emulated inertia |
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ from contract.errors import ConfigError, ErgorigError
 from daq.config import ControlApiConfig
 
 log = logging.getLogger(__name__)
-COMMANDS = ("setpoint", "scenario", "estop", "resume", "mark")
+COMMANDS = ("setpoint", "scenario", "estop", "resume", "mark", "inertia")
 
 
 def _password(users_file: str, user: str) -> str:
@@ -161,6 +162,8 @@ class ControlServer:
                           reason=reply["reason"])
         ctl = self.daemon.control
         reply["control"] = ctl.status() if ctl is not None else {"enabled": False}
+        if cmd == "inertia":
+            reply["emulation"] = self.daemon.status().get("emulation", {"enabled": False})
         q.reply(q.key_expr, orjson.dumps(reply))
 
     def handle(self, cmd: str, body: dict[str, Any]) -> None:
@@ -172,6 +175,13 @@ class ControlServer:
             if not isinstance(label, str) or len(label) > 200:
                 raise ConfigError("mark: label must be a string of at most 200 characters")
             self.daemon.event("mark", label=label)
+            return
+        if cmd == "inertia":        # the servo, whether or not road-load control is on
+            _only(body, {"I_Eff_target"})
+            v = body.get("I_Eff_target")
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                raise ConfigError(f"inertia: I_Eff_target {v!r} is not a number of kg·m²")
+            self.daemon.set_inertia(float(v))
             return
         if ctl is None:
             raise ConfigError("road-load control is not enabled on this rig (control.enabled)")

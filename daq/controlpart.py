@@ -23,7 +23,7 @@ import can
 import numpy as np
 
 from contract import streams as S
-from contract.errors import ProtocolError
+from contract.errors import ConfigError, ProtocolError
 from daq import codec as C
 from daq.derive import POT_CONNECTED_V, TEffCalibration
 from daq.output import Output
@@ -63,6 +63,10 @@ class ServoControl(Protocol):
     def update(self, crank_torque: float, samples: int = 1) -> float | None: ...
 
     def status(self) -> dict[str, Any]: ...
+
+    def set_target(self, I_Eff: float) -> None:
+        """The inertia to feel from now on (raises ConfigError outside its range)."""
+        ...
 
 
 class BrakeLimits(Protocol):
@@ -195,6 +199,16 @@ class ControlPart:
         with self._lock:
             self._command(self.control.release(self._t, reason))
         self.out.event("brake_released", reason=reason, **info)
+
+    def set_inertia(self, I_Eff: float) -> None:
+        """The servo's emulated inertia from now on, and say so everywhere."""
+        if self.servo is None:
+            raise ConfigError("inertia emulation is not enabled on this rig "
+                              "(emulation.enabled)")
+        with self._lock:
+            self.servo.set_target(I_Eff)
+        log.warning("emulated inertia set to %g kg·m²", I_Eff)
+        self.out.event("emulated_inertia", I_Eff_target=I_Eff)
 
     def resume(self) -> None:
         """After an e-stop or a watchdog release: the brake back where the loop had it

@@ -280,6 +280,10 @@ class Daemon:
         """Out of an e-stop or a watchdog release (see ControlPart.resume)."""
         self.ctl.resume()
 
+    def set_inertia(self, I_Eff: float) -> None:
+        """The servo's emulated inertia (see ControlPart.set_inertia)."""
+        self.ctl.set_inertia(I_Eff)
+
     # --------------------------------------------------------------- status
     def status(self) -> dict[str, Any]:
         control, emulation = self.ctl.status()

@@ -73,11 +73,14 @@ class ControlConfig(StrictModel):
                                    "10 ms, so the release comes within 100 ms)")
 
 
+MAX_EMULATED_KGM2 = 500.0     # the largest inertia the servo is asked to emulate
+
+
 class EmulationConfig(StrictModel):
     """Inertia emulation with a servo motor on the flywheel (model following)."""
 
     enabled: bool = False
-    I_Eff_target: float = Field(paper.I_EFF_ROAD, gt=0, le=500,
+    I_Eff_target: float = Field(paper.I_EFF_ROAD, gt=0, le=MAX_EMULATED_KGM2,
                                 description="the inertia to feel, kg m^2")
     T_Eff_target: float = Field(paper.T_EFF_60RPM, ge=0, le=200, description="the virtual plant's "
                                 "resistance, N m (the physical brake should be set to it)")

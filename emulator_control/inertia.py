@@ -22,7 +22,8 @@ from __future__ import annotations
 
 import math
 
-from emulator_control.config import EmulationConfig
+from contract.errors import ConfigError
+from emulator_control.config import MAX_EMULATED_KGM2, EmulationConfig
 
 
 class ModelFollowing:
@@ -31,6 +32,16 @@ class ModelFollowing:
         self.dt = dt
         self.omega_v = math.nan      # rad/s at the crank; NaN until started
         self.samples = 0
+        self.I_target = cfg.I_Eff_target   # changed at run time by set_target
+
+    def set_target(self, I_Eff: float) -> None:
+        """Feel ``I_Eff`` from the next sample on (a known inertia change, e.g. for
+        active discovery); the virtual plant keeps its speed, so the change is
+        bumpless."""
+        if not (math.isfinite(I_Eff) and 0 < I_Eff <= MAX_EMULATED_KGM2):
+            raise ConfigError(f"inertia: I_Eff_target {I_Eff!r} outside 0–"
+                              f"{MAX_EMULATED_KGM2:g} kg·m²")
+        self.I_target = float(I_Eff)
 
     def start(self, omega: float) -> None:
         """Bumpless start at the measured crank speed (from a whole cycle's period);
@@ -45,11 +56,11 @@ class ModelFollowing:
             return None
         if math.isfinite(crank_torque):   # a missing sample holds the virtual plant's speed
             self.omega_v += (samples * self.dt * (crank_torque - self.cfg.T_Eff_target)
-                             / self.cfg.I_Eff_target)
+                             / self.I_target)
         self.samples += 1
         return self.omega_v
 
     def status(self) -> dict[str, object]:
-        return {"enabled": True, "I_Eff_target": self.cfg.I_Eff_target,
+        return {"enabled": True, "I_Eff_target": self.I_target,
                 "omega_v": None if math.isnan(self.omega_v) else self.omega_v,
                 "samples": self.samples}

@@ -52,6 +52,9 @@ def test_control_needs_an_operator_identity(tmp_path: Path, free_port: int, caps
         while request(ctl_ep, "virtual", "mark", {"label": "ready"}, "operator",
                       "op-secret").get("refused_by"):
             time.sleep(0.05)                # readiness: the control queryable answers
+        none = request(ctl_ep, "virtual", "inertia", {"I_Eff_target": 60}, "operator",
+                       "op-secret")
+        assert none["accepted"] is False and "emulation.enabled" in none["reason"]
         bad = request(ctl_ep, "virtual", "setpoint", {"T_Eff_Nm": 500}, "operator", "op-secret")
         assert bad["accepted"] is False and "outside 0–100" in bad["reason"]
         worse = request(ctl_ep, "virtual", "scenario", {"gear": "52/17", "colour": "red"},
@@ -94,6 +97,52 @@ def test_control_needs_an_operator_identity(tmp_path: Path, free_port: int, caps
                for e in ev)
     targets = [c["target_Nm"] for c in mcap_channel(Path(result["mcap"]), "/control/brake")]
     assert 15.0 in targets
+
+
+@pytest.mark.timeout(120)
+def test_the_servo_inertia_is_set_over_the_control_session(tmp_path: Path, free_port: int,
+                                                           capsys):
+    """What active discovery uses for a known added inertia on a rig with a servo: the
+    emulated I_Eff, set by an operator over the authenticated session, validated, in
+    the daemon's status and in the recording's events."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        cport = s.getsockname()[1]
+    users = tmp_path / "users.txt"
+    users.write_text("ergorig-daemon:d-secret\noperator:op-secret\n")
+    users.chmod(0o600)
+    ctl_ep = f"tcp/127.0.0.1:{cport}"
+    result: dict = {}
+    th = threading.Thread(target=lambda: result.update(run_virtual_rig(
+        9.0, tmp_path, zenoh_listen=[f"tcp/127.0.0.1:{free_port}"],
+        sim_overrides={"preset": "monark", "servo": {"enabled": True}},
+        overrides={"emulation": {"enabled": True, "I_Eff_target": 101.6},
+                   "control_api": {"enabled": True, "listen": [ctl_ep],
+                                   "users_file": str(users)}})))
+    th.start()
+    try:
+        wait_port(cport, th.is_alive)
+        while request(ctl_ep, "virtual", "mark", {"label": "ready"}, "operator",
+                      "op-secret").get("refused_by"):
+            time.sleep(0.05)                # readiness: the control queryable answers
+        for body, why in (({"I_Eff_target": 0}, "outside 0–500"),
+                          ({"I_Eff_target": 9999}, "outside 0–500"),
+                          ({"I_Eff_target": "heavy"}, "not a number"),
+                          ({"I_Eff_target": 60, "also": 1}, "unknown keys")):
+            r = request(ctl_ep, "virtual", "inertia", body, "operator", "op-secret")
+            assert r["accepted"] is False and why in r["reason"], (body, r)
+        pw = tmp_path / "pw"
+        pw.write_text("op-secret\n")
+        assert main(["control", "inertia", "110.5", "--rig", "virtual", "--connect", ctl_ep,
+                     "--user", "operator", "--password-file", str(pw), "--json"]) == 0
+        ok = json.loads(capsys.readouterr().out)
+        assert ok["accepted"] is True and ok["emulation"]["I_Eff_target"] == 110.5
+    finally:
+        th.join(timeout=60)
+    ev = mcap_channel(Path(result["mcap"]), "/events")
+    assert [e["I_Eff_target"] for e in ev if e.get("event") == "emulated_inertia"] == [110.5]
 
 
 def test_control_session_is_never_open_without_a_users_file():

@@ -6,6 +6,7 @@ import argparse
 import math
 import os
 from pathlib import Path
+from typing import Any
 
 from emulator_control.planner import ROAD_RANGES
 from ergorig.cli_util import OK, RUNTIME, USAGE, emit_json, in_range
@@ -13,30 +14,24 @@ from ergorig.cli_util import OK, RUNTIME, USAGE, emit_json, in_range
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
-        "control", help="setpoint, scenario, e-stop, resume, mark — on a running daemon",
+        "control", help="setpoint, scenario, e-stop, resume, mark, inertia — on a running daemon",
         description="Send one request to the daemon's control session (control_api in the rig "
                     "config; user/password authentication with an ACL: only operators may "
                     "control).  Exit 0 accepted, 2 refused with a reason, 3 no connection or "
                     "not allowed.  See docs/control.md.")
     p.add_argument("command", choices=["setpoint", "scenario", "estop", "resume", "mark",
+                                       "inertia",
                                        "session/start", "session/stop", "session/mark",
                                        "session/status"],
                    help="what to ask: a T_Eff setpoint, a road scenario, an e-stop, resume after "
-                        "one, a mark in the recording, or a study session's start/stop/mark/status")
+                        "one, a mark in the recording, the servo's emulated inertia, or a study "
+                        "session's start/stop/mark/status")
     p.add_argument("value", nargs="?", help="setpoint: T_Eff in N·m ('road' to follow the "
-                   "scenario); mark: the label")
+                   "scenario); mark: the label; inertia: the I_Eff to emulate, kg·m²")
     p.add_argument("--rig", required=True, metavar="ID", help="the rig's id")
     p.add_argument("--connect", default="tcp/127.0.0.1:7448", metavar="EP",
                    help="the daemon's control endpoint (control_api.listen in the rig config)")
-    p.add_argument("--user", default=os.environ.get("ERGORIG_CONTROL_USER"),
-                   help="operator user name (default: $ERGORIG_CONTROL_USER)")
-    p.add_argument("--password-file", metavar="F",
-                   help="file holding the password (or ERGORIG_CONTROL_PASSWORD)")
-    p.add_argument("--tls-ca", metavar="PEM", help="the lab CA certificate: connect over TLS "
-                   "(a tls/ endpoint) and check the daemon's certificate against it")
-    p.add_argument("--tls-cert", metavar="PEM", help="this operator's certificate, for mTLS "
-                   "(its CN is the identity the ACL checks; deploy/zenoh/README.md)")
-    p.add_argument("--tls-key", metavar="PEM", help="the private key of --tls-cert")
+    add_credentials(p)
     p.add_argument("--gear", help="scenario: road gear, chainring/cog teeth, e.g. 52/17")
     p.add_argument("--model", choices=["eq5", "eq4", "martin"], help="scenario: road model "
                    "(as for `plan road`)")
@@ -69,8 +64,43 @@ def run(args: argparse.Namespace) -> int:
         body = {k: v for k, v in (("gear", args.gear), ("model", args.model),
                                   ("grade", args.grade), ("wind_mps", args.wind))
                 if v is not None}
+    elif args.command == "inertia":
+        try:
+            body = {"I_Eff_target": float(args.value)}
+        except (TypeError, ValueError):
+            raise ConfigError(f"control inertia: {args.value!r}: give the I_Eff to emulate, "
+                              "in kg·m²") from None
     elif args.command in ("mark", "session/mark"):
         body = {"label": args.value or ""}
+    password, tls = credentials(args)
+    out = request(args.connect, args.rig, args.command, body, args.user, password, tls=tls)
+    if args.json:
+        emit_json(out)
+    else:
+        print("accepted" if out["accepted"] else f"refused: {out['reason']}")
+    if out["accepted"]:
+        return OK
+    return RUNTIME if out.get("refused_by") else USAGE
+
+
+def add_credentials(p: argparse.ArgumentParser) -> None:
+    """The operator's identity on the control session (``ergorig control``, and
+    ``discover --active`` on a lab rig)."""
+    p.add_argument("--user", default=os.environ.get("ERGORIG_CONTROL_USER"),
+                   help="operator user name (default: $ERGORIG_CONTROL_USER)")
+    p.add_argument("--password-file", metavar="F",
+                   help="file holding the password (or ERGORIG_CONTROL_PASSWORD)")
+    p.add_argument("--tls-ca", metavar="PEM", help="the lab CA certificate: connect over TLS "
+                   "(a tls/ endpoint) and check the daemon's certificate against it")
+    p.add_argument("--tls-cert", metavar="PEM", help="this operator's certificate, for mTLS "
+                   "(its CN is the identity the ACL checks; deploy/zenoh/README.md)")
+    p.add_argument("--tls-key", metavar="PEM", help="the private key of --tls-cert")
+
+
+def credentials(args: argparse.Namespace) -> tuple[str | None, Any]:
+    """The password (file or environment) and TLS files of :func:`add_credentials`."""
+    from contract.errors import ConfigError
+
     password = os.environ.get("ERGORIG_CONTROL_PASSWORD")
     if args.password_file:
         try:
@@ -85,11 +115,4 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError("--tls-cert/--tls-key need --tls-ca (the lab CA that signed the "
                               "daemon's certificate)")
         tls = TlsFiles(args.tls_ca, args.tls_cert, args.tls_key)
-    out = request(args.connect, args.rig, args.command, body, args.user, password, tls=tls)
-    if args.json:
-        emit_json(out)
-    else:
-        print("accepted" if out["accepted"] else f"refused: {out['reason']}")
-    if out["accepted"]:
-        return OK
-    return RUNTIME if out.get("refused_by") else USAGE
+    return password, tls
