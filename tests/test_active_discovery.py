@@ -164,7 +164,5 @@ def test_active_refuses_what_it_cannot_run(capsys, tmp_path: Path):
                  "--json"]) == 2
     err = json.loads(capsys.readouterr().out)["error"]
     assert str(bad) in err and "sensors.torque_gain" in err
-    assert main(["discover", "--active", "--rig", "lab3", "--json"]) == 2
-    assert "--rig virtual only" in json.loads(capsys.readouterr().out)["error"]
     assert main(["discover", "--sim-config", "x.yaml", "--json"]) == 2
     assert "goes with --active" in json.loads(capsys.readouterr().out)["error"]

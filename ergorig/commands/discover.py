@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from ergorig.cli_util import OK, emit_json, output_dir
+from ergorig.commands.control import add_credentials, credentials
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -37,7 +38,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--active", action="store_true",
                    help="record a baseline on a rig, discover, and where explanations stay "
                         "confusable run the experiment that separates them and decide on it")
-    p.add_argument("--rig", metavar="ID", help="with --active: the rig ('virtual')")
+    p.add_argument("--rig", metavar="ID", help="with --active: the rig: 'virtual', or a lab "
+                   "rig's id (then --config is its rig config, and the operator is asked to "
+                   "make each change)")
+    p.add_argument("--connect", metavar="EP", help="with --active on a lab rig: the daemon's "
+                   "Zenoh endpoint (default: the rig config's first zenoh.listen)")
+    p.add_argument("--control", metavar="EP", help="with --active on a lab rig: the daemon's "
+                   "control endpoint (control_api.listen): a known inertia is then set through "
+                   "the servo, with the operator identity below")
+    add_credentials(p)
+    p.add_argument("--cadence", metavar="RPM[,RPM]", help="with --active on a lab rig: the "
+                   "baseline's cadence, or two (half the recording each); default: the "
+                   "rider's own")
     p.add_argument("--sim-config", metavar="F", help="with --active --rig virtual: the "
                    "simulator config, the hidden truth (default: the simulator's defaults)")
     p.add_argument("--config", metavar="F", help="with --active: the rig config, whose drive "
@@ -89,20 +101,98 @@ def run(args: argparse.Namespace) -> int:
     return OK
 
 
+def _cadences(text: str | None) -> tuple[float, ...]:
+    from contract.errors import ConfigError
+
+    if not text:
+        return ()
+    try:
+        vals = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        vals = ()
+    if not 1 <= len(vals) <= 2 or not all(20.0 <= v <= 150.0 for v in vals):
+        raise ConfigError(f"--cadence {text!r}: expected one or two cadences, 20 to 150 rpm, "
+                          "joined by ','")
+    return vals
+
+
+def _stderr_ask(prompt: str) -> str:
+    """The operator's prompt on stderr (stdout is the JSON), the answer from stdin."""
+    from contract.errors import ConfigError
+
+    sys.stderr.write(prompt + " ")
+    sys.stderr.flush()
+    line = sys.stdin.readline()
+    if not line:
+        raise ConfigError("discover --active: the operator's input (stdin) closed before the "
+                          "loop finished; what was recorded is kept")
+    return line
+
+
+def _active_lab(args: argparse.Namespace, out_dir: Path | None, progress: Any
+                ) -> dict[str, Any]:
+    """The loop on a lab rig: its daemon keeps running; the operator makes each change."""
+    from contract.config import load_config
+    from contract.errors import ConfigError
+    from ergorig.active import active_loop, believed_drive
+    from ergorig.active_lab import ConsoleOperator, LabActiveRig
+    from ergorig.config import RigConfig
+
+    if args.sim_config:
+        raise ConfigError("discover --active: --sim-config is the virtual rig's hidden truth; "
+                          "a lab rig has its own")
+    if not args.config:
+        raise ConfigError(f"discover --active --rig {args.rig}: give --config, the rig's "
+                          "config (its drive is the nominal model, its zenoh.listen the "
+                          "daemon's endpoint)")
+    cfg = load_config(RigConfig, args.config, env_prefix="ERGORIG_")
+    if cfg.rig_id != args.rig:
+        raise ConfigError(f"{args.config} [rig_id]: {cfg.rig_id!r}, not the --rig "
+                          f"{args.rig!r} asked for")
+    connect = args.connect or (cfg.zenoh.listen[0] if cfg.zenoh.listen else None)
+    if not connect:
+        raise ConfigError(f"{args.config} [zenoh.listen]: empty; give --connect, the "
+                          "daemon's endpoint")
+    nominal = believed_drive(cfg)
+    def tell(m: str) -> None:
+        sys.stderr.write(m + "\n")
+
+    op = ConsoleOperator(_stderr_ask, tell)
+    control = None
+    if args.control:
+        from daq.control_api import request
+
+        password, tls = credentials(args)
+
+        def control(command: str, body: dict[str, Any]) -> dict[str, Any]:
+            return request(args.control, cfg.rig_id, command, body, args.user, password,
+                           tls=tls)
+
+    with LabActiveRig(cfg.rig_id, connect, cfg.sample_rate_hz, cfg.crank_length_m, nominal,
+                      op, progress, _cadences(args.cadence), max_seconds=args.seconds,
+                      control=control) as rig:
+        return active_loop(rig, nominal, args.seconds, out_dir, progress)
+
+
 def _active(args: argparse.Namespace, out_dir: Path | None, progress: Any) -> int:
     from contract.errors import ConfigError
     from ergorig import discover as comp
 
     if args.recording or args.demo:
         raise ConfigError("discover --active records its own baseline: give no REC or --demo")
-    if args.rig != "virtual":
-        raise ConfigError(
-            f"discover --active --rig {args.rig or '(none)'}: this version runs the loop on "
-            "--rig virtual only; on a lab rig, run the experiment that `alternatives` names "
-            "(docs/discovery.md) and discover each recording")
+    if not args.rig:
+        raise ConfigError("discover --active: give --rig virtual, or a lab rig's id with "
+                          "--config (its rig config)")
     if not 20.0 <= args.seconds <= 600.0:
         raise ConfigError(f"--seconds {args.seconds:g}: expected 20 to 600")
-    out = comp.run_active(args.sim_config, args.config, args.seconds, out_dir, progress)
+    if args.rig == "virtual":
+        for flag in ("connect", "cadence", "control"):
+            if getattr(args, flag):
+                raise ConfigError(f"discover --active: --{flag} is for a lab rig; the virtual "
+                                  "rig's rider follows --sim-config")
+        out = comp.run_active(args.sim_config, args.config, args.seconds, out_dir, progress)
+    else:
+        out = _active_lab(args, out_dir, progress)
     base = out.pop("baseline_discovery")
     if out_dir:
         from ergorig.discovery_figures import report

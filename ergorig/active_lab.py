@@ -1,0 +1,231 @@
+"""Active discovery on a lab rig: the recordings come from the running daemon's live
+stream, and the operator makes each change.
+
+Each recording starts when the operator says the change is made (the rider at the
+cadence asked for, a flywheel stage added, a known mass hung on the locked crank),
+leaves ``SETTLE_S`` for the rider to settle, and keeps the first unbroken run of
+samples long enough (no gap in the daemon's sequence numbers, no flagged sample):
+a recording the stream cut short is waited for again, never bridged.  Each is
+written as an interchange CSV with its sidecar (docs/file-formats.md), so
+``ergorig discover REC.csv`` reads it again later.
+
+The daemon keeps running as a service throughout: nothing here opens the bus.  A
+known inertia is added through the servo's emulated inertia when the rig has one
+and the loop has operator credentials (the authenticated control API's
+``inertia`` request, set back afterwards); otherwise the operator adds a flywheel
+stage.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import yaml
+
+from calibration.wizard import RigLink, aligned
+from contract.errors import LinkError
+from daq.config import ZenohConfig
+from daq.publisher import open_session
+
+SETTLE_S = 5.0          # after each change the operator confirms, before recording
+NO_DATA_S = 10.0        # no sample from the daemon this long (wall time): stop and say so
+POLL_S = 0.1
+G = 9.80665
+
+
+class Operator(Protocol):
+    """The person at the rig.  ``change`` says what the instruction asks, for an
+    operator that acts itself (the virtual operator of the tests):
+    ``{"cadence_rpm": x}``, ``{"hold_Nm": t}``, ``{"added_kgm2": dI}``, ``{"release": True}``
+    or ``{}``."""
+
+    def ready(self, instruction: str, change: dict[str, Any]) -> None:
+        """Ask for ``instruction`` and wait until it is done."""
+        ...
+
+    def tell(self, instruction: str, change: dict[str, Any]) -> None:
+        """Say ``instruction`` during a recording, without waiting."""
+        ...
+
+
+class ConsoleOperator:
+    """Instructions on the terminal; Enter when done."""
+
+    def __init__(self, ask: Callable[[str], str], say: Callable[[str], None]):
+        self.ask, self.say = ask, say
+
+    def ready(self, instruction: str, change: dict[str, Any]) -> None:
+        self.ask(f"{instruction}. Press Enter when done")
+
+    def tell(self, instruction: str, change: dict[str, Any]) -> None:
+        self.say(f"NOW: {instruction}")
+
+
+class LabActiveRig:
+    """A lab rig reached through its daemon's Zenoh endpoint ``connect``."""
+
+    def __init__(self, rig_id: str, connect: str, sample_rate_hz: float,
+                 crank_length_m: float, nominal: dict[str, Any], operator: Operator,
+                 progress: Callable[[str], None] | None = None,
+                 baseline_cadences: tuple[float, ...] = (), max_seconds: float = 600.0,
+                 control: Callable[[str, dict[str, Any]], dict[str, Any]] | None = None):
+        self.name = rig_id
+        self.fs = sample_rate_hz
+        self.crank_length_m = crank_length_m
+        self.nominal = nominal
+        self.op = operator
+        self.say = progress or (lambda s: None)
+        self.baseline_cadences = baseline_cadences
+        self.control = control
+        self._restore: float | None = None       # the servo's inertia before an experiment
+        self.session = open_session(ZenohConfig(mode="client", listen=[], connect=[connect]))
+        try:
+            self.link = RigLink(self.session, rig_id,
+                                max_samples=int((max_seconds + 2 * SETTLE_S) * sample_rate_hz))
+        except BaseException:
+            self.session.close()
+            raise
+
+    def close(self) -> None:
+        self.link.close()
+        self.session.close()
+
+    def __enter__(self) -> LabActiveRig:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- the loop's interface --------------------------------------------------------
+    def record(self, out: Path, condition: str, seconds: float,
+               exp: dict[str, Any] | None) -> Path:
+        kind = None if exp is None else exp["experiment"]
+        e = exp or {}
+        nominal = dict(self.nominal)
+        cadences: tuple[float, ...] = ()
+        undo: tuple[str, dict[str, Any]] | None = None
+        if kind is None:
+            cadences = self.baseline_cadences
+            if not cadences:
+                self.op.ready("the rider pedals steadily at their usual cadence", {})
+        elif kind == "known_added_inertia":
+            dI = float(e["added_kgm2"])
+            nominal["I_Eff"] = float(nominal["I_Eff"]) + dI
+            undo = self._add_inertia(dI)
+        elif kind == "known_static_torque":
+            held = float(e["torque_Nm"])
+            kg = held / (G * self.crank_length_m)
+            self.op.ready(f"rider off; lock the rear wheel, put the right crank horizontal "
+                          f"and forward, and hang {kg:.2f} kg from its pedal spindle "
+                          f"({held:g} N·m); keep the cranks still", {"hold_Nm": held})
+            seconds = float(e["seconds"])
+            undo = ("take the mass off, unlock the wheel; the rider back on", {"release": True})
+        elif kind == "higher_cadence":
+            cadences = (float(e["cadence_rpm"]),)
+        elif kind == "wider_cadence":
+            cadences = tuple(float(c) for c in e["cadences_rpm"])
+        else:
+            raise LinkError(f"no lab procedure for the experiment {kind!r}")
+        if cadences:
+            self.op.ready(f"the rider pedals steadily at {cadences[0]:g} rpm",
+                          {"cadence_rpm": cadences[0]})
+        try:
+            t, angle, torque = self._take(seconds, cadences)
+        finally:
+            if undo is not None:
+                self.op.ready(*undo)
+            if self._restore is not None:
+                self._control("inertia", {"I_Eff_target": self._restore})
+                self._restore = None
+        return self._write(out, condition, t, angle, torque, nominal)
+
+    def _add_inertia(self, dI: float) -> tuple[str, dict[str, Any]] | None:
+        """``dI`` more inertia at the load: through the servo's emulated inertia when the
+        rig has one and the loop may control it, else by the operator; what undoes it
+        (None when the servo is set back here)."""
+        emu = self._status().get("emulation") or {}
+        if self.control is not None and emu.get("enabled"):
+            was = float(emu["I_Eff_target"])
+            self._control("inertia", {"I_Eff_target": was + dI})
+            self.op.tell(f"the servo now emulates {was + dI:.4g} kg·m² ({dI:+.3g}); the "
+                         "rider keeps pedalling", {})
+            self._restore = was
+            return None
+        self.op.ready(f"add {dI:.3g} kg·m² of inertia at the load (a flywheel stage); the "
+                      "rider keeps pedalling", {"added_kgm2": dI})
+        return (f"take the added {dI:.3g} kg·m² off again", {"added_kgm2": -dI})
+
+    def _status(self) -> dict[str, Any]:
+        """The daemon's latest status (published once a second), waited for."""
+        t0 = time.monotonic()
+        while not self.link.status:
+            if time.monotonic() - t0 > NO_DATA_S:
+                raise LinkError(f"no status from rig {self.name!r} for {NO_DATA_S:g} s: is "
+                                "the daemon running, and is --connect its endpoint?")
+            time.sleep(POLL_S)
+        return self.link.status
+
+    def _control(self, command: str, body: dict[str, Any]) -> dict[str, Any]:
+        assert self.control is not None
+        r = self.control(command, body)
+        if not r.get("accepted"):
+            raise LinkError(f"rig {self.name!r} refused {command} {body}: {r.get('reason')}")
+        return r
+
+    # -- recording from the live stream ---------------------------------------------
+    def _take(self, seconds: float, cadences: tuple[float, ...]
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``seconds`` of clean samples from the stream, after the settling time; with
+        two cadences, the second is asked for half way."""
+        n = round(seconds * self.fs)
+        since = self.link.latest_seq() + 1 + round(SETTLE_S * self.fs)
+        self.link.forget_before(since)
+        told = len(cadences) < 2
+        last_rx, last_seq, said = time.monotonic(), -1, 0.0
+        while True:
+            t, ang, tq = _clean_run(*aligned(self.link, since))
+            if len(t) >= n:
+                return t[:n], ang[:n], tq[:n]
+            if not told and len(t) >= n // 2:
+                self.op.tell(f"the rider pedals steadily at {cadences[1]:g} rpm",
+                             {"cadence_rpm": cadences[1]})
+                told = True
+            seq = self.link.latest_seq()
+            now = time.monotonic()
+            if seq != last_seq:
+                last_rx, last_seq = now, seq
+            elif now - last_rx > NO_DATA_S:
+                raise LinkError(f"no data from rig {self.name!r} for {NO_DATA_S:g} s while "
+                                f"recording ({len(t)} of {n} samples): is the daemon running, "
+                                "and is --connect its endpoint?")
+            if now - said >= 5.0:
+                self.say(f"recording: {len(t) / self.fs:.0f} of {seconds:.0f} s")
+                said = now
+            time.sleep(POLL_S)
+
+    def _write(self, out: Path, condition: str, t: np.ndarray, angle_deg: np.ndarray,
+               torque: np.ndarray, nominal: dict[str, Any]) -> Path:
+        out.mkdir(parents=True, exist_ok=True)
+        path = out / f"{self.name}_{condition}.csv"
+        t = t - t[0]
+        np.savetxt(path, np.column_stack([t, angle_deg, torque]), delimiter=",",
+                   header="t_s,crank_angle_deg,crank_torque_Nm", comments="",
+                   fmt=("%.6f", "%.6f", "%.6f"))
+        side = {"sample_rate_hz": self.fs, "model": nominal, "condition": condition,
+                "source": f"ergorig discover --active on rig {self.name} (live stream)"}
+        path.with_suffix(".yaml").write_text(yaml.safe_dump(side, sort_keys=False),
+                                             encoding="utf-8")
+        return path
+
+
+def _clean_run(t: np.ndarray, ang: np.ndarray, tq: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The samples from the first one after the last non-finite sample (a flagged or
+    missing value restarts the run)."""
+    bad = np.flatnonzero(~(np.isfinite(t) & np.isfinite(ang) & np.isfinite(tq)))
+    k = int(bad[-1]) + 1 if len(bad) else 0
+    return t[k:], ang[k:], tq[k:]

@@ -1,0 +1,144 @@
+"""Active discovery on a lab rig: the loop reads a running daemon's live stream over
+Zenoh and asks the operator for each change.
+
+The "lab rig" here is the calibration wizard's: the simulator and the real daemon
+publishing on a loopback port, nothing shared with the loop but that endpoint.
+The operator is the only stand-in: a person would turn the brake or ask the rider
+for a cadence; the virtual operator does the same to the simulated rig."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from calibration.wizard import PlanPoint
+from contract import paper
+from ergorig.active import active_loop
+from ergorig.active_lab import LabActiveRig
+from ergorig.calibrate import virtual_rig
+from ergorig.main import main
+from pipeline.recording import read
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
+
+HIDDEN = Path(__file__).resolve().parents[1] / "deploy" / "discover"
+MONARK = {"kind": "rigid", "I_Eff": 5.2, "T_Eff": 20.7, "I_Crk": 0.06}
+
+
+class VirtualOperator:
+    """Does what it is told to the simulated rig, and keeps the instructions."""
+
+    def __init__(self, act: Any, rig: Any):
+        self.act, self.rig = act, rig
+        self.said: list[str] = []
+
+    def ready(self, instruction: str, change: dict[str, Any]) -> None:
+        self.said.append(instruction)
+        if "cadence_rpm" in change:
+            self.act(PlanPoint(cadence_rpm=change["cadence_rpm"]))
+        elif "hold_Nm" in change:
+            self.act(PlanPoint(torque_Nm=change["hold_Nm"]))
+        elif change.get("release"):
+            self.rig.release()
+        elif change:
+            raise AssertionError(f"the virtual rig cannot do {change}")
+
+    tell = ready
+
+
+def test_c1_is_told_from_c2_on_a_lab_rig_through_its_live_stream(tmp_path: Path):
+    """The baseline at 65 and 75 rpm cannot tell a viscous from an aerodynamic
+    resistance; the loop asks the operator for the wider cadences it designed, records
+    them from the daemon's stream, and decides; each recording reads again from its
+    CSV and sidecar."""
+    with virtual_rig(str(HIDDEN / "hidden-viscous-c1.yaml"), "lab1", tmp_path / "rig", "pot"
+                     ) as (ep, act, rig, gate):
+        op = VirtualOperator(act, rig)
+        with LabActiveRig("lab1", ep, 1000.0, paper.CRANK_LENGTH_M, MONARK, op,
+                          baseline_cadences=(65.0, 75.0), max_seconds=75.0) as lab:
+            gate[0] = lab.link.latest_seq
+            out = active_loop(lab, MONARK, 75.0, tmp_path / "out")
+    assert out["rig"] == "lab1"
+    (x,) = out["experiments"]
+    assert x["experiment"] == "wider_cadence"
+    lo, hi = x["cadences_rpm"]
+    assert [s for s in op.said if "rpm" in s] == [
+        "the rider pedals steadily at 65 rpm", "the rider pedals steadily at 75 rpm",
+        f"the rider pedals steadily at {lo:g} rpm", f"the rider pedals steadily at {hi:g} rpm"]
+    assert x["decided"] is not None and "viscous" in x["decided"], out["summary"]
+    (e,) = out["effects"]
+    assert e["identified"] and "viscous" in e["variant"]
+    assert e["params"]["c1"] == pytest.approx(0.6, rel=0.05)
+    # The experiment's recording: the cadences asked for, read back from its files.
+    rec = read(x["recording"])
+    assert rec.duration_s == pytest.approx(75.0, abs=0.01)
+    rpm = 60.0 * (rec.angle[-1] - rec.angle[0]) / (2 * math.pi) / rec.duration_s
+    assert lo < rpm < hi
+    assert rec.nominal.I_Eff == 5.2
+
+
+def test_a_lab_rig_needs_its_config_and_a_daemon(tmp_path: Path, capsys):
+    cfg = tmp_path / "rig.yaml"
+    cfg.write_text("rig_id: lab2\nzenoh: {listen: ['tcp/127.0.0.1:9']}\n", encoding="utf-8")
+    assert main(["discover", "--active", "--rig", "lab3", "--json"]) == 2
+    assert "give --config" in json.loads(capsys.readouterr().out)["error"]
+    assert main(["discover", "--active", "--rig", "lab3", "--config", str(cfg), "--json"]) == 2
+    err = json.loads(capsys.readouterr().out)["error"]
+    assert str(cfg) in err and "rig_id" in err and "'lab2'" in err
+    assert main(["discover", "--active", "--rig", "virtual", "--cadence", "60",
+                 "--json"]) == 2
+    assert "for a lab rig" in json.loads(capsys.readouterr().out)["error"]
+    assert main(["discover", "--active", "--rig", "lab2", "--config", str(cfg), "--cadence",
+                 "60,999", "--json"]) == 2
+    assert "20 to 150 rpm" in json.loads(capsys.readouterr().out)["error"]
+
+
+@pytest.mark.timeout(200)
+def test_a_known_inertia_is_added_through_the_servo_and_taken_off_again(
+        tmp_path: Path, free_port: int):
+    """On a rig whose servo emulates its inertia, the loop adds the experiment's known
+    inertia over the authenticated control session, records, and sets it back; the
+    recording's nominal model carries the added inertia."""
+    import socket
+    import threading
+
+    from daq.control_api import request
+    from ergorig.virtual_rig import run_virtual_rig
+    from tests.helpers import mcap_channel, wait_port
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        cport = s.getsockname()[1]
+    users = tmp_path / "users.txt"
+    users.write_text("ergorig-daemon:d-secret\noperator:op-secret\n")
+    users.chmod(0o600)
+    ctl_ep, data_ep = f"tcp/127.0.0.1:{cport}", f"tcp/127.0.0.1:{free_port}"
+    result: dict = {}
+    th = threading.Thread(target=lambda: result.update(run_virtual_rig(
+        20.0, tmp_path / "rig", zenoh_listen=[data_ep],
+        sim_overrides={"preset": "monark", "servo": {"enabled": True}},
+        overrides={"emulation": {"enabled": True, "I_Eff_target": 5.2},
+                   "control_api": {"enabled": True, "listen": [ctl_ep],
+                                   "users_file": str(users)}})))
+    th.start()
+    try:
+        wait_port(cport, th.is_alive)
+        op = VirtualOperator(None, None)
+        with LabActiveRig("virtual", data_ep, 1000.0, paper.CRANK_LENGTH_M, MONARK, op,
+                          control=lambda c, b: request(ctl_ep, "virtual", c, b, "operator",
+                                                       "op-secret")) as lab:
+            path = lab.record(tmp_path / "exp", "known_added_inertia", 3.0,
+                              {"experiment": "known_added_inertia", "added_kgm2": 0.4})
+    finally:
+        th.join(timeout=60)
+    assert any("servo now emulates 5.6 kg·m²" in s for s in op.said), op.said
+    rec = read(path)
+    assert rec.nominal.I_Eff == pytest.approx(5.6)
+    assert rec.duration_s == pytest.approx(3.0, abs=0.01)
+    ev = mcap_channel(Path(result["mcap"]), "/events")
+    assert [e["I_Eff_target"] for e in ev if e.get("event") == "emulated_inertia"] == [
+        pytest.approx(5.6), 5.2]
