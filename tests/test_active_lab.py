@@ -81,9 +81,10 @@ def test_c1_is_told_from_c2_on_a_lab_rig_through_its_live_stream(tmp_path: Path)
     assert rec.nominal.I_Eff == 5.2
 
 
-def test_a_lab_rig_needs_its_config_and_a_daemon(tmp_path: Path, capsys):
+def test_a_lab_rig_needs_its_config_and_a_daemon(tmp_path: Path, capsys, free_port: int):
     cfg = tmp_path / "rig.yaml"
-    cfg.write_text("rig_id: lab2\nzenoh: {listen: ['tcp/127.0.0.1:9']}\n", encoding="utf-8")
+    cfg.write_text(f"rig_id: lab2\nzenoh: {{listen: ['tcp/127.0.0.1:{free_port}']}}\n",
+                   encoding="utf-8")
     assert main(["discover", "--active", "--rig", "lab3", "--json"]) == 2
     assert "give --config" in json.loads(capsys.readouterr().out)["error"]
     assert main(["discover", "--active", "--rig", "lab3", "--config", str(cfg), "--json"]) == 2
@@ -95,6 +96,9 @@ def test_a_lab_rig_needs_its_config_and_a_daemon(tmp_path: Path, capsys):
     assert main(["discover", "--active", "--rig", "lab2", "--config", str(cfg), "--cadence",
                  "60,999", "--json"]) == 2
     assert "20 to 150 rpm" in json.loads(capsys.readouterr().out)["error"]
+    # Nothing listens there: the loop says so before asking the operator anything.
+    assert main(["discover", "--active", "--rig", "lab2", "--config", str(cfg), "--json"]) == 3
+    assert "cannot reach Zenoh endpoint" in json.loads(capsys.readouterr().out)["error"]
 
 
 @pytest.mark.timeout(200)
