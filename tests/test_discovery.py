@@ -122,6 +122,21 @@ def test_a_delay_that_grows_through_the_recording_is_not_named(tmp_path: Path):
     assert "is not named" in r["summary"]
 
 
+def test_a_cutoff_that_follows_the_cadence_is_not_named(tmp_path: Path):
+    """Outside the library: each dynamometer's tangential channel reads 3–8 % of its
+    normal force, a torque error shaped like the push and so locked to the crank angle.
+    On seed 930 a 46 Hz low-pass fitted it to the noise floor and was called explained;
+    refitted on four consecutive blocks at 65–85 rpm its cut-off follows the cadence
+    (a time constant would not), so nothing is named."""
+    _sc, r = _run("outside:force_crosstalk", 930, tmp_path)
+    assert r["effects"] == [] and r["residual_explained"] is False, r["summary"]
+    d = r["unexplained"]["drifting"][0]
+    assert d["effect"] == "sensor_lowpass" and d["against"] == "cadence"
+    assert 0.7 < d["slope"] < 1.5          # an angle-locked error: cut-off ∝ cadence
+    assert r["unexplained"]["locked_to"] == "crank angle"
+    assert "scales as cadence^" in r["summary"]
+
+
 def test_a_floor_above_the_mismatch_explains_nothing(tmp_path: Path):
     """Seed 701's choppy freewheel recording by a rider without the reflex that pushes
     through a slow dead centre: the crank stalls and rocks where the torque crosses

@@ -183,12 +183,18 @@ def describe_effect(a: dict[str, Any], b: dd.CycleBatch, noise: float) -> dict[s
     return out
 
 
+def _a(effect: str) -> str:
+    """The effect's name in words, with its article."""
+    name = effect.replace("_", " ")
+    return f"{'an' if name[0] in 'aeiou' else 'a'} {name}"
+
+
 def _partial(u: dict[str, Any]) -> str:
     """Library effects that would take a part of the unexplained mismatch, in words."""
     ps = u.get("partial_fits") or []
     if not ps:
         return ""
-    said = "; ".join(f"a {p['effect'].replace('_', ' ')} ("
+    said = "; ".join(f"{_a(p['effect'])} ("
                      + ", ".join(f"{k} {v:.4g}" for k, v in p["params"].items())
                      + f") would take {100 * p['share_of_mismatch']:.0f} % of it" for p in ps)
     return (f" Fitted to it, {said}: less than is left, so not named — it fits a part of "
@@ -200,14 +206,24 @@ def _drift(u: dict[str, Any]) -> str:
     ds = u.get("drifting") or []
     if not ds:
         return ""
-    said = "; ".join(
-        f"a {d['effect'].replace('_', ' ')} would fit, but its {d['param']} is "
-        f"{d['first_half']:.4g} over the recording's first half ({d['cadence_rpm'][0]:.0f} rpm) "
-        f"and {d['second_half']:.4g} over its second ({d['cadence_rpm'][1]:.0f} rpm), "
-        f"z {d['z']:.1f}" for d in ds)
+    said = "; ".join(_one_drift(d) for d in ds)
     return (f" {said[0].upper()}{said[1:]}: a constant of the drive or its sensors does not "
-            "change through a recording, so it is not named (a clock drifting, a part "
-            "warming up, or physics that changes with cadence).")
+            "change through a recording or with cadence, so it is not named (a clock "
+            "drifting, a part warming up, or a mismatch locked to the crank angle, such as "
+            "a crosstalk between force channels or an eccentric encoder, which a delay or "
+            "a low-pass mimics at one cadence).")
+
+
+def _one_drift(d: dict[str, Any]) -> str:
+    head = f"{_a(d['effect'])} would fit, but its {d['param']} is "
+    if d.get("against") == "cadence":
+        vals = ", ".join(f"{v:.4g}" for v in d["values"])
+        cads = ", ".join(f"{c:.0f}" for c in d["cadence_rpm"])
+        return (f"{head}{vals} at {cads} rpm (it scales as cadence^{d['slope']:.2f} ± "
+                f"{d['slope_se']:.2f})")
+    return (f"{head}{d['first_half']:.4g} over the recording's first half "
+            f"({d['cadence_rpm'][0]:.0f} rpm) and {d['second_half']:.4g} over its second "
+            f"({d['cadence_rpm'][1]:.0f} rpm), z {d['z']:.1f}")
 
 
 def _where(u: dict[str, Any]) -> str:

@@ -793,25 +793,75 @@ def _partial_fits(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch
 
 
 #: Parameters that are constants of a drive or its sensors: fitted on the recording's
-#: first and second halves, they must agree.
+#: first and second halves, they must agree, and fitted at each of its cadences they
+#: must not scale with the cadence.
 STATIONARY = ("delay_s", "cutoff_hz", "K_Eff", "I_Eff", "gain", "backlash_deg")
 DRIFT_Z = 4.0        # halves this many combined standard errors apart ...
 DRIFT_REL = 0.25     # ... and by this share of the larger value: not a constant
+CADENCE_BINS = 4     # consecutive blocks of the recording the constants are refitted on
+MIN_CADENCE_SPAN = 1.15   # their median cadences span at least this ratio, or no test
+#: |d log(constant) / d log(cadence)| at least this (and DRIFT_Z standard errors from 0):
+#: the "constant" follows the operating point.  A mismatch locked to the crank angle
+#: fits as a delay ∝ 1/cadence (slope −1) or a low-pass cut-off ∝ cadence (+1); a real
+#: time constant has slope 0.  Half way is the line.
+SCALING_MIN = 0.5
+
+
+def cadence_scaling(spec: Spec, names: list[str], b: dd.CycleBatch
+                    ) -> dict[str, dict[str, Any]]:
+    """Each constant in ``names`` refitted on each of :data:`CADENCE_BINS` consecutive
+    blocks of the recording (from ``spec``'s values), and its log-log slope against
+    the blocks' median cadences, with a standard error widened by the blocks' scatter
+    about the line (the fits' own errors are too small when neighbouring cycles share
+    structure).  Consecutive blocks keep a protocol's plateaus together; cadence
+    quartiles would mix the transitions between plateaus into one bin.  Empty when the
+    blocks' cadences span less than :data:`MIN_CADENCE_SPAN`."""
+    if not names or b.n < 6 * CADENCE_BINS:
+        return {}
+    edges = np.quantile(b.k, np.linspace(0.0, 1.0, CADENCE_BINS + 1))
+    idx = np.clip(np.searchsorted(edges, b.k, side="right") - 1, 0, CADENCE_BINS - 1)
+    bins = [idx == j for j in range(CADENCE_BINS)]
+    if min(int(s.sum()) for s in bins) < 6:
+        return {}
+    cad = np.array([float(np.median(b.cadence[s])) for s in bins])
+    if cad.max() / cad.min() < MIN_CADENCE_SPAN:
+        return {}
+    fits = [fit(spec, _subset(b, s), starts=False) for s in bins]
+    out: dict[str, dict[str, Any]] = {}
+    x = np.log(cad)
+    for n in names:
+        v = np.array([f.spec.values[n] for f in fits])
+        se = np.array([f.stderr.get(n, math.nan) for f in fits])
+        if not (np.all(v > 0) and np.all(np.isfinite(se)) and np.all(se > 0)):
+            continue
+        y, w = np.log(v), (v / se) ** 2
+        xm, ym = np.average(x, weights=w), np.average(y, weights=w)
+        sxx = float((w * (x - xm) ** 2).sum())
+        slope = float((w * (x - xm) * (y - ym)).sum() / sxx)
+        chi2 = float((w * (y - ym - slope * (x - xm)) ** 2).sum())
+        se_slope = math.sqrt(max(1.0, chi2 / (CADENCE_BINS - 2)) / sxx)
+        out[n] = {"slope": slope, "slope_se": se_slope, "values": v.tolist(),
+                  "cadence_rpm": cad.tolist()}
+    return out
 
 
 def _drifting(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
               steps: list[dict[str, Any]]
               ) -> tuple[Fit, list[dict[str, Any]], list[dict[str, Any]]]:
     """Each accepted effect's constants refitted on the first and on the second half of
-    the recording (from the final model's values).  An effect whose constant differs
-    between them (:data:`DRIFT_Z` and :data:`DRIFT_REL`) is not the library's effect: a
-    delay that grows through a recording is a clock drifting, not a lag.  It is taken out
-    of the model and reported, not named."""
+    the recording, and on four consecutive blocks against their cadences (from the
+    final model's values).  An
+    effect whose constant differs between the halves (:data:`DRIFT_Z` and
+    :data:`DRIFT_REL`), or scales with cadence (:data:`SCALING_MIN`), is not the
+    library's effect: a delay that grows through a recording is a clock drifting, and
+    a low-pass whose cut-off follows the cadence is a mismatch locked to the crank
+    angle.  It is taken out of the model and reported, not named."""
     names = [n for n in STATIONARY if n in current.spec.values]
     if not names or b.n < 24:
         return current, accepted, []
     first = b.k < np.median(b.k)
     halves = [fit(current.spec, _subset(b, sel), starts=False) for sel in (first, ~first)]
+    scaling = cadence_scaling(current.spec, names, b)
     out: list[dict[str, Any]] = []
     for a in list(accepted):
         own = [p.name for p in effect_params(a["name"], current.spec.nominal) if p.name in names]
@@ -819,16 +869,25 @@ def _drifting(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
             v1, v2 = halves[0].spec.values[n], halves[1].spec.values[n]
             se = math.hypot(halves[0].stderr.get(n, 0.0), halves[1].stderr.get(n, 0.0))
             z = abs(v1 - v2) / se if se > 0 else math.inf
+            sc = scaling.get(n)
+            row: dict[str, Any] | None = None
             if z >= DRIFT_Z and abs(v1 - v2) >= DRIFT_REL * max(abs(v1), abs(v2)):
-                out.append({"effect": a["name"], "param": n, "first_half": v1,
-                            "second_half": v2, "z": z,
-                            "cadence_rpm": [float(np.median(b.cadence[first])),
-                                            float(np.median(b.cadence[~first]))]})
-                steps.append({"drifting": a["name"], "param": n, "first_half": v1,
-                              "second_half": v2, "z": z})
-                current = fit(current.spec.without(a["name"]), b)
-                accepted = [x for x in accepted if x["name"] != a["name"]]
-                break
+                row = {"effect": a["name"], "param": n, "against": "time", "first_half": v1,
+                       "second_half": v2, "z": z,
+                       "cadence_rpm": [float(np.median(b.cadence[first])),
+                                       float(np.median(b.cadence[~first]))]}
+            elif sc is not None and abs(sc["slope"]) >= SCALING_MIN \
+                    and abs(sc["slope"]) >= DRIFT_Z * sc["slope_se"]:
+                row = {"effect": a["name"], "param": n, "against": "cadence",
+                       "z": abs(sc["slope"]) / sc["slope_se"], **sc}
+            if row is None:
+                continue
+            out.append(row)
+            steps.append({"drifting": a["name"],
+                          **{k: v for k, v in row.items() if k != "effect"}})
+            current = fit(current.spec.without(a["name"]), b)
+            accepted = [x for x in accepted if x["name"] != a["name"]]
+            break
     for a in accepted:
         a["fit"] = current
     return current, accepted, out
