@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -81,6 +83,40 @@ def wait_port(port: int, alive: Any = lambda: True) -> None:
             if s.connect_ex(("127.0.0.1", port)) == 0:
                 return
         time.sleep(0.05)
+
+
+@contextlib.contextmanager
+def servo_rig(tmp_path: Path, seconds: float, data_port: int, I_Eff_target: float
+              ) -> Iterator[tuple[str, dict[str, Any]]]:
+    """The Monark-like virtual rig with its flywheel servo emulating ``I_Eff_target``,
+    publishing on ``data_port`` and answering an ``operator`` (password
+    ``op-secret``) on an authenticated control session.  Yields the control endpoint,
+    once it listens, and the run's summary (filled when it ends, on leaving)."""
+    import socket
+    import threading
+
+    from ergorig.virtual_rig import run_virtual_rig
+
+    with socket.socket() as so:
+        so.bind(("127.0.0.1", 0))
+        cport = so.getsockname()[1]
+    users = tmp_path / "users.txt"
+    users.write_text("ergorig-daemon:d-secret\noperator:op-secret\n")
+    users.chmod(0o600)
+    ctl_ep = f"tcp/127.0.0.1:{cport}"
+    result: dict[str, Any] = {}
+    th = threading.Thread(target=lambda: result.update(run_virtual_rig(
+        seconds, tmp_path / "rig", zenoh_listen=[f"tcp/127.0.0.1:{data_port}"],
+        sim_overrides={"preset": "monark", "servo": {"enabled": True}},
+        overrides={"emulation": {"enabled": True, "I_Eff_target": I_Eff_target},
+                   "control_api": {"enabled": True, "listen": [ctl_ep],
+                                   "users_file": str(users)}})))
+    th.start()
+    try:
+        wait_port(cport, th.is_alive)     # readiness: the control session listens
+        yield ctl_ep, result
+    finally:
+        th.join(timeout=60)
 
 
 class Processes:

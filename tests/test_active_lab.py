@@ -107,38 +107,18 @@ def test_a_known_inertia_is_added_through_the_servo_and_taken_off_again(
     """On a rig whose servo emulates its inertia, the loop adds the experiment's known
     inertia over the authenticated control session, records, and sets it back; the
     recording's nominal model carries the added inertia."""
-    import socket
-    import threading
-
     from daq.control_api import request
-    from ergorig.virtual_rig import run_virtual_rig
-    from tests.helpers import mcap_channel, wait_port
+    from tests.helpers import mcap_channel, servo_rig
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        cport = s.getsockname()[1]
-    users = tmp_path / "users.txt"
-    users.write_text("ergorig-daemon:d-secret\noperator:op-secret\n")
-    users.chmod(0o600)
-    ctl_ep, data_ep = f"tcp/127.0.0.1:{cport}", f"tcp/127.0.0.1:{free_port}"
-    result: dict = {}
-    th = threading.Thread(target=lambda: result.update(run_virtual_rig(
-        20.0, tmp_path / "rig", zenoh_listen=[data_ep],
-        sim_overrides={"preset": "monark", "servo": {"enabled": True}},
-        overrides={"emulation": {"enabled": True, "I_Eff_target": 5.2},
-                   "control_api": {"enabled": True, "listen": [ctl_ep],
-                                   "users_file": str(users)}})))
-    th.start()
-    try:
-        wait_port(cport, th.is_alive)
-        op = VirtualOperator(None, None)
-        with LabActiveRig("virtual", data_ep, 1000.0, paper.CRANK_LENGTH_M, MONARK, op,
-                          control=lambda c, b: request(ctl_ep, "virtual", c, b, "operator",
-                                                       "op-secret")) as lab:
+    op = VirtualOperator(None, None)
+    with servo_rig(tmp_path, 20.0, free_port, 5.2) as (ctl_ep, result):
+        def control(command: str, body: dict) -> dict:
+            return request(ctl_ep, "virtual", command, body, "operator", "op-secret")
+
+        with LabActiveRig("virtual", f"tcp/127.0.0.1:{free_port}", 1000.0,
+                          paper.CRANK_LENGTH_M, MONARK, op, control=control) as lab:
             path = lab.record(tmp_path / "exp", "known_added_inertia", 3.0,
                               {"experiment": "known_added_inertia", "added_kgm2": 0.4})
-    finally:
-        th.join(timeout=60)
     assert any("servo now emulates 5.6 kg·m²" in s for s in op.said), op.said
     rec = read(path)
     assert rec.nominal.I_Eff == pytest.approx(5.6)

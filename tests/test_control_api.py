@@ -17,7 +17,7 @@ from daq.control_api import request
 from daq.publisher import zenoh_config
 from ergorig.main import main
 from ergorig.virtual_rig import run_virtual_rig
-from tests.helpers import client_when_listening, mcap_channel, wait_port
+from tests.helpers import client_when_listening, mcap_channel, servo_rig, wait_port
 
 
 @pytest.mark.timeout(120)
@@ -105,25 +105,7 @@ def test_the_servo_inertia_is_set_over_the_control_session(tmp_path: Path, free_
     """What active discovery uses for a known added inertia on a rig with a servo: the
     emulated I_Eff, set by an operator over the authenticated session, validated, in
     the daemon's status and in the recording's events."""
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        cport = s.getsockname()[1]
-    users = tmp_path / "users.txt"
-    users.write_text("ergorig-daemon:d-secret\noperator:op-secret\n")
-    users.chmod(0o600)
-    ctl_ep = f"tcp/127.0.0.1:{cport}"
-    result: dict = {}
-    th = threading.Thread(target=lambda: result.update(run_virtual_rig(
-        9.0, tmp_path, zenoh_listen=[f"tcp/127.0.0.1:{free_port}"],
-        sim_overrides={"preset": "monark", "servo": {"enabled": True}},
-        overrides={"emulation": {"enabled": True, "I_Eff_target": 101.6},
-                   "control_api": {"enabled": True, "listen": [ctl_ep],
-                                   "users_file": str(users)}})))
-    th.start()
-    try:
-        wait_port(cport, th.is_alive)
+    with servo_rig(tmp_path, 9.0, free_port, 101.6) as (ctl_ep, result):
         while request(ctl_ep, "virtual", "mark", {"label": "ready"}, "operator",
                       "op-secret").get("refused_by"):
             time.sleep(0.05)                # readiness: the control queryable answers
@@ -139,8 +121,6 @@ def test_the_servo_inertia_is_set_over_the_control_session(tmp_path: Path, free_
                      "--user", "operator", "--password-file", str(pw), "--json"]) == 0
         ok = json.loads(capsys.readouterr().out)
         assert ok["accepted"] is True and ok["emulation"]["I_Eff_target"] == 110.5
-    finally:
-        th.join(timeout=60)
     ev = mcap_channel(Path(result["mcap"]), "/events")
     assert [e["I_Eff_target"] for e in ev if e.get("event") == "emulated_inertia"] == [110.5]
 
