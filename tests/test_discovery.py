@@ -7,12 +7,14 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from ergorig.discover import record_scenario
 from ergorig.main import main
 from ergorig.parallel import fit_in_processes
 from pipeline.discovery import discover
+from pipeline.discovery.models import mismatch
 from pipeline.recording import read_mcap
 from sim_hw.concealed import scenario
 from tests.independent_sim import record
@@ -26,12 +28,27 @@ def _run(effects, seed: int, tmp: Path):
 
 
 def test_null_recording_claims_nothing(tmp_path: Path):
-    _sc, r = _run((), 11, tmp_path)
+    d = discover(read_mcap(record_scenario(scenario((), 11), tmp_path)),
+                 fit_all=fit_in_processes())
+    r = d.to_dict()
     assert r["effects"] == [] and r["residual_explained"]
     assert r["rms_after_deg"] < 0.02
     # No line at a non-crank order, so no wheel load is even fitted.
     tried = {c["effect"] for st in r["steps"] for c in st.get("candidates", [])}
     assert "periodic_load" not in tried
+    # Explained, with what it could not have seen: an inertia error at its limit moves
+    # the mismatch by the acceptance test's bar (half the held-out rms for a 20 % cut).
+    lim = {x["effect"]: x for x in r["detection_limits"]}
+    assert set(lim) == {"inertia_error", "torque_sensor_gain", "sensor_delay",
+                        "sensor_lowpass", "drivetrain_compliance"}
+    x, spec = lim["inertia_error"], d.final.spec
+    assert x["bar_deg"] == pytest.approx(0.5 * r["rms_after_deg"])
+    at = spec.plus("inertia_error").with_values({"I_Eff": spec.I_Eff * (1 + x["limit"])})
+    diff = np.where(d.batch.mask, mismatch(at, d.batch) - d.final.mism, 0.0)
+    moved = float(np.degrees(np.sqrt((diff ** 2).sum() / d.batch.mask.sum())))
+    assert moved == pytest.approx(x["bar_deg"], rel=0.1)
+    assert 0 < x["limit"] < 0.5
+    assert "could not have shown an inertia error under" in r["summary"]
 
 
 @pytest.mark.parametrize("effect,seed,param,tol", [

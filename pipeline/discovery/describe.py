@@ -244,6 +244,31 @@ def _where(u: dict[str, Any]) -> str:
 
 
 def summary_text(d: Discovery) -> str:
+    return _summary(d) + _limits(d.detection_limits)
+
+
+LIMIT_WORDS = {
+    "inertia_error": lambda x: f"an inertia error under {100 * x:.0f} %",
+    "torque_sensor_gain": lambda x: f"a torque-sensor gain error under {100 * x:.1f} %",
+    "sensor_delay": lambda x: f"a torque-channel delay under {1e3 * x:.1f} ms",
+    "sensor_lowpass": lambda x: f"a torque-channel low-pass above {x:.0f} Hz",
+    "drivetrain_compliance": lambda x: f"a chain compliance stiffer than {x:.0f} N·m/rad",
+}
+
+
+def _limits(ls: list[dict[str, Any]]) -> str:
+    """What an explained recording could not have shown, in words."""
+    if not ls:
+        return ""
+    said = ", ".join(LIMIT_WORDS[x["effect"]](x["limit"]) for x in ls)
+    cut = 100 * ls[0]["needs_cut"]
+    return (f" Being explained does not rule out smaller effects: this recording could not "
+            f"have shown {said} (each "
+            f"would change the mismatch by less than the acceptance test's {cut:.0f} % cut "
+            "needs, even with the rest of the model held; the true limits lie beyond).")
+
+
+def _summary(d: Discovery) -> str:
     before, after, noise = d.base.val_rms_deg, d.final.val_rms_deg, d.noise_floor_deg
     if not d.effects:
         if d.residual_explained:

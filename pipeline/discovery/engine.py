@@ -92,6 +92,7 @@ class Discovery:
     input_warnings: list[str] = field(default_factory=list)   # samples left out, and why
     alternatives: list[dict[str, Any]] = field(default_factory=list)
     non_synchronous: dict[str, Any] = field(default_factory=dict)
+    detection_limits: list[dict[str, Any]] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         nom = self.base.spec.nominal
@@ -114,6 +115,7 @@ class Discovery:
                              for a in self.alternatives],
             "residual_explained": self.residual_explained,
             "unexplained": self.unexplained,
+            "detection_limits": self.detection_limits,
             "summary": summary_text(self),
             "location_before": self.location_before,
             "location_after": self.location_after,
@@ -893,6 +895,47 @@ def _drifting(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
     return current, accepted, out
 
 
+#: What the final model could have missed: each of these effects it lacks is added at a
+#: probe size, the others held, and the change it makes to the mismatch is scaled to the
+#: size that would have cut the held-out error by MIN_IMPROVEMENT (the acceptance test's
+#: bar).  ``how``: the limit scales with the size ("size": a share or a value, below which
+#: it is missed) or inversely ("inverse": a cut-off or a stiffness, above which it is).
+PROBES = (("inertia_error", "I_Eff", 0.10, "share"),
+          ("torque_sensor_gain", "gain", 0.05, "share"),
+          ("sensor_delay", "delay_s", 0.005, "size"),
+          ("sensor_lowpass", "cutoff_hz", 30.0, "inverse"),
+          ("drivetrain_compliance", "K_Eff", 3000.0, "inverse"))
+
+
+def detection_limits(current: Fit, b: dd.CycleBatch) -> list[dict[str, Any]]:
+    """For each :data:`PROBES` effect the final model lacks: the size this recording
+    could not have shown.  The other parameters are held, not refitted, so a limit is
+    where a miss is certain, not where detection is: the true limit lies beyond it."""
+    spec = current.spec
+    bar = math.sqrt(MIN_IMPROVEMENT / (1.0 - MIN_IMPROVEMENT)) * current.val_rms_deg
+    out: list[dict[str, Any]] = []
+    for effect, param, probe, how in PROBES:
+        if effect in spec.effects or (effect == "drivetrain_compliance"
+                                      and math.isfinite(spec.K)):
+            continue
+        if how == "share":
+            base = spec.I_Eff if param == "I_Eff" else 1.0
+            vals = {param: base * (1.0 + probe)}
+        else:
+            vals = {param: probe}
+        if effect == "drivetrain_compliance":
+            vals["zeta"] = 0.1
+        d = mismatch(spec.plus(effect).with_values(vals), b) - current.mism
+        apart = float(np.sqrt((np.where(b.mask, d, 0.0) ** 2).sum() / b.mask.sum()) * DEG)
+        if not (apart > 0 and bar > 0):
+            continue
+        limit = probe * bar / apart if how != "inverse" else probe * apart / bar
+        out.append({"effect": effect, "param": param, "how": how, "limit": limit,
+                    "probe": probe, "probe_apart_deg": apart, "bar_deg": bar,
+                    "needs_cut": MIN_IMPROVEMENT})
+    return out
+
+
 def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects: int = 3,
              progress: Callable[[str], None] | None = None, fit_all: FitMany = fit_serially
              ) -> Discovery:
@@ -1020,6 +1063,7 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
             explained = False
     loc_before = locate(b, base.mism, base.spec)
     loc_after = locate(b, current.mism, current.spec)
+    limits = detection_limits(current, b) if explained else []
     effects = [describe_effect(a, b, noise) for a in accepted]
     alternatives = _alternatives(current, accepted, b, noise, tried) + split
     for eff in effects:
@@ -1054,6 +1098,6 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
                      location_after=loc_after, batch=b,
                      elapsed_s=time.perf_counter() - t_start, white_noise_deg=white,
                      input_warnings=rec.warnings, alternatives=alternatives,
-                     non_synchronous=ns)
+                     non_synchronous=ns, detection_limits=limits)
 
 
