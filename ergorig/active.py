@@ -50,6 +50,7 @@ def active_loop(rig: ActiveRig, nominal: dict[str, Any], seconds: float,
     say = progress or (lambda s: None)
     t0 = time.perf_counter()
     d = out_dir or Path(tempfile.mkdtemp(prefix="ergorig-active-"))
+    say(f"recordings go to {d}")
     say(f"recording a {seconds:.0f} s baseline on the {rig.name} rig")
     base_path = rig.record(d / "baseline", "baseline", seconds, None)
     base = discover(read(base_path), progress=progress, fit_all=fit_in_processes())

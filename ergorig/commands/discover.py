@@ -132,6 +132,8 @@ def _stderr_ask(prompt: str) -> str:
 def _active_lab(args: argparse.Namespace, out_dir: Path | None, progress: Any
                 ) -> dict[str, Any]:
     """The loop on a lab rig: its daemon keeps running; the operator makes each change."""
+    import tempfile
+
     from contract.config import load_config
     from contract.errors import ConfigError
     from ergorig.active import active_loop, believed_drive
@@ -154,6 +156,7 @@ def _active_lab(args: argparse.Namespace, out_dir: Path | None, progress: Any
         raise ConfigError(f"{args.config} [zenoh.listen]: empty; give --connect, the "
                           "daemon's endpoint")
     nominal = believed_drive(cfg)
+
     def tell(m: str) -> None:
         sys.stderr.write(m + "\n")
 
@@ -171,7 +174,10 @@ def _active_lab(args: argparse.Namespace, out_dir: Path | None, progress: Any
     with LabActiveRig(cfg.rig_id, connect, cfg.sample_rate_hz, cfg.crank_length_m, nominal,
                       op, progress, _cadences(args.cadence), max_seconds=args.seconds,
                       control=control) as rig:
-        return active_loop(rig, nominal, args.seconds, out_dir, progress)
+        # Always said, on the operator's terminal: where the recordings are if it stops.
+        d = out_dir or Path(tempfile.mkdtemp(prefix="ergorig-active-"))
+        tell(f"recordings go to {d}")
+        return active_loop(rig, nominal, args.seconds, d, progress)
 
 
 def _active(args: argparse.Namespace, out_dir: Path | None, progress: Any) -> int:
