@@ -18,11 +18,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "by the recorded torque, locate the mismatch in crank angle, test a library "
                     "of physical effects (drivetrain_compliance, freewheel_decoupling, "
                     "speed_dependent_resistance, inertia_error, sensor_delay, "
-                    "torque_sensor_gain, sensor_lowpass, periodic_load) on held-out cycles, "
-                    "and report what earns its place, with the confusable alternatives and "
-                    "the experiment that separates them.  With --active --rig virtual: record "
-                    "a baseline, and run that experiment and decide on it.  Exit 0 on a "
-                    "result, 2 on bad input.  See docs/discovery.md.")
+                    "torque_sensor_gain, sensor_lowpass, periodic_load, drivetrain_backlash) "
+                    "on held-out cycles, and report what earns its place, with the "
+                    "confusable alternatives, the experiment that separates them, and what "
+                    "the recording could not have shown.  With --active: record a baseline "
+                    "on the virtual rig (--rig virtual) or on a lab rig through its running "
+                    "daemon (--rig ID --config RIG.yaml, the operator prompted for each "
+                    "change), run that experiment and decide on it.  Exit 0 on a result, 2 "
+                    "on bad input, 3 when the rig cannot be reached.  See docs/discovery.md.")
     p.add_argument("recording", nargs="?", metavar="REC", help=".mcap or .csv (+ .yaml sidecar)")
     p.add_argument("--sidecar", metavar="F", help="sidecar YAML of an interchange CSV "
                    "(default: REC with .yaml)")
