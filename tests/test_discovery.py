@@ -7,13 +7,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from ergorig.discover import record_scenario
 from ergorig.main import main
 from ergorig.parallel import fit_in_processes
 from pipeline.discovery import discover
+from pipeline.discovery.engine import rms_deg
 from pipeline.discovery.models import mismatch
 from pipeline.recording import read_mcap
 from sim_hw.concealed import scenario
@@ -44,8 +44,7 @@ def test_null_recording_claims_nothing(tmp_path: Path):
     x, spec = lim["inertia_error"], d.final.spec
     assert x["bar_deg"] == pytest.approx(0.5 * r["rms_after_deg"])
     at = spec.plus("inertia_error").with_values({"I_Eff": spec.I_Eff * (1 + x["limit"])})
-    diff = np.where(d.batch.mask, mismatch(at, d.batch) - d.final.mism, 0.0)
-    moved = float(np.degrees(np.sqrt((diff ** 2).sum() / d.batch.mask.sum())))
+    moved = rms_deg(mismatch(at, d.batch) - d.final.mism, d.batch)
     assert moved == pytest.approx(x["bar_deg"], rel=0.1)
     assert 0 < x["limit"] < 0.5
     assert "could not have shown an inertia error under" in r["summary"]

@@ -132,8 +132,12 @@ def _per_cycle_mse(m: np.ndarray, mask: np.ndarray) -> np.ndarray:
 def noise_floor(spec: Spec, b: dd.CycleBatch) -> float:
     """rms mismatch that white measurement noise alone leaves (deg), estimated
     without any drive model and propagated through ``spec``."""
-    m = noise_response(spec, b)
-    return float(np.sqrt((m ** 2).sum() / b.mask.sum()) * DEG)
+    return rms_deg(noise_response(spec, b), b)
+
+
+def rms_deg(m: np.ndarray, b: dd.CycleBatch) -> float:
+    """rms (deg) of a per-cycle angle array ``m`` (rad) over ``b``'s valid samples."""
+    return float(np.sqrt((np.where(b.mask, m, 0.0) ** 2).sum() / b.mask.sum()) * DEG)
 
 
 def incoherent(m: np.ndarray, b: dd.CycleBatch) -> float:
@@ -440,8 +444,7 @@ def _apart(s1: Spec, s2: Spec, b: dd.CycleBatch) -> float:
     """How far apart (rms, deg) two models put the residual on batch ``b``."""
     sim_a, bases = simulate_angle(s1, b)
     sim_b, _ = simulate_angle(s2, b)
-    d = _remove_ic(np.where(b.mask, sim_a - sim_b, 0.0), bases, b.mask)
-    return float(np.sqrt((d ** 2).sum() / b.mask.sum()) * DEG)
+    return rms_deg(_remove_ic(np.where(b.mask, sim_a - sim_b, 0.0), bases, b.mask), b)
 
 
 def _separate_lag(final: Fit, alt: Fit, b: dd.CycleBatch, noise: float
@@ -925,8 +928,7 @@ def detection_limits(current: Fit, b: dd.CycleBatch) -> list[dict[str, Any]]:
             vals = {param: probe}
         if effect == "drivetrain_compliance":
             vals["zeta"] = 0.1
-        d = mismatch(spec.plus(effect).with_values(vals), b) - current.mism
-        apart = float(np.sqrt((np.where(b.mask, d, 0.0) ** 2).sum() / b.mask.sum()) * DEG)
+        apart = rms_deg(mismatch(spec.plus(effect).with_values(vals), b) - current.mism, b)
         if not (apart > 0 and bar > 0):
             continue
         limit = probe * bar / apart if how != "inverse" else probe * apart / bar
