@@ -81,7 +81,6 @@ class LabActiveRig:
         self.say = progress or (lambda s: None)
         self.baseline_cadences = baseline_cadences
         self.control = control
-        self._restore: float | None = None       # the servo's inertia before an experiment
         self.session = open_session(ZenohConfig(mode="client", listen=[], connect=[connect]))
         try:
             self.link = RigLink(self.session, rig_id,
@@ -107,7 +106,7 @@ class LabActiveRig:
         e = exp or {}
         nominal = dict(self.nominal)
         cadences: tuple[float, ...] = ()
-        undo: tuple[str, dict[str, Any]] | None = None
+        undo: Callable[[], None] | None = None
         if kind is None:
             cadences = self.baseline_cadences
             if not cadences:
@@ -123,7 +122,8 @@ class LabActiveRig:
                           f"and forward, and hang {kg:.2f} kg from its pedal spindle "
                           f"({held:g} N·m); keep the cranks still", {"hold_Nm": held})
             seconds = float(e["seconds"])
-            undo = ("take the mass off, unlock the wheel; the rider back on", {"release": True})
+            undo = self._asking("take the mass off, unlock the wheel; the rider back on",
+                                {"release": True})
         elif kind == "higher_cadence":
             cadences = (float(e["cadence_rpm"]),)
         elif kind == "wider_cadence":
@@ -137,27 +137,28 @@ class LabActiveRig:
             t, angle, torque = self._take(seconds, cadences)
         finally:
             if undo is not None:
-                self.op.ready(*undo)
-            if self._restore is not None:
-                self._control("inertia", {"I_Eff_target": self._restore})
-                self._restore = None
+                undo()
         return self._write(out, condition, t, angle, torque, nominal)
 
-    def _add_inertia(self, dI: float) -> tuple[str, dict[str, Any]] | None:
+    def _add_inertia(self, dI: float) -> Callable[[], None]:
         """``dI`` more inertia at the load: through the servo's emulated inertia when the
-        rig has one and the loop may control it, else by the operator; what undoes it
-        (None when the servo is set back here)."""
+        rig has one and the loop may control it, else by the operator; what undoes it."""
         emu = self._status().get("emulation") or {}
         if self.control is not None and emu.get("enabled"):
             was = float(emu["I_Eff_target"])
             self._control("inertia", {"I_Eff_target": was + dI})
             self.op.tell(f"the servo now emulates {was + dI:.4g} kg·m² ({dI:+.3g}); the "
                          "rider keeps pedalling", {})
-            self._restore = was
-            return None
+
+            def set_back() -> None:
+                self._control("inertia", {"I_Eff_target": was})
+            return set_back
         self.op.ready(f"add {dI:.3g} kg·m² of inertia at the load (a flywheel stage); the "
                       "rider keeps pedalling", {"added_kgm2": dI})
-        return (f"take the added {dI:.3g} kg·m² off again", {"added_kgm2": -dI})
+        return self._asking(f"take the added {dI:.3g} kg·m² off again", {"added_kgm2": -dI})
+
+    def _asking(self, instruction: str, change: dict[str, Any]) -> Callable[[], None]:
+        return lambda: self.op.ready(instruction, change)
 
     def _status(self) -> dict[str, Any]:
         """The daemon's latest status (published once a second), waited for."""
