@@ -211,19 +211,43 @@ def test_discover_refuses_bad_input(tmp_path: Path, capsys):
 
 
 def test_damping_is_not_biased_by_torque_noise(tmp_path: Path):
-    """Errors in variables: the noisy measured torque drives the model.  With the
-    noise's own contribution taken out of the cost, ζ comes out at the truth."""
+    """Errors in variables: the noisy measured torque drives the model.  With 2 N·m
+    of torque noise (the case that the noise's contribution taken out of the cost
+    alone left too high: docs/discovery.md), the damping is refitted on the
+    Wiener-smoothed torque and comes out within the issue's ±0.05 of the truth."""
     import math
 
-    sc = scenario(("drivetrain_compliance",), 30, preset="road")
-    sc.sim["sensors"]["force_noise_N"] = 1.7          # about 0.4 N·m of torque noise
+    sc = scenario(("drivetrain_compliance",), 32, preset="road")
+    sc.sim["sensors"]["force_noise_N"] = 8.3          # about 2 N·m of torque noise
     d = sc.sim["drive"]
     ic, I = sc.nominal["I_Crk"], sc.nominal["I_Eff"]
     zeta = d["C_Eff"] / (2 * math.sqrt(d["K_Eff"] * ic * (I - ic) / I))
     r = discover(read_mcap(record_scenario(sc, tmp_path)), fit_all=fit_in_processes()).to_dict()
     (e,) = r["effects"]
     assert e["name"] == "drivetrain_compliance"
-    assert abs(e["params"]["damping_ratio"] - zeta) < 0.02, (e["params"], zeta)
+    assert abs(e["params"]["damping_ratio"] - zeta) < 0.05, (e["params"], zeta)
+
+
+def test_the_wiener_smoother_keeps_the_torque_and_drops_the_noise():
+    """The smoothed torque that drives the damping's refit: the rider's harmonics
+    kept to a fraction of a percent, white noise of the estimated level cut
+    more than 30-fold in power, and the noise it lets through is what ``filtered_white`` draws."""
+    import numpy as np
+
+    from pipeline.discovery.data import filtered_white, wiener_gain
+
+    dt, sigma = 1e-3, 2.0
+    t = np.arange(60_000) * dt
+    true = 50 + 20 * np.sin(2 * np.pi * 1.2 * t) + 8 * np.sin(2 * np.pi * 3.6 * t + 1)
+    x = true + np.random.default_rng(3).normal(0, sigma, t.size)
+    H = wiener_gain(x, sigma, dt)
+    sm = np.fft.irfft(H * np.fft.rfft(x - x.mean()), x.size) + x.mean()
+    err = sm - true
+    assert np.mean(err ** 2) < sigma ** 2 / 30
+    line = np.fft.rfft(sm)[72] / np.fft.rfft(true)[72]          # 1.2 Hz
+    assert abs(abs(line) - 1) < 0.005
+    left = filtered_white(H, sigma, x.size, seed=4)
+    assert 0.3 < np.std(left) / np.sqrt(np.mean(err ** 2)) < 3
 
 
 def test_parameter_stderr_counts_cycles_not_samples():

@@ -10,7 +10,7 @@ plateau and condition.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.ndimage import uniform_filter1d
@@ -20,6 +20,10 @@ from pipeline import cycles as cy
 from pipeline.recording import Recording
 
 TWO_PI = 2 * math.pi
+#: The band over which :func:`wiener_gain` estimates the signal's power, Hz.
+WIENER_WIDTH_HZ = 0.5
+#: A bin this many times the noise's power is a line, smoothed on its own.
+LINE_POWER = 10.0
 
 
 @dataclass
@@ -132,6 +136,54 @@ def white_noise(y: np.ndarray, mask: np.ndarray) -> float:
         return 0.0
     mad = float(np.median(np.abs(v - np.median(v))))
     return 1.4826 * mad / float(np.sqrt(70.0))
+
+
+def wiener_gain(x: np.ndarray, sigma: float, dt: float, width_hz: float = WIENER_WIDTH_HZ
+                ) -> np.ndarray:
+    """The zero-phase Wiener smoother's gain per ``rfft`` bin of ``x``, against white
+    noise of standard deviation ``sigma``: 1 − N·σ²/P, clipped to [0, 1], with P the
+    signal's power averaged over ``width_hz`` (at least 21 bins), or a line's own
+    power where it stands clear of the noise (:data:`LINE_POWER`).  The smoothed
+    signal is the conditional mean of the true one given the measured one, so its
+    error is uncorrelated with it: a model driven by it is fitted without the
+    errors-in-variables bias, where driven by a plain low-pass it is not (the
+    low-pass deletes true content and the fit makes up for it)."""
+    n = len(x)
+    X = np.fft.rfft(x - x.mean())
+    bins = max(21, 2 * round(width_hz * n * dt / 2) + 1)
+    X2 = np.abs(X) ** 2
+    lam = n * sigma ** 2
+    tiny = np.finfo(float).tiny
+    H = np.clip(1.0 - lam / np.maximum(uniform_filter1d(X2, bins, mode="nearest"), tiny), 0.0, 1.0)
+    # A line (a crank harmonic) is diluted by the average; a bin LINE_POWER times
+    # the noise's mean power is content beyond doubt (noise reaches it with odds
+    # e^-LINE_POWER) and keeps its own gain.
+    H = np.where(X2 > LINE_POWER * lam, np.maximum(H, 1.0 - lam / np.maximum(X2, tiny)), H)
+    H[0] = 1.0
+    return H
+
+
+def wiener_smoothed(b: CycleBatch) -> tuple[CycleBatch, np.ndarray]:
+    """The batch driven by its Wiener-smoothed torque (:func:`wiener_gain`), and the
+    gain; samples without a torque are bridged linearly for the transform only."""
+    x = np.asarray(b.full_torque, float).copy()
+    bad = ~np.isfinite(x)
+    if bad.all():
+        raise AnalysisError(f"{b.source}: no finite torque to smooth")
+    if bad.any():
+        i = np.arange(len(x))
+        x[bad] = np.interp(i[bad], i[~bad], x[~bad])
+    H = wiener_gain(x, b.sigma_torque, b.dt)
+    sm = np.fft.irfft(H * np.fft.rfft(x - x.mean()), len(x)) + x.mean()
+    sm[bad] = np.nan
+    return replace(b, full_torque=sm, torque=np.where(b.mask, sm[b.index], 0.0)), H
+
+
+def filtered_white(H: np.ndarray, sigma: float, n: int, seed: int) -> np.ndarray:
+    """White noise of standard deviation ``sigma`` and length ``n`` through the gain
+    ``H`` (per ``rfft`` bin): what a smoother of that gain leaves of the noise."""
+    w = np.random.default_rng(seed).normal(0.0, sigma, n)
+    return np.fft.irfft(H * np.fft.rfft(w), n)
 
 
 def smooth_speed(t: np.ndarray, theta: np.ndarray, mask: np.ndarray, omega: np.ndarray,

@@ -634,22 +634,27 @@ def debias_damping(f: Fit, b: dd.CycleBatch) -> Fit:
     The measured torque drives the model, noise and all.  The noise never acted
     on the crank, but in simulation it excites the drivetrain's mode, and least
     squares against the recorded angle damps the mode to suppress it: ζ came out
-    1.2–4× too high, worse with more noise.  The expected part of the cost that
-    the torque noise alone contributes, Σ r(ζ)² with r the model's response to
-    white noise of the measured level (two draws), is subtracted before ζ is
-    chosen (bias-compensated least squares); K, T_Eff and the rest stay as
+    1.2–4× too high, worse with more noise.  So ζ is chosen again with the model
+    driven by the Wiener-smoothed torque (:func:`data.wiener_smoothed`), which
+    keeps the torque's content and drops most of the noise, and with the
+    expected part of the cost that the noise the smoother lets through would
+    contribute, Σ r(ζ)² with r the model's response to that noise (two draws),
+    subtracted (bias-compensated least squares).  K, T_Eff and the rest stay as
     fitted."""
 
     if "drivetrain_compliance" not in f.spec.effects or b.sigma_torque <= 0:
         return f
     train = b.fold == 0
-    sub = _subset(b, train)
+    smooth, H = dd.wiener_smoothed(b)
+    sub = _subset(smooth, train)
+    draws = [dd.filtered_white(H, b.sigma_torque, len(b.full_torque), s)[sub.index]
+             for s in (1, 2)]
 
     def cost(z: float) -> float:
         sp = f.spec.with_values({"zeta": z})
         e = float((mismatch(sp, sub)[sub.mask] ** 2).sum())
-        r = sum(float((noise_response(sp, sub, seed=s, angle=False)[sub.mask] ** 2).sum())
-                for s in (1, 2)) / 2
+        r = sum(float((noise_response(sp, sub, angle=False, torque_noise=d)[sub.mask] ** 2).sum())
+                for d in draws) / len(draws)
         return e - r
 
     lo, hi = 0.0, 0.7
