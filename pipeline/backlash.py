@@ -9,8 +9,9 @@ its spring offset by half the play; where the torque reverses (a rider whose
 rising leg's weight outweighs the pushing one), the crank side crosses the
 play alone, on its own inertia ``I_Crk``, and the load takes it up again.
 
-:func:`step` advances any array shape of independent systems at once (one
-per crank cycle in discovery's fitters, a scalar in the simulator) with
+:func:`run` takes independent systems through many samples at once (one per
+crank cycle in discovery's fitters) and :func:`step` any array shape by one
+sample (a scalar in the simulator), both through one compiled loop of
 semi-implicit Euler sub-steps, as :mod:`pipeline.freewheel` does.
 """
 
@@ -20,6 +21,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 
 @dataclass(frozen=True)
@@ -65,25 +67,66 @@ class BacklashState:
         return cls(np.zeros_like(w), w.copy(), w.copy(), d)
 
 
-def chain_torque(delta: np.ndarray, rate: np.ndarray, p: BacklashParams) -> np.ndarray:
+def chain_torque(delta: float, rate: float, K: float, C: float, half: float) -> float:
     """The torque the chain transmits at deflection ``delta`` and deflection rate
-    ``rate`` (N·m): zero inside the play, spring plus damper outside, never pulling."""
-    h = 0.5 * p.backlash_rad
-    drive = np.maximum(p.K_Eff * (delta - h) + p.C_Eff * rate, 0.0)
-    back = np.minimum(p.K_Eff * (delta + h) + p.C_Eff * rate, 0.0)
-    return np.where(delta > h, drive, np.where(delta < -h, back, 0.0))
+    ``rate`` (N·m): zero inside the play (± ``half``), spring plus damper outside,
+    never pulling."""
+    if delta > half:
+        return max(K * (delta - half) + C * rate, 0.0)
+    if delta < -half:
+        return min(K * (delta + half) + C * rate, 0.0)
+    return 0.0
+
+
+_chain_torque = njit(cache=True)(chain_torque)
+
+
+@njit(cache=True)
+def _run(th1: np.ndarray, w1: np.ndarray, w2: np.ndarray, delta: np.ndarray,
+         T: np.ndarray, R: np.ndarray, I_Crk: float, I_Ref: float, K: float, C: float,
+         half: float, dt: float, n: int, out: np.ndarray) -> None:
+    """Each system ``i`` through the samples of row ``i`` of ``T`` and ``R`` (``(N, L)``),
+    its state updated in place; ``out[i, k]`` is the crank angle before sample ``k``."""
+    h = dt / n
+    a1, a2 = h / I_Crk, h / I_Ref
+    for i in range(T.shape[0]):
+        t1, v1, v2, d = th1[i], w1[i], w2[i], delta[i]
+        for k in range(T.shape[1]):
+            out[i, k] = t1
+            T1, R2 = T[i, k] * a1, R[i, k] * a2
+            for _ in range(n):
+                tx = _chain_torque(d, v1 - v2, K, C, half)
+                v1, v2 = v1 + T1 - tx * a1, v2 + tx * a2 - R2
+                d = d + (v1 - v2) * h
+                t1 = t1 + v1 * h
+        th1[i], w1[i], w2[i], delta[i] = t1, v1, v2, d
+
+
+def run(s: BacklashState, T: np.ndarray, R: np.ndarray, p: BacklashParams, dt: float,
+        substeps: int | None = None) -> np.ndarray:
+    """Advance the systems of ``s`` (1-D arrays, one per row) through the samples of
+    ``T`` and ``R`` (``(N, L)``), in place; the crank angle before each sample,
+    ``(N, L)``.  Compiled: the fitters run a whole cycle batch per call."""
+    n = substeps or p.substeps(dt)
+    T = np.ascontiguousarray(T, float)
+    R = np.ascontiguousarray(np.broadcast_to(R, T.shape), float)
+    th1, w1, w2, d = (np.array(x, float).reshape(-1) for x in (s.th1, s.w1, s.w2, s.delta))
+    out = np.empty(T.shape)
+    _run(th1, w1, w2, d, T, R, p.I_Crk, p.I_Ref, p.K_Eff, p.C_Eff, 0.5 * p.backlash_rad, dt, n,
+         out)
+    s.th1, s.w1, s.w2, s.delta = th1, w1, w2, d
+    return out
 
 
 def step(s: BacklashState, T: np.ndarray, R: np.ndarray, p: BacklashParams, dt: float,
          substeps: int | None = None) -> None:
-    """Advance ``s`` in place by ``dt`` with crank torque ``T`` and load resistance ``R``."""
-    n = substeps or p.substeps(dt)
-    h = dt / n
-    T1, R2 = T * (h / p.I_Crk), R * (h / p.I_Ref)
-    for _ in range(n):
-        tx = chain_torque(s.delta, s.w1 - s.w2, p)
-        w1 = s.w1 + T1 - tx * (h / p.I_Crk)
-        w2 = s.w2 + tx * (h / p.I_Ref) - R2
-        s.delta = s.delta + (w1 - w2) * h
-        s.th1 = s.th1 + w1 * h
-        s.w1, s.w2 = w1, w2
+    """Advance ``s`` (arrays of any one shape) in place by ``dt`` with crank torque
+    ``T`` and load resistance ``R``."""
+    shape = np.shape(s.th1)
+    th1, w1, w2, d = (np.array(x, float).reshape(-1) for x in (s.th1, s.w1, s.w2, s.delta))
+    flat = BacklashState(th1, w1, w2, d)
+    N = flat.th1.size
+    run(flat, np.broadcast_to(T, shape).reshape(N, 1), np.broadcast_to(R, shape).reshape(N, 1),
+        p, dt, substeps)
+    s.th1, s.w1, s.w2, s.delta = (x.reshape(shape) for x in (flat.th1, flat.w1, flat.w2,
+                                                             flat.delta))

@@ -10,9 +10,10 @@ the contact torque is ``(I_Ref·T_c + I_Crk·R)/I_Eff``.  With a compliant
 drivetrain the spring sits in series with the clutch: the spring transmits
 ``K·δ + C·δ̇`` while engaged and is unloaded while slipping.
 
-:func:`step` advances any array shape of independent systems at once (one
-per crank cycle in the fitters, a scalar in the simulator) with
-semi-implicit Euler sub-steps.  :func:`simulate_ode` is the reference
+:func:`run` takes independent systems through many samples at once (one per
+crank cycle in the fitters) and :func:`step` any array shape by one sample (a
+scalar in the simulator), both through one compiled loop of semi-implicit
+Euler sub-steps.  :func:`simulate_ode` is the reference
 solution with an ODE solver and events.
 """
 
@@ -22,6 +23,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.integrate import solve_ivp
 
 
@@ -56,53 +58,93 @@ class FreewheelState:
         return cls(np.zeros_like(w), w.copy(), w.copy(), d, np.ones(w.shape, bool))
 
 
-def step(s: FreewheelState, T: np.ndarray, R: np.ndarray, p: FreewheelParams, dt: float,
-         substeps: int = 4, count: bool = True) -> int:
-    """Advance ``s`` in place by ``dt`` with crank torque ``T`` and load
-    resistance ``R``.  Returns the number of clutch transitions (0 when ``count`` is
-    false, which spares the fitters two reductions per sub-step)."""
-    h = dt / substeps
-    ic, ir, ie = p.I_Crk, p.I_Ref, p.I_Eff
-    thr = p.threshold_Nm
+@njit(cache=True)
+def _run(th1: np.ndarray, w1: np.ndarray, w2: np.ndarray, delta: np.ndarray,
+         engaged: np.ndarray, T: np.ndarray, R: np.ndarray, ic: float, ir: float,
+         thr: float, rigid: bool, K: float, C: float, dt: float, n: int,
+         out: np.ndarray) -> int:
+    """Each system ``i`` through the samples of row ``i`` of ``T`` and ``R`` (``(N, L)``),
+    its state updated in place; ``out[i, k]`` is the crank angle before sample ``k``.
+    Returns the number of clutch transitions."""
+    h = dt / n
+    ie = ic + ir
     changes = 0
-    # The fitters call this once per sample for every cycle at once, so each numpy
-    # call here is paid some 10⁵ times per fit: what depends on the inputs only is
-    # computed once per call, not once per sub-step.
+    for i in range(T.shape[0]):
+        t1, v1, v2, d, eng = th1[i], w1[i], w2[i], delta[i], engaged[i]
+        for k in range(T.shape[1]):
+            out[i, k] = t1
+            Tk, Rk = T[i, k], R[i, k]
+            a = free1 = free2 = T1 = R2 = 0.0
+            holds = False
+            if rigid:
+                a = (Tk - Rk) / ie
+                holds = Tk - ic * a >= thr          # the contact torque, engaged
+                free1, free2 = Tk * (h / ic), Rk * (h / ir)
+            else:
+                T1, R2 = Tk * (h / ic), Rk * (h / ir)
+            for _ in range(n):
+                if rigid:
+                    lock = eng and holds
+                    if lock:
+                        v1 = v1 + a * h
+                        v2 = v1
+                    else:
+                        v1 = v1 + free1
+                        v2 = v2 - free2
+                    catch = (not eng) and v1 >= v2
+                    if catch:   # re-engage: momentum is shared (plastic contact)
+                        wc = (ic * v1 + ir * v2) / ie
+                        v1 = wc
+                        v2 = wc
+                else:
+                    spring = K * d + C * (v1 - v2)
+                    lock = eng and spring >= thr
+                    tx = spring if lock else 0.0
+                    v1 = v1 + T1 - tx * (h / ic)
+                    v2 = v2 + tx * (h / ir) - R2
+                    dw = v1 - v2
+                    # While slipping the spring is unloaded; it re-engages when the
+                    # crank side catches up (relative speed crosses zero upward).
+                    catch = (not eng) and dw >= 0
+                    d = d + dw * h if lock else 0.0
+                changes += int(eng and not lock) + int(catch)
+                eng = lock or catch
+                t1 = t1 + v1 * h
+        th1[i], w1[i], w2[i], delta[i], engaged[i] = t1, v1, v2, d, eng
+    return changes
+
+
+def run(s: FreewheelState, T: np.ndarray, R: np.ndarray, p: FreewheelParams, dt: float,
+        substeps: int = 4) -> tuple[np.ndarray, int]:
+    """Advance the systems of ``s`` (1-D arrays, one per row) through the samples of
+    ``T`` and ``R`` (``(N, L)``), in place: the crank angle before each sample,
+    ``(N, L)``, and the number of clutch transitions.  Compiled: the fitters run a
+    whole cycle batch per call."""
+    T = np.ascontiguousarray(T, float)
+    R = np.ascontiguousarray(np.broadcast_to(R, T.shape), float)
+    th1, w1, w2, d = (np.array(x, float).reshape(-1) for x in (s.th1, s.w1, s.w2, s.delta))
+    eng = np.array(s.engaged, bool).reshape(-1)
+    out = np.empty(T.shape)
     rigid = math.isinf(p.K_Eff)
-    if rigid:
-        a = (T - R) / ie
-        holds = T - ic * a >= thr          # the contact torque, engaged
-        free1, free2 = T * (h / ic), R * (h / ir)
-    else:
-        K, C = p.K_Eff, p.C_Eff
-        T1, R2 = T * (h / ic), R * (h / ir)
-    for _ in range(substeps):
-        eng = s.engaged
-        if rigid:
-            lock = eng & holds
-            w1 = np.where(lock, s.w1 + a * h, s.w1 + free1)
-            w2 = np.where(lock, w1, s.w2 - free2)
-            catch = ~eng & (w1 >= w2)
-            if catch.any():   # re-engage: momentum is shared (plastic contact)
-                wc = (ic * w1 + ir * w2) / ie
-                w1 = np.where(catch, wc, w1)
-                w2 = np.where(catch, wc, w2)
-        else:
-            spring = K * s.delta + C * (s.w1 - s.w2)
-            lock = eng & (spring >= thr)
-            tx = np.where(lock, spring, 0.0)
-            w1 = s.w1 + T1 - tx * (h / ic)
-            w2 = s.w2 + tx * (h / ir) - R2
-            dw = w1 - w2
-            # While slipping the spring is unloaded; it re-engages when the crank
-            # side catches up (relative speed crosses zero upward).
-            catch = ~eng & (dw >= 0)
-            s.delta = np.where(lock, s.delta + dw * h, 0.0)
-        s.engaged = lock | catch
-        if count:
-            changes += int(np.count_nonzero(eng & ~lock)) + int(np.count_nonzero(catch))
-        s.th1 = s.th1 + w1 * h
-        s.w1, s.w2 = w1, w2
+    changes = _run(th1, w1, w2, d, eng, T, R, p.I_Crk, p.I_Ref, p.threshold_Nm, rigid,
+                   0.0 if rigid else p.K_Eff, p.C_Eff, dt, substeps, out)
+    s.th1, s.w1, s.w2, s.delta, s.engaged = th1, w1, w2, d, eng
+    return out, int(changes)
+
+
+def step(s: FreewheelState, T: np.ndarray, R: np.ndarray, p: FreewheelParams, dt: float,
+         substeps: int = 4) -> int:
+    """Advance ``s`` (arrays of any one shape) in place by ``dt`` with crank torque
+    ``T`` and load resistance ``R``.  Returns the number of clutch transitions."""
+    shape = np.shape(s.th1)
+    th1, w1, w2, d = (np.array(x, float).reshape(-1) for x in (s.th1, s.w1, s.w2, s.delta))
+    flat = FreewheelState(th1, w1, w2, d, np.array(s.engaged, bool).reshape(-1))
+    N = flat.th1.size
+    _, changes = run(flat, np.broadcast_to(T, shape).reshape(N, 1),
+                     np.broadcast_to(R, shape).reshape(N, 1), p, dt, substeps)
+    s.th1, s.w1, s.w2, s.delta = (x.reshape(shape) for x in (flat.th1, flat.w1, flat.w2,
+                                                             flat.delta))
+    s.engaged = flat.engaged.reshape(shape)
     return changes
 
 

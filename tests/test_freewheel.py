@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from pipeline import freewheel as fw
 
@@ -28,3 +29,34 @@ def test_stepper_matches_the_event_based_reference_through_decoupling():
         slips += fw.step(s, mid[k:k + 1], np.array([20.0]), p, dt, substeps=8)
     assert slips >= 4                        # it really decoupled and re-engaged
     assert np.abs(th - ref).max() < 2e-3     # rad, over 4 s and several slips
+
+
+@pytest.mark.parametrize("model", ["freewheel", "freewheel-compliant", "backlash"])
+def test_the_fitters_batch_run_is_the_simulators_step_repeated(model):
+    """Discovery runs a whole batch of cycles in one call, the simulator steps one
+    sample at a time: the same compiled loop, so the same angles to the bit."""
+    from pipeline import backlash as bl
+
+    rng = np.random.default_rng(5)
+    C, L = 3, 400
+    T = 20.0 + 24.0 * np.cos(np.linspace(0, 4 * math.pi, L))[None, :] + rng.normal(0, 2, (C, L))
+    R = np.full((C, L), 18.0)
+    w = np.full(C, 6.0)
+    if model == "backlash":
+        p = bl.BacklashParams(I_Crk=0.1, I_Ref=5.0, K_Eff=2500.0, C_Eff=3.0,
+                              backlash_rad=math.radians(1.5))
+        mk, run, step = (lambda: bl.BacklashState.steady(w, R[:, 0], p)), bl.run, bl.step
+        batch = run(mk(), T, R, p, 1e-3)
+    else:
+        p = fw.FreewheelParams(I_Crk=0.1, I_Ref=5.0, threshold_Nm=0.5,
+                               K_Eff=2500.0 if model == "freewheel-compliant" else math.inf,
+                               C_Eff=3.0)
+        mk, step = (lambda: fw.FreewheelState.steady(w, R[:, 0], p)), fw.step
+        batch, changes = fw.run(mk(), T, R, p, 1e-3, substeps=2)
+        assert changes > 0                                   # it really slipped
+    s = mk()
+    one = np.empty((C, L))
+    for k in range(L):
+        one[:, k] = s.th1
+        step(s, T[:, k], R[:, k], p, 1e-3, substeps=2 if model != "backlash" else None)
+    assert np.array_equal(batch, one)

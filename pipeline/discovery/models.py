@@ -246,13 +246,7 @@ def simulate_angle(spec: Spec, b: CycleBatch) -> tuple[np.ndarray, np.ndarray]:
                                 C_Eff=spec.C)
         Rk = R if R.ndim == 2 else np.broadcast_to(R[:, None], b.t.shape)
         s = fw.FreewheelState.steady(b.omega.copy(), Rk[:, 0], fp)
-        out = np.empty(b.t.shape)
-        th = np.zeros(b.n)
-        for k in range(L):
-            out[:, k] = th
-            th0 = s.th1.copy()
-            fw.step(s, torque[:, k], Rk[:, k], fp, b.dt, substeps=2, count=False)
-            th = th + (s.th1 - th0)
+        out, _ = fw.run(s, torque, Rk, fp, b.dt, substeps=2)
         tt = np.arange(L) * b.dt
         return out, np.column_stack([np.ones(L), tt])
     if "drivetrain_backlash" in spec.effects:
@@ -265,14 +259,9 @@ def simulate_angle(spec: Spec, b: CycleBatch) -> tuple[np.ndarray, np.ndarray]:
         # lightly damped chain's ringing from a wrong start to die away (e^-3).
         pre = _preroll(spec, b, bp)
         sb = bl.BacklashState.steady(b.omega.copy(), Rk[:, 0], bp, T=pre[:, 0])
-        n_sub = bp.substeps(b.dt)
-        for k in range(pre.shape[1]):
-            bl.step(sb, pre[:, k], Rk[:, 0], bp, b.dt, substeps=n_sub)
+        bl.run(sb, pre, Rk[:, :1], bp, b.dt)
         sb.th1 = np.zeros(b.n)
-        out = np.empty(b.t.shape)
-        for k in range(L):
-            out[:, k] = sb.th1
-            bl.step(sb, torque[:, k], Rk[:, k], bp, b.dt, substeps=n_sub)
+        out = bl.run(sb, torque, Rk, bp, b.dt)
         tt = np.arange(L) * b.dt
         return out, np.column_stack([np.ones(L), tt])
     p = DriveParams.from_total(I, min(Ic, 0.99 * I), K_Eff=spec.K, C_Eff=spec.C)
