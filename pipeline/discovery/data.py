@@ -45,6 +45,7 @@ class CycleBatch:
     cut: float = 0.0                  # crank angle where cycles start, rad
     sigma_theta: float = 0.0          # white angle noise, rad
     sigma_torque: float = 0.0         # white torque noise, N·m
+    noise_gain: np.ndarray | None = None  # per rfft bin: the smoother the torque went through
 
     @property
     def n(self) -> int:
@@ -176,7 +177,8 @@ def wiener_smoothed(b: CycleBatch) -> tuple[CycleBatch, np.ndarray]:
     H = wiener_gain(x, b.sigma_torque, b.dt)
     sm = np.fft.irfft(H * np.fft.rfft(x - x.mean()), len(x)) + x.mean()
     sm[bad] = np.nan
-    return replace(b, full_torque=sm, torque=np.where(b.mask, sm[b.index], 0.0)), H
+    return replace(b, full_torque=sm, torque=np.where(b.mask, sm[b.index], 0.0),
+                   noise_gain=H), H
 
 
 def filtered_white(H: np.ndarray, sigma: float, n: int, seed: int) -> np.ndarray:

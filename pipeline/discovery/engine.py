@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.optimize import least_squares, minimize_scalar
+from scipy.optimize import least_squares, minimize, minimize_scalar
 
 from contract import paper
 from pipeline.discovery import data as dd
@@ -234,7 +234,8 @@ def _subset(b: dd.CycleBatch, sel: np.ndarray) -> dd.CycleBatch:
                          omega=b.omega[sel], k=b.k[sel], fold=b.fold[sel], dt=b.dt,
                          full_torque=b.full_torque, source=b.source,
                          speed=None if b.speed is None else b.speed[sel], cut=b.cut,
-                         sigma_theta=b.sigma_theta, sigma_torque=b.sigma_torque)
+                         sigma_theta=b.sigma_theta, sigma_torque=b.sigma_torque,
+                         noise_gain=b.noise_gain)
 
 
 def torque_balance(b: dd.CycleBatch, I_Eff: float) -> np.ndarray:
@@ -634,32 +635,44 @@ def debias_damping(f: Fit, b: dd.CycleBatch) -> Fit:
     The measured torque drives the model, noise and all.  The noise never acted
     on the crank, but in simulation it excites the drivetrain's mode, and least
     squares against the recorded angle damps the mode to suppress it: ζ came out
-    1.2–4× too high, worse with more noise.  So ζ is chosen again with the model
-    driven by the Wiener-smoothed torque (:func:`data.wiener_smoothed`), which
-    keeps the torque's content and drops most of the noise, and with the
-    expected part of the cost that the noise the smoother lets through would
-    contribute, Σ r(ζ)² with r the model's response to that noise (two draws),
-    subtracted (bias-compensated least squares).  K, T_Eff and the rest stay as
-    fitted."""
+    1.2–4× too high, worse with more noise.  Discovery therefore drives every model
+    with the Wiener-smoothed torque (:func:`data.wiener_smoothed`), which keeps the
+    torque's content and drops most of the noise.  What the smoother lets through
+    still biases ζ, so after selection ζ is chosen again with the expected part of
+    the cost that this noise alone contributes, Σ r(ζ)² with r the model's response
+    to it (two draws through the smoother's gain), subtracted (bias-compensated
+    least squares).  K, T_Eff and the rest stay as fitted."""
 
     if "drivetrain_compliance" not in f.spec.effects or b.sigma_torque <= 0:
         return f
     train = b.fold == 0
-    smooth, H = dd.wiener_smoothed(b)
-    sub = _subset(smooth, train)
-    draws = [dd.filtered_white(H, b.sigma_torque, len(b.full_torque), s)[sub.index]
-             for s in (1, 2)]
+    sub = _subset(b, train)
 
-    def cost(z: float) -> float:
-        sp = f.spec.with_values({"zeta": z})
+    # A low-pass's cut-off trades against the damping (both shape the response near
+    # the chain's mode): the two are chosen again together.
+    names = ["zeta", *(["cutoff_hz"] if "sensor_lowpass" in f.spec.effects else [])]
+    lo = np.array([0.0, *([math.log(2.0)] if len(names) > 1 else [])])
+    hi = np.array([0.7, *([math.log(200.0)] if len(names) > 1 else [])])
+
+    def vals(x: np.ndarray) -> dict[str, float]:
+        return {"zeta": float(x[0]), **({"cutoff_hz": math.exp(x[1])} if len(x) > 1 else {})}
+
+    def cost(x: np.ndarray) -> float:
+        sp = f.spec.with_values(vals(x))
         e = float((mismatch(sp, sub)[sub.mask] ** 2).sum())
-        r = sum(float((noise_response(sp, sub, angle=False, torque_noise=d)[sub.mask] ** 2).sum())
-                for d in draws) / len(draws)
+        r = sum(float((noise_response(sp, sub, seed=s, angle=False)[sub.mask] ** 2).sum())
+                for s in (1, 2)) / 2
         return e - r
 
-    lo, hi = 0.0, 0.7
-    res = minimize_scalar(cost, bounds=(lo, hi), method="bounded", options={"xatol": 1e-3})
-    spec = f.spec.with_values({"zeta": float(res.x)})
+    if len(names) == 1:
+        res = minimize_scalar(lambda z: cost(np.array([z])), bounds=(0.0, 0.7),
+                              method="bounded", options={"xatol": 1e-3})
+        best = np.array([float(res.x)])
+    else:
+        x0 = np.array([f.spec.value("zeta"), math.log(f.spec.value("cutoff_hz"))])
+        best = minimize(cost, x0, method="Powell", bounds=list(zip(lo, hi, strict=True)),
+                        options={"xtol": 1e-3, "ftol": 1e-9}).x
+    spec = f.spec.with_values(vals(best))
     m_all = mismatch(spec, b)
     mse = _per_cycle_mse(m_all, b.mask)
     return Fit(spec=spec, train_rms_deg=float(np.sqrt(mse[train].mean())),
@@ -951,6 +964,10 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
     t_start = time.perf_counter()
     say = progress or (lambda s: None)
     b = dd.build(rec)
+    if b.sigma_torque > 0:
+        # Errors in variables: every model is driven by the Wiener-smoothed torque, not
+        # the noisy measured one (see data.wiener_gain and debias_damping).
+        b, _ = dd.wiener_smoothed(b)
     nom = rec.nominal
     nominal = {"I_Eff": nom.I_Eff, "I_Crk": nom.I_Crk, "T_Eff": nom.T_Eff,
                "K_Eff": nom.K_Eff if nom.kind == "compliant" and nom.K_Eff else math.inf,

@@ -17,7 +17,7 @@ import numpy as np
 
 from pipeline import backlash as bl
 from pipeline import freewheel as fw
-from pipeline.discovery.data import CycleBatch
+from pipeline.discovery.data import CycleBatch, filtered_white
 from pipeline.models import DriveParams, _foh
 
 EFFECTS = ("drivetrain_compliance", "freewheel_decoupling", "speed_dependent_resistance",
@@ -289,13 +289,22 @@ def noise_response(spec: Spec, b: CycleBatch, seed: int = 0, angle: bool = True,
     rng = np.random.default_rng(seed)
     I, Ic = spec.I_Eff, spec.I_Crk
     p = DriveParams.from_total(I, min(Ic, 0.99 * I), K_Eff=spec.K, C_Eff=spec.C)
-    if torque_noise is None:
+    if torque_noise is None and b.noise_gain is not None:
+        # The torque was smoothed: its noise is what the smoother let through.
+        torque_noise = filtered_white(b.noise_gain, b.sigma_torque, len(b.full_torque),
+                                      seed)[b.index]
+    elif torque_noise is None:
         torque_noise = rng.normal(0.0, b.sigma_torque, b.t.shape)
     nT = np.where(b.mask, torque_noise, 0.0)
     nth = np.where(b.mask, rng.normal(0.0, b.sigma_theta if angle else 0.0, b.t.shape), 0.0)
     L = b.t.shape[1]
-    forced = _forced_lti(p, b.dt, nT, np.zeros(b.n))
-    return _remove_ic(np.where(b.mask, nth - forced, 0.0), _ic_bases_lti(p, b.dt, L), b.mask)
+    forced, B = _forced_lti(p, b.dt, nT, np.zeros(b.n)), _ic_bases_lti(p, b.dt, L)
+    if "sensor_lowpass" in spec.effects:
+        # The model undoes the channel's low-pass on its angle (mismatch), and so
+        # amplifies the torque noise's response above the cut-off.
+        a = _lowpass_a(spec.value("cutoff_hz"), b.dt)
+        forced, B = _unfiltered(forced, a), _unfiltered(B.T, a).T
+    return _remove_ic(np.where(b.mask, nth - forced, 0.0), B, b.mask)
 
 
 def mismatch(spec: Spec, b: CycleBatch) -> np.ndarray:
