@@ -742,7 +742,7 @@ def _prefer_counterparts(current: Fit, accepted: list[dict[str, Any]], b: dd.Cyc
         other = _counterpart(e)
         if other is None or other in current.spec.effects:
             continue
-        alt = fit_all([current.spec.without(e).plus(other)], b)[0]
+        alt = fit_all([current.spec.swap(e, other)], b)[0]
         gain, z = _paired(current.val_mse_per_cycle, alt.val_mse_per_cycle)
         ok, _why = _plausible(other, alt, b)
         if z >= MIN_Z and gain >= SWAP_GAIN and ok:
@@ -758,7 +758,7 @@ def _prefer_counterparts(current: Fit, accepted: list[dict[str, Any]], b: dd.Cyc
         for a in accepted:
             other = _counterpart(a["name"])
             if other is not None and other not in current.spec.effects:
-                alt = fit_all([current.spec.without(a["name"]).plus(other)], b)[0]
+                alt = fit_all([current.spec.swap(a["name"], other)], b)[0]
                 g, zz = _paired(current.val_mse_per_cycle, alt.val_mse_per_cycle)
                 tried[a["name"]] = (alt, zz, g)
     for a in accepted:
@@ -1023,9 +1023,8 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
         delay = next((tr for tr in trials if tr["effect"] == "sensor_delay"), None)
         if "sensor_lowpass" in cand and delay is not None and delay["z"] >= 2.0:
             say("testing sensor_lowpass")
-            trials.append(_trial("sensor_lowpass",
-                                 fit_all([current.spec.plus("sensor_lowpass")], b)[0],
-                                 current, b))
+            lp = delay["fit"].spec.swap("sensor_delay", "sensor_lowpass")
+            trials.append(_trial("sensor_lowpass", fit_all([lp], b)[0], current, b))
         by_effect = {tr["effect"]: tr for tr in trials}
         for tr in trials:
             if tr["ok"]:

@@ -134,6 +134,22 @@ class Spec:
         return need in self.effects or (need == "drivetrain_compliance"
                                         and math.isfinite(self.nominal.get("K_Eff", math.inf)))
 
+    def swap(self, effect: str, other: str) -> Spec:
+        """The model with ``other`` in place of ``effect``.  A delay and a first-order
+        low-pass swapped for each other start at the same low-frequency lag, τ =
+        1/(2π·f_c): fitted from the grid alone, with the rest of the model left where
+        the other had it, the low-pass was seen to settle at a cut-off and damping
+        far from both the truth and the delay's fit."""
+        s = self.without(effect).plus(other)
+        lag = {"sensor_delay": ("delay_s", 0.0, 0.05), "sensor_lowpass": ("cutoff_hz", 2.0, 200.0)}
+        if {effect, other} != set(lag) or effect not in self.effects:
+            return s
+        x = self.value(lag[effect][0])
+        if x <= 0:
+            return s
+        name, lo, hi = lag[other]
+        return s.with_values({name: min(max(1.0 / (2 * math.pi * x), lo), hi)})
+
     def without(self, effect: str) -> Spec:
         """The model without ``effect`` and its parameters, and without any effect that
         sat in it (:data:`NEEDS`) and is left with nothing to sit in."""
