@@ -86,3 +86,19 @@ def test_a_scenario_refuses_free_play_with_a_freewheel():
     from sim_hw.concealed import scenario
     with pytest.raises(ConfigError, match="cannot be concealed together"):
         scenario(("freewheel_decoupling", "drivetrain_backlash"), 1)
+
+
+def test_an_effect_taken_out_takes_its_free_play_with_it():
+    """Pruning, a partial fit or a drifting constant takes the compliance out: the
+    free play that sat in it leaves the model and the findings together (it once
+    stayed a finding with no parameters, and describing it failed)."""
+    from pipeline.discovery.engine import _kept
+    from pipeline.discovery.models import Spec
+
+    s = Spec({"I_Eff": 5.2, "I_Crk": 0.06, "T_Eff": 20.0, "K_Eff": math.inf},
+             ("drivetrain_compliance", "drivetrain_backlash", "sensor_delay"),
+             {"K_Eff": 3000.0, "zeta": 0.1, "backlash_deg": 2.0, "delay_s": 0.01})
+    gone = s.without("drivetrain_compliance")
+    assert gone.effects == ("sensor_delay",) and "backlash_deg" not in gone.values
+    accepted = [{"name": e} for e in s.effects]
+    assert [a["name"] for a in _kept(accepted, gone)] == ["sensor_delay"]

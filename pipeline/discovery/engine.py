@@ -338,12 +338,18 @@ def _prune(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch, fit_a
                 steps.append({"pruned": e, "z_without": z, "relative_improvement": rel,
                               "note": why or "not needed once the others are in"})
                 current = f
-                accepted = [a for a in accepted if a["name"] != e]
+                accepted = _kept(accepted, f.spec)
                 for a in accepted:
                     a["fit"] = f
                 changed = True
                 break
     return current, accepted
+
+
+def _kept(accepted: list[dict[str, Any]], spec: Spec) -> list[dict[str, Any]]:
+    """The accepted effects still in ``spec``: an effect taken out takes with it what
+    sat in it (free play goes with the compliance it was play in, ``Spec.without``)."""
+    return [a for a in accepted if a["name"] in spec.effects]
 
 
 def _counterpart(effect: str) -> str | None:
@@ -809,7 +815,7 @@ def _partial_fits(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch
                     "why": "took less of the mismatch than is left unexplained"})
         steps.append({"partial_fit": a["name"], "took_deg2": took, "left_deg2": left})
         current = fit(current.spec.without(a["name"]), b)
-        accepted = [x for x in accepted if x["name"] != a["name"]]
+        accepted = _kept(accepted, current.spec)
     for a in accepted:
         a["fit"] = current
     return current, accepted, out
@@ -909,7 +915,7 @@ def _drifting(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
             steps.append({"drifting": a["name"],
                           **{k: v for k, v in row.items() if k != "effect"}})
             current = fit(current.spec.without(a["name"]), b)
-            accepted = [x for x in accepted if x["name"] != a["name"]]
+            accepted = _kept(accepted, current.spec)
             break
     for a in accepted:
         a["fit"] = current
