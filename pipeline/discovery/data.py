@@ -164,9 +164,9 @@ def wiener_gain(x: np.ndarray, sigma: float, dt: float, width_hz: float = WIENER
     return H
 
 
-def wiener_smoothed(b: CycleBatch) -> tuple[CycleBatch, np.ndarray]:
-    """The batch driven by its Wiener-smoothed torque (:func:`wiener_gain`), and the
-    gain; samples without a torque are bridged linearly for the transform only."""
+def wiener_smoothed(b: CycleBatch) -> CycleBatch:
+    """The batch driven by its Wiener-smoothed torque (:func:`wiener_gain`), carrying
+    the gain; samples without a torque are bridged linearly for the transform only."""
     x = np.asarray(b.full_torque, float).copy()
     bad = ~np.isfinite(x)
     if bad.all():
@@ -178,7 +178,7 @@ def wiener_smoothed(b: CycleBatch) -> tuple[CycleBatch, np.ndarray]:
     sm = np.fft.irfft(H * np.fft.rfft(x - x.mean()), len(x)) + x.mean()
     sm[bad] = np.nan
     return replace(b, full_torque=sm, torque=np.where(b.mask, sm[b.index], 0.0),
-                   noise_gain=H), H
+                   noise_gain=H)
 
 
 def filtered_white(H: np.ndarray, sigma: float, n: int, seed: int) -> np.ndarray:

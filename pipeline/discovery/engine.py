@@ -973,7 +973,7 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
     if b.sigma_torque > 0:
         # Errors in variables: every model is driven by the Wiener-smoothed torque, not
         # the noisy measured one (see data.wiener_gain and debias_damping).
-        b, _ = dd.wiener_smoothed(b)
+        b = dd.wiener_smoothed(b)
     nom = rec.nominal
     nominal = {"I_Eff": nom.I_Eff, "I_Crk": nom.I_Crk, "T_Eff": nom.T_Eff,
                "K_Eff": nom.K_Eff if nom.kind == "compliant" and nom.K_Eff else math.inf,

@@ -295,23 +295,20 @@ def _preroll(spec: Spec, b: CycleBatch, bp: bl.BacklashParams) -> np.ndarray:
     return b.torque_at(x) / spec.value("gain")
 
 
-def noise_response(spec: Spec, b: CycleBatch, seed: int = 0, angle: bool = True,
-                   torque_noise: np.ndarray | None = None) -> np.ndarray:
+def noise_response(spec: Spec, b: CycleBatch, seed: int = 0, angle: bool = True) -> np.ndarray:
     """The mismatch that the batch's white measurement noise alone would leave
     with this model: angle noise (unless ``angle`` is false) plus torque noise
     propagated through the model, with the same per-cycle initial-condition
-    removal (rad).  The torque noise is white of the batch's level unless given
-    (``(C, L)``, N·m)."""
+    removal (rad).  The torque noise is white of the batch's level, through the
+    smoother's gain when the batch's torque was smoothed."""
     rng = np.random.default_rng(seed)
     I, Ic = spec.I_Eff, spec.I_Crk
     p = DriveParams.from_total(I, min(Ic, 0.99 * I), K_Eff=spec.K, C_Eff=spec.C)
-    if torque_noise is None and b.noise_gain is not None:
-        # The torque was smoothed: its noise is what the smoother let through.
-        torque_noise = filtered_white(b.noise_gain, b.sigma_torque, len(b.full_torque),
-                                      seed)[b.index]
-    elif torque_noise is None:
-        torque_noise = rng.normal(0.0, b.sigma_torque, b.t.shape)
-    nT = np.where(b.mask, torque_noise, 0.0)
+    if b.noise_gain is not None:
+        nT = filtered_white(b.noise_gain, b.sigma_torque, len(b.full_torque), seed)[b.index]
+    else:
+        nT = rng.normal(0.0, b.sigma_torque, b.t.shape)
+    nT = np.where(b.mask, nT, 0.0)
     nth = np.where(b.mask, rng.normal(0.0, b.sigma_theta if angle else 0.0, b.t.shape), 0.0)
     L = b.t.shape[1]
     forced, B = _forced_lti(p, b.dt, nT, np.zeros(b.n)), _ic_bases_lti(p, b.dt, L)
