@@ -17,11 +17,12 @@ semi-implicit Euler sub-steps, as :mod:`pipeline.freewheel` does.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
-from numba import njit
 
 
 @dataclass(frozen=True)
@@ -67,26 +68,13 @@ class BacklashState:
         return cls(np.zeros_like(w), w.copy(), w.copy(), d)
 
 
-def chain_torque(delta: float, rate: float, K: float, C: float, half: float) -> float:
-    """The torque the chain transmits at deflection ``delta`` and deflection rate
-    ``rate`` (N·m): zero inside the play (± ``half``), spring plus damper outside,
-    never pulling."""
-    if delta > half:
-        return max(K * (delta - half) + C * rate, 0.0)
-    if delta < -half:
-        return min(K * (delta + half) + C * rate, 0.0)
-    return 0.0
-
-
-_chain_torque = njit(cache=True)(chain_torque)
-
-
-@njit(cache=True)
 def _run(th1: np.ndarray, w1: np.ndarray, w2: np.ndarray, delta: np.ndarray,
          T: np.ndarray, R: np.ndarray, I_Crk: float, I_Ref: float, K: float, C: float,
          half: float, dt: float, n: int, out: np.ndarray) -> None:
     """Each system ``i`` through the samples of row ``i`` of ``T`` and ``R`` (``(N, L)``),
-    its state updated in place; ``out[i, k]`` is the crank angle before sample ``k``."""
+    its state updated in place; ``out[i, k]`` is the crank angle before sample ``k``.
+    The chain transmits nothing inside the play (± ``half``), spring plus damper
+    outside it, and never pulls."""
     h = dt / n
     a1, a2 = h / I_Crk, h / I_Ref
     for i in range(T.shape[0]):
@@ -95,11 +83,24 @@ def _run(th1: np.ndarray, w1: np.ndarray, w2: np.ndarray, delta: np.ndarray,
             out[i, k] = t1
             T1, R2 = T[i, k] * a1, R[i, k] * a2
             for _ in range(n):
-                tx = _chain_torque(d, v1 - v2, K, C, half)
+                if d > half:
+                    tx = max(K * (d - half) + C * (v1 - v2), 0.0)
+                elif d < -half:
+                    tx = min(K * (d + half) + C * (v1 - v2), 0.0)
+                else:
+                    tx = 0.0
                 v1, v2 = v1 + T1 - tx * a1, v2 + tx * a2 - R2
                 d = d + (v1 - v2) * h
                 t1 = t1 + v1 * h
         th1[i], w1[i], w2[i], delta[i] = t1, v1, v2, d
+
+
+@functools.cache
+def _compiled() -> Any:
+    """:func:`_run` compiled by numba, which is imported on first use: a process that
+    never steps free play (a calibration, the daemon) does not load it."""
+    from numba import njit
+    return njit(cache=True)(_run)
 
 
 def run(s: BacklashState, T: np.ndarray, R: np.ndarray, p: BacklashParams, dt: float,
@@ -112,7 +113,7 @@ def run(s: BacklashState, T: np.ndarray, R: np.ndarray, p: BacklashParams, dt: f
     R = np.ascontiguousarray(np.broadcast_to(R, T.shape), float)
     th1, w1, w2, d = (np.array(x, float).reshape(-1) for x in (s.th1, s.w1, s.w2, s.delta))
     out = np.empty(T.shape)
-    _run(th1, w1, w2, d, T, R, p.I_Crk, p.I_Ref, p.K_Eff, p.C_Eff, 0.5 * p.backlash_rad, dt, n,
+    _compiled()(th1, w1, w2, d, T, R, p.I_Crk, p.I_Ref, p.K_Eff, p.C_Eff, 0.5 * p.backlash_rad, dt, n,
          out)
     s.th1, s.w1, s.w2, s.delta = th1, w1, w2, d
     return out

@@ -19,11 +19,12 @@ solution with an ODE solver and events.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
-from numba import njit
 from scipy.integrate import solve_ivp
 
 
@@ -58,7 +59,6 @@ class FreewheelState:
         return cls(np.zeros_like(w), w.copy(), w.copy(), d, np.ones(w.shape, bool))
 
 
-@njit(cache=True)
 def _run(th1: np.ndarray, w1: np.ndarray, w2: np.ndarray, delta: np.ndarray,
          engaged: np.ndarray, T: np.ndarray, R: np.ndarray, ic: float, ir: float,
          thr: float, rigid: bool, K: float, C: float, dt: float, n: int,
@@ -114,6 +114,14 @@ def _run(th1: np.ndarray, w1: np.ndarray, w2: np.ndarray, delta: np.ndarray,
     return changes
 
 
+@functools.cache
+def _compiled() -> Any:
+    """:func:`_run` compiled by numba, which is imported on first use: a process that
+    never steps a clutch (a calibration, the daemon) does not load it."""
+    from numba import njit
+    return njit(cache=True)(_run)
+
+
 def run(s: FreewheelState, T: np.ndarray, R: np.ndarray, p: FreewheelParams, dt: float,
         substeps: int = 4) -> tuple[np.ndarray, int]:
     """Advance the systems of ``s`` (1-D arrays, one per row) through the samples of
@@ -126,7 +134,7 @@ def run(s: FreewheelState, T: np.ndarray, R: np.ndarray, p: FreewheelParams, dt:
     eng = np.array(s.engaged, bool).reshape(-1)
     out = np.empty(T.shape)
     rigid = math.isinf(p.K_Eff)
-    changes = _run(th1, w1, w2, d, eng, T, R, p.I_Crk, p.I_Ref, p.threshold_Nm, rigid,
+    changes = _compiled()(th1, w1, w2, d, eng, T, R, p.I_Crk, p.I_Ref, p.threshold_Nm, rigid,
                    0.0 if rigid else p.K_Eff, p.C_Eff, dt, substeps, out)
     s.th1, s.w1, s.w2, s.delta, s.engaged = th1, w1, w2, d, eng
     return out, int(changes)
