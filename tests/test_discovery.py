@@ -101,6 +101,24 @@ def test_an_inertia_error_and_a_torque_gain_are_reported_as_confusable(tmp_path:
     assert "cannot tell them apart" in r["summary"]
 
 
+def test_a_gain_beside_a_compliance_is_not_named_as_an_inertia_error_alone(tmp_path: Path):
+    """Beside a fitted compliance an inertia error and a torque gain are nearly one
+    signature (the gain scales the stiffness too).  On seed 981 the gain fits 6 %
+    better at paired z 2.0: short of the 3 standard errors a claim needs, so whichever
+    is named is marked confusable with the other alone, not with the compliance."""
+    sc, r = _run(("drivetrain_compliance", "torque_sensor_gain"), 981, tmp_path)
+    by = {e["name"]: e for e in r["effects"]}
+    assert "drivetrain_compliance" in by and len(by) == 2, r["summary"]
+    (scale,) = {"inertia_error", "torque_sensor_gain"} & set(by)
+    e = by[scale]
+    assert abs(_scale(e, sc.nominal["I_Eff"]) - sc.truth["gain"]) < 0.01
+    assert e["identified"] is False
+    assert e["confusable_with"] == [({"inertia_error", "torque_sensor_gain"} - {scale}).pop()]
+    assert by["drivetrain_compliance"]["identified"]
+    (alt,) = r["alternatives"]
+    assert "3 standard errors" in alt["test"] or "|z| ≥ 3" in alt["test"]
+
+
 def test_both_members_of_a_pair_are_named(tmp_path: Path):
     sc, r = _run(("drivetrain_compliance", "sensor_delay"), 15, tmp_path)
     assert sorted(e["name"] for e in r["effects"]) == ["drivetrain_compliance", "sensor_delay"]

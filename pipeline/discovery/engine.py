@@ -473,14 +473,30 @@ def _separate_lag(final: Fit, alt: Fit, b: dd.CycleBatch, noise: float
              "noise_floor_deg": noise, "detectable": rms >= DETECTABLE * noise}]
 
 
-def _equal_words(z: float) -> str:
+def _equal_words(z: float, gain: float) -> str:
     if abs(z) < EQUAL_Z:
         return f"paired per-cycle test, |z| = {abs(z):.1f} < {EQUAL_Z:.0f}"
-    return (f"their per-cycle held-out errors within {100 * EQUAL_GAIN:g} % of each other, "
-            f"though consistently so, |z| = {abs(z):.1f}")
+    if abs(gain) < EQUAL_GAIN:
+        return (f"their per-cycle held-out errors within {100 * EQUAL_GAIN:g} % of each "
+                f"other, though consistently so, |z| = {abs(z):.1f}")
+    return (f"one fits {100 * abs(gain):.0f} % better, "
+            f"short of the {MIN_Z:g} standard errors a claim needs (paired per-cycle "
+            f"|z| = {abs(z):.1f})")
 
 
-def _words_scale(e: str, other: str, final: Fit, alt: Fit, z: float,
+def _told_apart(z: float, gain: float) -> bool:
+    """Two models are told apart by the acceptance test's own standard: a paired
+    per-cycle z of MIN_Z, and per-cycle errors more than EQUAL_GAIN apart.  Short of
+    that, neither explanation is established over the other."""
+    return abs(z) >= MIN_Z and abs(gain) >= EQUAL_GAIN
+
+
+#: What ``alternatives[].test`` says of every confusable pair.
+CONFUSABLE_TEST = (f"paired per-cycle held-out mean-square error: told apart only at "
+                   f"|z| ≥ {MIN_Z:g} with the two more than {100 * EQUAL_GAIN:g} % apart")
+
+
+def _words_scale(e: str, other: str, final: Fit, alt: Fit, z: float, gain: float,
                  sep: list[dict[str, Any]], noise: float) -> str:
     s_e, s_o = _scale_of(e, final.spec), _scale_of(other, alt.spec)
     g_pct = 100 * ((s_o if other == "torque_sensor_gain" else s_e) - 1)
@@ -497,14 +513,14 @@ def _words_scale(e: str, other: str, final: Fit, alt: Fit, z: float,
     reading = static["predicted_reading_Nm"]
     return (f"But {e.replace('_', ' ')} ({100 * (s_e - 1):+.1f} %) and "
             f"{other.replace('_', ' ')} ({100 * (s_o - 1):+.1f} %) fit the held-out cycles "
-            f"equally well ({_equal_words(z)}): "
+            f"alike ({_equal_words(z, gain)}): "
             "this recording cannot tell them apart, at any cadence or brake load. "
             f"{first}{static['change']}: it reads {reading['inertia_error']:.1f} N·m if "
             f"the sensor is right, {reading['torque_sensor_gain']:.1f} N·m if it reads "
             f"{g_pct:+.1f} %.")
 
 
-def _words_lag(e: str, other: str, final: Fit, alt: Fit, z: float,
+def _words_lag(e: str, other: str, final: Fit, alt: Fit, z: float, gain: float,
                sep: list[dict[str, Any]], noise: float) -> str:
     def said(f: Fit, name: str) -> str:
         if name == "sensor_delay":
@@ -518,7 +534,7 @@ def _words_lag(e: str, other: str, final: Fit, alt: Fit, z: float,
            f"apart, against a noise floor of {noise:.3f}°: a longer recording or a torque "
            "channel checked against a reference is needed.")
     return (f"But {said(final, e)} and {said(alt, other)} on the torque channel fit the "
-            f"held-out cycles equally well ({_equal_words(z)}): at these cadences the "
+            f"held-out cycles alike ({_equal_words(z, gain)}): at these cadences the "
             f"filter's lag looks like a delay. {how}")
 
 
@@ -526,9 +542,10 @@ def _alternatives(final: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
                   noise: float, tried: dict[str, tuple[Fit, float, float]]
                   ) -> list[dict[str, Any]]:
     """Models that fit the held-out cycles as well as the final one: each accepted
-    effect that has a confusable counterpart swapped for it.  Equal means a paired
-    per-cycle test of the held-out mean-square errors with |z| < EQUAL_Z.  ``tried``
-    holds each effect's counterpart as :func:`_prefer_counterparts` fitted it."""
+    effect that has a confusable counterpart swapped for it, unless the counterpart is
+    implausible or :func:`_told_apart` from it and worse (had it been better by that
+    test, :func:`_prefer_counterparts` would have swapped it in).  ``tried`` holds
+    each effect's counterpart as :func:`_prefer_counterparts` fitted it."""
     out = []
     for a in accepted:
         e = a["name"]
@@ -536,19 +553,18 @@ def _alternatives(final: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
         if other is None or e not in tried:
             continue
         alt, z, gain = tried[e]
-        if abs(z) >= EQUAL_Z and abs(gain) >= EQUAL_GAIN:
+        if (_told_apart(z, gain) and z < 0) or not _plausible(other, alt, b)[0]:
             continue
         if e in SCALE_EFFECTS:
             sep = _separation(final, alt, e, b, noise)
-            words = _words_scale(e, other, final, alt, z, sep, noise)
+            words = _words_scale(e, other, final, alt, z, gain, sep, noise)
         else:
             sep = _separate_lag(final, alt, b, noise)
-            words = _words_lag(e, other, final, alt, z, sep, noise)
+            words = _words_lag(e, other, final, alt, z, gain, sep, noise)
         out.append({"instead_of": e, "effects": list(alt.spec.effects),
                     "params": {k: v for k, v in alt.spec.values.items() if k != "T0"},
                     "val_rms_deg": alt.val_rms_deg, "z": z,
-                    "test": f"paired per-cycle held-out mean-square error: |z| < {EQUAL_Z:g}, "
-                            f"or the two within {100 * EQUAL_GAIN:g} %",
+                    "test": CONFUSABLE_TEST,
                     "separating_experiments": sep, "words": words})
     return out
 
@@ -581,7 +597,7 @@ def _split_resistance(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleB
         return current, []          # both terms are needed
     for a in accepted:
         a["fit"] = best
-    if abs(z) >= MIN_Z and abs(g) >= EQUAL_GAIN:
+    if _told_apart(z, g):
         # One term is told from the other at the acceptance test's strength: it is the
         # model (its kind named by its zero), with nothing confusable.
         steps.append({"resistance_split": RESISTANCE_VARIANTS[kb], "z": z})
@@ -597,15 +613,14 @@ def _split_resistance(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleB
            f"Even {x['change']} would put them only {x['predicted_difference_deg']:.3f}° apart "
            f"against a noise floor of {noise:.3f}°.")
     words = (f"But a {RESISTANCE_VARIANTS[kb]} and a {RESISTANCE_VARIANTS[ko]} resistance fit "
-             f"the held-out cycles equally well ({_equal_words(z)}) over these cadences "
+             f"the held-out cycles alike ({_equal_words(z, g)}) over these cadences "
              f"({lo:.0f}–{hi:.0f} rpm): the resistance's curve is known there, its kind is "
              f"not. {how}")
     return best, [{"instead_of": e, "kept_variant": RESISTANCE_VARIANTS[kb],
                    "variant": RESISTANCE_VARIANTS[ko], "effects": list(other.spec.effects),
                    "params": {k: v for k, v in other.spec.values.items() if k != "T0"},
                    "val_rms_deg": other.val_rms_deg, "z": z,
-                   "test": f"paired per-cycle held-out mean-square error: |z| < {EQUAL_Z:g}, "
-                           f"or the two within {100 * EQUAL_GAIN:g} %",
+                   "test": CONFUSABLE_TEST,
                    "separating_experiments": sep, "words": words}]
 
 
@@ -1099,9 +1114,11 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
         alts = [a for a in alternatives if a["instead_of"] == eff["name"]]
         eff["identified"] = not alts
         if alts:
-            eff["confusable_with"] = [f"{x} ({a['variant']})" if "variant" in a else x
-                                      for a in alts for x in a["effects"]
-                                      if "variant" in a or x != eff["name"]]
+            # What each alternative has in this effect's place (not the rest of the model).
+            eff["confusable_with"] = [
+                f"{eff['name']} ({a['variant']})" if "variant" in a else x for a in alts
+                for x in (a["effects"] if "variant" not in a else [eff["name"]])
+                if "variant" in a or x not in current.spec.effects]
             if any("variant" in a for a in alts):
                 eff["variant"] = next(a["kept_variant"] for a in alts if "variant" in a)
             eff.pop("ambiguous_with", None)
