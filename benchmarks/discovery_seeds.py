@@ -113,6 +113,18 @@ def run_case(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
                 else sc.truth["gain"]
             params_ok &= abs(s_got - s_true) <= 0.03 * s_true
             continue
+        lag = {"sensor_delay", "sensor_lowpass"}
+        truth_lag = next((x for x in sc.effects if x in lag), None)
+        if e["name"] in lag and truth_lag and truth_lag != e["name"] \
+                and not lag <= set(sc.effects) and truth_lag in e.get("confusable_with", []):
+            # A delay and a low-pass left confusable: right when the alternative is the
+            # true one, at the true value.
+            alt = next(a for a in r["alternatives"] if a["instead_of"] == e["name"])
+            named[named.index(e["name"])] = truth_lag
+            for k, want in sc.truth.items():
+                if k in alt["params"] and k in TOL and k in ("delay_s", "cutoff_hz"):
+                    params_ok &= param_ok(k, alt["params"][k], want)
+            continue
         for k, want in sc.truth.items():
             if k in e["params"] and k in TOL:
                 params_ok &= param_ok(k, e["params"][k], want)
