@@ -27,6 +27,7 @@ from contract.errors import ErgorigError
 from ergorig.discover import record_scenario
 from ergorig.parallel import fit_in_processes
 from pipeline.discovery import discover
+from pipeline.discovery.engine import NOISE_RATIO
 from pipeline.recording import Recording, read_mcap
 from sim_hw.concealed import IMPOSSIBLE, LIBRARY, OUTSIDE, scenario
 
@@ -139,7 +140,25 @@ def run_case(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
             "confusable": {e["name"]: e.get("confusable_with", []) for e in r["effects"]},
             "explained": r["residual_explained"], "correct": bool(correct),
             "rms_before": r["rms_before_deg"], "rms_after": r["rms_after_deg"],
-            "noise_floor": r["noise_floor_deg"], "discover_s": el, "refused": None}
+            "noise_floor": r["noise_floor_deg"], "discover_s": el, "refused": None,
+            # The nominal model's mismatch already within the floor by discover's own
+            # test: the effect, as drawn, was not in the data to be found.
+            "at_floor": r["rms_before_deg"] <= NOISE_RATIO * r["noise_floor_deg"]}
+
+
+def _at_floor(rows: list[dict]) -> int:
+    """Rows missed whose effect, as drawn, was within the noise floor from the start."""
+    return sum(bool(r.get("at_floor")) and not r["correct"] and not r["named"] for r in rows)
+
+
+def _classes(rows: list[dict]) -> dict[str, list[dict]]:
+    out: dict[str, list[dict]] = {}
+    for r in rows:
+        c = r["case"]
+        k = "null" if c == "null" else "outside" if c.startswith("outside") else \
+            {1: "single", 2: "pair"}.get(c.count("+") + 1, "triple")
+        out.setdefault(k, []).append(r)
+    return out
 
 
 def main() -> None:
@@ -176,17 +195,21 @@ def main() -> None:
         for c in cases:
             row = run_case(c, seed, a.seconds, a.noise_Nm, a.rate_hz)
             rows.append(row)
-            verdict = "REFUSED" if row["refused"] else "OK" if row["correct"] else "WRONG"
+            verdict = "REFUSED" if row["refused"] else "OK" if row["correct"] else \
+                "MISSED AT FLOOR" if row["at_floor"] and not row["named"] else "WRONG"
             print(f"{row['case']:45s} seed {seed}: named {row['named']} "
                   f"{verdict}  {row['rms_before']:.3f}→"
                   f"{row['rms_after']:.3f}° (noise {row['noise_floor']:.3f}) "
                   f"{row['discover_s']:.1f} s", flush=True)
-    by: dict[str, list[bool]] = {}
+    by: dict[str, list[dict]] = {}
     for r in rows:
-        by.setdefault(r["case"], []).append(r["correct"])
-    print("\ncase                                           correct")
+        by.setdefault(r["case"], []).append(r)
+    print("\ncase                                           correct  (missed at floor)")
     for k, v in by.items():
-        print(f"{k:45s} {sum(v)}/{len(v)}")
+        print(f"{k:45s} {sum(r['correct'] for r in v)}/{len(v)}  ({_at_floor(v)})")
+    print("\nclass       correct  missed at floor")
+    for k, v in _classes(rows).items():
+        print(f"{k:10s}  {sum(r['correct'] for r in v):3d}/{len(v):<3d}  {_at_floor(v)}")
     null = [r for r in rows if r["case"] == "null"]
     print(f"false discoveries on null recordings: {sum(bool(r['named']) for r in null)}/{len(null)}")
     refused = [r for r in rows if r["refused"]]
