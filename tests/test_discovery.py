@@ -156,17 +156,22 @@ def test_a_delay_that_grows_through_the_recording_is_not_named(tmp_path: Path):
     assert "is not named" in r["summary"]
 
 
-def test_a_cutoff_that_follows_the_cadence_is_not_named(tmp_path: Path):
+@pytest.mark.parametrize("seed,z_min", [(930, 4.0), (981, 3.0)])
+def test_a_cutoff_that_follows_the_cadence_is_not_named(tmp_path: Path, seed, z_min):
     """Outside the library: each dynamometer's tangential channel reads 3–8 % of its
     normal force, a torque error shaped like the push and so locked to the crank angle.
     On seed 930 a 46 Hz low-pass fitted it to the noise floor and was called explained;
     refitted on four consecutive blocks at 65–85 rpm its cut-off follows the cadence
-    (a time constant would not), so nothing is named."""
-    _sc, r = _run("outside:force_crosstalk", 930, tmp_path)
+    (a time constant would not), so nothing is named.  On seed 981 a 35 Hz low-pass
+    and an inertia error took it to 1.2 floors; the cut-off's slope is 0.72 ± 0.21,
+    short of the 4 standard errors other constants need, past the 3 a lag needs when
+    its slope is past half way to the crank-locked one."""
+    _sc, r = _run("outside:force_crosstalk", seed, tmp_path)
     assert r["effects"] == [] and r["residual_explained"] is False, r["summary"]
     d = r["unexplained"]["drifting"][0]
     assert d["effect"] == "sensor_lowpass" and d["against"] == "cadence"
-    assert 0.7 < d["slope"] < 1.5          # an angle-locked error: cut-off ∝ cadence
+    assert 0.5 < d["slope"] < 1.5          # an angle-locked error: cut-off ∝ cadence
+    assert d["z"] >= z_min
     assert r["unexplained"]["locked_to"] == "crank angle"
     assert "scales as cadence^" in r["summary"]
 

@@ -849,6 +849,11 @@ MIN_CADENCE_SPAN = 1.15   # their median cadences span at least this ratio, or n
 #: fits as a delay ∝ 1/cadence (slope −1) or a low-pass cut-off ∝ cadence (+1); a real
 #: time constant has slope 0.  Half way is the line.
 SCALING_MIN = 0.5
+#: The slope a mismatch locked to the crank angle gives a lag constant.  A slope past
+#: half way to it needs only the acceptance test's MIN_Z standard errors (not DRIFT_Z):
+#: the alternative is then a definite one, and a lag "constant" that is not shown
+#: constant is not named (docs/discovery.md gives true ones' slopes).
+LOCKED_SLOPE = {"delay_s": -1.0, "cutoff_hz": 1.0}
 
 
 def cadence_scaling(spec: Spec, names: list[str], b: dd.CycleBatch
@@ -889,6 +894,12 @@ def cadence_scaling(spec: Spec, names: list[str], b: dd.CycleBatch
     return out
 
 
+def _scaling_z(name: str, slope: float) -> float:
+    """How many standard errors from 0 a constant's cadence slope must be to count."""
+    locked = LOCKED_SLOPE.get(name)
+    return MIN_Z if locked is not None and slope * locked > 0 else DRIFT_Z
+
+
 def _drifting(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
               steps: list[dict[str, Any]]
               ) -> tuple[Fit, list[dict[str, Any]], list[dict[str, Any]]]:
@@ -921,7 +932,7 @@ def _drifting(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
                        "cadence_rpm": [float(np.median(b.cadence[first])),
                                        float(np.median(b.cadence[~first]))]}
             elif sc is not None and abs(sc["slope"]) >= SCALING_MIN \
-                    and abs(sc["slope"]) >= DRIFT_Z * sc["slope_se"]:
+                    and abs(sc["slope"]) >= _scaling_z(n, sc["slope"]) * sc["slope_se"]:
                 row = {"effect": a["name"], "param": n, "against": "cadence",
                        "z": abs(sc["slope"]) / sc["slope_se"], **sc}
             if row is None:
