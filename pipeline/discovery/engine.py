@@ -17,6 +17,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -440,8 +441,6 @@ def _separation(final: Fit, alt: Fit, e: str, b: dd.CycleBatch,
 def _faster(b: dd.CycleBatch, k: float) -> dd.CycleBatch:
     """The same revolutions ridden ``k`` times faster: the torque profile per crank angle
     kept, the clock compressed (a prediction of a recording at a higher cadence)."""
-    import dataclasses
-
     return dataclasses.replace(b, t=b.t / k, dt=b.dt / k, omega=b.omega * k,
                                cadence=b.cadence * k,
                                speed=None if b.speed is None else b.speed * k)
@@ -1032,8 +1031,11 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
             # only in a step whose mismatch has one, starting from its order.
             found = spectrum.lines(b, current.mism)["lines"]
             if found:
-                nominal[LOAD_ORDER_HINT] = max(found, key=lambda ln: ln["amplitude_deg"])[
-                    "order"]
+                # On the current model's own nominal: a fit returned from another
+                # process carries a copy, not the dict this function started with.
+                hint = max(found, key=lambda ln: ln["amplitude_deg"])["order"]
+                current = dataclasses.replace(current, spec=dataclasses.replace(
+                    current.spec, nominal={**current.spec.nominal, LOAD_ORDER_HINT: hint}))
             else:
                 first.remove("periodic_load")
         for have, other in (("freewheel_decoupling", "drivetrain_backlash"),
