@@ -154,6 +154,14 @@ def incoherent(m: np.ndarray, b: dd.CycleBatch) -> float:
 def fit(spec: Spec, b: dd.CycleBatch, starts: bool = True) -> Fit:
     """Fit ``spec``'s parameters on the fitting cycles; score on validation."""
     params: list[Param] = spec.params()
+    order = next((p for p in params if p.name == "load_order"), None)
+    if order is not None and "load_a_Nm" not in spec.values:
+        # A wheel load's order has a basin about 1/(revolutions) wide: from a zero
+        # amplitude its first step can leave it.  Its amplitude is fitted first with
+        # the order held where the spectrum put it, then everything together.
+        at = spec.value("load_order") if "load_order" in spec.values else order.start[0]
+        pre = fit(spec.holding({"load_order": at}), b, starts)
+        spec = dataclasses.replace(pre.spec, fixed=spec.fixed)
     train = b.fold == 0
     sub = _subset(b, train)
 
