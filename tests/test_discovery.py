@@ -209,6 +209,22 @@ def test_a_load_turning_with_the_wheel_is_found_and_modelled(tmp_path: Path, pre
     assert "not a crank harmonic" in r["summary"]
 
 
+def test_a_wheel_load_beside_a_compliance_is_found_by_its_line(tmp_path: Path):
+    """Seed 981: a 3.2 N·m load at order 3.74 on the road emulator moves the angle by
+    a few thousandths of a degree, a 5 % cut in held-out error beside the noise,
+    short of the 20 % an effect needs.  Its line is its signature: the model with the
+    load leaves no line, so it earns its place.  (The search used to start the load's
+    order from the first step's line: fits returned from worker processes carry their
+    own nominal, and the hint never reached the second step.)"""
+    sc, r = _run(("drivetrain_compliance", "periodic_load"), 981, tmp_path)
+    p = {e["name"]: e["params"] for e in r["effects"]}
+    assert set(p) == {"drivetrain_compliance", "periodic_load"}, r["summary"]
+    assert p["periodic_load"]["order"] == pytest.approx(sc.truth["order"], abs=0.02)
+    assert p["periodic_load"]["amplitude_Nm"] == pytest.approx(sc.truth["amplitude_Nm"],
+                                                               rel=0.15)
+    assert r["residual_explained"] and r["non_synchronous"]["lines"] == []
+
+
 def test_cli_on_an_independent_simulators_csv(tmp_path: Path, capsys):
     csv = record(tmp_path / "lab2.csv", I_Eff=60.0, K=4000.0, C=2.0, rpm=70, seconds=30)
     assert main(["discover", str(csv), "--json", "--report", str(tmp_path / "rep")]) == 0

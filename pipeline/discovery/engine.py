@@ -343,7 +343,8 @@ def _prune(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch, fit_a
             gain, z = _paired(f.val_mse_per_cycle, current.val_mse_per_cycle)
             rel = 1.0 - math.exp(-gain)
             ok, why = _plausible(e, current, b)
-            if not ok or z < MIN_Z or rel < MIN_IMPROVEMENT:
+            if not ok or z < MIN_Z or (rel < MIN_IMPROVEMENT
+                                        and not _line_earns(e, f, current, b)):
                 steps.append({"pruned": e, "z_without": z, "relative_improvement": rel,
                               "note": why or "not needed once the others are in"})
                 current = f
@@ -816,6 +817,15 @@ def _floor(current: Fit, b: dd.CycleBatch) -> tuple[float, dict[str, Any]]:
     return noise, ns
 
 
+def _line_earns(effect: str, without: Fit, with_: Fit, b: dd.CycleBatch) -> bool:
+    """A wheel load short of the 20 % cut in held-out error still earns its place when
+    the model with it leaves none of the non-synchronous lines the model without it
+    has (as the explained test counts them): a load small beside the noise is shown
+    by its line, and the broadband error is no measure of it."""
+    return effect == "periodic_load" and bool(_floor(without, b)[1]["lines"]) \
+        and not _floor(with_, b)[1]["lines"]
+
+
 def _partial_fits(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
                   noise: float, steps: list[dict[str, Any]]
                   ) -> tuple[Fit, list[dict[str, Any]], list[dict[str, Any]]]:
@@ -1074,6 +1084,12 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
                 if why:
                     tr["ok"], tr["why"] = False, why
         trials += _relieved(trials, current, cand, b, fit_all, say)
+        for tr in trials:
+            if tr["ok"] and tr["z"] >= MIN_Z and tr["rel"] < MIN_IMPROVEMENT \
+                    and _line_earns(tr["effect"], current, tr["fit"], b):
+                tr["line_removed"] = True
+                tr["why"] = ("short of the 20 % cut in held-out error, but it takes away the "
+                             "mismatch's non-synchronous line, its own signature")
         trials.sort(key=lambda tr: -tr["gain"])
         step = {"before_rms_deg": current.val_rms_deg,
                 "incoherent_deg": incoherent(current.mism, b),
@@ -1083,7 +1099,8 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
                                 "params": {k: v for k, v in tr["fit"].spec.values.items()
                                            if k != "T0"}} for tr in trials]}
         steps.append(step)
-        good = [tr for tr in trials if tr["ok"] and tr["z"] >= MIN_Z and tr["rel"] >= MIN_IMPROVEMENT]
+        good = [tr for tr in trials if tr["ok"] and tr["z"] >= MIN_Z
+                and (tr["rel"] >= MIN_IMPROVEMENT or tr.get("line_removed"))]
         if not good:
             step["accepted"] = None
             break
