@@ -225,6 +225,21 @@ def test_a_wheel_load_beside_a_compliance_is_found_by_its_line(tmp_path: Path):
     assert r["residual_explained"] and r["non_synchronous"]["lines"] == []
 
 
+def test_two_effects_short_alone_are_fitted_together(tmp_path: Path):
+    """Seed 981: a wheel load at order 1.20, beating slowly against the crank, and an
+    aerodynamic resistance each cut the held-out error by 2.6 and 2.8 standard errors
+    alone, short of the 3 a claim needs.  Fitted as a pair they reach the floor, and
+    each earns its place beside the other."""
+    sc, r = _run(("speed_dependent_resistance", "periodic_load"), 981, tmp_path)
+    p = {e["name"]: e["params"] for e in r["effects"]}
+    assert set(p) == {"speed_dependent_resistance", "periodic_load"}, r["summary"]
+    assert r["steps"][0]["accepted"] in ("periodic_load+speed_dependent_resistance",
+                                         "speed_dependent_resistance+periodic_load")
+    assert p["periodic_load"]["order"] == pytest.approx(sc.truth["order"], abs=0.01)
+    assert p["speed_dependent_resistance"]["c2"] == pytest.approx(sc.truth["c2"], rel=0.1)
+    assert r["residual_explained"]
+
+
 def test_cli_on_an_independent_simulators_csv(tmp_path: Path, capsys):
     csv = record(tmp_path / "lab2.csv", I_Eff=60.0, K=4000.0, C=2.0, rpm=70, seconds=30)
     assert main(["discover", str(csv), "--json", "--report", str(tmp_path / "rep")]) == 0

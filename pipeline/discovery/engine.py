@@ -755,6 +755,59 @@ def _relieved(trials: list[dict[str, Any]], current: Fit, cand: list[str], b: dd
     return out
 
 
+#: Candidates that each moved the mismatch this far on their own are fitted in pairs
+#: when none passes alone.
+PAIR_Z = 2.0
+PAIR_TOP = 3
+
+
+def _joint_pairs(trials: list[dict[str, Any]], current: Fit, b: dd.CycleBatch,
+                 fit_all: FitMany, say: Callable[[str], None]) -> list[dict[str, Any]]:
+    """Two effects whose mismatches overlap can each fall short of the acceptance test
+    alone while together they explain it: a wheel load at an order near the crank's
+    beats against it, and a speed term takes part of the same revolutions.  When no
+    single candidate passes, the :data:`PAIR_TOP` plausible ones that helped most
+    (paired z ≥ :data:`PAIR_Z`) are fitted in pairs.  A pair passes when it passes the
+    acceptance test against the current model and each member earns its place: the
+    pair beats each member alone by the same test, and both are plausible in it."""
+    singles = [tr for tr in trials if tr["ok"] and "joint" not in tr and tr["z"] >= PAIR_Z]
+    singles = sorted(singles, key=lambda tr: -tr["gain"])[:PAIR_TOP]
+    combos = [(x, y) for i, x in enumerate(singles) for y in singles[i + 1:]]
+    if not combos:
+        return []
+    say("fitting " + ", ".join(f"{x['effect']}+{y['effect']}" for x, y in combos) + " jointly")
+    fits = fit_all([current.spec.plus(x["effect"]).plus(y["effect"]) for x, y in combos], b)
+    out = []
+    for (x, y), f in zip(combos, fits, strict=True):
+        jt = _trial(x["effect"], f, current, b)
+        jt.update(effect=f"{x['effect']}+{y['effect']}", joint=(x["effect"], y["effect"]))
+        for member in (x, y):
+            ok, why = _plausible(member["effect"], f, b)
+            if ok and member["effect"] in SCALE_EFFECTS \
+                    and abs(_scale_of(member["effect"], f.spec) - 1) > MAX_SCALE:
+                ok, why = False, (f"{member['effect'].replace('_', ' ')} beyond "
+                                  f"±{100 * MAX_SCALE:.0f} % in a pair: a stand-in")
+            g, z = _paired(member["fit"].val_mse_per_cycle, f.val_mse_per_cycle)
+            other = y if member is x else x
+            if not ok:
+                jt["ok"], jt["why"] = False, why
+            elif z < MIN_Z or (1.0 - math.exp(-g) < MIN_IMPROVEMENT and
+                               not _line_earns(other["effect"], member["fit"], f, b)):
+                jt["ok"], jt["why"] = False, (
+                    f"{other['effect']} does not earn its place beside {member['effect']} "
+                    f"(paired z = {z:.1f})")
+        if jt["ok"] and (jt["z"] < MIN_Z or jt["rel"] < MIN_IMPROVEMENT):
+            jt["ok"], jt["why"] = False, "together short of the acceptance test"
+        out.append(jt)
+    return sorted(out, key=lambda tr: -tr["gain"])
+
+
+def _candidate_row(tr: dict[str, Any]) -> dict[str, Any]:
+    return {"effect": tr["effect"], "val_rms_deg": tr["fit"].val_rms_deg, "z": tr["z"],
+            "relative_improvement": tr["rel"], "plausible": tr["ok"], "note": tr["why"],
+            "params": {k: v for k, v in tr["fit"].spec.values.items() if k != "T0"}}
+
+
 def _prefer_counterparts(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
                          fit_all: FitMany, steps: list[dict[str, Any]]
                          ) -> tuple[Fit, list[dict[str, Any]],
@@ -1093,14 +1146,14 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
         trials.sort(key=lambda tr: -tr["gain"])
         step = {"before_rms_deg": current.val_rms_deg,
                 "incoherent_deg": incoherent(current.mism, b),
-                "candidates": [{"effect": tr["effect"], "val_rms_deg": tr["fit"].val_rms_deg,
-                                "z": tr["z"], "relative_improvement": tr["rel"],
-                                "plausible": tr["ok"], "note": tr["why"],
-                                "params": {k: v for k, v in tr["fit"].spec.values.items()
-                                           if k != "T0"}} for tr in trials]}
+                "candidates": [_candidate_row(tr) for tr in trials]}
         steps.append(step)
         good = [tr for tr in trials if tr["ok"] and tr["z"] >= MIN_Z
                 and (tr["rel"] >= MIN_IMPROVEMENT or tr.get("line_removed"))]
+        if not good and len(accepted) + 2 <= max_effects:
+            pairs = _joint_pairs(trials, current, b, fit_all, say)
+            step["joint_pairs"] = [_candidate_row(tr) for tr in pairs]
+            good = [tr for tr in pairs if tr["ok"]]
         if not good:
             step["accepted"] = None
             break
