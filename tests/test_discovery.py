@@ -5,6 +5,7 @@ all drawn from the seed), plus a recording from an independent simulator."""
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -329,3 +330,22 @@ def test_parameter_stderr_counts_cycles_not_samples():
     sd = float(np.std(est))
     assert 0.8 < np.median(se_cluster) / sd < 1.25
     assert np.median(se_plain) / sd < 0.2
+
+
+def test_pruning_judges_each_effect_by_its_own_parameters():
+    """Seed 981, compliance + freewheel: the model had a freewheel and a compliance
+    whose ζ pinned at its bound, and pruning took the freewheel out (z 6.7 without
+    it) for the compliance's pinned damping, leaving the compliance named with ζ at
+    the bound.  Each effect is judged by its own parameters there."""
+    import numpy as np
+
+    from pipeline.discovery.engine import Fit, _plausible
+    from pipeline.discovery.models import Spec
+
+    s = Spec({"I_Eff": 5.2, "I_Crk": 0.06, "T_Eff": 20.0, "K_Eff": math.inf},
+             ("freewheel_decoupling", "drivetrain_compliance"),
+             {"threshold_Nm": 0.0, "I_Crk": 0.2, "K_Eff": 6500.0, "zeta": 0.7})
+    f = Fit(s, 0.1, 0.1, np.ones(4), {}, ["zeta"], np.zeros((4, 4)))
+    assert _plausible("freewheel_decoupling", f, None, own=True) == (True, "")
+    assert not _plausible("drivetrain_compliance", f, None, own=True)[0]
+    assert not _plausible("freewheel_decoupling", f, None)[0]

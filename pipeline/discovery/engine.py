@@ -283,10 +283,19 @@ def _balance_agrees(f: Fit, b: dd.CycleBatch) -> tuple[bool, str]:
     return True, ""
 
 
-def _plausible(effect: str, f: Fit, b: dd.CycleBatch) -> tuple[bool, str]:
+def _plausible(effect: str, f: Fit, b: dd.CycleBatch, own: bool = False
+               ) -> tuple[bool, str]:
+    """Whether ``effect``'s parameters in ``f`` are physical.  A trial is judged on the
+    whole model it makes (a candidate that pins an accepted effect's parameter is not
+    plausible); with ``own``, only ``effect``'s own parameters count as pinned (pruning
+    asks of each effect in a model, and another's pinned damping is not its fault)."""
     v = f.spec.values
-    if f.at_bound:
-        return False, f"parameter(s) {', '.join(f.at_bound)} pinned at a bound"
+    pinned = f.at_bound
+    if own:
+        names = {p.name for p in effect_params(effect, f.spec.nominal)}
+        pinned = [n for n in pinned if n in names]
+    if pinned:
+        return False, f"parameter(s) {', '.join(pinned)} pinned at a bound"
     if effect == "speed_dependent_resistance":
         ok, why = _balance_agrees(f, b)
         if not ok:
@@ -342,7 +351,7 @@ def _prune(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch, fit_a
         for e, f in zip(effects, fits, strict=True):
             gain, z = _paired(f.val_mse_per_cycle, current.val_mse_per_cycle)
             rel = 1.0 - math.exp(-gain)
-            ok, why = _plausible(e, current, b)
+            ok, why = _plausible(e, current, b, own=True)
             if not ok or z < MIN_Z or (rel < MIN_IMPROVEMENT
                                         and not _line_earns(e, f, current, b)):
                 steps.append({"pruned": e, "z_without": z, "relative_improvement": rel,
