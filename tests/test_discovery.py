@@ -241,6 +241,20 @@ def test_two_effects_short_alone_are_fitted_together(tmp_path: Path):
     assert r["residual_explained"]
 
 
+def test_a_stand_in_for_a_swapped_effect_is_pruned_again(tmp_path: Path):
+    """Seed 981, freewheel + a 9.6 Hz low-pass: the search took a delay first, then the
+    freewheel, then an inertia error for what the delay missed of the low-pass; the
+    swap after selection put the low-pass in, and the inertia error stayed named.
+    Pruned again against the model with the low-pass, it goes."""
+    sc, r = _run(("freewheel_decoupling", "sensor_lowpass"), 981, tmp_path)
+    p = {e["name"]: e["params"] for e in r["effects"]}
+    assert set(p) == {"freewheel_decoupling", "sensor_lowpass"}, r["summary"]
+    assert any(st.get("swapped") == "sensor_delay" for st in r["steps"])
+    assert any(st.get("pruned") == "inertia_error" for st in r["steps"])
+    assert p["sensor_lowpass"]["cutoff_hz"] == pytest.approx(sc.truth["cutoff_hz"], rel=0.1)
+    assert p["freewheel_decoupling"]["I_Crk"] == pytest.approx(sc.truth["I_Crk"], rel=0.3)
+
+
 def test_cli_on_an_independent_simulators_csv(tmp_path: Path, capsys):
     csv = record(tmp_path / "lab2.csv", I_Eff=60.0, K=4000.0, C=2.0, rpm=70, seconds=30)
     assert main(["discover", str(csv), "--json", "--report", str(tmp_path / "rep")]) == 0

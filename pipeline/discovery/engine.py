@@ -1182,7 +1182,17 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
                              "before_rms_deg": step["before_rms_deg"]})
     current, accepted = _prune(current, accepted, b, fit_all, steps)
     current = debias_damping(current, b)
+    n_steps = len(steps)
     current, accepted, tried = _prefer_counterparts(current, accepted, b, fit_all, steps)
+    if any("swapped" in st for st in steps[n_steps:]):
+        # An effect accepted to stand in for the difference between the swapped-out
+        # effect and its counterpart (an inertia error beside a delay that was a
+        # low-pass) is pruned again against the model as it now is.
+        kept = len(accepted)
+        current, accepted = _prune(current, accepted, b, fit_all, steps)
+        if len(accepted) < kept:
+            current, accepted, tried = _prefer_counterparts(current, accepted, b, fit_all,
+                                                            steps)
     for a in accepted:        # parameters as in the final model
         a["fit"] = current
     current, split = _split_resistance(current, accepted, b, _floor(current, b)[0],
