@@ -25,7 +25,7 @@ import numpy as np
 from contract import paper
 from contract.errors import ErgorigError
 from ergorig.discover import record_scenario
-from ergorig.parallel import fit_in_processes
+from ergorig.parallel import fit_in_processes, one_blas_thread
 from pipeline.discovery import discover
 from pipeline.discovery.engine import NOISE_RATIO
 from pipeline.recording import Recording, read_mcap
@@ -72,8 +72,9 @@ def run_case(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
         path = record_scenario(sc, Path(d))
         t0 = time.perf_counter()
         try:
-            r = discover(_decimated(read_mcap(path), rate_hz),
-                         fit_all=fit_in_processes()).to_dict()
+            with one_blas_thread():
+                r = discover(_decimated(read_mcap(path), rate_hz),
+                             fit_all=fit_in_processes()).to_dict()
         except ErgorigError as e:
             # A refusal (too few cycles, a recording it cannot analyse) is a row: it names
             # nothing, so it is never a false claim, and never a correct one either.

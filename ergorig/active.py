@@ -12,7 +12,7 @@ import tempfile
 from pathlib import Path
 from typing import Any, Protocol
 
-from ergorig.parallel import fit_in_processes
+from ergorig.parallel import fit_in_processes, one_blas_thread
 from pipeline.discovery import discover
 from pipeline.recording import read
 
@@ -53,7 +53,8 @@ def active_loop(rig: ActiveRig, nominal: dict[str, Any], seconds: float,
     say(f"recordings go to {d}")
     say(f"recording a {seconds:.0f} s baseline on the {rig.name} rig")
     base_path = rig.record(d / "baseline", "baseline", seconds, None)
-    base = discover(read(base_path), progress=progress, fit_all=fit_in_processes())
+    with one_blas_thread():
+        base = discover(read(base_path), progress=progress, fit_all=fit_in_processes())
     decisions: list[dict[str, Any]] = []
     not_run: list[dict[str, Any]] = []
     for k, p in enumerate(active.plan(base)):
@@ -66,7 +67,8 @@ def active_loop(rig: ActiveRig, nominal: dict[str, Any], seconds: float,
         say(f"experiment {k + 1}: {exp['change']} (separates {p['pair'][0]} from "
             f"{p['pair'][1]}; predicted {size} apart)")
         path = rig.record(d / f"experiment-{k + 1}", exp["experiment"], seconds, exp)
-        decisions.append(active.decide(base, p, read(path)))
+        with one_blas_thread():
+            decisions.append(active.decide(base, p, read(path)))
         say(f"decided: {decisions[-1]['decided'] or 'still undecided'}")
     effects = active.final_effects(base, decisions)
     return {"active": True, "rig": rig.name, "nominal": nominal,

@@ -9,7 +9,7 @@ from typing import Any
 
 from contract.config import deep_merge, load_config, read_yaml
 from ergorig.active import active_loop, believed_drive
-from ergorig.parallel import fit_in_processes
+from ergorig.parallel import fit_in_processes, one_blas_thread
 from ergorig.virtual_rig import load_sim_config, record_simulation
 from pipeline.discovery import Discovery, discover
 from pipeline.recording import read, read_mcap
@@ -22,7 +22,8 @@ def record_scenario(sc: Scenario, out_dir: Path) -> Path:
 
 
 def run_file(path: str, sidecar: str | None, progress: Any = None) -> Discovery:
-    return discover(read(path, sidecar), progress=progress, fit_all=fit_in_processes())
+    with one_blas_thread():
+        return discover(read(path, sidecar), progress=progress, fit_all=fit_in_processes())
 
 
 def run_demo(effect: str, seed: int, out_dir: Path | None, progress: Any = None
@@ -35,7 +36,9 @@ def run_demo(effect: str, seed: int, out_dir: Path | None, progress: Any = None
     if progress:
         progress(f"recording a {sc.seconds:.0f} s virtual-rig session hiding: {sc.name}")
     path = record_scenario(sc, d)
-    return discover(read_mcap(path), progress=progress, fit_all=fit_in_processes()), sc, path
+    with one_blas_thread():
+        found = discover(read_mcap(path), progress=progress, fit_all=fit_in_processes())
+    return found, sc, path
 
 
 class VirtualActiveRig:

@@ -4,12 +4,20 @@
 the machine's cores.  The workers are forked after the cycle batch is set, so
 the batch is shared with them, not pickled per task; where ``fork`` is not
 available the fits run one after another.
+
+Each fit runs with BLAS on one thread (:func:`one_blas_thread`).  Its linear
+algebra is a tall, narrow Jacobian (samples × a few parameters), where
+OpenBLAS's threads cost more than they give, and two workers each starting two
+threads on two cores fight for them (docs/performance.md has the figures).
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
 import os
+from contextlib import AbstractContextManager
+
+from threadpoolctl import threadpool_limits
 
 from pipeline.discovery import data as dd
 from pipeline.discovery.engine import Fit, FitMany, fit, fit_serially
@@ -23,20 +31,26 @@ def _fit_shared(spec: Spec) -> Fit:
     return fit(spec, _SHARED)
 
 
+def one_blas_thread() -> AbstractContextManager[object]:
+    """BLAS limited to one thread in this process (and in workers forked inside)."""
+    return threadpool_limits(limits=1, user_api="blas")
+
+
 def fit_in_processes(workers: int | None = None) -> FitMany:
     n = workers if workers is not None else (os.cpu_count() or 1)
 
     def fit_all(specs: list[Spec], b: dd.CycleBatch) -> list[Fit]:
         global _SHARED
-        if n <= 1 or len(specs) <= 1 or "fork" not in mp.get_all_start_methods():
-            return fit_serially(specs, b)
-        from concurrent.futures import ProcessPoolExecutor
+        with one_blas_thread():
+            if n <= 1 or len(specs) <= 1 or "fork" not in mp.get_all_start_methods():
+                return fit_serially(specs, b)
+            from concurrent.futures import ProcessPoolExecutor
 
-        _SHARED = b
-        try:
-            with ProcessPoolExecutor(max_workers=min(n, len(specs)),
-                                     mp_context=mp.get_context("fork")) as pool:
-                return list(pool.map(_fit_shared, specs))
-        finally:
-            _SHARED = None
+            _SHARED = b
+            try:
+                with ProcessPoolExecutor(max_workers=min(n, len(specs)),
+                                         mp_context=mp.get_context("fork")) as pool:
+                    return list(pool.map(_fit_shared, specs))
+            finally:
+                _SHARED = None
     return fit_all
