@@ -55,6 +55,7 @@ EQUAL_Z = 2.0             # two models whose paired per-cycle test is below this
 EQUAL_GAIN = 0.02         # ... or whose per-cycle errors differ by less than 2 % (the paired
                           # z of two identical models is noise of the optimiser: 1e-10 apart
                           # and z 2.2 was seen)
+CRANK_ORDER_WIDTH = 0.05  # a load's order this near a crank harmonic is locked to the crank
 SWAP_GAIN = 0.05          # a counterpart replaces an effect only if it is 5 % better too
 MAX_SCALE = 0.25          # an inertia or torque gain further off than this is a stand-in
 ADDED_INERTIA = (0.1, 0.25, 0.5, 1.0, 2.0)   # known inertia to add, share of nominal
@@ -308,7 +309,7 @@ def _plausible(effect: str, f: Fit, b: dd.CycleBatch, own: bool = False
         return False, "cut-off above 100 Hz: its lag is below a sample at the crank's harmonics"
     if effect == "periodic_load":
         order = v["load_order"]
-        if abs(order - round(order)) < 0.05:
+        if abs(order - round(order)) < CRANK_ORDER_WIDTH:
             return False, (f"order {order:.2f} is a crank harmonic: content locked to the "
                            "crank, not a load turning with the wheel")
     if effect == "inertia_error":
@@ -1109,7 +1110,10 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
         if "periodic_load" in first:
             # A load turning with the wheel shows as a line at a non-crank order: tried
             # only in a step whose mismatch has one, starting from its order.
-            found = spectrum.lines(b, current.mism)["lines"]
+            # Only from a line a load could have: not one beside a crank harmonic (a
+            # sideband of it), where the fitted load would be refused as crank-locked.
+            found = [ln for ln in spectrum.lines(b, current.mism)["lines"]
+                     if abs(ln["order"] - round(ln["order"])) >= CRANK_ORDER_WIDTH]
             if found:
                 # On the current model's own nominal: a fit returned from another
                 # process carries a copy, not the dict this function started with.
