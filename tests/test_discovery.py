@@ -102,22 +102,36 @@ def test_an_inertia_error_and_a_torque_gain_are_reported_as_confusable(tmp_path:
     assert "cannot tell them apart" in r["summary"]
 
 
-def test_a_gain_beside_a_compliance_is_not_named_as_an_inertia_error_alone(tmp_path: Path):
+def test_a_gain_beside_a_compliance_is_told_from_an_inertia_error(tmp_path: Path):
     """Beside a fitted compliance an inertia error and a torque gain are nearly one
-    signature (the gain scales the stiffness too).  On seed 981 the gain fits 6 %
-    better at paired z 2.0: short of the 3 standard errors a claim needs, so whichever
-    is named is marked confusable with the other alone, not with the compliance."""
+    signature (the gain scales the stiffness and the crank's inertia too).  On seed
+    981 the search names an inertia error; the gain, swapped in its place, fits 5 %
+    better.  At paired t = 2.0 that was short of a claim, and the two were left
+    confusable; the signed-rank test tells them apart (z 4.3), the gain replaces the
+    inertia error, and the compliance's stiffness comes out at the truth (the
+    inertia error's K was 9 % stiff, the gain's share)."""
     sc, r = _run(("drivetrain_compliance", "torque_sensor_gain"), 981, tmp_path)
-    by = {e["name"]: e for e in r["effects"]}
-    assert "drivetrain_compliance" in by and len(by) == 2, r["summary"]
-    (scale,) = {"inertia_error", "torque_sensor_gain"} & set(by)
-    e = by[scale]
-    assert abs(_scale(e, sc.nominal["I_Eff"]) - sc.truth["gain"]) < 0.01
-    assert e["identified"] is False
-    assert e["confusable_with"] == [({"inertia_error", "torque_sensor_gain"} - {scale}).pop()]
-    assert by["drivetrain_compliance"]["identified"]
-    (alt,) = r["alternatives"]
-    assert "3 standard errors" in alt["test"] or "|z| ≥ 3" in alt["test"]
+    p = {e["name"]: e for e in r["effects"]}
+    assert set(p) == {"drivetrain_compliance", "torque_sensor_gain"}, r["summary"]
+    assert any(st.get("swapped") == "inertia_error" for st in r["steps"])
+    assert p["torque_sensor_gain"]["params"]["gain"] == pytest.approx(sc.truth["gain"],
+                                                                      abs=0.005)
+    assert p["drivetrain_compliance"]["params"]["K_Eff"] == pytest.approx(sc.truth["K_Eff"],
+                                                                          rel=0.01)
+    assert p["torque_sensor_gain"]["identified"] and r["alternatives"] == []
+
+
+def test_an_inertia_error_seen_only_where_the_cadence_changes_is_named(tmp_path: Path):
+    """Seed 990, compliance + a −5.8 % inertia error: the inertia shows mostly in the
+    three cycles where the cadence steps, which it improves 50-fold, and slightly in
+    every other.  All 39 held-out cycles improve, yet the paired t is 2.4 (the three
+    make the spread); the signed-rank test counts 39 of 39, and the inertia is named."""
+    sc, r = _run(("drivetrain_compliance", "inertia_error"), 990, tmp_path)
+    p = {e["name"]: e["params"] for e in r["effects"]}
+    assert set(p) == {"drivetrain_compliance", "inertia_error"}, r["summary"]
+    assert p["inertia_error"]["I_Eff"] == pytest.approx(sc.truth["I_Eff"], rel=0.01)
+    assert p["drivetrain_compliance"]["K_Eff"] == pytest.approx(sc.truth["K_Eff"], rel=0.05)
+    assert r["residual_explained"]
 
 
 def test_both_members_of_a_pair_are_named(tmp_path: Path):

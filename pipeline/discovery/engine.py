@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 from scipy.optimize import least_squares, minimize, minimize_scalar
+from scipy.stats import rankdata
 
 from contract import paper
 from pipeline.discovery import data as dd
@@ -322,10 +323,33 @@ def _plausible(effect: str, f: Fit, b: dd.CycleBatch, own: bool = False
 def _paired(old: np.ndarray, new: np.ndarray) -> tuple[float, float]:
     """Mean log reduction of validation mse per cycle, and its paired z (one
     data point per cycle; scale-free, so a plateau or a single odd cycle with a
-    larger mismatch does not dominate)."""
+    larger mismatch does not dominate).
+
+    The z is the paired t statistic's, or the signed-rank test's where the two agree
+    in sign and that one is larger.  An effect whose evidence sits in a few cycles
+    (an inertia error shows where the cadence changes) improves those by far more
+    than the rest, and their spread sinks t: on seed 990 all 39 held-out cycles of
+    a compliance + inertia error improved with the inertia, at t = 2.4.  The ranks
+    see 39 of 39."""
     d = np.log(old) - np.log(new)
+    mean = float(d.mean())
     se = float(d.std(ddof=1) / math.sqrt(len(d))) if len(d) > 1 else math.inf
-    return float(d.mean()), (float(d.mean()) / se if se > 0 else math.inf)
+    z = mean / se if se > 0 else math.inf
+    zr = _signed_rank_z(d)
+    if zr * z > 0 and abs(zr) > abs(z):
+        z = zr
+    return mean, z
+
+
+def _signed_rank_z(d: np.ndarray) -> float:
+    """Wilcoxon's signed-rank statistic of ``d`` as a normal z (0 under six pairs)."""
+    d = d[d != 0]
+    n = len(d)
+    if n < 6:
+        return 0.0
+    ranks = rankdata(np.abs(d))
+    w = float(ranks[d > 0].sum())
+    return (w - n * (n + 1) / 4) / math.sqrt(n * (n + 1) * (2 * n + 1) / 24)
 
 
 #: Fits candidate models on one batch: the caller may fit them in parallel
