@@ -191,6 +191,23 @@ def test_a_cutoff_that_follows_the_cadence_is_not_named(tmp_path: Path, seed, z_
     assert "scales as cadence^" in r["summary"]
 
 
+def test_an_alternative_never_carries_an_effect_taken_out(tmp_path: Path):
+    """Seed 993's crosstalk: a low-pass and an inertia error were fitted, the low-pass
+    was taken out (its cut-off follows the cadence), and the inertia error's
+    alternative, fitted beside the low-pass, still listed it.  The counterparts are
+    refitted against the model as it is; the residual stays unexplained."""
+    _sc, r = _run("outside:force_crosstalk", 993, tmp_path)
+    assert any(st.get("drifting") == "sensor_lowpass" for st in r["steps"])
+    assert r["residual_explained"] is False
+    kept = {e["name"] for e in r["effects"]}
+    for a in r["alternatives"]:
+        assert "sensor_lowpass" not in a["effects"]
+        assert set(a["effects"]) - {a["instead_of"]} <= kept | {"torque_sensor_gain",
+                                                                "inertia_error"}
+    for e in r["effects"]:
+        assert "sensor_lowpass" not in e.get("confusable_with", [])
+
+
 def test_a_floor_above_the_mismatch_explains_nothing(tmp_path: Path):
     """Seed 701's choppy freewheel recording by a rider without the reflex that pushes
     through a slow dead centre: the crank stalls and rocks where the torque crosses

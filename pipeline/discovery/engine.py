@@ -842,6 +842,20 @@ def _candidate_row(tr: dict[str, Any]) -> dict[str, Any]:
             "params": {k: v for k, v in tr["fit"].spec.values.items() if k != "T0"}}
 
 
+def _counterpart_fits(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
+                      fit_all: FitMany) -> dict[str, tuple[Fit, float, float]]:
+    """Each accepted effect's confusable counterpart fitted in its place in ``current``,
+    with the paired gain and z against it (for :func:`_alternatives`)."""
+    tried: dict[str, tuple[Fit, float, float]] = {}
+    for a in accepted:
+        other = _counterpart(a["name"])
+        if other is not None and other not in current.spec.effects:
+            alt = fit_all([current.spec.swap(a["name"], other)], b)[0]
+            g, z = _paired(current.val_mse_per_cycle, alt.val_mse_per_cycle)
+            tried[a["name"]] = (alt, z, g)
+    return tried
+
+
 def _prefer_counterparts(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
                          fit_all: FitMany, steps: list[dict[str, Any]]
                          ) -> tuple[Fit, list[dict[str, Any]],
@@ -870,13 +884,7 @@ def _prefer_counterparts(current: Fit, accepted: list[dict[str, Any]], b: dd.Cyc
             tried[e] = (alt, z, gain)
     if any("swapped" in st for st in steps):
         # The counterparts tried before a swap were fitted beside the old model: again.
-        tried = {}
-        for a in accepted:
-            other = _counterpart(a["name"])
-            if other is not None and other not in current.spec.effects:
-                alt = fit_all([current.spec.swap(a["name"], other)], b)[0]
-                g, zz = _paired(current.val_mse_per_cycle, alt.val_mse_per_cycle)
-                tried[a["name"]] = (alt, zz, g)
+        tried = _counterpart_fits(current, accepted, b, fit_all)
     for a in accepted:
         a["fit"] = current
     return current, accepted, tried
@@ -1243,6 +1251,10 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
             split = [a for a in split if a["instead_of"] in {x["name"] for x in accepted}]
             noise, ns = _floor(current, b)
             explained = False
+    if drifting or partial:
+        # An effect was taken out: the counterparts were fitted beside it, and an
+        # alternative would still carry it.
+        tried = _counterpart_fits(current, accepted, b, fit_all)
     loc_before = locate(b, base.mism, base.spec)
     loc_after = locate(b, current.mism, current.spec)
     limits = detection_limits(current, b) if explained else []
