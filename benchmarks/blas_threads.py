@@ -49,12 +49,13 @@ def main() -> None:
                      "K_Eff": float("inf"), "C_Eff": 0.0}).with_effect("drivetrain_compliance"), b)
     specs = [base.spec.with_effect(c) for c in CANDIDATES]
     fit_all = fit_in_processes()
+    unlimited = fit_in_processes(one_thread=False)
     times: dict[bool, list[float]] = {False: [], True: []}
     for _ in range(a.rounds):
         for limited in (False, True):
             with _blas(limited):
                 t = time.perf_counter()
-                (fit_all if limited else _unlimited_fit_all)(specs, b)
+                (fit_all if limited else unlimited)(specs, b)
                 times[limited].append(time.perf_counter() - t)
     step = {k: statistics.median(v) for k, v in times.items()}
     print(f"one step, {len(specs)} candidates, 2 workers: default threads {step[False]:.2f} s, "
@@ -63,26 +64,10 @@ def main() -> None:
     for limited in (False, True):
         with _blas(limited):
             t = time.perf_counter()
-            discover(rec, fit_all=fit_all if limited else _unlimited_fit_all)
+            discover(rec, fit_all=fit_all if limited else unlimited)
             whole[limited] = time.perf_counter() - t
     print(f"discover: default threads {whole[False]:.1f} s, one thread {whole[True]:.1f} s, "
           f"ratio {whole[False] / whole[True]:.2f}")
-
-
-def _unlimited_fit_all(specs: list[Spec], b: dd.CycleBatch) -> list:
-    """``fit_in_processes`` as it was, without its BLAS limit."""
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
-
-    from ergorig import parallel
-
-    parallel._SHARED = b
-    try:
-        with ProcessPoolExecutor(max_workers=min(2, len(specs)),
-                                 mp_context=mp.get_context("fork")) as pool:
-            return list(pool.map(parallel._fit_shared, specs))
-    finally:
-        parallel._SHARED = None
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
-from contextlib import AbstractContextManager
+from contextlib import AbstractContextManager, nullcontext
 
 from threadpoolctl import threadpool_limits
 
@@ -36,12 +36,14 @@ def one_blas_thread() -> AbstractContextManager[object]:
     return threadpool_limits(limits=1, user_api="blas")
 
 
-def fit_in_processes(workers: int | None = None) -> FitMany:
+def fit_in_processes(workers: int | None = None, one_thread: bool = True) -> FitMany:
+    """``one_thread=False`` leaves BLAS at its default threads (for
+    ``benchmarks.blas_threads``, which measures what the limit saves)."""
     n = workers if workers is not None else (os.cpu_count() or 1)
 
     def fit_all(specs: list[Spec], b: dd.CycleBatch) -> list[Fit]:
         global _SHARED
-        with one_blas_thread():
+        with one_blas_thread() if one_thread else nullcontext():
             if n <= 1 or len(specs) <= 1 or "fork" not in mp.get_all_start_methods():
                 return fit_serially(specs, b)
             from concurrent.futures import ProcessPoolExecutor
