@@ -31,6 +31,8 @@ from daq.recorder import Frames
 # A silence of the whole bus at least this long, which the sample counter shows too,
 # is an outage (counted, an event); a shorter one is only the samples it lost.
 OUTAGE_MIN_S = 0.1
+# How far the counter may disagree with the gap's length (a fraction of it).
+OUTAGE_SLACK = 0.05
 
 # The data frames' node in the assembler, and the fields it takes from each.
 KIND_OF = {C.ENCODER: ENC, C.PEDAL_R: PR, C.PEDAL_L: PL}
@@ -234,7 +236,10 @@ class FrameDecoder:
             return False
         dt_s = after[1] - before[1]
         k = round(dt_s / self.dt)
-        if abs(((k - (after[0] - before[0])) + 32768) % 65536 - 32768) > 2 + 0.01 * k:
+        # Within 5 %: an interface that stamps frames in user space (serial, remote) on a
+        # loaded PC stamps the first frame after the silence late by its wake-up
+        # latency; an adapter clock that jumps advances the counter by one, not by k.
+        if abs(((k - (after[0] - before[0])) + 32768) % 65536 - 32768) > 2 + OUTAGE_SLACK * k:
             return False
         self.n.bus_outages += 1
         events.append(("bus_outage", {"duration_s": round(dt_s, 4), "samples": k - 1}))

@@ -72,6 +72,7 @@ class SimRunner(threading.Thread):
         wall0 = time.time()
         send = self.bus.send
         was_silent = False
+        silent_from, silent_n = 0.0, 0
         while not self.stop_event.is_set() and (n_total is None or k < n_total):
             n = self.block if n_total is None else min(self.block, n_total - k)
             if self.realtime:
@@ -82,11 +83,6 @@ class SimRunner(threading.Thread):
                 else:
                     self.late_ms_max = max(self.late_ms_max, -delay * 1e3)
                 frames = self.rig.step_block(n, t_wall0=wall0 + k * DT)
-                # On the bus now: stamped as they go out, as an adapter stamps a frame
-                # it receives (the schedule above is when they were due).
-                shift = time.time() - (n - 1) * DT - (wall0 + k * DT)
-                for f in frames:
-                    f.timestamp += shift
             else:
                 while self.gate is not None and self.gate() < k - GATE_LEAD \
                         and not self.stop_event.is_set():
@@ -104,9 +100,24 @@ class SimRunner(threading.Thread):
                 self.silent_samples += n
                 if not was_silent:
                     self.outages += 1
+                    silent_from, silent_n = time.perf_counter(), 0
+                silent_n += n
                 was_silent = True
                 frames = []
             else:
+                if self.realtime:
+                    if was_silent:
+                        # An outage is a silence on the wire as long as the samples it
+                        # held, even where the simulator had fallen behind its schedule
+                        # (a loaded machine): the frames after it come no sooner.
+                        rest = silent_from + silent_n * DT - time.perf_counter()
+                        if rest > 0:
+                            time.sleep(rest)
+                    # On the bus now: stamped as they go out, as an adapter stamps a
+                    # frame it receives (the schedule above is when they were due).
+                    shift = time.time() - (n - 1) * DT - (wall0 + k * DT)
+                    for f in frames:
+                        f.timestamp += shift
                 was_silent = False
             for f in frames:
                 send(f)

@@ -13,8 +13,10 @@ import signal
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
+import can
 import numpy as np
 import pytest
 import yaml
@@ -153,6 +155,48 @@ def test_an_outlier_among_a_new_sequences_first_frames_is_the_only_loss():
     for seq in (2100, 2101 + 18_667, 2102, 2103):
         placed += [a for a, _ in c.feed(ENC, seq & 0xFFFF)]
     assert placed[100:] == [2100, 2102, 2103] and c.outliers == 1
+
+
+class _StallingBus(can.BusABC):
+    """A bus whose sender stalls once, as a process on a loaded machine does: the
+    simulator falls behind its schedule just before an outage."""
+
+    def __init__(self, stall_at: int, stall_s: float):
+        super().__init__(channel="stall")
+        self.stall_at, self.stall_s, self.sent = stall_at, stall_s, []
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if len(self.sent) == self.stall_at:
+            time.sleep(self.stall_s)
+        self.sent.append(msg)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[None, bool]:
+        return None, False
+
+
+def test_an_outage_is_a_silence_of_its_length_after_the_simulator_fell_behind():
+    """A real-time simulator 0.6 s behind at a 0.5 s outage sends the frames after it
+    no sooner than 0.5 s later: the daemon sees a silence as long as the samples lost,
+    and counts one outage, not a clock jump."""
+    from daq import codec as C
+    from daq.decode import OUTAGE_SLACK
+    from sim_hw.rig import VirtualRig
+    from sim_hw.runner import SimRunner
+
+    sim = load_sim_config(None, {"faults": {"outages": [{"at_s": 1.0, "duration_s": 0.5}]}})
+    bus = _StallingBus(stall_at=3 * 800, stall_s=0.6)     # at sample 800 of 2,000
+    rig = VirtualRig(sim, keep_truth=False)
+    r = SimRunner(rig, bus, realtime=True, duration_s=2.0)
+    r.run()
+    assert r.error is None and r.outages == 1
+    enc = [(m.timestamp, rig.codec.decode(C.ENCODER, bytes(m.data))["Seq"]) for m in bus.sent
+           if m.arbitration_id == C.ENCODER]
+    ts, seq = np.array([e[0] for e in enc]), np.array([e[1] for e in enc])
+    j = int(np.argmax(np.diff(seq)))
+    assert seq[j + 1] - seq[j] == 501
+    gap_samples = (ts[j + 1] - ts[j]) / 1e-3
+    assert gap_samples >= 500                                  # no shorter than it held
+    assert abs(gap_samples - 501) <= 2 + OUTAGE_SLACK * 501    # the daemon's own rule
 
 
 # Written against zenoh's own API only, as another lab tool would be.
