@@ -75,7 +75,7 @@ class ConsoleOperator:
             if a[0] in "arq":
                 return {"a": "accept", "r": "redo", "q": "quit"}[a[0]]
 
-    def problem(self, message: str) -> str:
+    def problem(self, message: str, rider: bool = False) -> str:
         self._close_line()
         self.c.print(f"  [red]problem:[/] {message}")
         while True:
@@ -94,9 +94,12 @@ class ScriptedOperator:
 
     def __init__(self, act: Callable[[PlanPoint], int | None], log: Callable[[str], None]):
         self.act, self.log = act, log
+        self._step = 0
+        self._redone: set[int] = set()
 
     def instruct(self, step: int, total: int, text: str, point: PlanPoint) -> int | None:
         self.log(f"step {step}/{total}: {text}")
+        self._step = step
         return self.act(point)
 
     def progress(self, text: str, fraction: float) -> None:
@@ -106,7 +109,13 @@ class ScriptedOperator:
         self.log(f"  {point.detail}")
         return "accept"
 
-    def problem(self, message: str) -> str:
+    def problem(self, message: str, rider: bool = False) -> str:
+        # As the lab's engineer would: a point the pedalling spoiled is redone once,
+        # as its message says; anything else (the rig, the wiring) stops the run.
+        if rider and self._step not in self._redone:
+            self._redone.add(self._step)
+            self.log(f"  redo: {message}")
+            return "redo"
         return "quit"
 
     def confirm_write(self, summary: str) -> bool:

@@ -50,6 +50,11 @@ FILE_MODE = 0o640     # a calibration file: the operator writes, the daemon's gr
 
 
 # --------------------------------------------------------------------------- plans
+class UnsteadyPedalling(CalibrationError):
+    """The rider, not the rig: the cadence never held steady long enough.  Redoing
+    the point is the remedy the message gives (the wizard's operator decides)."""
+
+
 class PlanPoint(StrictModel):
     brake_level: float | None = Field(None, ge=0, le=20, description="band brake setting")
     cadence_rpm: float | None = Field(None, ge=20, le=150)
@@ -252,7 +257,7 @@ def pot_point(link: RigLink, since: int, plan: Plan, I_Eff: float) -> Point | Wa
     spread = float(np.abs(cad - cad.mean()).max())
     if spread > plan.cadence_tolerance_rpm:
         if len(cycles) > plan.max_wait_cycles:
-            raise CalibrationError(
+            raise UnsteadyPedalling(
                 f"unsteady pedalling: cadence varies ±{spread:.1f} rpm over the last "
                 f"{plan.cycles} cycles (need ±{plan.cadence_tolerance_rpm:g}); hold a steady "
                 "cadence and redo this point")
@@ -261,7 +266,7 @@ def pot_point(link: RigLink, since: int, plan: Plan, I_Eff: float) -> Point | Wa
     T, rpm, change = calfit.torque_balance(t, torque, last, I_Eff)
     if abs(change) > plan.max_drift_rpm:
         if len(cycles) > plan.max_wait_cycles:
-            raise CalibrationError(f"cadence still drifting ({change:+.1f} rpm over "
+            raise UnsteadyPedalling(f"cadence still drifting ({change:+.1f} rpm over "
                                    f"{plan.cycles} cycles): hold a steady cadence and redo")
         return Wait(f"cadence settling ({change:+.2f} rpm drift)", 0.8)
     pot = link.arrays(S.LOAD_T_EFF.topic, settle)
@@ -387,8 +392,9 @@ class Operator(Protocol):
 
     def progress(self, text: str, fraction: float) -> None: ...
 
-    def problem(self, message: str) -> str:
-        """A step failed: ``redo``, ``skip`` or ``quit``."""
+    def problem(self, message: str, rider: bool = False) -> str:
+        """A step failed: ``redo``, ``skip`` or ``quit``.  ``rider``: the failure
+        was the pedalling (:class:`UnsteadyPedalling`), which a redo may cure."""
         ...
 
     def confirm_write(self, summary: str) -> bool: ...
@@ -455,7 +461,7 @@ class Wizard:
             try:
                 pt = self._measure(kind, since, plan)
             except CalibrationError as e:
-                ans = self.op.problem(str(e))
+                ans = self.op.problem(str(e), rider=isinstance(e, UnsteadyPedalling))
                 if ans == "redo":
                     continue
                 if ans == "skip":

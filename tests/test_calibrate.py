@@ -174,6 +174,32 @@ def test_unsteady_pedalling_and_pot_out_of_range_are_clear():
     assert isinstance(ok, Point) and ok.values["T_Eff_Nm"] == pytest.approx(20.0, abs=1e-6)
 
 
+def test_the_scripted_engineer_redoes_a_badly_pedalled_point_once():
+    """As the message says: a point the pedalling spoiled is redone (once, as a lab
+    engineer would); still unsteady, the run stops with the rider's error."""
+    from calibration.ui import ScriptedOperator
+    from calibration.wizard import UnsteadyPedalling
+
+    t = np.arange(60000) * 0.001
+    link = _link_with(t, 60 + 6 * np.sin(2 * np.pi * t / 7), 20.0, 2.0)
+    link.status = {"samples": len(t)}
+    said: list[str] = []
+    op = ScriptedOperator(lambda p: 0, said.append)
+    plan = Plan(kind="pot", settle_s=0.0, max_wait_cycles=30,
+                points=[{"brake_level": 6, "cadence_rpm": 60}])
+    with pytest.raises(UnsteadyPedalling, match="unsteady pedalling"):
+        Wizard(link, op, I_Eff=101.6).collect("pot", plan)
+    assert [m.split(":")[0] for m in said] == ["step 1/1", "  redo", "step 1/1"]
+    # The rig's own faults are not the rider's: no redo.
+    link = _link_with(t, np.full_like(t, 60.0), 20.0, 6.49)
+    link.status = {"samples": len(t)}
+    said.clear()
+    with pytest.raises(CalibrationError, match="potentiometer out of range"):
+        Wizard(link, ScriptedOperator(lambda p: 0, said.append), I_Eff=101.6).collect("pot",
+                                                                                  plan)
+    assert [m.split(":")[0] for m in said] == ["step 1/1"]
+
+
 def test_too_few_points_and_non_monotonic_curve_are_refused():
     wiz = Wizard(RigLink(NoTransport(), "virtual"), None, I_Eff=101.6)  # type: ignore[arg-type]
     pts = [Point({"pot_V": v, "T_Eff_Nm": 3 + 8 * v, "cadence_rpm": 60.0}, "") for v in (1, 2, 3)]
