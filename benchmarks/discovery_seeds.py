@@ -139,6 +139,12 @@ def run_case(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
             "rate_hz": rate_hz, "named": named, "truth": sc.truth,
             "params": {e["name"]: e["params"] for e in r["effects"]},
             "confusable": {e["name"]: e.get("confusable_with", []) for e in r["effects"]},
+            # Each named effect's revolution-by-revolution slope (1 for the cause), and
+            # what was taken out as a partial fit.
+            "follows": {e["name"]: e.get("follows_prediction") for e in r["effects"]},
+            "partial": [{k: p.get(k) for k in ("effect", "slope", "slope_se",
+                                               "share_of_mismatch")}
+                        for p in (r["unexplained"] or {}).get("partial_fits", [])],
             "explained": r["residual_explained"], "correct": bool(correct),
             "rms_before": r["rms_before_deg"], "rms_after": r["rms_after_deg"],
             "noise_floor": r["noise_floor_deg"], "discover_s": el, "refused": None,

@@ -14,7 +14,7 @@ from ergorig.discover import record_scenario
 from ergorig.main import main
 from ergorig.parallel import fit_in_processes
 from pipeline.discovery import discover
-from pipeline.discovery.engine import rms_deg
+from pipeline.discovery.engine import FOLLOW_MIN, rms_deg
 from pipeline.discovery.models import mismatch
 from pipeline.recording import read_mcap
 from sim_hw.concealed import scenario
@@ -87,6 +87,8 @@ def test_an_inertia_error_and_a_torque_gain_are_reported_as_confusable(tmp_path:
     assert e["name"] in ("inertia_error", "torque_sensor_gain"), r["summary"]
     assert abs(_scale(e, I_nom) - true_scale) < 0.01
     assert e["identified"] is False
+    # The cause: its share of the mismatch follows its prediction revolution by revolution.
+    assert e["follows_prediction"]["slope"] == pytest.approx(1.0, abs=0.1)
     (alt,) = r["alternatives"]
     other = ({"inertia_error", "torque_sensor_gain"} - {e["name"]}).pop()
     assert alt["instead_of"] == e["name"] and alt["effects"] == [other]
@@ -154,7 +156,9 @@ def test_out_of_library_effect_is_reported_as_unexplained(tmp_path: Path, seed):
     assert u["harmonic"] == 1 and u["locked_to"] == "crank angle"
     assert "no effect in the library" in r["summary"]
     for p in u["partial_fits"]:
-        assert p["share_of_mismatch"] < 0.5 and "not named" in r["summary"]
+        # Less than is left, or a share that does not follow the effect's prediction.
+        assert (p["share_of_mismatch"] < 0.5 if p.get("slope") is None
+                else p["slope"] < FOLLOW_MIN) and "not named" in r["summary"]
 
 
 def test_a_delay_that_grows_through_the_recording_is_not_named(tmp_path: Path):
@@ -195,10 +199,17 @@ def test_an_alternative_never_carries_an_effect_taken_out(tmp_path: Path):
     """Seed 993's crosstalk: a low-pass and an inertia error were fitted, the low-pass
     was taken out (its cut-off follows the cadence), and the inertia error's
     alternative, fitted beside the low-pass, still listed it.  The counterparts are
-    refitted against the model as it is; the residual stays unexplained."""
+    refitted against the model as it is; the residual stays unexplained.
+
+    The inertia error (−4 %) took the crosstalk's share in phase with the torque, and
+    was named.  Its share does not follow its own prediction from one revolution to
+    the next (slope 0.19 against 1): it is a partial fit, and nothing is named."""
     _sc, r = _run("outside:force_crosstalk", 993, tmp_path)
     assert any(st.get("drifting") == "sensor_lowpass" for st in r["steps"])
     assert r["residual_explained"] is False
+    assert r["effects"] == [], r["summary"]
+    (p,) = [p for p in r["unexplained"]["partial_fits"] if p["effect"] == "inertia_error"]
+    assert p["slope"] < FOLLOW_MIN and "not named" in r["summary"]
     kept = {e["name"] for e in r["effects"]}
     for a in r["alternatives"]:
         assert "sensor_lowpass" not in a["effects"]

@@ -194,11 +194,17 @@ def _partial(u: dict[str, Any]) -> str:
     ps = u.get("partial_fits") or []
     if not ps:
         return ""
-    said = "; ".join(f"{_a(p['effect'])} ("
-                     + ", ".join(f"{k} {v:.4g}" for k, v in p["params"].items())
-                     + f") would take {100 * p['share_of_mismatch']:.0f} % of it" for p in ps)
-    return (f" Fitted to it, {said}: less than is left, so not named — it fits a part of "
-            "something the library does not hold.")
+    def one(p: dict[str, Any]) -> str:
+        head = f"{_a(p['effect'])} (" + ", ".join(f"{k} {v:.4g}" for k, v in p["params"].items())
+        if p.get("slope") is not None:
+            return (head + ") would take a share that does not follow its own prediction "
+                    f"from one revolution to the next (slope {p['slope']:.2f} ± "
+                    f"{p['slope_se']:.2f}; the cause gives 1)")
+        return head + f") would take {100 * p['share_of_mismatch']:.0f} % of it, less than is left"
+
+    said = "; ".join(one(p) for p in ps)
+    return (f" Fitted to it, {said}: so not named — it fits a part of something the library "
+            "does not hold.")
 
 
 def _drift(u: dict[str, Any]) -> str:

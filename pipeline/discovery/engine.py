@@ -31,7 +31,7 @@ from scipy.stats import rankdata
 from contract import paper
 from pipeline.discovery import data as dd
 from pipeline.discovery import spectrum
-from pipeline.discovery.describe import describe_effect, locate, summary_text
+from pipeline.discovery.describe import describe_effect, detrended_grid, locate, summary_text
 from pipeline.discovery.models import (
     CONFUSABLE,
     EFFECTS,
@@ -1060,6 +1060,76 @@ def _drifting(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
     return current, accepted, out
 
 
+#: An effect's share of the mismatch must follow its own prediction from one revolution
+#: to the next: regressed on it (cadence taken out), the slope is 1 for the cause.  One
+#: whose slope is FOLLOW_Z standard errors below 1 and under FOLLOW_MIN took the share of
+#: a mismatch that stays put while the torque varies (locked to the crank angle).
+FOLLOW_Z = 3.0
+FOLLOW_MIN = 0.5
+FOLLOW_HARMONICS = 4
+
+
+def _per_revolution(b: dd.CycleBatch, m: np.ndarray) -> np.ndarray:
+    """Crank harmonics 1–4 of each revolution's detrended ``m``, with what a smooth
+    function of cadence (1, ω, ω²) explains across revolutions taken out."""
+    g = detrended_grid(b, m)
+    Hm = 2 * np.fft.rfft(g, axis=1)[:, 1:FOLLOW_HARMONICS + 1] / g.shape[1]
+    w = b.omega / max(float(b.omega.mean()), 1e-9)
+    Z = np.column_stack([np.ones(b.n), w, w ** 2]).astype(complex)
+    coef, *_ = np.linalg.lstsq(Z, Hm, rcond=None)
+    return Hm - Z @ coef
+
+
+def follows_prediction(effect: str, current: Fit, b: dd.CycleBatch) -> dict[str, float] | None:
+    """Slope (and standard error) of the mismatch without ``effect`` regressed, revolution
+    by revolution, on what ``effect`` changes in the model's angle (the others held):
+    how far the data follow the effect's own prediction.  None without variation to
+    regress on."""
+    if b.n < 24:
+        return None
+    without = mismatch(current.spec.without(effect), b)
+    Y = _per_revolution(b, without)
+    X = Y - _per_revolution(b, current.mism)
+    den = float(np.sum(np.abs(X) ** 2))
+    if den <= 0:
+        return None
+    slope = float(np.real(np.sum(np.conj(X) * Y)) / den)
+    r = Y - slope * X
+    dof = max(2 * r.size - 3 * 2 * X.shape[1] - 1, 1)
+    se = math.sqrt(float(np.sum(np.abs(r) ** 2)) / dof / den)
+    return {"slope": slope, "slope_se": se}
+
+
+def _unfollowed(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
+                steps: list[dict[str, Any]]
+                ) -> tuple[Fit, list[dict[str, Any]], list[dict[str, Any]]]:
+    """Effects whose share of the mismatch does not follow their own prediction from
+    one revolution to the next (:func:`follows_prediction`) are taken out and reported
+    as partial fits: an inertia error that took the part of a crank-locked torque error
+    in phase with the torque changes with each revolution's push; the data do not."""
+    out: list[dict[str, Any]] = []
+    for a in list(accepted):
+        f = follows_prediction(a["name"], current, b)
+        if f is None or not (f["slope"] < FOLLOW_MIN
+                             and f["slope"] <= 1 - FOLLOW_Z * f["slope_se"]):
+            continue
+        names = {p.name for p in effect_params(a["name"], current.spec.nominal)}
+        took = a["before_rms_deg"] ** 2 - a["step_rms_deg"] ** 2
+        out.append({"effect": a["name"],
+                    "params": {k: v for k, v in current.spec.values.items() if k in names},
+                    "share_of_mismatch": None, "took_deg2": took, **f,
+                    "why": (f"its share of the mismatch does not follow its own prediction "
+                            f"from one revolution to the next (slope {f['slope']:.2f} ± "
+                            f"{f['slope_se']:.2f}, 1 for the cause): it took the part of "
+                            "something that stays put while the torque varies")})
+        steps.append({"unfollowed": a["name"], **f})
+        current = fit(current.spec.without(a["name"]), b)
+        accepted = _kept(accepted, current.spec)
+    for a in accepted:
+        a["fit"] = current
+    return current, accepted, out
+
+
 #: What the final model could have missed: each of these effects it lacks is added at a
 #: probe size, the others held, and the change it makes to the mismatch is scaled to the
 #: size that would have cut the held-out error by MIN_IMPROVEMENT (the acceptance test's
@@ -1234,7 +1304,8 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
     current, split = _split_resistance(current, accepted, b, _floor(current, b)[0],
                                        fit_all, steps)
     current, accepted, drifting = _drifting(current, accepted, b, steps)
-    if drifting:
+    current, accepted, unfollowed = _unfollowed(current, accepted, b, steps)
+    if drifting or unfollowed:
         split = [a for a in split if a["instead_of"] in {x["name"] for x in accepted}]
     noise, ns = _floor(current, b)
     # Adjacent revolutions' differences /√2 can exceed a signal's rms by √2 at most
@@ -1243,10 +1314,11 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
     # the floor measures them, not noise.  Then nothing is "explained".
     floor_valid = noise <= FLOOR_MAX_RATIO * current.val_rms_deg
     explained = (current.val_rms_deg <= NOISE_RATIO * noise and not ns["lines"]
-                 and floor_valid and not drifting)
-    partial: list[dict[str, Any]] = []
+                 and floor_valid and not drifting and not unfollowed)
+    partial: list[dict[str, Any]] = list(unfollowed)
     if not explained:
-        current, accepted, partial = _partial_fits(current, accepted, b, noise, steps)
+        current, accepted, more = _partial_fits(current, accepted, b, noise, steps)
+        partial += more
         if partial:
             split = [a for a in split if a["instead_of"] in {x["name"] for x in accepted}]
             noise, ns = _floor(current, b)
@@ -1259,6 +1331,8 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
     loc_after = locate(b, current.mism, current.spec)
     limits = detection_limits(current, b) if explained else []
     effects = [describe_effect(a, b, noise) for a in accepted]
+    for eff in effects:       # the evidence that each is the cause (FOLLOW_MIN)
+        eff["follows_prediction"] = follows_prediction(eff["name"], current, b)
     alternatives = _alternatives(current, accepted, b, noise, tried) + split
     for eff in effects:
         alts = [a for a in alternatives if a["instead_of"] == eff["name"]]
