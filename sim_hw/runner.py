@@ -28,6 +28,7 @@ from sim_hw.rig import DT, VirtualRig
 log = logging.getLogger(__name__)
 
 GATE_LEAD = 2000    # samples the simulator may run ahead of a gated consumer
+GATE_PATIENCE_S = 1.0   # ... and after this long without it moving, one block more
 
 
 class SimRunner(threading.Thread):
@@ -84,8 +85,17 @@ class SimRunner(threading.Thread):
                     self.late_ms_max = max(self.late_ms_max, -delay * 1e3)
                 frames = self.rig.step_block(n, t_wall0=wall0 + k * DT)
             else:
+                # A consumer that lost what was sent (it subscribed late, or its link
+                # dropped a batch) would wait for samples the gate holds back: after
+                # GATE_PATIENCE_S without it moving, the simulator goes on a block.
+                held_since, seen = time.perf_counter(), None
                 while self.gate is not None and self.gate() < k - GATE_LEAD \
                         and not self.stop_event.is_set():
+                    now_seen = self.gate()
+                    if now_seen != seen:
+                        held_since, seen = time.perf_counter(), now_seen
+                    elif time.perf_counter() - held_since > GATE_PATIENCE_S:
+                        break
                     time.sleep(0.005)
                 if self.pace is not None:
                     ahead = start + (k + n) * DT / self.pace - time.perf_counter()

@@ -199,6 +199,22 @@ def test_an_outage_is_a_silence_of_its_length_after_the_simulator_fell_behind():
     assert abs(gap_samples - 501) <= 2 + OUTAGE_SLACK * 501    # the daemon's own rule
 
 
+def test_a_gated_simulator_goes_on_when_its_consumer_lost_what_was_sent():
+    """The calibration's virtual rig is gated on what the wizard has received.  A wizard
+    that subscribed after the first 2,000 samples were published never saw one, and
+    both waited for the other (a reproduce run hung for 30 minutes).  The simulator now
+    goes on a block at a time while the gate stands still, and finishes."""
+    from sim_hw.rig import VirtualRig
+    from sim_hw.runner import GATE_LEAD, SimRunner
+
+    bus = _StallingBus(stall_at=-1, stall_s=0.0)
+    r = SimRunner(VirtualRig(load_sim_config(None), keep_truth=False), bus, realtime=False,
+                  duration_s=(GATE_LEAD + 60) / 1000, block=20, gate=lambda: -1)
+    r.run()
+    assert r.error is None
+    assert len(bus.sent) >= 3 * (GATE_LEAD + 60)     # every sample's three frames, at least
+
+
 # Written against zenoh's own API only, as another lab tool would be.
 SUBSCRIBER = textwrap.dedent("""
     import json, sys, zenoh
