@@ -133,7 +133,8 @@ class RigLink:
         self._from_seq = 0
         self._latest_seq = -1
         self.status: dict[str, Any] = {}
-        self.last_rx = 0.0
+        self.last_rx = 0.0       # any message of the daemon's (its status too)
+        self.last_data = 0.0     # a batch of samples on a topic the wizard reads
         # One subscription per topic read: the daemon's other streams never reach us.
         self._subs = [session.declare_subscriber(S.key(rig_id, t), self._on)
                       for t in (*WIZARD_TOPICS, S.STATUS.topic)]
@@ -165,7 +166,7 @@ class RigLink:
         n = min(len(v) for v in chunk.values())
         chunk = {k: v[:n] for k, v in chunk.items()}
         with self._lock:
-            self.last_rx = time.monotonic()
+            self.last_rx = self.last_data = time.monotonic()
             if topic == S.CRANK_TORQUE.topic:
                 self._latest_seq = max(self._latest_seq, int(chunk["seq"][-1]))
             if chunk["seq"][-1] < self._from_seq:
@@ -424,11 +425,19 @@ class Wizard:
         self.link.forget_before(since)
         limit = since + round(plan.max_wait_s * 1000)
         while True:
-            if self.clock() - max(self.link.last_rx, t0) > self.no_data_timeout_s:
+            now = self.clock()
+            if now - max(self.link.last_rx, t0) > self.no_data_timeout_s:
                 raise CalibrationError(
                     f"no data from rig {self.link.rig_id!r} on Zenoh for "
                     f"{self.no_data_timeout_s:g} s: is the daemon running (`ergorig daq run`), "
                     "and does --connect point at it?")
+            if self.link.status and now - max(self.link.last_data, t0) > self.no_data_timeout_s:
+                # The daemon is there (its status comes) but no samples: waiting on would
+                # never end, since the point's time limit counts samples.
+                raise CalibrationError(
+                    f"rig {self.link.rig_id!r}: the daemon's status arrives but no samples "
+                    f"have for {self.no_data_timeout_s:g} s: is the CAN bus up and are the "
+                    "encoder and dynamometers powered (`ergorig daq status`)?")
             if not self.link.status:
                 r: Point | Wait = Wait("waiting for the daemon's status (tare and TDC in use)")
             elif kind == "pot":

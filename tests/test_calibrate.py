@@ -200,6 +200,33 @@ def test_the_scripted_engineer_redoes_a_badly_pedalled_point_once():
     assert [m.split(":")[0] for m in said] == ["step 1/1"]
 
 
+def test_a_daemon_that_sends_status_but_no_samples_is_named_not_waited_on():
+    """Status keeps coming, no samples do (a silent bus): the point's limit counts
+    samples, so without this the wizard waited for ever."""
+    import threading
+
+    from calibration.ui import ScriptedOperator
+
+    link = RigLink(NoTransport(), "virtual")
+    stop = threading.Event()
+
+    def status() -> None:
+        while not stop.wait(0.05):
+            link.ingest("status", {"samples": 0})
+
+    th = threading.Thread(target=status)
+    th.start()
+    try:
+        plan = Plan(kind="tare", points=[{}])
+        wiz = Wizard(link, ScriptedOperator(lambda p: 0, lambda m: None), I_Eff=101.6,
+                     no_data_timeout_s=0.5)
+        with pytest.raises(CalibrationError, match="status arrives but no samples"):
+            wiz.collect("tare", plan)
+    finally:
+        stop.set()
+        th.join()
+
+
 def test_too_few_points_and_non_monotonic_curve_are_refused():
     wiz = Wizard(RigLink(NoTransport(), "virtual"), None, I_Eff=101.6)  # type: ignore[arg-type]
     pts = [Point({"pot_V": v, "T_Eff_Nm": 3 + 8 * v, "cadence_rpm": 60.0}, "") for v in (1, 2, 3)]
