@@ -102,3 +102,23 @@ def test_an_effect_taken_out_takes_its_free_play_with_it():
     assert gone.effects == ("sensor_delay",) and "backlash_deg" not in gone.values
     accepted = [{"name": e} for e in s.effects]
     assert [a["name"] for a in _kept(accepted, gone)] == ["sensor_delay"]
+
+
+@pytest.mark.timeout(300)
+def test_free_play_beside_a_speed_term_is_found_at_its_size(tmp_path):
+    """Seed 994: 2.30° of free play beside an aerodynamic term.  The dead zone moves its
+    engagement within a sample, so the optimiser saw no gradient and left the play at
+    1.0°, a start of its grid (the cost falls all the way to 2.3°).  The play is now
+    scanned on its own after the joint fit."""
+    from ergorig.discover import record_scenario
+    from ergorig.parallel import fit_in_processes
+    from pipeline.discovery import discover
+    from pipeline.recording import read_mcap
+    from sim_hw.concealed import scenario
+
+    sc = scenario(("speed_dependent_resistance", "drivetrain_backlash"), 994)
+    r = discover(read_mcap(record_scenario(sc, tmp_path)), fit_all=fit_in_processes()).to_dict()
+    p = {e["name"]: e["params"] for e in r["effects"]}
+    assert set(p) == {"speed_dependent_resistance", "drivetrain_backlash"}, r["summary"]
+    assert p["drivetrain_backlash"]["backlash_deg"] == pytest.approx(sc.truth["backlash_deg"],
+                                                                     rel=0.15)

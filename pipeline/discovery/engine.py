@@ -153,6 +153,36 @@ def incoherent(m: np.ndarray, b: dd.CycleBatch) -> float:
     return float(np.sqrt(np.mean(d ** 2) / 2) * DEG)
 
 
+#: Parameters whose model is not smooth at a finite-difference step (the free play's
+#: dead zone moves its engagement within a sample): the optimiser sees no gradient and
+#: stays where it started.  After it, each is scanned on its own, the others held.
+SCANNED = ("backlash_deg",)
+
+
+def _scan(sol: Any, i: int, resid: Callable[[np.ndarray], np.ndarray], lo: np.ndarray,
+          hi: np.ndarray) -> Any:
+    """A bounded scalar search on parameter ``i`` of ``sol`` (the others held), then a
+    short joint polish from there; ``sol`` unchanged unless the cost falls."""
+    x0 = sol.x.copy()
+
+    def cost(v: float) -> float:
+        x = x0.copy()
+        x[i] = v
+        r = resid(x)
+        return float(r @ r)
+
+    # Within a factor of e either way of where the optimiser stopped (log parameters).
+    a, b_ = max(lo[i], x0[i] - 1.0), min(hi[i], x0[i] + 1.0)
+    res = minimize_scalar(cost, bounds=(a, b_), method="bounded",
+                          options={"xatol": 0.01, "maxiter": 25})
+    if not res.success or res.fun >= 2 * sol.cost * (1 - 1e-6):
+        return sol
+    x = x0.copy()
+    x[i] = res.x
+    new = least_squares(resid, x, bounds=(lo, hi), x_scale="jac", diff_step=1e-4, max_nfev=15)
+    return new if new.cost < sol.cost else sol
+
+
 def fit(spec: Spec, b: dd.CycleBatch, starts: bool = True) -> Fit:
     """Fit ``spec``'s parameters on the fitting cycles; score on validation."""
     params: list[Param] = spec.params()
@@ -201,6 +231,9 @@ def fit(spec: Spec, b: dd.CycleBatch, starts: bool = True) -> Fit:
     assert best_x is not None
     sol = least_squares(resid, best_x, bounds=(lo, hi), x_scale="jac", diff_step=1e-4,
                         max_nfev=40)
+    for i, p in enumerate(params):
+        if p.name in SCANNED:
+            sol = _scan(sol, i, resid, lo, hi)
     vals = unpack(sol.x)
     final = spec.with_values(vals)
     m_all = mismatch(final, b)
