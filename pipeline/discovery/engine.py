@@ -429,6 +429,16 @@ def _kept(accepted: list[dict[str, Any]], spec: Spec) -> list[dict[str, Any]]:
     return [a for a in accepted if a["name"] in spec.effects]
 
 
+def _take_out(current: Fit, accepted: list[dict[str, Any]], name: str, b: dd.CycleBatch
+              ) -> tuple[Fit, list[dict[str, Any]], dict[str, float]]:
+    """``name`` taken out of the model: the model refitted without it, the accepted
+    effects it leaves, and the parameters it had (for the report)."""
+    own = {p.name for p in effect_params(name, current.spec.nominal)}
+    params = {k: v for k, v in current.spec.values.items() if k in own}
+    current = fit(current.spec.without(name), b)
+    return current, _kept(accepted, current.spec), params
+
+
 def _counterpart(effect: str) -> str | None:
     return CONFUSABLE.get(effect)
 
@@ -968,14 +978,11 @@ def _partial_fits(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch
         took = a["before_rms_deg"] ** 2 - a["step_rms_deg"] ** 2
         if took >= left:
             continue
-        names = {p.name for p in effect_params(a["name"], current.spec.nominal)}
-        out.append({"effect": a["name"],
-                    "params": {k: v for k, v in current.spec.values.items() if k in names},
+        current, accepted, params = _take_out(current, accepted, a["name"], b)
+        out.append({"effect": a["name"], "params": params,
                     "share_of_mismatch": took / (took + left),
                     "why": "took less of the mismatch than is left unexplained"})
         steps.append({"partial_fit": a["name"], "took_deg2": took, "left_deg2": left})
-        current = fit(current.spec.without(a["name"]), b)
-        accepted = _kept(accepted, current.spec)
     for a in accepted:
         a["fit"] = current
     return current, accepted, out
@@ -1085,8 +1092,7 @@ def _drifting(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
             out.append(row)
             steps.append({"drifting": a["name"],
                           **{k: v for k, v in row.items() if k != "effect"}})
-            current = fit(current.spec.without(a["name"]), b)
-            accepted = _kept(accepted, current.spec)
+            current, accepted, _ = _take_out(current, accepted, a["name"], b)
             break
     for a in accepted:
         a["fit"] = current
@@ -1143,21 +1149,20 @@ def _unfollowed(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
     out: list[dict[str, Any]] = []
     for a in list(accepted):
         f = follows_prediction(a["name"], current, b)
+        # Kept with the model it was computed on: the report reuses it if that is final.
+        a["follows"] = (current, f)
         if f is None or not (f["slope"] < FOLLOW_MIN
                              and f["slope"] <= 1 - FOLLOW_Z * f["slope_se"]):
             continue
-        names = {p.name for p in effect_params(a["name"], current.spec.nominal)}
         took = a["before_rms_deg"] ** 2 - a["step_rms_deg"] ** 2
-        out.append({"effect": a["name"],
-                    "params": {k: v for k, v in current.spec.values.items() if k in names},
+        current, accepted, params = _take_out(current, accepted, a["name"], b)
+        out.append({"effect": a["name"], "params": params,
                     "share_of_mismatch": None, "took_deg2": took, **f,
                     "why": (f"its share of the mismatch does not follow its own prediction "
                             f"from one revolution to the next (slope {f['slope']:.2f} ± "
                             f"{f['slope_se']:.2f}, 1 for the cause): it took the part of "
                             "something that stays put while the torque varies")})
         steps.append({"unfollowed": a["name"], **f})
-        current = fit(current.spec.without(a["name"]), b)
-        accepted = _kept(accepted, current.spec)
     for a in accepted:
         a["fit"] = current
     return current, accepted, out
@@ -1364,8 +1369,11 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
     loc_after = locate(b, current.mism, current.spec)
     limits = detection_limits(current, b) if explained else []
     effects = [describe_effect(a, b, noise) for a in accepted]
-    for eff in effects:       # the evidence that each is the cause (FOLLOW_MIN)
-        eff["follows_prediction"] = follows_prediction(eff["name"], current, b)
+    for a, eff in zip(accepted, effects, strict=True):
+        # The evidence that each is the cause (FOLLOW_MIN), on the final model.
+        on, f = a.get("follows", (None, None))
+        eff["follows_prediction"] = f if on is current else \
+            follows_prediction(eff["name"], current, b)
     alternatives = _alternatives(current, accepted, b, noise, tried) + split
     for eff in effects:
         alts = [a for a in alternatives if a["instead_of"] == eff["name"]]
