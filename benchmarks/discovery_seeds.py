@@ -34,7 +34,7 @@ from sim_hw.concealed import IMPOSSIBLE, LIBRARY, OUTSIDE, scenario
 TOL = {"K_Eff": ("rel", 0.15), "delay_s": ("abs", 0.002), "I_Eff": ("rel", 0.03),
        "I_Crk": ("rel", 0.30), "gain": ("rel", 0.03), "cutoff_hz": ("rel", 0.10),
        "amplitude_Nm": ("rel", 0.15), "order": ("abs", 0.02),
-       "backlash_deg": ("rel", 0.15)}
+       "backlash_deg": ("rel", 0.15), "damping_ratio": ("abs", 0.05)}
 
 
 def param_ok(name: str, got: float, want: float) -> bool:

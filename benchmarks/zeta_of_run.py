@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 
 from sim_hw.concealed import scenario
 
@@ -32,9 +31,7 @@ def main() -> None:
             if found is None or "drivetrain_compliance" not in r["case"]:
                 continue
             sc = scenario(tuple(r["case"].split("+")), r["seed"], seconds=r["seconds"])
-            d = sc.sim["drive"]
-            ic, i = d["I_Crk"], d["I_Eff"]
-            true = d["C_Eff"] / (2 * math.sqrt(d["K_Eff"] * ic * (i - ic) / i))
+            true = sc.truth["damping_ratio"]
             n += 1
             ok += abs(found["damping_ratio"] - true) <= TOLERANCE
             print(f"{r['case']} {r['seed']} {true:.3f} {found['damping_ratio']:.3f}")

@@ -98,6 +98,22 @@ class DriveParams:
                    T_Eff=T_Eff, c1=c1, c2=c2)
 
 
+def reduced_inertia(I_Crk: float, I_Eff: float) -> float:
+    """The chain mode's inertia ``I_Crk·I_Ref/I_Eff`` (kg·m²): the crank side against
+    the load side through the spring."""
+    return I_Crk * (I_Eff - I_Crk) / I_Eff
+
+
+def damping_ratio(C_Eff: float, K_Eff: float, I_Crk: float, I_Eff: float) -> float:
+    """The chain mode's damping ratio ``ζ = C_Eff / (2√(K_Eff·I_red))``."""
+    return C_Eff / (2.0 * math.sqrt(K_Eff * reduced_inertia(I_Crk, I_Eff)))
+
+
+def damping_for_ratio(zeta: float, K_Eff: float, I_Crk: float, I_Eff: float) -> float:
+    """``C_Eff`` (N·m·s/rad) that gives the chain mode damping ratio ``zeta``."""
+    return 2.0 * zeta * math.sqrt(K_Eff * reduced_inertia(I_Crk, I_Eff))
+
+
 def resistance_torque(omega: FloatArray | float, p: DriveParams) -> FloatArray | float:
     """Resistance torque ``T0 + c1·ω + c2·ω²`` (N·m) at load speed ``omega`` (rad/s)."""
     return p.T_Eff + p.c1 * omega + p.c2 * omega * omega

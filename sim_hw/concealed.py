@@ -16,6 +16,7 @@ import numpy as np
 
 from contract import paper
 from contract.errors import ConfigError
+from pipeline.models import damping_ratio
 
 LIBRARY = ("drivetrain_compliance", "freewheel_decoupling", "speed_dependent_resistance",
            "inertia_error", "sensor_delay", "torque_sensor_gain", "sensor_lowpass",
@@ -154,6 +155,10 @@ def scenario(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
             raise ConfigError(f"unknown effect {e!r}: expected one of {', '.join(LIBRARY)}, "
                               "a combination joined by '+', 'none', 'outside' or 'outside:' "
                               f"and one of {', '.join(OUTSIDE)}")
+    if "drivetrain_compliance" in eff:
+        # What a found compliance's damping is judged against (the true drive's).
+        truth["damping_ratio"] = damping_ratio(drive["C_Eff"], drive["K_Eff"], drive["I_Crk"],
+                                               drive["I_Eff"])
     # The brake is set so that the resistance at the protocol's mean cadence is T.
     c2 = drive.get("wind_c2", 0.0)
     w_mid = np.mean([p["rpm"] for p in rider["plan"]]) * 2 * np.pi / 60

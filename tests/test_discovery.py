@@ -326,13 +326,9 @@ def test_damping_is_not_biased_by_torque_noise(tmp_path: Path):
     of torque noise (the case that the noise's contribution taken out of the cost
     alone left too high: docs/discovery.md), the damping is refitted on the
     Wiener-smoothed torque and comes out within the issue's ±0.05 of the truth."""
-    import math
-
     sc = scenario(("drivetrain_compliance",), 32, preset="road")
     sc.sim["sensors"]["force_noise_N"] = 8.3          # about 2 N·m of torque noise
-    d = sc.sim["drive"]
-    ic, I = sc.nominal["I_Crk"], sc.nominal["I_Eff"]
-    zeta = d["C_Eff"] / (2 * math.sqrt(d["K_Eff"] * ic * (I - ic) / I))
+    zeta = sc.truth["damping_ratio"]
     r = discover(read_mcap(record_scenario(sc, tmp_path)), fit_all=fit_in_processes()).to_dict()
     (e,) = r["effects"]
     assert e["name"] == "drivetrain_compliance"

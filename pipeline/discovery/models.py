@@ -18,7 +18,7 @@ import numpy as np
 from pipeline import backlash as bl
 from pipeline import freewheel as fw
 from pipeline.discovery.data import CycleBatch, filtered_white
-from pipeline.models import DriveParams, _foh
+from pipeline.models import DriveParams, _foh, damping_for_ratio, damping_ratio, reduced_inertia
 
 EFFECTS = ("drivetrain_compliance", "freewheel_decoupling", "speed_dependent_resistance",
            "inertia_error", "sensor_delay", "torque_sensor_gain", "sensor_lowpass",
@@ -173,9 +173,7 @@ class Spec:
     def C(self) -> float:
         if "drivetrain_compliance" not in self.effects:
             return self.nominal.get("C_Eff", 0.0)
-        ic = self.I_Crk
-        i_red = ic * (self.I_Eff - ic) / self.I_Eff
-        return 2.0 * self.value("zeta") * math.sqrt(self.K * i_red)
+        return damping_for_ratio(self.value("zeta"), self.K, self.I_Crk, self.I_Eff)
 
     @property
     def I_Eff(self) -> float:
@@ -287,9 +285,8 @@ def simulate_angle(spec: Spec, b: CycleBatch) -> tuple[np.ndarray, np.ndarray]:
 def _preroll(spec: Spec, b: CycleBatch, bp: bl.BacklashParams) -> np.ndarray:
     """The torque the model sees (delay and gain applied) over the samples before each
     cycle, ``(C, P)``: 3/(ζ·ω) of the chain's mode, at most a second."""
-    i_red = bp.I_Crk * bp.I_Ref / bp.I_Eff
-    w = math.sqrt(bp.K_Eff / i_red)
-    zeta = max(bp.C_Eff / (2 * math.sqrt(bp.K_Eff * i_red)), 0.01)
+    w = math.sqrt(bp.K_Eff / reduced_inertia(bp.I_Crk, bp.I_Eff))
+    zeta = max(damping_ratio(bp.C_Eff, bp.K_Eff, bp.I_Crk, bp.I_Eff), 0.01)
     P = max(1, round(min(3.0 / (zeta * w), 1.0) / b.dt))
     x = b.index[:, :1] - np.arange(P, 0, -1)[None, :] + spec.value("delay_s") / b.dt
     return b.torque_at(x) / spec.value("gain")
