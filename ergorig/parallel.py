@@ -9,13 +9,20 @@ Each fit runs with BLAS on one thread (:func:`one_blas_thread`).  Its linear
 algebra is a tall, narrow Jacobian (samples × a few parameters), where
 OpenBLAS's threads cost more than they give, and two workers each starting two
 threads on two cores fight for them (docs/performance.md has the figures).
+
+:func:`process_pool` is the executor every pool here runs in: when the caller
+stops with an exception (a test's timeout, Ctrl-C), it terminates its workers
+rather than wait for them, so a hung worker cannot hang its parent's exit.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
 import os
-from contextlib import AbstractContextManager, nullcontext
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor
+from contextlib import AbstractContextManager, contextmanager, nullcontext
+from multiprocessing.context import BaseContext
 
 from threadpoolctl import threadpool_limits
 
@@ -24,6 +31,26 @@ from pipeline.discovery.engine import Fit, FitMany, fit, fit_serially
 from pipeline.discovery.models import Spec
 
 _SHARED: dd.CycleBatch | None = None
+
+
+@contextmanager
+def process_pool(workers: int, context: BaseContext) -> Iterator[ProcessPoolExecutor]:
+    """A ``ProcessPoolExecutor`` that, left by an exception, terminates its workers
+    before it shuts down (``with ProcessPoolExecutor()`` would wait for them for
+    ever if one hung); left normally, it shuts down as usual."""
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context)
+    try:
+        yield pool
+    except BaseException:
+        stop = getattr(pool, "terminate_workers", None)     # public from Python 3.14
+        if stop is not None:
+            stop()
+        else:
+            for p in list((getattr(pool, "_processes", None) or {}).values()):
+                p.terminate()
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _fit_shared(spec: Spec) -> Fit:
@@ -46,12 +73,9 @@ def fit_in_processes(workers: int | None = None, one_thread: bool = True) -> Fit
         with one_blas_thread() if one_thread else nullcontext():
             if n <= 1 or len(specs) <= 1 or "fork" not in mp.get_all_start_methods():
                 return fit_serially(specs, b)
-            from concurrent.futures import ProcessPoolExecutor
-
             _SHARED = b
             try:
-                with ProcessPoolExecutor(max_workers=min(n, len(specs)),
-                                         mp_context=mp.get_context("fork")) as pool:
+                with process_pool(min(n, len(specs)), mp.get_context("fork")) as pool:
                     return list(pool.map(_fit_shared, specs))
             finally:
                 _SHARED = None

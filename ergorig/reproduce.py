@@ -25,7 +25,6 @@ import math
 import multiprocessing
 import os
 import tempfile
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,6 +37,7 @@ from contract.config import read_yaml
 from contract.errors import CalibrationError
 from emulator_control.config import ErgometerConfig
 from ergorig.config import RigConfig
+from ergorig.parallel import process_pool
 from ergorig.virtual_rig import PAPER_LAB, load_sim_config, record_simulation
 from pipeline.analysis import fit_cycle
 from pipeline.analyze import Analysis, analyze
@@ -304,8 +304,7 @@ def run(report: Path | None = None, workers: int | None = None, progress: Any = 
         # Spawned, not forked: the calibrations open Zenoh sessions, whose runtime
         # threads a fork would copy in whatever state they were (a forked pool hung
         # here once a worker had opened a session before).
-        with ProcessPoolExecutor(max_workers=workers,
-                                 mp_context=multiprocessing.get_context("spawn")) as pool:
+        with process_pool(workers, multiprocessing.get_context("spawn")) as pool:
             if calibrate:
                 # The lab's engineer pedals the calibration, on cue and steadily: the
                 # simulator's default rider on the lab's sensors and drives.

@@ -129,3 +129,30 @@ def test_bus_errors_are_survived_and_reported(tmp_path: Path):
     assert summ["frames"] == len(frames) and summ["samples"] == 2000
     kinds = [e.get("event") for e in mcap_channel(path, "/events")]
     assert kinds.index("bus_error") < kinds.index("bus_recovered")
+
+
+def _hang(started: str) -> None:
+    Path(started).touch()
+    time.sleep(3600)
+
+
+def test_a_pool_left_by_an_exception_stops_its_hung_worker(tmp_path: Path):
+    """A test's timeout or Ctrl-C raised while a worker hangs: the pool terminates
+    the worker instead of waiting for it at shutdown (which, in ``reproduce``, waited
+    for ever once a worker had deadlocked)."""
+    import multiprocessing
+
+    from ergorig.parallel import process_pool
+
+    started = tmp_path / "started"
+    with pytest.raises(RuntimeError, match="stopped"), \
+            process_pool(1, multiprocessing.get_context("spawn")) as pool:
+        pool.submit(_hang, str(started))
+        while not started.exists():        # the worker is in the call
+            time.sleep(0.01)
+        workers = list(pool._processes.values())
+        raise RuntimeError("stopped")
+    assert workers
+    for p in workers:
+        p.join()
+        assert p.exitcode is not None and p.exitcode < 0       # terminated, not finished
