@@ -161,6 +161,26 @@ def test_out_of_library_effect_is_reported_as_unexplained(tmp_path: Path, seed):
                 else p["slope"] < FOLLOW_MIN) and "not named" in r["summary"]
 
 
+def test_no_spring_rings_above_the_recordings_nyquist_frequency(tmp_path: Path):
+    """A load locked to the crank angle, recorded at 200 Hz (every fifth sample of the
+    virtual rig's 1 kHz).  A chain as stiff as 89,000 N·m/rad, undamped, rings at
+    194 Hz, above the 100 Hz the samples can show: its aliased response took the load
+    to the floor, and a compliance was named.  It is not a spring the data can show,
+    so nothing is named, and the load is left unexplained, locked to the crank."""
+    import dataclasses
+
+    sc = scenario("outside:crank_locked_load", 1002)
+    rec = read_mcap(record_scenario(sc, tmp_path))
+    rec = dataclasses.replace(rec, t=rec.t[::5], angle=rec.angle[::5], torque=rec.torque[::5],
+                              sample_rate_hz=rec.sample_rate_hz / 5)
+    r = discover(rec, fit_all=fit_in_processes()).to_dict()
+    assert r["effects"] == [], r["summary"]
+    assert r["residual_explained"] is False
+    assert r["unexplained"]["locked_to"] == "crank angle"
+    why = [c["note"] for st in r["steps"] for c in st.get("candidates", [])]
+    assert any("Nyquist" in w for w in why), why
+
+
 def test_a_delay_that_grows_through_the_recording_is_not_named(tmp_path: Path):
     """Outside the library: the dynamometers' clock drifts against the encoder's (here
     ~100 ppm), so their lag grows through the recording.  A constant delay takes some of

@@ -45,6 +45,7 @@ from pipeline.discovery.models import (
     noise_response,
     simulate_angle,
 )
+from pipeline.models import reduced_inertia
 from pipeline.recording import Recording
 
 DEG = 180.0 / math.pi
@@ -346,6 +347,17 @@ def _plausible(effect: str, f: Fit, b: dd.CycleBatch, own: bool = False
         if abs(order - round(order)) < CRANK_ORDER_WIDTH:
             return False, (f"order {order:.2f} is a crank harmonic: content locked to the "
                            "crank, not a load turning with the wheel")
+    if effect == "drivetrain_compliance":
+        # The chain's mode must lie below the recording's Nyquist frequency: a spring
+        # ringing above it shows in the samples only as an alias of the model's own
+        # discretisation (a stiff, undamped "chain" fitted a crank-locked load at 200 Hz).
+        mode_hz = math.sqrt(f.spec.K / reduced_inertia(f.spec.I_Crk, f.spec.I_Eff)) \
+            / (2 * math.pi)
+        nyquist_hz = 0.5 / b.dt
+        if mode_hz >= nyquist_hz:
+            return False, (f"the chain's mode at {mode_hz:.0f} Hz lies above the recording's "
+                           f"Nyquist frequency ({nyquist_hz:.0f} Hz): not a spring its "
+                           "samples can show")
     if effect == "inertia_error":
         ratio = v["I_Eff"] / f.spec.nominal["I_Eff"]
         if abs(ratio - 1) < 0.005:
