@@ -144,6 +144,19 @@ def test_both_members_of_a_pair_are_named(tmp_path: Path):
     assert abs(p["sensor_delay"]["delay_s"] - sc.truth["delay_s"]) < 0.002
 
 
+def test_a_delay_and_a_low_pass_together_are_both_named(tmp_path: Path):
+    """Seed 996: a 12.0 ms delay and a 15.7 Hz low-pass.  The delay is accepted first
+    with their summed lag (21.6 ms); the low-pass, tried beside it and jointly refitted,
+    takes its share back.  Before, it was tried only in a step where a delay was a
+    candidate, so the pair was named as one delay and left unexplained."""
+    sc, r = _run(("sensor_delay", "sensor_lowpass"), 996, tmp_path)
+    p = {e["name"]: e["params"] for e in r["effects"]}
+    assert sorted(p) == ["sensor_delay", "sensor_lowpass"], r["summary"]
+    assert abs(p["sensor_delay"]["delay_s"] - sc.truth["delay_s"]) < 0.001
+    assert p["sensor_lowpass"]["cutoff_hz"] == pytest.approx(sc.truth["cutoff_hz"], rel=0.05)
+    assert r["residual_explained"] is True
+
+
 @pytest.mark.parametrize("seed", [16, 602])
 def test_out_of_library_effect_is_reported_as_unexplained(tmp_path: Path, seed):
     """An off-centre encoder: nothing in the library is named for it.  On seed 602 a

@@ -1295,6 +1295,12 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
             say("testing sensor_lowpass")
             lp = delay["fit"].spec.swap("sensor_delay", "sensor_lowpass")
             trials.append(_trial("sensor_lowpass", fit_all([lp], b)[0], current, b))
+        elif "sensor_lowpass" in cand and "sensor_delay" in current.spec.effects:
+            # A delay already in the model may carry a low-pass's lag as well as its own
+            # (their sum): the low-pass beside it, jointly refitted, takes its share back.
+            say("testing sensor_lowpass beside the delay")
+            lp = current.spec.with_effect("sensor_lowpass")
+            trials.append(_trial("sensor_lowpass", fit_all([lp], b)[0], current, b))
         by_effect = {tr["effect"]: tr for tr in trials}
         for tr in trials:
             if tr["ok"]:
