@@ -434,3 +434,35 @@ def test_pruning_judges_each_effect_by_its_own_parameters():
     assert _plausible("freewheel_decoupling", f, None, own=True) == (True, "")
     assert not _plausible("drivetrain_compliance", f, None, own=True)[0]
     assert not _plausible("freewheel_decoupling", f, None)[0]
+
+
+def test_a_chain_ringing_behind_a_freewheel_is_found_at_its_stiffness(tmp_path: Path):
+    """Seed 997 on the road drive: a freewheel behind a lightly damped chain (K 5,800
+    N·m/rad, ζ 0.025, I_Crk 0.41 kg·m²).  The chain rings at its mode, 19 Hz, after
+    every engagement.  Each cycle was started with the spring at rest, and the
+    stiffness searched from a grid coarser than its ringing basins, so it came out at
+    9,400 N·m/rad with ζ at its 0.70 bound.  Now the cycles start after a pre-roll
+    (as free play's do), the stiffness starts where the mismatch rings, and the
+    damping's bias correction searches a grid of ζ, not one bracket over its range."""
+    from pipeline.discovery import data as dd
+    from pipeline.discovery import spectrum
+    from pipeline.discovery.engine import fit
+    from pipeline.discovery.models import Spec
+
+    sc = scenario(("drivetrain_compliance", "freewheel_decoupling"), 997)
+    rec = read_mcap(record_scenario(sc, tmp_path))
+    # The freewheel alone leaves the chain's ringing in the mismatch, at its mode.
+    b = dd.wiener_smoothed(dd.build(rec))
+    nom = {"I_Eff": rec.nominal.I_Eff, "I_Crk": rec.nominal.I_Crk,
+           "T_Eff": rec.nominal.T_Eff, "K_Eff": math.inf, "C_Eff": 0.0}
+    alone = fit(Spec(nom).with_effect("freewheel_decoupling"), b)
+    d = sc.sim["drive"]
+    i_red = d["I_Crk"] * (d["I_Eff"] - d["I_Crk"]) / d["I_Eff"]
+    mode_hz = math.sqrt(d["K_Eff"] / i_red) / (2 * math.pi)
+    assert spectrum.ringing_hz(b, alone.mism) == pytest.approx(mode_hz, rel=0.05)
+    r = discover(rec, fit_all=fit_in_processes()).to_dict()
+    p = {e["name"]: e["params"] for e in r["effects"]}
+    assert set(p) == {"drivetrain_compliance", "freewheel_decoupling"}, r["summary"]
+    assert p["drivetrain_compliance"]["K_Eff"] == pytest.approx(sc.truth["K_Eff"], rel=0.05)
+    assert abs(p["drivetrain_compliance"]["damping_ratio"] - sc.truth["damping_ratio"]) < 0.01
+    assert p["freewheel_decoupling"]["I_Crk"] == pytest.approx(sc.truth["I_Crk"], rel=0.05)

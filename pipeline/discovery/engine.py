@@ -35,7 +35,9 @@ from pipeline.discovery.describe import describe_effect, detrended_grid, locate,
 from pipeline.discovery.models import (
     CONFUSABLE,
     EFFECTS,
+    HINTS,
     LOAD_ORDER_HINT,
+    RING_K_HINT,
     SCALE_EFFECTS,
     Param,
     Spec,
@@ -105,7 +107,7 @@ class Discovery:
             "base_model": {"kind": "rigid" if math.isinf(nom.get("K_Eff", math.inf))
                            else "compliant", **{k: (None if v == math.inf else v)
                                                 for k, v in nom.items()
-                                                if k != LOAD_ORDER_HINT},
+                                                if k not in HINTS},
                            "T_Eff_refit": self.base.spec.value("T0")},
             "cycles": {"total": int(self.batch.n), "fit": int((self.batch.fold == 0).sum()),
                        "validation": int((self.batch.fold == 1).sum())},
@@ -184,6 +186,10 @@ def _scan(sol: Any, i: int, resid: Callable[[np.ndarray], np.ndarray], lo: np.nd
     return new if new.cost < sol.cost else sol
 
 
+#: Coarse starts refined for a spring beside a nonlinear stepper (see :func:`fit`).
+RINGING_STARTS = 3
+
+
 def fit(spec: Spec, b: dd.CycleBatch, starts: bool = True) -> Fit:
     """Fit ``spec``'s parameters on the fitting cycles; score on validation."""
     params: list[Param] = spec.params()
@@ -222,16 +228,25 @@ def fit(spec: Spec, b: dd.CycleBatch, starts: bool = True) -> Fit:
             for s in p.start[1:]:
                 cands.append({**cands[0], p.name: s})
                 cands.append({**defaults, p.name: s})
-    best_x, best_cost = None, math.inf
+    coarse: list[tuple[float, np.ndarray]] = []
     for c in cands:
         x = np.clip(pack(c), lo, hi)
         r = resid(x)
-        cost = float(r @ r)
-        if cost < best_cost:
-            best_x, best_cost = x, cost
-    assert best_x is not None
-    sol = least_squares(resid, best_x, bounds=(lo, hi), x_scale="jac", diff_step=1e-4,
-                        max_nfev=40)
+        coarse.append((float(r @ r), x))
+    coarse.sort(key=lambda cx: cx[0])
+    # A lightly damped spring fitted behind a clutch or in free play rings from each
+    # engagement: its cost has a basin per ringing phase, and the best coarse start
+    # is often a stiff chain's (seed 997's compliance + freewheel refined from it to
+    # K 9,400 and zeta 0.70 against 5,800 and 0.025).  The best few are refined.
+    ringing = "drivetrain_compliance" in spec.effects and (
+        "freewheel_decoupling" in spec.effects or "drivetrain_backlash" in spec.effects)
+    sol = None
+    for _, x in coarse[:RINGING_STARTS if ringing else 1]:
+        s = least_squares(resid, x, bounds=(lo, hi), x_scale="jac", diff_step=1e-4,
+                          max_nfev=40)
+        if sol is None or s.cost < sol.cost:
+            sol = s
+    assert sol is not None
     for i, p in enumerate(params):
         if p.name in SCANNED:
             sol = _scan(sol, i, resid, lo, hi)
@@ -747,6 +762,10 @@ def _separate_resistance(best: Fit, other: Fit, b: dd.CycleBatch, noise: float
              "noise_floor_deg": noise, "detectable": rms >= DETECTABLE * noise}]
 
 
+#: Damping ratios the bias-compensated cost is first evaluated at (debias_damping).
+ZETA_GRID = (0.0, 0.005, 0.01, 0.02, 0.03, 0.05, 0.075, 0.1, 0.15, 0.2, 0.3, 0.45, 0.7)
+
+
 def debias_damping(f: Fit, b: dd.CycleBatch) -> Fit:
     """The drivetrain's damping without the errors-in-variables bias.
 
@@ -783,9 +802,16 @@ def debias_damping(f: Fit, b: dd.CycleBatch) -> Fit:
         return e - r
 
     if len(names) == 1:
-        res = minimize_scalar(lambda z: cost(np.array([z])), bounds=(0.0, 0.7),
+        # The cost can have more than one minimum in ζ (a chain ringing behind a clutch:
+        # seed 997's had one at the fitted 0.027 and another at the 0.7 bound, which a
+        # search over the whole range found): a grid, then the bracket about its best.
+        grid = sorted({*ZETA_GRID, f.spec.value("zeta")})
+        costs = [cost(np.array([z])) for z in grid]
+        i = int(np.argmin(costs))
+        res = minimize_scalar(lambda z: cost(np.array([z])),
+                              bounds=(grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]),
                               method="bounded", options={"xatol": 1e-3})
-        best = np.array([float(res.x)])
+        best = np.array([float(res.x) if res.fun <= costs[i] else grid[i]])
     else:
         x0 = np.array([f.spec.value("zeta"), math.log(f.spec.value("cutoff_hz"))])
         best = minimize(cost, x0, method="Powell", bounds=list(zip(lo, hi, strict=True)),
@@ -1274,6 +1300,15 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
                     current.spec, nominal={**current.spec.nominal, LOAD_ORDER_HINT: hint}))
             else:
                 first.remove("periodic_load")
+        if "drivetrain_compliance" in first and "freewheel_decoupling" in current.spec.effects:
+            # A chain behind the clutch rings at its mode after each engagement: where the
+            # mismatch rings, the compliance's stiffness starts (its basins are narrow).
+            ring = spectrum.ringing_hz(b, current.mism)
+            if ring is not None:
+                k_ring = reduced_inertia(current.spec.I_Crk, current.spec.I_Eff) \
+                    * (2 * math.pi * ring) ** 2
+                current = dataclasses.replace(current, spec=dataclasses.replace(
+                    current.spec, nominal={**current.spec.nominal, RING_K_HINT: k_ring}))
         for have, other in (("freewheel_decoupling", "drivetrain_backlash"),
                             ("drivetrain_backlash", "freewheel_decoupling")):
             if have in current.spec.effects and other in first:

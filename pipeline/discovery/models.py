@@ -26,6 +26,10 @@ EFFECTS = ("drivetrain_compliance", "freewheel_decoupling", "speed_dependent_res
 #: ``nominal`` key: the crank order of the mismatch's strongest non-crank line, where a
 #: periodic load's order starts (discovery tries the effect only when there is one).
 LOAD_ORDER_HINT = "load_order_hint"
+#: ``nominal`` key: the stiffness (N·m/rad) whose chain mode rings where the mismatch
+#: does (spectrum.ringing_hz), where a compliance behind a clutch also starts.
+RING_K_HINT = "ring_k_hint"
+HINTS = (LOAD_ORDER_HINT, RING_K_HINT)
 # Effects that scale the whole rigid response: with T_Eff refitted, an inertia error
 # and a torque-sensor gain give the same recording (the model sees τ/g with I, or τ
 # with g·I).  Each is the other's confusable alternative.
@@ -59,8 +63,15 @@ def effect_params(effect: str, nominal: dict[str, float]) -> list[Param]:
         starts: tuple[float, ...] = (300.0, 1000.0, 3000.0, 10000.0, 40000.0)
         if math.isfinite(k0) and k0 not in starts:
             starts = (*starts, k0)        # a compliant nominal: start from its stiffness too
+        zetas: tuple[float, ...] = (0.05, 0.3)
+        if RING_K_HINT in nominal:
+            # A ringing basin is narrower than the grid's steps, in K and in ζ (the
+            # ringing is seen because it is lightly damped): start at the hint first.
+            k = nominal[RING_K_HINT]
+            starts = (*(min(max(k * r, 60.0), 1.9e5) for r in (1.0, 0.9, 1.1)), *starts)
+            zetas = (0.02, *zetas)
         return [Param("K_Eff", 50.0, 2e5, log=True, start=starts),
-                Param("zeta", 0.0, 0.7, start=(0.05, 0.3))]
+                Param("zeta", 0.0, 0.7, start=zetas)]
     if effect == "drivetrain_backlash":
         # Free play in the chain's spring: on a rigid model it comes with a compliance
         # (the engine fits the two together).
@@ -260,6 +271,11 @@ def simulate_angle(spec: Spec, b: CycleBatch) -> tuple[np.ndarray, np.ndarray]:
                                 C_Eff=spec.C)
         Rk = R if R.ndim == 2 else np.broadcast_to(R[:, None], b.t.shape)
         s = fw.FreewheelState.steady(b.omega.copy(), Rk[:, 0], fp)
+        if math.isfinite(fp.K_Eff):
+            # A spring behind the clutch rings from a wrong start as the free play's
+            # does: the same pre-roll on the torque measured before each cycle.
+            fw.run(s, _preroll(spec, b, fp), Rk[:, :1], fp, b.dt, substeps=2)
+            s.th1 = np.zeros(b.n)
         out, _ = fw.run(s, torque, Rk, fp, b.dt, substeps=2)
         tt = np.arange(L) * b.dt
         return out, np.column_stack([np.ones(L), tt])
@@ -282,7 +298,8 @@ def simulate_angle(spec: Spec, b: CycleBatch) -> tuple[np.ndarray, np.ndarray]:
     return _forced_lti(p, b.dt, torque, R), _ic_bases_lti(p, b.dt, L)
 
 
-def _preroll(spec: Spec, b: CycleBatch, bp: bl.BacklashParams) -> np.ndarray:
+def _preroll(spec: Spec, b: CycleBatch, bp: bl.BacklashParams | fw.FreewheelParams
+             ) -> np.ndarray:
     """The torque the model sees (delay and gain applied) over the samples before each
     cycle, ``(C, P)``: 3/(ζ·ω) of the chain's mode, at most a second."""
     w = math.sqrt(bp.K_Eff / reduced_inertia(bp.I_Crk, bp.I_Eff))

@@ -37,6 +37,7 @@ SYNC_BINS = 2              # bins this close to an integer order are crank order
 MIRROR = 0.25              # a line whose mirror about the crank order has this share of its
                            # power is a sideband of synchronous content, not a line
 BAND = (0.4, 12.0)         # orders searched for lines
+RING_PROMINENCE = 3.0      # a ringing peak stands this far over the band's median
 ALPHA = 0.01               # family-wise false-alarm probability of a line
 NEIGHBOURS = 1.0           # the local floor: the median within ± this many orders
 
@@ -110,3 +111,40 @@ def lines(b: CycleBatch, m: np.ndarray) -> dict[str, Any]:
     return {"lines": found[:6], "rms_deg": rms,
             "synchronous_rms_deg": float(math.sqrt(p[sync & (orders > 0)].sum()) * DEG),
             "resolution_orders": 1.0 / n_rev, "band_orders": list(BAND)}
+
+
+def ringing_hz(b: CycleBatch, m: np.ndarray) -> float | None:
+    """The frequency (Hz) at which the mismatch ``m`` rings, if it does: a lightly
+    damped chain behind a one-way clutch rings at its mode after every engagement, which
+    a model without the spring leaves in the mismatch.  The cycles' power spectra are
+    averaged and searched above the eighth crank harmonic and below 0.8 of the Nyquist
+    frequency for a peak :data:`RING_PROMINENCE` times over the median of the bins about
+    it (the spectrum falls steeply there: a local, not a global, floor); the strongest
+    such peak, or None."""
+    lengths = b.mask.sum(axis=1)
+    n = int(min(512, lengths.min()))
+    if n < 64:
+        return None
+    win = np.hanning(n)
+    power = np.zeros(n // 2 + 1)
+    for row, valid in zip(m, b.mask, strict=True):
+        x = row[valid]
+        for s in range(0, len(x) - n + 1, n // 2):
+            seg = x[s:s + n] - x[s:s + n].mean()
+            power += np.abs(np.fft.rfft(seg * win)) ** 2
+    f = np.fft.rfftfreq(n, b.dt)
+    lo = 8.0 * float(b.cadence.max()) / 60.0
+    best, at = RING_PROMINENCE, None
+    for i in np.flatnonzero((f > lo) & (f < 0.8 * 0.5 / b.dt)):
+        if i < 5 or i + 5 >= len(f):
+            continue
+        around = np.r_[power[i - 5:i - 1], power[i + 2:i + 6]]
+        ratio = power[i] / max(float(np.median(around)), 1e-300)
+        if ratio > best and power[i] >= power[i - 1] and power[i] >= power[i + 1]:
+            best, at = ratio, i
+    if at is None:
+        return None
+    # The peak between bins: a parabola through the log-power of three.
+    y0, y1, y2 = np.log(power[at - 1:at + 2])
+    shift = 0.5 * (y0 - y2) / (y0 - 2 * y1 + y2) if y0 - 2 * y1 + y2 < 0 else 0.0
+    return float(f[at] + shift * (f[1] - f[0]))
