@@ -466,3 +466,18 @@ def test_a_chain_ringing_behind_a_freewheel_is_found_at_its_stiffness(tmp_path: 
     assert p["drivetrain_compliance"]["K_Eff"] == pytest.approx(sc.truth["K_Eff"], rel=0.05)
     assert abs(p["drivetrain_compliance"]["damping_ratio"] - sc.truth["damping_ratio"]) < 0.01
     assert p["freewheel_decoupling"]["I_Crk"] == pytest.approx(sc.truth["I_Crk"], rel=0.05)
+
+
+def test_a_second_effect_near_the_floor_is_named_when_it_takes_the_rest(tmp_path: Path):
+    """Seed 997 on the road drive: a compliance and a +5.3 % inertia error.  With the
+    compliance alone the held-out mismatch is 0.0083° against a 0.0058° floor, 1.42×
+    it, beyond the explained test's bar; the inertia error takes it to 0.0065°, within
+    it.  That is a 20 % cut at most, short of the acceptance bar, so it went unnamed and
+    the residual unexplained.  Taking most of what was left above the floor, it is
+    named (and kept by pruning), and the residual is explained."""
+    sc, r = _run(("drivetrain_compliance", "inertia_error"), 997, tmp_path)
+    p = {e["name"]: e["params"] for e in r["effects"]}
+    assert set(p) == {"drivetrain_compliance", "inertia_error"}, r["summary"]
+    assert p["inertia_error"]["I_Eff"] == pytest.approx(sc.truth["I_Eff"], rel=0.01)
+    assert p["drivetrain_compliance"]["K_Eff"] == pytest.approx(sc.truth["K_Eff"], rel=0.05)
+    assert r["residual_explained"] is True

@@ -438,7 +438,8 @@ def _prune(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch, fit_a
             rel = 1.0 - math.exp(-gain)
             ok, why = _plausible(e, current, b, own=True)
             if not ok or z < MIN_Z or (rel < MIN_IMPROVEMENT
-                                        and not _line_earns(e, f, current, b)):
+                                        and not _line_earns(e, f, current, b)
+                                        and not _to_floor(f, _floor(f, b)[0], current, b)):
                 steps.append({"pruned": e, "z_without": z, "relative_improvement": rel,
                               "note": why or "not needed once the others are in"})
                 current = f
@@ -1002,6 +1003,20 @@ def _line_earns(effect: str, without: Fit, with_: Fit, b: dd.CycleBatch) -> bool
         and not _floor(with_, b)[1]["lines"]
 
 
+def _to_floor(without: Fit, floor_without: float, with_: Fit, b: dd.CycleBatch) -> bool:
+    """An effect short of the 20 % cut still earns its place when the mismatch is
+    small beside the noise: without it the held-out mismatch is beyond the explained
+    test's bar (NOISE_RATIO times the floor), with it within, and it took at least
+    half of the mean square that was above the floor (the partial-fit rule's share).
+    A second effect near the floor (a 5 % gain beside a chain) can take no more than
+    the 20 % that the floor leaves."""
+    floor_with = _floor(with_, b)[0]
+    before, after = without.val_rms_deg, with_.val_rms_deg
+    excess = before ** 2 - floor_without ** 2
+    return (before > NOISE_RATIO * floor_without and after <= NOISE_RATIO * floor_with
+            and excess > 0 and before ** 2 - after ** 2 >= 0.5 * excess)
+
+
 def _partial_fits(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
                   noise: float, steps: list[dict[str, Any]]
                   ) -> tuple[Fit, list[dict[str, Any]], list[dict[str, Any]]]:
@@ -1349,13 +1364,26 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
                 tr["line_removed"] = True
                 tr["why"] = ("short of the 20 % cut in held-out error, but it takes away the "
                              "mismatch's non-synchronous line, its own signature")
+        before_floor: float | None = None
+        for tr in trials:
+            if not (tr["ok"] and tr["z"] >= MIN_Z and tr["rel"] < MIN_IMPROVEMENT
+                    and not tr.get("line_removed")):
+                continue
+            if before_floor is None:
+                before_floor = _floor(current, b)[0]
+            if _to_floor(current, before_floor, tr["fit"], b):
+                tr["to_floor"] = True
+                tr["why"] = ("short of the 20 % cut in held-out error, but it takes the "
+                             "mismatch from beyond the noise floor's bar to within it, "
+                             "with most of what was left above the floor")
         trials.sort(key=lambda tr: -tr["gain"])
         step = {"before_rms_deg": current.val_rms_deg,
                 "incoherent_deg": incoherent(current.mism, b),
                 "candidates": [_candidate_row(tr) for tr in trials]}
         steps.append(step)
         good = [tr for tr in trials if tr["ok"] and tr["z"] >= MIN_Z
-                and (tr["rel"] >= MIN_IMPROVEMENT or tr.get("line_removed"))]
+                and (tr["rel"] >= MIN_IMPROVEMENT or tr.get("line_removed")
+                     or tr.get("to_floor"))]
         if not good and len(accepted) + 2 <= max_effects:
             pairs = _joint_pairs(trials, current, b, fit_all, say)
             step["joint_pairs"] = [_candidate_row(tr) for tr in pairs]
