@@ -194,6 +194,21 @@ def test_no_spring_rings_above_the_recordings_nyquist_frequency(tmp_path: Path):
     assert any("Nyquist" in w for w in why), why
 
 
+@pytest.mark.parametrize("fault", ["crank_locked_load", "clock_drift"])
+def test_a_short_recording_is_checked_as_a_long_one_is(tmp_path: Path, fault):
+    """Seed 1004, 20 s: 19 revolutions.  The checks that a named effect's constant is
+    one (halves, cadence) and follows its own prediction ran only from 24 revolutions,
+    so a sensor delay was named for a crank-locked load (0.076° → 0.036°) and for a
+    clock drifting.  They run on every recording discovery accepts (12 or more), and
+    on these the delay's halves disagree: nothing is named."""
+    sc = scenario(f"outside:{fault}", 1004, seconds=20.0)
+    r = discover(read_mcap(record_scenario(sc, tmp_path)), fit_all=fit_in_processes()).to_dict()
+    assert r["cycles"]["total"] < 24
+    assert r["effects"] == [], r["summary"]
+    assert r["residual_explained"] is False
+    assert [d["effect"] for d in r["unexplained"]["drifting"]] == ["sensor_delay"]
+
+
 def test_a_delay_that_grows_through_the_recording_is_not_named(tmp_path: Path):
     """Outside the library: the dynamometers' clock drifts against the encoder's (here
     ~100 ppm), so their lag grows through the recording.  A constant delay takes some of

@@ -1041,6 +1041,10 @@ def _partial_fits(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch
     return current, accepted, out
 
 
+#: Revolutions a recording needs for the checks that an effect is a constant and follows
+#: its own prediction (:func:`_drifting`, :func:`follows_prediction`).
+CHECK_MIN_CYCLES = 12
+
 #: Parameters that are constants of a drive or its sensors: fitted on the recording's
 #: first and second halves, they must agree, and fitted at each of its cadences they
 #: must not scale with the cadence.
@@ -1117,7 +1121,7 @@ def _drifting(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
     a low-pass whose cut-off follows the cadence is a mismatch locked to the crank
     angle.  It is taken out of the model and reported, not named."""
     names = [n for n in STATIONARY if n in current.spec.values]
-    if not names or b.n < 24:
+    if not names or b.n < CHECK_MIN_CYCLES:
         return current, accepted, []
     first = b.k < np.median(b.k)
     halves = [fit(current.spec, _subset(b, sel), starts=False) for sel in (first, ~first)]
@@ -1177,7 +1181,7 @@ def follows_prediction(effect: str, current: Fit, b: dd.CycleBatch) -> dict[str,
     by revolution, on what ``effect`` changes in the model's angle (the others held):
     how far the data follow the effect's own prediction.  None without variation to
     regress on."""
-    if b.n < 24:
+    if b.n < CHECK_MIN_CYCLES:
         return None
     without = mismatch(current.spec.without(effect), b)
     Y = _per_revolution(b, without)
