@@ -9,7 +9,6 @@ prints the true and discovered damping ratio and K.
 from __future__ import annotations
 
 import argparse
-import math
 import tempfile
 from pathlib import Path
 
@@ -31,8 +30,7 @@ def main() -> None:
             sc = scenario(("drivetrain_compliance",), seed, preset="road")
             sc.sim["sensors"]["force_noise_N"] = noise
             d = sc.sim["drive"]
-            ic, I = sc.nominal["I_Crk"], sc.nominal["I_Eff"]
-            z = d["C_Eff"] / (2 * math.sqrt(d["K_Eff"] * ic * (I - ic) / I))
+            z = sc.truth["damping_ratio"]
             with tempfile.TemporaryDirectory() as t:
                 r = discover(read_mcap(record_scenario(sc, Path(t))),
                              fit_all=fit_in_processes()).to_dict()
