@@ -27,7 +27,7 @@ from multiprocessing.context import BaseContext
 from threadpoolctl import threadpool_limits
 
 from pipeline.discovery import data as dd
-from pipeline.discovery.engine import Fit, FitMany, fit, fit_serially
+from pipeline.discovery.engine import Fit, FitMany, fit_serially, judged_fit
 from pipeline.discovery.models import Spec
 
 _SHARED: dd.CycleBatch | None = None
@@ -55,7 +55,7 @@ def process_pool(workers: int, context: BaseContext) -> Iterator[ProcessPoolExec
 
 def _fit_shared(spec: Spec) -> Fit:
     assert _SHARED is not None
-    return fit(spec, _SHARED)
+    return judged_fit(spec, _SHARED)
 
 
 def one_blas_thread() -> AbstractContextManager[object]:

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from contract import paper
 from ergorig.discover import record_scenario
 from ergorig.main import main
 from ergorig.parallel import fit_in_processes
@@ -369,18 +370,35 @@ def test_discover_refuses_bad_input(tmp_path: Path, capsys):
     assert "missing column" in json.loads(capsys.readouterr().out)["error"]
 
 
-def test_damping_is_not_biased_by_torque_noise(tmp_path: Path):
+@pytest.mark.parametrize("seed", [32, 42])
+def test_damping_is_not_biased_by_torque_noise(tmp_path: Path, seed):
     """Errors in variables: the noisy measured torque drives the model.  With 2 N·m
     of torque noise (the case that the noise's contribution taken out of the cost
     alone left too high: docs/discovery.md), the damping is refitted on the
-    Wiener-smoothed torque and comes out within the issue's ±0.05 of the truth."""
-    sc = scenario(("drivetrain_compliance",), 32, preset="road")
+    Wiener-smoothed torque and comes out within the issue's ±0.05 of the truth.
+    On seed 42 least squares paired a ζ of 0.64 with a spurious 6.6 ms delay; the
+    delay, debiased, went to nothing and is not named."""
+    sc = scenario(("drivetrain_compliance",), seed, preset="road")
     sc.sim["sensors"]["force_noise_N"] = 8.3          # about 2 N·m of torque noise
     zeta = sc.truth["damping_ratio"]
     r = discover(read_mcap(record_scenario(sc, tmp_path)), fit_all=fit_in_processes()).to_dict()
+    assert [e["name"] for e in r["effects"]] == ["drivetrain_compliance"]
     (e,) = r["effects"]
-    assert e["name"] == "drivetrain_compliance"
     assert abs(e["params"]["damping_ratio"] - zeta) < 0.05, (e["params"], zeta)
+
+
+def test_a_delay_beside_a_chain_is_named_through_2_nm_of_noise(tmp_path: Path):
+    """A true 13 ms delay beside a nearly undamped chain: least squares, with 2 N·m
+    of torque noise, pins ζ at 0.7 once the delay is free, and the pair was refused
+    for the pin.  Judged on its debiased fit the delay is named, and ζ is physical."""
+    sc = scenario(("drivetrain_compliance", "sensor_delay"), 1011)
+    sc.sim["sensors"]["force_noise_N"] = 2.0 / (paper.CRANK_LENGTH_M * math.sqrt(2))
+    r = discover(read_mcap(record_scenario(sc, tmp_path)), fit_all=fit_in_processes()).to_dict()
+    got = {e["name"]: e["params"] for e in r["effects"]}
+    assert set(got) == {"drivetrain_compliance", "sensor_delay"}, got
+    assert abs(got["sensor_delay"]["delay_s"] - sc.truth["delay_s"]) < 0.002, got
+    assert abs(got["drivetrain_compliance"]["damping_ratio"]
+               - sc.truth["damping_ratio"]) < 0.05, (got, sc.truth)
 
 
 def test_the_wiener_smoother_keeps_the_torque_and_drops_the_noise():

@@ -78,6 +78,9 @@ class Fit:
     stderr: dict[str, float]
     at_bound: list[str]
     mism: np.ndarray = field(repr=False)
+    #: This fit with its damping and delay debiased, which plausibility is judged
+    #: on (:func:`judged`), if any.
+    debiased: Fit | None = field(default=None, repr=False)
 
 
 @dataclass
@@ -190,6 +193,10 @@ def _scan(sol: Any, i: int, resid: Callable[[np.ndarray], np.ndarray], lo: np.nd
 RINGING_STARTS = 3
 
 
+#: Parameters whose lower bound, 0, is a value (no damping, no lag), not a pin.
+FREE_AT_ZERO = ("zeta", "c1", "c2", "delay_s")
+
+
 def fit(spec: Spec, b: dd.CycleBatch, starts: bool = True) -> Fit:
     """Fit ``spec``'s parameters on the fitting cycles; score on validation."""
     params: list[Param] = spec.params()
@@ -261,7 +268,7 @@ def fit(spec: Spec, b: dd.CycleBatch, starts: bool = True) -> Fit:
         stderr[p.name] = vals[p.name] * sd if p.log else sd
         span = hi[i] - lo[i]
         if p.name != "T0" and (sol.x[i] - lo[i] < 1e-3 * span or hi[i] - sol.x[i] < 1e-3 * span) \
-                and not (p.name in ("zeta", "c1", "c2", "delay_s") and sol.x[i] - lo[i] < 1e-3 * span):
+                and not (p.name in FREE_AT_ZERO and sol.x[i] - lo[i] < 1e-3 * span):
             at_bound.append(p.name)
     return Fit(spec=final,
                train_rms_deg=float(np.sqrt(mse[train].mean())),
@@ -340,6 +347,8 @@ def _plausible(effect: str, f: Fit, b: dd.CycleBatch, own: bool = False
     whole model it makes (a candidate that pins an accepted effect's parameter is not
     plausible); with ``own``, only ``effect``'s own parameters count as pinned (pruning
     asks of each effect in a model, and another's pinned damping is not its fault)."""
+    debiased = f.debiased is not None
+    f = f.debiased or f
     v = f.spec.values
     pinned = f.at_bound
     if own:
@@ -354,7 +363,8 @@ def _plausible(effect: str, f: Fit, b: dd.CycleBatch, own: bool = False
     if effect == "speed_dependent_resistance" and v.get("c1", 0) <= 0 and v.get("c2", 0) <= 0:
         return False, "no speed dependence"
     if effect == "sensor_delay" and v.get("delay_s", 0) < 1e-3:
-        return False, "delay below one sample (1 ms): not resolvable"
+        return False, ("with the damping debiased, " if debiased else "") + \
+            "delay below one sample (1 ms): not resolvable"
     if effect == "sensor_lowpass" and v.get("cutoff_hz", 0) > 100:
         return False, "cut-off above 100 Hz: its lag is below a sample at the crank's harmonics"
     if effect == "periodic_load":
@@ -392,13 +402,18 @@ def _paired(old: np.ndarray, new: np.ndarray) -> tuple[float, float]:
     a compliance + inertia error improved with the inertia, at t = 2.4.  The ranks
     see 39 of 39."""
     d = np.log(old) - np.log(new)
+    return float(d.mean()), _paired_z(d)
+
+
+def _paired_z(d: np.ndarray) -> float:
+    """The paired z of per-cycle differences ``d`` (:func:`_paired`)."""
     mean = float(d.mean())
     se = float(d.std(ddof=1) / math.sqrt(len(d))) if len(d) > 1 else math.inf
     z = mean / se if se > 0 else math.inf
     zr = _signed_rank_z(d)
     if zr * z > 0 and abs(zr) > abs(z):
         z = zr
-    return mean, z
+    return z
 
 
 def _signed_rank_z(d: np.ndarray) -> float:
@@ -412,13 +427,14 @@ def _signed_rank_z(d: np.ndarray) -> float:
     return (w - n * (n + 1) / 4) / math.sqrt(n * (n + 1) * (2 * n + 1) / 24)
 
 
-#: Fits candidate models on one batch: the caller may fit them in parallel
-#: (``ergorig.parallel.fit_in_processes``); by default one after another.
+#: Fits candidate models on one batch, each as :func:`judged_fit`: the caller may fit
+#: them in parallel (``ergorig.parallel.fit_in_processes``); by default one after
+#: another.
 FitMany = Callable[[list[Spec], dd.CycleBatch], list[Fit]]
 
 
 def fit_serially(specs: list[Spec], b: dd.CycleBatch) -> list[Fit]:
-    return [fit(s, b) for s in specs]
+    return [judged_fit(s, b) for s in specs]
 
 
 def _prune(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch, fit_all: FitMany,
@@ -463,7 +479,7 @@ def _take_out(current: Fit, accepted: list[dict[str, Any]], name: str, b: dd.Cyc
     effects it leaves, and the parameters it had (for the report)."""
     own = {p.name for p in effect_params(name, current.spec.nominal)}
     params = {k: v for k, v in current.spec.values.items() if k in own}
-    current = fit(current.spec.without(name), b)
+    current = judged(fit(current.spec.without(name), b), b)
     return current, _kept(accepted, current.spec), params
 
 
@@ -767,7 +783,32 @@ def _separate_resistance(best: Fit, other: Fit, b: dd.CycleBatch, noise: float
 ZETA_GRID = (0.0, 0.005, 0.01, 0.02, 0.03, 0.05, 0.075, 0.1, 0.15, 0.2, 0.3, 0.45, 0.7)
 
 
-def debias_damping(f: Fit, b: dd.CycleBatch) -> Fit:
+#: The coarse grid the joint (ζ, lag) choice starts from: ζ, and the fitted lag scaled.
+DEBIAS_ZETA_STARTS = (0.01, 0.1, 0.5)
+DEBIAS_LAG_SCALES = (1.0, 0.5)
+
+
+def compensated_per_cycle(spec: Spec, b: dd.CycleBatch) -> np.ndarray:
+    """Each cycle's squared mismatch less the part that the smoothed torque's noise
+    alone is expected to leave through this model (two draws of
+    :func:`noise_response`): the bias-compensated least-squares cost, per cycle."""
+    e = (np.where(b.mask, mismatch(spec, b), 0.0) ** 2).sum(axis=1)
+    return np.asarray(e - _noise_share(spec, b))
+
+
+def _noise_share(spec: Spec, b: dd.CycleBatch) -> np.ndarray:
+    """The part of each cycle's squared mismatch that the smoothed torque's noise alone
+    is expected to leave through this model (:func:`compensated_per_cycle`)."""
+    return np.asarray(sum((np.where(b.mask, noise_response(spec, b, seed=s, angle=False),
+                                    0.0) ** 2).sum(axis=1) for s in (1, 2)) / 2)
+
+
+#: Spacing in ζ of the noise's share interpolated in a joint choice (debias_damping).
+ZETA_KNOT = 0.0025
+
+
+def debias_damping(f: Fit, b: dd.CycleBatch, every: bool = True,
+                   start: Spec | None = None) -> Fit:
     """The drivetrain's damping without the errors-in-variables bias.
 
     The measured torque drives the model, noise and all.  The noise never acted
@@ -779,28 +820,59 @@ def debias_damping(f: Fit, b: dd.CycleBatch) -> Fit:
     still biases ζ, so after selection ζ is chosen again with the expected part of
     the cost that this noise alone contributes, Σ r(ζ)² with r the model's response
     to it (two draws through the smoother's gain), subtracted (bias-compensated
-    least squares).  K, T_Eff and the rest stay as fitted."""
+    least squares), with a torque-channel lag's parameter beside it.  K, T_Eff and
+    the rest stay as fitted.  On every cycle, or with ``every`` false on the
+    training fold only (a candidate's fit, which the held-out fold then judges).
+    ``start`` gives the values a joint choice starts from (an earlier debiased
+    choice), instead of the best of a coarse grid."""
 
     if "drivetrain_compliance" not in f.spec.effects or b.sigma_torque <= 0:
         return f
     train = b.fold == 0
-    sub = _subset(b, train)
+    # The final model's on every cycle: the compensated cost is a difference of two
+    # noisy sums, flat near its minimum.  On seed 42 at 2 N·m the training fold's put
+    # ζ at 0.014, the held-out fold's at 0.08 and both folds' at 0.07 (true 0.087).
+    # One to three parameters chosen on hundreds of cycles leave the held-out error
+    # honest.
+    sub = b if every else _subset(b, train)
 
-    # A low-pass's cut-off trades against the damping (both shape the response near
-    # the chain's mode): the two are chosen again together.
-    names = ["zeta", *(["cutoff_hz"] if "sensor_lowpass" in f.spec.effects else [])]
-    lo = np.array([0.0, *([math.log(2.0)] if len(names) > 1 else [])])
-    hi = np.array([0.7, *([math.log(200.0)] if len(names) > 1 else [])])
+    # A lag in the torque channel trades against the damping (a delay's or a
+    # low-pass's phase, and ζ's, shape the response near the chain's mode): they are
+    # chosen again together.  A low-pass's cut-off is searched on a log scale.
+    lags = [n for n in ("cutoff_hz", "delay_s")
+            if n in {p.name for e in f.spec.effects for p in effect_params(e, f.spec.nominal)}]
+    names = ["zeta", *lags]
+    # Searched as ζ, ln(cut-off / Hz) and the delay in ms: steps of one size in each.
+    box = {"zeta": (0.0, 0.7), "cutoff_hz": (math.log(2.0), math.log(200.0)),
+           "delay_s": (0.0, 50.0)}
+    to_x: dict[str, Callable[[float], float]] = {
+        "zeta": float, "cutoff_hz": math.log, "delay_s": lambda v: 1e3 * v}
+    of_x: dict[str, Callable[[float], float]] = {
+        "zeta": float, "cutoff_hz": math.exp, "delay_s": lambda v: 1e-3 * v}
+    lo, hi = (np.array([box[n][i] for n in names]) for i in (0, 1))
 
     def vals(x: np.ndarray) -> dict[str, float]:
-        return {"zeta": float(x[0]), **({"cutoff_hz": math.exp(x[1])} if len(x) > 1 else {})}
+        return {n: float(of_x[n](v)) for n, v in zip(names, x, strict=True)}
+
+    # Without a low-pass the noise's share depends on ζ alone (not on a delay, T_Eff
+    # or the rest, which stay put): it is interpolated between knots ZETA_KNOT apart,
+    # each computed once.  The share is about 70 % of an evaluation's cost.
+    knots: dict[int, float] = {}
+
+    def share(sp: Spec) -> float:
+        if "sensor_lowpass" in sp.effects:
+            return float(_noise_share(sp, sub).sum())
+        z = sp.value("zeta") / ZETA_KNOT
+        i = math.floor(z)
+        for k in (i, i + 1):
+            if k not in knots:
+                knots[k] = float(_noise_share(sp.with_values({"zeta": k * ZETA_KNOT}),
+                                              sub).sum())
+        return knots[i] + (z - i) * (knots[i + 1] - knots[i])
 
     def cost(x: np.ndarray) -> float:
         sp = f.spec.with_values(vals(x))
-        e = float((mismatch(sp, sub)[sub.mask] ** 2).sum())
-        r = sum(float((noise_response(sp, sub, seed=s, angle=False)[sub.mask] ** 2).sum())
-                for s in (1, 2)) / 2
-        return e - r
+        return float((mismatch(sp, sub)[sub.mask] ** 2).sum()) - share(sp)
 
     if len(names) == 1:
         # The cost can have more than one minimum in ζ (a chain ringing behind a clutch:
@@ -814,20 +886,96 @@ def debias_damping(f: Fit, b: dd.CycleBatch) -> Fit:
                               method="bounded", options={"xatol": 1e-3})
         best = np.array([float(res.x) if res.fun <= costs[i] else grid[i]])
     else:
-        x0 = np.array([f.spec.value("zeta"), math.log(f.spec.value("cutoff_hz"))])
-        best = minimize(cost, x0, method="Powell", bounds=list(zip(lo, hi, strict=True)),
-                        options={"xtol": 1e-3, "ftol": 1e-9}).x
+        # Nelder–Mead from a simplex of one step in each: the cost's valley runs along
+        # the lag–damping trade, which Powell's line searches along the axes followed
+        # in about 1,000 evaluations on seed 42 at 2 N·m, this in about 60.
+        # From the best of a coarse grid along the trade (a lower ζ wants less lag): from
+        # the fitted point, a 26.6 Hz low-pass beside an undamped chain (seed 1011,
+        # fitted at ζ 0.7 and 13 Hz) went to a second minimum at ζ 0.64.
+        fitted = {n: f.spec.value(n) for n in names}
+        grid2 = [fitted] + [{"zeta": z, **{n: fitted[n] * k if n == "delay_s" else
+                                           fitted[n] / k for n in lags}}
+                            for z in DEBIAS_ZETA_STARTS for k in DEBIAS_LAG_SCALES]
+        if start is not None:
+            grid2 = [{n: start.value(n) for n in names}]
+        xs = [np.clip(np.array([to_x[n](g[n]) for n in names]), lo, hi) for g in grid2]
+        x0 = min(xs, key=cost) if len(xs) > 1 else xs[0]
+        step = {"zeta": 0.05, "cutoff_hz": 0.3, "delay_s": 1.0}
+        simplex = [x0, *(np.where(np.arange(len(names)) == i,
+                                  x0 + (step[n] if x0[i] + step[n] <= hi[i] else -step[n]), x0)
+                         for i, n in enumerate(names))]
+        best = minimize(cost, x0, method="Nelder-Mead", bounds=list(zip(lo, hi, strict=True)),
+                        options={"xatol": 5e-3, "fatol": 1e-5 * abs(cost(x0)),
+                                 "initial_simplex": np.array(simplex)}).x
     spec = f.spec.with_values(vals(best))
     m_all = mismatch(spec, b)
     mse = _per_cycle_mse(m_all, b.mask)
+    # What pins now: the chosen parameters at their bounds, the rest as fitted.
+    pinned = [n for n in f.at_bound if n not in names] + [
+        n for n, x, a, z in zip(names, best, lo, hi, strict=True)
+        if min(x - a, z - x) <= 1e-3 * (z - a)
+        and not (n in FREE_AT_ZERO and x - a <= 1e-3 * (z - a))]
     return Fit(spec=spec, train_rms_deg=float(np.sqrt(mse[train].mean())),
                val_rms_deg=float(np.sqrt(mse[~train].mean())), val_mse_per_cycle=mse[~train],
-               stderr=f.stderr, at_bound=f.at_bound, mism=m_all)
+               stderr=f.stderr, at_bound=pinned, mism=m_all)
+
+
+#: Torque-channel lags, and the value at which each is no lag (debias_damping's bound).
+LAG_FREE = {"sensor_delay": ("delay_s", 0.0), "sensor_lowpass": ("cutoff_hz", 200.0)}
+
+
+def judged(f: Fit, b: dd.CycleBatch) -> Fit:
+    """``f`` with its debiased self beside it (:attr:`Fit.debiased`) when it is a
+    compliance beside a sensor delay on a recording with torque noise: damping and
+    delay chosen again on the training fold (:func:`debias_damping`).  Its
+    plausibility is judged on that (:func:`_plausible`); its held-out error, which
+    every comparison weighs, stays the least-squares fit's.
+
+    Least squares with a noisy torque as input damps the chain's mode, and a lag
+    lets it damp more: its phase stands in for what the extra damping takes from
+    the response near the mode.  On seed 42 at 2 N·m a delay-free chain was fitted
+    with ζ 0.64 (true 0.087) and a 6.6 ms delay, which cut the held-out mean square
+    by 25 % at z 10.7; debiased, the delay went to 0.  On seed 1011 a true 13 ms
+    delay pinned ζ at 0.7 and was refused for it; debiased, ζ was 0.03 (true 0.014).
+    The held-out error stays least squares' because every other fit's is: a
+    debiased fit weighed against least-squares ones lost a true 3.8 ms delay to the
+    20 % bar (seed 1010).
+
+    Not a low-pass: on seed 1011 at 2 N·m the compensated cost itself put a
+    26.6 Hz low-pass beside an undamped chain at ζ 0.64 and 13 Hz, on both folds."""
+    if f.debiased is None and b.sigma_torque > 0 \
+            and {"drivetrain_compliance", "sensor_delay"} <= set(f.spec.effects):
+        return dataclasses.replace(f, debiased=debias_damping(f, b, every=False))
+    return f
+
+
+def judged_fit(spec: Spec, b: dd.CycleBatch) -> Fit:
+    """:func:`fit`, as :func:`judged`: what every :data:`FitMany` returns."""
+    return judged(fit(spec, b), b)
+
+
+def _debiased(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
+              steps: list[dict[str, Any]]) -> tuple[Fit, list[dict[str, Any]]]:
+    """The final model's damping debiased (:func:`debias_damping`, on every cycle); a
+    lag that the debiased choice takes to no lag is taken out."""
+    current = debias_damping(current, b, start=current.debiased.spec
+                             if current.debiased is not None else None)
+    for lag, (name, free) in LAG_FREE.items():
+        if lag in current.spec.effects and "drivetrain_compliance" in current.spec.effects \
+                and math.isclose(current.spec.value(name), free, rel_tol=1e-3, abs_tol=1e-6):
+            steps.append({"pruned": lag, "note": f"with the damping debiased, its {name} "
+                                                 f"went to {free:g}: no lag"})
+            current, accepted, _ = _take_out(current, accepted, lag, b)
+            current = debias_damping(current, b)
+    for a in accepted:
+        a["fit"] = current
+    return current, accepted
 
 
 def _trial(e: str, f: Fit, current: Fit, b: dd.CycleBatch) -> dict[str, Any]:
     """A candidate's score against the current model: paired z, relative improvement,
     plausibility."""
+    f = judged(f, b)
     gain, z = _paired(current.val_mse_per_cycle, f.val_mse_per_cycle)
     rel = 1.0 - math.exp(-gain)   # geometric-mean reduction of per-cycle mse
     ok, why = _plausible(e, f, b)
@@ -1124,7 +1272,14 @@ def _drifting(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
     if not names or b.n < CHECK_MIN_CYCLES:
         return current, accepted, []
     first = b.k < np.median(b.k)
+    # Each half's values as judged (a delay beside a chain, debiased): least squares
+    # trades the two halves' noisy damping against their delays differently (seed 1011
+    # at 2 N·m: a steady 13 ms delay came out 12.7 and 19.6 ms).
     halves = [fit(current.spec, _subset(b, sel), starts=False) for sel in (first, ~first)]
+    if b.sigma_torque > 0 \
+            and {"drivetrain_compliance", "sensor_delay"} <= set(current.spec.effects):
+        halves = [debias_damping(f, _subset(b, sel), every=False, start=current.spec)
+                  for f, sel in zip(halves, (first, ~first), strict=True)]
     scaling = cadence_scaling(current.spec, names, b)
     out: list[dict[str, Any]] = []
     for a in list(accepted):
@@ -1410,7 +1565,6 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
                              "rel": best["rel"], "rival": rival["effect"] if rival else None,
                              "before_rms_deg": step["before_rms_deg"]})
     current, accepted = _prune(current, accepted, b, fit_all, steps)
-    current = debias_damping(current, b)
     n_steps = len(steps)
     current, accepted, tried = _prefer_counterparts(current, accepted, b, fit_all, steps)
     if any("swapped" in st for st in steps[n_steps:]):
@@ -1422,6 +1576,11 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
         if len(accepted) < kept:
             current, accepted, tried = _prefer_counterparts(current, accepted, b, fit_all,
                                                             steps)
+    # After the swaps, which weigh least-squares fits against each other.
+    kept = len(accepted)
+    current, accepted = _debiased(current, accepted, b, steps)
+    if len(accepted) < kept:
+        tried = _counterpart_fits(current, accepted, b, fit_all)
     for a in accepted:        # parameters as in the final model
         a["fit"] = current
     current, split = _split_resistance(current, accepted, b, _floor(current, b)[0],
