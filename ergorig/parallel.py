@@ -22,12 +22,13 @@ import os
 from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import AbstractContextManager, contextmanager, nullcontext
+from functools import partial
 from multiprocessing.context import BaseContext
 
 from threadpoolctl import threadpool_limits
 
 from pipeline.discovery import data as dd
-from pipeline.discovery.engine import Fit, FitMany, fit_serially, judged_fit
+from pipeline.discovery.engine import Fit, FitMany, fit, fit_serially, judged_fit
 from pipeline.discovery.models import Spec
 
 _SHARED: dd.CycleBatch | None = None
@@ -53,9 +54,9 @@ def process_pool(workers: int, context: BaseContext) -> Iterator[ProcessPoolExec
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _fit_shared(spec: Spec) -> Fit:
+def _fit_shared(spec: Spec, judge: bool = True) -> Fit:
     assert _SHARED is not None
-    return judged_fit(spec, _SHARED)
+    return judged_fit(spec, _SHARED) if judge else fit(spec, _SHARED)
 
 
 def one_blas_thread() -> AbstractContextManager[object]:
@@ -68,15 +69,15 @@ def fit_in_processes(workers: int | None = None, one_thread: bool = True) -> Fit
     ``benchmarks.blas_threads``, which measures what the limit saves)."""
     n = workers if workers is not None else (os.cpu_count() or 1)
 
-    def fit_all(specs: list[Spec], b: dd.CycleBatch) -> list[Fit]:
+    def fit_all(specs: list[Spec], b: dd.CycleBatch, judge: bool = True) -> list[Fit]:
         global _SHARED
         with one_blas_thread() if one_thread else nullcontext():
             if n <= 1 or len(specs) <= 1 or "fork" not in mp.get_all_start_methods():
-                return fit_serially(specs, b)
+                return fit_serially(specs, b, judge)
             _SHARED = b
             try:
                 with process_pool(min(n, len(specs)), mp.get_context("fork")) as pool:
-                    return list(pool.map(_fit_shared, specs))
+                    return list(pool.map(partial(_fit_shared, judge=judge), specs))
             finally:
                 _SHARED = None
     return fit_all

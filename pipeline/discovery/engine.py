@@ -22,7 +22,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from scipy.optimize import least_squares, minimize, minimize_scalar
@@ -430,11 +430,13 @@ def _signed_rank_z(d: np.ndarray) -> float:
 #: Fits candidate models on one batch, each as :func:`judged_fit`: the caller may fit
 #: them in parallel (``ergorig.parallel.fit_in_processes``); by default one after
 #: another.
-FitMany = Callable[[list[Spec], dd.CycleBatch], list[Fit]]
+class FitMany(Protocol):
+    def __call__(self, specs: list[Spec], b: dd.CycleBatch, judge: bool = True
+                 ) -> list[Fit]: ...
 
 
-def fit_serially(specs: list[Spec], b: dd.CycleBatch) -> list[Fit]:
-    return [judged_fit(s, b) for s in specs]
+def fit_serially(specs: list[Spec], b: dd.CycleBatch, judge: bool = True) -> list[Fit]:
+    return [judged_fit(s, b) if judge else fit(s, b) for s in specs]
 
 
 def _prune(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch, fit_all: FitMany,
@@ -448,7 +450,7 @@ def _prune(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch, fit_a
         changed = False
         effects = current.spec.effects
         reduced = [current.spec.without(e) for e in effects]
-        fits = fit_all(reduced, b)
+        fits = fit_all(reduced, b, judge=False)     # weighed on held-out error alone
         for e, f in zip(effects, fits, strict=True):
             gain, z = _paired(f.val_mse_per_cycle, current.val_mse_per_cycle)
             rel = 1.0 - math.exp(-gain)
@@ -716,7 +718,7 @@ def _split_resistance(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleB
     if e not in current.spec.effects:
         return current, []
     visc, aero = fit_all([current.spec.holding({"c2": 0.0}),
-                          current.spec.holding({"c1": 0.0})], b)
+                          current.spec.holding({"c1": 0.0})], b, judge=False)
     g, z = _paired(visc.val_mse_per_cycle, aero.val_mse_per_cycle)     # > 0: aero better
     (best, kb), (other, ko) = ((aero, "c2"), (visc, "c1")) if g > 0 else \
         ((visc, "c1"), (aero, "c2"))
@@ -1213,6 +1215,20 @@ SCALING_MIN = 0.5
 LOCKED_SLOPE = {"delay_s": -1.0, "cutoff_hz": 1.0}
 
 
+def _refit_part(spec: Spec, part: dd.CycleBatch) -> Fit:
+    """``spec`` refitted on part of a recording, from its values, for the constancy
+    checks; beside a chain and a delay, with ζ held at ``spec``'s (the final model's,
+    debiased).  Least squares trades each part's noisy damping against its delay
+    differently: at 2 N·m a steady 13 ms delay came out 12.7 and 19.6 ms in the two
+    halves (seed 1011), and a steady 14.5 ms delay rose from 13.3 to 20.7 ms over
+    four cadence blocks (1022), and was taken for a mismatch locked to the crank.
+    Debiasing each part put the delay right too, at a third of a compliance +
+    delay + speed case's time."""
+    if part.sigma_torque > 0 and {"drivetrain_compliance", "sensor_delay"} <= set(spec.effects):
+        spec = spec.holding({"zeta": spec.value("zeta")})
+    return fit(spec, part, starts=False)
+
+
 def cadence_scaling(spec: Spec, names: list[str], b: dd.CycleBatch
                     ) -> dict[str, dict[str, Any]]:
     """Each constant in ``names`` refitted on each of :data:`CADENCE_BINS` consecutive
@@ -1232,7 +1248,7 @@ def cadence_scaling(spec: Spec, names: list[str], b: dd.CycleBatch
     cad = np.array([float(np.median(b.cadence[s])) for s in bins])
     if cad.max() / cad.min() < MIN_CADENCE_SPAN:
         return {}
-    fits = [fit(spec, _subset(b, s), starts=False) for s in bins]
+    fits = [_refit_part(spec, _subset(b, s)) for s in bins]
     out: dict[str, dict[str, Any]] = {}
     x = np.log(cad)
     for n in names:
@@ -1272,14 +1288,7 @@ def _drifting(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
     if not names or b.n < CHECK_MIN_CYCLES:
         return current, accepted, []
     first = b.k < np.median(b.k)
-    # Each half's values as judged (a delay beside a chain, debiased): least squares
-    # trades the two halves' noisy damping against their delays differently (seed 1011
-    # at 2 N·m: a steady 13 ms delay came out 12.7 and 19.6 ms).
-    halves = [fit(current.spec, _subset(b, sel), starts=False) for sel in (first, ~first)]
-    if b.sigma_torque > 0 \
-            and {"drivetrain_compliance", "sensor_delay"} <= set(current.spec.effects):
-        halves = [debias_damping(f, _subset(b, sel), every=False, start=current.spec)
-                  for f, sel in zip(halves, (first, ~first), strict=True)]
+    halves = [_refit_part(current.spec, _subset(b, sel)) for sel in (first, ~first)]
     scaling = cadence_scaling(current.spec, names, b)
     out: list[dict[str, Any]] = []
     for a in list(accepted):
