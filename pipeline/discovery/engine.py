@@ -402,18 +402,13 @@ def _paired(old: np.ndarray, new: np.ndarray) -> tuple[float, float]:
     a compliance + inertia error improved with the inertia, at t = 2.4.  The ranks
     see 39 of 39."""
     d = np.log(old) - np.log(new)
-    return float(d.mean()), _paired_z(d)
-
-
-def _paired_z(d: np.ndarray) -> float:
-    """The paired z of per-cycle differences ``d`` (:func:`_paired`)."""
     mean = float(d.mean())
     se = float(d.std(ddof=1) / math.sqrt(len(d))) if len(d) > 1 else math.inf
     z = mean / se if se > 0 else math.inf
     zr = _signed_rank_z(d)
     if zr * z > 0 and abs(zr) > abs(z):
         z = zr
-    return z
+    return mean, z
 
 
 def _signed_rank_z(d: np.ndarray) -> float:
@@ -790,17 +785,10 @@ DEBIAS_ZETA_STARTS = (0.01, 0.1, 0.5)
 DEBIAS_LAG_SCALES = (1.0, 0.5)
 
 
-def compensated_per_cycle(spec: Spec, b: dd.CycleBatch) -> np.ndarray:
-    """Each cycle's squared mismatch less the part that the smoothed torque's noise
-    alone is expected to leave through this model (two draws of
-    :func:`noise_response`): the bias-compensated least-squares cost, per cycle."""
-    e = (np.where(b.mask, mismatch(spec, b), 0.0) ** 2).sum(axis=1)
-    return np.asarray(e - _noise_share(spec, b))
-
-
 def _noise_share(spec: Spec, b: dd.CycleBatch) -> np.ndarray:
     """The part of each cycle's squared mismatch that the smoothed torque's noise alone
-    is expected to leave through this model (:func:`compensated_per_cycle`)."""
+    is expected to leave through this model (two draws of :func:`noise_response`),
+    which the bias-compensated cost subtracts (:func:`debias_damping`)."""
     return np.asarray(sum((np.where(b.mask, noise_response(spec, b, seed=s, angle=False),
                                     0.0) ** 2).sum(axis=1) for s in (1, 2)) / 2)
 
