@@ -476,7 +476,7 @@ def _take_out(current: Fit, accepted: list[dict[str, Any]], name: str, b: dd.Cyc
     effects it leaves, and the parameters it had (for the report)."""
     own = {p.name for p in effect_params(name, current.spec.nominal)}
     params = {k: v for k, v in current.spec.values.items() if k in own}
-    current = judged(fit(current.spec.without(name), b), b)
+    current = judged_fit(current.spec.without(name), b)
     return current, _kept(accepted, current.spec), params
 
 
@@ -964,8 +964,7 @@ def _debiased(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
 
 def _trial(e: str, f: Fit, current: Fit, b: dd.CycleBatch) -> dict[str, Any]:
     """A candidate's score against the current model: paired z, relative improvement,
-    plausibility."""
-    f = judged(f, b)
+    plausibility.  ``f`` comes from a :data:`FitMany`, so it is already judged."""
     gain, z = _paired(current.val_mse_per_cycle, f.val_mse_per_cycle)
     rel = 1.0 - math.exp(-gain)   # geometric-mean reduction of per-cycle mse
     ok, why = _plausible(e, f, b)
