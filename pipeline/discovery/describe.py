@@ -197,9 +197,10 @@ def _partial(u: dict[str, Any]) -> str:
     def one(p: dict[str, Any]) -> str:
         head = f"{_a(p['effect'])} (" + ", ".join(f"{k} {v:.4g}" for k, v in p["params"].items())
         if p.get("slope") is not None:
-            return (head + ") would take a share that does not follow its own prediction "
-                    f"from one revolution to the next (slope {p['slope']:.2f} ± "
-                    f"{p['slope_se']:.2f}; the cause gives 1)")
+            return (head + ") would take a share that stays put more than it follows its "
+                    f"own prediction from one revolution to the next (slope "
+                    f"{p['slope']:.2f} ± {p['slope_se']:.2f}; the cause gives 1, a mismatch "
+                    "locked to the crank angle 0)")
         return head + f") would take {100 * p['share_of_mismatch']:.0f} % of it, less than is left"
 
     said = "; ".join(one(p) for p in ps)

@@ -1308,11 +1308,20 @@ def _drifting(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
 
 
 #: An effect's share of the mismatch must follow its own prediction from one revolution
-#: to the next: regressed on it (cadence taken out), the slope is 1 for the cause.  One
-#: whose slope is FOLLOW_Z standard errors below 1 and under FOLLOW_MIN took the share of
-#: a mismatch that stays put while the torque varies (locked to the crank angle).
-FOLLOW_Z = 3.0
+#: to the next: regressed on it (cadence taken out), the slope is 1 for the cause and 0
+#: for a stand-in that took the share of a mismatch staying put while the torque varies
+#: (locked to the crank angle).  One whose slope is under FOLLOW_MIN, nearer the
+#: stand-in's than the cause's, is not named: the data favour the stand-in.  On seed
+#: 1022 at 2 N·m a crosstalk's 62 Hz "low-pass" had 0.27 ± 0.34 (true effects' slopes
+#: at 2 N·m were 0.96–1.22, none more than 0.18 from 1 in the 24 recordings of
+#: docs/discovery.md).
 FOLLOW_MIN = 0.5
+#: The speed term's prediction changes from one revolution to the next mostly with the
+#: cadence, which the test takes out, so its slope is the least certain (0.49 ± 0.27 in
+#: a correct result): it is taken out only when its slope is also FOLLOW_Z standard
+#: errors below 1, evidence that it does not follow.
+FOLLOW_Z = 3.0
+WEAK_FOLLOW = ("speed_dependent_resistance",)
 FOLLOW_HARMONICS = 4
 
 
@@ -1347,6 +1356,13 @@ def follows_prediction(effect: str, current: Fit, b: dd.CycleBatch) -> dict[str,
     return {"slope": slope, "slope_se": se}
 
 
+def _unfollowed_slope(effect: str, f: dict[str, float]) -> bool:
+    """Whether ``effect``'s revolution-by-revolution slope ``f`` keeps it from being named
+    (:data:`FOLLOW_MIN`, :data:`FOLLOW_Z`)."""
+    return f["slope"] < FOLLOW_MIN and (effect not in WEAK_FOLLOW
+                                        or f["slope"] <= 1 - FOLLOW_Z * f["slope_se"])
+
+
 def _unfollowed(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
                 steps: list[dict[str, Any]]
                 ) -> tuple[Fit, list[dict[str, Any]], list[dict[str, Any]]]:
@@ -1359,16 +1375,16 @@ def _unfollowed(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
         f = follows_prediction(a["name"], current, b)
         # Kept with the model it was computed on: the report reuses it if that is final.
         a["follows"] = (current, f)
-        if f is None or not (f["slope"] < FOLLOW_MIN
-                             and f["slope"] <= 1 - FOLLOW_Z * f["slope_se"]):
+        if f is None or not _unfollowed_slope(a["name"], f):
             continue
         took = a["before_rms_deg"] ** 2 - a["step_rms_deg"] ** 2
         current, accepted, params = _take_out(current, accepted, a["name"], b)
         out.append({"effect": a["name"], "params": params,
                     "share_of_mismatch": None, "took_deg2": took, **f,
-                    "why": (f"its share of the mismatch does not follow its own prediction "
-                            f"from one revolution to the next (slope {f['slope']:.2f} ± "
-                            f"{f['slope_se']:.2f}, 1 for the cause): it took the part of "
+                    "why": (f"its share of the mismatch stays put more than it follows its "
+                            f"own prediction from one revolution to the next (slope "
+                            f"{f['slope']:.2f} ± {f['slope_se']:.2f}: 1 for the cause, 0 for "
+                            "a mismatch locked to the crank angle): it took the part of "
                             "something that stays put while the torque varies")})
         steps.append({"unfollowed": a["name"], **f})
     for a in accepted:
