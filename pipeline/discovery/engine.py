@@ -37,6 +37,7 @@ from pipeline.discovery.models import (
     EFFECTS,
     HINTS,
     LOAD_ORDER_HINT,
+    NEEDS,
     RING_K_HINT,
     SCALE_EFFECTS,
     Param,
@@ -1008,6 +1009,54 @@ def _relieved(trials: list[dict[str, Any]], current: Fit, cand: list[str], b: dd
     return out
 
 
+#: An accepted effect's parameter at its bound where the effect is no effect: a rigid
+#: chain (on a rigid nominal drive), no delay, a low-pass above the crank's harmonics.
+ABSENT_AT = {"drivetrain_compliance": ("K_Eff", "upper"), "sensor_delay": ("delay_s", "lower"),
+             "sensor_lowpass": ("cutoff_hz", "upper")}
+
+
+def _absent(effect: str, spec: Spec) -> bool:
+    """Whether ``effect``'s parameter in ``spec`` sits where it is no effect."""
+    if effect not in ABSENT_AT or effect not in spec.effects or (
+            effect == "drivetrain_compliance"
+            and math.isfinite(spec.nominal.get("K_Eff", math.inf))):
+        return False
+    name, end = ABSENT_AT[effect]
+    p = next(q for q in effect_params(effect, spec.nominal) if q.name == name)
+    edge = p.hi if end == "upper" else p.lo
+    return math.isclose(spec.value(name), edge, rel_tol=1e-3, abs_tol=1e-6)
+
+
+def _backed_out(trials: list[dict[str, Any]], current: Fit, b: dd.CycleBatch,
+                fit_all: FitMany, say: Callable[[str], None]) -> dict[str, Any] | None:
+    """A wrong step backed out of.  A candidate that, added, takes an accepted effect to
+    where it is no effect (:data:`ABSENT_AT`) says the accepted one stood in for it: on
+    seed 1042 at 2 N·m a compliance (K 34,000 N·m/rad) and a delay took an inertia
+    error and a low-pass together, and the inertia error beside them sent K to its
+    rigid bound.  The candidate is fitted in the accepted effect's place; it replaces
+    it when the swapped model fits the held-out cycles better with fewer parameters
+    (held-out error with a penalty for parameters), or with as many by the swap's own
+    test (:func:`_prefer_counterparts`), is plausible, and the candidate passes the
+    acceptance test against the model without either."""
+    pairs = [(tr["effect"], a) for tr in trials if "joint" not in tr
+             and tr["effect"] not in NEEDS
+             for a in current.spec.effects if _absent(a, tr["fit"].spec)]
+    if not pairs:
+        return None
+    e, a = pairs[0]
+    say(f"refitting with {e} in place of {a} (beside {e}, {a} is no effect)")
+    bare, swapped = fit_all([current.spec.without(a), current.spec.without(a).with_effect(e)], b)
+    gain, z = _paired(current.val_mse_per_cycle, swapped.val_mse_per_cycle)
+    own = _trial(e, swapped, bare, b)
+    fewer = len(swapped.spec.values) < len(current.spec.values)
+    better = (gain > 0 and fewer) or (z >= MIN_Z and gain >= SWAP_GAIN
+                                      and len(swapped.spec.values) == len(current.spec.values))
+    ok = better and own["ok"] and own["z"] >= MIN_Z and own["rel"] >= MIN_IMPROVEMENT \
+        and all(_plausible(x, swapped, b)[0] for x in swapped.spec.effects)
+    return {"effect": e, "instead_of": a, "fit": swapped, "gain": gain, "z": z,
+            "own_z": own["z"], "own_rel": own["rel"], "ok": ok}
+
+
 #: Candidates that each moved the mismatch this far on their own are fitted in pairs
 #: when none passes alone.
 PAIR_Z = 2.0
@@ -1560,8 +1609,20 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
             step["joint_pairs"] = [_candidate_row(tr) for tr in pairs]
             good = [tr for tr in pairs if tr["ok"]]
         if not good:
-            step["accepted"] = None
-            break
+            back = _backed_out(trials, current, b, fit_all, say)
+            if back is not None:
+                step["backed_out"] = {k: v for k, v in back.items() if k != "fit"}
+            if back is None or not back["ok"]:
+                step["accepted"] = None
+                break
+            step["accepted"] = back["effect"]
+            current = back["fit"]
+            cand.remove(back["effect"])
+            accepted = [x for x in accepted if x["name"] in current.spec.effects]
+            accepted.append({"name": back["effect"], "fit": current, "z": back["own_z"],
+                             "step_rms_deg": current.val_rms_deg, "rel": back["own_rel"],
+                             "rival": None, "before_rms_deg": step["before_rms_deg"]})
+            continue
         best = good[0]
         # A rival is another explanation, not one of the accepted joint trial's members.
         mine = set(best.get("joint", (best["effect"],)))
