@@ -401,6 +401,42 @@ def test_a_delay_beside_a_chain_is_named_through_2_nm_of_noise(tmp_path: Path):
                - sc.truth["damping_ratio"]) < 0.05, (got, sc.truth)
 
 
+def _run_noisy(effects, seed: int, tmp: Path, noise_Nm: float = 2.0):
+    sc = scenario(effects, seed)
+    sc.sim["sensors"]["force_noise_N"] = noise_Nm / (paper.CRANK_LENGTH_M * math.sqrt(2))
+    return sc, discover(read_mcap(record_scenario(sc, tmp)), fit_all=fit_in_processes()).to_dict()
+
+
+def test_a_crosstalk_is_not_named_where_the_check_is_weak(tmp_path: Path):
+    """Seed 1022's crosstalk at 2 N·m, fitted as a 62 Hz low-pass whose cut-off's
+    cadence slope could not tell it from a constant.  Its share of the mismatch
+    follows the low-pass's prediction from one revolution to the next less than it
+    stays put (slope under 0.5, with a wide error): it is a partial fit, and nothing
+    is named."""
+    _sc, r = _run_noisy("outside:force_crosstalk", 1022, tmp_path)
+    assert r["effects"] == [], r["summary"]
+    assert r["residual_explained"] is False
+    ps = {p["effect"]: p for p in r["unexplained"]["partial_fits"]}
+    assert ps["sensor_lowpass"]["slope"] < FOLLOW_MIN and "not named" in r["summary"]
+
+
+def test_a_chain_that_stood_in_for_an_inertia_error_is_backed_out(tmp_path: Path):
+    """Seed 1042 at 2 N·m: an inertia error and a 26.7 Hz low-pass were taken at the
+    first step by a stiff chain and a delay.  Beside them the inertia error sends
+    the chain's K to its rigid bound: the chain is backed out, the inertia error
+    named at its true value, and the lag as a delay with the low-pass as its
+    alternative, or as the low-pass."""
+    sc, r = _run_noisy(("inertia_error", "sensor_lowpass"), 1042, tmp_path)
+    assert any(st.get("backed_out", {}).get("instead_of") == "drivetrain_compliance"
+               and st.get("accepted") == "inertia_error" for st in r["steps"]), r["steps"]
+    got = {e["name"]: e["params"] for e in r["effects"]}
+    assert "drivetrain_compliance" not in got and "inertia_error" in got, got
+    assert got["inertia_error"]["I_Eff"] == pytest.approx(sc.truth["I_Eff"], rel=0.01)
+    lp = got.get("sensor_lowpass") or next(
+        a["params"] for a in r["alternatives"] if "sensor_lowpass" in a["effects"])
+    assert lp["cutoff_hz"] == pytest.approx(sc.truth["cutoff_hz"], rel=0.1)
+
+
 def test_the_wiener_smoother_keeps_the_torque_and_drops_the_noise():
     """The smoothed torque that drives the damping's refit: the rider's harmonics
     kept to a fraction of a percent, white noise of the estimated level cut
