@@ -130,8 +130,9 @@ def run_case(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
         for k, want in sc.truth.items():
             if k in e["params"] and k in TOL:
                 params_ok &= param_ok(k, e["params"][k], want)
-        if e["name"] == "speed_dependent_resistance":
-            # c1 and c2 trade off over a narrow cadence range: judge the curve.
+        if e["name"] == "speed_dependent_resistance" and "c2" in sc.truth:
+            # c1 and c2 trade off over a narrow cadence range: judge the curve.  (A
+            # speed term named where none is hidden is wrong by its name.)
             params_ok &= resistance_ok(e["params"], sc)
     correct = (not named and not r["residual_explained"]) if outside \
         else (sorted(named) == expected and params_ok)
@@ -151,6 +152,11 @@ def run_case(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
             # The nominal model's mismatch already within the floor by discover's own
             # test: the effect, as drawn, was not in the data to be found.
             "at_floor": r["rms_before_deg"] <= NOISE_RATIO * r["noise_floor_deg"]}
+
+
+def _write(path: str, rows: list[dict]) -> None:
+    Path(path).write_text(json.dumps(rows, indent=1, default=lambda x: None
+                                     if isinstance(x, float) and math.isnan(x) else x))
 
 
 def _at_floor(rows: list[dict]) -> int:
@@ -202,6 +208,8 @@ def main() -> None:
         for c in cases:
             row = run_case(c, seed, a.seconds, a.noise_Nm, a.rate_hz)
             rows.append(row)
+            if a.json:     # as it goes: a run that stops keeps what it did
+                _write(a.json, rows)
             verdict = "REFUSED" if row["refused"] else "OK" if row["correct"] else \
                 "MISSED AT FLOOR" if row["at_floor"] and not row["named"] else "WRONG"
             print(f"{row['case']:45s} seed {seed}: named {row['named']} "
@@ -223,9 +231,6 @@ def main() -> None:
     print(f"refused: {len(refused)}/{len(rows)}"
           + "".join(f"\n  {r['case']} seed {r['seed']}: {r['refused']}" for r in refused))
     print(f"max discover time: {max(r['discover_s'] for r in rows):.1f} s")
-    if a.json:
-        Path(a.json).write_text(json.dumps(rows, indent=1, default=lambda x: None
-                                           if isinstance(x, float) and math.isnan(x) else x))
 
 
 if __name__ == "__main__":
