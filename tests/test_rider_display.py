@@ -88,7 +88,8 @@ def test_rider_page_in_headless_chromium_during_a_live_session(tmp_path: Path):
                 continue
             now = json.loads(shown)
             if now["cadence"].replace(".", "", 1).isdigit() and now["elapsed"] not in \
-                    ("0:00", "0:01", "0:02") and now["power"].endswith(" W"):
+                    ("0:00", "0:01", "0:02") and now["power"].endswith(" W") \
+                    and now["power"][:-2].replace(".", "", 1).isdigit():   # not "-- W"
                 break
             time.sleep(0.2)
     finally:
