@@ -45,7 +45,13 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--interface {args.interface}: udp_multicast sends off this machine")
 
     logging.getLogger("can_remote").setLevel(logging.WARNING)
-    server = RemoteServer(args.host, args.port, bustype=args.interface, channel=args.channel)
+    # python-can's virtual bus stamps a frame as it passes through it.  Here that is
+    # when this server gets round to it: on a loaded machine, after a backlog, so a
+    # silence of the sender's (an outage) shrinks by the backlog it drained.  Keep the
+    # sender's stamp, as an adapter keeps the time a frame was on the wire.
+    extra = {"preserve_timestamps": True} if args.interface == "virtual" else {}
+    server = RemoteServer(args.host, args.port, bustype=args.interface, channel=args.channel,
+                          **extra)
     print(f"serving {args.interface}:{args.channel} on ws://{args.host}:{args.port}/", flush=True)
     try:
         server.serve_forever()
