@@ -830,17 +830,16 @@ def debias_damping(f: Fit, b: dd.CycleBatch, every: bool = True,
     # A lag in the torque channel trades against the damping (a delay's or a
     # low-pass's phase, and ζ's, shape the response near the chain's mode): they are
     # chosen again together.  A low-pass's cut-off is searched on a log scale.
-    lags = [n for n in ("cutoff_hz", "delay_s")
-            if n in {p.name for e in f.spec.effects for p in effect_params(e, f.spec.nominal)}]
+    params = {p.name: p for e in f.spec.effects for p in effect_params(e, f.spec.nominal)}
+    lags = [n for n in ("cutoff_hz", "delay_s") if n in params]
     names = ["zeta", *lags]
     # Searched as ζ, ln(cut-off / Hz) and the delay in ms: steps of one size in each.
-    box = {"zeta": (0.0, 0.7), "cutoff_hz": (math.log(2.0), math.log(200.0)),
-           "delay_s": (0.0, 50.0)}
     to_x: dict[str, Callable[[float], float]] = {
         "zeta": float, "cutoff_hz": math.log, "delay_s": lambda v: 1e3 * v}
     of_x: dict[str, Callable[[float], float]] = {
         "zeta": float, "cutoff_hz": math.exp, "delay_s": lambda v: 1e-3 * v}
-    lo, hi = (np.array([box[n][i] for n in names]) for i in (0, 1))
+    lo, hi = (np.array([to_x[n](getattr(params[n], end)) for n in names])
+              for end in ("lo", "hi"))
 
     def vals(x: np.ndarray) -> dict[str, float]:
         return {n: float(of_x[n](v)) for n, v in zip(names, x, strict=True)}
@@ -911,8 +910,19 @@ def debias_damping(f: Fit, b: dd.CycleBatch, every: bool = True,
                stderr=f.stderr, at_bound=pinned, mism=m_all)
 
 
-#: Torque-channel lags, and the value at which each is no lag (debias_damping's bound).
-LAG_FREE = {"sensor_delay": ("delay_s", 0.0), "sensor_lowpass": ("cutoff_hz", 200.0)}
+#: An accepted effect's parameter at its bound where the effect is no effect: a rigid
+#: chain (on a rigid nominal drive), no delay, a low-pass above the crank's harmonics.
+ABSENT_AT = {"drivetrain_compliance": ("K_Eff", "upper"), "sensor_delay": ("delay_s", "lower"),
+             "sensor_lowpass": ("cutoff_hz", "upper")}
+#: The torque channel's lags.
+LAGS = ("sensor_delay", "sensor_lowpass")
+
+
+def no_effect_at(effect: str, nominal: dict[str, float]) -> tuple[str, float]:
+    """The parameter of ``effect`` and its value where it is no effect (:data:`ABSENT_AT`)."""
+    name, end = ABSENT_AT[effect]
+    p = next(q for q in effect_params(effect, nominal) if q.name == name)
+    return name, p.hi if end == "upper" else p.lo
 
 
 def judged(f: Fit, b: dd.CycleBatch) -> Fit:
@@ -951,7 +961,8 @@ def _debiased(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
     lag that the debiased choice takes to no lag is taken out."""
     current = debias_damping(current, b, start=current.debiased.spec
                              if current.debiased is not None else None)
-    for lag, (name, free) in LAG_FREE.items():
+    for lag in LAGS:
+        name, free = no_effect_at(lag, current.spec.nominal)
         if lag in current.spec.effects and "drivetrain_compliance" in current.spec.effects \
                 and math.isclose(current.spec.value(name), free, rel_tol=1e-3, abs_tol=1e-6):
             steps.append({"pruned": lag, "note": f"with the damping debiased, its {name} "
@@ -1009,35 +1020,27 @@ def _relieved(trials: list[dict[str, Any]], current: Fit, cand: list[str], b: dd
     return out
 
 
-#: An accepted effect's parameter at its bound where the effect is no effect: a rigid
-#: chain (on a rigid nominal drive), no delay, a low-pass above the crank's harmonics.
-ABSENT_AT = {"drivetrain_compliance": ("K_Eff", "upper"), "sensor_delay": ("delay_s", "lower"),
-             "sensor_lowpass": ("cutoff_hz", "upper")}
-
-
 def _absent(effect: str, spec: Spec) -> bool:
     """Whether ``effect``'s parameter in ``spec`` sits where it is no effect."""
     if effect not in ABSENT_AT or effect not in spec.effects or (
             effect == "drivetrain_compliance"
             and math.isfinite(spec.nominal.get("K_Eff", math.inf))):
         return False
-    name, end = ABSENT_AT[effect]
-    p = next(q for q in effect_params(effect, spec.nominal) if q.name == name)
-    edge = p.hi if end == "upper" else p.lo
+    name, edge = no_effect_at(effect, spec.nominal)
     return math.isclose(spec.value(name), edge, rel_tol=1e-3, abs_tol=1e-6)
 
 
 def _backed_out(trials: list[dict[str, Any]], current: Fit, b: dd.CycleBatch,
                 fit_all: FitMany, say: Callable[[str], None]) -> dict[str, Any] | None:
     """A wrong step backed out of.  A candidate that, added, takes an accepted effect to
-    where it is no effect (:data:`ABSENT_AT`) says the accepted one stood in for it: on
-    seed 1042 at 2 N·m a compliance (K 34,000 N·m/rad) and a delay took an inertia
-    error and a low-pass together, and the inertia error beside them sent K to its
-    rigid bound.  The candidate is fitted in the accepted effect's place; it replaces
-    it when the swapped model fits the held-out cycles better with fewer parameters
-    (held-out error with a penalty for parameters), or with as many by the swap's own
-    test (:func:`_prefer_counterparts`), is plausible, and the candidate passes the
-    acceptance test against the model without either."""
+    where it is no effect (:data:`ABSENT_AT`) says the accepted one stood in for it (a
+    stiff chain and a delay can take an inertia error and a low-pass together; beside
+    them the inertia error sends the chain to rigid).  The candidate is fitted in the
+    accepted effect's place; it replaces it when the swapped model fits the held-out
+    cycles better with fewer parameters (held-out error with a penalty for
+    parameters), or with as many by the swap's own test (:func:`_prefer_counterparts`),
+    is plausible, and the candidate passes the acceptance test against the model
+    without either."""
     pairs = [(tr["effect"], a) for tr in trials if "joint" not in tr
              and tr["effect"] not in NEEDS
              for a in current.spec.effects if _absent(a, tr["fit"].spec)]
@@ -1360,15 +1363,13 @@ def _drifting(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
 #: to the next: regressed on it (cadence taken out), the slope is 1 for the cause and 0
 #: for a stand-in that took the share of a mismatch staying put while the torque varies
 #: (locked to the crank angle).  One whose slope is under FOLLOW_MIN, nearer the
-#: stand-in's than the cause's, is not named: the data favour the stand-in.  On seed
-#: 1022 at 2 N·m a crosstalk's 62 Hz "low-pass" had 0.27 ± 0.34 (true effects' slopes
-#: at 2 N·m were 0.96–1.22, none more than 0.18 from 1 in the 24 recordings of
-#: docs/discovery.md).
+#: stand-in's than the cause's, is not named: the data favour the stand-in (the
+#: slopes measured are in docs/discovery.md, Method).
 FOLLOW_MIN = 0.5
 #: The speed term's prediction changes from one revolution to the next mostly with the
-#: cadence, which the test takes out, so its slope is the least certain (0.49 ± 0.27 in
-#: a correct result): it is taken out only when its slope is also FOLLOW_Z standard
-#: errors below 1, evidence that it does not follow.
+#: cadence, which the test takes out, so its slope is the least certain: it is taken
+#: out only when its slope is also FOLLOW_Z standard errors below 1, evidence that it
+#: does not follow.
 FOLLOW_Z = 3.0
 WEAK_FOLLOW = ("speed_dependent_resistance",)
 FOLLOW_HARMONICS = 4
