@@ -976,9 +976,14 @@ def _debiased(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
 
 def _trial(e: str, f: Fit, current: Fit, b: dd.CycleBatch) -> dict[str, Any]:
     """A candidate's score against the current model: paired z, relative improvement,
-    plausibility.  ``f`` comes from a :data:`FitMany`, so it is already judged."""
+    plausibility.  ``f`` is judged (:func:`judged`) here if it was not and it helped
+    enough to take part in any choice (z ≥ :data:`PAIR_Z`, the least that any asks):
+    debiasing a compliance beside a delay is most of a step's cost, and a candidate
+    that moved nothing is not accepted, paired or relieved whatever its damping."""
     gain, z = _paired(current.val_mse_per_cycle, f.val_mse_per_cycle)
     rel = 1.0 - math.exp(-gain)   # geometric-mean reduction of per-cycle mse
+    if z >= PAIR_Z:
+        f = judged(f, b)
     ok, why = _plausible(e, f, b)
     return {"effect": e, "fit": f, "gain": gain, "z": z, "rel": rel, "ok": ok, "why": why}
 
@@ -1555,7 +1560,7 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
             first.remove("drivetrain_backlash")
         say(f"testing {', '.join(first)}")
         specs = [current.spec.with_effect(e) for e in first]
-        for e, sp, f in zip(first, specs, fit_all(specs, b), strict=True):
+        for e, sp, f in zip(first, specs, fit_all(specs, b, judge=False), strict=True):
             tr = _trial(e, f, current, b)
             if len(sp.effects) > len(current.spec.effects) + 1:
                 tr.update(effect="+".join(sp.effects[len(current.spec.effects):]),
@@ -1565,13 +1570,15 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
         if "sensor_lowpass" in cand and delay is not None and delay["z"] >= 2.0:
             say("testing sensor_lowpass")
             lp = delay["fit"].spec.swap("sensor_delay", "sensor_lowpass")
-            trials.append(_trial("sensor_lowpass", fit_all([lp], b)[0], current, b))
+            trials.append(_trial("sensor_lowpass", fit_all([lp], b, judge=False)[0], current,
+                                 b))
         elif "sensor_lowpass" in cand and "sensor_delay" in current.spec.effects:
             # A delay already in the model may carry a low-pass's lag as well as its own
             # (their sum): the low-pass beside it, jointly refitted, takes its share back.
             say("testing sensor_lowpass beside the delay")
             lp = current.spec.with_effect("sensor_lowpass")
-            trials.append(_trial("sensor_lowpass", fit_all([lp], b)[0], current, b))
+            trials.append(_trial("sensor_lowpass", fit_all([lp], b, judge=False)[0], current,
+                                 b))
         by_effect = {tr["effect"]: tr for tr in trials}
         for tr in trials:
             if tr["ok"]:
