@@ -62,10 +62,12 @@ class FreewheelState:
 def _run(th1: np.ndarray, w1: np.ndarray, w2: np.ndarray, delta: np.ndarray,
          engaged: np.ndarray, T: np.ndarray, R: np.ndarray, ic: float, ir: float,
          thr: float, rigid: bool, K: float, C: float, dt: float, n: int,
-         out: np.ndarray) -> int:
+         out: np.ndarray, c1: float, c2: float) -> int:
     """Each system ``i`` through the samples of row ``i`` of ``T`` and ``R`` (``(N, L)``),
     its state updated in place; ``out[i, k]`` is the crank angle before sample ``k``.
-    Returns the number of clutch transitions."""
+    The load's resistance at sample ``k`` is ``R[i, k] + c1·w2 + c2·w2²``, with ``w2``
+    the load's own speed at the sample's start.  Returns the number of clutch
+    transitions."""
     h = dt / n
     ie = ic + ir
     changes = 0
@@ -73,7 +75,7 @@ def _run(th1: np.ndarray, w1: np.ndarray, w2: np.ndarray, delta: np.ndarray,
         t1, v1, v2, d, eng = th1[i], w1[i], w2[i], delta[i], engaged[i]
         for k in range(T.shape[1]):
             out[i, k] = t1
-            Tk, Rk = T[i, k], R[i, k]
+            Tk, Rk = T[i, k], R[i, k] + c1 * v2 + c2 * v2 * v2
             a = free1 = free2 = T1 = R2 = 0.0
             holds = False
             if rigid:
@@ -123,11 +125,13 @@ def _compiled() -> Any:
 
 
 def run(s: FreewheelState, T: np.ndarray, R: np.ndarray, p: FreewheelParams, dt: float,
-        substeps: int = 4) -> tuple[np.ndarray, int]:
+        substeps: int = 4, c1: float = 0.0, c2: float = 0.0) -> tuple[np.ndarray, int]:
     """Advance the systems of ``s`` (1-D arrays, one per row) through the samples of
     ``T`` and ``R`` (``(N, L)``), in place: the crank angle before each sample,
-    ``(N, L)``, and the number of clutch transitions.  Compiled: the fitters run a
-    whole cycle batch per call."""
+    ``(N, L)``, and the number of clutch transitions.  A speed-dependent part of the
+    load's resistance, ``c1·w2 + c2·w2²``, follows the load's own speed ``w2``, which
+    while the clutch slips is not the crank's.  Compiled: the fitters run a whole
+    cycle batch per call."""
     T = np.ascontiguousarray(T, float)
     R = np.ascontiguousarray(np.broadcast_to(R, T.shape), float)
     th1, w1, w2, d = (np.array(x, float).reshape(-1) for x in (s.th1, s.w1, s.w2, s.delta))
@@ -135,7 +139,7 @@ def run(s: FreewheelState, T: np.ndarray, R: np.ndarray, p: FreewheelParams, dt:
     out = np.empty(T.shape)
     rigid = math.isinf(p.K_Eff)
     changes = _compiled()(th1, w1, w2, d, eng, T, R, p.I_Crk, p.I_Ref, p.threshold_Nm, rigid,
-                   0.0 if rigid else p.K_Eff, p.C_Eff, dt, substeps, out)
+                   0.0 if rigid else p.K_Eff, p.C_Eff, dt, substeps, out, c1, c2)
     s.th1, s.w1, s.w2, s.delta, s.engaged = th1, w1, w2, d, eng
     return out, int(changes)
 

@@ -253,8 +253,14 @@ def simulate_angle(spec: Spec, b: CycleBatch) -> tuple[np.ndarray, np.ndarray]:
     # A low-passed torque channel is modelled on the angle (mismatch), not here.
     torque = b.torque_shifted(spec.value("delay_s")) / spec.value("gain")
     # The load's resistance follows its speed through the cycle; the measured
-    # (smoothed) speed stands in for it, which is exact to first order.
-    if "speed_dependent_resistance" in spec.effects and b.speed is not None:
+    # (smoothed) speed stands in for it, which is exact to first order while crank and
+    # load turn together.  Behind a one-way clutch they do not: the load coasts
+    # faster than the crank, and its speed term follows its own speed in the stepper.
+    freewheel = "freewheel_decoupling" in spec.effects
+    speed_term = "speed_dependent_resistance" in spec.effects
+    if freewheel and speed_term:
+        R = spec.resistance(np.zeros(b.n))     # T0: the stepper adds the speed's part
+    elif speed_term and b.speed is not None:
         R = np.where(b.mask, spec.resistance(b.speed), 0.0)
     else:
         R = spec.resistance(b.omega)
@@ -270,13 +276,15 @@ def simulate_angle(spec: Spec, b: CycleBatch) -> tuple[np.ndarray, np.ndarray]:
                                 threshold_Nm=spec.value("threshold_Nm"), K_Eff=spec.K,
                                 C_Eff=spec.C)
         Rk = R if R.ndim == 2 else np.broadcast_to(R[:, None], b.t.shape)
-        s = fw.FreewheelState.steady(b.omega.copy(), Rk[:, 0], fp)
+        c1, c2 = (spec.value("c1"), spec.value("c2")) if speed_term else (0.0, 0.0)
+        s = fw.FreewheelState.steady(b.omega.copy(),
+                                     Rk[:, 0] + c1 * b.omega + c2 * b.omega ** 2, fp)
         if math.isfinite(fp.K_Eff):
             # A spring behind the clutch rings from a wrong start as the free play's
             # does: the same pre-roll on the torque measured before each cycle.
-            fw.run(s, _preroll(spec, b, fp), Rk[:, :1], fp, b.dt, substeps=2)
+            fw.run(s, _preroll(spec, b, fp), Rk[:, :1], fp, b.dt, substeps=2, c1=c1, c2=c2)
             s.th1 = np.zeros(b.n)
-        out, _ = fw.run(s, torque, Rk, fp, b.dt, substeps=2)
+        out, _ = fw.run(s, torque, Rk, fp, b.dt, substeps=2, c1=c1, c2=c2)
         tt = np.arange(L) * b.dt
         return out, np.column_stack([np.ones(L), tt])
     if "drivetrain_backlash" in spec.effects:
