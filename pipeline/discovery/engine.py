@@ -236,6 +236,15 @@ def fit(spec: Spec, b: dd.CycleBatch, starts: bool = True) -> Fit:
             for s in p.start[1:]:
                 cands.append({**cands[0], p.name: s})
                 cands.append({**defaults, p.name: s})
+    if "T0" in cands[0] and {"c1", "c2"} & set(cands[0]):
+        # Every start keeps the mean resistance of the first: a speed term started
+        # from zero or from its grid with T0 where it was would load the recording's
+        # mean speed by c1·ω + c2·ω² more, and behind a clutch, whose model is not
+        # smooth in them, T0 and c2 do not find their way back along their valley.
+        w1, w2 = float(np.mean(b.omega)), float(np.mean(b.omega ** 2))
+        mean_r = cands[0]["T0"] + cands[0].get("c1", 0.0) * w1 + cands[0].get("c2", 0.0) * w2
+        cands = [{**c, "T0": max(mean_r - c.get("c1", 0.0) * w1 - c.get("c2", 0.0) * w2, 0.0)}
+                 for c in cands]
     coarse: list[tuple[float, np.ndarray]] = []
     for c in cands:
         x = np.clip(pack(c), lo, hi)
