@@ -34,6 +34,10 @@ HINTS = (LOAD_ORDER_HINT, RING_K_HINT)
 # and a torque-sensor gain give the same recording (the model sees τ/g with I, or τ
 # with g·I).  Each is the other's confusable alternative.
 SCALE_EFFECTS = ("inertia_error", "torque_sensor_gain")
+#: Fitted parameters that a torque gain scales (:meth:`Spec.swap`): torques, and the
+#: stiffness and inertia that turn a torque into motion.
+TORQUE_SCALED = ("T0", "c1", "c2", "threshold_Nm", "load_a_Nm", "load_b_Nm", "K_Eff",
+                 "I_Crk")
 # Each effect and the one it is confusable with.  A first-order low-pass lags the
 # crank's low harmonics by about 1/(2π f_c), as a delay does; the two part only
 # where the filter's gain falls (higher harmonics, higher cadence).
@@ -152,6 +156,8 @@ class Spec:
         the other had it, the low-pass was seen to settle at a cut-off and damping
         far from both the truth and the delay's fit."""
         s = self.without(effect).plus(other)
+        if {effect, other} == set(SCALE_EFFECTS) and effect in self.effects:
+            return s.with_values(self._rescaled(effect))
         lag = {"sensor_delay": ("delay_s", 0.0, 0.05), "sensor_lowpass": ("cutoff_hz", 2.0, 200.0)}
         if {effect, other} != set(lag) or effect not in self.effects:
             return s
@@ -160,6 +166,21 @@ class Spec:
             return s
         name, lo, hi = lag[other]
         return s.with_values({name: min(max(1.0 / (2 * math.pi * x), lo), hi)})
+
+    def _rescaled(self, effect: str) -> dict[str, float]:
+        """The fitted values an inertia error's or a torque gain's counterpart starts
+        from.  A gain g is the model seeing τ/g: the same motion as every torque-scaled
+        parameter (T0, the resistance's c1 and c2, a clutch's threshold, a wheel load,
+        K, and the fitted crank-side inertia I_Crk) times g with I_Eff·g.  Started with
+        them at the nominal scale, the counterpart was seen to leave I_Crk ×1.06 where
+        it had been fitted with a 1.06 inertia error (a freewheel, seed 1050)."""
+        scale = (self.value("I_Eff") / self.nominal["I_Eff"] if effect == "inertia_error"
+                 else self.value("gain"))
+        k = 1.0 / scale if effect == "inertia_error" else scale
+        out = {n: v * k for n, v in self.values.items() if n in TORQUE_SCALED}
+        out.update({"gain": scale} if effect == "inertia_error"
+                   else {"I_Eff": self.nominal["I_Eff"] * scale})
+        return out
 
     def without(self, effect: str) -> Spec:
         """The model without ``effect`` and its parameters, and without any effect that
