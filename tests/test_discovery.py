@@ -68,6 +68,13 @@ def test_single_effect_named_with_its_parameter(tmp_path: Path, effect, seed, pa
     assert abs(got - want) <= (t * want if kind == "rel" else t), (got, want)
     assert r["rms_after_deg"] < r["rms_before_deg"] and r["residual_explained"], r["summary"]
     assert r["effects"][0]["evidence"]
+    if effect == "freewheel_decoupling":
+        # A threshold without a standard error is said to be undetermined, in the JSON
+        # and in words; one with it is given with its error.
+        e = r["effects"][0]
+        known = math.isfinite(e["stderr"]["threshold_Nm"])
+        assert ("threshold_Nm" in e.get("undetermined", [])) is not known
+        assert ("is not determined by this recording" in e["evidence"]) is not known
 
 
 def _scale(e: dict, nominal_I: float) -> float:

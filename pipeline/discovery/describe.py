@@ -122,9 +122,20 @@ def describe_effect(a: dict[str, Any], b: dd.CycleBatch, noise: float) -> dict[s
                         "explains it")
     elif name == "freewheel_decoupling":
         params = {"threshold_Nm": v["threshold_Nm"], "I_Crk": v["I_Crk"]}
+        thr_se = se.get("threshold_Nm")
+        if thr_se is not None and math.isfinite(thr_se):
+            slips = f"that slips below {_fmt(v['threshold_Nm'], thr_se, 'N·m', 2)} "
+            unknown = ""
+        else:
+            # Its cost is flat over a wide range: fits from other starts leave it anywhere
+            # in it at the same held-out error (docs/discovery.md, Limits).
+            slips = ""
+            unknown = (f"; the torque below which it slips is not determined by this "
+                       f"recording (fitted at {v['threshold_Nm']:.2f} N·m, with no standard "
+                       "error)")
         evidence = ("the mismatch is confined to the low-torque phases near TDC/BDC: a one-way "
-                    f"clutch that slips below {v['threshold_Nm']:.2f} N·m with a crank-side "
-                    f"inertia of {v['I_Crk']:.3f} kg·m² explains it")
+                    f"clutch {slips}with a crank-side inertia of {v['I_Crk']:.3f} kg·m² "
+                    f"explains it{unknown}")
     elif name == "drivetrain_backlash":
         params = {"backlash_deg": v["backlash_deg"], "K_Eff": f.spec.K, "C_Eff": f.spec.C}
         evidence = (f"the crank torque reverses ({100 * dd.reversal_share(b):.0f} % of the "
@@ -172,6 +183,9 @@ def describe_effect(a: dict[str, Any], b: dd.CycleBatch, noise: float) -> dict[s
         evidence = ""
     out = {"name": name, "params": params,
            "stderr": {k: se[k] for k in params if k in se},
+           # A clutch's threshold without a standard error: a value, not a finding.
+           **({"undetermined": ["threshold_Nm"]} if name == "freewheel_decoupling" and not
+              math.isfinite(se.get("threshold_Nm", math.inf)) else {}),
            "rms_before_deg": a["before_rms_deg"],
            "rms_after_deg": a.get("step_rms_deg", f.val_rms_deg),
            "z": a["z"], "relative_improvement": a["rel"], "evidence": evidence}
