@@ -146,12 +146,27 @@ def run_case(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
             "partial": [{k: p.get(k) for k in ("effect", "slope", "slope_se",
                                                "share_of_mismatch")}
                         for p in (r["unexplained"] or {}).get("partial_fits", [])],
+            # A compliance's damping: the range the recording cannot reject, whether it
+            # was said to be undetermined, and whether the true ζ is in that range.
+            "zeta": _zeta_row(r, sc),
             "explained": r["residual_explained"], "correct": bool(correct),
             "rms_before": r["rms_before_deg"], "rms_after": r["rms_after_deg"],
             "noise_floor": r["noise_floor_deg"], "discover_s": el, "refused": None,
             # The nominal model's mismatch already within the floor by discover's own
             # test: the effect, as drawn, was not in the data to be found.
             "at_floor": r["rms_before_deg"] <= NOISE_RATIO * r["noise_floor_deg"]}
+
+
+def _zeta_row(r: dict, sc) -> dict | None:
+    e = next((x for x in r["effects"] if x["name"] == "drivetrain_compliance"), None)
+    if e is None or "damping_ratio" not in sc.truth or "damping_ratio_range" not in e:
+        return None
+    lo, hi = e["damping_ratio_range"]
+    want = sc.truth["damping_ratio"]
+    return {"got": e["params"]["damping_ratio"], "true": want, "range": [lo, hi],
+            "undetermined": "damping_ratio" in e.get("undetermined", []),
+            "covers": lo - 0.01 <= want <= hi + 0.01,
+            "within_0.05": abs(e["params"]["damping_ratio"] - want) <= 0.05}
 
 
 def _write(path: str, rows: list[dict]) -> None:
@@ -231,6 +246,13 @@ def main() -> None:
     print(f"refused: {len(refused)}/{len(rows)}"
           + "".join(f"\n  {r['case']} seed {r['seed']}: {r['refused']}" for r in refused))
     print(f"max discover time: {max(r['discover_s'] for r in rows):.1f} s")
+    zs = [r["zeta"] for r in rows if r.get("zeta")]
+    if zs:
+        off = [z for z in zs if not z["within_0.05"]]
+        print(f"compliances named: {len(zs)}; ζ within 0.05 {len(zs) - len(off)}; said "
+              f"undetermined {sum(z['undetermined'] for z in zs)} (of the {len(off)} off by "
+              f"more: {sum(z['undetermined'] for z in off)}); the range holds the truth in "
+              f"{sum(z['covers'] for z in zs)}")
 
 
 if __name__ == "__main__":

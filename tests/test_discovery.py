@@ -392,6 +392,13 @@ def test_damping_is_not_biased_by_torque_noise(tmp_path: Path, seed):
     assert [e["name"] for e in r["effects"]] == ["drivetrain_compliance"]
     (e,) = r["effects"]
     assert abs(e["params"]["damping_ratio"] - zeta) < 0.05, (e["params"], zeta)
+    # The ζ this recording cannot reject hold the truth, and the damping is said to be
+    # determined only when all of them are within 0.05 of the fitted one.
+    lo, hi = e["damping_ratio_range"]
+    assert lo <= e["params"]["damping_ratio"] <= hi and lo - 0.01 <= zeta <= hi + 0.01
+    wide = max(e["params"]["damping_ratio"] - lo, hi - e["params"]["damping_ratio"]) > 0.05
+    assert ("damping_ratio" in e.get("undetermined", [])) is wide
+    assert ("is not determined by this recording" in e["evidence"]) is wide
 
 
 def test_a_delay_beside_a_chain_is_named_through_2_nm_of_noise(tmp_path: Path):

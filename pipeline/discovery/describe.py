@@ -197,6 +197,22 @@ def describe_effect(a: dict[str, Any], b: dd.CycleBatch, noise: float) -> dict[s
     return out
 
 
+def describe_damping_range(zr: dict[str, Any], zeta: float) -> str:
+    """An undetermined damping ratio (engine.damping_range), in words."""
+    lo, hi = zr["range"]
+    lag = zr.get("lag_range")
+    again = ""
+    if zr.get("beside") == "delay_s" and lag:
+        again = f", with the delay chosen again at each ({1e3 * lag[0]:.1f}–{1e3 * lag[1]:.1f} ms)"
+    elif zr.get("beside") == "cutoff_hz" and lag:
+        again = f", with the low-pass chosen again at each ({lag[0]:.1f}–{lag[1]:.1f} Hz)"
+    return (f"; its damping ratio ζ {zeta:.3f} is not determined by this recording: any ζ "
+            f"from {lo:.3f} to {hi:.3f} fits it as well{again} (paired per-cycle test, "
+            "z < 3, on the noise-compensated cost). Below the chain's mode a damping "
+            "trades against a torque lag; a recording at a cadence nearer the mode, or "
+            "with less torque noise, narrows it")
+
+
 def _a(effect: str) -> str:
     """The effect's name in words, with its article."""
     name = effect.replace("_", " ")

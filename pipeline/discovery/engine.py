@@ -31,7 +31,13 @@ from scipy.stats import rankdata
 from contract import paper
 from pipeline.discovery import data as dd
 from pipeline.discovery import spectrum
-from pipeline.discovery.describe import describe_effect, detrended_grid, locate, summary_text
+from pipeline.discovery.describe import (
+    describe_damping_range,
+    describe_effect,
+    detrended_grid,
+    locate,
+    summary_text,
+)
 from pipeline.discovery.models import (
     CONFUSABLE,
     EFFECTS,
@@ -934,6 +940,79 @@ def no_effect_at(effect: str, nominal: dict[str, float]) -> tuple[str, float]:
     return name, p.hi if end == "upper" else p.lo
 
 
+#: How far the damping ratio may be from every value the recording cannot reject for
+#: it to be reported as determined (the accuracy asked of it).
+ZETA_DETERMINED = 0.05
+#: The damping ratios damping_range walks through, outward from the fitted one.
+ZETA_WALK = (0.0, 0.01, 0.03, 0.06, 0.1, 0.15, 0.2, 0.3, 0.45, 0.7)
+#: How far a lag's best value moves from one point of the walk to the next, at most
+#: (searched as debias_damping does: ms of delay, ln of a cut-off).
+LAG_STEP = {"delay_s": 4.0, "cutoff_hz": 0.6}
+
+
+def damping_range(f: Fit, b: dd.CycleBatch) -> dict[str, Any] | None:
+    """The damping ratios this recording cannot tell from the fitted one, on the
+    bias-compensated cost that chose it (:func:`debias_damping`), with a torque
+    channel's lag chosen again at each: the ζ of :data:`ZETA_WALK` whose per-cycle
+    compensated cost is not worse than the fit's by the paired test at z ≥
+    :data:`MIN_Z`, walked outward from the fit until one is.  Below the chain's mode
+    a lower damping with a longer lag shapes the response nearly as a higher one
+    with a shorter lag does, and with torque noise the cost is flat along that
+    trade.  ``None`` without a compliance or without torque noise."""
+    if "drivetrain_compliance" not in f.spec.effects or b.sigma_torque <= 0:
+        return None
+    lag = next((n for n in ("delay_s", "cutoff_hz") if n in f.spec.values), None)
+    params = {p.name: p for e in f.spec.effects for p in effect_params(e, f.spec.nominal)}
+    to_x: dict[str, Callable[[float], float]] = {"cutoff_hz": math.log,
+                                                 "delay_s": lambda v: 1e3 * v}
+    of_x: dict[str, Callable[[float], float]] = {"cutoff_hz": math.exp,
+                                                 "delay_s": lambda v: 1e-3 * v}
+
+    def per_cycle(sp: Spec, share: np.ndarray | None = None) -> np.ndarray:
+        m2 = (np.where(b.mask, mismatch(sp, b), 0.0) ** 2).sum(axis=1)
+        return np.asarray(m2 - (share if share is not None else _noise_share(sp, b)))
+
+    z0 = f.spec.value("zeta")
+    best = per_cycle(f.spec)
+
+    def at(z: float, x0: float | None) -> tuple[np.ndarray, float | None]:
+        sp = f.spec.with_values({"zeta": z})
+        if lag is None or x0 is None:
+            return per_cycle(sp), None
+        # A delay leaves the noise's share where it is; a low-pass does not.
+        share = _noise_share(sp, b) if lag == "delay_s" else None
+        lo_x, hi_x = to_x[lag](params[lag].lo), to_x[lag](params[lag].hi)
+        seen: dict[float, np.ndarray] = {}
+
+        def total(x: float) -> float:
+            seen[x] = per_cycle(sp.with_values({lag: of_x[lag](x)}), share)
+            return float(seen[x].sum())
+
+        res = minimize_scalar(total, bounds=(max(x0 - LAG_STEP[lag], lo_x),
+                                             min(x0 + LAG_STEP[lag], hi_x)),
+                              method="bounded", options={"xatol": 0.05 * LAG_STEP[lag]})
+        x = float(res.x)
+        return (seen[x] if x in seen else per_cycle(sp.with_values({lag: of_x[lag](x)}),
+                                                    share)), x
+
+    inside: list[tuple[float, float | None]] = [(z0, f.spec.value(lag) if lag else None)]
+    for walk in (sorted((z for z in ZETA_WALK if z < z0), reverse=True),
+                 sorted(z for z in ZETA_WALK if z > z0)):
+        x = to_x[lag](f.spec.value(lag)) if lag is not None else None
+        for z in walk:
+            c, x = at(z, x)
+            d = c - best
+            se = float(d.std(ddof=1)) * math.sqrt(len(d))
+            if se > 0 and float(d.sum()) / se >= MIN_Z:
+                break
+            inside.append((z, of_x[lag](x) if lag is not None and x is not None else None))
+    zs = [z for z, _ in inside]
+    lags = [v for _, v in inside if v is not None]
+    return {"range": [min(zs), max(zs)], "beside": lag,
+            "lag_range": [min(lags), max(lags)] if lags else None,
+            "determined": z0 - min(zs) <= ZETA_DETERMINED and max(zs) - z0 <= ZETA_DETERMINED}
+
+
 def judged(f: Fit, b: dd.CycleBatch) -> Fit:
     """``f`` with its debiased self beside it (:attr:`Fit.debiased`) when it is a
     compliance beside a sensor delay on a recording with torque noise: damping and
@@ -1703,6 +1782,13 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
     loc_after = locate(b, current.mism, current.spec)
     limits = detection_limits(current, b) if explained else []
     effects = [describe_effect(a, b, noise) for a in accepted]
+    for eff in effects:
+        zr = damping_range(current, b) if eff["name"] == "drivetrain_compliance" else None
+        if zr is not None:
+            eff["damping_ratio_range"] = zr["range"]
+            if not zr["determined"]:
+                eff["undetermined"] = [*eff.get("undetermined", []), "damping_ratio"]
+                eff["evidence"] += describe_damping_range(zr, eff["params"]["damping_ratio"])
     for a, eff in zip(accepted, effects, strict=True):
         # The evidence that each is the cause (FOLLOW_MIN), on the final model.
         on, f = a.get("follows", (None, None))
