@@ -413,6 +413,15 @@ def test_a_delay_beside_a_chain_is_named_through_2_nm_of_noise(tmp_path: Path):
     assert abs(got["sensor_delay"]["delay_s"] - sc.truth["delay_s"]) < 0.002, got
     assert abs(got["drivetrain_compliance"]["damping_ratio"]
                - sc.truth["damping_ratio"]) < 0.05, (got, sc.truth)
+    # A damping left open leaves the delay open along the trade, and both say so.
+    chain, delay = (next(e for e in r["effects"] if e["name"] == n)
+                    for n in ("drivetrain_compliance", "sensor_delay"))
+    if "damping_ratio" in chain.get("undetermined", []):
+        lo, hi = delay["delay_s_range"]
+        assert lo <= delay["params"]["delay_s"] <= hi
+        assert "not determined apart from it" in delay["evidence"]
+    else:
+        assert "delay_s_range" not in delay
 
 
 def _run_noisy(effects, seed: int, tmp: Path, noise_Nm: float = 2.0):

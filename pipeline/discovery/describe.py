@@ -213,6 +213,15 @@ def describe_damping_range(zr: dict[str, Any], zeta: float) -> str:
             "with less torque noise, narrows it")
 
 
+def describe_lag_range(zr: dict[str, Any]) -> str:
+    """A torque lag left open by an undetermined damping (engine.damping_range)."""
+    lo, hi = zr["lag_range"]
+    span = (f"{1e3 * lo:.1f}–{1e3 * hi:.1f} ms" if zr["beside"] == "delay_s"
+            else f"{lo:.1f}–{hi:.1f} Hz")
+    return (f"; with the chain's damping undetermined it is not determined apart from it "
+            f"either: {span} along the trade fits as well")
+
+
 def _a(effect: str) -> str:
     """The effect's name in words, with its article."""
     name = effect.replace("_", " ")

@@ -34,6 +34,7 @@ from pipeline.discovery import spectrum
 from pipeline.discovery.describe import (
     describe_damping_range,
     describe_effect,
+    describe_lag_range,
     detrended_grid,
     locate,
     summary_text,
@@ -1789,6 +1790,14 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
             if not zr["determined"]:
                 eff["undetermined"] = [*eff.get("undetermined", []), "damping_ratio"]
                 eff["evidence"] += describe_damping_range(zr, eff["params"]["damping_ratio"])
+                lag = {"delay_s": "sensor_delay", "cutoff_hz": "sensor_lowpass"}.get(
+                    zr["beside"] or "")
+                for lag_eff in effects:
+                    if lag_eff["name"] == lag and zr["lag_range"] is not None:
+                        # The lag moves with the damping along the trade: its own stderr,
+                        # at the fitted damping, says less than the recording leaves open.
+                        lag_eff[f"{zr['beside']}_range"] = zr["lag_range"]
+                        lag_eff["evidence"] += describe_lag_range(zr)
     for a, eff in zip(accepted, effects, strict=True):
         # The evidence that each is the cause (FOLLOW_MIN), on the final model.
         on, f = a.get("follows", (None, None))
