@@ -165,8 +165,8 @@ def _zeta_row(r: dict, sc) -> dict | None:
     want = sc.truth["damping_ratio"]
     return {"got": e["params"]["damping_ratio"], "true": want, "range": [lo, hi],
             "undetermined": "damping_ratio" in e.get("undetermined", []),
-            "covers": lo - 0.01 <= want <= hi + 0.01,
-            "within_0.05": abs(e["params"]["damping_ratio"] - want) <= 0.05}
+            "covers": bool(lo - 0.01 <= want <= hi + 0.01),
+            "within_0.05": bool(abs(e["params"]["damping_ratio"] - want) <= 0.05)}
 
 
 def _write(path: str, rows: list[dict]) -> None:

@@ -1007,11 +1007,12 @@ def damping_range(f: Fit, b: dd.CycleBatch) -> dict[str, Any] | None:
             if se > 0 and float(d.sum()) / se >= MIN_Z:
                 break
             inside.append((z, of_x[lag](x) if lag is not None and x is not None else None))
-    zs = [z for z, _ in inside]
-    lags = [v for _, v in inside if v is not None]
+    zs = [float(z) for z, _ in inside]
+    lags = [float(v) for _, v in inside if v is not None]
     return {"range": [min(zs), max(zs)], "beside": lag,
             "lag_range": [min(lags), max(lags)] if lags else None,
-            "determined": z0 - min(zs) <= ZETA_DETERMINED and max(zs) - z0 <= ZETA_DETERMINED}
+            "determined": bool(z0 - min(zs) <= ZETA_DETERMINED
+                               and max(zs) - z0 <= ZETA_DETERMINED)}
 
 
 def judged(f: Fit, b: dd.CycleBatch) -> Fit:
