@@ -810,6 +810,13 @@ def _noise_share(spec: Spec, b: dd.CycleBatch) -> np.ndarray:
                                     0.0) ** 2).sum(axis=1) for s in (1, 2)) / 2)
 
 
+#: The scales damping and a lag are searched on (debias_damping, damping_range): ζ,
+#: ln(cut-off / Hz) and the delay in ms, steps of one size in each.
+DEBIAS_TO_X: dict[str, Callable[[float], float]] = {
+    "zeta": float, "cutoff_hz": math.log, "delay_s": lambda v: 1e3 * v}
+DEBIAS_OF_X: dict[str, Callable[[float], float]] = {
+    "zeta": float, "cutoff_hz": math.exp, "delay_s": lambda v: 1e-3 * v}
+
 #: Spacing in ζ of the noise's share interpolated in a joint choice (debias_damping).
 ZETA_KNOT = 0.0025
 
@@ -849,11 +856,7 @@ def debias_damping(f: Fit, b: dd.CycleBatch, every: bool = True,
     params = {p.name: p for e in f.spec.effects for p in effect_params(e, f.spec.nominal)}
     lags = [n for n in ("cutoff_hz", "delay_s") if n in params]
     names = ["zeta", *lags]
-    # Searched as ζ, ln(cut-off / Hz) and the delay in ms: steps of one size in each.
-    to_x: dict[str, Callable[[float], float]] = {
-        "zeta": float, "cutoff_hz": math.log, "delay_s": lambda v: 1e3 * v}
-    of_x: dict[str, Callable[[float], float]] = {
-        "zeta": float, "cutoff_hz": math.exp, "delay_s": lambda v: 1e-3 * v}
+    to_x, of_x = DEBIAS_TO_X, DEBIAS_OF_X
     lo, hi = (np.array([to_x[n](getattr(params[n], end)) for n in names])
               for end in ("lo", "hi"))
 
@@ -964,10 +967,7 @@ def damping_range(f: Fit, b: dd.CycleBatch) -> dict[str, Any] | None:
         return None
     lag = next((n for n in ("delay_s", "cutoff_hz") if n in f.spec.values), None)
     params = {p.name: p for e in f.spec.effects for p in effect_params(e, f.spec.nominal)}
-    to_x: dict[str, Callable[[float], float]] = {"cutoff_hz": math.log,
-                                                 "delay_s": lambda v: 1e3 * v}
-    of_x: dict[str, Callable[[float], float]] = {"cutoff_hz": math.exp,
-                                                 "delay_s": lambda v: 1e-3 * v}
+    to_x, of_x = DEBIAS_TO_X, DEBIAS_OF_X
 
     def per_cycle(sp: Spec, share: np.ndarray | None = None) -> np.ndarray:
         m2 = (np.where(b.mask, mismatch(sp, b), 0.0) ** 2).sum(axis=1)
