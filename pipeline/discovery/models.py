@@ -158,14 +158,14 @@ class Spec:
         s = self.without(effect).plus(other)
         if {effect, other} == set(SCALE_EFFECTS) and effect in self.effects:
             return s.with_values(self._rescaled(effect))
-        lag = {"sensor_delay": ("delay_s", 0.0, 0.05), "sensor_lowpass": ("cutoff_hz", 2.0, 200.0)}
+        lag = {"sensor_delay": "delay_s", "sensor_lowpass": "cutoff_hz"}
         if {effect, other} != set(lag) or effect not in self.effects:
             return s
-        x = self.value(lag[effect][0])
+        x = self.value(lag[effect])
         if x <= 0:
             return s
-        name, lo, hi = lag[other]
-        return s.with_values({name: min(max(1.0 / (2 * math.pi * x), lo), hi)})
+        p = next(q for q in effect_params(other, self.nominal) if q.name == lag[other])
+        return s.with_values({p.name: min(max(1.0 / (2 * math.pi * x), p.lo), p.hi)})
 
     def _rescaled(self, effect: str) -> dict[str, float]:
         """The fitted values an inertia error's or a torque gain's counterpart starts
