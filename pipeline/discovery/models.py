@@ -292,7 +292,7 @@ def simulate_angle(spec: Spec, b: CycleBatch) -> tuple[np.ndarray, np.ndarray]:
         R = np.where(b.mask, (R if R.ndim == 2 else R[:, None]) + per, 0.0)
     I, Ic = spec.I_Eff, spec.I_Crk
     L = b.t.shape[1]
-    if "freewheel_decoupling" in spec.effects:
+    if freewheel:
         fp = fw.FreewheelParams(I_Crk=Ic, I_Ref=max(I - Ic, 1e-3),
                                 threshold_Nm=spec.value("threshold_Nm"), K_Eff=spec.K,
                                 C_Eff=spec.C)
