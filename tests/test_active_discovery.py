@@ -69,7 +69,10 @@ def test_c1_is_told_from_c2_by_a_wider_cadence_range(capsys, hidden, variant, pa
     (x,) = o["experiments"]
     assert x["experiment"] == "wider_cadence"
     lo, hi = x["cadences_rpm"]
-    assert lo < 65 and hi > 75
+    # Beyond the baseline's cadences, and not symmetric about them: the brake's level,
+    # refitted, would take out the difference at two cadences that were.
+    assert lo < 65 or hi > 75
+    assert abs((lo + hi) / 2 - 70) > 5
     assert x["decided"] is not None and variant in x["decided"], o["summary"]
     assert x["observed_difference_deg"] == pytest.approx(x["predicted_difference_deg"], rel=0.3)
     (e,) = o["effects"]

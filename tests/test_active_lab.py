@@ -70,6 +70,7 @@ def test_c1_is_told_from_c2_on_a_lab_rig_through_its_live_stream(tmp_path: Path)
         "the rider pedals steadily at 65 rpm", "the rider pedals steadily at 75 rpm",
         f"the rider pedals steadily at {lo:g} rpm", f"the rider pedals steadily at {hi:g} rpm"]
     assert x["decided"] is not None and "viscous" in x["decided"], out["summary"]
+    assert x["observed_difference_deg"] == pytest.approx(x["predicted_difference_deg"], rel=0.3)
     (e,) = out["effects"]
     assert e["identified"] and "viscous" in e["variant"]
     assert e["params"]["c1"] == pytest.approx(0.6, rel=0.05)

@@ -767,28 +767,78 @@ def _split_resistance(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleB
                    "separating_experiments": sep, "words": words}]
 
 
+#: The cadences a separating resistance experiment may ask for, as factors of the
+#: baseline's steady cadence, and the candidate pairs in order of how far the rider
+#: is asked to go from it (the largest factor either way).
+CADENCE_FACTORS = (0.6, 0.7, 0.8, 1.0, 1.25, 1.4, 1.6)
+STEADY_BAND = 0.03        # a baseline cycle within ±3 % of the median cadence is steady
+
+
+def _steady(b: dd.CycleBatch) -> dd.CycleBatch:
+    """The baseline's cycles at its median cadence (within STEADY_BAND; at least a
+    third of them, the nearest), the revolutions an experiment's steady half rides."""
+    cad = float(np.median(b.cadence))
+    off = np.abs(b.cadence / cad - 1.0)
+    sel = off <= STEADY_BAND
+    if sel.sum() < max(3, b.n // 3):
+        sel = off <= np.sort(off)[max(3, b.n // 3) - 1]
+    return _subset(b, np.flatnonzero(sel))
+
+
+def _differences(best: Spec, other: Spec, b: dd.CycleBatch) -> tuple[np.ndarray, np.ndarray]:
+    """The two models' residual difference on ``b`` (deg, valid samples) and how it
+    moves per N·m more of the other's T_Eff (the level any recording refits)."""
+    sim_a, bases = simulate_angle(best, b)
+
+    def vec(s: Spec) -> np.ndarray:
+        sim_b, _ = simulate_angle(s, b)
+        return _remove_ic(np.where(b.mask, sim_a - sim_b, 0.0), bases, b.mask)[b.mask] * DEG
+
+    d0 = vec(other)
+    return d0, vec(other.with_values({"T0": other.value("T0") + 1.0})) - d0
+
+
 def _separate_resistance(best: Fit, other: Fit, b: dd.CycleBatch, noise: float
                          ) -> list[dict[str, Any]]:
-    """How far apart the two resistance models put the residual when the same
-    revolutions are ridden slower and faster (the clock scaled, as
-    :func:`_faster`), with one common T_Eff shift taken out (the brake's level is
-    refitted on any recording): the narrowest widening whose difference is
-    DETECTABLE noise floors."""
-    cad = float(np.median(b.cadence))
-    rms, k_lo, k_hi = 0.0, 1.0, 1.0
-    for k_lo, k_hi in ((0.8, 1.25), (0.7, 1.4), (0.6, 1.6)):
-        slow, fast = _faster(b, k_lo), _faster(b, k_hi)
-        w = np.concatenate([slow.omega, fast.omega])
-        shift = float(np.mean(best.spec.resistance(w) - other.spec.resistance(w)))
-        s2 = other.spec.with_values({"T0": other.spec.value("T0") + shift})
-        rms = math.sqrt((_apart(best.spec, s2, slow) ** 2 + _apart(best.spec, s2, fast) ** 2) / 2)
-        if rms >= DETECTABLE * noise:
-            break
+    """How far apart the two resistance models put the residual when the rider holds
+    one steady cadence for half the recording and another for the other half.
+
+    The two one-term models were fitted to agree over the baseline's cadences: their
+    curves touch there, and their difference is a parabola about it.  Any recording
+    refits the brake's level, which takes out the difference at one cadence; two
+    cadences symmetric about the touching point differ by the same amount and are
+    taken out together (a widening 0.8× and 1.25× a 70 rpm baseline told nothing).
+    So each half is predicted at one steady cadence (the baseline's steady
+    revolutions, the clock scaled as :func:`_faster`), the level refitted on both
+    halves together, and the pair chosen that asks the rider to go least far from
+    the baseline's cadence for a difference of DETECTABLE noise floors (the largest
+    difference among pairs as far)."""
+    steady = _steady(b)
+    cad = float(np.median(steady.cadence))
+    diffs = {k: _differences(best.spec, other.spec, _faster(steady, k))
+             for k in CADENCE_FACTORS}
+
+    def apart(k_lo: float, k_hi: float) -> float:
+        d = np.concatenate([diffs[k_lo][0], diffs[k_hi][0]])
+        u = np.concatenate([diffs[k_lo][1], diffs[k_hi][1]])
+        shift = -float(u @ d) / float(u @ u) if float(u @ u) > 0 else 0.0
+        return float(np.sqrt(np.mean((d + shift * u) ** 2)))
+
+    pairs = sorted(((lo, hi) for lo in CADENCE_FACTORS for hi in CADENCE_FACTORS
+                    if lo < hi and lo <= 1.0 <= hi),
+                   key=lambda p: max(p[1], 1.0 / p[0]))
+    scored = [(max(hi, 1.0 / lo), apart(lo, hi), lo, hi) for lo, hi in pairs]
+    ok = [x for x in scored if x[1] >= DETECTABLE * noise]
+    far = min(x[0] for x in ok) if ok else max(x[0] for x in scored)
+    _, rms, k_lo, k_hi = max((x for x in (ok or scored) if x[0] == far),
+                             key=lambda x: x[1])
     lo, hi = k_lo * cad, k_hi * cad
     return [{"experiment": "wider_cadence",
              "change": f"record at {lo:.0f} and at {hi:.0f} rpm, half the time each",
              "why": "a viscous and an aerodynamic resistance were fitted to agree over the "
-                    "recorded cadences; outside them they part, the quadratic faster",
+                    "recorded cadences; away from them they part, the quadratic faster, "
+                    "and two cadences not symmetric about them show it after the brake's "
+                    "level is refitted",
              "cadences_rpm": [lo, hi], "predicted_difference_deg": rms,
              "noise_floor_deg": noise, "detectable": rms >= DETECTABLE * noise}]
 
