@@ -5,7 +5,8 @@ Each recording starts when the operator says the change is made (the rider at th
 cadence asked for, a flywheel stage added, a known mass hung on the locked crank),
 leaves ``SETTLE_S`` for the rider to settle, and keeps the first unbroken run of
 samples long enough (no gap in the daemon's sequence numbers, no flagged sample):
-a recording the stream cut short is waited for again, never bridged.  Each is
+a recording the stream cut short is waited for again, never bridged (one at two
+cadences is ridden again from the first, :meth:`LabActiveRig._take`).  Each is
 written as an interchange CSV with its sidecar (docs/file-formats.md), so
 ``ergorig discover REC.csv`` reads it again later.
 
@@ -181,20 +182,28 @@ class LabActiveRig:
     def _take(self, seconds: float, cadences: tuple[float, ...]
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``seconds`` of clean samples from the stream, after the settling time; with
-        two cadences, the second is asked for half way."""
+        two cadences, the second is asked for half way.  A run the stream breaks after
+        that has lost its first half: the operator is asked for the first cadence
+        again and the recording starts over (never one cadence in place of two)."""
         n = round(seconds * self.fs)
-        since = self.link.latest_seq() + 1 + round(SETTLE_S * self.fs)
-        self.link.forget_before(since)
-        told = len(cadences) < 2
+        since = self._settled()
+        told_at: int | None = None      # the run's length when the second cadence was asked
         last_rx, last_seq, said = time.monotonic(), -1, 0.0
         while True:
             t, ang, tq = _clean_run(*aligned(self.link, since))
             if len(t) >= n:
                 return t[:n], ang[:n], tq[:n]
-            if not told and len(t) >= n // 2:
+            if told_at is not None and len(t) < told_at:
+                self.say(f"the stream broke after the change to {cadences[1]:g} rpm: "
+                         f"recording again from {cadences[0]:g} rpm")
+                self.op.ready(f"the rider pedals steadily at {cadences[0]:g} rpm again",
+                              {"cadence_rpm": cadences[0]})
+                since, told_at = self._settled(), None
+                continue
+            if len(cadences) >= 2 and told_at is None and len(t) >= n // 2:
                 self.op.tell(f"the rider pedals steadily at {cadences[1]:g} rpm",
                              {"cadence_rpm": cadences[1]})
-                told = True
+                told_at = len(t)
             seq = self.link.latest_seq()
             now = time.monotonic()
             if seq != last_seq:
@@ -207,6 +216,13 @@ class LabActiveRig:
                 self.say(f"recording: {len(t) / self.fs:.0f} of {seconds:.0f} s")
                 said = now
             time.sleep(POLL_S)
+
+    def _settled(self) -> int:
+        """The first sample a recording starting now keeps: SETTLE_S after the latest
+        (the link forgets the ones before)."""
+        since = self.link.latest_seq() + 1 + round(SETTLE_S * self.fs)
+        self.link.forget_before(since)
+        return since
 
     def _write(self, out: Path, condition: str, t: np.ndarray, angle_deg: np.ndarray,
                torque: np.ndarray, nominal: dict[str, Any]) -> Path:

@@ -82,6 +82,39 @@ def test_c1_is_told_from_c2_on_a_lab_rig_through_its_live_stream(tmp_path: Path)
     assert rec.nominal.I_Eff == 5.2
 
 
+def test_a_two_cadence_recording_the_stream_broke_is_ridden_again(tmp_path: Path):
+    """The stream loses 20 samples after the rider was asked for the second cadence:
+    the first half is gone, so the operator is asked for the first cadence again and
+    the recording starts over.  It holds both cadences, never the second alone."""
+    sim = tmp_path / "sim.yaml"
+    sim.write_text("preset: monark\nfaults:\n  inject:\n"
+                   "    - {kind: burst, at_s: 13.5, samples: 20}\n", encoding="utf-8")
+    progress: list[str] = []
+    with virtual_rig(str(sim), "lab1", tmp_path / "rig", "pot") as (ep, act, rig, gate):
+        op = VirtualOperator(act, rig)
+        with LabActiveRig("lab1", ep, 1000.0, paper.CRANK_LENGTH_M, MONARK, op,
+                          progress=progress.append, max_seconds=10.0) as lab:
+            # The simulator starts at most 2 s ahead of the gate: the recording's second
+            # half, sample 10000–12000 to 15000–17000, holds the burst at 13500.
+            gate[0] = lab.link.latest_seq
+            path = lab.record(tmp_path / "out", "wider", 10.0,
+                              {"experiment": "wider_cadence", "cadences_rpm": [60.0, 80.0]})
+    assert op.said == ["the rider pedals steadily at 60 rpm",
+                       "the rider pedals steadily at 80 rpm",
+                       "the rider pedals steadily at 60 rpm again",
+                       "the rider pedals steadily at 80 rpm"]
+    assert any("the stream broke after the change to 80 rpm" in s for s in progress)
+    rec = read(path)
+    assert rec.duration_s == pytest.approx(10.0, abs=0.01)
+
+    def rpm(a: float, b: float) -> float:
+        k = (rec.t >= a) & (rec.t < b)
+        return 60.0 * (rec.angle[k][-1] - rec.angle[k][0]) / (2 * math.pi) / (b - a)
+
+    assert rpm(1.0, 5.0) == pytest.approx(60.0, abs=2.0)
+    assert rpm(8.0, 10.0) == pytest.approx(80.0, abs=2.0)
+
+
 def test_a_lab_rig_needs_its_config_and_a_daemon(tmp_path: Path, capsys, free_port: int):
     cfg = tmp_path / "rig.yaml"
     cfg.write_text(f"rig_id: lab2\nzenoh: {{listen: ['tcp/127.0.0.1:{free_port}']}}\n",
