@@ -75,6 +75,9 @@ def test_single_effect_named_with_its_parameter(tmp_path: Path, effect, seed, pa
         known = math.isfinite(e["stderr"]["threshold_Nm"])
         assert ("threshold_Nm" in e.get("undetermined", [])) is not known
         assert ("is not determined by this recording" in e["evidence"]) is not known
+        # The clutch's inertia has one either way, and it covers the truth.
+        se = e["stderr"]["I_Crk"]
+        assert math.isfinite(se) and abs(got - want) <= 4 * se + 0.01 * want, (got, want, se)
 
 
 def _scale(e: dict, nominal_I: float) -> float:

@@ -298,18 +298,30 @@ def _cluster_cov(jac: np.ndarray, r: np.ndarray, per_cycle: np.ndarray) -> np.nd
     sandwich with each cycle one cluster, (JᵀJ)⁻¹ (Σ_c J_cᵀ r_c r_cᵀ J_c) (JᵀJ)⁻¹ × G/(G−1).
     Samples within a revolution are far from independent, and cycles are the
     independent unit (one estimate per cycle, as the noise floor is).  ``jac`` and
-    ``r`` are over the masked samples, cycle after cycle; ``per_cycle`` counts them."""
+    ``r`` are over the masked samples, cycle after cycle; ``per_cycle`` counts them.
+
+    A parameter whose column is zero moved nothing at the finite-difference step (a
+    clutch's threshold where no engagement changes within it): it has no standard
+    error (inf), and the others' are given with it held: locally its zero column
+    couples it to nothing, though along a flat valley (the threshold's, seed 1051)
+    a fit from another start may move them further.  Left in, its column made the
+    whole matrix singular, and no parameter beside a freewheel had a standard
+    error."""
     k = jac.shape[1]
+    cov = np.full((k, k), np.inf)
+    live = np.flatnonzero(np.any(jac != 0.0, axis=0))
+    J = jac[:, live]
     try:
-        bread = np.linalg.inv(jac.T @ jac)
+        bread = np.linalg.inv(J.T @ J)
     except np.linalg.LinAlgError:
-        return np.full((k, k), np.inf)
+        return cov
     counts = per_cycle[per_cycle > 0]
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    g = np.add.reduceat(jac * r[:, None], starts, axis=0)      # one score per cycle
+    g = np.add.reduceat(J * r[:, None], starts, axis=0)        # one score per cycle
     G = len(g)
     meat = g.T @ g * (G / max(G - 1, 1))
-    return np.asarray(bread @ meat @ bread)
+    cov[np.ix_(live, live)] = bread @ meat @ bread
+    return cov
 
 
 def _subset(b: dd.CycleBatch, sel: np.ndarray) -> dd.CycleBatch:
