@@ -262,8 +262,12 @@ def _remove_ic(r: np.ndarray, B: np.ndarray, mask: np.ndarray) -> np.ndarray:
     W = mask.astype(float)
     scale = np.abs(B).max(axis=0)
     Bn = B / np.where(scale > 0, scale, 1.0)
-    G = np.einsum("ck,ki,kj->cij", W, Bn, Bn) + 1e-12 * np.eye(B.shape[1])
-    h = np.einsum("ck,ck,ki->ci", W, r, Bn)
+    m = B.shape[1]
+    # Σ_k W[c,k]·Bn[k,i]·Bn[k,j] and Σ_k W[c,k]·r[c,k]·Bn[k,i] as matrix products (a
+    # three-operand einsum summed them one sample at a time).
+    G = (W @ (Bn[:, :, None] * Bn[:, None, :]).reshape(len(Bn), m * m)).reshape(-1, m, m) \
+        + 1e-12 * np.eye(m)
+    h = (W * r) @ Bn
     a = np.linalg.solve(G, h[..., None])[..., 0]
     return np.where(mask, r - a @ Bn.T, 0.0)
 
