@@ -19,37 +19,19 @@ import time
 from pathlib import Path
 from typing import Any
 
-from calibration.wizard import PlanPoint
 from contract import paper
 from ergorig.active import active_loop
-from ergorig.active_lab import LabActiveRig
+from ergorig.active_lab import LabActiveRig, VirtualOperator
 from ergorig.calibrate import virtual_rig
 
 HIDDEN = Path(__file__).resolve().parents[1] / "deploy" / "discover"
 MONARK = {"kind": "rigid", "I_Eff": 5.2, "T_Eff": 20.7, "I_Crk": 0.06}
 
 
-class Operator:
-    """Does to the simulated rig what each prompt asks."""
-
-    def __init__(self, act: Any, rig: Any):
-        self.act, self.rig = act, rig
-
-    def ready(self, instruction: str, change: dict[str, Any]) -> None:
-        if "cadence_rpm" in change:
-            self.act(PlanPoint(cadence_rpm=change["cadence_rpm"]))
-        elif "hold_Nm" in change:
-            self.act(PlanPoint(torque_Nm=change["hold_Nm"]))
-        elif change.get("release"):
-            self.rig.release()
-
-    tell = ready
-
-
 def run(hidden: str, work: Path) -> dict[str, Any]:
     t0 = time.monotonic()
     with virtual_rig(str(HIDDEN / hidden), "lab1", work / "rig", "pot") as (ep, act, rig, gate), \
-            LabActiveRig("lab1", ep, 1000.0, paper.CRANK_LENGTH_M, MONARK, Operator(act, rig),
+            LabActiveRig("lab1", ep, 1000.0, paper.CRANK_LENGTH_M, MONARK, VirtualOperator(act, rig),
                          baseline_cadences=(65.0, 75.0), max_seconds=75.0) as lab:
         gate[0] = lab.link.latest_seq
         out = active_loop(lab, MONARK, 75.0, work / "out")

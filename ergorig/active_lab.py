@@ -27,7 +27,7 @@ from typing import Any, Protocol
 import numpy as np
 import yaml
 
-from calibration.wizard import RigLink, aligned
+from calibration.wizard import PlanPoint, RigLink, aligned
 from contract.errors import LinkError
 from daq.config import ZenohConfig
 from daq.publisher import open_session
@@ -64,6 +64,31 @@ class ConsoleOperator:
 
     def tell(self, instruction: str, change: dict[str, Any]) -> None:
         self.say(f"NOW: {instruction}")
+
+
+class VirtualOperator:
+    """The person at a virtual lab rig (``ergorig.calibrate.virtual_rig``): does to the
+    simulated rig what each instruction asks, through the rig's ``act`` (a cadence, a
+    held torque) and ``rig.release()``, and keeps the instructions in ``said``."""
+
+    def __init__(self, act: Callable[[PlanPoint], Any] | None, rig: Any):
+        self.act, self.rig = act, rig
+        self.said: list[str] = []
+
+    def ready(self, instruction: str, change: dict[str, Any]) -> None:
+        self.said.append(instruction)
+        if "cadence_rpm" in change:
+            assert self.act is not None
+            self.act(PlanPoint(cadence_rpm=change["cadence_rpm"]))
+        elif "hold_Nm" in change:
+            assert self.act is not None
+            self.act(PlanPoint(torque_Nm=change["hold_Nm"]))
+        elif change.get("release"):
+            self.rig.release()
+        elif change:
+            raise LinkError(f"the virtual rig cannot do {change}")
+
+    tell = ready
 
 
 class LabActiveRig:

@@ -11,14 +11,12 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Any
 
 import pytest
 
-from calibration.wizard import PlanPoint
 from contract import paper
 from ergorig.active import active_loop
-from ergorig.active_lab import LabActiveRig
+from ergorig.active_lab import LabActiveRig, VirtualOperator
 from ergorig.calibrate import virtual_rig
 from ergorig.main import main
 from pipeline.recording import read
@@ -27,27 +25,6 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
 
 HIDDEN = Path(__file__).resolve().parents[1] / "deploy" / "discover"
 MONARK = {"kind": "rigid", "I_Eff": 5.2, "T_Eff": 20.7, "I_Crk": 0.06}
-
-
-class VirtualOperator:
-    """Does what it is told to the simulated rig, and keeps the instructions."""
-
-    def __init__(self, act: Any, rig: Any):
-        self.act, self.rig = act, rig
-        self.said: list[str] = []
-
-    def ready(self, instruction: str, change: dict[str, Any]) -> None:
-        self.said.append(instruction)
-        if "cadence_rpm" in change:
-            self.act(PlanPoint(cadence_rpm=change["cadence_rpm"]))
-        elif "hold_Nm" in change:
-            self.act(PlanPoint(torque_Nm=change["hold_Nm"]))
-        elif change.get("release"):
-            self.rig.release()
-        elif change:
-            raise AssertionError(f"the virtual rig cannot do {change}")
-
-    tell = ready
 
 
 def test_c1_is_told_from_c2_on_a_lab_rig_through_its_live_stream(tmp_path: Path):
