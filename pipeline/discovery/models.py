@@ -14,7 +14,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.fft as sf
 
 from pipeline import backlash as bl
 from pipeline import freewheel as fw
@@ -227,52 +226,35 @@ class Spec:
 
 # --------------------------------------------------------------- simulation
 
-def _theta_rows(phi: np.ndarray, L: int) -> np.ndarray:
-    """``e0ᵀ·Φ^m`` for m < L, ``(L, n)``: how θ1 at m steps follows each state, by
-    doubling (the rows so far times Φ to their own count), in log2(L) products."""
-    H = np.zeros((1, phi.shape[0]))
-    H[0, 0] = 1.0
-    P = phi
-    while len(H) < L:
-        H = np.concatenate([H, H @ P])
-        P = P @ P
-    return H[:L]
-
-
 def _ic_bases_lti(p: DriveParams, dt: float, L: int) -> np.ndarray:
     """θ1 responses to each unit initial state, ``(L, n)``."""
     phi, _, _ = _foh(p, dt)
-    return _theta_rows(phi, L)
+    n = phi.shape[0]
+    X = np.eye(n)
+    out = np.empty((L, n))
+    for k in range(L):
+        out[k] = X[0]
+        X = phi @ X
+    return out
 
 
 def _forced_lti(p: DriveParams, dt: float, torque: np.ndarray, resist: np.ndarray) -> np.ndarray:
-    """θ1 from zero state for each cycle (row): the FOH recurrence
-    x[k+1] = Φ·x[k] + (g0 − g1)·u[k] + g1·u[k+1], as a convolution.
-
-    θ1[k] = Σ_{i<k} h[k−1−i]·(g0 − g1)·u[i] + h[k−1−i]·g1·u[i+1] with h[m] = e0ᵀΦ^m,
-    which is (K ∗ u)[k] − b[k]·u[0] per input with b[m] = h[m]·g1 and
-    K[m] = b[m] + h[m−1]·(g0 − g1).  The torque's convolution is done by FFT for all
-    cycles at once (a Python loop over the samples was most of a fit's time), a
-    resistance constant over the cycle by a cumulative sum.  It agrees with the
-    recurrence to 10⁻¹¹ rad on a 2.4 s cycle of a 150,000 N·m/rad chain.
+    """θ1 from zero state for each cycle (row) — the FOH recurrence, vectorised.
 
     ``resist`` is per cycle ``(C,)`` or per sample ``(C, L)``."""
     phi, g0, g1 = _foh(p, dt)
-    L = torque.shape[1]
-    H = _theta_rows(phi, L)
-    a, b = H @ (g0 - g1), H @ g1                                    # (L, 2): torque, R
-    K = b.copy()
-    K[1:] += a[:-1]
-    nfft = sf.next_fast_len(2 * L - 1, real=True)
-
-    def conv(u: np.ndarray, k: np.ndarray) -> np.ndarray:
-        return np.asarray(sf.irfft(sf.rfft(u, nfft, axis=1) * sf.rfft(k, nfft), nfft,
-                                   axis=1)[:, :L])
-
-    out = conv(torque, K[:, 0]) - b[None, :, 0] * torque[:, :1]
-    if resist.ndim == 2:
-        return out + conv(resist, K[:, 1]) - b[None, :, 1] * resist[:, :1]
-    return out + resist[:, None] * (np.cumsum(K[:, 1]) - b[:, 1])[None, :]
+    C, L = torque.shape
+    R = resist if resist.ndim == 2 else np.broadcast_to(resist[:, None], (C, L))
+    U = np.stack([torque, R], axis=2)                                          # (C, L, 2)
+    Un = np.concatenate([U[:, 1:], U[:, -1:]], axis=1)
+    D = U @ (g0 - g1).T + Un @ g1.T                                            # (C, L, n)
+    X = np.zeros((C, phi.shape[0]))
+    out = np.empty((C, L))
+    phit = phi.T
+    for k in range(L):
+        out[:, k] = X[:, 0]
+        X = X @ phit + D[:, k]
+    return out
 
 
 def _remove_ic(r: np.ndarray, B: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -280,12 +262,8 @@ def _remove_ic(r: np.ndarray, B: np.ndarray, mask: np.ndarray) -> np.ndarray:
     W = mask.astype(float)
     scale = np.abs(B).max(axis=0)
     Bn = B / np.where(scale > 0, scale, 1.0)
-    m = B.shape[1]
-    # Σ_k W[c,k]·Bn[k,i]·Bn[k,j] and Σ_k W[c,k]·r[c,k]·Bn[k,i] as matrix products (a
-    # three-operand einsum summed them one sample at a time).
-    G = (W @ (Bn[:, :, None] * Bn[:, None, :]).reshape(len(Bn), m * m)).reshape(-1, m, m) \
-        + 1e-12 * np.eye(m)
-    h = (W * r) @ Bn
+    G = np.einsum("ck,ki,kj->cij", W, Bn, Bn) + 1e-12 * np.eye(B.shape[1])
+    h = np.einsum("ck,ck,ki->ci", W, r, Bn)
     a = np.linalg.solve(G, h[..., None])[..., 0]
     return np.where(mask, r - a @ Bn.T, 0.0)
 
