@@ -602,11 +602,16 @@ def _faster(b: dd.CycleBatch, k: float) -> dd.CycleBatch:
                                speed=None if b.speed is None else b.speed * k)
 
 
-def _apart(s1: Spec, s2: Spec, b: dd.CycleBatch) -> float:
-    """How far apart (rms, deg) two models put the residual on batch ``b``."""
+def _difference(s1: Spec, s2: Spec, b: dd.CycleBatch) -> np.ndarray:
+    """The two models' residuals' difference per cycle on batch ``b`` (rad)."""
     sim_a, bases = simulate_angle(s1, b)
     sim_b, _ = simulate_angle(s2, b)
-    return rms_deg(_remove_ic(np.where(b.mask, sim_a - sim_b, 0.0), bases, b.mask), b)
+    return _remove_ic(np.where(b.mask, sim_a - sim_b, 0.0), bases, b.mask)
+
+
+def _apart(s1: Spec, s2: Spec, b: dd.CycleBatch) -> float:
+    """How far apart (rms, deg) two models put the residual on batch ``b``."""
+    return rms_deg(_difference(s1, s2, b), b)
 
 
 def _separate_lag(final: Fit, alt: Fit, b: dd.CycleBatch, noise: float
@@ -780,8 +785,7 @@ def _split_resistance(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleB
 
 
 #: The cadences a separating resistance experiment may ask for, as factors of the
-#: baseline's steady cadence, and the candidate pairs in order of how far the rider
-#: is asked to go from it (the largest factor either way).
+#: baseline's steady cadence (a pair is as far as its largest factor either way).
 CADENCE_FACTORS = (0.6, 0.7, 0.8, 1.0, 1.25, 1.4, 1.6)
 STEADY_BAND = 0.03        # a baseline cycle within ±3 % of the median cadence is steady
 
@@ -800,14 +804,9 @@ def _steady(b: dd.CycleBatch) -> dd.CycleBatch:
 def _differences(best: Spec, other: Spec, b: dd.CycleBatch) -> tuple[np.ndarray, np.ndarray]:
     """The two models' residual difference on ``b`` (deg, valid samples) and how it
     moves per N·m more of the other's T_Eff (the level any recording refits)."""
-    sim_a, bases = simulate_angle(best, b)
-
-    def vec(s: Spec) -> np.ndarray:
-        sim_b, _ = simulate_angle(s, b)
-        return _remove_ic(np.where(b.mask, sim_a - sim_b, 0.0), bases, b.mask)[b.mask] * DEG
-
-    d0 = vec(other)
-    return d0, vec(other.with_values({"T0": other.value("T0") + 1.0})) - d0
+    d0 = _difference(best, other, b)[b.mask] * DEG
+    d1 = _difference(best, other.with_values({"T0": other.value("T0") + 1.0}), b)
+    return d0, d1[b.mask] * DEG - d0
 
 
 def _separate_resistance(best: Fit, other: Fit, b: dd.CycleBatch, noise: float
@@ -836,10 +835,8 @@ def _separate_resistance(best: Fit, other: Fit, b: dd.CycleBatch, noise: float
         shift = -float(u @ d) / float(u @ u) if float(u @ u) > 0 else 0.0
         return float(np.sqrt(np.mean((d + shift * u) ** 2)))
 
-    pairs = sorted(((lo, hi) for lo in CADENCE_FACTORS for hi in CADENCE_FACTORS
-                    if lo < hi and lo <= 1.0 <= hi),
-                   key=lambda p: max(p[1], 1.0 / p[0]))
-    scored = [(max(hi, 1.0 / lo), apart(lo, hi), lo, hi) for lo, hi in pairs]
+    scored = [(max(hi, 1.0 / lo), apart(lo, hi), lo, hi) for lo in CADENCE_FACTORS
+              for hi in CADENCE_FACTORS if lo < hi and lo <= 1.0 <= hi]
     ok = [x for x in scored if x[1] >= DETECTABLE * noise]
     far = min(x[0] for x in ok) if ok else max(x[0] for x in scored)
     _, rms, k_lo, k_hi = max((x for x in (ok or scored) if x[0] == far),
