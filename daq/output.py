@@ -63,7 +63,7 @@ class Output:
         """One JSON object now (a status, a command); ``publish`` is what goes on Zenoh
         if it differs from what is recorded."""
         if stream.channel is not None and self.recording:
-            self._record(Event(stream.channel, time.time_ns(), obj))
+            self._record(Event(stream.channel, self.clock.now_ns(), obj))
         if self.pub is not None and stream.suffix is not None:
             self.pub.put_json(stream.suffix, obj if publish is None else publish)
 
@@ -72,7 +72,7 @@ class Output:
         log.info("event %s %s", kind, info)
         obj = {"event": kind, **info, "t": time.time()}
         if self.recording:
-            self._record(Event(S.EVENTS.ch, time.time_ns(), obj))
+            self._record(Event(S.EVENTS.ch, self.clock.now_ns(), obj))
         if self.pub is not None:
             self.pub.put_json(S.STATUS.topic, {"event": obj})
 

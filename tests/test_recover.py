@@ -156,3 +156,21 @@ def test_a_file_killed_before_its_first_chunk_keeps_its_metadata(session_25s: Pa
         reader = make_reader(fh)
         assert [m.name for m in reader.iter_metadata()] == ["ergorig"]
         assert {a.name for a in reader.iter_attachments()} >= {"ergorig.dbc"}
+
+
+def test_a_status_sits_beside_the_samples_it_was_published_with(session_25s: Path):
+    """This session ran faster than real time, and its statuses were once stamped with
+    the wall clock: seconds behind the samples.  A status at wall time 0.9 s sat in a
+    chunk whose samples were at 9 s, and that chunk's time span held a third of the
+    session.  A status is now stamped on the data's clock.  Its ``samples`` count says
+    where: the newest sample was the one before it."""
+    with open(session_25s, "rb") as fh:
+        msgs = [(c.topic, m.log_time, m.data) for _s, c, m in
+                make_reader(fh).iter_messages(topics=["/crank/sample", "/status"])]
+    samples = sorted(lt for topic, lt, _ in msgs if topic == "/crank/sample")
+    statuses = [(lt, json.loads(d)) for topic, lt, d in msgs if topic == "/status"]
+    assert statuses
+    for lt, st in statuses:
+        if st["samples"]:
+            newest = samples[min(st["samples"], len(samples)) - 1]
+            assert abs(lt - newest) < 1e9, ((lt - samples[0]) / 1e9, st["samples"])
