@@ -1,9 +1,11 @@
 """Process pools for the science, started by the CLI (``pipeline`` starts none).
 
 :func:`fit_in_processes` fits one discovery step's candidate models across
-the machine's cores.  The workers are forked after the cycle batch is set, so
-the batch is shared with them, not pickled per task; where ``fork`` is not
-available the fits run one after another.
+the machine's cores, and runs discovery's other independent work there (its
+``each``: the refits of a recording's halves and blocks, the damping range's
+two walks).  The workers are forked after the cycle batch (or the tasks) is
+set, so it is shared with them, not pickled per task; where ``fork`` is not
+available the work runs one after another.
 
 Each fit runs with BLAS on one thread (:func:`one_blas_thread`).  Its linear
 algebra is a tall, narrow Jacobian (samples × a few parameters), where
@@ -19,11 +21,12 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import AbstractContextManager, contextmanager, nullcontext
 from functools import partial
 from multiprocessing.context import BaseContext
+from typing import Any, TypeVar
 
 from threadpoolctl import threadpool_limits
 
@@ -32,6 +35,8 @@ from pipeline.discovery.engine import Fit, FitMany, fit, fit_serially, judged_fi
 from pipeline.discovery.models import Spec
 
 _SHARED: dd.CycleBatch | None = None
+_TASKS: list[Callable[[], Any]] | None = None
+_T = TypeVar("_T")
 
 
 @contextmanager
@@ -59,6 +64,11 @@ def _fit_shared(spec: Spec, judge: bool = True) -> Fit:
     return judged_fit(spec, _SHARED) if judge else fit(spec, _SHARED)
 
 
+def _run_shared(i: int) -> Any:
+    assert _TASKS is not None
+    return _TASKS[i]()
+
+
 def one_blas_thread() -> AbstractContextManager[object]:
     """BLAS limited to one thread in this process (and in workers forked inside)."""
     return threadpool_limits(limits=1, user_api="blas")
@@ -67,17 +77,39 @@ def one_blas_thread() -> AbstractContextManager[object]:
 def fit_in_processes(workers: int | None = None, one_thread: bool = True) -> FitMany:
     """``one_thread=False`` leaves BLAS at its default threads (for
     ``benchmarks.blas_threads``, which measures what the limit saves)."""
-    n = workers if workers is not None else (os.cpu_count() or 1)
+    return _InProcesses(workers if workers is not None else (os.cpu_count() or 1), one_thread)
 
-    def fit_all(specs: list[Spec], b: dd.CycleBatch, judge: bool = True) -> list[Fit]:
+
+class _InProcesses:
+    def __init__(self, workers: int, one_thread: bool):
+        self.n = workers
+        self.one_thread = one_thread
+
+    def _parallel(self, tasks: int) -> bool:
+        return self.n > 1 and tasks > 1 and "fork" in mp.get_all_start_methods()
+
+    def __call__(self, specs: list[Spec], b: dd.CycleBatch, judge: bool = True) -> list[Fit]:
         global _SHARED
-        with one_blas_thread() if one_thread else nullcontext():
-            if n <= 1 or len(specs) <= 1 or "fork" not in mp.get_all_start_methods():
+        with one_blas_thread() if self.one_thread else nullcontext():
+            if not self._parallel(len(specs)):
                 return fit_serially(specs, b, judge)
             _SHARED = b
             try:
-                with process_pool(min(n, len(specs)), mp.get_context("fork")) as pool:
+                with process_pool(min(self.n, len(specs)), mp.get_context("fork")) as pool:
                     return list(pool.map(partial(_fit_shared, judge=judge), specs))
             finally:
                 _SHARED = None
-    return fit_all
+
+    def each(self, tasks: list[Callable[[], _T]]) -> list[_T]:
+        """Each task's result, in order: the tasks (closures over the batch) are
+        inherited by the forked workers, and only their results are pickled."""
+        global _TASKS
+        with one_blas_thread() if self.one_thread else nullcontext():
+            if not self._parallel(len(tasks)):
+                return [t() for t in tasks]
+            _TASKS = list(tasks)
+            try:
+                with process_pool(min(self.n, len(tasks)), mp.get_context("fork")) as pool:
+                    return list(pool.map(_run_shared, range(len(tasks))))
+            finally:
+                _TASKS = None

@@ -18,11 +18,12 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 from scipy.optimize import least_squares, minimize, minimize_scalar
@@ -451,16 +452,31 @@ def _signed_rank_z(d: np.ndarray) -> float:
     return (w - n * (n + 1) / 4) / math.sqrt(n * (n + 1) * (2 * n + 1) / 24)
 
 
-#: Fits candidate models on one batch, each as :func:`judged_fit`: the caller may fit
-#: them in parallel (``ergorig.parallel.fit_in_processes``); by default one after
-#: another.
+_T = TypeVar("_T")
+
+
+#: Fits candidate models on one batch, each as :func:`judged_fit`, and runs other
+#: independent pieces of work (:meth:`each`): the caller may run them in parallel
+#: (``ergorig.parallel.fit_in_processes``); by default one after another.  Either way
+#: each result is the same to the last bit: the work is the same, only where it runs
+#: differs.
 class FitMany(Protocol):
     def __call__(self, specs: list[Spec], b: dd.CycleBatch, judge: bool = True
                  ) -> list[Fit]: ...
 
+    def each(self, tasks: list[Callable[[], _T]]) -> list[_T]: ...
 
-def fit_serially(specs: list[Spec], b: dd.CycleBatch, judge: bool = True) -> list[Fit]:
-    return [judged_fit(s, b) if judge else fit(s, b) for s in specs]
+
+class _Serially:
+    def __call__(self, specs: list[Spec], b: dd.CycleBatch, judge: bool = True
+                 ) -> list[Fit]:
+        return [judged_fit(s, b) if judge else fit(s, b) for s in specs]
+
+    def each(self, tasks: list[Callable[[], _T]]) -> list[_T]:
+        return [t() for t in tasks]
+
+
+fit_serially: FitMany = _Serially()
 
 
 def _prune(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch, fit_all: FitMany,
@@ -1013,7 +1029,8 @@ ZETA_WALK = (0.0, 0.01, 0.03, 0.06, 0.1, 0.15, 0.2, 0.3, 0.45, 0.7)
 LAG_STEP = {"delay_s": 4.0, "cutoff_hz": 0.6}
 
 
-def damping_range(f: Fit, b: dd.CycleBatch) -> dict[str, Any] | None:
+def damping_range(f: Fit, b: dd.CycleBatch, run: FitMany = fit_serially
+                  ) -> dict[str, Any] | None:
     """The damping ratios this recording cannot tell from the fitted one, on the
     bias-compensated cost that chose it (:func:`debias_damping`), with a torque
     channel's lag chosen again at each: the ζ of :data:`ZETA_WALK` whose per-cycle
@@ -1021,7 +1038,8 @@ def damping_range(f: Fit, b: dd.CycleBatch) -> dict[str, Any] | None:
     :data:`MIN_Z`, walked outward from the fit until one is.  Below the chain's mode
     a lower damping with a longer lag shapes the response nearly as a higher one
     with a shorter lag does, and with torque noise the cost is flat along that
-    trade.  ``None`` without a compliance or without torque noise."""
+    trade.  ``None`` without a compliance or without torque noise.  The walks down and
+    up are independent (``run.each``)."""
     if "drivetrain_compliance" not in f.spec.effects or b.sigma_torque <= 0:
         return None
     lag = next((n for n in ("delay_s", "cutoff_hz") if n in f.spec.values), None)
@@ -1055,17 +1073,23 @@ def damping_range(f: Fit, b: dd.CycleBatch) -> dict[str, Any] | None:
         return (seen[x] if x in seen else per_cycle(sp.with_values({lag: of_x[lag](x)}),
                                                     share)), x
 
-    inside: list[tuple[float, float | None]] = [(z0, f.spec.value(lag) if lag else None)]
-    for walk in (sorted((z for z in ZETA_WALK if z < z0), reverse=True),
-                 sorted(z for z in ZETA_WALK if z > z0)):
+    def walk(zs: list[float]) -> list[tuple[float, float | None]]:
         x = to_x[lag](f.spec.value(lag)) if lag is not None else None
-        for z in walk:
+        out: list[tuple[float, float | None]] = []
+        for z in zs:
             c, x = at(z, x)
             d = c - best
             se = float(d.std(ddof=1)) * math.sqrt(len(d))
             if se > 0 and float(d.sum()) / se >= MIN_Z:
                 break
-            inside.append((z, of_x[lag](x) if lag is not None and x is not None else None))
+            out.append((z, of_x[lag](x) if lag is not None and x is not None else None))
+        return out
+
+    walks = (sorted((z for z in ZETA_WALK if z < z0), reverse=True),
+             sorted(z for z in ZETA_WALK if z > z0))
+    inside: list[tuple[float, float | None]] = [(z0, f.spec.value(lag) if lag else None)]
+    for part in run.each([functools.partial(walk, zs) for zs in walks]):
+        inside += part
     zs = [float(z) for z, _ in inside]
     lags = [float(v) for _, v in inside if v is not None]
     return {"range": [min(zs), max(zs)], "beside": lag,
@@ -1422,8 +1446,12 @@ def _refit_part(spec: Spec, part: dd.CycleBatch) -> Fit:
     return fit(spec, part, starts=False)
 
 
-def cadence_scaling(spec: Spec, names: list[str], b: dd.CycleBatch
-                    ) -> dict[str, dict[str, Any]]:
+def _refit_on(spec: Spec, b: dd.CycleBatch, sel: np.ndarray) -> Fit:
+    return _refit_part(spec, _subset(b, sel))
+
+
+def cadence_scaling(spec: Spec, names: list[str], b: dd.CycleBatch,
+                    run: FitMany = fit_serially) -> dict[str, dict[str, Any]]:
     """Each constant in ``names`` refitted on each of :data:`CADENCE_BINS` consecutive
     blocks of the recording (from ``spec``'s values), and its log-log slope against
     the blocks' median cadences, with a standard error widened by the blocks' scatter
@@ -1431,17 +1459,32 @@ def cadence_scaling(spec: Spec, names: list[str], b: dd.CycleBatch
     structure).  Consecutive blocks keep a protocol's plateaus together; cadence
     quartiles would mix the transitions between plateaus into one bin.  Empty when the
     blocks' cadences span less than :data:`MIN_CADENCE_SPAN`."""
-    if not names or b.n < 6 * CADENCE_BINS:
+    blocks = _cadence_blocks(b) if names else None
+    if blocks is None:
         return {}
+    bins, cad = blocks
+    return _slopes(names, run.each([functools.partial(_refit_on, spec, b, s) for s in bins]),
+                   cad)
+
+
+def _cadence_blocks(b: dd.CycleBatch) -> tuple[list[np.ndarray], np.ndarray] | None:
+    """:func:`cadence_scaling`'s blocks (cycle selections) and their median cadences;
+    ``None`` where there are too few cycles or too narrow a span."""
+    if b.n < 6 * CADENCE_BINS:
+        return None
     edges = np.quantile(b.k, np.linspace(0.0, 1.0, CADENCE_BINS + 1))
     idx = np.clip(np.searchsorted(edges, b.k, side="right") - 1, 0, CADENCE_BINS - 1)
     bins = [idx == j for j in range(CADENCE_BINS)]
     if min(int(s.sum()) for s in bins) < 6:
-        return {}
+        return None
     cad = np.array([float(np.median(b.cadence[s])) for s in bins])
     if cad.max() / cad.min() < MIN_CADENCE_SPAN:
-        return {}
-    fits = [_refit_part(spec, _subset(b, s)) for s in bins]
+        return None
+    return bins, cad
+
+
+def _slopes(names: list[str], fits: list[Fit], cad: np.ndarray) -> dict[str, dict[str, Any]]:
+    """Each constant's log-log slope against the blocks' cadences (:func:`cadence_scaling`)."""
     out: dict[str, dict[str, Any]] = {}
     x = np.log(cad)
     for n in names:
@@ -1467,7 +1510,7 @@ def _scaling_z(name: str, slope: float) -> float:
 
 
 def _drifting(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
-              steps: list[dict[str, Any]]
+              steps: list[dict[str, Any]], fit_all: FitMany
               ) -> tuple[Fit, list[dict[str, Any]], list[dict[str, Any]]]:
     """Each accepted effect's constants refitted on the first and on the second half of
     the recording, and on four consecutive blocks against their cadences (from the
@@ -1481,8 +1524,12 @@ def _drifting(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
     if not names or b.n < CHECK_MIN_CYCLES:
         return current, accepted, []
     first = b.k < np.median(b.k)
-    halves = [_refit_part(current.spec, _subset(b, sel)) for sel in (first, ~first)]
-    scaling = cadence_scaling(current.spec, names, b)
+    blocks = _cadence_blocks(b)
+    # The halves' refits and the blocks', all independent of one another.
+    parts = [first, ~first, *(blocks[0] if blocks is not None else [])]
+    fits = fit_all.each([functools.partial(_refit_on, current.spec, b, sel) for sel in parts])
+    halves = fits[:2]
+    scaling = _slopes(names, fits[2:], blocks[1]) if blocks is not None else {}
     out: list[dict[str, Any]] = []
     for a in list(accepted):
         own = [p.name for p in effect_params(a["name"], current.spec.nominal) if p.name in names]
@@ -1815,7 +1862,7 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
         a["fit"] = current
     current, split = _split_resistance(current, accepted, b, _floor(current, b)[0],
                                        fit_all, steps)
-    current, accepted, drifting = _drifting(current, accepted, b, steps)
+    current, accepted, drifting = _drifting(current, accepted, b, steps, fit_all)
     current, accepted, unfollowed = _unfollowed(current, accepted, b, steps)
     if drifting or unfollowed:
         split = [a for a in split if a["instead_of"] in {x["name"] for x in accepted}]
@@ -1844,7 +1891,8 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
     limits = detection_limits(current, b) if explained else []
     effects = [describe_effect(a, b, noise) for a in accepted]
     for eff in effects:
-        zr = damping_range(current, b) if eff["name"] == "drivetrain_compliance" else None
+        zr = damping_range(current, b, fit_all) if eff["name"] == "drivetrain_compliance" \
+            else None
         if zr is not None:
             eff["damping_ratio_range"] = zr["range"]
             if not zr["determined"]:
