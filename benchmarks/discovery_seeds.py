@@ -151,7 +151,9 @@ def run_case(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
             "zeta": _zeta_row(r, sc),
             "explained": r["residual_explained"], "correct": bool(correct),
             "rms_before": r["rms_before_deg"], "rms_after": r["rms_after_deg"],
-            "noise_floor": r["noise_floor_deg"], "discover_s": el, "refused": None,
+            "noise_floor": r["noise_floor_deg"], "white_floor": r["white_noise_floor_deg"],
+            "floor_unreliable": (r["unexplained"] or {}).get("floor_unreliable"),
+            "discover_s": el, "refused": None,
             # The nominal model's mismatch already within the floor by discover's own
             # test: the effect, as drawn, was not in the data to be found.
             "at_floor": r["rms_before_deg"] <= NOISE_RATIO * r["noise_floor_deg"]}

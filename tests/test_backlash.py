@@ -109,7 +109,12 @@ def test_free_play_beside_a_speed_term_is_found_at_its_size(tmp_path):
     """Seed 994: 2.30° of free play beside an aerodynamic term.  The dead zone moves its
     engagement within a sample, so the optimiser saw no gradient and left the play at
     1.0°, a start of its grid (the cost falls all the way to 2.3°).  The play is now
-    scanned on its own after the joint fit."""
+    scanned on its own after the joint fit.
+
+    The fit leaves 0.25°, and adjacent revolutions differ by 0.24°: it was called
+    explained against that floor, though the recording's measurement noise leaves
+    0.009° through the model.  A floor so far above the noise is structure, and
+    nothing is claimed explained against it."""
     from ergorig.discover import record_scenario
     from ergorig.parallel import fit_in_processes
     from pipeline.discovery import discover
@@ -122,3 +127,5 @@ def test_free_play_beside_a_speed_term_is_found_at_its_size(tmp_path):
     assert set(p) == {"speed_dependent_resistance", "drivetrain_backlash"}, r["summary"]
     assert p["drivetrain_backlash"]["backlash_deg"] == pytest.approx(sc.truth["backlash_deg"],
                                                                      rel=0.15)
+    assert not r["residual_explained"]
+    assert "structure, not noise" in r["unexplained"]["floor_unreliable"]

@@ -1340,6 +1340,13 @@ def _prefer_counterparts(current: Fit, accepted: list[dict[str, Any]], b: dd.Cyc
 
 
 FLOOR_MAX_RATIO = 2.0
+#: The adjacent-revolution floor is measurement noise only while the recording's own
+#: white noise (:func:`noise_floor`, through the final model) accounts for it.  When a
+#: model is right the two agree to within a factor of about 3 (docs/discovery.md);
+#: beyond this factor the mismatch changes from one revolution to the next in a way the model does
+#: not follow (free play crossed on the crank's own inertia at each reversal, whose
+#: timing changes with the rider's torque), and nothing is "explained" against it.
+FLOOR_WHITE_RATIO = 4.0
 
 
 def _floor(current: Fit, b: dd.CycleBatch) -> tuple[float, dict[str, Any]]:
@@ -1886,6 +1893,9 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
         # An effect was taken out: the counterparts were fitted beside it, and an
         # alternative would still carry it.
         tried = _counterpart_fits(current, accepted, b, fit_all)
+    white_final = noise_floor(current.spec, b)
+    beyond_noise = white_final > 0 and noise > FLOOR_WHITE_RATIO * white_final
+    explained = explained and not beyond_noise
     loc_before = locate(b, base.mism, base.spec)
     loc_after = locate(b, current.mism, current.spec)
     limits = detection_limits(current, b) if explained else []
@@ -1940,6 +1950,13 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
             f"the held-out mismatch itself ({current.val_rms_deg:.3f}°): some revolutions "
             "differ in kind (a coast, a slip, a disturbance), and nothing is claimed "
             "explained")
+    elif unexplained is not None and beyond_noise:
+        unexplained["floor_unreliable"] = (
+            f"adjacent revolutions differ by {noise:.3f}° rms (/√2), "
+            f"{noise / white_final:.0f}× what the recording's measurement noise leaves "
+            f"through the model ({white_final:.4f}°): the mismatch changes from one "
+            "revolution to the next in a way the model does not follow, which is "
+            "structure, not noise, and nothing is claimed explained")
     return Discovery(source=rec.source, base=base, final=current, noise_floor_deg=noise,
                      steps=steps, effects=effects, residual_explained=explained,
                      unexplained=unexplained, location_before=loc_before,
