@@ -9,6 +9,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import zenoh
 
@@ -156,3 +157,31 @@ def test_a_pool_left_by_an_exception_stops_its_hung_worker(tmp_path: Path):
     for p in workers:
         p.join()
         assert p.exitcode is not None and p.exitcode < 0       # terminated, not finished
+
+
+def test_discoverys_independent_work_runs_in_workers_and_comes_back_in_order():
+    """``each`` of :func:`fit_in_processes`: closures (not picklable) run in forked
+    workers that inherit them, results in the tasks' order, equal to running them
+    here; an exception in one reaches the caller."""
+    import functools
+    import os
+
+    from ergorig.parallel import fit_in_processes
+    from pipeline.discovery.engine import fit_serially
+
+    data = np.random.default_rng(3).normal(size=(6, 1000))
+
+    def work(i: int) -> tuple[int, float]:
+        return os.getpid(), float(np.linalg.norm(data[i]) ** 2)
+
+    tasks = [functools.partial(work, i) for i in range(6)]
+    par, ser = fit_in_processes(2).each(tasks), fit_serially.each(tasks)
+    assert [v for _, v in par] == [v for _, v in ser]          # the same to the last bit
+    assert {pid for pid, _ in par} - {os.getpid()}             # in other processes
+    assert {pid for pid, _ in ser} == {os.getpid()}
+
+    def fails() -> None:
+        raise ValueError("task 1")
+
+    with pytest.raises(ValueError, match="task 1"):
+        fit_in_processes(2).each([tasks[0], fails])
