@@ -28,10 +28,11 @@ from functools import partial
 from multiprocessing.context import BaseContext
 from typing import Any, TypeVar
 
+import numpy as np
 from threadpoolctl import threadpool_limits
 
 from pipeline.discovery import data as dd
-from pipeline.discovery.engine import Fit, FitMany, fit, fit_serially, judged_fit
+from pipeline.discovery.engine import Fit, FitMany, fit_one, fit_serially
 from pipeline.discovery.models import Spec
 
 _SHARED: dd.CycleBatch | None = None
@@ -59,9 +60,9 @@ def process_pool(workers: int, context: BaseContext) -> Iterator[ProcessPoolExec
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _fit_shared(spec: Spec, judge: bool = True) -> Fit:
+def _fit_shared(spec: Spec, judge: bool = True, against: np.ndarray | None = None) -> Fit:
     assert _SHARED is not None
-    return judged_fit(spec, _SHARED) if judge else fit(spec, _SHARED)
+    return fit_one(spec, _SHARED, judge, against)
 
 
 def _run_shared(i: int) -> Any:
@@ -88,15 +89,17 @@ class _InProcesses:
     def _parallel(self, tasks: int) -> bool:
         return self.n > 1 and tasks > 1 and "fork" in mp.get_all_start_methods()
 
-    def __call__(self, specs: list[Spec], b: dd.CycleBatch, judge: bool = True) -> list[Fit]:
+    def __call__(self, specs: list[Spec], b: dd.CycleBatch, judge: bool = True,
+                 against: np.ndarray | None = None) -> list[Fit]:
         global _SHARED
         with one_blas_thread() if self.one_thread else nullcontext():
             if not self._parallel(len(specs)):
-                return fit_serially(specs, b, judge)
+                return fit_serially(specs, b, judge, against)
             _SHARED = b
             try:
                 with process_pool(min(self.n, len(specs)), mp.get_context("fork")) as pool:
-                    return list(pool.map(partial(_fit_shared, judge=judge), specs))
+                    return list(pool.map(partial(_fit_shared, judge=judge, against=against),
+                                         specs))
             finally:
                 _SHARED = None
 

@@ -460,17 +460,27 @@ _T = TypeVar("_T")
 #: (``ergorig.parallel.fit_in_processes``); by default one after another.  Either way
 #: each result is the same to the last bit: the work is the same, only where it runs
 #: differs.
+#: With ``judge`` false and ``against`` a model's held-out errors, a fit is judged only
+#: where it helps against them enough to take part in a choice (:func:`fit_to_try`).
 class FitMany(Protocol):
-    def __call__(self, specs: list[Spec], b: dd.CycleBatch, judge: bool = True
-                 ) -> list[Fit]: ...
+    def __call__(self, specs: list[Spec], b: dd.CycleBatch, judge: bool = True,
+                 against: np.ndarray | None = None) -> list[Fit]: ...
 
     def each(self, tasks: list[Callable[[], _T]]) -> list[_T]: ...
 
 
+def fit_one(spec: Spec, b: dd.CycleBatch, judge: bool = True,
+            against: np.ndarray | None = None) -> Fit:
+    """One fit as :class:`FitMany` makes it."""
+    if judge:
+        return judged_fit(spec, b)
+    return fit(spec, b) if against is None else fit_to_try(spec, b, against)
+
+
 class _Serially:
-    def __call__(self, specs: list[Spec], b: dd.CycleBatch, judge: bool = True
-                 ) -> list[Fit]:
-        return [judged_fit(s, b) if judge else fit(s, b) for s in specs]
+    def __call__(self, specs: list[Spec], b: dd.CycleBatch, judge: bool = True,
+                 against: np.ndarray | None = None) -> list[Fit]:
+        return [fit_one(s, b, judge, against) for s in specs]
 
     def each(self, tasks: list[Callable[[], _T]]) -> list[_T]:
         return [t() for t in tasks]
@@ -1128,6 +1138,14 @@ def judged_fit(spec: Spec, b: dd.CycleBatch) -> Fit:
     return judged(fit(spec, b), b)
 
 
+def fit_to_try(spec: Spec, b: dd.CycleBatch, against: np.ndarray) -> Fit:
+    """:func:`fit`, judged as :func:`_trial` would judge it against a model with
+    held-out errors ``against``: done where the fit is made (a worker, beside the
+    step's other candidates), not after all of them, one after another."""
+    f = fit(spec, b)
+    return judged(f, b) if _paired(against, f.val_mse_per_cycle)[1] >= PAIR_Z else f
+
+
 def _debiased(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
               steps: list[dict[str, Any]]) -> tuple[Fit, list[dict[str, Any]]]:
     """The final model's damping debiased (:func:`debias_damping`, on every cycle); a
@@ -1763,7 +1781,8 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
             first.remove("drivetrain_backlash")
         say(f"testing {', '.join(first)}")
         specs = [current.spec.with_effect(e) for e in first]
-        for e, sp, f in zip(first, specs, fit_all(specs, b, judge=False), strict=True):
+        fits = fit_all(specs, b, judge=False, against=current.val_mse_per_cycle)
+        for e, sp, f in zip(first, specs, fits, strict=True):
             tr = _trial(e, f, current, b)
             if len(sp.effects) > len(current.spec.effects) + 1:
                 tr.update(effect="+".join(sp.effects[len(current.spec.effects):]),
