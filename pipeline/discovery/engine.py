@@ -1359,11 +1359,12 @@ def _prefer_counterparts(current: Fit, accepted: list[dict[str, Any]], b: dd.Cyc
 
 FLOOR_MAX_RATIO = 2.0
 #: The adjacent-revolution floor is measurement noise only while the recording's own
-#: white noise (:func:`noise_floor`, through the final model) accounts for it.  When a
-#: model is right the two agree to within a factor of about 3 (docs/discovery.md);
-#: beyond this factor the mismatch changes from one revolution to the next in a way the model does
-#: not follow (free play crossed on the crank's own inertia at each reversal, whose
-#: timing changes with the rider's torque), and nothing is "explained" against it.
+#: white noise (:func:`noise_floor`, through the final model) accounts for it.  Where
+#: the model reproduces the recording the two agree within a factor of about 2
+#: (docs/discovery.md).  Beyond this factor the mismatch changes from one revolution
+#: to the next in a way the model does not follow (free play crossed on the crank's
+#: own inertia at each reversal, whose timing changes with the rider's torque), and
+#: nothing is "explained" against it.
 FLOOR_WHITE_RATIO = 4.0
 
 
