@@ -3,9 +3,10 @@
 :func:`fit_in_processes` fits one discovery step's candidate models across
 the machine's cores, and runs discovery's other independent work there (its
 ``each``: the refits of a recording's halves and blocks, the damping range's
-two walks).  The workers are forked after the cycle batch (or the tasks) is
-set, so it is shared with them, not pickled per task; where ``fork`` is not
-available the work runs one after another.
+two walks).  A step's fits are tasks like the others.  The workers are
+forked after the tasks (closures over the cycle batch) are set, so the batch
+is shared with them, not pickled per task; where ``fork`` is not available
+the work runs one after another.
 
 Each fit runs with BLAS on one thread (:func:`one_blas_thread`).  Its linear
 algebra is a tall, narrow Jacobian (samples × a few parameters), where
@@ -32,10 +33,9 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from pipeline.discovery import data as dd
-from pipeline.discovery.engine import Fit, FitMany, fit_one, fit_serially
+from pipeline.discovery.engine import Fit, FitMany, fit_one
 from pipeline.discovery.models import Spec
 
-_SHARED: dd.CycleBatch | None = None
 _TASKS: list[Callable[[], Any]] | None = None
 _T = TypeVar("_T")
 
@@ -58,11 +58,6 @@ def process_pool(workers: int, context: BaseContext) -> Iterator[ProcessPoolExec
         raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
-
-
-def _fit_shared(spec: Spec, judge: bool = True, against: np.ndarray | None = None) -> Fit:
-    assert _SHARED is not None
-    return fit_one(spec, _SHARED, judge, against)
 
 
 def _run_shared(i: int) -> Any:
@@ -91,17 +86,7 @@ class _InProcesses:
 
     def __call__(self, specs: list[Spec], b: dd.CycleBatch, judge: bool = True,
                  against: np.ndarray | None = None) -> list[Fit]:
-        global _SHARED
-        with one_blas_thread() if self.one_thread else nullcontext():
-            if not self._parallel(len(specs)):
-                return fit_serially(specs, b, judge, against)
-            _SHARED = b
-            try:
-                with process_pool(min(self.n, len(specs)), mp.get_context("fork")) as pool:
-                    return list(pool.map(partial(_fit_shared, judge=judge, against=against),
-                                         specs))
-            finally:
-                _SHARED = None
+        return self.each([partial(fit_one, s, b, judge, against) for s in specs])
 
     def each(self, tasks: list[Callable[[], _T]]) -> list[_T]:
         """Each task's result, in order: the tasks (closures over the batch) are
