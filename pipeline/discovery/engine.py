@@ -1146,12 +1146,19 @@ def fit_to_try(spec: Spec, b: dd.CycleBatch, against: np.ndarray) -> Fit:
     return judged(f, b) if _paired(against, f.val_mse_per_cycle)[1] >= PAIR_Z else f
 
 
+def _final_debias(current: Fit, b: dd.CycleBatch) -> Fit:
+    """:func:`debias_damping` on every cycle, from the candidate's own debiased choice."""
+    return debias_damping(current, b, start=current.debiased.spec
+                          if current.debiased is not None else None)
+
+
 def _debiased(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
-              steps: list[dict[str, Any]]) -> tuple[Fit, list[dict[str, Any]]]:
-    """The final model's damping debiased (:func:`debias_damping`, on every cycle); a
-    lag that the debiased choice takes to no lag is taken out."""
-    current = debias_damping(current, b, start=current.debiased.spec
-                             if current.debiased is not None else None)
+              steps: list[dict[str, Any]], done: Fit | None = None
+              ) -> tuple[Fit, list[dict[str, Any]]]:
+    """The final model's damping debiased (:func:`_final_debias`; ``done`` when it
+    was already made, beside the counterparts' fits); a lag that the debiased
+    choice takes to no lag is taken out."""
+    current = done if done is not None else _final_debias(current, b)
     for lag in LAGS:
         name, free = no_effect_at(lag, current.spec.nominal)
         if lag in current.spec.effects and "drivetrain_compliance" in current.spec.effects \
@@ -1326,20 +1333,34 @@ def _counterpart_fits(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleB
 def _prefer_counterparts(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
                          fit_all: FitMany, steps: list[dict[str, Any]]
                          ) -> tuple[Fit, list[dict[str, Any]],
-                                    dict[str, tuple[Fit, float, float]]]:
+                                    dict[str, tuple[Fit, float, float]], Fit | None]:
     """Each accepted effect with a confusable counterpart (models.CONFUSABLE) against
     that counterpart in its place: where the counterpart fits the held-out cycles
     significantly better (paired z ≥ MIN_Z) and is plausible, it replaces the effect
     (the search may have met only one of the two, or met the other before an effect
     that tells them apart was in the model).  Also returns, per kept effect, its
-    counterpart's fit and paired z (for :func:`_alternatives`)."""
+    counterpart's fit and paired z (for :func:`_alternatives`), and the model's
+    final debiasing (:func:`_final_debias`) when no effect was swapped.
+
+    The counterparts' fits against the model as it came and that debiasing are
+    independent of each other, so they are made together (``fit_all.each``); after a
+    swap, the rest are fitted against the model as it then is."""
+    start = current
+    pairs = [(a["name"], other) for a in accepted
+             if (other := _counterpart(a["name"])) is not None
+             and other not in start.spec.effects]
+    done = fit_all.each([*(functools.partial(fit_one, start.spec.swap(e, o), b)
+                           for e, o in pairs),
+                         functools.partial(_final_debias, start, b)])
+    ahead = dict(zip(pairs, done, strict=False))
     tried: dict[str, tuple[Fit, float, float]] = {}
     for a in list(accepted):
         e = a["name"]
         other = _counterpart(e)
         if other is None or other in current.spec.effects:
             continue
-        alt = fit_all([current.spec.swap(e, other)], b)[0]
+        alt = ahead[(e, other)] if current is start else \
+            fit_all([current.spec.swap(e, other)], b)[0]
         gain, z = _paired(current.val_mse_per_cycle, alt.val_mse_per_cycle)
         ok, _why = _plausible(other, alt, b)
         if z >= MIN_Z and gain >= SWAP_GAIN and ok:
@@ -1354,7 +1375,7 @@ def _prefer_counterparts(current: Fit, accepted: list[dict[str, Any]], b: dd.Cyc
         tried = _counterpart_fits(current, accepted, b, fit_all)
     for a in accepted:
         a["fit"] = current
-    return current, accepted, tried
+    return current, accepted, tried, done[-1] if current is start else None
 
 
 FLOOR_MAX_RATIO = 2.0
@@ -1870,7 +1891,8 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
                              "before_rms_deg": step["before_rms_deg"]})
     current, accepted = _prune(current, accepted, b, fit_all, steps)
     n_steps = len(steps)
-    current, accepted, tried = _prefer_counterparts(current, accepted, b, fit_all, steps)
+    current, accepted, tried, final = _prefer_counterparts(current, accepted, b, fit_all,
+                                                           steps)
     if any("swapped" in st for st in steps[n_steps:]):
         # An effect accepted to stand in for the difference between the swapped-out
         # effect and its counterpart (an inertia error beside a delay that was a
@@ -1878,11 +1900,11 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
         kept = len(accepted)
         current, accepted = _prune(current, accepted, b, fit_all, steps)
         if len(accepted) < kept:
-            current, accepted, tried = _prefer_counterparts(current, accepted, b, fit_all,
-                                                            steps)
+            current, accepted, tried, final = _prefer_counterparts(current, accepted, b,
+                                                                   fit_all, steps)
     # After the swaps, which weigh least-squares fits against each other.
     kept = len(accepted)
-    current, accepted = _debiased(current, accepted, b, steps)
+    current, accepted = _debiased(current, accepted, b, steps, final)
     if len(accepted) < kept:
         tried = _counterpart_fits(current, accepted, b, fit_all)
     for a in accepted:        # parameters as in the final model
