@@ -9,8 +9,10 @@ plateau and condition.
 
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass, replace
+from typing import TypeVar
 
 import numpy as np
 from scipy.ndimage import uniform_filter1d
@@ -181,11 +183,40 @@ def wiener_smoothed(b: CycleBatch) -> CycleBatch:
                    noise_gain=H)
 
 
+_K = TypeVar("_K")
+_V = TypeVar("_V")
+
+
+def keep(cache: dict[_K, _V], key: _K, value: _V, most: int) -> _V:
+    """``value``, stored under ``key`` in a small cache of at most ``most`` entries,
+    the oldest taken out (tolerating another thread's doing the same)."""
+    while len(cache) >= most:
+        try:
+            del cache[next(iter(cache))]
+        except (KeyError, StopIteration, RuntimeError):
+            break
+    cache[key] = value
+    return value
+
+
+_DRAWS: dict[tuple[bytes, float, int, int], np.ndarray] = {}
+_DRAWS_KEPT = 8
+
+
 def filtered_white(H: np.ndarray, sigma: float, n: int, seed: int) -> np.ndarray:
     """White noise of standard deviation ``sigma`` and length ``n`` through the gain
-    ``H`` (per ``rfft`` bin): what a smoother of that gain leaves of the noise."""
+    ``H`` (per ``rfft`` bin): what a smoother of that gain leaves of the noise.
+    Read-only: the last few draws are kept, as every evaluation of a debiased cost
+    draws the same two (engine.debias_damping)."""
+    key = (hashlib.blake2b(np.ascontiguousarray(H).tobytes(), digest_size=16).digest(),
+           float(sigma), int(n), int(seed))
+    hit = _DRAWS.get(key)
+    if hit is not None:
+        return hit
     w = np.random.default_rng(seed).normal(0.0, sigma, n)
-    return np.fft.irfft(H * np.fft.rfft(w), n)
+    out = np.fft.irfft(H * np.fft.rfft(w), n)
+    out.flags.writeable = False
+    return keep(_DRAWS, key, out, _DRAWS_KEPT)
 
 
 def smooth_speed(t: np.ndarray, theta: np.ndarray, mask: np.ndarray, omega: np.ndarray,

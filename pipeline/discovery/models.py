@@ -10,14 +10,16 @@ what is left: the mismatch in crank angle, rad.
 
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
 from pipeline import backlash as bl
 from pipeline import freewheel as fw
-from pipeline.discovery.data import CycleBatch, filtered_white
+from pipeline.discovery.data import CycleBatch, filtered_white, keep
 from pipeline.models import DriveParams, _foh, damping_for_ratio, damping_ratio, reduced_inertia
 
 EFFECTS = ("drivetrain_compliance", "freewheel_decoupling", "speed_dependent_resistance",
@@ -226,8 +228,11 @@ class Spec:
 
 # --------------------------------------------------------------- simulation
 
+@lru_cache(maxsize=64)
 def _ic_bases_lti(p: DriveParams, dt: float, L: int) -> np.ndarray:
-    """θ1 responses to each unit initial state, ``(L, n)``."""
+    """θ1 responses to each unit initial state, ``(L, n)``: read-only, as it is
+    cached (a fit's steps in a parameter other than the drive's, and the noise's
+    responses beside its mismatch, share the drive and so these)."""
     phi, _, _ = _foh(p, dt)
     n = phi.shape[0]
     X = np.eye(n)
@@ -235,34 +240,80 @@ def _ic_bases_lti(p: DriveParams, dt: float, L: int) -> np.ndarray:
     for k in range(L):
         out[k] = X[0]
         X = phi @ X
+    out.flags.writeable = False
     return out
 
 
 def _forced_lti(p: DriveParams, dt: float, torque: np.ndarray, resist: np.ndarray) -> np.ndarray:
     """θ1 from zero state for each cycle (row) — the FOH recurrence, vectorised.
 
-    ``resist`` is per cycle ``(C,)`` or per sample ``(C, L)``."""
+    ``resist`` is per cycle ``(C,)`` or per sample ``(C, L)``.  The loop runs over
+    time with each step's inputs and outputs contiguous (time-major), into two
+    state buffers in turn: the arithmetic of the cycle-major loop, at about three
+    quarters of its cost (docs/performance.md)."""
     phi, g0, g1 = _foh(p, dt)
     C, L = torque.shape
     R = resist if resist.ndim == 2 else np.broadcast_to(resist[:, None], (C, L))
-    U = np.stack([torque, R], axis=2)                                          # (C, L, 2)
-    Un = np.concatenate([U[:, 1:], U[:, -1:]], axis=1)
-    D = U @ (g0 - g1).T + Un @ g1.T                                            # (C, L, n)
+    U = np.stack([torque.T, R.T], axis=2)                                      # (L, C, 2)
+    Un = np.concatenate([U[1:], U[-1:]], axis=0)
+    D = U @ (g0 - g1).T + Un @ g1.T                                            # (L, C, n)
     X = np.zeros((C, phi.shape[0]))
-    out = np.empty((C, L))
-    phit = phi.T
+    Y = np.empty_like(X)
+    out = np.empty((L, C))
+    phit = np.ascontiguousarray(phi.T)
     for k in range(L):
-        out[:, k] = X[:, 0]
-        X = X @ phit + D[:, k]
-    return out
+        out[k] = X[:, 0]
+        np.matmul(X, phit, out=Y)
+        Y += D[k]
+        X, Y = Y, X
+    return np.ascontiguousarray(out.T)
+
+
+#: The last few (bases, mask) pairs' normalised bases and Gram matrices
+#: (:func:`_remove_ic`), for bases that are cached themselves (read-only).
+_GRAMS: dict[tuple[int, bytes], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+_GRAMS_KEPT = 16
+
+
+def _gram(B: np.ndarray, W: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``B`` normalised by column and its per-cycle weighted Gram matrices, kept for
+    read-only (cached) bases: the same bases meet the same mask in every step of a
+    fit in a parameter other than the drive's."""
+    key = (id(B), hashlib.blake2b(mask.tobytes(), digest_size=16).digest()) \
+        if not B.flags.writeable else None
+    hit = _GRAMS.get(key) if key is not None else None
+    if hit is not None and hit[0] is B:
+        return hit[1], hit[2]
+    scale = np.abs(B).max(axis=0)
+    Bn = B / np.where(scale > 0, scale, 1.0)
+    G = np.einsum("ck,ki,kj->cij", W, Bn, Bn) + 1e-12 * np.eye(B.shape[1])
+    if key is not None:
+        keep(_GRAMS, key, (B, Bn, G), _GRAMS_KEPT)    # B held: its id is not reused
+    return Bn, G
+
+
+_UNFILTERED: dict[tuple[int, float], tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _unfiltered_bases(B: np.ndarray, a: float) -> np.ndarray:
+    """:func:`_unfiltered` on the bases' columns; for cached (read-only) bases, kept
+    and read-only too, so that their Gram matrices are kept (:func:`_gram`): a
+    low-pass's mismatch and its noise's responses share them."""
+    if B.flags.writeable:
+        return _unfiltered(B.T, a).T
+    key = (id(B), a)
+    hit = _UNFILTERED.get(key)
+    if hit is not None and hit[0] is B:
+        return hit[1]
+    out = _unfiltered(B.T, a).T
+    out.flags.writeable = False
+    return keep(_UNFILTERED, key, (B, out), _GRAMS_KEPT)[1]
 
 
 def _remove_ic(r: np.ndarray, B: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Per-cycle least-squares removal of the initial-condition responses ``B``."""
     W = mask.astype(float)
-    scale = np.abs(B).max(axis=0)
-    Bn = B / np.where(scale > 0, scale, 1.0)
-    G = np.einsum("ck,ki,kj->cij", W, Bn, Bn) + 1e-12 * np.eye(B.shape[1])
+    Bn, G = _gram(B, W, mask)
     h = np.einsum("ck,ck,ki->ci", W, r, Bn)
     a = np.linalg.solve(G, h[..., None])[..., 0]
     return np.where(mask, r - a @ Bn.T, 0.0)
@@ -352,14 +403,16 @@ def noise_response(spec: Spec, b: CycleBatch, seed: int = 0, angle: bool = True)
     else:
         nT = rng.normal(0.0, b.sigma_torque, b.t.shape)
     nT = np.where(b.mask, nT, 0.0)
-    nth = np.where(b.mask, rng.normal(0.0, b.sigma_theta if angle else 0.0, b.t.shape), 0.0)
+    # Without the angle's noise, no draw (the last from ``rng``): zeros, exactly as drawn.
+    nth = np.where(b.mask, rng.normal(0.0, b.sigma_theta, b.t.shape), 0.0) if angle else \
+        np.zeros(b.t.shape)
     L = b.t.shape[1]
     forced, B = _forced_lti(p, b.dt, nT, np.zeros(b.n)), _ic_bases_lti(p, b.dt, L)
     if "sensor_lowpass" in spec.effects:
         # The model undoes the channel's low-pass on its angle (mismatch), and so
         # amplifies the torque noise's response above the cut-off.
         a = _lowpass_a(spec.value("cutoff_hz"), b.dt)
-        forced, B = _unfiltered(forced, a), _unfiltered(B.T, a).T
+        forced, B = _unfiltered(forced, a), _unfiltered_bases(B, a)
     return _remove_ic(np.where(b.mask, nth - forced, 0.0), B, b.mask)
 
 
@@ -369,7 +422,7 @@ def mismatch(spec: Spec, b: CycleBatch) -> np.ndarray:
     sim, B = simulate_angle(spec, b)
     if "sensor_lowpass" in spec.effects:
         a = _lowpass_a(spec.value("cutoff_hz"), b.dt)
-        sim, B = _unfiltered(sim, a), _unfiltered(B.T, a).T
+        sim, B = _unfiltered(sim, a), _unfiltered_bases(B, a)
     return _remove_ic(np.where(b.mask, b.theta - sim, 0.0), B, b.mask)
 
 
