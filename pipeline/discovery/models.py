@@ -249,8 +249,8 @@ def _forced_lti(p: DriveParams, dt: float, torque: np.ndarray, resist: np.ndarra
 
     ``resist`` is per cycle ``(C,)`` or per sample ``(C, L)``.  The loop runs over
     time with each step's inputs and outputs contiguous (time-major), into two
-    state buffers in turn: the arithmetic of the cycle-major loop, at about three
-    quarters of its cost (docs/performance.md)."""
+    state buffers in turn: the arithmetic of the cycle-major loop, for less
+    (docs/performance.md has the figures)."""
     phi, g0, g1 = _foh(p, dt)
     C, L = torque.shape
     R = resist if resist.ndim == 2 else np.broadcast_to(resist[:, None], (C, L))
