@@ -33,9 +33,10 @@ import numpy as np
 from contract import streams as S
 from daq import codec as C
 from daq.assembler import SampleAssembler
+from daq.clock import LogClock
 from daq.config import DaqConfig
 from daq.controlpart import BrakeLimits, ControlPart, LoadControl, Sender, ServoControl
-from daq.decode import FrameCounts, FrameDecoder, LogClock
+from daq.decode import FrameCounts, FrameDecoder
 from daq.derive import CrankBatch, CrankDerive, LoadDerive, TEffCalibration
 from daq.health import HeartbeatWatch
 from daq.livepath import LivePath

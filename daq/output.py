@@ -21,9 +21,10 @@ import numpy as np
 
 from contract import streams as S
 from contract.streams import Stream
-from daq.decode import LogClock
+from daq.clock import LogClock
 from daq.publisher import Publisher
-from daq.recorder import Columns, Event, Frames, Recorder
+from daq.recorder import Recorder
+from daq.records import Columns, Event, Frames
 
 log = logging.getLogger(__name__)
 

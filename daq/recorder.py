@@ -38,7 +38,6 @@ import queue
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -50,41 +49,12 @@ from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from contract import streams as S
 from contract.errors import RecordingError
 from contract.streams import CDR_LAYOUTS
+from daq.records import Columns, Event, Frames
 
 log = logging.getLogger(__name__)
 
 _SDK_LOGGER = "foxglove.log_sink_set"    # where foxglove-sdk reports a failed write
 _COMPRESSION = {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "none": None}
-
-
-@dataclass
-class Columns:
-    """One channel's batch: equal-length arrays, one MCAP message per row."""
-
-    channel: str
-    log_time_ns: np.ndarray
-    fields: dict[str, Any]
-
-
-@dataclass
-class Frames:
-    """One slice's raw frames, as arrays (``data``: N × 8 bytes, zero-padded past
-    each frame's ``dlc``)."""
-
-    timestamp: np.ndarray
-    ids: np.ndarray
-    extended: np.ndarray
-    dlc: np.ndarray
-    data: np.ndarray
-    error: np.ndarray
-    log_time_ns: np.ndarray
-
-
-@dataclass
-class Event:
-    channel: str
-    log_time_ns: int
-    obj: dict[str, Any]
 
 
 class Recorder:
@@ -228,7 +198,7 @@ class Recorder:
                 b = min(a + _BLOCK, n)
                 block = item.fields if (a, b) == (0, n) else {
                     k: v[a:b] if np.ndim(v) else v for k, v in item.fields.items()}
-                msgs = _rows(block, b - a) if lay is None else lay.pack(block, b - a)
+                msgs = json_rows(block, b - a) if lay is None else lay.pack(block, b - a)
                 for msg, lt in zip(msgs, times[a:b], strict=True):
                     log_(msg, lt)
                 if b < n:
@@ -271,7 +241,7 @@ _STOP = object()
 _BLOCK = 256    # rows written between two hand-overs of the GIL
 
 
-def _rows(fields: dict[str, Any], n: int) -> list[bytes]:
+def json_rows(fields: dict[str, Any], n: int) -> list[bytes]:
     """One JSON object per row of equal-length columns.
 
     Numeric columns (the per-sample signals) are serialised in one orjson call

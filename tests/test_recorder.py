@@ -13,7 +13,8 @@ from mcap.reader import make_reader
 from contract import cdr
 from contract import streams as S
 from daq.decode import payload_matrix as _payload_matrix
-from daq.recorder import Columns, Recorder, _rows
+from daq.recorder import Recorder, json_rows
+from daq.records import Columns
 
 floats = st.floats(allow_nan=True, allow_infinity=False, width=64)
 
@@ -30,11 +31,11 @@ def test_rows_are_the_per_row_json(n, data):
     }
     lists = {k: v.tolist() for k, v in fields.items()}
     want = [orjson.dumps({k: c[i] for k, c in lists.items()}) for i in range(n)]
-    assert _rows(fields, n) == want
+    assert json_rows(fields, n) == want
 
 
 def test_non_numeric_columns_fall_back_row_by_row():
-    rows = _rows({"xy": np.array([[1, 2], [3, 4]]), "name": np.array(["a", "b"])}, 2)
+    rows = json_rows({"xy": np.array([[1, 2], [3, 4]]), "name": np.array(["a", "b"])}, 2)
     assert [json.loads(r) for r in rows] == [{"xy": [1, 2], "name": "a"},
                                              {"xy": [3, 4], "name": "b"}]
 
