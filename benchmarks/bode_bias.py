@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from contract import paper
+from contract.config import deep_merge
 from ergorig import reproduce
 from ergorig.virtual_rig import PAPER_LAB, load_sim_config, record_simulation
 from pipeline.analyze import analyze
@@ -34,7 +35,7 @@ TRUTH = {"road": {"I_Eff": paper.I_EFF_ROAD, "K_Eff": paper.K_EFF_CHAIN, "C_Eff"
 def one(job: tuple[str, int]) -> dict[str, Any]:
     preset, seed = job
     plan = reproduce.sweep_plan(preset)
-    sim_d = reproduce._merge(reproduce.rig_dict(preset, seed, None, None,
+    sim_d = deep_merge(reproduce.rig_dict(preset, seed, None, None,
                                                 reproduce.lab_profile(PAPER_LAB)),
                              {"brake": {"T_Eff": paper.T_EFF_60RPM}, "rider": {"plan": plan}})
     sim = load_sim_config(None, sim_d)

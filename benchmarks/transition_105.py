@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from contract import paper
+from contract.config import deep_merge
 from ergorig import reproduce
 from ergorig.parallel import fit_in_processes
 from ergorig.virtual_rig import load_sim_config, record_simulation
@@ -51,7 +52,7 @@ def run(out: Path) -> dict[str, Any]:
     plan = reproduce.sweep_plan("monark")
     analyses = []
     for name, over in causes().items():
-        sim = load_sim_config(None, reproduce._merge(
+        sim = load_sim_config(None, deep_merge(
             {"preset": "monark", "seed": 31, "rider": {"plan": plan}}, over))
         sweep = analyze(read_mcap(record_simulation(
             sim, out / f"sweep-{name}", sum(p["duration_s"] for p in plan),
@@ -59,7 +60,7 @@ def run(out: Path) -> dict[str, Any]:
         label = ", ".join(f"{k} {v}" for k, v in over["drive"].items())
         analyses.append((f"{name.replace('-', ' ')} (true {label})", sweep))
         f = sweep.compliant.params
-        ride = load_sim_config(None, reproduce._merge(
+        ride = load_sim_config(None, deep_merge(
             {"preset": "monark", "seed": 32, "brake": {"T_Eff": 28.7},
              "rider": {"plan": [{"rpm": 65, "duration_s": 40}, {"rpm": 85, "duration_s": 3600}]}},
             over))

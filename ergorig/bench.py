@@ -139,7 +139,7 @@ def _traffic(seed: int) -> Iterator[tuple[str, can.BusABC, SimRunner, threading.
         sim_bus.shutdown()
 
 
-def _live(kind: str, seconds: float, warmup: float, seed: int, workdir: Path,
+def live_phase(kind: str, seconds: float, warmup: float, seed: int, workdir: Path,
           log: Callable[[str], None]) -> dict[str, Any]:
     log(f"live phase '{kind}': {warmup:.0f} s warm-up + {seconds:.0f} s measured")
     port = free_loopback_port()
@@ -428,7 +428,7 @@ def run(seconds: float = 10.0, warmup: float = 2.0, seed: int = 1,
             rd = wd / f"round{r}"
             rd.mkdir()
             for kind in per:
-                per[kind].append(_live(kind, seconds / rounds, warmup, seed, rd, log))
+                per[kind].append(live_phase(kind, seconds / rounds, warmup, seed, rd, log))
         live = {k: combine_rounds(v) for k, v in per.items()}
         if "replay" in want:
             res.update(replay(60.0, wd, log))

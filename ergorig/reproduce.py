@@ -33,7 +33,7 @@ import numpy as np
 import yaml
 
 from contract import paper
-from contract.config import read_yaml
+from contract.config import deep_merge, read_yaml
 from contract.errors import CalibrationError
 from emulator_control.config import ErgometerConfig
 from ergorig.config import RigConfig
@@ -200,13 +200,6 @@ def brake_for(lab: LabValues, T_Eff: float, rpm: float) -> float:
     return a0 + a1 * V + a2 * V * V
 
 
-def _merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
-    out = dict(a)
-    for k, v in b.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
-
-
 Job = tuple[str, dict[str, Any], float, str, dict[str, Any], str | None]
 
 
@@ -233,7 +226,7 @@ def rig_dict(preset: str, seed: int, sim_overrides: dict[str, Any] | None,
     """The simulated rig of one drive: its preset with wind friction, the lab's
     profile, then the overrides (the hidden truth; never what the analysis is told)."""
     base = {"preset": preset, "seed": seed, "drive": {"wind_c2": wind_c2(preset)}}
-    return _merge(_merge(_merge(base, profile or {}), sim_overrides or {}),
+    return deep_merge(deep_merge(deep_merge(base, profile or {}), sim_overrides or {}),
                   (per_preset or {}).get(preset, {}))
 
 
@@ -247,7 +240,7 @@ def jobs(out: Path, seed: int = 1, sim_overrides: dict[str, Any] | None = None,
     js: list[Job] = []
     for i, c in enumerate(CASES):
         lab = lab_of(c.preset)
-        sim = _merge(rig_dict(c.preset, seed + i, sim_overrides, per_preset, profile),
+        sim = deep_merge(rig_dict(c.preset, seed + i, sim_overrides, per_preset, profile),
                      {"brake": {"T_Eff": brake_for(lab, c.T_Eff, c.rpm)},
                       "rider": {"plan": [{"rpm": c.rpm, "duration_s": 3600}]}})
         js.append((c.name, sim, c.seconds, str(out / c.name), nominal(c.preset, c.T_Eff, lab),
@@ -258,7 +251,7 @@ def jobs(out: Path, seed: int = 1, sim_overrides: dict[str, Any] | None = None,
         plan = sweep_plan(preset)
         dur = sum(p["duration_s"] for p in plan)
         lab = lab_of(preset)
-        sim = _merge(rig_dict(preset, seed + 10 + j, sim_overrides, per_preset, profile),
+        sim = deep_merge(rig_dict(preset, seed + 10 + j, sim_overrides, per_preset, profile),
                      {"brake": {"T_Eff": brake_for(lab, paper.T_EFF_60RPM, 60.0)},
                       "rider": {"plan": plan}})
         js.append((f"sweep-{preset}", sim, dur, str(out / f"sweep-{preset}"),

@@ -166,7 +166,7 @@ def state_space(p: DriveParams) -> tuple[FloatArray, FloatArray]:
 
 
 @lru_cache(maxsize=256)
-def _foh(p: DriveParams, dt: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+def foh_matrices(p: DriveParams, dt: float) -> tuple[FloatArray, FloatArray, FloatArray]:
     A, B = state_space(p)
     n, m = A.shape[0], B.shape[1]
     M = np.zeros((n + 2 * m, n + 2 * m))
@@ -224,7 +224,7 @@ def _foh_drive(torque: FloatArray, dt: float, p: DriveParams,
                resist: FloatArray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Φ and the per-step input term ``d_k`` of the exact first-order-hold recurrence
     ``x_{k+1} = Φ x_k + d_k`` (``d_k = g0·u_k + g1·(u_{k+1} − u_k)``)."""
-    phi, g0, g1 = _foh(p, float(dt))
+    phi, g0, g1 = foh_matrices(p, float(dt))
     u = np.empty((len(torque), 2))
     u[:, 0] = torque
     u[:, 1] = p.T_Eff if resist is None else resist

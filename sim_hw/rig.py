@@ -30,7 +30,7 @@ from daq.codec import Codec
 from pipeline import backlash as bl
 from pipeline import freewheel as fw
 from pipeline.crank import DEFAULT_CRANK_LENGTH, pedal_forces
-from pipeline.models import DriveParams, _foh
+from pipeline.models import DriveParams, foh_matrices
 from sim_hw.config import SimConfig
 from sim_hw.rider import Rider, plan_target
 
@@ -73,7 +73,7 @@ class VirtualRig:
         d = cfg.drive
         self.params = DriveParams.from_total(d.I_Eff, d.I_Crk, K_Eff=d.K, C_Eff=d.C_Eff,
                                              c1=d.viscous_c1)
-        phi, g0, g1 = _foh(self.params, DT)
+        phi, g0, g1 = foh_matrices(self.params, DT)
         self.phi, self.g0m1, self.g1 = phi.tolist(), (g0 - g1).tolist(), g1.tolist()
         self.n = len(self.phi)
         self.fw: fw.FreewheelParams | None = None

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from contract.config import deep_merge
 from contract.drive import NominalDrive
 from ergorig.main import main
 from pipeline import analysis as an
@@ -217,7 +218,7 @@ def test_sweep_points_corrected_by_the_model_match_the_true_transfer_function():
     from sim_hw.rig import VirtualRig
 
     plan = [{"rpm": r, "duration_s": 16.0} for r in (20, 30, 45)]
-    sim = load_sim_config(None, reproduce._merge(
+    sim = load_sim_config(None, deep_merge(
         reproduce.rig_dict("monark", 5, None, None, reproduce.lab_profile(PAPER_LAB)),
         {"rider": {"plan": plan}, "brake": {"T_Eff": 20.7}}))
     rig = VirtualRig(sim, keep_truth=True)

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from benchmarks.transition_105 import causes
+from contract.config import deep_merge
 from ergorig import reproduce
 from ergorig.parallel import fit_in_processes
 from ergorig.virtual_rig import load_sim_config, record_simulation
@@ -24,7 +25,7 @@ def test_discover_names_a_soft_chain_not_an_inertia_error(tmp_path: Path):
     K = soft["drive"]["K_Eff"]
     assert transition_rpm(K, 5.2 - 0.06) == pytest.approx(105.0, abs=0.5)
     nom = reproduce.nominal("monark", 20.7)
-    sim = load_sim_config(None, reproduce._merge(
+    sim = load_sim_config(None, deep_merge(
         {"preset": "monark", "seed": 32, "brake": {"T_Eff": 28.7},
          "rider": {"plan": [{"rpm": 65, "duration_s": 25}, {"rpm": 85, "duration_s": 3600}]}},
         soft))

@@ -35,10 +35,10 @@ from pipeline.discovery.engine import (
     DEG,
     MIN_Z,
     Discovery,
-    _apart,
-    _paired,
-    _per_cycle_mse,
     incoherent,
+    paired_gain,
+    per_cycle_mse,
+    rms_apart,
 )
 from pipeline.discovery.models import Spec, effect_params, mismatch
 from pipeline.recording import Recording
@@ -107,7 +107,7 @@ def _level_refit(spec: Spec, b: dd.CycleBatch) -> tuple[Spec, np.ndarray]:
     sol = least_squares(resid, [spec.value("T0") if "T0" in spec.values
                                 else spec.nominal["T_Eff"]], bounds=([0.0], [500.0]))
     s = spec.with_values({"T0": float(sol.x[0])})
-    return s, _per_cycle_mse(mismatch(s, b), b.mask)
+    return s, per_cycle_mse(mismatch(s, b), b.mask)
 
 
 def decide(d: Discovery, planned: dict[str, Any], rec: Recording) -> dict[str, Any]:
@@ -120,7 +120,7 @@ def decide(d: Discovery, planned: dict[str, Any], rec: Recording) -> dict[str, A
     b = dd.build(rec)
     s_kept, mse_kept = _level_refit(with_change(d.final.spec, exp), b)
     s_other, mse_other = _level_refit(with_change(alternative_spec(d, a), exp), b)
-    gain, z = _paired(mse_kept, mse_other)     # > 0: the alternative fits better
+    gain, z = paired_gain(mse_kept, mse_other)     # > 0: the alternative fits better
     winner = other if z >= MIN_Z else kept if z <= -MIN_Z else None
     floor = incoherent(mismatch(s_kept if winner != other else s_other, b), b)
     rms = {kept: float(np.sqrt(mse_kept.mean())), other: float(np.sqrt(mse_other.mean()))}
@@ -140,7 +140,7 @@ def decide(d: Discovery, planned: dict[str, Any], rec: Recording) -> dict[str, A
         **({"cadences_rpm": exp["cadences_rpm"]} if "cadences_rpm" in exp else {}),
         **({"cadence_rpm": exp["cadence_rpm"]} if "cadence_rpm" in exp else {}),
         "predicted_difference_deg": exp["predicted_difference_deg"],
-        "observed_difference_deg": _apart(s_kept, s_other, b),
+        "observed_difference_deg": rms_apart(s_kept, s_other, b),
         "rms_deg": rms, "noise_floor_deg": floor,
         "cycles": int(b.n), "z": z,
         "relative_improvement": 1.0 - math.exp(-abs(gain)),

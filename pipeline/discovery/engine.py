@@ -50,10 +50,10 @@ from pipeline.discovery.models import (
     SCALE_EFFECTS,
     Param,
     Spec,
-    _remove_ic,
     effect_params,
     mismatch,
     noise_response,
+    remove_initial_conditions,
     simulate_angle,
 )
 from pipeline.models import reduced_inertia
@@ -143,7 +143,7 @@ class Discovery:
         }
 
 
-def _per_cycle_mse(m: np.ndarray, mask: np.ndarray) -> np.ndarray:
+def per_cycle_mse(m: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return (m ** 2).sum(axis=1) / mask.sum(axis=1) * DEG ** 2
 
 
@@ -278,7 +278,7 @@ def fit(spec: Spec, b: dd.CycleBatch, starts: bool = True) -> Fit:
     vals = unpack(sol.x)
     final = spec.with_values(vals)
     m_all = mismatch(final, b)
-    mse = _per_cycle_mse(m_all, b.mask)
+    mse = per_cycle_mse(m_all, b.mask)
     cov = _cluster_cov(sol.jac, sol.fun, sub.mask.sum(axis=1))
     stderr, at_bound = {}, []
     for i, p in enumerate(params):
@@ -420,7 +420,7 @@ def _plausible(effect: str, f: Fit, b: dd.CycleBatch, own: bool = False
     return True, ""
 
 
-def _paired(old: np.ndarray, new: np.ndarray) -> tuple[float, float]:
+def paired_gain(old: np.ndarray, new: np.ndarray) -> tuple[float, float]:
     """Mean log reduction of validation mse per cycle, and its paired z (one
     data point per cycle; scale-free, so a plateau or a single odd cycle with a
     larger mismatch does not dominate).
@@ -502,7 +502,7 @@ def _prune(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch, fit_a
         reduced = [current.spec.without(e) for e in effects]
         fits = fit_all(reduced, b, judge=False)     # weighed on held-out error alone
         for e, f in zip(effects, fits, strict=True):
-            gain, z = _paired(f.val_mse_per_cycle, current.val_mse_per_cycle)
+            gain, z = paired_gain(f.val_mse_per_cycle, current.val_mse_per_cycle)
             rel = 1.0 - math.exp(-gain)
             ok, why = _plausible(e, current, b, own=True)
             if not ok or z < MIN_Z or (rel < MIN_IMPROVEMENT
@@ -561,7 +561,7 @@ def _stand_in(tr: dict[str, Any], current: Fit, b: dd.CycleBatch, fit_all: FitMa
         return ""
     rival = by_effect.get(other)
     rf = rival["fit"] if rival is not None else fit_all([current.spec.plus(other)], b)[0]
-    _, z = _paired(rf.val_mse_per_cycle, tr["fit"].val_mse_per_cycle)
+    _, z = paired_gain(rf.val_mse_per_cycle, tr["fit"].val_mse_per_cycle)
     if z >= MIN_Z:
         return ""           # the counterpart cannot match: the scale has its own evidence
     return (f"{e.replace('_', ' ')} of {100 * (s - 1):+.0f} % is no better than "
@@ -581,7 +581,7 @@ def _added_inertia(final: Fit, alt: Fit, dI: float, b: dd.CycleBatch) -> float:
         return Spec({**nom, "I_Eff": nom["I_Eff"] + dI}, f.spec.effects,
                     {**f.spec.values, **extra})
 
-    return _apart(heavier(final), heavier(alt), b)
+    return rms_apart(heavier(final), heavier(alt), b)
 
 
 def _separation(final: Fit, alt: Fit, e: str, b: dd.CycleBatch,
@@ -632,10 +632,10 @@ def _difference(s1: Spec, s2: Spec, b: dd.CycleBatch) -> np.ndarray:
     """The two models' residuals' difference per cycle on batch ``b`` (rad)."""
     sim_a, bases = simulate_angle(s1, b)
     sim_b, _ = simulate_angle(s2, b)
-    return _remove_ic(np.where(b.mask, sim_a - sim_b, 0.0), bases, b.mask)
+    return remove_initial_conditions(np.where(b.mask, sim_a - sim_b, 0.0), bases, b.mask)
 
 
-def _apart(s1: Spec, s2: Spec, b: dd.CycleBatch) -> float:
+def rms_apart(s1: Spec, s2: Spec, b: dd.CycleBatch) -> float:
     """How far apart (rms, deg) two models put the residual on batch ``b``."""
     return rms_deg(_difference(s1, s2, b), b)
 
@@ -647,7 +647,7 @@ def _separate_lag(final: Fit, alt: Fit, b: dd.CycleBatch, noise: float
     cad = float(np.median(b.cadence))
     k, rms = 1.0, 0.0
     for k in (1.5, 2.0, 2.5):
-        rms = _apart(final.spec, alt.spec, _faster(b, k))
+        rms = rms_apart(final.spec, alt.spec, _faster(b, k))
         if rms >= DETECTABLE * noise:
             break
     return [{"experiment": "higher_cadence",
@@ -774,10 +774,10 @@ def _split_resistance(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleB
         return current, []
     visc, aero = fit_all([current.spec.holding({"c2": 0.0}),
                           current.spec.holding({"c1": 0.0})], b, judge=False)
-    g, z = _paired(visc.val_mse_per_cycle, aero.val_mse_per_cycle)     # > 0: aero better
+    g, z = paired_gain(visc.val_mse_per_cycle, aero.val_mse_per_cycle)     # > 0: aero better
     (best, kb), (other, ko) = ((aero, "c2"), (visc, "c1")) if g > 0 else \
         ((visc, "c1"), (aero, "c2"))
-    g_full, z_full = _paired(best.val_mse_per_cycle, current.val_mse_per_cycle)
+    g_full, z_full = paired_gain(best.val_mse_per_cycle, current.val_mse_per_cycle)
     if z_full >= MIN_Z and g_full >= EQUAL_GAIN:
         steps.append({"resistance_split": "both terms", "z_against_one_term": z_full})
         return current, []          # both terms are needed
@@ -1003,7 +1003,7 @@ def debias_damping(f: Fit, b: dd.CycleBatch, every: bool = True,
                                  "initial_simplex": np.array(simplex)}).x
     spec = f.spec.with_values(vals(best))
     m_all = mismatch(spec, b)
-    mse = _per_cycle_mse(m_all, b.mask)
+    mse = per_cycle_mse(m_all, b.mask)
     # What pins now: the chosen parameters at their bounds, the rest as fitted.
     pinned = [n for n in f.at_bound if n not in names] + [
         n for n, x, a, z in zip(names, best, lo, hi, strict=True)
@@ -1143,7 +1143,7 @@ def fit_to_try(spec: Spec, b: dd.CycleBatch, against: np.ndarray) -> Fit:
     held-out errors ``against``: done where the fit is made (a worker, beside the
     step's other candidates), not after all of them, one after another."""
     f = fit(spec, b)
-    return judged(f, b) if _paired(against, f.val_mse_per_cycle)[1] >= PAIR_Z else f
+    return judged(f, b) if paired_gain(against, f.val_mse_per_cycle)[1] >= PAIR_Z else f
 
 
 def _final_debias(current: Fit, b: dd.CycleBatch) -> Fit:
@@ -1178,7 +1178,7 @@ def _trial(e: str, f: Fit, current: Fit, b: dd.CycleBatch) -> dict[str, Any]:
     enough to take part in any choice (z ≥ :data:`PAIR_Z`, the least that any asks):
     debiasing a compliance beside a delay is most of a step's cost, and a candidate
     that moved nothing is not accepted, paired or relieved whatever its damping."""
-    gain, z = _paired(current.val_mse_per_cycle, f.val_mse_per_cycle)
+    gain, z = paired_gain(current.val_mse_per_cycle, f.val_mse_per_cycle)
     rel = 1.0 - math.exp(-gain)   # geometric-mean reduction of per-cycle mse
     if z >= PAIR_Z:
         f = judged(f, b)
@@ -1252,7 +1252,7 @@ def _backed_out(trials: list[dict[str, Any]], current: Fit, b: dd.CycleBatch,
     e, a = pairs[0]
     say(f"refitting with {e} in place of {a} (beside {e}, {a} is no effect)")
     bare, swapped = fit_all([current.spec.without(a), current.spec.without(a).with_effect(e)], b)
-    gain, z = _paired(current.val_mse_per_cycle, swapped.val_mse_per_cycle)
+    gain, z = paired_gain(current.val_mse_per_cycle, swapped.val_mse_per_cycle)
     own = _trial(e, swapped, bare, b)
     fewer = len(swapped.spec.values) < len(current.spec.values)
     better = (gain > 0 and fewer) or (z >= MIN_Z and gain >= SWAP_GAIN
@@ -1295,7 +1295,7 @@ def _joint_pairs(trials: list[dict[str, Any]], current: Fit, b: dd.CycleBatch,
                     and abs(_scale_of(member["effect"], f.spec) - 1) > MAX_SCALE:
                 ok, why = False, (f"{member['effect'].replace('_', ' ')} beyond "
                                   f"±{100 * MAX_SCALE:.0f} % in a pair: a stand-in")
-            g, z = _paired(member["fit"].val_mse_per_cycle, f.val_mse_per_cycle)
+            g, z = paired_gain(member["fit"].val_mse_per_cycle, f.val_mse_per_cycle)
             other = y if member is x else x
             if not ok:
                 jt["ok"], jt["why"] = False, why
@@ -1325,7 +1325,7 @@ def _counterpart_fits(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleB
         other = _counterpart(a["name"])
         if other is not None and other not in current.spec.effects:
             alt = fit_all([current.spec.swap(a["name"], other)], b)[0]
-            g, z = _paired(current.val_mse_per_cycle, alt.val_mse_per_cycle)
+            g, z = paired_gain(current.val_mse_per_cycle, alt.val_mse_per_cycle)
             tried[a["name"]] = (alt, z, g)
     return tried
 
@@ -1361,7 +1361,7 @@ def _prefer_counterparts(current: Fit, accepted: list[dict[str, Any]], b: dd.Cyc
             continue
         alt = ahead[(e, other)] if current is start else \
             fit_all([current.spec.swap(e, other)], b)[0]
-        gain, z = _paired(current.val_mse_per_cycle, alt.val_mse_per_cycle)
+        gain, z = paired_gain(current.val_mse_per_cycle, alt.val_mse_per_cycle)
         ok, _why = _plausible(other, alt, b)
         if z >= MIN_Z and gain >= SWAP_GAIN and ok:
             steps.append({"swapped": e, "for": other, "z": z,

@@ -20,7 +20,7 @@ import numpy as np
 from pipeline import backlash as bl
 from pipeline import freewheel as fw
 from pipeline.discovery.data import CycleBatch, filtered_white, keep
-from pipeline.models import DriveParams, _foh, damping_for_ratio, damping_ratio, reduced_inertia
+from pipeline.models import DriveParams, damping_for_ratio, damping_ratio, foh_matrices, reduced_inertia
 
 EFFECTS = ("drivetrain_compliance", "freewheel_decoupling", "speed_dependent_resistance",
            "inertia_error", "sensor_delay", "torque_sensor_gain", "sensor_lowpass",
@@ -233,7 +233,7 @@ def _ic_bases_lti(p: DriveParams, dt: float, L: int) -> np.ndarray:
     """θ1 responses to each unit initial state, ``(L, n)``: read-only, as it is
     cached (a fit's steps in a parameter other than the drive's, and the noise's
     responses beside its mismatch, share the drive and so these)."""
-    phi, _, _ = _foh(p, dt)
+    phi, _, _ = foh_matrices(p, dt)
     n = phi.shape[0]
     X = np.eye(n)
     out = np.empty((L, n))
@@ -251,7 +251,7 @@ def _forced_lti(p: DriveParams, dt: float, torque: np.ndarray, resist: np.ndarra
     time with each step's inputs and outputs contiguous (time-major), into two
     state buffers in turn: the arithmetic of the cycle-major loop, for less
     (docs/performance.md has the figures)."""
-    phi, g0, g1 = _foh(p, dt)
+    phi, g0, g1 = foh_matrices(p, dt)
     C, L = torque.shape
     R = resist if resist.ndim == 2 else np.broadcast_to(resist[:, None], (C, L))
     U = np.stack([torque.T, R.T], axis=2)                                      # (L, C, 2)
@@ -270,7 +270,7 @@ def _forced_lti(p: DriveParams, dt: float, torque: np.ndarray, resist: np.ndarra
 
 
 #: The last few (bases, mask) pairs' normalised bases and Gram matrices
-#: (:func:`_remove_ic`), for bases that are cached themselves (read-only).
+#: (:func:`remove_initial_conditions`), for bases that are cached themselves (read-only).
 _GRAMS: dict[tuple[int, bytes], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 _GRAMS_KEPT = 16
 
@@ -310,7 +310,7 @@ def _unfiltered_bases(B: np.ndarray, a: float) -> np.ndarray:
     return keep(_UNFILTERED, key, (B, out), _GRAMS_KEPT)[1]
 
 
-def _remove_ic(r: np.ndarray, B: np.ndarray, mask: np.ndarray) -> np.ndarray:
+def remove_initial_conditions(r: np.ndarray, B: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Per-cycle least-squares removal of the initial-condition responses ``B``."""
     W = mask.astype(float)
     Bn, G = _gram(B, W, mask)
@@ -413,7 +413,7 @@ def noise_response(spec: Spec, b: CycleBatch, seed: int = 0, angle: bool = True)
         # amplifies the torque noise's response above the cut-off.
         a = _lowpass_a(spec.value("cutoff_hz"), b.dt)
         forced, B = _unfiltered(forced, a), _unfiltered_bases(B, a)
-    return _remove_ic(np.where(b.mask, nth - forced, 0.0), B, b.mask)
+    return remove_initial_conditions(np.where(b.mask, nth - forced, 0.0), B, b.mask)
 
 
 def mismatch(spec: Spec, b: CycleBatch) -> np.ndarray:
@@ -423,7 +423,7 @@ def mismatch(spec: Spec, b: CycleBatch) -> np.ndarray:
     if "sensor_lowpass" in spec.effects:
         a = _lowpass_a(spec.value("cutoff_hz"), b.dt)
         sim, B = _unfiltered(sim, a), _unfiltered_bases(B, a)
-    return _remove_ic(np.where(b.mask, b.theta - sim, 0.0), B, b.mask)
+    return remove_initial_conditions(np.where(b.mask, b.theta - sim, 0.0), B, b.mask)
 
 
 def _lowpass_a(cutoff_hz: float, dt: float) -> float:
