@@ -17,16 +17,13 @@ import json
 import tempfile
 from pathlib import Path
 
-from mcap.reader import make_reader
-
-from contract import cdr
+from contract import streams as S
 from ergorig.virtual_rig import run_virtual_rig
+from pipeline.mcap_file import messages
 
 
 def _events(path: Path) -> list[dict]:
-    with open(path, "rb") as fh:
-        return [cdr.decode(s, c, m.data) for s, c, m in
-                make_reader(fh).iter_messages(topics=["/events"])]
+    return [d for _, _, d in messages(path, [S.EVENTS.ch])]
 
 
 def one(out: Path) -> float:

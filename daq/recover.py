@@ -31,7 +31,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from contract.errors import InputDataError
-from pipeline.recording import MCAP_MAGIC
+from pipeline.mcap_file import MCAP_MAGIC
 
 _OPS = set(range(0x01, 0x10))      # the MCAP record opcodes
 _CHUNK, _DATA_END, _FOOTER = 0x06, 0x0F, 0x02

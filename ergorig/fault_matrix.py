@@ -80,20 +80,16 @@ def run_case(name: str, workdir: Path) -> dict[str, Any]:
 
 def _events_and_flags(mcap: Path) -> tuple[list[str], list[int]]:
     """The events the daemon raised, and the flag bits set on ``/crank/sample``."""
-    from mcap.reader import make_reader
-
-    from contract import cdr
     from contract import streams as S
+    from pipeline.mcap_file import messages
 
     events: set[str] = set()
     bits = 0
-    with open(mcap, "rb") as fh:
-        for sc, ch, m in make_reader(fh).iter_messages(topics=[S.EVENTS.ch, S.CRANK_SAMPLE.ch]):
-            d = cdr.decode(sc, ch, m.data)
-            if ch.topic == S.EVENTS.ch:
-                events.add(d["event"])
-            else:
-                bits |= int(d["flags"])
+    for topic, _, d in messages(mcap, [S.EVENTS.ch, S.CRANK_SAMPLE.ch]):
+        if topic == S.EVENTS.ch:
+            events.add(d["event"])
+        else:
+            bits |= int(d["flags"])
     return sorted(events), [b for b in (1, 2, 4, 8, 16, 32) if bits & b]
 
 

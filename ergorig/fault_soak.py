@@ -177,30 +177,19 @@ def run(seconds: float, seed: int = 1, workdir: Path | None = None) -> dict[str,
 
 def _channel(mcap: Path, field: str) -> dict[int, tuple[float | None, int]]:
     """One field of ``/crank/sample`` (``torque``, ``angle``) with its flags, by seq."""
-    from mcap.reader import make_reader
+    from pipeline.mcap_file import messages
 
-    from contract import cdr
-
-    with open(mcap, "rb") as fh:
-        return {d["seq"]: (d[field], d["flags"]) for d in
-                (cdr.decode(s, c, m.data) for s, c, m in make_reader(fh).iter_messages(
-                    topics=[S.CRANK_SAMPLE.ch]))}
+    return {d["seq"]: (d[field], d["flags"]) for _, _, d in messages(mcap, [S.CRANK_SAMPLE.ch])}
 
 
 def _stuck_onsets(mcap: Path) -> set[int]:
     """Samples that begin a run of identical pedal readings, before the stuck rule
     can tell it from a live channel (the first ``STUCK_SAMPLES - 1``): the one blind
     spot of detecting a stuck sensor by repetition, counted on its own."""
-    from mcap.reader import make_reader
-
-    from contract import cdr
     from daq.validate import STUCK_SAMPLES
+    from pipeline.mcap_file import messages
 
-    rows: dict[int, dict[str, Any]] = {}
-    with open(mcap, "rb") as fh:
-        for s, c, m in make_reader(fh).iter_messages(topics=[S.CRANK_SAMPLE.ch]):
-            d = cdr.decode(s, c, m.data)
-            rows[d["seq"]] = d
+    rows = {d["seq"]: d for _, _, d in messages(mcap, [S.CRANK_SAMPLE.ch])}
     out: set[int] = set()
     for side in ("r", "l"):
         last, run = None, 0

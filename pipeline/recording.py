@@ -30,6 +30,7 @@ from contract.drive import PAPER_ROAD, NominalDrive
 from contract.errors import ConfigError, InputDataError
 from contract.limits import MAX_CADENCE_RPM, MAX_CRANK_TORQUE_NM
 from contract.streams import FLAG_SATURATED
+from pipeline.mcap_file import mcap_problem, metadata, raw_messages
 
 CSV_COLUMNS = ("t_s", "crank_angle_deg", "crank_torque_Nm")
 
@@ -204,38 +205,10 @@ def read_csv(path: str | Path, sidecar: str | Path | None = None) -> Recording:
         source=str(p), metadata={k: v for k, v in sc.model_dump().items() if k != "model"}))
 
 
-MCAP_MAGIC = b"\x89MCAP0\r\n"
-
-
-def mcap_problem(path: Path, e: BaseException) -> str:
-    """Why an MCAP file could not be read, and what would help: only the hints
-    that are true of this file (an unfinalised recording is what recover mends)."""
-    try:
-        size = path.stat().st_size
-        with open(path, "rb") as fh:
-            head = fh.read(len(MCAP_MAGIC))
-            fh.seek(max(size - len(MCAP_MAGIC), 0))
-            tail = fh.read()
-    except OSError as err:
-        return f"cannot read: {err.strerror}"
-    if size == 0:
-        return "the file is empty (0 bytes)"
-    if head != MCAP_MAGIC:
-        return "not an MCAP file (it does not start with the MCAP magic)"
-    if tail != MCAP_MAGIC:
-        return ("the recording was never finalised (no footer: the daemon was killed or the "
-                "disk filled); `ergorig recover` makes it readable")
-    detail = str(e) or type(e).__name__
-    return f"corrupt MCAP ({detail})"
-
-
 def read_mcap(path: str | Path) -> Recording:
     """Read torque and angle from one of our MCAP recordings (finalised or not): from
     ``/crank/sample``, or from a recording made before it, from ``/crank/torque`` and
     ``/crank/angle`` (:data:`contract.streams.LEGACY_CHANNELS`)."""
-    from mcap.exceptions import McapError
-    from mcap.reader import make_reader
-
     p = Path(path)
     legacy = S.LEGACY_CHANNELS
     # channel → (field, series): one series per quantity, its (seq, value) pairs.
@@ -244,39 +217,35 @@ def read_mcap(path: str | Path) -> Recording:
     fields_of = {S.CRANK_SAMPLE.ch: (("torque", "torque"), ("angle", "angle")),
                  legacy["torque"]: (("torque", "value"),), legacy["angle"]: (("angle", "value"),)}
     saturated: list[int] = []
-    meta: dict[str, Any] = {}
-    try:
-        with open(p, "rb") as fh:
-            reader = make_reader(fh)
-            cdr_rows: list[bytes] = []
-            cdr_schema: Any = None
-            for schema, channel, message in reader.iter_messages(topics=list(fields_of)):
-                if channel.message_encoding == "cdr":
-                    cdr_rows.append(message.data)      # decoded at once, below
-                    cdr_schema = schema
-                    continue
-                d = orjson.loads(message.data)
-                seq = d["seq"]
-                for name, key in fields_of[channel.topic]:
-                    s, v = series[name]
-                    s.append(seq)
-                    v.append(d[key])
-                if d.get("flags", 0) & FLAG_SATURATED and channel.topic != legacy["angle"]:
-                    saturated.append(seq)     # a force at full scale: not a reading
-            if cdr_rows:
-                rows = cdr.parse_msgdef(cdr_schema.name, cdr_schema.data).unpack_many(cdr_rows)
-                seqs = rows["seq"].tolist()
-                for name in ("torque", "angle"):
-                    series[name][0].extend(seqs)
-                    series[name][1].extend(rows[name].tolist())
-                saturated.extend(rows["seq"][(rows["flags"] & FLAG_SATURATED) != 0].tolist())
-            fh.seek(0)
-            reader = make_reader(fh)
-            for m in reader.iter_metadata():
-                if m.name == "ergorig":
-                    meta = dict(m.metadata)
-    except (McapError, OSError, ValueError, KeyError) as e:
-        raise InputDataError(f"{p}: {mcap_problem(p, e)}") from None
+    cdr_rows: list[bytes] = []
+    cdr_schema: Any = None
+    for schema, channel, message in raw_messages(p, fields_of):
+        if channel.message_encoding == "cdr":
+            cdr_rows.append(message.data)      # decoded at once, below
+            cdr_schema = schema
+            continue
+        try:
+            d = orjson.loads(message.data)
+            seq = d["seq"]
+            for name, key in fields_of[channel.topic]:
+                s, v = series[name]
+                s.append(seq)
+                v.append(d[key])
+        except (ValueError, KeyError, TypeError) as e:
+            raise InputDataError(f"{p}: {mcap_problem(p, e)}") from None
+        if d.get("flags", 0) & FLAG_SATURATED and channel.topic != legacy["angle"]:
+            saturated.append(seq)     # a force at full scale: not a reading
+    if cdr_rows:
+        try:
+            rows = cdr.parse_msgdef(cdr_schema.name, cdr_schema.data).unpack_many(cdr_rows)
+        except (ValueError, KeyError) as e:
+            raise InputDataError(f"{p}: {mcap_problem(p, e)}") from None
+        seqs = rows["seq"].tolist()
+        for name in ("torque", "angle"):
+            series[name][0].extend(seqs)
+            series[name][1].extend(rows[name].tolist())
+        saturated.extend(rows["seq"][(rows["flags"] & FLAG_SATURATED) != 0].tolist())
+    meta = metadata(p)
     ts, tv = series["torque"]
     as_, av = series["angle"]
     if not ts:

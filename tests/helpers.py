@@ -31,13 +31,9 @@ def truth_residual(rig: VirtualRig) -> tuple[np.ndarray, np.ndarray]:
 
 
 def mcap_channel(path: Path, topic: str) -> list[dict]:
-    from mcap.reader import make_reader
+    from pipeline.mcap_file import messages
 
-    from contract import cdr
-
-    with open(path, "rb") as fh:
-        return [cdr.decode(s, c, m.data) for s, c, m in
-                make_reader(fh).iter_messages(topics=[topic])]
+    return [d for _, _, d in messages(path, [topic])]
 
 
 class NoTransport:

@@ -62,15 +62,13 @@ def write_interchange(rec: object, out: Path) -> Path:
 def write_can_log(mcap_path: Path, out: Path) -> int:
     """Raw frames from ``/can/frames`` into a candump ``.log`` or Vector ``.asc``."""
     import can
-    from mcap.reader import make_reader
 
-    from contract import cdr
+    from pipeline.mcap_file import messages
 
     n = 0
-    with open(mcap_path, "rb") as fh, can.Logger(str(out)) as logger:
-        for sc, ch, m in make_reader(fh).iter_messages(topics=[S.CAN_FRAMES.ch]):
-            d = cdr.decode(sc, ch, m.data)
-            if ch.message_encoding == "cdr":
+    with can.Logger(str(out)) as logger:
+        for _, _, d in messages(mcap_path, [S.CAN_FRAMES.ch]):
+            if isinstance(d["data"], np.ndarray):        # CDR: columns
                 datas = [bytes(row[:k]) for row, k in zip(d["data"], d["dlc"].tolist(),
                                                           strict=True)]
                 cols = [d[k].tolist() for k in ("timestamp", "id", "extended", "error")]
