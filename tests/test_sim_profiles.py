@@ -16,7 +16,7 @@ from sim_hw.rig import DT, VirtualRig
 def test_red_force_noise_is_stationary_red_and_continuous_across_blocks():
     rig = VirtualRig(SimConfig(realtime=False), keep_truth=False)
     sd, fc = 2.0, 2.0
-    x = np.vstack([rig._red_noise(100, sd, fc) for _ in range(1200)])[:, 0]   # 120 s
+    x = np.vstack([rig.sensors.red_noise(100, sd, fc) for _ in range(1200)])[:, 0]   # 120 s
     assert abs(np.std(x) / sd - 1) < 0.15
     a = math.exp(-2 * math.pi * fc * DT)
     lag1 = np.corrcoef(x[:-1], x[1:])[0, 1]
