@@ -23,7 +23,7 @@ def run(acl: bool, n: int = 20000, port: int = 17551) -> tuple[float, int]:
     got = [0]
     s = c.declare_subscriber("ergorig/virtual/**", lambda x: got.__setitem__(0, got[0] + 1))
     p = d.declare_publisher("ergorig/virtual/crank/sample")
-    while not p.matching_status.matching:
+    while not p.matching_status.matching:  # type: ignore[attr-defined]  # the stub says bool
         time.sleep(0.005)
     payload = json.dumps({"seq": [1], "t": [0.001], "torque": [20.0], "angle": [12.0],
                           "flags": [0], "t_rx": 1.0}).encode()
@@ -41,7 +41,7 @@ def run(acl: bool, n: int = 20000, port: int = 17551) -> tuple[float, int]:
 
 
 def main() -> None:
-    from ergorig.session import free_loopback_port
+    from rig.session import free_loopback_port
 
     for _ in range(3):
         for acl in (False, True):

@@ -20,9 +20,9 @@ from pathlib import Path
 from typing import Any
 
 from contract import paper
-from ergorig.active import active_loop
-from ergorig.active_lab import LabActiveRig, VirtualOperator
-from ergorig.calibrate import virtual_rig
+from discovery_service.active import active_loop
+from discovery_service.lab import LabActiveRig, VirtualOperator
+from rig.virtual import calibration_rig
 
 HIDDEN = Path(__file__).resolve().parents[1] / "deploy" / "discover"
 MONARK = {"kind": "rigid", "I_Eff": 5.2, "T_Eff": 20.7, "I_Crk": 0.06}
@@ -30,7 +30,7 @@ MONARK = {"kind": "rigid", "I_Eff": 5.2, "T_Eff": 20.7, "I_Crk": 0.06}
 
 def run(hidden: str, work: Path) -> dict[str, Any]:
     t0 = time.monotonic()
-    with virtual_rig(str(HIDDEN / hidden), "lab1", work / "rig", "pot") as (ep, act, rig, gate), \
+    with calibration_rig(str(HIDDEN / hidden), "lab1", work / "rig", "pot") as (ep, act, rig, gate), \
             LabActiveRig("lab1", ep, 1000.0, paper.CRANK_LENGTH_M, MONARK, VirtualOperator(act, rig),
                          baseline_cadences=(65.0, 75.0), max_seconds=75.0) as lab:
         gate[0] = lab.link.latest_seq

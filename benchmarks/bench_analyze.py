@@ -11,9 +11,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from ergorig.virtual_rig import load_sim_config, record_simulation
 from pipeline.analyze import analyze
 from pipeline.recording import read_mcap
+from rig.virtual import load_sim_config, record_simulation
 
 
 def measure(seconds: float = 60.0) -> dict[str, float]:

@@ -24,7 +24,7 @@ from typing import Any
 
 import pytest
 
-from ergorig import bench
+from harness import bench
 
 try:
     import pytest_benchmark  # noqa: F401  (the plugin provides the ``benchmark`` fixture)
@@ -57,7 +57,7 @@ def test_replay_60_s_log(benchmark: Any, replay_input: tuple[Any, ...]) -> None:
 
 
 def test_simulator_one_second(benchmark: Any) -> None:
-    from ergorig.virtual_rig import load_sim_config
+    from rig.virtual import load_sim_config
     from sim_hw.rig import VirtualRig
 
     rig = VirtualRig(load_sim_config(None, {"rig_id": bench.RIG}), keep_truth=False)
@@ -68,7 +68,7 @@ def test_simulator_one_second(benchmark: Any) -> None:
 
 @pytest.mark.parametrize("kind", ["ours", "naive", "floor"])
 def test_live_phase(benchmark: Any, kind: str, tmp_path: Path) -> None:
-    out = benchmark.pedantic(bench._live, args=(kind, 6.0, 2.0, 1, tmp_path, lambda s: None),
+    out = benchmark.pedantic(bench.live_phase, args=(kind, 6.0, 2.0, 1, tmp_path, lambda s: None),
                              rounds=1, iterations=1)
     benchmark.extra_info.update({k: out[k] for k in ("cpu_fraction", "latency_p50_ms",
                                                      "latency_p99_ms", "threads")

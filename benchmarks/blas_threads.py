@@ -17,13 +17,13 @@ import tempfile
 import time
 from pathlib import Path
 
-from ergorig.discover import record_scenario
-from ergorig.parallel import fit_in_processes, one_blas_thread
+from discovery_service.parallel import fit_in_processes, one_blas_thread
 from pipeline.discovery import data as dd
 from pipeline.discovery import discover
 from pipeline.discovery.engine import fit
 from pipeline.discovery.models import Spec
 from pipeline.recording import read_mcap
+from rig.virtual import record_scenario
 from sim_hw.concealed import scenario
 
 CANDIDATES = ("freewheel_decoupling", "speed_dependent_resistance", "inertia_error",

@@ -23,10 +23,10 @@ import numpy as np
 
 from contract import paper
 from contract.config import deep_merge
-from ergorig import reproduce
-from ergorig.virtual_rig import PAPER_LAB, load_sim_config, record_simulation
+from harness import reproduce
 from pipeline.analyze import analyze
 from pipeline.recording import read_mcap
+from rig.virtual import PAPER_LAB, load_sim_config, record_simulation
 
 TRUTH = {"road": {"I_Eff": paper.I_EFF_ROAD, "K_Eff": paper.K_EFF_CHAIN, "C_Eff": 2.0},
          "monark": {"I_Eff": paper.I_EFF_MONARK, "K_Eff": paper.K_EFF_CHAIN, "C_Eff": 2.0}}

@@ -18,8 +18,8 @@ import tempfile
 from pathlib import Path
 
 from contract import streams as S
-from ergorig.virtual_rig import run_virtual_rig
 from pipeline.mcap_file import messages
+from rig.virtual import run_virtual_rig
 
 
 def _events(path: Path) -> list[dict]:

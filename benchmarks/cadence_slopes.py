@@ -15,11 +15,11 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from ergorig.discover import record_scenario
-from ergorig.parallel import fit_in_processes
+from discovery_service.parallel import fit_in_processes
 from pipeline.discovery import discover
 from pipeline.discovery import engine as en
 from pipeline.recording import read_mcap
+from rig.virtual import record_scenario
 from sim_hw.concealed import scenario
 
 

@@ -24,11 +24,11 @@ import numpy as np
 
 from contract import paper
 from contract.errors import ErgorigError
-from ergorig.discover import record_scenario
-from ergorig.parallel import fit_in_processes, one_blas_thread
+from discovery_service.parallel import fit_in_processes, one_blas_thread
 from pipeline.discovery import discover
 from pipeline.discovery.engine import NOISE_RATIO
 from pipeline.recording import Recording, read_mcap
+from rig.virtual import record_scenario
 from sim_hw.concealed import IMPOSSIBLE, LIBRARY, OUTSIDE, scenario
 
 TOL = {"K_Eff": ("rel", 0.15), "delay_s": ("abs", 0.002), "I_Eff": ("rel", 0.03),
@@ -97,43 +97,43 @@ def run_case(effects: tuple[str, ...] | str, seed: int, seconds: float = 75.0,
         # Both hidden: only their product is in the data (the model sees τ/g with g·I),
         # so one of the two, marked confusable, at the product's scale is right.
         expected = sorted([x for x in sc.effects if x not in scale] + ["scale"])
-    for e in r["effects"]:
-        if both and e["name"] in scale:
-            named[named.index(e["name"])] = "scale"
-            s_got = e["params"]["I_Eff"] / sc.nominal["I_Eff"] if e["name"] == "inertia_error" \
-                else e["params"]["gain"]
+    for found in r["effects"]:
+        if both and found["name"] in scale:
+            named[named.index(found["name"])] = "scale"
+            s_got = found["params"]["I_Eff"] / sc.nominal["I_Eff"] if found["name"] == "inertia_error" \
+                else found["params"]["gain"]
             s_true = sc.truth["gain"] * sc.truth["I_Eff"] / sc.nominal["I_Eff"]
-            params_ok &= abs(s_got - s_true) <= 0.03 * s_true and bool(e.get("confusable_with"))
+            params_ok &= abs(s_got - s_true) <= 0.03 * s_true and bool(found.get("confusable_with"))
             continue
         truth_scale = next((x for x in sc.effects if x in scale), None)
-        if e["name"] in scale and truth_scale and truth_scale != e["name"] \
-                and truth_scale in e.get("confusable_with", []):
-            named[named.index(e["name"])] = truth_scale
-            s_got = e["params"]["I_Eff"] / sc.nominal["I_Eff"] if e["name"] == "inertia_error" \
-                else e["params"]["gain"]
+        if found["name"] in scale and truth_scale and truth_scale != found["name"] \
+                and truth_scale in found.get("confusable_with", []):
+            named[named.index(found["name"])] = truth_scale
+            s_got = found["params"]["I_Eff"] / sc.nominal["I_Eff"] if found["name"] == "inertia_error" \
+                else found["params"]["gain"]
             s_true = sc.truth["I_Eff"] / sc.nominal["I_Eff"] if truth_scale == "inertia_error" \
                 else sc.truth["gain"]
             params_ok &= abs(s_got - s_true) <= 0.03 * s_true
             continue
         lag = {"sensor_delay", "sensor_lowpass"}
         truth_lag = next((x for x in sc.effects if x in lag), None)
-        if e["name"] in lag and truth_lag and truth_lag != e["name"] \
-                and not lag <= set(sc.effects) and truth_lag in e.get("confusable_with", []):
+        if found["name"] in lag and truth_lag and truth_lag != found["name"] \
+                and not lag <= set(sc.effects) and truth_lag in found.get("confusable_with", []):
             # A delay and a low-pass left confusable: right when the alternative is the
             # true one, at the true value.
-            alt = next(a for a in r["alternatives"] if a["instead_of"] == e["name"])
-            named[named.index(e["name"])] = truth_lag
+            alt = next(a for a in r["alternatives"] if a["instead_of"] == found["name"])
+            named[named.index(found["name"])] = truth_lag
             for k, want in sc.truth.items():
                 if k in alt["params"] and k in TOL and k in ("delay_s", "cutoff_hz"):
                     params_ok &= param_ok(k, alt["params"][k], want)
             continue
         for k, want in sc.truth.items():
-            if k in e["params"] and k in TOL:
-                params_ok &= param_ok(k, e["params"][k], want)
-        if e["name"] == "speed_dependent_resistance" and "c2" in sc.truth:
+            if k in found["params"] and k in TOL:
+                params_ok &= param_ok(k, found["params"][k], want)
+        if found["name"] == "speed_dependent_resistance" and "c2" in sc.truth:
             # c1 and c2 trade off over a narrow cadence range: judge the curve.  (A
             # speed term named where none is hidden is wrong by its name.)
-            params_ok &= resistance_ok(e["params"], sc)
+            params_ok &= resistance_ok(found["params"], sc)
     correct = (not named and not r["residual_explained"]) if outside \
         else (sorted(named) == expected and params_ok)
     return {"case": sc.name, "seed": seed, "seconds": seconds, "noise_Nm": noise_Nm,

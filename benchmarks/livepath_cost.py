@@ -11,7 +11,7 @@ import time
 
 import daq.livepath as L
 from daq import codec as C
-from ergorig.virtual_rig import load_sim_config
+from rig.virtual import load_sim_config
 from sim_hw.rig import VirtualRig
 
 

@@ -26,7 +26,7 @@ def rss_mib() -> float:
 
 
 def run(minutes: float) -> dict[str, Any]:
-    from ergorig.virtual_rig import run_virtual_rig
+    from rig.virtual import run_virtual_rig
 
     samples: list[tuple[float, float, float]] = []   # (sim t, rss MiB, process CPU s)
     last = [-1e9]
@@ -36,7 +36,7 @@ def run(minutes: float) -> dict[str, Any]:
             last[0] = t
             samples.append((t, rss_mib(), time.process_time()))
 
-    from ergorig.session import free_loopback_port
+    from rig.session import free_loopback_port
 
     port = free_loopback_port()
     with tempfile.TemporaryDirectory(prefix="ergorig-soak-") as d:

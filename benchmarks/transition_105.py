@@ -24,13 +24,13 @@ from typing import Any
 
 from contract import paper
 from contract.config import deep_merge
-from ergorig import reproduce
-from ergorig.parallel import fit_in_processes
-from ergorig.virtual_rig import load_sim_config, record_simulation
+from discovery_service.parallel import fit_in_processes
+from harness import reproduce
 from pipeline.analyze import analyze
 from pipeline.discovery import discover
 from pipeline.recording import read_mcap
 from pipeline.transfer import transition_rpm
+from rig.virtual import load_sim_config, record_simulation
 
 TARGET_RPM = 105.0
 I_CRK = 0.06          # the rig config's crank side
@@ -77,7 +77,7 @@ def run(out: Path) -> dict[str, Any]:
                                       "evidence": e.get("evidence")} for e in d["effects"]],
                          "residual_explained": d["residual_explained"],
                          "alternatives": d.get("alternatives")}}
-    from ergorig import figures as fg
+    from reports import analysis as fg
 
     res["figure"] = str(fg.bode(analyses, out / "transition-105-bode.png"))
     return res

@@ -109,7 +109,7 @@ class LiveViewConfig(StrictModel):
 
 
 class DaqConfig(StrictModel):
-    """The daemon's part of ``rig.yaml`` (the whole file is :class:`ergorig.config.RigConfig`:
+    """The daemon's part of ``rig.yaml`` (the whole file is :class:`rig.config.RigConfig`:
     this and the road-load control, the ergometer and the emulation sections)."""
 
     rig_id: str = Field("virtual", pattern=r"^[A-Za-z0-9_-]{1,32}$")

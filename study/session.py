@@ -11,7 +11,7 @@ stopped without touching what is already recorded.
 
 How a trial is recorded is the caller's (:class:`TrialRunner`): the CLI
 composes the lab rig's runner (the daemon on the configured bus) or the
-virtual rig's (``ergorig.study``).  Thread ownership: the session runs on
+virtual rig's (``rig.trials``).  Thread ownership: the session runs on
 the caller's thread; :class:`SessionControl` answers queries on Zenoh's.
 """
 

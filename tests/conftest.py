@@ -75,6 +75,6 @@ def no_leaks(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
 
 @pytest.fixture
 def free_port() -> int:
-    from ergorig.session import free_loopback_port
+    from rig.session import free_loopback_port
 
     return free_loopback_port()

@@ -9,8 +9,8 @@ from typing import Any
 
 import numpy as np
 
-from ergorig.virtual_rig import load_sim_config
 from pipeline import cycles as cy
+from rig.virtual import load_sim_config
 from sim_hw.rig import VirtualRig
 
 
@@ -91,7 +91,7 @@ def servo_rig(tmp_path: Path, seconds: float, data_port: int, I_Eff_target: floa
     import socket
     import threading
 
-    from ergorig.virtual_rig import run_virtual_rig
+    from rig.virtual import run_virtual_rig
 
     with socket.socket() as so:
         so.bind(("127.0.0.1", 0))

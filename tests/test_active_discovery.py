@@ -10,11 +10,11 @@ from pathlib import Path
 import pytest
 
 from contract.config import deep_merge, read_yaml
+from discovery_service.parallel import fit_in_processes
 from ergorig.main import main
-from ergorig.parallel import fit_in_processes
-from ergorig.virtual_rig import load_sim_config, record_simulation
 from pipeline.discovery import active, discover
 from pipeline.recording import read_mcap
+from rig.virtual import load_sim_config, record_simulation
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
 

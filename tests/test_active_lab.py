@@ -15,11 +15,11 @@ from pathlib import Path
 import pytest
 
 from contract import paper
-from ergorig.active import active_loop
-from ergorig.active_lab import LabActiveRig, VirtualOperator
-from ergorig.calibrate import virtual_rig
+from discovery_service.active import active_loop
+from discovery_service.lab import LabActiveRig, VirtualOperator
 from ergorig.main import main
 from pipeline.recording import read
+from rig.virtual import calibration_rig
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
 
@@ -32,7 +32,7 @@ def test_c1_is_told_from_c2_on_a_lab_rig_through_its_live_stream(tmp_path: Path)
     resistance; the loop asks the operator for the wider cadences it designed, records
     them from the daemon's stream, and decides; each recording reads again from its
     CSV and sidecar."""
-    with virtual_rig(str(HIDDEN / "hidden-viscous-c1.yaml"), "lab1", tmp_path / "rig", "pot"
+    with calibration_rig(str(HIDDEN / "hidden-viscous-c1.yaml"), "lab1", tmp_path / "rig", "pot"
                      ) as (ep, act, rig, gate):
         op = VirtualOperator(act, rig)
         with LabActiveRig("lab1", ep, 1000.0, paper.CRANK_LENGTH_M, MONARK, op,
@@ -67,7 +67,7 @@ def test_a_two_cadence_recording_the_stream_broke_is_ridden_again(tmp_path: Path
     sim.write_text("preset: monark\nfaults:\n  inject:\n"
                    "    - {kind: burst, at_s: 13.5, samples: 20}\n", encoding="utf-8")
     progress: list[str] = []
-    with virtual_rig(str(sim), "lab1", tmp_path / "rig", "pot") as (ep, act, rig, gate):
+    with calibration_rig(str(sim), "lab1", tmp_path / "rig", "pot") as (ep, act, rig, gate):
         op = VirtualOperator(act, rig)
         with LabActiveRig("lab1", ep, 1000.0, paper.CRANK_LENGTH_M, MONARK, op,
                           progress=progress.append, max_seconds=10.0) as lab:

@@ -118,7 +118,7 @@ def test_reproduce_passes_on_a_rig_that_is_not_its_nominal(tmp_path: Path):
     """The lab's procedure on a rig a few per cent off every nominal value: the wizard's
     pot calibration (wind friction on) sets the brake, its stiffness step gives K_Eff,
     the planner gives I_Eff; reproduce reports those and what it measured, and passes."""
-    from ergorig import reproduce
+    from harness import reproduce
 
     out = reproduce.run(tmp_path, per_preset=OFF_NOMINAL)
     failed = [c for c in out["checks"] if not c["passed"]]
@@ -169,7 +169,7 @@ def test_reproduce_passes_on_a_rig_that_is_not_its_nominal(tmp_path: Path):
 def test_reproduce_fails_when_the_simulated_drive_is_rigid(tmp_path: Path):
     """A mutation: with no compliance in the simulator the paper's central finding (the
     rigid model fails for emulated road riding, phase inverted) must not pass."""
-    from ergorig import reproduce
+    from harness import reproduce
 
     out = reproduce.run(None, sim_overrides={"drive": {"K_Eff": None}}, sweeps=False,
                         calibrate=False)
@@ -183,7 +183,7 @@ def test_reproduce_fails_on_a_rig_tidier_than_the_papers_lab():
     """A mutation of the lab, not the drive: the simulator's tidy defaults (a steady
     rider, a 14-bit encoder) make data far cleaner than the paper's, and the checks of
     the paper's own statistics must say so."""
-    from ergorig import reproduce
+    from harness import reproduce
 
     out = reproduce.run(None, sweeps=False, profile=None, calibrate=False)
     assert out["lab_profile"] is None
@@ -212,9 +212,9 @@ def test_sweep_points_corrected_by_the_model_match_the_true_transfer_function():
     Corrected by the true model, the points are the transfer function; raw, they are
     percent off.  (The sweep's bias, benchmarks/bode_bias.py, came from this.)"""
     from contract.drive import NominalDrive
-    from ergorig import reproduce
-    from ergorig.virtual_rig import PAPER_LAB, load_sim_config
+    from harness import reproduce
     from pipeline.transfer import RAD2DEG
+    from rig.virtual import PAPER_LAB, load_sim_config
     from sim_hw.rig import VirtualRig
 
     plan = [{"rpm": r, "duration_s": 16.0} for r in (20, 30, 45)]
@@ -252,7 +252,7 @@ def test_held_out_k_predicts_another_cadence_and_a_wrong_one_does_not():
     """reproduce's held-out check: K/C from one cadence on the other cadence's cycle."""
     from dataclasses import replace
 
-    from ergorig.reproduce import COMPLIANT_MAX_DEG, held_out
+    from harness.reproduce import COMPLIANT_MAX_DEG, held_out
     from pipeline.analyze import analyze
 
     truth = DriveParams.from_total(101.6, 0.06, K_Eff=3000.0, C_Eff=2.0)

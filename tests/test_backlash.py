@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from contract.errors import ConfigError
-from ergorig.virtual_rig import load_sim_config
 from pipeline import backlash as bl
 from pipeline.models import DriveParams, simulate_lti
+from rig.virtual import load_sim_config
 from sim_hw.rig import VirtualRig
 
 P = bl.BacklashParams(I_Crk=0.06, I_Ref=5.14, K_Eff=3000.0, C_Eff=2.0,
@@ -115,10 +115,10 @@ def test_free_play_beside_a_speed_term_is_found_at_its_size(tmp_path):
     explained against that floor, though the recording's measurement noise leaves
     0.009° through the model.  A floor so far above the noise is structure, and
     nothing is claimed explained against it."""
-    from ergorig.discover import record_scenario
-    from ergorig.parallel import fit_in_processes
+    from discovery_service.parallel import fit_in_processes
     from pipeline.discovery import discover
     from pipeline.recording import read_mcap
+    from rig.virtual import record_scenario
     from sim_hw.concealed import scenario
 
     sc = scenario(("speed_dependent_resistance", "drivetrain_backlash"), 994)

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from ergorig.bench import combine_rounds
+from harness.bench import combine_rounds
 
 
 def _round(cpu: float, p99: float, lost: int, mx: float) -> dict:

@@ -56,7 +56,7 @@ def test_the_daemon_applies_the_wizards_file(tmp_path: Path, capsys):
     """Calibrate, then run the virtual rig with that file: the daemon's T_Eff
     (recorded, through its own calibration code) is the simulator's true
     resistance.  Tare and TDC from the wizard are applied too."""
-    from ergorig.virtual_rig import run_virtual_rig
+    from rig.virtual import run_virtual_rig
     from tests.helpers import mcap_channel
 
     sim = tmp_path / "sim.yaml"

@@ -9,8 +9,8 @@ import pytest
 
 from contract.config import load_config
 from contract.errors import ConfigError
-from ergorig.config import RigConfig
-from ergorig.virtual_rig import load_sim_config
+from rig.config import RigConfig
+from rig.virtual import load_sim_config
 
 
 def test_unknown_key_names_file_and_field(tmp_path: Path):

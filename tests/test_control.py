@@ -12,7 +12,7 @@ from contract.errors import ConfigError
 from emulator_control.config import ControlConfig
 from emulator_control.control import MODE_POSITION, MODE_RELEASE, RoadLoadController
 from emulator_control.planner import plan_road
-from ergorig.virtual_rig import run_virtual_rig
+from rig.virtual import run_virtual_rig
 from tests.helpers import mcap_channel
 
 
@@ -90,8 +90,8 @@ def test_pi_limits_antiwindup_and_latched_release():
 
 
 def test_control_needs_a_calibration(tmp_path: Path):
-    from ergorig.config import RigConfig
-    from ergorig.session import daemon_session
+    from rig.config import RigConfig
+    from rig.session import daemon_session
 
     cfg = RigConfig(zenoh={"enabled": False}, recording={"enabled": False},
                     control={"enabled": True})

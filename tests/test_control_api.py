@@ -16,7 +16,7 @@ from daq.config import ControlApiConfig, ZenohConfig
 from daq.control_api import request
 from daq.publisher import zenoh_config
 from ergorig.main import main
-from ergorig.virtual_rig import run_virtual_rig
+from rig.virtual import run_virtual_rig
 from tests.helpers import client_when_listening, mcap_channel, servo_rig, wait_port
 
 

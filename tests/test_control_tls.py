@@ -51,7 +51,7 @@ def test_mtls_operator_accepted_reader_and_foreign_ca_refused(tmp_path: Path, fr
                                                               capsys):
     import socket
 
-    from ergorig.virtual_rig import run_virtual_rig
+    from rig.virtual import run_virtual_rig
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 import yaml
 
-from ergorig.virtual_rig import load_sim_config, write_virtual_calibration
 from pipeline import cycles as cy
+from rig.virtual import load_sim_config, write_virtual_calibration
 from tests.helpers import Processes, mcap_channel, until_samples, wait_port
 
 pytestmark = [pytest.mark.crossprocess, pytest.mark.timeout(300)]

@@ -11,13 +11,13 @@ from pathlib import Path
 import pytest
 
 from contract import paper
-from ergorig.discover import record_scenario
+from discovery_service.parallel import fit_in_processes
 from ergorig.main import main
-from ergorig.parallel import fit_in_processes
 from pipeline.discovery import discover
 from pipeline.discovery.engine import FOLLOW_MIN, rms_deg
 from pipeline.discovery.models import mismatch
 from pipeline.recording import read_mcap
+from rig.virtual import record_scenario
 from sim_hw.concealed import scenario
 from tests.independent_sim import record
 

@@ -11,9 +11,9 @@ import pytest
 
 from contract.errors import InputDataError
 from ergorig.commands.export import write_can_log, write_interchange
-from ergorig.config import RigConfig
-from ergorig.session import daemon_session
 from pipeline.recording import read_csv, read_mcap
+from rig.config import RigConfig
+from rig.session import daemon_session
 from sim_hw.rig import VirtualRig
 from tests.helpers import noiseless_sim
 

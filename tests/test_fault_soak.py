@@ -1,6 +1,6 @@
 """Every fault kind at once, at random (#17): no good sample lost, no bad value
 published or recorded unflagged, against the simulator's ground truth.  The
-10-minute run is ``python -m benchmarks.fault_soak`` (docs/faults.md)."""
+10-minute run is ``python -m harness.fault_soak`` (docs/faults.md)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from ergorig.fault_soak import EPISODE, RATE, run
+from harness.fault_soak import EPISODE, RATE, run
 from sim_hw.config import FAULT_KINDS
 
 

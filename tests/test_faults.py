@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from ergorig.fault_matrix import CASES, run_case, table
+from harness.fault_matrix import CASES, run_case, table
 from sim_hw.config import FAULT_KINDS
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "faults.md"

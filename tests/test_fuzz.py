@@ -18,8 +18,8 @@ from calibration.files import load_calibration
 from contract.config import load_config
 from contract.errors import DecodeError, ErgorigError
 from daq import codec as C
-from ergorig.config import RigConfig
 from pipeline.recording import read
+from rig.config import RigConfig
 
 CODEC = C.load_codec()
 FUZZ = settings(max_examples=300, deadline=None,

@@ -201,7 +201,7 @@ def test_the_wait_redraws_one_line_on_a_terminal():
 
 
 def test_a_target_cadence_far_from_every_cycle_is_warned(tmp_path: Path, capsys):
-    from ergorig.virtual_rig import run_virtual_rig
+    from rig.virtual import run_virtual_rig
 
     s = run_virtual_rig(16.0, tmp_path / "rec", realtime=False,
                         overrides={"zenoh": {"enabled": False}})
@@ -313,7 +313,7 @@ def test_outputs_are_checked_before_the_work(tmp_path: Path, capsys):
 
 
 def _small_recording(tmp_path: Path) -> Path:
-    from ergorig.virtual_rig import run_virtual_rig
+    from rig.virtual import run_virtual_rig
 
     s = run_virtual_rig(1.0, tmp_path / "rec", realtime=False,
                         overrides={"zenoh": {"enabled": False}})

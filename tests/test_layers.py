@@ -56,3 +56,43 @@ def test_the_check_sees_a_write():
     src = "import os\nopen('x', 'w')\nPath('y').write_text('z')\nos.replace('a', 'b')\n" \
           "from mcap.writer import Writer\n"
     assert len(_writes(ast.parse(src))) == 4
+
+
+def _root_packages(top: Path) -> set[str]:
+    return {p.parent.name for p in top.glob("*/__init__.py")}
+
+
+def _layered(config: dict) -> tuple[set[str], set[str]]:
+    """The root packages import-linter is told of, and those the top-level layers
+    contract places."""
+    lint = config["tool"]["importlinter"]
+    top = next(c for c in lint["contracts"] if c["type"] == "layers" and not c.get("containers"))
+    placed = {name.strip() for layer in top["layers"] for name in layer.split("|")}
+    return set(lint["root_packages"]), placed
+
+
+def test_every_root_package_is_in_a_layer():
+    """import-linter's ``exhaustive`` needs a container, so the root layers' own
+    exhaustiveness is checked here: a new top-level package must be given its place."""
+    import tomllib
+
+    top = PIPELINE.parent
+    config = tomllib.loads((top / "pyproject.toml").read_text(encoding="utf-8"))
+    roots, placed = _layered(config)
+    assert roots == _root_packages(top)
+    assert placed == roots - {"tests"}
+    installed = {pattern.rstrip("*") for pattern in
+                 config["tool"]["setuptools"]["packages"]["find"]["include"]}
+    assert installed == roots - {"tests"}
+    assert set(config["tool"]["mypy"]["packages"]) == roots - {"tests"}
+
+
+def test_the_layer_check_sees_a_package_left_out(tmp_path: Path):
+    (tmp_path / "newpkg").mkdir()
+    (tmp_path / "newpkg" / "__init__.py").write_text("")
+    (tmp_path / "contract").mkdir()
+    (tmp_path / "contract" / "__init__.py").write_text("")
+    config = {"tool": {"importlinter": {"root_packages": ["contract"], "contracts": [
+        {"type": "layers", "layers": ["contract"], "containers": []}]}}}
+    roots, _ = _layered(config)
+    assert roots != _root_packages(tmp_path)

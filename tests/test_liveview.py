@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import websockets
 
-from ergorig.virtual_rig import run_virtual_rig
+from rig.virtual import run_virtual_rig
 
 
 async def _client(port: int, want: set[str], seconds: float) -> dict[str, list[dict]]:

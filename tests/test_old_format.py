@@ -22,11 +22,11 @@ from mcap.reader import make_reader
 
 from calibration.files import load_calibration
 from contract import streams as S
-from ergorig.config import RigConfig
 from ergorig.main import main
-from ergorig.session import daemon_session
 from pipeline.analyze import analyze
 from pipeline.recording import read_mcap
+from rig.config import RigConfig
+from rig.session import daemon_session
 
 OLD = Path(__file__).parent / "fixtures" / "old-format-2026-12-17.mcap"
 

@@ -18,9 +18,9 @@ import pytest
 from contract.streams import FLAG_MISSING
 from daq import codec as C
 from daq.livepath import LivePath
-from ergorig.config import RigConfig
-from ergorig.session import daemon_session
-from ergorig.virtual_rig import load_sim_config
+from rig.config import RigConfig
+from rig.session import daemon_session
+from rig.virtual import load_sim_config
 from sim_hw.config import FAULT_KINDS
 from sim_hw.faults import FaultInjector
 from sim_hw.rig import VirtualRig

@@ -22,9 +22,9 @@ from contract import limits as L
 from contract import streams as S
 from contract.errors import InputDataError
 from daq import codec as C
-from ergorig.config import RigConfig
 from ergorig.main import main
 from pipeline import recording as R
+from rig.config import RigConfig
 
 
 def test_the_limit_is_the_dbcs_declared_range():
@@ -86,7 +86,7 @@ def test_an_impossible_torque_in_a_recording_is_excluded_counted_and_changes_not
     from mcap.reader import make_reader
     from mcap.writer import Writer
 
-    from ergorig.virtual_rig import run_virtual_rig
+    from rig.virtual import run_virtual_rig
 
     s = run_virtual_rig(20.0, tmp_path / "a", realtime=False,
                         overrides={"zenoh": {"enabled": False}})

@@ -87,7 +87,7 @@ def _top_records(data: bytes) -> list[tuple[int, int, int]]:
 
 @pytest.fixture(scope="module")
 def session_25s(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from ergorig.virtual_rig import run_virtual_rig
+    from rig.virtual import run_virtual_rig
 
     d = tmp_path_factory.mktemp("rec25")
     s = run_virtual_rig(25.0, d, realtime=False, overrides={"zenoh": {"enabled": False},

@@ -15,7 +15,7 @@ import zenoh
 
 from daq.config import ZenohConfig
 from daq.publisher import zenoh_config
-from ergorig.virtual_rig import run_virtual_rig
+from rig.virtual import run_virtual_rig
 from tests.helpers import wait_port
 
 _LIMITED = """
@@ -104,9 +104,9 @@ def test_bus_errors_are_survived_and_reported(tmp_path: Path):
     resumes with every frame that arrives after."""
     import can
 
-    from ergorig.config import RigConfig
-    from ergorig.session import daemon_session
-    from ergorig.virtual_rig import load_sim_config
+    from rig.config import RigConfig
+    from rig.session import daemon_session
+    from rig.virtual import load_sim_config
     from sim_hw.rig import VirtualRig
     from tests.helpers import mcap_channel
 
@@ -143,7 +143,7 @@ def test_a_pool_left_by_an_exception_stops_its_hung_worker(tmp_path: Path):
     for ever once a worker had deadlocked)."""
     import multiprocessing
 
-    from ergorig.parallel import process_pool
+    from discovery_service.parallel import process_pool
 
     started = tmp_path / "started"
     with pytest.raises(RuntimeError, match="stopped"), \
@@ -166,7 +166,7 @@ def test_discoverys_independent_work_runs_in_workers_and_comes_back_in_order():
     import functools
     import os
 
-    from ergorig.parallel import fit_in_processes
+    from discovery_service.parallel import fit_in_processes
     from pipeline.discovery.engine import fit_serially
 
     data = np.random.default_rng(3).normal(size=(6, 1000))

@@ -16,8 +16,8 @@ import pytest
 import websockets
 import yaml
 
-from ergorig.rider_display import RiderDisplay
-from ergorig.study import run_session
+from rig.trials import run_session
+from study.rider_display import RiderDisplay
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 

@@ -24,7 +24,7 @@ from mcap.reader import make_reader
 
 from daq.assembler import ENC, PL, PR, SampleAssembler
 from daq.sequence import NODE_NAMES, SeqClock
-from ergorig.virtual_rig import load_sim_config, write_virtual_calibration
+from rig.virtual import load_sim_config, write_virtual_calibration
 from tests.helpers import Processes, until_samples, wait_port
 
 DT = 0.001

@@ -8,7 +8,7 @@ import numpy as np
 import yaml
 from scipy.signal import welch
 
-from ergorig.virtual_rig import PAPER_LAB, load_sim_config
+from rig.virtual import PAPER_LAB, load_sim_config
 from sim_hw.config import SimConfig
 from sim_hw.rig import DT, VirtualRig
 

@@ -15,10 +15,10 @@ from mcap.reader import make_reader
 from daq.config import ZenohConfig
 from daq.daemon import Daemon
 from daq.publisher import zenoh_config
-from ergorig.config import RigConfig
-from ergorig.session import daemon_session
-from ergorig.virtual_rig import run_virtual_rig
 from pipeline.recording import read_mcap
+from rig.config import RigConfig
+from rig.session import daemon_session
+from rig.virtual import run_virtual_rig
 from sim_hw.rig import VirtualRig
 from tests.helpers import mcap_channel, noiseless_sim, truth_residual, wait_port
 
@@ -156,7 +156,7 @@ def test_calibration_tare_and_tdc_are_applied(tmp_path: Path):
     import yaml
 
     from calibration.files import load_calibration
-    from ergorig.virtual_rig import write_virtual_calibration
+    from rig.virtual import write_virtual_calibration
 
     offsets = (12.0, -7.5, 9.0, 4.0)
     sim = noiseless_sim(preset="monark", sensors={"force_offset_N": offsets,

@@ -9,9 +9,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from ergorig.virtual_rig import load_sim_config, run_virtual_rig, write_virtual_calibration
 from pipeline.analyze import analyze
 from pipeline.recording import read_mcap
+from rig.virtual import load_sim_config, run_virtual_rig, write_virtual_calibration
 
 
 @pytest.mark.timeout(180)

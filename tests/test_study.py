@@ -13,7 +13,7 @@ from mcap.reader import make_reader
 
 from contract.errors import ConfigError
 from ergorig.main import main
-from ergorig.study import run_session
+from rig.trials import run_session
 from study.analysis import analyze_study
 from study.protocol import load_protocol
 
@@ -203,7 +203,7 @@ def test_a_session_on_a_lab_rig_runs_the_daemon_on_the_configured_bus(tmp_path: 
 
     import can
 
-    from ergorig.virtual_rig import load_sim_config, write_virtual_calibration
+    from rig.virtual import load_sim_config, write_virtual_calibration
     from sim_hw.rig import VirtualRig
     from sim_hw.runner import SimRunner
 

@@ -5,24 +5,26 @@ nominal 3000 N·m/rad, discover names the stiffness, not an inertia error with a
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
 
-from benchmarks.transition_105 import causes
+from contract import paper
 from contract.config import deep_merge
-from ergorig import reproduce
-from ergorig.parallel import fit_in_processes
-from ergorig.virtual_rig import load_sim_config, record_simulation
+from discovery_service.parallel import fit_in_processes
+from harness import reproduce
 from pipeline.discovery import discover
 from pipeline.recording import read_mcap
 from pipeline.transfer import transition_rpm
+from rig.virtual import load_sim_config, record_simulation
 
 
 @pytest.mark.timeout(600)
 def test_discover_names_a_soft_chain_not_an_inertia_error(tmp_path: Path):
-    soft = causes()["soft-chain"]
-    K = soft["drive"]["K_Eff"]
+    # The stiffness whose zero ω_z = √(K/I_load) sits at 105 rpm on the Monark's load side.
+    K = round((105.0 * math.pi / 15) ** 2 * (paper.I_EFF_MONARK - 0.06))
+    soft = {"drive": {"K_Eff": K}}
     assert transition_rpm(K, 5.2 - 0.06) == pytest.approx(105.0, abs=0.5)
     nom = reproduce.nominal("monark", 20.7)
     sim = load_sim_config(None, deep_merge(

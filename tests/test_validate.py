@@ -44,7 +44,7 @@ def test_the_batch_and_the_one_sample_rule_agree(steps):
 
 
 def test_glitches_are_flagged_on_the_live_stream_too(tmp_path: Path, free_port: int):
-    from ergorig.virtual_rig import run_virtual_rig
+    from rig.virtual import run_virtual_rig
 
     ep = f"tcp/127.0.0.1:{free_port}"
     streams: dict[str, dict[int, tuple[object, int]]] = {"crank/sample": {}, "crank/angle": {}}
@@ -93,8 +93,8 @@ def test_extended_remote_and_error_frames_are_never_data(tmp_path: Path):
 
     from daq import codec as C
     from daq.livepath import LivePath
-    from ergorig.config import RigConfig
-    from ergorig.session import daemon_session
+    from rig.config import RigConfig
+    from rig.session import daemon_session
     from tests.helpers import mcap_channel
     from tests.test_livepath import frames
 

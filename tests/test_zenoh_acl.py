@@ -39,7 +39,7 @@ FORGER = textwrap.dedent("""
 @pytest.mark.timeout(180)
 def test_a_forged_put_from_another_process_reaches_no_subscriber(tmp_path: Path,
                                                                  free_port: int):
-    from ergorig.virtual_rig import run_virtual_rig
+    from rig.virtual import run_virtual_rig
 
     ep = f"tcp/127.0.0.1:{free_port}"
     got: list[tuple[str, bytes]] = []

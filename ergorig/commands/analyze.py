@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     for w in out["warnings"]:
         log(f"warning: {w}")
     if d is not None:
-        from ergorig import figures
+        from reports import analysis as figures
 
         log(f"drawing figures in {d}")
         stem = Path(args.recording).stem

@@ -35,7 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ergorig import bench
+    from harness import bench
 
     log = stderr_log(args.json)
     res = bench.run(args.seconds, args.warmup, args.seed, log,

@@ -44,7 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from ergorig import calibrate
+    from rig import calibrate
 
     log = stderr_log(args.json)
 

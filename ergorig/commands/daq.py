@@ -43,7 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ergorig.commands.virtual_rig import print_summary
-    from ergorig.session import (
+    from rig.session import (
         daemon_session,
         estop_controls,
         exit_code_for,

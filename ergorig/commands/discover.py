@@ -66,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     from contract.errors import ConfigError
-    from ergorig import discover as comp
+    from discovery_service import runs as comp
 
     err = Console(stderr=True)
 
@@ -94,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
     if truth:
         out["demo"] = truth
     if out_dir:
-        from ergorig.discovery_figures import report
+        from reports.discovery import report
 
         out["report"] = report(d, out_dir)
     if args.json:
@@ -139,9 +139,9 @@ def _active_lab(args: argparse.Namespace, out_dir: Path | None, progress: Any
 
     from contract.config import load_config
     from contract.errors import ConfigError
-    from ergorig.active import active_loop, believed_drive
-    from ergorig.active_lab import ConsoleOperator, LabActiveRig
-    from ergorig.config import RigConfig
+    from discovery_service.active import active_loop, believed_drive
+    from discovery_service.lab import ConsoleOperator, LabActiveRig
+    from rig.config import RigConfig
 
     if args.sim_config:
         raise ConfigError("discover --active: --sim-config is the virtual rig's hidden truth; "
@@ -185,7 +185,7 @@ def _active_lab(args: argparse.Namespace, out_dir: Path | None, progress: Any
 
 def _active(args: argparse.Namespace, out_dir: Path | None, progress: Any) -> int:
     from contract.errors import ConfigError
-    from ergorig import discover as comp
+    from discovery_service.virtual import run_active
 
     if args.recording or args.demo:
         raise ConfigError("discover --active records its own baseline: give no REC or --demo")
@@ -199,12 +199,12 @@ def _active(args: argparse.Namespace, out_dir: Path | None, progress: Any) -> in
             if getattr(args, flag):
                 raise ConfigError(f"discover --active: --{flag} is for a lab rig; the virtual "
                                   "rig's rider follows --sim-config")
-        out = comp.run_active(args.sim_config, args.config, args.seconds, out_dir, progress)
+        out = run_active(args.sim_config, args.config, args.seconds, out_dir, progress)
     else:
         out = _active_lab(args, out_dir, progress)
     base = out.pop("baseline_discovery")
     if out_dir:
-        from ergorig.discovery_figures import report
+        from reports.discovery import report
 
         out["report"] = report(base, out_dir)
     if args.json:

@@ -168,7 +168,7 @@ def run_ergometer(args: argparse.Namespace) -> int:
     from calibration.files import load_calibration
     from contract.config import load_config
     from emulator_control.planner import plan_ergometer
-    from ergorig.config import RigConfig
+    from rig.config import RigConfig
 
     cfg = load_config(RigConfig, args.rig, env_prefix="ERGORIG_")
     cal_path = args.calibration or cfg.calibration.file

@@ -33,14 +33,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ergorig import reproduce
+    from harness import reproduce
 
     log = stderr_log(args.json, prefix="")
 
     def progress(i: int, n: int, what: str) -> None:
         log(f"[{i}/{n}] {what}")
 
-    from ergorig.virtual_rig import PAPER_LAB
+    from rig.virtual import PAPER_LAB
 
     report = output_dir(args.report, "--report") if args.report else None
     profile = None if args.tidy else (args.sim_config or PAPER_LAB)

@@ -49,20 +49,20 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     from calibration.ui import stdin_ask as ask
-    from ergorig.study import run_session
+    from rig.trials import run_session
 
     log = stderr_log(args.json, prefix="")
 
     display = None
     if args.display_port is not None:
-        from ergorig.rider_display import RiderDisplay
+        from study.rider_display import RiderDisplay
 
         display = RiderDisplay(port=args.display_port)
         log(f"rider display: {display.url}")
     control = None
     if args.control_listen:
         from contract.config import load_config
-        from ergorig.config import RigConfig
+        from rig.config import RigConfig
         from study.session import SessionControl
 
         cfg = load_config(RigConfig, args.config, env_prefix="ERGORIG_")

@@ -29,51 +29,19 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import can
+    from rig.session import stop_on_signals
+    from rig.virtual import run_simulator
 
-    from contract.errors import ConfigError
-    from ergorig.session import stop_on_signals
-    from ergorig.virtual_rig import load_sim_config
-    from sim_hw.rig import VirtualRig
-    from sim_hw.runner import SimRunner
-
-    cfg = load_sim_config(args.config)
-    bus_kw = dict(cfg.bus)
-    if bus_kw.get("interface") == "udp_multicast":
-        raise ConfigError(f"{args.config} [bus.interface]: udp_multicast sends off this machine; "
-                          "use remote (python-can-remote on 127.0.0.1) or socketcan")
-    if bus_kw.get("interface") == "virtual":
-        bus_kw.setdefault("preserve_timestamps", True)
-    try:
-        bus = can.Bus(**bus_kw)
-    except (can.CanError, OSError, ValueError) as e:
-        raise ConfigError(f"{args.config or '<defaults>'} [bus]: cannot open {bus_kw}: {e}") from None
     stop = threading.Event()
-    duration = args.duration if args.duration is not None else cfg.duration_s
-    try:
-        rig = VirtualRig(cfg, keep_truth=bool(args.truth_out))
-        runner = SimRunner(rig, bus, realtime=cfg.realtime, duration_s=duration, stop=stop)
-        with stop_on_signals(stop):
-            runner.start()
-            while not runner.done.wait(0.2):
-                pass
-            runner.join()
-    finally:
-        bus.shutdown()
-    if runner.error is not None:
-        raise runner.error
-    out = {"frames_sent": runner.sent, "samples": rig.k, "late_ms_max": runner.late_ms_max,
-           **runner.fault_report()}
-    if args.truth_out:
-        from typing import Any
-
+    with stop_on_signals(stop):
+        out, truth = run_simulator(args.config, args.duration, bool(args.truth_out), stop)
+    if truth is not None:
         import numpy as np
 
-        arrays: dict[str, Any] = rig.truth.arrays()
-        np.savez_compressed(args.truth_out, **arrays)
+        np.savez_compressed(args.truth_out, **truth)
         out["truth"] = args.truth_out
     if args.json:
         emit_json(out)
     else:
-        print(f"sent {runner.sent} frames for {rig.k} samples")
+        print(f"sent {out['frames_sent']} frames for {out['samples']} samples")
     return OK

@@ -62,7 +62,7 @@ def _progress_printer(enabled: bool) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ergorig.virtual_rig import run_virtual_rig
+    from rig.virtual import run_virtual_rig
 
     sim_ov = {"preset": args.preset} if args.preset else None
     summary = run_virtual_rig(

@@ -1,7 +1,7 @@
 """Active discovery: choose the experiment that separates two confusable models,
 then decide between them on its recording.
 
-Pure: the caller (``ergorig.discover.run_active``) runs the experiment on a rig
+Pure: the caller (``discovery_service.virtual.run_active``) runs the experiment on a rig
 and hands the recording back.  The loop is
 
 1. :func:`plan`: for each confusable alternative of a discovery

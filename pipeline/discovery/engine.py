@@ -457,7 +457,7 @@ _T = TypeVar("_T")
 
 #: Fits candidate models on one batch, each as :func:`judged_fit`, and runs other
 #: independent pieces of work (:meth:`each`): the caller may run them in parallel
-#: (``ergorig.parallel.fit_in_processes``); by default one after another.  Either way
+#: (``discovery_service.parallel.fit_in_processes``); by default one after another.  Either way
 #: each result is the same to the last bit: the work is the same, only where it runs
 #: differs.
 #: With ``judge`` false and ``against`` a model's held-out errors, a fit is judged only

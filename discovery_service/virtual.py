@@ -1,44 +1,15 @@
-"""``ergorig discover`` composition: run discovery on a file, or on a
-concealed-effect recording made by the virtual rig (``--demo``)."""
+"""The virtual rig the active-discovery loop records on: the simulator hiding a config
+(the truth, never read by the analysis), the nominal model what the rig config
+says; an experiment changes only what an operator would."""
 
 from __future__ import annotations
 
-import tempfile
 from pathlib import Path
 from typing import Any
 
 from contract.config import deep_merge, load_config, read_yaml
-from ergorig.active import active_loop, believed_drive
-from ergorig.parallel import fit_in_processes, one_blas_thread
-from ergorig.virtual_rig import load_sim_config, record_simulation
-from pipeline.discovery import Discovery, discover
-from pipeline.recording import read, read_mcap
-from sim_hw.concealed import Scenario, scenario
-
-
-def record_scenario(sc: Scenario, out_dir: Path) -> Path:
-    sim = load_sim_config(None, sc.sim)
-    return record_simulation(sim, out_dir, sc.seconds, nominal=sc.nominal, condition=sc.name)
-
-
-def run_file(path: str, sidecar: str | None, progress: Any = None) -> Discovery:
-    with one_blas_thread():
-        return discover(read(path, sidecar), progress=progress, fit_all=fit_in_processes())
-
-
-def run_demo(effect: str, seed: int, out_dir: Path | None, progress: Any = None
-             ) -> tuple[Discovery, Scenario, Path]:
-    effects: tuple[str, ...] | str = () if effect == "none" else tuple(effect.split("+"))
-    if effect.startswith("outside"):
-        effects = effect
-    sc = scenario(effects, seed)
-    d = out_dir or Path(tempfile.mkdtemp(prefix="ergorig-discover-"))
-    if progress:
-        progress(f"recording a {sc.seconds:.0f} s virtual-rig session hiding: {sc.name}")
-    path = record_scenario(sc, d)
-    with one_blas_thread():
-        found = discover(read_mcap(path), progress=progress, fit_all=fit_in_processes())
-    return found, sc, path
+from discovery_service.active import active_loop, believed_drive
+from rig.virtual import load_sim_config, record_simulation
 
 
 class VirtualActiveRig:
@@ -93,7 +64,7 @@ def run_active(sim_config: str | None, rig_config: str | None, seconds: float,
 
     The nominal model is what the rig config says (``rig_config``, or the defaults);
     the simulator's config is never read by the analysis."""
-    from ergorig.config import RigConfig
+    from rig.config import RigConfig
 
     hidden = read_yaml(sim_config) if sim_config else {}
     load_sim_config(sim_config)                # a bad hidden config fails here, by file

@@ -29,13 +29,13 @@ from calibration.files import LoadedCalibration, load_calibration
 from contract.config import load_config
 from contract.drive import NominalDrive
 from contract.errors import CalibrationError, ConfigError, LinkError
+from contract.version import VERSION
 from daq.codec import DBC_PATH, load_codec
 from daq.config import ENV_PREFIX
 from daq.daemon import Daemon
 from daq.publisher import Publisher, open_session
 from daq.recorder import Recorder
-from ergorig import __version__
-from ergorig.config import RigConfig
+from rig.config import RigConfig
 
 log = logging.getLogger(__name__)
 
@@ -127,7 +127,7 @@ def metadata(cfg: RigConfig, cal: LoadedCalibration | None) -> dict[str, str]:
         "crank_length_m": str(cfg.crank_length_m),
         "nominal_model": json.dumps(nominal_drive(cfg, cal).model_dump(exclude_none=True)),
         "dbc_sha256": hashlib.sha256(dbc).hexdigest(),
-        "ergorig_version": __version__,
+        "ergorig_version": VERSION,
         "started": dt.datetime.now(dt.UTC).isoformat(),
         **r.extra,
     }

@@ -1,8 +1,8 @@
 """The active-discovery loop, whatever the rig: record a baseline, discover, run the
 experiment that separates each confusable pair, record it, decide on it.
 
-The rig is behind :class:`ActiveRig`: the virtual rig (``ergorig.discover``, the
-only one that wires in the simulator) or a lab rig (``ergorig.active_lab``: its
+The rig is behind :class:`ActiveRig`: the virtual rig (``discovery_service.runs``, the
+only one that wires in the simulator) or a lab rig (``discovery_service.lab``: its
 daemon's live stream, the operator asked to make each change).
 """
 
@@ -12,7 +12,7 @@ import tempfile
 from pathlib import Path
 from typing import Any, Protocol
 
-from ergorig.parallel import fit_in_processes, one_blas_thread
+from discovery_service.parallel import fit_in_processes, one_blas_thread
 from pipeline.discovery import discover
 from pipeline.recording import read
 

@@ -6,11 +6,13 @@ and the daemon meet on a python-can ``virtual`` channel private to this run.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
 import math
 import threading
 import time
 import uuid
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -18,18 +20,24 @@ import can
 import yaml
 
 from calibration.files import load_calibration
+from calibration.wizard import PlanPoint
 from contract.config import load_config, read_yaml, validate
-from ergorig.config import RigConfig
-from ergorig.session import (
+from contract.errors import ConfigError
+from rig.config import RigConfig
+from rig.session import (
     DAEMON_SECTIONS,
     daemon_session,
     estop_controls,
     exit_code_for,
+    free_loopback_port,
     stop_on_signals,
 )
+from sim_hw.concealed import Scenario, scenario
 from sim_hw.config import PROFILES, SimConfig, with_preset
 from sim_hw.rig import VirtualRig
 from sim_hw.runner import SimRunner
+
+SIM_PACE = 10.0    # times real time, at most, for the calibration's virtual rig
 
 # The simulated lab as untidy as the paper's (rider variability, sensor noise): the
 # profile ``ergorig reproduce`` runs on (docs/simulator.md).
@@ -163,8 +171,7 @@ def record_simulation(sim: SimConfig, out_dir: str | Path, seconds: float, *,
 
     Returns the MCAP path.  Used by ``reproduce``, ``discover --demo`` and tests.
     """
-    from ergorig.config import RigConfig
-    from ergorig.session import daemon_session
+    from rig.config import RigConfig
 
     cfg = RigConfig(rig_id=sim.rig_id, zenoh={"enabled": False},
                     tdc_offset_deg=sim.sensors.tdc_offset_deg,
@@ -187,3 +194,113 @@ def record_simulation(sim: SimConfig, out_dir: str | Path, seconds: float, *,
         s.daemon.finish()
         assert s.recorder is not None
         return s.recorder.path
+
+
+@contextlib.contextmanager
+def calibration_rig(sim_config: str | None, rig_id: str, workdir: Path, kind: str,
+                cal: Any = None) -> Iterator[tuple[str, Callable[[PlanPoint], int | None], Any,
+                                                 list[Callable[[], int]]]]:
+    """A virtual rig (simulator + daemon with the current calibration file, if
+    any, as on a real rig) publishing on a free loopback port, paced and gated by
+    the wizard's reading; yields (endpoint, act, rig, gate): put the wizard's ``latest_seq`` in
+    ``gate[0]`` and the simulator waits for it."""
+    sim = load_sim_config(sim_config, {"rig_id": rig_id})
+    ep = f"tcp/127.0.0.1:{free_loopback_port()}"
+    # Nothing records: the wizard reads the live stream, and no one reads a file.
+    cfg = RigConfig(rig_id=rig_id, zenoh={"listen": [ep]}, live_path=False,
+                    recording={"enabled": False, "directory": str(workdir),
+                               "condition": "calibration"},
+                    bus={"send_status": False})
+    rig = VirtualRig(sim, crank_length=cfg.crank_length_m, keep_truth=False)
+    ch = f"cal-{uuid.uuid4().hex[:8]}"
+    dbus = can.Bus(interface="virtual", channel=ch, rx_queue_size=3000)
+    sbus = can.Bus(interface="virtual", channel=ch)
+    stop = threading.Event()       # the daemon
+    sim_stop = threading.Event()   # the simulator stops first, while the daemon still drains
+    # Paced: the wizard must see every batch the daemon publishes, and a rig
+    # simulated faster than its subscriber reads only fills Zenoh's queues.
+    # Gated as well: never more than two seconds ahead of what the wizard has received
+    # (its link, set by the caller through ``rig.gate``; until then, from the start).
+    gate: list[Callable[[], int]] = [lambda: -1]
+    runner = SimRunner(rig, sbus, realtime=False, stop=sim_stop, block=20, pace=SIM_PACE,
+                       gate=lambda: gate[0]())
+    lock = threading.Lock()
+
+    def act(p: PlanPoint) -> int | None:
+        with lock:
+            if kind == "tdc":
+                rig.hold(0.0, 0.0)       # the crank held at true TDC
+            elif kind == "tare":
+                rig.hold(0.0)            # feet off, cranks still
+            elif p.torque_Nm is not None:
+                rig.hold(p.torque_Nm, math.pi / 2)   # right crank horizontal, forward
+            elif p.brake_level is not None or p.cadence_rpm is not None:
+                rig.release()
+                if p.brake_level is not None:
+                    rig.set_brake_level(p.brake_level)
+                if p.cadence_rpm is not None:
+                    rig.set_cadence(p.cadence_rpm)
+            return rig.k   # the sample index the change takes effect at
+
+    try:
+        with daemon_session(cfg, dbus, cal) as s:
+            th = threading.Thread(target=s.daemon.run, kwargs={"stop": stop}, name="daemon",
+                                  daemon=True)
+            th.start()
+            runner.start()
+            try:
+                yield ep, act, rig, gate
+            finally:
+                sim_stop.set()
+                runner.join()
+                stop.set()
+                th.join()
+    finally:
+        sbus.shutdown()
+        dbus.shutdown()
+
+
+def demo_scenario(effect: str, seed: int) -> Scenario:
+    """The seeded scenario ``discover --demo EFFECT`` hides: ``none``, an effect, effects
+    joined by ``+``, or ``outside[:NAME]`` (one outside the discovery library)."""
+    if effect.startswith("outside"):
+        return scenario(effect, seed)
+    return scenario(() if effect == "none" else tuple(effect.split("+")), seed)
+
+
+def record_scenario(sc: Scenario, out_dir: Path) -> Path:
+    sim = load_sim_config(None, sc.sim)
+    return record_simulation(sim, out_dir, sc.seconds, nominal=sc.nominal, condition=sc.name)
+
+
+def run_simulator(config: str | None, duration_s: float | None, keep_truth: bool,
+                  stop: threading.Event) -> tuple[dict[str, Any], dict[str, Any] | None]:
+    """``ergorig sim run``: the virtual rig alone, sending its frames on the bus its
+    config names, until ``duration_s`` (else the config's) or ``stop``.  Returns the
+    run's counts and, with ``keep_truth``, the simulator's ground truth (arrays)."""
+    cfg = load_sim_config(config)
+    bus_kw = dict(cfg.bus)
+    if bus_kw.get("interface") == "udp_multicast":
+        raise ConfigError(f"{config} [bus.interface]: udp_multicast sends off this machine; "
+                          "use remote (python-can-remote on 127.0.0.1) or socketcan")
+    if bus_kw.get("interface") == "virtual":
+        bus_kw.setdefault("preserve_timestamps", True)
+    try:
+        bus = can.Bus(**bus_kw)
+    except (can.CanError, OSError, ValueError) as e:
+        raise ConfigError(f"{config or '<defaults>'} [bus]: cannot open {bus_kw}: {e}") from None
+    duration = duration_s if duration_s is not None else cfg.duration_s
+    try:
+        rig = VirtualRig(cfg, keep_truth=keep_truth)
+        runner = SimRunner(rig, bus, realtime=cfg.realtime, duration_s=duration, stop=stop)
+        runner.start()
+        while not runner.done.wait(0.2):
+            pass
+        runner.join()
+    finally:
+        bus.shutdown()
+    if runner.error is not None:
+        raise runner.error
+    out = {"frames_sent": runner.sent, "samples": rig.k, "late_ms_max": runner.late_ms_max,
+           **runner.fault_report()}
+    return out, (rig.truth.arrays() if keep_truth else None)

@@ -4,7 +4,7 @@ The session itself (:mod:`study.session`) knows nothing of how a trial is
 recorded.  Here the lab rig's runner runs the daemon for the trial's
 duration on the configured bus (stop the daemon service first); the virtual
 rig's runs the simulator as the rig and the rider.  This composition module
-may import :mod:`sim_hw` (through :mod:`ergorig.virtual_rig`) for that.
+may import :mod:`sim_hw` (through :mod:`rig.virtual`) for that.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ def rig_trials(config: str | None) -> TrialRunner:
     calibration; the condition's load applied by road-load control when the rig
     config enables it."""
     def run(t: Trial, control: SessionControl | None) -> dict[str, Any]:
-        from ergorig.session import (
+        from rig.session import (
             daemon_session,
             estop_controls,
             load_rig_config,
@@ -59,7 +59,7 @@ def rig_trials(config: str | None) -> TrialRunner:
 def virtual_trials(config: str | None) -> TrialRunner:
     """Trials on the virtual rig: each simulated subject is its own rider."""
     def run(t: Trial, control: SessionControl | None) -> dict[str, Any]:
-        from ergorig.virtual_rig import run_virtual_rig
+        from rig.virtual import run_virtual_rig
 
         c = t.c
         rider_seed = int(hashlib.sha256(t.subject.encode()).hexdigest()[:6], 16)
@@ -94,7 +94,7 @@ def _with_display(display: Any, ov: dict[str, Any],
 
     from daq.config import ZenohConfig
     from daq.publisher import open_session
-    from ergorig.session import free_loopback_port
+    from rig.session import free_loopback_port
 
     ep = f"tcp/127.0.0.1:{free_loopback_port()}"
     ov["zenoh"] = {"enabled": True, "listen": [ep]}

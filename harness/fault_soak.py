@@ -88,8 +88,8 @@ def run(seconds: float, seed: int = 1, workdir: Path | None = None) -> dict[str,
     from contract import streams as S
     from daq.config import ZenohConfig
     from daq.publisher import zenoh_config
-    from ergorig.session import free_loopback_port
-    from ergorig.virtual_rig import run_virtual_rig
+    from rig.session import free_loopback_port
+    from rig.virtual import run_virtual_rig
 
     faults = schedule(seconds, seed)
     ep = f"tcp/127.0.0.1:{free_loopback_port()}"

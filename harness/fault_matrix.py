@@ -59,7 +59,7 @@ def counter(counters: dict[str, Any], name: str) -> int:
 
 
 def run_case(name: str, workdir: Path) -> dict[str, Any]:
-    from ergorig.virtual_rig import run_virtual_rig
+    from rig.virtual import run_virtual_rig
 
     fault, key, loses = CASES[name]
     faults: dict[str, Any] = ({"outages": [fault["outage"]]} if "outage" in fault

@@ -5,7 +5,7 @@ Every figure comes from one run on this machine (see docs/performance.md):
 * live phases, each on the same seeded virtual-rig traffic paced at 1 kHz on
   an in-process python-can ``virtual`` channel: our daemon (with a separate
   Zenoh subscriber process measuring latency), our daemon recording only,
-  the naive per-frame daemon (:mod:`benchmarks.bench_naive`), the floor (a
+  the naive per-frame daemon (:mod:`harness.naive`), the floor (a
   loop that only receives each frame and puts each sample, which bounds the
   naive ÷ ours ratio any design can reach here), and python-can's own
   ``Notifier`` + ``Logger``; interleaved in rounds, each reported as its
@@ -42,9 +42,9 @@ import numpy as np
 from calibration.files import load_calibration
 from contract import streams as S
 from daq import codec as C
-from ergorig.config import RigConfig
-from ergorig.session import daemon_session, free_loopback_port
-from ergorig.virtual_rig import load_sim_config, record_simulation, write_virtual_calibration
+from rig.config import RigConfig
+from rig.session import daemon_session, free_loopback_port
+from rig.virtual import load_sim_config, record_simulation, write_virtual_calibration
 from sim_hw.rig import VirtualRig
 from sim_hw.runner import SimRunner
 
@@ -173,9 +173,9 @@ def live_phase(kind: str, seconds: float, warmup: float, seed: int, workdir: Pat
             elif kind in ("naive", "floor"):
                 import zenoh
 
-                from benchmarks.bench_naive import FloorLoop, NaiveDaemon
                 from daq.config import ZenohConfig
                 from daq.publisher import zenoh_config
+                from harness.naive import FloorLoop, NaiveDaemon
 
                 zs = zenoh.open(zenoh_config(ZenohConfig(listen=[endpoint])))
                 try:
@@ -359,7 +359,7 @@ def sim_speeds(seconds: float = 4.0, runs: int = 5) -> dict[str, Any]:
 
 
 def science(workdir: Path, log: Callable[[str], None]) -> dict[str, float]:
-    from ergorig.parallel import fit_in_processes
+    from discovery_service.parallel import fit_in_processes
     from pipeline.analyze import analyze
     from pipeline.discovery import discover
     from pipeline.recording import read_mcap

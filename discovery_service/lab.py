@@ -67,7 +67,7 @@ class ConsoleOperator:
 
 
 class VirtualOperator:
-    """The person at a virtual lab rig (``ergorig.calibrate.virtual_rig``): does to the
+    """The person at a virtual lab rig (``rig.virtual.calibration_rig``): does to the
     simulated rig what each instruction asks, through the rig's ``act`` (a cadence, a
     held torque) and ``rig.release()``, and keeps the instructions in ``said``."""
 

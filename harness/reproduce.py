@@ -35,14 +35,14 @@ import yaml
 from contract import paper
 from contract.config import deep_merge, read_yaml
 from contract.errors import CalibrationError
+from discovery_service.parallel import process_pool
 from emulator_control.config import ErgometerConfig
-from ergorig.config import RigConfig
-from ergorig.parallel import process_pool
-from ergorig.virtual_rig import PAPER_LAB, load_sim_config, record_simulation
 from pipeline.analysis import fit_cycle
 from pipeline.analyze import Analysis, analyze
 from pipeline.recording import read_mcap
 from pipeline.transfer import RAD2DEG, omega_z, transition_rpm
+from rig.config import RigConfig
+from rig.virtual import PAPER_LAB, load_sim_config, record_simulation
 
 
 @dataclass(frozen=True)
@@ -136,7 +136,7 @@ def _calibrate(job: tuple[str, dict[str, Any], str]) -> tuple[str, LabValues]:
     then the stiffness step on the locked rear wheel, into one calibration file."""
     from rich.console import Console
 
-    from ergorig import calibrate
+    from rig import calibrate
 
     preset, sim_dict, workdir = job
     d = Path(workdir)
@@ -585,7 +585,7 @@ def paper_table(res: dict[str, Any], seed: int) -> str:
 
 
 def figures(an: dict[str, Analysis], out: Path) -> dict[str, str]:
-    from ergorig import figures as fg
+    from reports import analysis as fg
 
     paths = {}
     for c in CASES:
