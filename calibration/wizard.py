@@ -8,9 +8,15 @@ turns the simulated brake and tells the simulated rider what to do.
 
 Every measurement is decided by pure code in :mod:`pipeline` (cycle
 segmentation, the torque balance, the fits); this module only gathers the
-samples and talks to the operator.  Nothing is written until the operator
-has seen the review: the file is written atomically at the very end, so
-Ctrl-C leaves no half-written file.
+samples and talks to the operator.  A point is decided on data time, not on
+when the wizard happens to look: it is judged on the samples before
+``since + m·DECIDE_STEP`` for m = 1, 2, … in turn, each once all of them are in,
+and the first that passes is the point.  So the same samples give the same
+calibration, however loaded the machine; :attr:`Wizard.watermark` says how far
+the wizard has judged (the virtual rig runs no further ahead of it than its gate).
+
+Nothing is written until the operator has seen the review: the file is written
+atomically at the very end, so Ctrl-C leaves no half-written file.
 """
 
 from __future__ import annotations
@@ -46,6 +52,7 @@ POT_RANGE_V = (0.05, 6.4)
 # 3 minutes at 1 kHz covers a point's settling and its longest wait (40 cycles at 20 rpm).
 WIZARD_TOPICS = (S.CRANK_ANGLE.topic, S.CRANK_TORQUE.topic, S.LOAD_T_EFF.topic, S.PEDALS.topic)
 MAX_WINDOW_SAMPLES = 180_000
+DECIDE_STEP = 200     # samples between the moments a point is judged at (0.2 s at 1 kHz)
 FILE_MODE = 0o640     # a calibration file: the operator writes, the daemon's group reads
 
 
@@ -128,10 +135,12 @@ class RigLink:
         self.rig_id = rig_id
         self.max_samples = max_samples
         self._lock = threading.Lock()
+        self._arrived = threading.Condition(self._lock)
         self._chunks: dict[str, deque[dict[str, np.ndarray]]] = {t: deque() for t in WIZARD_TOPICS}
         self._held: dict[str, int] = dict.fromkeys(WIZARD_TOPICS, 0)
         self._from_seq = 0
         self._latest_seq = -1
+        self._latest = dict.fromkeys(WIZARD_TOPICS, -1)     # per topic
         self.status: dict[str, Any] = {}
         self.last_rx = 0.0       # any message of the daemon's (its status too)
         self.last_data = 0.0     # a batch of samples on a topic the wizard reads
@@ -167,8 +176,10 @@ class RigLink:
         chunk = {k: v[:n] for k, v in chunk.items()}
         with self._lock:
             self.last_rx = self.last_data = time.monotonic()
+            self._latest[topic] = max(self._latest[topic], int(chunk["seq"][-1]))
             if topic == S.CRANK_TORQUE.topic:
                 self._latest_seq = max(self._latest_seq, int(chunk["seq"][-1]))
+            self._arrived.notify_all()
             if chunk["seq"][-1] < self._from_seq:
                 return
             q = self._chunks[topic]
@@ -190,7 +201,9 @@ class RigLink:
         with self._lock:
             return sum(self._held.values())
 
-    def arrays(self, topic: str, since_seq: int = 0) -> dict[str, np.ndarray]:
+    def arrays(self, topic: str, since_seq: int = 0, until_seq: int | None = None
+               ) -> dict[str, np.ndarray]:
+        """The topic's samples from ``since_seq`` up to (not including) ``until_seq``."""
         with self._lock:
             chunks = list(self._chunks.get(topic, ()))
         if not chunks:
@@ -198,11 +211,29 @@ class RigLink:
         keys = set.intersection(*(set(c) for c in chunks))
         d = {k: np.concatenate([c[k] for c in chunks]) for k in keys}
         keep = d["seq"] >= since_seq
+        if until_seq is not None:
+            keep &= d["seq"] < until_seq
         return {k: v[keep] for k, v in d.items()}
 
     def latest_seq(self) -> int:
         with self._lock:
             return self._latest_seq
+
+    def wait_for(self, seq: int, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` until every sample up to ``seq`` has come on every
+        topic a point reads.  The daemon publishes a slice's potentiometer readings before
+        its samples, and its samples' topics one after another, so a later sample on each
+        per-sample topic means all of them are in, the sparse potentiometer's too."""
+        per_sample = (S.CRANK_ANGLE.topic, S.CRANK_TORQUE.topic, S.PEDALS.topic)
+
+        def arrived() -> bool:
+            # A topic that has never come (a stream the rig does not publish) is not
+            # waited for: the judgement finds what it lacks and says so.
+            seen = [self._latest[k] for k in per_sample if self._latest[k] >= 0]
+            return bool(seen) and min(seen) > seq
+
+        with self._arrived:
+            return self._arrived.wait_for(arrived, timeout_s)
 
     def close(self) -> None:
         for sub in self._subs:
@@ -224,13 +255,29 @@ class Wait:
     progress: float = 0.0
 
 
-def aligned(link: RigLink, since: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(t, angle_deg, torque)`` on the samples both topics delivered, in the
-    last unbroken run (the live stream may drop a batch; a gap is never bridged)."""
-    a = link.arrays(S.CRANK_ANGLE.topic, since)
-    tq = link.arrays(S.CRANK_TORQUE.topic, since)
+def _consecutive(seq: np.ndarray) -> bool:
+    return len(seq) > 0 and bool(seq[-1] - seq[0] == len(seq) - 1) and bool(
+        (np.diff(seq) == 1).all())
+
+
+def aligned(link: RigLink, since: int, until: int | None = None
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(t, angle_deg, torque)`` on the samples both topics delivered from ``since``
+    to ``until``, in the last unbroken run (the live stream may drop a batch; a gap is
+    never bridged)."""
+    a = link.arrays(S.CRANK_ANGLE.topic, since, until)
+    tq = link.arrays(S.CRANK_TORQUE.topic, since, until)
     if not a or not tq:
         return np.zeros(0), np.zeros(0), np.zeros(0)
+    if _consecutive(a["seq"]) and _consecutive(tq["seq"]):
+        # The usual case, nothing lost or repeated: the overlap by offsets.
+        lo = max(a["seq"][0], tq["seq"][0])
+        hi = min(a["seq"][-1], tq["seq"][-1])
+        if hi < lo:
+            return np.zeros(0), np.zeros(0), np.zeros(0)
+        sl_a = slice(int(lo - a["seq"][0]), int(hi - a["seq"][0]) + 1)
+        sl_t = slice(int(lo - tq["seq"][0]), int(hi - tq["seq"][0]) + 1)
+        return a["t"][sl_a], a["value"][sl_a], tq["value"][sl_t]
     sa, ia = np.unique(a["seq"], return_index=True)
     st, it = np.unique(tq["seq"], return_index=True)
     common, ja, jt = np.intersect1d(sa, st, assume_unique=True, return_indices=True)
@@ -242,9 +289,11 @@ def aligned(link: RigLink, since: int) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return a["t"][ka], a["value"][ka], tq["value"][kt]
 
 
-def pot_point(link: RigLink, since: int, plan: Plan, I_Eff: float) -> Point | Wait:
+def pot_point(link: RigLink, since: int, plan: Plan, I_Eff: float, until: int | None = None
+              ) -> Point | Wait:
+    """The point on the samples before ``until`` (all that came, when None)."""
     settle = since + round(plan.settle_s * 1000)
-    t, ang, torque = aligned(link, settle)
+    t, ang, torque = aligned(link, settle, until)
     if len(t) < 100:
         return Wait("settling after the change")
     ok = np.isfinite(ang) & np.isfinite(torque)
@@ -270,7 +319,7 @@ def pot_point(link: RigLink, since: int, plan: Plan, I_Eff: float) -> Point | Wa
             raise UnsteadyPedalling(f"cadence still drifting ({change:+.1f} rpm over "
                                    f"{plan.cycles} cycles): hold a steady cadence and redo")
         return Wait(f"cadence settling ({change:+.2f} rpm drift)", 0.8)
-    pot = link.arrays(S.LOAD_T_EFF.topic, settle)
+    pot = link.arrays(S.LOAD_T_EFF.topic, settle, until)
     inwin = (pot.get("t", np.zeros(0)) >= last[0].t0) & (pot.get("t", np.zeros(0)) <= last[-1].t1)
     if not inwin.any():
         raise CalibrationError("no potentiometer frames during the point (is the brake "
@@ -285,11 +334,11 @@ def pot_point(link: RigLink, since: int, plan: Plan, I_Eff: float) -> Point | Wa
                  f"(cadence change {change:+.2f} rpm corrected)")
 
 
-def _steady_hold(link: RigLink, since: int, plan: Plan, topic: str = S.CRANK_ANGLE.topic
-                 ) -> dict[str, np.ndarray] | Wait:
+def _steady_hold(link: RigLink, since: int, plan: Plan, topic: str = S.CRANK_ANGLE.topic,
+                 until: int | None = None) -> dict[str, np.ndarray] | Wait:
     settle = since + round(min(plan.settle_s, 0.5) * 1000)
     need = round(plan.hold_s * 1000)
-    d = link.arrays(topic, settle)
+    d = link.arrays(topic, settle, until)
     n = len(d.get("seq", []))
     if n < need:
         return Wait(f"holding {n / 1000:.1f}/{plan.hold_s:g} s", n / need)
@@ -300,10 +349,11 @@ def _wrap180(x: np.ndarray | float) -> Any:
     return (np.asarray(x) + 180.0) % 360.0 - 180.0
 
 
-def stiffness_point(link: RigLink, since: int, plan: Plan) -> Point | Wait:
+def stiffness_point(link: RigLink, since: int, plan: Plan, until: int | None = None
+                    ) -> Point | Wait:
     settle = since + round(min(plan.settle_s, 0.5) * 1000)
     need = round(plan.hold_s * 1000)
-    _t, ang, torque = aligned(link, settle)
+    _t, ang, torque = aligned(link, settle, until)
     if len(ang) < need:
         return Wait(f"holding {len(ang) / 1000:.1f}/{plan.hold_s:g} s", len(ang) / need)
     ang, torque = ang[-need:], torque[-need:]
@@ -319,8 +369,9 @@ def stiffness_point(link: RigLink, since: int, plan: Plan) -> Point | Wait:
                  f"torque {np.mean(torque):6.2f} N·m at crank {mean_angle:8.3f}°")
 
 
-def tare_point(link: RigLink, since: int, plan: Plan) -> Point | Wait:
-    p = _steady_hold(link, since, plan, S.PEDALS.topic)
+def tare_point(link: RigLink, since: int, plan: Plan, until: int | None = None
+               ) -> Point | Wait:
+    p = _steady_hold(link, since, plan, S.PEDALS.topic, until)
     if isinstance(p, Wait):
         return p
     tare = link.status.get("tare_N") or [0.0, 0.0, 0.0, 0.0]
@@ -334,8 +385,9 @@ def tare_point(link: RigLink, since: int, plan: Plan) -> Point | Wait:
                  "offsets " + ", ".join(f"{v:+.2f} N" for v in off))
 
 
-def tdc_point(link: RigLink, since: int, plan: Plan) -> Point | Wait:
-    a = _steady_hold(link, since, plan)
+def tdc_point(link: RigLink, since: int, plan: Plan, until: int | None = None
+              ) -> Point | Wait:
+    a = _steady_hold(link, since, plan, until=until)
     if isinstance(a, Wait):
         return a
     dev = _wrap180(a["value"] - a["value"][0])
@@ -419,46 +471,67 @@ class Wizard:
         self.link, self.op, self.I_Eff = link, operator, I_Eff
         self.no_data_timeout_s = no_data_timeout_s
         self.clock = clock
+        # Every sample before this has been judged: the next decision comes at or after
+        # it, and the operator's next change after that.
+        self.watermark = 0
+
+    def _judge(self, kind: str, since: int, plan: Plan, until: int) -> Point | Wait:
+        if kind == "pot":
+            return pot_point(self.link, since, plan, self.I_Eff, until)
+        if kind == "stiffness":
+            return stiffness_point(self.link, since, plan, until)
+        if kind == "tare":
+            return tare_point(self.link, since, plan, until)
+        return tdc_point(self.link, since, plan, until)
+
+    def _check_data_comes(self, t0: float) -> None:
+        """A rig that has said nothing, or only its status, for ``no_data_timeout_s``
+        (since ``t0``, when the wizard began to wait) is named, not waited on."""
+        now = self.clock()
+        if now - max(self.link.last_rx, t0) > self.no_data_timeout_s:
+            raise CalibrationError(
+                f"no data from rig {self.link.rig_id!r} on Zenoh for "
+                f"{self.no_data_timeout_s:g} s: is the daemon running (`ergorig daq run`), "
+                "and does --connect point at it?")
+        if self.link.status and now - max(self.link.last_data, t0) > self.no_data_timeout_s:
+            # The daemon is there (its status comes) but no samples: waiting on would
+            # never end, since the point's time limit counts samples.
+            raise CalibrationError(
+                f"rig {self.link.rig_id!r}: the daemon's status arrives but no samples "
+                f"have for {self.no_data_timeout_s:g} s: is the CAN bus up and are the "
+                "encoder and dynamometers powered (`ergorig daq status`)?")
 
     def _measure(self, kind: str, since: int, plan: Plan) -> Point:
         t0 = self.clock()
         self.link.forget_before(since)
+        self.watermark = max(self.watermark, since)
         limit = since + round(plan.max_wait_s * 1000)
+        until = since + DECIDE_STEP
+        r = Wait("waiting for the daemon's status (tare and TDC in use)")
         while True:
-            now = self.clock()
-            if now - max(self.link.last_rx, t0) > self.no_data_timeout_s:
-                raise CalibrationError(
-                    f"no data from rig {self.link.rig_id!r} on Zenoh for "
-                    f"{self.no_data_timeout_s:g} s: is the daemon running (`ergorig daq run`), "
-                    "and does --connect point at it?")
-            if self.link.status and now - max(self.link.last_data, t0) > self.no_data_timeout_s:
-                # The daemon is there (its status comes) but no samples: waiting on would
-                # never end, since the point's time limit counts samples.
-                raise CalibrationError(
-                    f"rig {self.link.rig_id!r}: the daemon's status arrives but no samples "
-                    f"have for {self.no_data_timeout_s:g} s: is the CAN bus up and are the "
-                    "encoder and dynamometers powered (`ergorig daq status`)?")
-            if not self.link.status:
-                r: Point | Wait = Wait("waiting for the daemon's status (tare and TDC in use)")
-            elif kind == "pot":
-                r = pot_point(self.link, since, plan, self.I_Eff)
-            elif kind == "stiffness":
-                r = stiffness_point(self.link, since, plan)
-            elif kind == "tare":
-                r = tare_point(self.link, since, plan)
-            else:
-                r = tdc_point(self.link, since, plan)
-            if isinstance(r, Point):
-                # The poll may land after the last cycle; show the count complete.
+            # Judged once every sample before ``until`` is in, and only then; the wait
+            # is where a silent rig is noticed (never while there is data to judge).
+            if not self.link.status or not self.link.wait_for(until - 1 + DECIDE_STEP, 0.1):
+                self._check_data_comes(t0)
+                self.op.progress(r.why, r.progress)
+                if not self.link.status:
+                    time.sleep(0.05)
+                continue
+            judged = self._judge(kind, since, plan, until)
+            self.watermark = until
+            if isinstance(judged, Point):
+                # The last judgement may show a count short of complete; show it whole.
                 self.op.progress(f"{plan.cycles}/{plan.cycles} whole cycles, steady"
                                  if kind == "pot" else f"held {plan.hold_s:g} s, steady", 1.0)
-                return r
-            if self.link.latest_seq() > limit:
+                return judged
+            r = judged
+            if until > limit:
                 raise CalibrationError(
                     f"the point did not settle within {plan.max_wait_s:g} s ({r.why}); "
                     "check the rig and redo it")
-            self.op.progress(r.why, r.progress)
-            time.sleep(0.1)
+            if self.link.latest_seq() < until + 2 * DECIDE_STEP:
+                self.op.progress(r.why, r.progress)     # caught up: say where we are
+            until += DECIDE_STEP
 
     def collect(self, kind: str, plan: Plan) -> list[Point]:
         points: list[Point] = []

@@ -59,11 +59,11 @@ def run(kind: str, *, rig_id: str, config: str | None, out: str | None, plan_pat
         stack.callback(session.close)
         link = RigLink(session, rig_id)
         stack.callback(link.close)
-        if scripted or virtual:
-            gate[0] = link.latest_seq
         op: Any = (ui.ScriptedOperator(act, log) if scripted and act is not None
                    else ui.ConsoleOperator(console, ask, act))
         wiz = Wizard(link, op, I_Eff=I_Eff, no_data_timeout_s=5.0)
+        if scripted or virtual:
+            gate[0] = lambda: wiz.watermark    # the virtual rig keeps in step with it
         points = wiz.collect(kind, plan)
         result = wiz.fit(kind, points, previous)
     out_d: dict[str, Any] = {"kind": kind, "rig_id": rig_id, **result.fit,

@@ -35,9 +35,7 @@ from rig.session import (
 from sim_hw.concealed import Scenario, scenario
 from sim_hw.config import PROFILES, SimConfig, with_preset
 from sim_hw.rig import VirtualRig
-from sim_hw.runner import SimRunner
-
-SIM_PACE = 10.0    # times real time, at most, for the calibration's virtual rig
+from sim_hw.runner import GATE_LEAD, SimRunner
 
 # The simulated lab as untidy as the paper's (rider variability, sensor noise): the
 # profile ``ergorig reproduce`` runs on (docs/simulator.md).
@@ -198,12 +196,19 @@ def record_simulation(sim: SimConfig, out_dir: str | Path, seconds: float, *,
 
 @contextlib.contextmanager
 def calibration_rig(sim_config: str | None, rig_id: str, workdir: Path, kind: str,
-                cal: Any = None) -> Iterator[tuple[str, Callable[[PlanPoint], int | None], Any,
-                                                 list[Callable[[], int]]]]:
-    """A virtual rig (simulator + daemon with the current calibration file, if
-    any, as on a real rig) publishing on a free loopback port, paced and gated by
-    the wizard's reading; yields (endpoint, act, rig, gate): put the wizard's ``latest_seq`` in
-    ``gate[0]`` and the simulator waits for it."""
+                    cal: Any = None) -> Iterator[tuple[str, Callable[[PlanPoint], int | None], Any,
+                                                       list[Callable[[], int]]]]:
+    """A virtual rig (simulator + daemon with the current calibration file, if any, as
+    on a real rig) publishing on a free loopback port, for the wizard (or any client
+    of the live stream) to read.  Yields (endpoint, act, rig, gate).
+
+    The simulator runs in step with its reader: put the reader's watermark (the
+    wizard's :attr:`~calibration.wizard.Wizard.watermark`, or a link's ``latest_seq``)
+    in ``gate[0]``, and the simulator never runs :data:`~sim_hw.runner.GATE_LEAD`
+    samples past it.  ``act(point)`` is what the operator's hands do; it takes effect
+    exactly at ``gate[0]() + GATE_LEAD``, a sample the simulator has not reached yet,
+    and returns that sample.  So what the rig does, and when, depends on the data the
+    reader has judged, never on the wall clock."""
     sim = load_sim_config(sim_config, {"rig_id": rig_id})
     ep = f"tcp/127.0.0.1:{free_loopback_port()}"
     # Nothing records: the wizard reads the live stream, and no one reads a file.
@@ -217,30 +222,29 @@ def calibration_rig(sim_config: str | None, rig_id: str, workdir: Path, kind: st
     sbus = can.Bus(interface="virtual", channel=ch)
     stop = threading.Event()       # the daemon
     sim_stop = threading.Event()   # the simulator stops first, while the daemon still drains
-    # Paced: the wizard must see every batch the daemon publishes, and a rig
-    # simulated faster than its subscriber reads only fills Zenoh's queues.
-    # Gated as well: never more than two seconds ahead of what the wizard has received
-    # (its link, set by the caller through ``rig.gate``; until then, from the start).
-    gate: list[Callable[[], int]] = [lambda: -1]
-    runner = SimRunner(rig, sbus, realtime=False, stop=sim_stop, block=20, pace=SIM_PACE,
-                       gate=lambda: gate[0]())
-    lock = threading.Lock()
+    # Gated with no patience: never as far as GATE_LEAD past what the reader has judged
+    # (until the caller sets it, from the start), so nothing queues up for the reader
+    # and every change lands on the sample it was scheduled for.
+    gate: list[Callable[[], int]] = [lambda: 0]
+    runner = SimRunner(rig, sbus, realtime=False, stop=sim_stop, block=100,
+                       gate=lambda: gate[0](), patience_s=None)
+
+    def apply(p: PlanPoint) -> None:
+        if kind == "tdc":
+            rig.hold(0.0, 0.0)       # the crank held at true TDC
+        elif kind == "tare":
+            rig.hold(0.0)            # feet off, cranks still
+        elif p.torque_Nm is not None:
+            rig.hold(p.torque_Nm, math.pi / 2)   # right crank horizontal, forward
+        elif p.brake_level is not None or p.cadence_rpm is not None:
+            rig.release()
+            if p.brake_level is not None:
+                rig.set_brake_level(p.brake_level)
+            if p.cadence_rpm is not None:
+                rig.set_cadence(p.cadence_rpm)
 
     def act(p: PlanPoint) -> int | None:
-        with lock:
-            if kind == "tdc":
-                rig.hold(0.0, 0.0)       # the crank held at true TDC
-            elif kind == "tare":
-                rig.hold(0.0)            # feet off, cranks still
-            elif p.torque_Nm is not None:
-                rig.hold(p.torque_Nm, math.pi / 2)   # right crank horizontal, forward
-            elif p.brake_level is not None or p.cadence_rpm is not None:
-                rig.release()
-                if p.brake_level is not None:
-                    rig.set_brake_level(p.brake_level)
-                if p.cadence_rpm is not None:
-                    rig.set_cadence(p.cadence_rpm)
-            return rig.k   # the sample index the change takes effect at
+        return runner.at(gate[0]() + GATE_LEAD, lambda: apply(p))
 
     try:
         with daemon_session(cfg, dbus, cal) as s:

@@ -8,10 +8,18 @@ back-pressure; ``pace`` caps it at that many times real time, and ``gate``
 (the last sample a consumer downstream has seen) holds it at most
 ``GATE_LEAD`` samples ahead of that consumer: the calibration wizard's live
 subscription sees every batch, and nothing queues up for it.
+
+:meth:`SimRunner.at` schedules what an operator does for a given sample: it takes
+effect exactly there, however fast the simulator runs.  With a gate and no
+patience (``patience_s=None``) the simulator never steps a sample at or beyond
+``gate() + GATE_LEAD``, so a change scheduled at ``gate() + GATE_LEAD`` is never in
+the past: the virtual lab's decisions depend on its data, not on the wall clock.
 """
 
 from __future__ import annotations
 
+import heapq
+import itertools
 import logging
 import threading
 import time
@@ -35,10 +43,15 @@ class SimRunner(threading.Thread):
     def __init__(self, rig: VirtualRig, bus: can.BusABC, *, realtime: bool = True,
                  duration_s: float | None = None, stop: threading.Event | None = None,
                  block: int | None = None, pace: float | None = None,
-                 gate: Callable[[], int] | None = None):
+                 gate: Callable[[], int] | None = None,
+                 patience_s: float | None = GATE_PATIENCE_S):
         super().__init__(name="virtual-rig", daemon=True)
         self.pace = pace
         self.gate = gate
+        self.patience_s = patience_s
+        self._actions: list[tuple[int, int, Callable[[], Any]]] = []   # (sample, order, what)
+        self._order = itertools.count()
+        self._actions_lock = threading.Lock()
         self.rig = rig
         self.bus = bus
         self.realtime = realtime
@@ -76,6 +89,12 @@ class SimRunner(threading.Thread):
         silent_from, silent_n = 0.0, 0
         while not self.stop_event.is_set() and (n_total is None or k < n_total):
             n = self.block if n_total is None else min(self.block, n_total - k)
+            if not self.realtime:
+                if self.gate is not None and self.patience_s is None:
+                    n = self._within_gate(k, n)
+                    if n == 0:
+                        continue        # stopped while held
+                n = self._until_next_action(k, n)
             if self.realtime:
                 due = start + (k + n) * DT
                 delay = due - time.perf_counter()
@@ -89,12 +108,12 @@ class SimRunner(threading.Thread):
                 # dropped a batch) would wait for samples the gate holds back: after
                 # GATE_PATIENCE_S without it moving, the simulator goes on a block.
                 held_since, seen = time.perf_counter(), None
-                while self.gate is not None and self.gate() < k - GATE_LEAD \
-                        and not self.stop_event.is_set():
+                while self.gate is not None and self.patience_s is not None \
+                        and self.gate() < k - GATE_LEAD and not self.stop_event.is_set():
                     now_seen = self.gate()
                     if now_seen != seen:
                         held_since, seen = time.perf_counter(), now_seen
-                    elif time.perf_counter() - held_since > GATE_PATIENCE_S:
+                    elif time.perf_counter() - held_since > self.patience_s:
                         break
                     time.sleep(0.005)
                 if self.pace is not None:
@@ -134,6 +153,36 @@ class SimRunner(threading.Thread):
             self.sent += len(frames)
             k += n
             self._commands()
+
+    def at(self, k: int, action: Callable[[], Any]) -> int:
+        """Run ``action`` (a change to the rig) just before sample ``k`` is stepped, or
+        before the next block if the simulator is already past it; returns ``k``."""
+        with self._actions_lock:
+            heapq.heappush(self._actions, (k, next(self._order), action))
+        return k
+
+    def _until_next_action(self, k: int, n: int) -> int:
+        """Run the actions due at ``k``; the block's length, cut at the next one."""
+        while True:
+            with self._actions_lock:
+                if not self._actions or self._actions[0][0] > k:
+                    nxt = self._actions[0][0] if self._actions else None
+                    break
+                _, _, action = heapq.heappop(self._actions)
+            action()
+        return n if nxt is None else min(n, nxt - k)
+
+    def _within_gate(self, k: int, n: int) -> int:
+        """Wait until the block of ``n`` samples from ``k`` is inside the gate (every
+        sample ``< gate() + GATE_LEAD``); ``n``, or 0 if stopped while held.  Whole
+        blocks only: where a block ends decides the order of the rig's random draws,
+        so it must not depend on when the gate moved."""
+        assert self.gate is not None
+        while not self.stop_event.is_set():
+            if self.gate() + GATE_LEAD - k >= n:
+                return n
+            time.sleep(0.002)
+        return 0
 
     def fault_report(self) -> dict[str, Any]:
         """What was injected, exactly, and how many samples it removed or spoiled

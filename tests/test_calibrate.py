@@ -99,6 +99,40 @@ def test_scripted_stiffness_recovers_K(tmp_path: Path, capsys):
     assert not any("encoder steps" in w for w in out["warnings"])     # 43 steps of 0.022°
 
 
+def _same_run(out: dict) -> dict:
+    """A calibration's result, less what names this run (its file, and the hash of a
+    file that carries the date)."""
+    return {k: v for k, v in out.items() if k not in ("file", "content_hash")}
+
+
+@pytest.mark.timeout(200)
+def test_a_scripted_stiffness_calibration_run_twice_is_the_same_to_the_last_digit(
+        tmp_path: Path, capsys):
+    """The wizard decides on data time and the virtual rig keeps in step with it, so the
+    machine's load, the scheduler and Zenoh's timing change nothing."""
+    runs = []
+    for i in range(2):
+        code, out = _run(tmp_path / str(i), capsys, "stiffness", "--scripted",
+                         str(DEPLOY / "stiffness-plan.yaml"))
+        assert code == 0
+        runs.append(_same_run(out))
+    assert runs[0] == runs[1]
+    assert runs[0]["points"][1]["torque_Nm"] != runs[0]["points"][0]["torque_Nm"]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_a_scripted_pot_calibration_run_twice_is_the_same_to_the_last_digit(tmp_path: Path,
+                                                                            capsys):
+    runs = []
+    for i in range(2):
+        code, out = _run(tmp_path / str(i), capsys, "pot", "--scripted",
+                         str(DEPLOY / "pot-plan.yaml"))
+        assert code == 0
+        runs.append(_same_run(out))
+    assert runs[0] == runs[1]
+
+
 @pytest.mark.timeout(200)
 def test_stiffness_from_a_coarse_encoder_is_flagged(tmp_path: Path, capsys):
     """A 2048-count encoder reads the 0.95° deflection at 50 N·m in 5 steps: r² still
