@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 DURATION ?= 20
 
-.PHONY: demo test test-loaded lint types imports browser pytest bench bench-pytest soak reproduce clean
+.PHONY: demo test test-slow test-loaded lint types imports browser pytest bench bench-pytest soak reproduce clean
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "ergorig needs Python >= 3.11"'
@@ -28,10 +28,16 @@ types: $(STAMP)
 imports: $(STAMP)
 	$(BIN)/lint-imports
 
+# The fast tier: every test but the long end-to-end runs (marker `slow`), in minutes.
 pytest: $(STAMP)
-	$(BIN)/pytest
+	$(BIN)/pytest -m "not slow"
 
 test: lint types imports browser pytest
+
+# The second tier: the long end-to-end runs (whole calibrations and studies,
+# reproduce, discovery over seeded scenarios, active discovery).  CI runs both.
+test-slow: $(STAMP) browser
+	$(BIN)/pytest -m slow
 
 # The suite beside two busy loops, as on a shared, loaded machine: it must pass
 # there too (readiness waits, no wall-time bounds).  The loops stop with it.

@@ -16,7 +16,7 @@ from pipeline.discovery import active, discover
 from pipeline.recording import read_mcap
 from rig.virtual import load_sim_config, record_simulation
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
+pytestmark = [pytest.mark.timeout(400)]
 
 ROOT = Path(__file__).resolve().parents[1]
 HIDDEN = ROOT / "deploy" / "discover"
@@ -29,6 +29,7 @@ def _cli(capsys, *args: str, seconds: float = 45.0) -> dict:
     return json.loads(capsys.readouterr().out)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("hidden,name,param,truth", [
     ("hidden-gain-8pct.yaml", "torque_sensor_gain", "gain", 1.08),
     ("hidden-inertia-7pct.yaml", "inertia_error", "I_Eff", 5.564),
@@ -55,6 +56,7 @@ def test_a_torque_gain_is_told_from_an_inertia_error(capsys, tmp_path: Path, hid
         assert all(Path(f).is_file() for f in o["report"].values())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("hidden,variant,param,truth", [
     ("hidden-aero-c2.yaml", "aerodynamic", "c2", 0.04),
     ("hidden-viscous-c1.yaml", "viscous", "c1", 0.6),
@@ -82,6 +84,7 @@ def test_c1_is_told_from_c2_by_a_wider_cadence_range(capsys, hidden, variant, pa
     assert e["params"][other] == 0.0
 
 
+@pytest.mark.slow
 def test_a_known_added_inertia_decides_on_its_riding_recording(tmp_path: Path):
     """The riding experiment's own decision: with a known flywheel stage added, an
     inertia error keeps its kg·m² and a gain its share; the two predictions are
@@ -125,6 +128,7 @@ def test_a_low_pass_is_named_not_a_delay(capsys):
     assert lp["params"]["cutoff_hz"] == pytest.approx(40.0, rel=0.05)
 
 
+@pytest.mark.slow
 def test_compliance_and_delay_are_fitted_together(tmp_path: Path):
     """Alone, the compliance's damping absorbs the delay and pins at its bound (it
     was rejected, and nothing was named); refitted with the delay that relieves
@@ -142,6 +146,7 @@ def test_compliance_and_delay_are_fitted_together(tmp_path: Path):
     assert r["residual_explained"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("hidden,name,param,truth", [
     ("hidden-delay-road.yaml", "sensor_delay", "delay_s", 0.008),
     ("hidden-damping-road.yaml", "drivetrain_compliance", "C_Eff", 8.0),

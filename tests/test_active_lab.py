@@ -21,12 +21,13 @@ from ergorig.main import main
 from pipeline.recording import read
 from rig.virtual import calibration_rig
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
+pytestmark = [pytest.mark.timeout(400)]
 
 HIDDEN = Path(__file__).resolve().parents[1] / "deploy" / "discover"
 MONARK = {"kind": "rigid", "I_Eff": 5.2, "T_Eff": 20.7, "I_Crk": 0.06}
 
 
+@pytest.mark.slow
 def test_c1_is_told_from_c2_on_a_lab_rig_through_its_live_stream(tmp_path: Path):
     """The baseline at 65 and 75 rpm cannot tell a viscous from an aerodynamic
     resistance; the loop asks the operator for the wider cadences it designed, records
@@ -59,6 +60,7 @@ def test_c1_is_told_from_c2_on_a_lab_rig_through_its_live_stream(tmp_path: Path)
     assert rec.nominal.I_Eff == 5.2
 
 
+@pytest.mark.slow
 def test_a_two_cadence_recording_the_stream_broke_is_ridden_again(tmp_path: Path):
     """The stream loses 20 samples after the rider was asked for the second cadence:
     the first half is gone, so the operator is asked for the first cadence again and
@@ -115,6 +117,7 @@ def test_a_lab_rig_needs_its_config_and_a_daemon(tmp_path: Path, capsys, free_po
     assert "cannot reach Zenoh endpoint" in json.loads(capsys.readouterr().out)["error"]
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(200)
 def test_a_known_inertia_is_added_through_the_servo_and_taken_off_again(
         tmp_path: Path, free_port: int):

@@ -113,6 +113,7 @@ OFF_NOMINAL = {"road": {"drive": {"I_Eff": 101.6 * 1.03, "K_Eff": 3000 * 0.96, "
                "monark": {"drive": {"I_Eff": 5.2 * 0.97, "K_Eff": 3000 * 1.04, "I_Crk": 0.057}}}
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_reproduce_passes_on_a_rig_that_is_not_its_nominal(tmp_path: Path):
     """The lab's procedure on a rig a few per cent off every nominal value: the wizard's
@@ -165,6 +166,7 @@ def test_reproduce_passes_on_a_rig_that_is_not_its_nominal(tmp_path: Path):
     assert "| both | road − ergometer residual, 75 rpm | 0.80° |" in table
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(400)
 def test_reproduce_fails_when_the_simulated_drive_is_rigid(tmp_path: Path):
     """A mutation: with no compliance in the simulator the paper's central finding (the
@@ -178,6 +180,7 @@ def test_reproduce_fails_when_the_simulated_drive_is_rigid(tmp_path: Path):
     assert any(name.startswith("rigid model fails for emulated road riding") for name in failed)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(400)
 def test_reproduce_fails_on_a_rig_tidier_than_the_papers_lab():
     """A mutation of the lab, not the drive: the simulator's tidy defaults (a steady

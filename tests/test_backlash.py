@@ -104,6 +104,7 @@ def test_an_effect_taken_out_takes_its_free_play_with_it():
     assert [a["name"] for a in _kept(accepted, gone)] == ["sensor_delay"]
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_free_play_beside_a_speed_term_is_found_at_its_size(tmp_path):
     """Seed 994: 2.30° of free play beside an aerodynamic term.  The dead zone moves its

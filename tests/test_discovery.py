@@ -21,7 +21,7 @@ from rig.virtual import record_scenario
 from sim_hw.concealed import scenario
 from tests.independent_sim import record
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
+pytestmark = [pytest.mark.timeout(400)]
 
 
 def _run(effects, seed: int, tmp: Path):
@@ -52,13 +52,18 @@ def test_null_recording_claims_nothing(tmp_path: Path):
     assert "could not have shown an inertia error under" in r["summary"]
 
 
+def _slow(*values):
+    return pytest.param(*values, marks=pytest.mark.slow)
+
+
+# The compliance, the paper's own finding, in the fast tier; the others in the slow one.
 @pytest.mark.parametrize("effect,seed,param,tol", [
     ("drivetrain_compliance", 12, "K_Eff", ("rel", 0.15)),
-    ("sensor_delay", 13, "delay_s", ("abs", 0.002)),
-    ("freewheel_decoupling", 17, "I_Crk", ("rel", 0.3)),
-    ("speed_dependent_resistance", 18, "c2", ("rel", 0.3)),
-    ("sensor_lowpass", 20, "cutoff_hz", ("rel", 0.1)),
-    ("drivetrain_backlash", 902, "backlash_deg", ("rel", 0.15)),
+    _slow("sensor_delay", 13, "delay_s", ("abs", 0.002)),
+    _slow("freewheel_decoupling", 17, "I_Crk", ("rel", 0.3)),
+    _slow("speed_dependent_resistance", 18, "c2", ("rel", 0.3)),
+    _slow("sensor_lowpass", 20, "cutoff_hz", ("rel", 0.1)),
+    _slow("drivetrain_backlash", 902, "backlash_deg", ("rel", 0.15)),
 ])
 def test_single_effect_named_with_its_parameter(tmp_path: Path, effect, seed, param, tol):
     sc, r = _run((effect,), seed, tmp_path)
@@ -85,6 +90,7 @@ def _scale(e: dict, nominal_I: float) -> float:
     return p["I_Eff"] / nominal_I if e["name"] == "inertia_error" else p["gain"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("effect,seed", [("inertia_error", 14), ("torque_sensor_gain", 19)])
 def test_an_inertia_error_and_a_torque_gain_are_reported_as_confusable(tmp_path: Path,
                                                                       effect, seed):
@@ -115,6 +121,7 @@ def test_an_inertia_error_and_a_torque_gain_are_reported_as_confusable(tmp_path:
     assert "cannot tell them apart" in r["summary"]
 
 
+@pytest.mark.slow
 def test_a_gain_beside_a_compliance_is_told_from_an_inertia_error(tmp_path: Path):
     """Beside a fitted compliance an inertia error and a torque gain are nearly one
     signature (the gain scales the stiffness and the crank's inertia too).  On seed
@@ -134,6 +141,7 @@ def test_a_gain_beside_a_compliance_is_told_from_an_inertia_error(tmp_path: Path
     assert p["torque_sensor_gain"]["identified"] and r["alternatives"] == []
 
 
+@pytest.mark.slow
 def test_an_inertia_error_seen_only_where_the_cadence_changes_is_named(tmp_path: Path):
     """Seed 990, compliance + a −5.8 % inertia error: the inertia shows mostly in the
     three cycles where the cadence steps, which it improves 50-fold, and slightly in
@@ -147,6 +155,7 @@ def test_an_inertia_error_seen_only_where_the_cadence_changes_is_named(tmp_path:
     assert r["residual_explained"]
 
 
+@pytest.mark.slow
 def test_both_members_of_a_pair_are_named(tmp_path: Path):
     sc, r = _run(("drivetrain_compliance", "sensor_delay"), 15, tmp_path)
     assert sorted(e["name"] for e in r["effects"]) == ["drivetrain_compliance", "sensor_delay"]
@@ -155,6 +164,7 @@ def test_both_members_of_a_pair_are_named(tmp_path: Path):
     assert abs(p["sensor_delay"]["delay_s"] - sc.truth["delay_s"]) < 0.002
 
 
+@pytest.mark.slow
 def test_a_delay_and_a_low_pass_together_are_both_named(tmp_path: Path):
     """Seed 996: a 12.0 ms delay and a 15.7 Hz low-pass.  The delay is accepted first
     with their summed lag (21.6 ms); the low-pass, tried beside it and jointly refitted,
@@ -168,6 +178,7 @@ def test_a_delay_and_a_low_pass_together_are_both_named(tmp_path: Path):
     assert r["residual_explained"] is True
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [16, 602])
 def test_out_of_library_effect_is_reported_as_unexplained(tmp_path: Path, seed):
     """An off-centre encoder: nothing in the library is named for it.  On seed 602 a
@@ -185,6 +196,7 @@ def test_out_of_library_effect_is_reported_as_unexplained(tmp_path: Path, seed):
                 else p["slope"] < FOLLOW_MIN) and "not named" in r["summary"]
 
 
+@pytest.mark.slow
 def test_no_spring_rings_above_the_recordings_nyquist_frequency(tmp_path: Path):
     """A load locked to the crank angle, recorded at 200 Hz (every fifth sample of the
     virtual rig's 1 kHz).  A chain as stiff as 89,000 N·m/rad, undamped, rings at
@@ -205,6 +217,7 @@ def test_no_spring_rings_above_the_recordings_nyquist_frequency(tmp_path: Path):
     assert any("Nyquist" in w for w in why), why
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fault", ["crank_locked_load", "clock_drift"])
 def test_a_short_recording_is_checked_as_a_long_one_is(tmp_path: Path, fault):
     """Seed 1004, 20 s: 19 revolutions.  The checks that a named effect's constant is
@@ -220,6 +233,7 @@ def test_a_short_recording_is_checked_as_a_long_one_is(tmp_path: Path, fault):
     assert [d["effect"] for d in r["unexplained"]["drifting"]] == ["sensor_delay"]
 
 
+@pytest.mark.slow
 def test_a_delay_that_grows_through_the_recording_is_not_named(tmp_path: Path):
     """Outside the library: the dynamometers' clock drifts against the encoder's (here
     ~100 ppm), so their lag grows through the recording.  A constant delay takes some of
@@ -234,6 +248,7 @@ def test_a_delay_that_grows_through_the_recording_is_not_named(tmp_path: Path):
     assert "is not named" in r["summary"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed,z_min", [(930, 4.0), (981, 3.0)])
 def test_a_cutoff_that_follows_the_cadence_is_not_named(tmp_path: Path, seed, z_min):
     """Outside the library: each dynamometer's tangential channel reads 3–8 % of its
@@ -254,6 +269,7 @@ def test_a_cutoff_that_follows_the_cadence_is_not_named(tmp_path: Path, seed, z_
     assert "scales as cadence^" in r["summary"]
 
 
+@pytest.mark.slow
 def test_an_alternative_never_carries_an_effect_taken_out(tmp_path: Path):
     """Seed 993's crosstalk: a low-pass and an inertia error were fitted, the low-pass
     was taken out (its cut-off follows the cadence), and the inertia error's
@@ -278,6 +294,7 @@ def test_an_alternative_never_carries_an_effect_taken_out(tmp_path: Path):
         assert "sensor_lowpass" not in e.get("confusable_with", [])
 
 
+@pytest.mark.slow
 def test_a_floor_above_the_mismatch_explains_nothing(tmp_path: Path):
     """Seed 701's choppy freewheel recording by a rider without the reflex that pushes
     through a slow dead centre: the crank stalls and rocks where the torque crosses
@@ -293,6 +310,7 @@ def test_a_floor_above_the_mismatch_explains_nothing(tmp_path: Path):
     assert "no noise floor can be given" in r["summary"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("preset,amp,order,seed", [("monark", 1.0, 3.06, 6)])
 def test_a_load_turning_with_the_wheel_is_found_and_modelled(tmp_path: Path, preset, amp,
                                                              order, seed):
@@ -311,6 +329,7 @@ def test_a_load_turning_with_the_wheel_is_found_and_modelled(tmp_path: Path, pre
     assert "not a crank harmonic" in r["summary"]
 
 
+@pytest.mark.slow
 def test_a_wheel_load_beside_a_compliance_is_found_by_its_line(tmp_path: Path):
     """Seed 981: a 3.2 N·m load at order 3.74 on the road emulator moves the angle by
     a few thousandths of a degree, a 5 % cut in held-out error beside the noise,
@@ -327,6 +346,7 @@ def test_a_wheel_load_beside_a_compliance_is_found_by_its_line(tmp_path: Path):
     assert r["residual_explained"] and r["non_synchronous"]["lines"] == []
 
 
+@pytest.mark.slow
 def test_two_effects_short_alone_are_fitted_together(tmp_path: Path):
     """Seed 981: a wheel load at order 1.20, beating slowly against the crank, and an
     aerodynamic resistance each cut the held-out error by 2.6 and 2.8 standard errors
@@ -342,6 +362,7 @@ def test_two_effects_short_alone_are_fitted_together(tmp_path: Path):
     assert r["residual_explained"]
 
 
+@pytest.mark.slow
 def test_a_stand_in_for_a_swapped_effect_is_pruned_again(tmp_path: Path):
     """Seed 981, freewheel + a 9.6 Hz low-pass: the search took a delay first, then the
     freewheel, then an inertia error for what the delay missed of the low-pass; the
@@ -356,6 +377,7 @@ def test_a_stand_in_for_a_swapped_effect_is_pruned_again(tmp_path: Path):
     assert p["freewheel_decoupling"]["I_Crk"] == pytest.approx(sc.truth["I_Crk"], rel=0.3)
 
 
+@pytest.mark.slow
 def test_cli_on_an_independent_simulators_csv(tmp_path: Path, capsys):
     csv = record(tmp_path / "lab2.csv", I_Eff=60.0, K=4000.0, C=2.0, rpm=70, seconds=30)
     assert main(["discover", str(csv), "--json", "--report", str(tmp_path / "rep")]) == 0
@@ -380,6 +402,7 @@ def test_discover_refuses_bad_input(tmp_path: Path, capsys):
     assert "missing column" in json.loads(capsys.readouterr().out)["error"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [32, 42])
 def test_damping_is_not_biased_by_torque_noise(tmp_path: Path, seed):
     """Errors in variables: the noisy measured torque drives the model.  With 2 N·m
@@ -404,6 +427,7 @@ def test_damping_is_not_biased_by_torque_noise(tmp_path: Path, seed):
     assert ("is not determined by this recording" in e["evidence"]) is wide
 
 
+@pytest.mark.slow
 def test_a_delay_beside_a_chain_is_named_through_2_nm_of_noise(tmp_path: Path):
     """A true 13 ms delay beside a nearly undamped chain: least squares, with 2 N·m
     of torque noise, pins ζ at 0.7 once the delay is free, and the pair was refused
@@ -433,6 +457,7 @@ def _run_noisy(effects, seed: int, tmp: Path, noise_Nm: float = 2.0):
     return sc, discover(read_mcap(record_scenario(sc, tmp)), fit_all=fit_in_processes()).to_dict()
 
 
+@pytest.mark.slow
 def test_a_crosstalk_is_not_named_where_the_check_is_weak(tmp_path: Path):
     """Seed 1022's crosstalk at 2 N·m, fitted as a 62 Hz low-pass whose cut-off's
     cadence slope could not tell it from a constant.  Its share of the mismatch
@@ -446,6 +471,7 @@ def test_a_crosstalk_is_not_named_where_the_check_is_weak(tmp_path: Path):
     assert ps["sensor_lowpass"]["slope"] < FOLLOW_MIN and "not named" in r["summary"]
 
 
+@pytest.mark.slow
 def test_a_chain_that_stood_in_for_an_inertia_error_is_backed_out(tmp_path: Path):
     """Seed 1042 at 2 N·m: an inertia error and a 26.7 Hz low-pass were taken at the
     first step by a stiff chain and a delay.  Beside them the inertia error sends
@@ -512,6 +538,7 @@ def test_parameter_stderr_counts_cycles_not_samples():
     assert np.median(se_plain) / sd < 0.2
 
 
+@pytest.mark.slow
 def test_pruning_judges_each_effect_by_its_own_parameters():
     """Seed 981, compliance + freewheel: the model had a freewheel and a compliance
     whose ζ pinned at its bound, and pruning took the freewheel out (z 6.7 without
@@ -531,6 +558,7 @@ def test_pruning_judges_each_effect_by_its_own_parameters():
     assert not _plausible("freewheel_decoupling", f, None)[0]
 
 
+@pytest.mark.slow
 def test_a_chain_ringing_behind_a_freewheel_is_found_at_its_stiffness(tmp_path: Path):
     """Seed 997 on the road drive: a freewheel behind a lightly damped chain (K 5,800
     N·m/rad, ζ 0.025, I_Crk 0.41 kg·m²).  The chain rings at its mode, 19 Hz, after
@@ -563,6 +591,7 @@ def test_a_chain_ringing_behind_a_freewheel_is_found_at_its_stiffness(tmp_path: 
     assert p["freewheel_decoupling"]["I_Crk"] == pytest.approx(sc.truth["I_Crk"], rel=0.05)
 
 
+@pytest.mark.slow
 def test_a_second_effect_near_the_floor_is_named_when_it_takes_the_rest(tmp_path: Path):
     """Seed 997 on the road drive: a compliance and a +5.3 % inertia error.  With the
     compliance alone the held-out mismatch is 0.0083° against a 0.0058° floor, 1.42×

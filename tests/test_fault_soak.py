@@ -16,6 +16,7 @@ def test_the_soak_injects_every_kind():
     assert set(RATE) | set(EPISODE) == set(FAULT_KINDS)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_every_fault_at_random_loses_nothing_good_and_flags_everything_bad(tmp_path: Path):
     r = run(25.0, seed=7, workdir=tmp_path)

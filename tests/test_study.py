@@ -35,6 +35,7 @@ def _meta(path: Path) -> dict[str, str]:
         return dict(next(make_reader(fh).iter_metadata()).metadata)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(400)
 def test_three_subjects_four_conditions_then_the_study(tmp_path: Path, capsys):
     proto = _protocol(tmp_path)

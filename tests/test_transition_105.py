@@ -20,6 +20,7 @@ from pipeline.transfer import transition_rpm
 from rig.virtual import load_sim_config, record_simulation
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_discover_names_a_soft_chain_not_an_inertia_error(tmp_path: Path):
     # The stiffness whose zero ω_z = √(K/I_load) sits at 105 rpm on the Monark's load side.
