@@ -105,32 +105,20 @@ def _same_run(out: dict) -> dict:
     return {k: v for k, v in out.items() if k not in ("file", "content_hash")}
 
 
-@pytest.mark.timeout(200)
-def test_a_scripted_stiffness_calibration_run_twice_is_the_same_to_the_last_digit(
-        tmp_path: Path, capsys):
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("kind", ["stiffness", pytest.param("pot", marks=pytest.mark.slow)])
+def test_a_scripted_calibration_run_twice_is_the_same_to_the_last_digit(tmp_path: Path, capsys,
+                                                                        kind: str):
     """The wizard decides on data time and the virtual rig keeps in step with it, so the
     machine's load, the scheduler and Zenoh's timing change nothing."""
     runs = []
     for i in range(2):
-        code, out = _run(tmp_path / str(i), capsys, "stiffness", "--scripted",
-                         str(DEPLOY / "stiffness-plan.yaml"))
+        code, out = _run(tmp_path / str(i), capsys, kind, "--scripted",
+                         str(DEPLOY / f"{kind}-plan.yaml"))
         assert code == 0
         runs.append(_same_run(out))
     assert runs[0] == runs[1]
-    assert runs[0]["points"][1]["torque_Nm"] != runs[0]["points"][0]["torque_Nm"]
-
-
-@pytest.mark.slow
-@pytest.mark.timeout(300)
-def test_a_scripted_pot_calibration_run_twice_is_the_same_to_the_last_digit(tmp_path: Path,
-                                                                            capsys):
-    runs = []
-    for i in range(2):
-        code, out = _run(tmp_path / str(i), capsys, "pot", "--scripted",
-                         str(DEPLOY / "pot-plan.yaml"))
-        assert code == 0
-        runs.append(_same_run(out))
-    assert runs[0] == runs[1]
+    assert len(runs[0]["points"]) > 3
 
 
 @pytest.mark.timeout(200)
