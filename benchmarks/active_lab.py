@@ -33,7 +33,7 @@ def run(hidden: str, work: Path) -> dict[str, Any]:
     with calibration_rig(str(HIDDEN / hidden), "lab1", work / "rig", "pot") as (ep, act, rig, gate), \
             LabActiveRig("lab1", ep, 1000.0, paper.CRANK_LENGTH_M, MONARK, VirtualOperator(act, rig),
                          baseline_cadences=(65.0, 75.0), max_seconds=75.0) as lab:
-        gate[0] = lab.link.latest_seq
+        gate[0] = lambda: lab.watermark
         out = active_loop(lab, MONARK, 75.0, work / "out")
     wall = time.monotonic() - t0
     row: dict[str, Any] = {"hidden": hidden, "summary": out["summary"], "wall_s": round(wall, 1)}

@@ -27,7 +27,7 @@ from typing import Any, Protocol
 import numpy as np
 import yaml
 
-from calibration.wizard import PlanPoint, RigLink, aligned
+from calibration.wizard import DECIDE_STEP, PlanPoint, RigLink, aligned
 from contract.errors import LinkError
 from daq.config import ZenohConfig
 from daq.publisher import open_session
@@ -44,12 +44,13 @@ class Operator(Protocol):
     ``{"cadence_rpm": x}``, ``{"hold_Nm": t}``, ``{"added_kgm2": dI}``, ``{"release": True}``
     or ``{}``."""
 
-    def ready(self, instruction: str, change: dict[str, Any]) -> None:
-        """Ask for ``instruction`` and wait until it is done."""
+    def ready(self, instruction: str, change: dict[str, Any]) -> int | None:
+        """Ask for ``instruction`` and wait until it is done; the sample it took effect
+        at, when the operator knows it (a virtual one does)."""
         ...
 
-    def tell(self, instruction: str, change: dict[str, Any]) -> None:
-        """Say ``instruction`` during a recording, without waiting."""
+    def tell(self, instruction: str, change: dict[str, Any]) -> int | None:
+        """Say ``instruction`` during a recording, without waiting (as :meth:`ready`)."""
         ...
 
 
@@ -59,11 +60,13 @@ class ConsoleOperator:
     def __init__(self, ask: Callable[[str], str], say: Callable[[str], None]):
         self.ask, self.say = ask, say
 
-    def ready(self, instruction: str, change: dict[str, Any]) -> None:
+    def ready(self, instruction: str, change: dict[str, Any]) -> int | None:
         self.ask(f"{instruction}. Press Enter when done")
+        return None
 
-    def tell(self, instruction: str, change: dict[str, Any]) -> None:
+    def tell(self, instruction: str, change: dict[str, Any]) -> int | None:
         self.say(f"NOW: {instruction}")
+        return None
 
 
 class VirtualOperator:
@@ -75,18 +78,21 @@ class VirtualOperator:
         self.act, self.rig = act, rig
         self.said: list[str] = []
 
-    def ready(self, instruction: str, change: dict[str, Any]) -> None:
+    def ready(self, instruction: str, change: dict[str, Any]) -> int | None:
         self.said.append(instruction)
         if "cadence_rpm" in change:
             assert self.act is not None
-            self.act(PlanPoint(cadence_rpm=change["cadence_rpm"]))
-        elif "hold_Nm" in change:
+            return self.act(PlanPoint(cadence_rpm=change["cadence_rpm"]))
+        if "hold_Nm" in change:
             assert self.act is not None
-            self.act(PlanPoint(torque_Nm=change["hold_Nm"]))
-        elif change.get("release"):
+            return self.act(PlanPoint(torque_Nm=change["hold_Nm"]))
+        if change.get("release"):
+            if self.act is not None:            # back to riding, at a scheduled sample
+                return self.act(PlanPoint())
             self.rig.release()
         elif change:
             raise LinkError(f"the virtual rig cannot do {change}")
+        return None
 
     tell = ready
 
@@ -107,6 +113,8 @@ class LabActiveRig:
         self.say = progress or (lambda s: None)
         self.baseline_cadences = baseline_cadences
         self.control = control
+        self.watermark = 0                # every sample before it has been judged
+        self._changed_at: int | None = None
         self.session = open_session(ZenohConfig(mode="client", listen=[], connect=[connect]))
         try:
             self.link = RigLink(self.session, rig_id,
@@ -136,7 +144,8 @@ class LabActiveRig:
         if kind is None:
             cadences = self.baseline_cadences
             if not cadences:
-                self.op.ready("the rider pedals steadily at their usual cadence", {})
+                self._changed(self.op.ready("the rider pedals steadily at their usual cadence",
+                                            {}))
         elif kind == "known_added_inertia":
             dI = float(e["added_kgm2"])
             nominal["I_Eff"] = float(nominal["I_Eff"]) + dI
@@ -144,9 +153,10 @@ class LabActiveRig:
         elif kind == "known_static_torque":
             held = float(e["torque_Nm"])
             kg = held / (G * self.crank_length_m)
-            self.op.ready(f"rider off; lock the rear wheel, put the right crank horizontal "
-                          f"and forward, and hang {kg:.2f} kg from its pedal spindle "
-                          f"({held:g} N·m); keep the cranks still", {"hold_Nm": held})
+            self._changed(self.op.ready(
+                f"rider off; lock the rear wheel, put the right crank horizontal and forward, "
+                f"and hang {kg:.2f} kg from its pedal spindle ({held:g} N·m); keep the cranks "
+                "still", {"hold_Nm": held}))
             seconds = float(e["seconds"])
             undo = self._asking("take the mass off, unlock the wheel; the rider back on",
                                 {"release": True})
@@ -157,8 +167,8 @@ class LabActiveRig:
         else:
             raise LinkError(f"no lab procedure for the experiment {kind!r}")
         if cadences:
-            self.op.ready(f"the rider pedals steadily at {cadences[0]:g} rpm",
-                          {"cadence_rpm": cadences[0]})
+            self._changed(self.op.ready(f"the rider pedals steadily at {cadences[0]:g} rpm",
+                                        {"cadence_rpm": cadences[0]}))
         try:
             t, angle, torque = self._take(seconds, cadences)
         finally:
@@ -184,7 +194,9 @@ class LabActiveRig:
         return self._asking(f"take the added {dI:.3g} kg·m² off again", {"added_kgm2": -dI})
 
     def _asking(self, instruction: str, change: dict[str, Any]) -> Callable[[], None]:
-        return lambda: self.op.ready(instruction, change)
+        def ask() -> None:
+            self.op.ready(instruction, change)
+        return ask
 
     def _status(self) -> dict[str, Any]:
         """The daemon's latest status (published once a second), waited for."""
@@ -204,49 +216,68 @@ class LabActiveRig:
         return r
 
     # -- recording from the live stream ---------------------------------------------
+    def _changed(self, at: int | None) -> None:
+        """The sample the operator's last change took effect at, if known."""
+        self._changed_at = at
+
     def _take(self, seconds: float, cadences: tuple[float, ...]
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``seconds`` of clean samples from the stream, after the settling time; with
         two cadences, the second is asked for half way.  A run the stream breaks after
         that has lost its first half: the operator is asked for the first cadence
-        again and the recording starts over (never one cadence in place of two)."""
+        again and the recording starts over (never one cadence in place of two).
+
+        Decided on data time, as the wizard decides a point: the run is judged on the
+        samples before ``since + m·DECIDE_STEP`` in turn, each once they are all in, and
+        :attr:`watermark` says how far (a virtual rig keeps in step with it)."""
         n = round(seconds * self.fs)
         since = self._settled()
+        upto = since
         told_at: int | None = None      # the run's length when the second cadence was asked
         last_rx, last_seq, said = time.monotonic(), -1, 0.0
         while True:
-            t, ang, tq = _clean_run(*aligned(self.link, since))
+            if not self.link.wait_for(upto - 1 + DECIDE_STEP, POLL_S):
+                seq = self.link.latest_seq()
+                now = time.monotonic()
+                if seq != last_seq:
+                    last_rx, last_seq = now, seq
+                elif now - last_rx > NO_DATA_S:
+                    raise LinkError(f"no data from rig {self.name!r} for {NO_DATA_S:g} s while "
+                                    f"recording ({upto - since} of {n} samples): is the daemon "
+                                    "running, and is --connect its endpoint?")
+                continue
+            upto += DECIDE_STEP
+            self.watermark = upto
+            t, ang, tq = _clean_run(*aligned(self.link, since, upto))
             if len(t) >= n:
                 return t[:n], ang[:n], tq[:n]
             if told_at is not None and len(t) < told_at:
                 self.say(f"the stream broke after the change to {cadences[1]:g} rpm: "
                          f"recording again from {cadences[0]:g} rpm")
-                self.op.ready(f"the rider pedals steadily at {cadences[0]:g} rpm again",
-                              {"cadence_rpm": cadences[0]})
+                self._changed(self.op.ready(
+                    f"the rider pedals steadily at {cadences[0]:g} rpm again",
+                    {"cadence_rpm": cadences[0]}))
                 since, told_at = self._settled(), None
+                upto = since
                 continue
             if len(cadences) >= 2 and told_at is None and len(t) >= n // 2:
                 self.op.tell(f"the rider pedals steadily at {cadences[1]:g} rpm",
                              {"cadence_rpm": cadences[1]})
                 told_at = len(t)
-            seq = self.link.latest_seq()
             now = time.monotonic()
-            if seq != last_seq:
-                last_rx, last_seq = now, seq
-            elif now - last_rx > NO_DATA_S:
-                raise LinkError(f"no data from rig {self.name!r} for {NO_DATA_S:g} s while "
-                                f"recording ({len(t)} of {n} samples): is the daemon running, "
-                                "and is --connect its endpoint?")
             if now - said >= 5.0:
                 self.say(f"recording: {len(t) / self.fs:.0f} of {seconds:.0f} s")
                 said = now
-            time.sleep(POLL_S)
 
     def _settled(self) -> int:
-        """The first sample a recording starting now keeps: SETTLE_S after the latest
-        (the link forgets the ones before)."""
-        since = self.link.latest_seq() + 1 + round(SETTLE_S * self.fs)
+        """The first sample a recording starting now keeps: SETTLE_S after the operator's
+        change (when the operator knows its sample), else after the latest sample (the
+        link forgets the ones before)."""
+        start = self._changed_at if self._changed_at is not None else self.link.latest_seq() + 1
+        self._changed_at = None
+        since = start + round(SETTLE_S * self.fs)
         self.link.forget_before(since)
+        self.watermark = max(self.watermark, since)
         return since
 
     def _write(self, out: Path, condition: str, t: np.ndarray, angle_deg: np.ndarray,

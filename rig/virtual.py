@@ -236,7 +236,7 @@ def calibration_rig(sim_config: str | None, rig_id: str, workdir: Path, kind: st
             rig.hold(0.0)            # feet off, cranks still
         elif p.torque_Nm is not None:
             rig.hold(p.torque_Nm, math.pi / 2)   # right crank horizontal, forward
-        elif p.brake_level is not None or p.cadence_rpm is not None:
+        else:                        # riding (an empty point: back to riding as it was)
             rig.release()
             if p.brake_level is not None:
                 rig.set_brake_level(p.brake_level)

@@ -38,7 +38,7 @@ def test_c1_is_told_from_c2_on_a_lab_rig_through_its_live_stream(tmp_path: Path)
         op = VirtualOperator(act, rig)
         with LabActiveRig("lab1", ep, 1000.0, paper.CRANK_LENGTH_M, MONARK, op,
                           baseline_cadences=(65.0, 75.0), max_seconds=75.0) as lab:
-            gate[0] = lab.link.latest_seq
+            gate[0] = lambda: lab.watermark
             out = active_loop(lab, MONARK, 75.0, tmp_path / "out")
     assert out["rig"] == "lab1"
     (x,) = out["experiments"]
@@ -73,9 +73,10 @@ def test_a_two_cadence_recording_the_stream_broke_is_ridden_again(tmp_path: Path
         op = VirtualOperator(act, rig)
         with LabActiveRig("lab1", ep, 1000.0, paper.CRANK_LENGTH_M, MONARK, op,
                           progress=progress.append, max_seconds=10.0) as lab:
-            # The simulator starts at most 2 s ahead of the gate: the recording's second
-            # half, sample 10000–12000 to 15000–17000, holds the burst at 13500.
-            gate[0] = lab.link.latest_seq
+            # The first cadence takes effect at sample 2000 (the gate's lead), the
+            # recording keeps 7000–17000 after 5 s of settling, and its second half,
+            # from 12000 (the second cadence at 14000), holds the burst at 13500.
+            gate[0] = lambda: lab.watermark
             path = lab.record(tmp_path / "out", "wider", 10.0,
                               {"experiment": "wider_cadence", "cadences_rpm": [60.0, 80.0]})
     assert op.said == ["the rider pedals steadily at 60 rpm",
@@ -91,8 +92,8 @@ def test_a_two_cadence_recording_the_stream_broke_is_ridden_again(tmp_path: Path
         return 60.0 * (rec.angle[k][-1] - rec.angle[k][0]) / (2 * math.pi) / (b - a)
 
     # The first half at the first cadence; by the end, the rider is on the way to the
-    # second (the switch lands up to the 2 s the simulator may run ahead of the loop
-    # after half way, and the rider overshoots on the way).
+    # second (the switch lands 2 s of samples after half way, and the rider overshoots
+    # on the way).
     assert rpm(1.0, 5.0) == pytest.approx(60.0, abs=2.0)
     assert rpm(8.5, 10.0) > 70.0
 
