@@ -15,6 +15,7 @@ from __future__ import annotations
 import datetime as dt
 import hashlib
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
 import yaml
@@ -27,11 +28,18 @@ from pipeline import potcurve
 SCHEMA_VERSION = 1
 
 
+# Every number in the file is finite (StrictModel) and within these bounds, checked at
+# load: a coefficient beyond them would turn any potentiometer reading into nonsense,
+# and an offset beyond the dynamometers' full scale (1,638 N) is no tare.
+MAX_POT_COEFFICIENT = 1e4        # N·m per V^k (and per (rad/s)^k)
+MAX_TARE_OFFSET_N = 1638.35
+
+
 class FitQuality(StrictModel):
     r2: float | None = Field(None, ge=-1, le=1)
-    stderr: float | None = Field(None, ge=0)
-    validation_error_pct_fs: float | None = Field(None, ge=0)
-    n_points: int | None = Field(None, ge=0)
+    stderr: float | None = Field(None, ge=0, le=1e4)
+    validation_error_pct_fs: float | None = Field(None, ge=0, le=1e4)
+    n_points: int | None = Field(None, ge=0, le=100_000)
 
 
 SECTIONS = ("pot", "stiffness", "tare", "tdc")
@@ -46,9 +54,9 @@ class Section(StrictModel):
 
 class PotCalibration(Section):
     form: str
-    coefficients: list[float]
+    coefficients: list[Annotated[float, Field(ge=-MAX_POT_COEFFICIENT, le=MAX_POT_COEFFICIENT)]]
     valid_range_V: tuple[float, float] = (0.0, 5.0)
-    full_scale_Nm: float | None = Field(None, gt=0)
+    full_scale_Nm: float | None = Field(None, gt=0, le=1000)
     quality: FitQuality = FitQuality()
 
     @model_validator(mode="after")
@@ -71,8 +79,11 @@ class StiffnessCalibration(Section):
     hysteresis_Nm: float | None = Field(None, ge=0)
 
 
+_Offset = Annotated[float, Field(ge=-MAX_TARE_OFFSET_N, le=MAX_TARE_OFFSET_N)]
+
+
 class TareCalibration(Section):
-    offsets_N: tuple[float, float, float, float]  # right normal, right tangential, left n, left t
+    offsets_N: tuple[_Offset, _Offset, _Offset, _Offset]  # right normal, right tangential, left n, left t
 
 
 class TdcCalibration(Section):
@@ -185,6 +196,9 @@ def load_calibration(path: str | Path, rig_id: str | None = None,
         data = yaml.safe_load(text)
     except yaml.YAMLError as e:
         raise CalibrationError(f"{p}: corrupt calibration file (not YAML): {e}") from None
+    except RecursionError:
+        raise CalibrationError(f"{p}: corrupt calibration file (nested thousands of levels "
+                               "deep)") from None
     if not isinstance(data, dict):
         raise CalibrationError(f"{p}: corrupt calibration file: expected a mapping")
     try:

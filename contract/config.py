@@ -28,9 +28,12 @@ M = TypeVar("M", bound=BaseModel)
 
 
 class StrictModel(BaseModel):
-    """Base of every configuration model: unknown keys are rejected."""
+    """Base of every configuration model: unknown keys are rejected, and so is a NaN or
+    an infinity where a number is expected (``.nan`` in YAML is a float, and would
+    otherwise pass every bound it is compared against)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True,
+                              allow_inf_nan=False)
 
 
 def read_yaml(path: str | Path) -> dict[str, Any]:
@@ -48,6 +51,10 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
         mark = getattr(e, "problem_mark", None)
         line = f":{mark.line + 1}" if mark is not None else ""
         raise ConfigError(f"{p}{line}: not valid YAML: {getattr(e, 'problem', e)}") from None
+    except RecursionError:
+        raise ConfigError(f"{p}: nested too deeply to be a configuration "
+                          "(mappings or lists inside each other thousands of levels deep)"
+                          ) from None
     if data is None:
         return {}
     if not isinstance(data, dict):
