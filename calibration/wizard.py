@@ -660,6 +660,30 @@ def read_existing(path: Path, rig_id: str, new: bool) -> dict[str, Any] | None:
     return data if isinstance(data, dict) else None
 
 
+def clean_stale_writes(path: Path) -> list[Path]:
+    """Remove what a killed :func:`write_file` left beside ``path``: its temporary files
+    (``.NAME.PID.*.tmp``) whose writer is no longer running.  Returns what it removed."""
+    gone: list[Path] = []
+    for tmp in path.parent.glob(f".{path.name}.*.tmp"):
+        pid = tmp.name[len(path.name) + 2:].split(".", 1)[0]
+        if pid.isdigit() and _running(int(pid)):
+            continue
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+            gone.append(tmp)
+    return gone
+
+
+def _running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True          # someone else's process: not ours to judge
+    return True
+
+
 def write_file(path: Path, rig_id: str, operator: str, result: Result,
                previous: dict[str, Any] | None, sensor_ids: dict[str, str] | None = None
                ) -> str:
@@ -681,7 +705,8 @@ def write_file(path: Path, rig_id: str, operator: str, result: Result,
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.exists() and previous is None:
         os.replace(path, path.with_name(path.name + ".bad"))
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp",
+                               dir=path.parent)
     try:
         # 0640, in the group the file had: the daemon (user ergorig, in that group)
         # reads what an operator writes, and nobody else does.
