@@ -72,6 +72,12 @@ class Recorder:
         self.messages = 0
         self.frames = 0
         self.failed: str | None = None
+        for d in (self.path.parent, *self.path.parent.parents):
+            if d.exists():
+                if not d.is_dir():
+                    raise RecordingError(f"{d} [recording.directory]: exists and is not a "
+                                         "directory; recordings go into a directory")
+                break
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             # Claim the name first: a recording is never overwritten.
