@@ -28,21 +28,47 @@ from daq.config import ZenohConfig
 log = logging.getLogger(__name__)
 
 
-def data_acl(rig_id: str) -> dict[str, Any]:
-    """The daemon's data session's access control: anyone may subscribe; nobody but
-    the daemon itself may put, delete or answer queries under ``ergorig/<rig>/**``.
+#: What every ergorig Zenoh session that listens accepts before a peer has finished its
+#: handshake (authentication included): at most this many links at once, each for at
+#: most this long.  Zenoh's defaults (100 pending for 10 s) let 110 idle TCP connections
+#: lock an operator out of the control session for as long as they stay open.  A
+#: handshake on a lab network takes milliseconds; a slow TLS one well under a second.
+HANDSHAKE_PENDING = 256
+HANDSHAKE_TIMEOUT_MS = 1000
+MAX_SESSIONS = 128      # transports alive at once: a lab has a handful of subscribers
+#: Never on: gossip would tell every peer of every other (a forging peer and a listening
+#: one linked around the daemon), and multicast scouting leaves the machine.
+NO_SCOUTING = {"multicast": {"enabled": False}, "gossip": {"enabled": False}}
 
-    The rules act on ingress, so the daemon's own puts (local) go out while a
-    forged put from any connected client or peer is dropped on arrival and reaches
-    no subscriber.  Control has its own authenticated session
-    (:func:`daq.control_api.server_config`)."""
+
+def hardened_transport() -> dict[str, Any]:
+    """The ``transport.unicast`` limits of a listening ergorig session."""
+    return {"unicast": {"accept_pending": HANDSHAKE_PENDING,
+                        "accept_timeout": HANDSHAKE_TIMEOUT_MS,
+                        "max_sessions": MAX_SESSIONS}}
+
+
+def data_acl(rig_id: str) -> dict[str, Any]:
+    """The daemon's data session's access control: anyone may subscribe or query;
+    nobody but the daemon itself may put, delete, declare a queryable or reply through it.
+
+    Zenoh applies a rule to a message when the rule's key expression *includes* the
+    message's (``nodes_including`` in its policy decision point), so a rule on
+    ``ergorig/<rig>/**`` misses a put on ``ergorig/*/crank/sample`` or ``**``, which
+    still reaches every subscriber on the rig's keys.  The only key expression that
+    includes every one that intersects the rig's keys is ``**``: nothing arriving from
+    another session may write through the daemon's, on any key.  The rules act on
+    ingress, so the daemon's own puts (local) go out.  Control has its own
+    authenticated session (:func:`daq.control_api.server_config`); ``rig_id`` names
+    the rule."""
     return {
         "enabled": True, "default_permission": "allow",
-        "rules": [{"id": "only-the-daemon-writes", "permission": "deny", "flows": ["ingress"],
+        "rules": [{"id": f"only-the-daemon-writes-{rig_id}", "permission": "deny",
+                   "flows": ["ingress"],
                    "messages": ["put", "delete", "declare_queryable", "reply"],
-                   "key_exprs": [S.key(rig_id), S.rig_wildcard(rig_id)]}],
+                   "key_exprs": ["**"]}],
         "subjects": [{"id": "anyone"}],
-        "policies": [{"rules": ["only-the-daemon-writes"], "subjects": ["anyone"]}],
+        "policies": [{"rules": [f"only-the-daemon-writes-{rig_id}"], "subjects": ["anyone"]}],
     }
 
 
@@ -63,11 +89,13 @@ def zenoh_config(cfg: ZenohConfig, listen: list[str] | None = None,
             raise ConfigError(f"{cfg.config_file}: invalid zenoh config: {e}") from None
     conf: dict[str, Any] = {
         "mode": cfg.mode,
-        "scouting": {"multicast": {"enabled": cfg.multicast_scouting}},
+        "scouting": {"multicast": {"enabled": cfg.multicast_scouting},
+                     "gossip": {"enabled": False}},
     }
     eps = listen if listen is not None else cfg.listen
     if eps:
         conf["listen"] = {"endpoints": eps}
+        conf["transport"] = hardened_transport()
     if cfg.connect:
         conf["connect"] = {"endpoints": cfg.connect}
     if rig_id is not None:

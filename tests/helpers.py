@@ -148,7 +148,7 @@ class Processes:
                 except subprocess.TimeoutExpired:
                     p.kill()
                     p.wait()
-            for f in (p.stdout, p.stderr):
+            for f in (p.stdin, p.stdout, p.stderr):
                 if f:
                     f.close()
 

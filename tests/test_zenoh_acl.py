@@ -73,21 +73,37 @@ def test_a_forged_put_from_another_process_reaches_no_subscriber(tmp_path: Path,
 
 def test_every_shipped_data_config_protects_the_rigs_keys(tmp_path: Path):
     deploy = Path(__file__).resolve().parents[1] / "deploy" / "zenoh"
-    # The defaults, and the shipped single-PC file, as the daemon opens them.
+    # The defaults, and the shipped single-PC file, as the daemon opens them: no ingress
+    # write on any key (a rule on the rig's keys would miss a put on a wildcard).
     for cfg in (ZenohConfig(), ZenohConfig(config_file=str(deploy / "local.json5"))):
         conf = zenoh_config(cfg, rig_id="lab1")
         assert json.loads(conf.get_json("access_control/enabled")) is True
         rules = json.loads(conf.get_json("access_control/rules"))
         deny = [r for r in rules if r["permission"] == "deny" and "ingress" in r["flows"]]
-        assert deny and "put" in deny[0]["messages"]
-    # A lab's own file without access control gets the daemon's rules for its rig.
+        assert deny and {"put", "delete", "declare_queryable", "reply"} <= set(deny[0]["messages"])
+        assert deny[0]["key_exprs"] == ["**"]
+        assert json.loads(conf.get_json("scouting/gossip/enabled")) is False
+        assert json.loads(conf.get_json("transport/unicast/accept_timeout")) <= 1000
+    # A lab's own file without access control gets the daemon's rules.
     own = tmp_path / "own.json5"
     own.write_text('{ mode: "peer", listen: { endpoints: ["tcp/127.0.0.1:7999"] }, '
                    'scouting: { multicast: { enabled: false } } }')
     conf = zenoh_config(ZenohConfig(config_file=str(own)), rig_id="lab1")
     assert json.loads(conf.get_json("access_control/enabled")) is True
-    assert "ergorig/lab1/**" in json.loads(conf.get_json("access_control/rules"))[0]["key_exprs"]
-    # The lab router lets only certified rigs put.
-    text = (deploy / "lab-router.json5").read_text()
-    assert 'default_permission: "deny"' in text and '"publish-data"], subjects: ["rigs"]' \
-        in text.replace("publish-data\", \"answer-control", "publish-data")
+    assert json.loads(conf.get_json("access_control/rules"))[0]["key_exprs"] == ["**"]
+    # Every shipped file: no gossip, no multicast, handshakes bounded.
+    for f in sorted(deploy.glob("*.json5")):
+        c = zenoh.Config.from_file(str(f))
+        assert json.loads(c.get_json("scouting/gossip/enabled")) is False, f
+        assert json.loads(c.get_json("scouting/multicast/enabled")) is False, f
+        assert json.loads(c.get_json("transport/unicast/accept_timeout")) <= 1000, f
+    # The lab router denies by default, and each certified rig may put only on its own keys.
+    router = zenoh.Config.from_file(str(deploy / "lab-router.json5"))
+    assert json.loads(router.get_json("access_control/default_permission")) == "deny"
+    rules = {r["id"]: r for r in json.loads(router.get_json("access_control/rules"))}
+    policies = json.loads(router.get_json("access_control/policies"))
+    for pol in policies:
+        for rid in pol["rules"]:
+            if "put" in rules[rid]["messages"] and "ingress" in rules[rid]["flows"]:
+                (subject,) = pol["subjects"]
+                assert rules[rid]["key_exprs"] == [f"ergorig/{subject.removeprefix('rig-')}/**"]
