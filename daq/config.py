@@ -98,6 +98,16 @@ class ControlApiConfig(StrictModel):
                                     "with mTLS identities, deploy/zenoh/); wins over the above")
 
 
+class EstopConfig(StrictModel):
+    """The e-stop datagram (:mod:`daq.estop`): a brake release that needs no session,
+    listened for while road-load control is on."""
+
+    enabled: bool = True
+    host: str = Field("127.0.0.1", description="bind address; loopback unless everyone on "
+                      "a lab network may stop a session")
+    port: int = Field(7449, ge=0, le=65535, description="UDP; 0 picks a free port")
+
+
 class LiveViewConfig(StrictModel):
     """A Foxglove WebSocket server for the operator (docs/lab-guide.md)."""
 
@@ -131,6 +141,7 @@ class DaqConfig(StrictModel):
     drive: NominalDrive = Field(PAPER_ROAD, description="the lab's nominal model of this rig; "
                                 "keys not given are the paper's road emulator's (Table 1)")
     control_api: ControlApiConfig = ControlApiConfig()
+    estop: EstopConfig = EstopConfig()
     live_view: LiveViewConfig = LiveViewConfig()
 
     @field_validator("drive", mode="before")

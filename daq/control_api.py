@@ -36,9 +36,14 @@ from pydantic import ValidationError
 from contract import streams as S
 from contract.errors import ConfigError, ErgorigError
 from daq.config import ControlApiConfig
+from daq.publisher import NO_SCOUTING, hardened_transport
 
 log = logging.getLogger(__name__)
 COMMANDS = ("setpoint", "scenario", "estop", "resume", "mark", "inertia")
+#: A request's payload is refused unread beyond this: the longest real one (a scenario,
+#: a 200-character mark) is a few hundred bytes, and parsing 50 MiB held the GIL for
+#: 106 ms, a gap in the live stream that tripped the brake's watchdog.
+MAX_REQUEST_BYTES = 4096
 
 
 def _password(users_file: str, user: str) -> str:
@@ -77,8 +82,8 @@ def server_config(cfg: ControlApiConfig, rig_id: str) -> zenoh.Config:
     conf = {
         "mode": "peer",
         "listen": {"endpoints": cfg.listen},
-        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-        "transport": {"auth": {"usrpwd": {
+        "scouting": NO_SCOUTING,
+        "transport": {**hardened_transport(), "auth": {"usrpwd": {
             "user": cfg.daemon_user, "password": _password(cfg.users_file, cfg.daemon_user),
             "dictionary_file": str(Path(cfg.users_file).resolve())}}},
         "access_control": {
@@ -148,8 +153,12 @@ class ControlServer:
         self._q = session.declare_queryable(S.key(rig_id, f"{S.CONTROL}/**"), self._on_query)
 
     def _on_query(self, q: zenoh.Query) -> None:
-        cmd = str(q.key_expr).rsplit("/", 1)[-1]
+        cmd = str(q.key_expr).rsplit("/", 1)[-1][:64]
         try:
+            size = len(q.payload) if q.payload else 0
+            if size > MAX_REQUEST_BYTES:       # refused unread: never parsed, never copied
+                raise ConfigError(f"the request is {size} bytes; a control request is at "
+                                  f"most {MAX_REQUEST_BYTES}")
             body = orjson.loads(q.payload.to_bytes()) if q.payload else {}
             if not isinstance(body, dict):
                 raise ConfigError("the payload must be a JSON object")

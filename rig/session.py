@@ -189,6 +189,23 @@ def daemon_session(cfg: RigConfig, bus: can.BusABC, cal: LoadedCalibration | Non
                      lv.host, view.port)
         d = Daemon(cfg, bus, calibration=cal, publisher=pub, recorder=rec, codec=load_codec(),
                    control=control, brake_limits=cfg.control, servo=servo, view=view)
+        if control is not None and cfg.estop.enabled:
+            from daq.estop import EstopListener
+
+            try:
+                listener = EstopListener(cfg.estop.host, cfg.estop.port, cfg.rig_id,
+                                         d.safety_release)
+            except OSError as e:
+                # The authenticated path still works; say so loudly, where it is read.
+                log.error("e-stop datagram: cannot listen on udp %s:%d (%s); the e-stop is "
+                          "the control request, SIGUSR1 and the terminal's key only",
+                          cfg.estop.host, cfg.estop.port, e.strerror)
+                d.event("estop_datagram_unavailable", host=cfg.estop.host, port=cfg.estop.port,
+                        reason=e.strerror or str(e))
+            else:
+                stack.callback(listener.close)
+                log.warning("road-load control is on: the e-stop datagram listens on udp %s:%d",
+                            cfg.estop.host, listener.port)
         if cfg.control_api.enabled:
             import zenoh
 

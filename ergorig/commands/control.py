@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from emulator_control.planner import ROAD_RANGES
-from ergorig.cli_util import OK, RUNTIME, USAGE, emit_json, in_range
+from ergorig.cli_util import OK, RUNTIME, USAGE, emit_json, in_range, number
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -31,6 +31,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rig", required=True, metavar="ID", help="the rig's id")
     p.add_argument("--connect", default="tcp/127.0.0.1:7448", metavar="EP",
                    help="the daemon's control endpoint (control_api.listen in the rig config)")
+    p.add_argument("--estop-port", type=number(int, at_least=1, at_most=65535), default=7449,
+                   metavar="PORT", help="estop: the daemon's e-stop datagram port on the "
+                   "host of --connect (estop.port in the rig config); sent first, needing no "
+                   "session")
     add_credentials(p)
     p.add_argument("--gear", help="scenario: road gear, chainring/cog teeth, e.g. 52/17")
     p.add_argument("--model", choices=["eq5", "eq4", "martin"], help="scenario: road model "
@@ -73,7 +77,14 @@ def run(args: argparse.Namespace) -> int:
     elif args.command in ("mark", "session/mark"):
         body = {"label": args.value or ""}
     password, tls = credentials(args)
+    datagram = _estop_datagram(args) if args.command == "estop" else None
     out = request(args.connect, args.rig, args.command, body, args.user, password, tls=tls)
+    if datagram is not None:
+        out["estop_datagram"] = "acknowledged" if datagram else "no answer"
+        if datagram and not out["accepted"]:
+            # Released through the datagram; the session (its status) did not answer.
+            out = {**out, "accepted": True, "reason": "released through the e-stop datagram "
+                   f"(the control session did not answer: {out['reason']})"}
     if args.json:
         emit_json(out)
     else:
@@ -81,6 +92,15 @@ def run(args: argparse.Namespace) -> int:
     if out["accepted"]:
         return OK
     return RUNTIME if out.get("refused_by") else USAGE
+
+
+def _estop_datagram(args: argparse.Namespace) -> bool:
+    """Send the e-stop datagram to the host of ``--connect``; whether it was acknowledged."""
+    from daq.estop import send
+
+    addr = args.connect.partition("/")[2]
+    host = addr.rpartition(":")[0].strip("[]") or "127.0.0.1"
+    return send(host, args.estop_port, args.rig)
 
 
 def add_credentials(p: argparse.ArgumentParser) -> None:
