@@ -11,29 +11,30 @@ import numpy as np
 
 
 class LogClock:
-    """The session's log-time base: adapter timestamps and sample times → ns."""
+    """The session's log-time base: sample times → ns since the epoch.
+
+    One clock for everything the daemon logs.  Samples are logged at the session's
+    start (the wall time of its first frame) plus their own time on the 1 kHz
+    sample clock; statuses, events and raw frames at :meth:`now_ns`, the data's now.
+    An adapter's timestamps never set a log time: they are untrusted input (a frame
+    stamped +inf, 1e18 or an hour ahead once moved every later status and frame, or
+    stopped the recorder), and the sample clock is the one a single frame cannot
+    move."""
 
     def __init__(self) -> None:
         self.t0_ns: int | None = None
-        self.ts0: float | None = None
         # The newest log time given out, and the wall clock's reading when it was.
         self._newest: tuple[int, int] | None = None
 
-    def start(self, ts0: float) -> None:
-        if self.ts0 is None:
-            self.ts0 = ts0
+    def start(self) -> None:
+        """The session's first frame is here: its wall time is the samples' origin."""
+        if self.t0_ns is None:
             self.t0_ns = time.time_ns()
 
     def of_t(self, t: np.ndarray) -> np.ndarray:
         """Log times of session times ``t`` (s since the first sample)."""
         base = self.t0_ns if self.t0_ns is not None else time.time_ns()
         return self._seen(base + np.rint(np.asarray(t) * 1e9).astype(np.int64))
-
-    def of_ts(self, ts: np.ndarray) -> np.ndarray:
-        """Log times of (repaired) adapter timestamps."""
-        base = self.t0_ns if self.t0_ns is not None else time.time_ns()
-        ts0 = self.ts0 if self.ts0 is not None else float(ts[0])
-        return self._seen(base + np.rint((ts - ts0) * 1e9).astype(np.int64))
 
     def _seen(self, ns: np.ndarray) -> np.ndarray:
         if ns.size:

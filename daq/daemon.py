@@ -267,6 +267,9 @@ class Daemon:
         """
         self._samples(self.stage.pop(at_stop=True))
         self.state = "stopped"
+        self.out.commit()
+        if self.rec is not None:
+            self.rec.drain()        # so that the final status says whether it all got in
         self.publish_status()
 
     # --------------------------------------------------------------- any thread
@@ -305,6 +308,7 @@ class Daemon:
         if self.rec is not None and self.rec.failed and not self._recording_reported:
             self._recording_reported = True
             log.error("%s — acquisition and publishing continue", self.rec.failed)
+            self.event("recording_failed", reason=self.rec.failed)
         self.out.obj(S.STATUS, st)
 
     def summary(self) -> dict[str, Any]:

@@ -15,6 +15,7 @@ for the recorder, the data frames for the assembler, the other frames
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -33,6 +34,12 @@ from daq.records import Frames
 OUTAGE_MIN_S = 0.1
 # How far the counter may disagree with the gap's length (a fraction of it).
 OUTAGE_SLACK = 0.05
+# The 16-bit sample counter tells a gap's length only below half its period (32.8 s at
+# 1 kHz); a longer "gap" is not proven by it.
+COUNTER_HALF = 32768
+# An adapter timestamp the daemon will not use: not finite, or before 1970 or after
+# the year 5000 (1e18 s is not a time).  Counted, and replaced by the last good stamp.
+STAMP_RANGE_S = (0.0, 1e11)
 
 # The data frames' node in the assembler, and the fields it takes from each.
 KIND_OF = {C.ENCODER: ENC, C.PEDAL_R: PR, C.PEDAL_L: PL}
@@ -59,6 +66,7 @@ class FrameCounts:
     extended_frames: int = 0      # 29-bit ids: never data here, whatever their number
     remote_frames: int = 0        # RTR: no payload to decode
     timestamp_jumps: int = 0
+    bad_timestamps: int = 0       # non-finite, absurd, or a lone stamp off its neighbours
     bus_outages: int = 0
 
 
@@ -102,7 +110,6 @@ class FrameDecoder:
         self.pause = pause              # hands the GIL over between pieces of work
         self.n = FrameCounts()
         self._last_ts: float | None = None
-        self._ts_corr: Any = 0.0
         self._last_enc: tuple[int, float] | None = None   # (Seq, ts) of the last encoder frame
 
     def decode(self, msgs: Sequence[can.Message]) -> Decoded:
@@ -115,7 +122,7 @@ class FrameDecoder:
         err = np.fromiter((m.is_error_frame for m in msgs), dtype=bool, count=n)
         ext_all = [m.is_extended_id for m in msgs]
         events: list[tuple[str, dict[str, Any]]] = []
-        ts_log = self._repair(msgs, ts, events)
+        self._watch_time(msgs, ts, events)
         # Our DBC has 11-bit data frames only: an extended frame whose 29-bit id
         # equals one of ours (a spoof, or another network's traffic) and a remote
         # frame are counted on their own and never decoded.
@@ -125,8 +132,10 @@ class FrameDecoder:
         self.n.extended_frames += int(ext.sum())
         self.n.remote_frames += int(rtr.sum())
         mat = payload_matrix(datas, dlc)
+        # Logged on the data clock (the samples'), never at an adapter's stamp: no frame
+        # can move where the recording's statuses, events and frames sit.
         raw = Frames(ts, ids, np.array(ext_all, dtype=bool), dlc, mat, err,
-                     self.clock.of_ts(ts_log))
+                     np.full(n, self.clock.now_ns(), dtype=np.int64))
         self.pause()
         ok = ~err & ~ext & ~rtr
         data: list[DataPart] = []
@@ -160,13 +169,40 @@ class FrameDecoder:
         return Decoded(n, raw, data, others, events)
 
     # ------------------------------------------------------------ the log clock
-    def _repair(self, msgs: Sequence[can.Message], ts: np.ndarray,
-                events: list[tuple[str, dict[str, Any]]]) -> np.ndarray:
-        """Adapter timestamps → log timestamps.  A clock that jumps is counted and the
-        log times carry on smoothly; a gap that the sample counter shows too is an
-        outage, not a jump: it stays."""
+    def _trusted(self, ts: np.ndarray) -> np.ndarray:
+        """Adapter timestamps are untrusted input: a stamp that is not finite or not a
+        time, or a lone frame's stamp more than a second off both its neighbours (a
+        second sender, a glitch) while they agree, is counted and replaced by the last
+        good one, so that no single frame can move the daemon's sense of time."""
+        bad = ~np.isfinite(ts) | (ts < STAMP_RANGE_S[0]) | (ts > STAMP_RANGE_S[1])
+        if len(ts) >= 3:
+            prev = np.concatenate([[self._last_ts if self._last_ts is not None else ts[0]],
+                                   ts[:-1]])
+            nxt = np.concatenate([ts[1:], [ts[-1]]])
+            with np.errstate(invalid="ignore"):
+                lone = (np.abs(ts - prev) > 1.0) & (np.abs(ts - nxt) > 1.0) & \
+                    (np.abs(nxt - prev) < 1.0)
+            bad |= lone
+        if not bad.any():
+            return ts
+        self.n.bad_timestamps += int(bad.sum())
+        good = np.where(bad, np.nan, ts)
+        last = self._last_ts
+        if np.isnan(good[0]):
+            good[0] = last if last is not None else (
+                float(good[np.isfinite(good)][0]) if np.isfinite(good).any() else 0.0)
+        idx = np.where(np.isfinite(good), np.arange(len(good)), 0)
+        np.maximum.accumulate(idx, out=idx)
+        return good[idx]
+
+    def _watch_time(self, msgs: Sequence[can.Message], ts: np.ndarray,
+                    events: list[tuple[str, dict[str, Any]]]) -> None:
+        """What the adapter's timestamps say: a clock that jumps is counted; a gap that
+        the sample counter shows too is an outage (counted, an event), not a jump.
+        Nothing is logged at these times: the log clock is the samples'."""
+        ts = self._trusted(ts)
         if self._last_ts is None:
-            self.clock.start(float(ts[0]))
+            self.clock.start()
             self._last_ts = float(ts[0])
         d = np.diff(np.concatenate([[self._last_ts], ts]))
         jumps = (d > 1.0) | (d < -0.1)
@@ -177,13 +213,7 @@ class FrameDecoder:
                 if self._is_outage(msgs, j, events):
                     jumps[j] = False
         self._last_enc = self._enc_before(msgs, len(msgs)) or self._last_enc
-        if jumps.any():
-            self.n.timestamp_jumps += int(jumps.sum())
-            self._ts_corr = self._ts_corr + np.cumsum(np.where(jumps, d, 0.0))
-            ts_log = ts - self._ts_corr
-            self._ts_corr = float(self._ts_corr[-1])
-            return ts_log
-        return ts - self._ts_corr
+        self.n.timestamp_jumps += int(jumps.sum())
 
     def _enc_at(self, m: can.Message) -> tuple[int, float] | None:
         """The sample counter and time of a valid encoder frame."""
@@ -211,6 +241,10 @@ class FrameDecoder:
         if before is None or after is None:
             return False
         dt_s = after[1] - before[1]
+        # The silence must show in the encoder's own frames (not in one frame's stamp
+        # between them), and be short enough for the counter to confirm it.
+        if not math.isfinite(dt_s) or dt_s <= OUTAGE_MIN_S or dt_s / self.dt >= COUNTER_HALF:
+            return False
         k = round(dt_s / self.dt)
         # Within 5 %: an interface that stamps frames in user space (serial, remote) on a
         # loaded PC stamps the first frame after the silence late by its wake-up

@@ -144,32 +144,60 @@ class Recorder:
             items, self._pending = self._pending, []
         return items
 
+    def drain(self) -> None:
+        """Commit, and wait until the writer thread has written (or failed on) all of it:
+        then :attr:`failed` says whether the recording holds everything so far."""
+        self.commit()
+        if self._thread.is_alive():
+            self._q.join()
+
     # --------------------------------------------------------------- writer thread
     def _run(self) -> None:
         while True:
+            queued = True
             try:
                 item = self._q.get(timeout=self.flush_interval / 4)
             except queue.Empty:
                 item = self._take()      # put but never committed: written all the same
-            if item is _STOP:
-                break
-            for one in item:
-                if self.failed is not None:
+                queued = False
+            try:
+                if item is _STOP:
                     break
                 try:
-                    self._write(one)
-                except (OSError, RuntimeError) as e:
-                    self._fail(e)
-                # Hand the GIL back between items (each is one slice of one channel,
-                # well under a millisecond of work), so that the receive loop never
-                # waits a whole switch interval behind the recorder.
-                self._hand_over()
-            if self.failed is None and time.monotonic() - self._last_flush >= self.flush_interval:
-                try:
-                    self._w.flush()
-                except (OSError, RuntimeError) as e:
-                    self._fail(e)
-                self._last_flush = time.monotonic()
+                    self._write_all(item)
+                except Exception as e:     # the flush itself: the thread must not die
+                    log.exception("the recorder's writer failed")
+                    self._fail(f"the writer failed ({type(e).__name__}: {e})")
+            finally:
+                if queued:
+                    self._q.task_done()
+
+    def _write_all(self, items: list[Any]) -> None:
+        """Write one commit's items, and flush when the interval is up."""
+        for one in items:
+            if self.failed is not None:
+                break
+            try:
+                self._write(one)
+            except (OSError, RuntimeError) as e:
+                self._fail(e)
+            except Exception as e:      # a bug, or a value no MCAP can hold
+                # Never a dead thread behind a recording that looks healthy: the
+                # recording stops, says why, and the daemon exits non-zero (3).
+                log.exception("the recorder could not write a %s item",
+                              type(one).__name__)
+                self._fail(f"could not write a {type(one).__name__} item "
+                           f"({type(e).__name__}: {e})")
+            # Hand the GIL back between items (each is one slice of one channel,
+            # well under a millisecond of work), so that the receive loop never
+            # waits a whole switch interval behind the recorder.
+            self._hand_over()
+        if self.failed is None and time.monotonic() - self._last_flush >= self.flush_interval:
+            try:
+                self._w.flush()
+            except (OSError, RuntimeError) as e:
+                self._fail(e)
+            self._last_flush = time.monotonic()
 
     def _fail(self, e: BaseException | str) -> None:
         if self.failed is not None:

@@ -251,6 +251,15 @@ def stop_on_signals(stop: threading.Event) -> Iterator[list[int]]:
             signal.signal(s, h)
 
 
+def finalised(summary: dict[str, Any], session: Session) -> dict[str, Any]:
+    """``summary`` (taken inside the session) with the recording's fate once the session
+    has closed it: a recording that failed as it was finalised says so too."""
+    rec = session.recorder
+    if rec is not None and rec.failed:
+        summary.setdefault("counters", {}).setdefault("recording", {})["error"] = rec.failed
+    return summary
+
+
 def exit_code_for(signals: list[int], summary: dict[str, Any] | None = None) -> int:
     """A session's exit code (docs/cli.md): 3 when its recording failed (a full
     disk: acquisition went on, the file did not), else 130 when Ctrl-C (SIGINT)

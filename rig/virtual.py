@@ -29,6 +29,7 @@ from rig.session import (
     daemon_session,
     estop_controls,
     exit_code_for,
+    finalised,
     free_loopback_port,
     stop_on_signals,
 )
@@ -124,6 +125,7 @@ def run_virtual_rig(duration_s: float, out_dir: str | Path, *, config: str | Non
             watcher.join()
             elapsed = time.perf_counter() - t0
             summary = s.daemon.summary()
+        finalised(summary, s)
         if runner.error is not None:
             raise runner.error
     finally:

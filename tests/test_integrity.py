@@ -98,3 +98,111 @@ def test_a_file_given_as_the_recordings_directory_is_named_as_such(tmp_path: Pat
     f.write_text("not a directory")
     with pytest.raises(RecordingError, match="is not a directory"):
         Recorder(f / "rig_20261224.mcap", {}, {})
+
+
+INJECTOR = """
+import can, sys, time
+bus = can.Bus(interface="remote", channel=sys.argv[1])
+now = time.time()
+try:
+    # Four frames stamped as no adapter can stamp, between the simulator's frames...
+    for ts in (float("inf"), 1e18, now + 3600.0, -1e9):
+        bus.send(can.Message(timestamp=ts, arbitration_id=0x7F0, data=b"\\x01\\x02",
+                             is_extended_id=False))
+        time.sleep(0.2)
+    # ...then a second sender's storm, on a clock 32.7 h ahead.
+    for i in range(2000):
+        bus.send(can.Message(timestamp=now + 117720.0 + i * 1e-3, arbitration_id=0x7F1,
+                             data=bytes(8), is_extended_id=False))
+    print("sent", flush=True)
+finally:
+    bus.shutdown()
+"""
+
+
+@pytest.mark.crossprocess
+@pytest.mark.timeout(300)
+def test_bad_stamps_from_another_sender_move_no_log_time_and_stop_no_recording(
+        tmp_path: Path, free_port: int):
+    """Items 4–6: frames stamped +inf, 1e18, an hour ahead and −1e9, and a storm of
+    2,000 frames on a clock 32.7 h ahead, sent by a second process on the bus.  The
+    recording keeps going (no error), no outage is invented, the bad stamps are
+    counted, and every status, event and raw frame sits on the samples' clock."""
+    import json
+    import signal
+    import socket
+
+    from pipeline.mcap_file import raw_messages
+    from rig.virtual import load_sim_config, write_virtual_calibration
+    from tests.helpers import Processes, wait_port
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        bus_port = int(s.getsockname()[1])
+    ws = f"ws://127.0.0.1:{bus_port}/"
+    cal = write_virtual_calibration(load_sim_config(None), "tsrig", tmp_path)
+    rig_yaml = tmp_path / "rig.yaml"
+    rig_yaml.write_text(yaml.safe_dump({
+        "rig_id": "tsrig", "bus": {"interface": "remote", "channel": ws},
+        "zenoh": {"listen": [f"tcp/127.0.0.1:{free_port}"]},
+        "recording": {"directory": str(tmp_path / "rec")}, "calibration": {"file": str(cal)}}))
+    sim_yaml = tmp_path / "sim.yaml"
+    sim_yaml.write_text(yaml.safe_dump({"rig_id": "tsrig",
+                                        "bus": {"interface": "remote", "channel": ws}}))
+    ergorig = [sys.executable, "-m", "ergorig.main"]
+    with Processes(tmp_path) as procs:
+        procs.start([*ergorig, "bus-server", "--port", str(bus_port)])
+        wait_port(bus_port)
+        daemon = procs.start([*ergorig, "daq", "run", "--config", str(rig_yaml), "--json"])
+        wait_port(free_port)
+        sim = procs.start([*ergorig, "sim", "run", "--config", str(sim_yaml), "--duration",
+                           "6", "--json"])
+        inj = procs.start([sys.executable, "-c", INJECTOR, ws])
+        inj_out, inj_err = inj.communicate()
+        assert inj.returncode == 0 and "sent" in inj_out, inj_err
+        _, sim_err = sim.communicate()
+        assert sim.returncode == 0, sim_err
+        daemon.send_signal(signal.SIGTERM)
+        d_out, d_err = daemon.communicate()
+        assert daemon.returncode == 0, d_err
+    summary = json.loads(d_out)
+    c = summary["counters"]
+    assert c["recording"]["error"] is None
+    assert c["bus_outages"] == 0
+    assert c["bad_timestamps"] >= 4
+    assert c["samples"] > 3000
+    span: dict[str, list[int]] = {}
+    for _s, ch, m in raw_messages(summary["mcap"]):
+        span.setdefault(ch.topic, []).append(m.log_time)
+    lo, hi = min(span["/crank/sample"]), max(span["/crank/sample"])
+    assert span.get("/status") and span.get("/can/frames")
+    for topic in ("/status", "/events", "/can/frames"):
+        times = span.get(topic, [lo])       # no event at all: none invented
+        assert lo - 2e9 <= min(times) and max(times) <= hi + 2e9, (topic, (min(times) - lo) / 1e9,
+                                                                  (max(times) - hi) / 1e9)
+
+
+def test_a_recorder_that_cannot_write_stops_loudly_never_silently(tmp_path: Path,
+                                                                   monkeypatch, caplog):
+    """A write that raises what no handler expected (OverflowError killed the thread
+    once, and the recording stopped while its error stayed null): the recording stops
+    with its reason, says so in the log, and the run exits 3."""
+    from daq import recorder as rec_mod
+    from rig.virtual import run_virtual_rig
+
+    real = rec_mod.Recorder._write
+    calls = {"n": 0}
+
+    def flaky(self, item):
+        calls["n"] += 1
+        if calls["n"] == 10:
+            raise OverflowError("can't convert negative int to unsigned")
+        return real(self, item)
+
+    monkeypatch.setattr(rec_mod.Recorder, "_write", flaky)
+    summary = run_virtual_rig(4.0, tmp_path, realtime=False,
+                              overrides={"zenoh": {"enabled": False}})
+    err = summary["counters"]["recording"]["error"]
+    assert err is not None and "OverflowError" in err
+    assert summary["exit_code"] == 3
+    assert any("OverflowError" in r.getMessage() for r in caplog.records)

@@ -47,6 +47,7 @@ def run(args: argparse.Namespace) -> int:
         daemon_session,
         estop_controls,
         exit_code_for,
+        finalised,
         load_rig_config,
         open_bus,
         resolve_calibration,
@@ -74,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
             stop.set()
             watch.join()
             summary = s.daemon.summary()
+        finalised(summary, s)
     finally:
         bus.shutdown()
     summary.update(rig_id=cfg.rig_id, source=f"bus {cfg.bus.interface}:{cfg.bus.channel}",
