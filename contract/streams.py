@@ -68,6 +68,19 @@ class Stream:
     def key(self, rig_id: str) -> str:
         return key(rig_id, self.topic)
 
+    @property
+    def message_encoding(self) -> str:
+        """The recorded messages' encoding (MCAP's ``message_encoding``)."""
+        return "json" if self.cdr is None else "cdr"
+
+    def mcap_schema(self) -> tuple[str, str, bytes]:
+        """The recorded channel's schema: (name, encoding, data), as written by the
+        recorder and rebuilt by ``recover``."""
+        if self.cdr is not None:
+            return self.cdr.name, "ros2msg", self.cdr.msgdef()
+        return (self.ch.strip("/").replace("/", "."), "jsonschema",
+                json.dumps(self.schema, separators=(",", ":"), ensure_ascii=False).encode())
+
 
 _FLAGS_FIELD = {"type": "integer", "description": "bit0 encoder, bit1 right pedal, bit2 left "
                                                  "pedal frame missing; bit3 force saturated; "

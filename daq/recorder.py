@@ -100,14 +100,10 @@ class Recorder:
         for st in S.STREAMS:
             if st.channel is None:
                 continue
+            name, encoding, data = st.mcap_schema()
             self._chan[st.channel] = foxglove.Channel(
-                st.channel, message_encoding="json", context=self._ctx,
-                schema=foxglove.Schema(name=st.channel.strip("/").replace("/", "."),
-                                       encoding="jsonschema", data=orjson.dumps(st.schema))
-            ) if st.cdr is None else foxglove.Channel(
-                st.channel, message_encoding="cdr", context=self._ctx,
-                schema=foxglove.Schema(name=st.cdr.name, encoding="ros2msg",
-                                       data=st.cdr.msgdef()))
+                st.channel, message_encoding=st.message_encoding, context=self._ctx,
+                schema=foxglove.Schema(name=name, encoding=encoding, data=data))
         # The SDK's Channel.log checks the message type on every call; its base
         # channel takes bytes directly (measured 0.5 against 1.0 µs a message).
         self._log: dict[str, Callable[[bytes, int], None]] = {

@@ -14,24 +14,38 @@ metadata and attachments, and what was lost is reported: where, how many
 bytes, and the time span the lost chunks covered.  A file that holds only
 its metadata and attachments (killed before the first chunk) is recovered
 as such.
+
+A channel's schema and channel records stand in the first chunk that used it,
+so a corrupt first chunk used to take every later message of those channels
+with it.  They are found again where the file repeats them (its summary, when
+it was finalised); otherwise a message on a channel no record names is
+identified from its content: which of the stream table's streams
+(:mod:`contract.streams`) its first messages decode as, with plausible values,
+and that stream's channel is rebuilt.  What cannot be identified is counted.
 """
 
 from __future__ import annotations
 
 import io
+import math
 import mmap
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import orjson
 from mcap import records as R
 from mcap.exceptions import EndOfFile
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from contract import cdr
+from contract import streams as S
 from contract.errors import InputDataError
 from pipeline.mcap_file import MCAP_MAGIC
+
+IDENTIFY_WITH = 16       # messages of an unnamed channel read before it is identified
 
 _OPS = set(range(0x01, 0x10))      # the MCAP record opcodes
 _CHUNK, _DATA_END, _FOOTER = 0x06, 0x0F, 0x02
@@ -57,6 +71,9 @@ class Recovered:
     first_log_time_ns: int | None
     stopped_because: str
     damaged: list[Damage] = field(default_factory=list)
+    per_channel: dict[str, int] = field(default_factory=dict)   # messages recovered
+    rebuilt_channels: list[str] = field(default_factory=list)   # identified by content
+    unidentified_messages: int = 0      # on a channel no record named, nor its content
 
     @property
     def lost_bytes(self) -> int:
@@ -99,6 +116,58 @@ def _plausible_chunk(data: Any, p: int, size: int) -> bool:
     return bytes(data[p + 9 + 32: p + 9 + 32 + clen]) in _COMPRESSIONS
 
 
+def _plausible(x: Any) -> bool:
+    """A decoded value a recording of ours can hold: an integer of a sample's range,
+    or a float that is NaN or a sane magnitude (an integer misread as a float is a
+    denormal; a float misread as an integer is huge)."""
+    if isinstance(x, int):
+        return abs(x) < 10**12
+    if isinstance(x, float):
+        return math.isnan(x) or x == 0.0 or 1e-12 < abs(x) < 1e12
+    return x is None
+
+
+def identify(datas: list[bytes]) -> S.Stream | None:
+    """The recorded stream whose messages ``datas`` are, from their content alone: the
+    one stream of the table they all decode as with plausible values, else None."""
+    if not datas:
+        return None
+    found = []
+    for st in S.STREAMS:
+        if st.channel is None:
+            continue
+        try:
+            if st.cdr is None:
+                rows = [orjson.loads(d) for d in datas]
+                props = set(st.schema.get("properties", {}))
+                need = set(st.schema.get("required", props))
+                ok = all(isinstance(r, dict) for r in rows) and (
+                    all(need <= set(r) <= props for r in rows) if props else False)
+            elif isinstance(st.cdr, cdr.Arrays):
+                cols = [st.cdr.unpack(d) for d in datas]
+                ok = all(len({len(v) for v in c.values()}) == 1 for c in cols)
+            else:
+                ok = all(len(d) == st.cdr.dtype.itemsize for d in datas) and all(
+                    all(map(_plausible, st.cdr.unpack(d).values())) for d in datas)
+        except (ValueError, KeyError, TypeError, InputDataError, struct.error):
+            ok = False
+        if ok:
+            found.append(st)
+    if len(found) == 1:
+        return found[0]
+    # Status and events have no fixed fields: an object with "event" is an event.
+    if not found and all(d[:1] == b"{" for d in datas):
+        try:
+            rows = [orjson.loads(d) for d in datas]
+        except ValueError:
+            return None
+        if all(isinstance(r, dict) and "event" in r for r in rows):
+            return S.EVENTS
+        if all(isinstance(r, dict) and "samples" in r and "state" in r for r in rows):
+            return S.STATUS
+    return None
+
+
 def recover(src: Path, dst: Path) -> Recovered:
     src, dst = Path(src), Path(dst)
     if dst.exists():
@@ -119,16 +188,101 @@ def recover(src: Path, dst: Path) -> Recovered:
             data.close()
 
 
+def _summary_records(src: Path) -> list[Any]:
+    """The schemas and channels of the file's summary, when it has one (a finalised
+    file): they repeat those of the data section's chunks."""
+    from mcap.reader import make_reader
+
+    try:
+        with open(src, "rb") as fh:
+            summ = make_reader(fh).get_summary()
+    except Exception:           # no footer, or a damaged summary: the chunks' own
+        return []
+    if summ is None:
+        return []
+    return [*summ.schemas.values(), *summ.channels.values()]
+
+
+class _Channels:
+    """The recovered file's channels: those the source's records name, and those
+    rebuilt from the stream table for messages whose channel record was lost."""
+
+    def __init__(self, w: Writer):
+        self.w = w
+        self.schemas: dict[int, int] = {}
+        self.ids: dict[int, int] = {}        # source channel id → recovered channel id
+        self.topic_of: dict[int, str] = {}
+        self.waiting: dict[int, list[Any]] = {}
+        self.rebuilt: list[str] = []
+        self.unidentified = 0
+        self.dropped: set[int] = set()
+
+    def schema(self, rec: Any) -> None:
+        if rec.id not in self.schemas:
+            self.schemas[rec.id] = self.w.register_schema(rec.name, rec.encoding, rec.data)
+
+    def channel(self, rec: Any) -> None:
+        if rec.id not in self.ids:
+            self.ids[rec.id] = self.w.register_channel(
+                rec.topic, rec.message_encoding, self.schemas.get(rec.schema_id, 0), rec.metadata)
+            self.topic_of[rec.id] = rec.topic
+
+    def message(self, rec: Any, write: Any) -> None:
+        cid = rec.channel_id
+        if cid in self.ids:
+            write(self.ids[cid], rec)
+        elif cid in self.dropped:
+            self.unidentified += 1
+        else:
+            self.waiting.setdefault(cid, []).append(rec)
+            if len(self.waiting[cid]) >= IDENTIFY_WITH:
+                self._settle(cid, write)
+
+    def _settle(self, cid: int, write: Any) -> None:
+        recs = self.waiting.pop(cid)
+        st = identify([r.data for r in recs])
+        if st is None or st.ch in self.topic_of.values():
+            self.dropped.add(cid)
+            self.unidentified += len(recs)
+            return
+        name, encoding, data = st.mcap_schema()
+        sid = self.w.register_schema(name, encoding, data)
+        self.ids[cid] = self.w.register_channel(st.ch, st.message_encoding, sid, {})
+        self.topic_of[cid] = st.ch
+        self.rebuilt.append(st.ch)
+        for r in recs:
+            write(self.ids[cid], r)
+
+    def finish(self, write: Any) -> None:
+        for cid in list(self.waiting):
+            self._settle(cid, write)
+
+
 def _walk(src: Path, dst: Path, data: Any, size: int) -> Recovered:
-    schemas: dict[int, int] = {}
-    channels: dict[int, int] = {}
     n = meta = att = 0
     first = last = None
     why = "the file ends after its last complete record (it was never finalised)"
     damaged: list[Damage] = []
+    per_channel: dict[int, int] = {}
     with open(dst, "xb") as out:
         w = Writer(out, compression=CompressionType.ZSTD)
         w.start(profile="", library="ergorig recover")
+        chans = _Channels(w)
+
+        def write(channel: int, rec: Any) -> None:
+            nonlocal n, first, last
+            w.add_message(channel, rec.log_time, rec.data, rec.publish_time, rec.sequence)
+            per_channel[channel] = per_channel.get(channel, 0) + 1
+            n += 1
+            first = rec.log_time if first is None else min(first, rec.log_time)
+            last = rec.log_time if last is None else max(last, rec.log_time)
+
+        for rec in _summary_records(src):
+            if isinstance(rec, R.Schema):
+                chans.schema(rec)
+        for rec in _summary_records(src):
+            if isinstance(rec, R.Channel):
+                chans.channel(rec)
         pos = len(MCAP_MAGIC)
         while pos + 9 <= size:
             op = data[pos]
@@ -180,21 +334,11 @@ def _walk(src: Path, dst: Path, data: Any, size: int) -> Recovered:
                 continue
             for rec in recs:
                 if isinstance(rec, R.Schema):
-                    if rec.id not in schemas:
-                        schemas[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
+                    chans.schema(rec)
                 elif isinstance(rec, R.Channel):
-                    if rec.id not in channels:
-                        channels[rec.id] = w.register_channel(
-                            rec.topic, rec.message_encoding, schemas.get(rec.schema_id, 0),
-                            rec.metadata)
+                    chans.channel(rec)
                 elif isinstance(rec, R.Message):
-                    if rec.channel_id not in channels:
-                        continue
-                    w.add_message(channels[rec.channel_id], rec.log_time, rec.data,
-                                  rec.publish_time, rec.sequence)
-                    n += 1
-                    first = rec.log_time if first is None else min(first, rec.log_time)
-                    last = rec.log_time if last is None else max(last, rec.log_time)
+                    chans.message(rec, write)
                 elif isinstance(rec, R.Metadata):
                     w.add_metadata(rec.name, rec.metadata)
                     meta += 1
@@ -203,8 +347,12 @@ def _walk(src: Path, dst: Path, data: Any, size: int) -> Recovered:
                                      rec.data)
                     att += 1
             pos = end
+        chans.finish(write)
         w.finish()
-    if n == 0 and not channels and not meta and not att:
+    if n == 0 and not chans.ids and not meta and not att:
         dst.unlink(missing_ok=True)
         raise InputDataError(f"{src}: no MCAP records could be recovered ({why})")
-    return Recovered(n, len(channels), meta, att, last, first, why, damaged)
+    topic = {out_id: chans.topic_of[src_id] for src_id, out_id in chans.ids.items()}
+    return Recovered(n, len(chans.ids), meta, att, last, first, why, damaged,
+                     {topic[c]: k for c, k in sorted(per_channel.items())}, chans.rebuilt,
+                     chans.unidentified)

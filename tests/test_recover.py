@@ -141,6 +141,48 @@ def test_one_flipped_byte_loses_only_its_chunk(session_25s: Path, tmp_path: Path
         assert r["first_log_time_ns"] <= d["from_ns"] < d["to_ns"] <= r["last_log_time_ns"]
 
 
+def _per_channel(path: Path) -> dict[str, int]:
+    out: dict[str, int] = {}
+    with open(path, "rb") as fh:
+        for _s, c, _m in make_reader(fh).iter_messages():
+            out[c.topic] = out.get(c.topic, 0) + 1
+    return out
+
+
+@pytest.mark.parametrize("chunk", [0, 1])
+@pytest.mark.parametrize("finalised", [True, False])
+def test_a_corrupt_first_chunk_loses_its_own_messages_not_its_channels(
+        session_25s: Path, tmp_path: Path, capsys, chunk: int, finalised: bool):
+    """Issue #40, item 7: chunk 0 or 1 holds the channel records; it used to take
+    18,986 of 20,000 /crank/sample messages, or all of /crank/residual, with it, and to
+    say that −1.00–0.01 s was lost.  The channels come back from the summary (a
+    finalised file) or from what their messages are (a killed one), and the loss said is
+    the chunk's own span, from the recording's start."""
+    data = bytearray(session_25s.read_bytes())
+    recs = _top_records(bytes(data))
+    chunks = [r for r in recs if r[0] == 0x06]
+    _op, pos, ln = chunks[chunk]
+    data[pos + 9 + ln // 2] ^= 0x5A
+    if not finalised:                     # a killed session: no summary, no footer
+        data = data[:chunks[-1][1] + 9 + chunks[-1][2]]
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    out = tmp_path / "fixed.mcap"
+    assert main(["recover", str(bad), "-o", str(out), "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    whole, got = _per_channel(session_25s), _per_channel(out)
+    assert set(got) == set(whole)
+    assert got["/crank/sample"] > 0.85 * whole["/crank/sample"]
+    assert got["/crank/residual"] > 0.7 * whole["/crank/residual"]
+    assert r["unidentified_messages"] == 0
+    assert r["per_channel"] == got
+    assert (r["rebuilt_channels"] != []) is (not finalised)
+    (d,) = r["damaged"]
+    assert d["offset"] == pos
+    spans = [w for w in r["warnings"] if "s into the recording" in w]
+    assert spans and "–" in spans[0] and "-" not in spans[0].split("log times ")[1]
+
+
 def test_a_file_killed_before_its_first_chunk_keeps_its_metadata(session_25s: Path,
                                                                   tmp_path: Path, capsys):
     data = session_25s.read_bytes()

@@ -45,12 +45,24 @@ def run(args: argparse.Namespace) -> int:
     out = {"recording": args.recording, "out": args.out, **asdict(r), "lost_bytes": r.lost_bytes}
     if r.first_log_time_ns is not None and r.last_log_time_ns is not None:
         out["span_s"] = (r.last_log_time_ns - r.first_log_time_ns) / 1e9
+    # Spans are said from the recording's start: its first message, or the first lost
+    # chunk's, whichever came first (a lost first chunk started before what is left).
+    starts = [x for x in (r.first_log_time_ns, *(d.from_ns for d in r.damaged))
+              if x is not None]
+    t0 = min(starts) if starts else None
     out["warnings"] = [
         f"lost {d.bytes} bytes at offset {d.offset}: {d.reason}"
-        + (f", log times {(d.from_ns - r.first_log_time_ns) / 1e9:.2f}–"
-           f"{(d.to_ns - r.first_log_time_ns) / 1e9:.2f} s into the recording"
-           if d.from_ns is not None and d.to_ns is not None and r.first_log_time_ns is not None
+        + (f", log times {(d.from_ns - t0) / 1e9:.2f}–{(d.to_ns - t0) / 1e9:.2f} s into the "
+           "recording" if d.from_ns is not None and d.to_ns is not None and t0 is not None
            else "") for d in r.damaged]
+    if r.rebuilt_channels:
+        out["warnings"].append(
+            f"the channel records of {', '.join(r.rebuilt_channels)} were lost with the "
+            "damage; their messages were identified by content and recovered under "
+            "channels rebuilt from the stream table")
+    if r.unidentified_messages:
+        out["warnings"].append(f"{r.unidentified_messages} messages on channels whose records "
+                               "were lost could not be identified, and are not in the output")
     if not args.json:
         for msg in out["warnings"]:
             print(f"warning: {msg}", file=sys.stderr)
