@@ -4,8 +4,10 @@ one module each, and register themselves with :func:`register`."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import os
+import signal
 import sys
 
 from ergorig import __version__
@@ -38,8 +40,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     setup_logging(args.verbose)
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
     except KeyboardInterrupt:
+        _interrupted_already()
         sys.stderr.write("ergorig: interrupted\n")
         return INTERRUPTED
     except BrokenPipeError:
@@ -52,6 +55,17 @@ def main(argv: list[str] | None = None) -> int:
         if not isinstance(e, ErgorigError) and args.verbose:
             raise
         return fail(e, getattr(args, "json", False))
+    if code == INTERRUPTED:
+        _interrupted_already()
+    return code
+
+
+def _interrupted_already() -> None:
+    """Interrupted, and the exit code is decided: another Ctrl-C while the interpreter
+    shuts down (threads, Zenoh's runtime, a pool's workers) would end it by the signal
+    itself (exit -2, as a shell shows it) instead of with 130.  Ignored from here on."""
+    with contextlib.suppress(ValueError):       # not the main thread
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 if __name__ == "__main__":

@@ -238,7 +238,11 @@ def stop_on_signals(stop: threading.Event) -> Iterator[list[int]]:
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
 
     def handler(signum: int, frame: Any) -> None:
-        log.warning("signal %d: stopping and finalising the recording", signum)
+        if got:
+            log.warning("signal %d: already stopping; the recording is being finalised",
+                        signum)
+        else:
+            log.warning("signal %d: stopping and finalising the recording", signum)
         got.append(signum)
         stop.set()
 
@@ -248,7 +252,9 @@ def stop_on_signals(stop: threading.Event) -> Iterator[list[int]]:
         yield got
     finally:
         for s, h in old.items():
-            signal.signal(s, h)
+            # Stopped by a signal: the run is finishing, and another one must not cut
+            # its last steps short (a KeyboardInterrupt mid-way, or exit -2 at shutdown).
+            signal.signal(s, signal.SIG_IGN if got and s == signal.SIGINT else h)
 
 
 def finalised(summary: dict[str, Any], session: Session) -> dict[str, Any]:

@@ -206,3 +206,32 @@ def test_a_recorder_that_cannot_write_stops_loudly_never_silently(tmp_path: Path
     assert err is not None and "OverflowError" in err
     assert summary["exit_code"] == 3
     assert any("OverflowError" in r.getMessage() for r in caplog.records)
+
+
+@pytest.mark.crossprocess
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("command", ["discover", "virtual-rig"])
+def test_ctrl_c_pressed_again_and_again_still_exits_130(tmp_path: Path, free_port: int,
+                                                        command: str):
+    """A second Ctrl-C while the command wound down (threads, Zenoh, a pool) ended it
+    by the signal itself: exit -2, not the documented 130."""
+    import signal
+    import time
+
+    from tests.helpers import Processes, wait_port
+
+    args = (["discover", "--demo"] if command == "discover" else
+            ["virtual-rig", "--duration", "60", "--no-progress", "--out", str(tmp_path),
+             "--zenoh-listen", f"tcp/127.0.0.1:{free_port}"])
+    with Processes(tmp_path) as procs:
+        p = procs.start([sys.executable, "-m", "ergorig.main", *args])
+        assert p.stderr is not None
+        if command == "discover":      # readiness: its first progress line
+            assert p.stderr.readline(), "the command ended before it began"
+        else:                          # readiness: the daemon listens
+            wait_port(free_port, lambda: p.poll() is None)
+        for _ in range(4):
+            p.send_signal(signal.SIGINT)
+            time.sleep(0.03)
+        p.communicate()
+        assert p.returncode == 130
