@@ -43,6 +43,7 @@ from calibration.files import SECTIONS, load_calibration
 from contract import streams as S
 from contract.config import StrictModel, read_yaml, validate
 from contract.errors import CalibrationError
+from contract.signing import Verifier
 from pipeline import calfit
 from pipeline.cycles import segment_cycles
 
@@ -131,9 +132,13 @@ class RigLink:
     long a calibration runs, and each poll costs the window, not the history.
     """
 
-    def __init__(self, session: Any, rig_id: str, max_samples: int = MAX_WINDOW_SAMPLES):
+    def __init__(self, session: Any, rig_id: str, max_samples: int = MAX_WINDOW_SAMPLES,
+                 verifier: Verifier | None = None):
         self.rig_id = rig_id
         self.max_samples = max_samples
+        # The daemon's signature on each message (contract.signing): what does not
+        # check is dropped and counted, never taken for a reading.
+        self.verifier = verifier
         self._lock = threading.Lock()
         self._arrived = threading.Condition(self._lock)
         self._chunks: dict[str, deque[dict[str, np.ndarray]]] = {t: deque() for t in WIZARD_TOPICS}
@@ -149,7 +154,16 @@ class RigLink:
                       for t in (*WIZARD_TOPICS, S.STATUS.topic)]
 
     def _on(self, s: Any) -> None:
-        self.ingest(str(s.key_expr).split("/", 2)[2], s.payload.to_bytes())
+        key, payload = str(s.key_expr), s.payload.to_bytes()
+        if self.verifier is not None:
+            att = s.attachment.to_bytes() if s.attachment is not None else None
+            if self.verifier.check(key, payload, att) is not None:
+                return
+        self.ingest(key.split("/", 2)[2], payload)
+
+    def refused(self) -> dict[str, int]:
+        """Messages dropped because the daemon's signature did not check, by reason."""
+        return dict(self.verifier.refused) if self.verifier is not None else {}
 
     def ingest(self, topic: str, payload: bytes | dict[str, Any]) -> None:
         """One message of the daemon's, as received (JSON bytes) or decoded."""

@@ -55,6 +55,10 @@ class ZenohConfig(StrictModel):
     connect: list[str] = Field(default_factory=list)
     multicast_scouting: bool = Field(False, description="off: its default group leaves the machine")
     config_file: str | None = Field(None, description="a full zenoh JSON5 config; wins over the above")
+    data_key_file: str | None = Field(None, description="the key the daemon signs its data "
+                                      "with, shared with the clients that check it (created, "
+                                      "mode 0640, if missing); none: a new key each run, "
+                                      "in the user's runtime directory (docs/security.md)")
     enabled: bool = True
 
 

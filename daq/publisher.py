@@ -20,6 +20,7 @@ from typing import Any
 import orjson
 import zenoh
 
+from contract import signing
 from contract import streams as S
 from contract.errors import ConfigError, LinkError
 from contract.streams import key
@@ -123,12 +124,17 @@ def open_session(cfg: ZenohConfig, listen: list[str] | None = None,
 
 
 class Publisher:
-    """Declares one publisher per topic and puts JSON batches."""
+    """Declares one publisher per topic and puts JSON batches, each signed by
+    ``signer`` (:mod:`contract.signing`: the signature is the put's attachment, so the
+    payloads stay what any subscriber reads)."""
 
-    def __init__(self, session: zenoh.Session, rig_id: str):
+    def __init__(self, session: zenoh.Session, rig_id: str,
+                 signer: signing.Signer | None = None):
         self.session = session
         self.rig_id = rig_id
+        self.signer = signer
         self._pubs: dict[str, zenoh.Publisher] = {}
+        self._keys: dict[str, str] = {}
         self.puts = 0
 
     def _pub(self, topic: str) -> zenoh.Publisher:
@@ -142,15 +148,22 @@ class Publisher:
                 congestion_control=zenoh.CongestionControl.DROP if data
                 else zenoh.CongestionControl.BLOCK)
             self._pubs[topic] = p
+            self._keys[topic] = key(self.rig_id, topic)
         return p
 
     def put_batch(self, topic: str, fields: dict[str, Any]) -> None:
         """Put one batch; numpy arrays are serialised natively, NaN becomes null."""
-        self._pub(topic).put(orjson.dumps(fields, option=orjson.OPT_SERIALIZE_NUMPY))
-        self.puts += 1
+        self._put(topic, orjson.dumps(fields, option=orjson.OPT_SERIALIZE_NUMPY))
 
     def put_json(self, topic: str, obj: dict[str, Any]) -> None:
-        self._pub(topic).put(orjson.dumps(obj, option=orjson.OPT_SERIALIZE_NUMPY))
+        self._put(topic, orjson.dumps(obj, option=orjson.OPT_SERIALIZE_NUMPY))
+
+    def _put(self, topic: str, payload: bytes) -> None:
+        pub = self._pub(topic)
+        if self.signer is None:
+            pub.put(payload)
+        else:
+            pub.put(payload, attachment=self.signer.attachment(self._keys[topic], payload))
         self.puts += 1
 
     def close(self) -> None:

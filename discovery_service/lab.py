@@ -29,7 +29,9 @@ import yaml
 
 from calibration.wizard import DECIDE_STEP, PlanPoint, RigLink, aligned
 from contract.errors import LinkError
+from contract.signing import Verifier
 from daq.config import ZenohConfig
+from daq.datakey import client_key
 from daq.publisher import open_session
 
 SETTLE_S = 5.0          # after each change the operator confirms, before recording
@@ -104,7 +106,11 @@ class LabActiveRig:
                  crank_length_m: float, nominal: dict[str, Any], operator: Operator,
                  progress: Callable[[str], None] | None = None,
                  baseline_cadences: tuple[float, ...] = (), max_seconds: float = 600.0,
-                 control: Callable[[str, dict[str, Any]], dict[str, Any]] | None = None):
+                 control: Callable[[str, dict[str, Any]], dict[str, Any]] | None = None,
+                 data_key_file: str | None = None):
+        """``data_key_file``: the rig's data key (its rig config's
+        ``zenoh.data_key_file``; None: the key its daemon left for this user and
+        endpoint), which every message of the stream must be signed with."""
         self.name = rig_id
         self.fs = sample_rate_hz
         self.crank_length_m = crank_length_m
@@ -118,7 +124,8 @@ class LabActiveRig:
         self.session = open_session(ZenohConfig(mode="client", listen=[], connect=[connect]))
         try:
             self.link = RigLink(self.session, rig_id,
-                                max_samples=int((max_seconds + 2 * SETTLE_S) * sample_rate_hz))
+                                max_samples=int((max_seconds + 2 * SETTLE_S) * sample_rate_hz),
+                                verifier=Verifier(client_key(data_key_file, rig_id, connect)))
         except BaseException:
             self.session.close()
             raise

@@ -29,7 +29,9 @@ from calibration.wizard import (
     write_file,
 )
 from contract.config import load_config
+from contract.signing import Verifier
 from daq.config import ZenohConfig
+from daq.datakey import client_key
 from daq.publisher import open_session
 from rig.config import RigConfig
 from rig.virtual import calibration_rig
@@ -54,13 +56,16 @@ def run(kind: str, *, rig_id: str, config: str | None, out: str | None, plan_pat
                                                                   kind, current))
             act: Callable[[PlanPoint], int | None] | None = act_
             I_Eff = float(rig.cfg.drive.I_Eff)
+            key_file = None                 # the virtual rig's own key, for its endpoint
         else:
             ep = connect or cfg.zenoh.listen[0]
             act = None
             I_Eff = cfg.drive.I_Eff
+            key_file = cfg.zenoh.data_key_file
         session = open_session(ZenohConfig(mode="client", listen=[], connect=[ep]))
         stack.callback(session.close)
-        link = RigLink(session, rig_id)
+        # Nothing listening is said first; then a rig whose data this client cannot check.
+        link = RigLink(session, rig_id, verifier=Verifier(client_key(key_file, rig_id, ep)))
         stack.callback(link.close)
         op: Any = (ui.ScriptedOperator(act, log) if scripted and act is not None
                    else ui.ConsoleOperator(console, ask, act))
@@ -69,8 +74,15 @@ def run(kind: str, *, rig_id: str, config: str | None, out: str | None, plan_pat
             gate[0] = lambda: wiz.watermark    # the virtual rig keeps in step with it
         points = wiz.collect(kind, plan)
         result = wiz.fit(kind, points, previous)
+    refused = link.refused()
+    if refused:
+        result.warnings.append(
+            f"{sum(refused.values())} message(s) on the rig's keys failed the daemon's "
+            f"signature and were dropped ({', '.join(f'{n} {why}' for why, n in refused.items())}): "
+            "someone else published there, or this client has another key")
     out_d: dict[str, Any] = {"kind": kind, "rig_id": rig_id, **result.fit,
-                             "points": [p.values for p in points], "warnings": result.warnings}
+                             "points": [p.values for p in points], "warnings": result.warnings,
+                             "refused_messages": refused}
     if report:
         p = ui.plot(result, Path(report) / f"calibration-{kind}-{rig_id}.png")
         out_d["plot"] = str(p) if p else None

@@ -29,10 +29,12 @@ from calibration.files import LoadedCalibration, load_calibration
 from contract.config import load_config
 from contract.drive import NominalDrive
 from contract.errors import CalibrationError, ConfigError, LinkError
+from contract.signing import Signer
 from contract.version import VERSION
 from daq.codec import DBC_PATH, load_codec
 from daq.config import ENV_PREFIX
 from daq.daemon import Daemon
+from daq.datakey import daemon_key
 from daq.publisher import Publisher, open_session
 from daq.recorder import Recorder
 from rig.config import RigConfig
@@ -148,9 +150,12 @@ def daemon_session(cfg: RigConfig, bus: can.BusABC, cal: LoadedCalibration | Non
     with stack:
         pub = None
         if cfg.zenoh.enabled:
+            # The key first: a client that finds the endpoint listening finds the key too.
+            key = daemon_key(cfg.zenoh.data_key_file, cfg.rig_id,
+                             zenoh_listen if zenoh_listen is not None else cfg.zenoh.listen)
             zs = open_session(cfg.zenoh, zenoh_listen, rig_id=cfg.rig_id)
             stack.callback(zs.close)
-            pub = Publisher(zs, cfg.rig_id)
+            pub = Publisher(zs, cfg.rig_id, Signer(key))
             stack.callback(pub.close)
         rec = None
         if cfg.recording.enabled:

@@ -92,7 +92,9 @@ def _with_display(display: Any, ov: dict[str, Any],
     follows it over Zenoh, as it would follow a lab daemon."""
     import time
 
+    from contract.signing import Verifier
     from daq.config import ZenohConfig
+    from daq.datakey import client_key
     from daq.publisher import open_session
     from rig.session import free_loopback_port
 
@@ -117,7 +119,7 @@ def _with_display(display: Any, ov: dict[str, Any],
             time.sleep(0.05)
     try:
         if zs is not None:
-            display.follow(zs, "virtual")
+            display.follow(zs, "virtual", Verifier(client_key(None, "virtual", ep)))
         display.recording()
         th.join()
     finally:

@@ -22,6 +22,7 @@ from typing import Any
 import orjson
 
 from contract import streams as S
+from contract.signing import Verifier
 
 log = logging.getLogger(__name__)
 
@@ -134,13 +135,19 @@ class RiderDisplay:
             self.state.update(phase="done", title=note)
             self._t0 = None
 
-    def follow(self, session: Any, rig_id: str) -> None:
-        """Subscribe to the daemon's data on an open Zenoh session."""
+    def follow(self, session: Any, rig_id: str, verifier: Verifier | None = None) -> None:
+        """Subscribe to the daemon's data on an open Zenoh session; with ``verifier``,
+        only what the daemon signed is shown (the rest is counted in it)."""
         self.unfollow()
 
         def on(s: Any) -> None:
             key = str(s.key_expr)
-            msg = json.loads(s.payload.to_bytes())
+            payload = s.payload.to_bytes()
+            if verifier is not None and verifier.check(
+                    key, payload, s.attachment.to_bytes() if s.attachment is not None
+                    else None) is not None:
+                return
+            msg = json.loads(payload)
             with self._lock:
                 if key == cadence_key:
                     self.state["cadence_rpm"] = msg["value"]

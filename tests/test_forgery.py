@@ -82,3 +82,33 @@ def test_no_forged_message_reaches_a_subscriber_on_the_rigs_keys(tmp_path: Path,
     assert counts["genuine"] > 0, counts          # the daemon's own data got through
     assert counts["forged"] == 0 and counts["deletes"] == 0, counts
     assert counts["forged_replies"] == 0, counts
+
+
+@pytest.mark.timeout(120)
+def test_a_forger_linked_around_the_daemon_is_refused_by_ergorigs_own_client(
+        tmp_path: Path, free_port: int):
+    """No ACL can stop a forger that links to a listening subscriber directly: only the
+    daemon's signature tells.  The wizard's RigLink took in forged torques (9999) and a
+    latest sample of 1,000,000,019; it now drops every one, and counts them, while the
+    raw subscriber beside it shows what came."""
+    from rig.session import free_loopback_port
+
+    ep = f"tcp/127.0.0.1:{free_port}"
+    own = f"tcp/127.0.0.1:{free_loopback_port()}"
+    with RunningRig(tmp_path, free_port) as rig, Processes(tmp_path) as procs:
+        wait_port(free_port, rig.thread.is_alive)
+        sub = procs.start([sys.executable, str(PROBE), "verified", "peer", ep, own, "virtual"],
+                          stdin=-1)
+        assert _line(sub) == "subscribed"
+        forge = procs.start([sys.executable, str(PROBE), "forge", "peer", own, "2.0",
+                             "ergorig/virtual/crank/torque", "ergorig/virtual/status"])
+        assert _line(forge) == "forging"
+        assert forge.wait() == 0, forge.stderr.read()
+        sub.stdin.write("done\n")
+        sub.stdin.flush()
+        got = json.loads(_line(sub))
+        assert sub.wait() == 0
+    assert got["raw"]["forged"] > 0, got          # the forger did reach this peer
+    assert got["raw"]["genuine"] > 0, got
+    assert got["refused"].get("unsigned", 0) >= got["raw"]["forged"], got
+    assert 0 < got["latest_seq"] < 10**6 and got["max_value"] < 1000, got

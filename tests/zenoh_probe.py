@@ -6,6 +6,10 @@ endpoint, for tests/test_forgery.py (``python tests/zenoh_probe.py forge|listen 
 key expression, wildcards included), and answers queries on each with a forged reply.
 Every forged payload holds ``FORGED``.  It prints ``forging`` once it has started.
 
+``verified peer CONNECT LISTEN RIG``: ergorig's own client of the stream (checking the
+daemon's signature) beside a raw subscriber, in a peer that listens on LISTEN, so that a
+forger can link to it around the daemon; prints what each took in.
+
 ``listen MODE CONNECT [LISTEN]``: a session in ``client`` mode (or ``peer``, listening
 on LISTEN) subscribed, as the README's subscriber is, on exactly
 ``ergorig/virtual/crank/sample`` and ``ergorig/virtual/status``, that also queries
@@ -93,9 +97,38 @@ def listen(mode: str, connect: str, listen_ep: str | None) -> None:
     print(json.dumps(counts), flush=True)
 
 
+def verified(connect: str, listen_ep: str, rig: str) -> None:
+    """A peer listening on ``listen_ep`` and connected to the daemon at ``connect``, with
+    ergorig's own client (the wizard's RigLink, checking the daemon's signature with the
+    key it left for this endpoint) beside a raw subscriber on the same key."""
+    from calibration.wizard import RigLink
+    from contract.signing import Verifier
+    from daq.datakey import client_key
+
+    raw = {"forged": 0, "genuine": 0}
+
+    def on(sample: zenoh.Sample) -> None:
+        raw["forged" if b"FORGED" in sample.payload.to_bytes() else "genuine"] += 1
+
+    with zenoh.open(_config("peer", connect, listen_ep)) as s:
+        link = RigLink(s, rig, verifier=Verifier(client_key(None, rig, connect)))
+        sub = s.declare_subscriber(f"ergorig/{rig}/crank/torque", on)
+        print("subscribed", flush=True)
+        sys.stdin.readline()
+        sub.undeclare()
+        link.close()
+        torque = link.arrays("crank/torque")
+        print(json.dumps({"raw": raw, "latest_seq": link.latest_seq(),
+                          "refused": link.refused(),
+                          "max_value": float(max(torque["value"], default=0.0))
+                          if torque else 0.0}), flush=True)
+
+
 if __name__ == "__main__":
     what, mode, connect, *rest = sys.argv[1:]
     if what == "forge":
         forge(mode, connect, float(rest[0]), rest[1:])
+    elif what == "verified":
+        verified(connect, rest[0], rest[1])
     else:
         listen(mode, connect, rest[0] if rest else None)

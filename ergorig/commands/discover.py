@@ -176,7 +176,7 @@ def _active_lab(args: argparse.Namespace, out_dir: Path | None, progress: Any
 
     with LabActiveRig(cfg.rig_id, connect, cfg.sample_rate_hz, cfg.crank_length_m, nominal,
                       op, progress, _cadences(args.cadence), max_seconds=args.seconds,
-                      control=control) as rig:
+                      control=control, data_key_file=cfg.zenoh.data_key_file) as rig:
         # Always said, on the operator's terminal: where the recordings are if it stops.
         d = out_dir or Path(tempfile.mkdtemp(prefix="ergorig-active-"))
         tell(f"recordings go to {d}")
