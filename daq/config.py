@@ -66,8 +66,9 @@ class RecordingConfig(StrictModel):
     directory: str = "recordings"
     enabled: bool = True
     chunk_size: int = Field(256 * 1024, ge=4096, le=64 * 1024 * 1024)
-    flush_interval_s: float = Field(1.0, gt=0.05, le=10.0,
-                                    description="a crash loses at most about this much")
+    flush_interval_s: float = Field(0.5, gt=0.05, le=10.0,
+                                    description="a crash loses at most about this much "
+                                    "and one slice (benchmarks/kill9_loss.py)")
     compression: Literal["zstd", "lz4", "none"] = "zstd"
     subject: str = Field("", pattern=f"^({ID_PATTERN})?$")
     condition: str = Field("", pattern=f"^({ID_PATTERN})?$")

@@ -68,7 +68,7 @@ def test_kill_9_then_recover_loses_at_most_about_a_second(tmp_path: Path, free_p
     last_published = max(seen)
     recovered = [m["seq"] for m in mcap_channel(out, "/crank/sample")]
     assert recovered == list(range(recovered[0], recovered[-1] + 1))   # nothing invented
-    assert recovered[-1] >= last_published - 1200                      # ≤ ~1 s + one slice
+    assert recovered[-1] >= last_published - 1000          # the promise: at most 1 s lost
 
 
 def _top_records(data: bytes) -> list[tuple[int, int, int]]:
