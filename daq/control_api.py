@@ -21,10 +21,11 @@ Every request, accepted or refused, is an event in the recording and on
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -132,6 +133,64 @@ def client_config(connect: str, user: str | None, password: str | None,
     if transport:
         conf["transport"] = transport
     return zenoh.Config.from_json5(json.dumps(conf))
+
+
+def behind_guard(conf: zenoh.Config) -> tuple[zenoh.Config, list[tuple[str, int, int]]]:
+    """The control session moved to private loopback ports, each behind a
+    :class:`daq.guard.ControlGuard` on the endpoint it was to listen on: the config, and
+    the (host, port, private port) of each guard to start."""
+    from daq.guard import free_loopback_port
+
+    endpoints = json.loads(conf.get_json("listen/endpoints"))
+    inner, fronts = [], []
+    for ep in endpoints:
+        proto, _, addr = ep.partition("/")
+        host, _, port = addr.rpartition(":")
+        if proto in ("tcp", "tls") and port.isdigit():
+            private = free_loopback_port()
+            inner.append(f"{proto}/127.0.0.1:{private}")
+            fronts.append((host.strip("[]"), int(port), private))
+        else:
+            inner.append(ep)
+    conf.insert_json5("listen/endpoints", json.dumps(inner))
+    return conf, fronts
+
+
+@contextlib.contextmanager
+def control_session(cfg: ControlApiConfig, rig_id: str, daemon: Any) -> Iterator[ControlServer]:
+    """The daemon's control session, answering behind a guard on each endpoint
+    (:mod:`daq.guard`); the guards' counts are the status's ``control_guard``."""
+    from daq.guard import ControlGuard
+
+    conf, fronts = behind_guard(server_config(cfg, rig_id))
+    try:
+        session = zenoh.open(conf)
+    except Exception as e:
+        raise ConfigError(f"control_api: cannot open the control session on "
+                          f"{cfg.listen}: {e}") from None
+    with contextlib.ExitStack() as stack:
+        stack.callback(session.close)
+        server = ControlServer(session, rig_id, daemon)
+        stack.callback(server.close)
+        guards = []
+        for host, port, private in fronts:
+            try:
+                g = ControlGuard(host, port, private)
+            except OSError as e:
+                raise ConfigError(f"control_api.listen: cannot listen on {host}:{port}: "
+                                  f"{e.strerror} (is another daemon there?)") from None
+            stack.callback(g.close)
+            guards.append(g)
+
+        def counts() -> dict[str, int]:
+            out: dict[str, int] = {}
+            for g in guards:
+                for k, v in g.counts().items():
+                    out[k] = out.get(k, 0) + v
+            return out
+
+        daemon.status_parts["control_guard"] = counts
+        yield server
 
 
 @dataclass(frozen=True)
@@ -258,7 +317,9 @@ def request(connect: str, rig_id: str, command: str, body: dict[str, Any] | None
         how = ("--tls-ca/--tls-cert/--tls-key (a certificate the lab CA signed, for the "
                "name in --connect)" if tls is not None else "--user and --password-file")
         return {"accepted": False, "reason": f"{connect} refused the session: {e} (the control "
-                f"session refuses a connection without valid credentials: check {how})",
+                f"session refuses a connection without valid credentials: check {how}; it "
+                "also refuses an address that connects more often than its rate limit: "
+                "wait a second, then retry)",
                 "refused_by": "auth"}
     try:
         replies = list(s.get(S.key(rig_id, f"{S.CONTROL}/{command}"),

@@ -107,6 +107,9 @@ class Daemon:
         self._held_since = 0.0
         self._recording_reported = False
         self.state = "acquiring"
+        # What the composition adds beside the daemon (its control endpoint's guard),
+        # each a section of the status.
+        self.status_parts: dict[str, Callable[[], dict[str, Any]]] = {}
 
     # --------------------------------------------------------------- composition
     @property
@@ -301,6 +304,8 @@ class Daemon:
         if self.rec is not None:
             st["recording"] = {"path": str(self.rec.path), "messages": self.rec.messages,
                                "error": self.rec.failed}
+        for name, part in self.status_parts.items():
+            st[name] = part()
         return st
 
     def publish_status(self) -> None:

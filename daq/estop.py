@@ -52,7 +52,11 @@ class EstopListener:
         self._want, self._ack = request(rig_id), ack(rig_id)
         self._sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET,
                                    socket.SOCK_DGRAM)
-        self._sock.bind((host, port))
+        try:
+            self._sock.bind((host, port))
+        except OSError:
+            self._sock.close()
+            raise
         self._sock.settimeout(0.2)
         self.port = int(self._sock.getsockname()[1])
         self._stop = threading.Event()

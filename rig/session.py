@@ -212,19 +212,9 @@ def daemon_session(cfg: RigConfig, bus: can.BusABC, cal: LoadedCalibration | Non
                 log.warning("road-load control is on: the e-stop datagram listens on udp %s:%d",
                             cfg.estop.host, listener.port)
         if cfg.control_api.enabled:
-            import zenoh
+            from daq.control_api import control_session
 
-            from daq.control_api import ControlServer, server_config
-
-            try:
-                cs = zenoh.open(server_config(cfg.control_api, cfg.rig_id))
-            except ConfigError:
-                raise
-            except Exception as e:
-                raise ConfigError(f"control_api: cannot open the control session on "
-                                  f"{cfg.control_api.listen}: {e}") from None
-            stack.callback(cs.close)
-            stack.callback(ControlServer(cs, cfg.rig_id, d).close)
+            stack.enter_context(control_session(cfg.control_api, cfg.rig_id, d))
         yield Session(d, rec, pub)
 
 

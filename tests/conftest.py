@@ -3,12 +3,17 @@ python-can virtual bus, a Zenoh session or an open MCAP recorder."""
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 import weakref
 from collections.abc import Iterator
 
 import pytest
+
+# Tests run side by side, each with its own rigs: an e-stop datagram port of their own
+# (a free one), so that one test's e-stop can never reach another's daemon.
+os.environ.setdefault("ERGORIG_ESTOP__PORT", "0")
 
 
 def _wait_threads(before: set[threading.Thread], timeout: float = 3.0) -> list[threading.Thread]:

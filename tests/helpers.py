@@ -161,3 +161,17 @@ def until_samples(sub: Any, n: int) -> None:
         assert line, "the subscriber stopped"
         if line.startswith("samples") and int(line.split()[1]) >= n:
             return
+
+
+def admitted_again(call: Any) -> Any:
+    """``call()``'s result once the control endpoint admits this address again: one that
+    connected faster than its rate limit (daq.guard) is refused for a while, which a test
+    that goes on with good credentials waits out (readiness; the test's timeout bounds
+    it)."""
+    import time
+
+    while True:
+        r = call()
+        if r.get("refused_by") != "auth":
+            return r
+        time.sleep(0.05)

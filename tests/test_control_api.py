@@ -17,7 +17,13 @@ from daq.control_api import request
 from daq.publisher import zenoh_config
 from ergorig.main import main
 from rig.virtual import run_virtual_rig
-from tests.helpers import client_when_listening, mcap_channel, servo_rig, wait_port
+from tests.helpers import (
+    admitted_again,
+    client_when_listening,
+    mcap_channel,
+    servo_rig,
+    wait_port,
+)
 
 
 @pytest.mark.timeout(120)
@@ -46,7 +52,8 @@ def test_control_needs_an_operator_identity(tmp_path: Path, free_port: int, caps
         assert request(ctl_ep, "virtual", "setpoint", {"T_Eff_Nm": 15}, "operator", "nope")[
             "refused_by"] == "auth"
         # A reader identity: authenticated, but the ACL lets it query nothing.
-        r = request(ctl_ep, "virtual", "setpoint", {"T_Eff_Nm": 15}, "reader", "rd-secret")
+        r = admitted_again(lambda: request(ctl_ep, "virtual", "setpoint", {"T_Eff_Nm": 15},
+                                             "reader", "rd-secret"))
         assert r["accepted"] is False and r["refused_by"] == "acl"
         # The operator: a bad value is refused with a reason, a good one accepted.
         while request(ctl_ep, "virtual", "mark", {"label": "ready"}, "operator",
@@ -61,8 +68,8 @@ def test_control_needs_an_operator_identity(tmp_path: Path, free_port: int, caps
                         "operator", "op-secret")
         assert worse["accepted"] is False and "colour" in worse["reason"]
         while True:      # the loop takes the target once it knows the cadence (a cycle)
-            ok = request(ctl_ep, "virtual", "setpoint", {"T_Eff_Nm": 15.0}, "operator",
-                         "op-secret")
+            ok = admitted_again(lambda: request(ctl_ep, "virtual", "setpoint",
+                                                {"T_Eff_Nm": 15.0}, "operator", "op-secret"))
             assert ok["accepted"] is True
             if ok["control"]["target_Nm"] == 15.0:
                 break

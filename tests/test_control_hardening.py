@@ -158,3 +158,26 @@ def test_the_estop_datagram_releases_once_per_burst_and_answers_only_its_rig():
         assert listener.received == 1 and listener.released == 1
     finally:
         listener.close()
+
+
+@pytest.mark.timeout(120)
+def test_a_source_guessing_passwords_is_held_to_the_rate_limit(tmp_path: Path):
+    """Item 12: 545 password guesses a second were possible.  An address that connects
+    faster than the guard's rate is refused until it slows down; the right password gets
+    in again once it has."""
+    from daq.guard import BURST
+
+    with control_rig(tmp_path) as rig:
+        ep = rig["ctl"]
+        while request(ep, "virtual", "mark", {"label": "ready"}, "operator",
+                      "op-secret").get("refused_by"):
+            time.sleep(0.05)
+        for _ in range(2 * BURST):
+            r = request(ep, "virtual", "mark", {"label": "guess"}, "operator", "wrong")
+            assert r["accepted"] is False and r["refused_by"] == "auth"
+        while not request(ep, "virtual", "mark", {"label": "in"}, "operator",
+                          "op-secret")["accepted"]:
+            time.sleep(0.05)          # readiness: the address is under its rate again
+    guard = rig["summary"]["counters"]["control_guard"]
+    assert guard["refused_rate"] > 0
+    assert guard["relayed"] < 2 * BURST + 10     # not every guess reached the daemon

@@ -19,7 +19,7 @@ import pytest
 
 from daq.control_api import TlsFiles, request
 from ergorig.main import main
-from tests.helpers import wait_port
+from tests.helpers import admitted_again, wait_port
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl")
 
@@ -106,13 +106,17 @@ def test_mtls_operator_accepted_reader_and_foreign_ca_refused(tmp_path: Path, fr
         r = request(f"tls/127.0.0.1:{cport}", "virtual", "setpoint", {"T_Eff_Nm": 17.0}, None,
                     None, tls=TlsFiles(str(lab[0]), str(impostor[0]), str(impostor[1])))
         assert r["accepted"] is False and r["refused_by"] == "auth", r
-        # The CLI, as an operator would use it.
+        # The CLI, as an operator would use it (once the impostor's backoff has passed).
+        admitted_again(lambda: request(f"tls/127.0.0.1:{cport}", "virtual", "mark", {}, None,
+                                         None, tls=ops))
         assert main(["control", "mark", "tls ok", "--rig", "virtual", "--connect",
                      f"tls/localhost:{cport}", "--tls-ca", str(lab[0]), "--tls-cert",
                      str(op[0]), "--tls-key", str(op[1]), "--json"]) == 0
         assert json.loads(capsys.readouterr().out)["accepted"] is True
         # From other processes, as another program on the lab network would try.
         for cert, why in ((reader, "acl"), (impostor, "auth")):
+            admitted_again(lambda: request(f"tls/127.0.0.1:{cport}", "virtual", "mark", {},
+                                             None, None, tls=ops))
             p = subprocess.run([sys.executable, "-m", "ergorig.main", "control", "setpoint",
                                 "19", "--rig", "virtual", "--connect", f"tls/localhost:{cport}",
                                 "--tls-ca", str(lab[0]), "--tls-cert", str(cert[0]),
