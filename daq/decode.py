@@ -110,6 +110,7 @@ class FrameDecoder:
         self.pause = pause              # hands the GIL over between pieces of work
         self.n = FrameCounts()
         self._last_ts: float | None = None
+        self._before_last: float | None = None   # the stamp before a slice's last
         self._last_enc: tuple[int, float] | None = None   # (Seq, ts) of the last encoder frame
 
     def decode(self, msgs: Sequence[can.Message]) -> Decoded:
@@ -173,17 +174,28 @@ class FrameDecoder:
         """Adapter timestamps are untrusted input: a stamp that is not finite or not a
         time, or a lone frame's stamp more than a second off both its neighbours (a
         second sender, a glitch) while they agree, is counted and replaced by the last
-        good one, so that no single frame can move the daemon's sense of time."""
+        good one, so that no single frame can move the daemon's sense of time.  A
+        slice's last frame meets its next neighbour in the next slice: found lone
+        there, its count moves from the clock jump it was taken for to the bad stamps."""
         bad = ~np.isfinite(ts) | (ts < STAMP_RANGE_S[0]) | (ts > STAMP_RANGE_S[1])
+        sane = np.where(bad, np.nan, ts)
+        before = self._before_last       # the stamp before the last one of the last slice
+        if before is not None and self._last_ts is not None and len(sane) and \
+                abs(self._last_ts - before) > 1.0 and abs(sane[0] - self._last_ts) > 1.0 \
+                and abs(sane[0] - before) < 1.0:
+            self.n.bad_timestamps += 1
+            self.n.timestamp_jumps = max(self.n.timestamp_jumps - 1, 0)
+            self._last_ts = before       # so that coming back is no jump either
         if len(ts) >= 3:
-            prev = np.concatenate([[self._last_ts if self._last_ts is not None else ts[0]],
-                                   ts[:-1]])
-            nxt = np.concatenate([ts[1:], [ts[-1]]])
+            prev = np.concatenate([[self._last_ts if self._last_ts is not None else sane[0]],
+                                   sane[:-1]])
+            nxt = np.concatenate([sane[1:], [sane[-1]]])
             with np.errstate(invalid="ignore"):
-                lone = (np.abs(ts - prev) > 1.0) & (np.abs(ts - nxt) > 1.0) & \
+                lone = (np.abs(sane - prev) > 1.0) & (np.abs(sane - nxt) > 1.0) & \
                     (np.abs(nxt - prev) < 1.0)
             bad |= lone
         if not bad.any():
+            self._before_last = float(ts[-2]) if len(ts) >= 2 else self._last_ts
             return ts
         self.n.bad_timestamps += int(bad.sum())
         good = np.where(bad, np.nan, ts)
@@ -193,7 +205,9 @@ class FrameDecoder:
                 float(good[np.isfinite(good)][0]) if np.isfinite(good).any() else 0.0)
         idx = np.where(np.isfinite(good), np.arange(len(good)), 0)
         np.maximum.accumulate(idx, out=idx)
-        return good[idx]
+        out = good[idx]
+        self._before_last = float(out[-2]) if len(out) >= 2 else self._last_ts
+        return out
 
     def _watch_time(self, msgs: Sequence[can.Message], ts: np.ndarray,
                     events: list[tuple[str, dict[str, Any]]]) -> None:

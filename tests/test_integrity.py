@@ -235,3 +235,34 @@ def test_ctrl_c_pressed_again_and_again_still_exits_130(tmp_path: Path, free_por
             time.sleep(0.03)
         p.communicate()
         assert p.returncode == 130
+
+
+@pytest.mark.parametrize("where", ["inside", "last of its slice", "first of its slice"])
+def test_a_lone_bad_stamp_is_one_bad_stamp_wherever_it_falls(where: str):
+    """The lone-frame rule needs both neighbours: one that ends its slice meets its next
+    in the next slice, and is counted there as a bad stamp, not as two clock jumps."""
+    import can
+
+    from daq import codec as C
+    from daq.clock import LogClock
+    from daq.decode import FrameDecoder
+    from rig.virtual import load_sim_config
+    from sim_hw.rig import VirtualRig
+
+    rig = VirtualRig(load_sim_config(None), keep_truth=False)
+    a, b = rig.step_block(100, t_wall0=1000.0), rig.step_block(100)
+    b = [can.Message(timestamp=m.timestamp + 1000.0 - 0.1, arbitration_id=m.arbitration_id,
+                     data=m.data, is_extended_id=False) for m in b]
+    odd = can.Message(timestamp=1000.0 + 3600.0, arbitration_id=0x7F0, data=b"\x01",
+                      is_extended_id=False)
+    if where == "inside":
+        a.insert(50, odd)
+    elif where == "last of its slice":
+        a.append(odd)
+    else:
+        b.insert(0, odd)
+    dec = FrameDecoder(C.load_codec(), 0.001, LogClock())
+    dec.decode(a)
+    dec.decode(b)
+    assert dec.n.bad_timestamps == 1 and dec.n.timestamp_jumps == 0
+    assert dec.n.bus_outages == 0
