@@ -186,23 +186,25 @@ class FrameDecoder:
             self.n.bad_timestamps += 1
             self.n.timestamp_jumps = max(self.n.timestamp_jumps - 1, 0)
             self._last_ts = before       # so that coming back is no jump either
-        if len(ts) >= 3:
-            prev = np.concatenate([[self._last_ts if self._last_ts is not None else sane[0]],
-                                   sane[:-1]])
-            nxt = np.concatenate([sane[1:], [sane[-1]]])
-            with np.errstate(invalid="ignore"):
-                lone = (np.abs(sane - prev) > 1.0) & (np.abs(sane - nxt) > 1.0) & \
-                    (np.abs(nxt - prev) < 1.0)
-            bad |= lone
+        # Each frame against its neighbours; the last one's next is not here yet (above).
+        prev = np.concatenate([[self._last_ts if self._last_ts is not None else np.nan],
+                               sane[:-1]])
+        nxt = np.concatenate([sane[1:], [np.nan]])
+        with np.errstate(invalid="ignore"):
+            lone = (np.abs(sane - prev) > 1.0) & (np.abs(sane - nxt) > 1.0) & \
+                (np.abs(nxt - prev) < 1.0)
+        bad |= lone
         if not bad.any():
             self._before_last = float(ts[-2]) if len(ts) >= 2 else self._last_ts
             return ts
         self.n.bad_timestamps += int(bad.sum())
         good = np.where(bad, np.nan, ts)
-        last = self._last_ts
+        finite = np.isfinite(good)
         if np.isnan(good[0]):
-            good[0] = last if last is not None else (
-                float(good[np.isfinite(good)][0]) if np.isfinite(good).any() else 0.0)
+            # The last good stamp; before any (the session's first frames are bad), the
+            # slice's first good one; with none at all, nothing to go by (NaN).
+            good[0] = self._last_ts if self._last_ts is not None else (
+                float(good[finite][0]) if finite.any() else np.nan)
         idx = np.where(np.isfinite(good), np.arange(len(good)), 0)
         np.maximum.accumulate(idx, out=idx)
         out = good[idx]
@@ -215,8 +217,10 @@ class FrameDecoder:
         the sample counter shows too is an outage (counted, an event), not a jump.
         Nothing is logged at these times: the log clock is the samples'."""
         ts = self._trusted(ts)
+        self.clock.start()
+        if not np.isfinite(ts[0]):
+            return                      # no stamp to go by yet: nothing to judge
         if self._last_ts is None:
-            self.clock.start()
             self._last_ts = float(ts[0])
         d = np.diff(np.concatenate([[self._last_ts], ts]))
         jumps = (d > 1.0) | (d < -0.1)

@@ -131,10 +131,11 @@ def test_bad_stamps_from_another_sender_move_no_log_time_and_stop_no_recording(
     import json
     import signal
     import socket
+    import time
 
     from pipeline.mcap_file import raw_messages
     from rig.virtual import load_sim_config, write_virtual_calibration
-    from tests.helpers import Processes, wait_port
+    from tests.helpers import Processes, client_when_listening, wait_port
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -157,6 +158,16 @@ def test_bad_stamps_from_another_sender_move_no_log_time_and_stop_no_recording(
         wait_port(free_port)
         sim = procs.start([*ergorig, "sim", "run", "--config", str(sim_yaml), "--duration",
                            "6", "--json"])
+        # Readiness: the daemon is acquiring the simulator's samples (the second sender
+        # comes during a session, as on a rig's bus).
+        with client_when_listening(f"tcp/127.0.0.1:{free_port}") as zs:
+            got: list[int] = []
+            sub = zs.declare_subscriber("ergorig/tsrig/status", lambda s: got.append(
+                json.loads(s.payload.to_bytes()).get("samples", 0)))
+            while not got or max(got) < 500:
+                assert sim.poll() is None, "the simulator ended first"
+                time.sleep(0.05)
+            sub.undeclare()
         inj = procs.start([sys.executable, "-c", INJECTOR, ws])
         inj_out, inj_err = inj.communicate()
         assert inj.returncode == 0 and "sent" in inj_out, inj_err
