@@ -200,6 +200,32 @@ def test_reproduce_fails_on_a_rig_tidier_than_the_papers_lab():
     assert road["T_Eff_measured_Nm"] / road["T_Eff"] - 1 > 0.012
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(400)
+def test_reproduce_run_twice_with_the_same_seed_prints_the_same_science(tmp_path: Path,
+                                                                        capsys):
+    """Issue #42: two runs with the default seed gave a road-60 rigid error of 0.148°
+    then 0.166°, and a stiffness told of 3258 then 3115, because the virtual lab's
+    calibration decided on the wall clock.  Everything but where the run wrote its
+    files is now the same."""
+    outs = []
+    for _ in range(2):
+        assert main(["reproduce", "--json"]) == 0
+        outs.append(json.loads(capsys.readouterr().out))
+
+    def science(o):
+        if isinstance(o, dict):
+            return {k: science(v) for k, v in o.items()
+                    if k not in ("calibration_file", "recordings", "report", "elapsed_s")}
+        if isinstance(o, list):
+            return [science(v) for v in o]
+        return o
+
+    a, b = science(outs[0]), science(outs[1])
+    assert a == b
+    assert a["cases"][0]["rigid_rms_deg"] > 0.1 and a["passed"] is True
+
+
 def test_reproduce_names_a_bad_lab_profile(tmp_path: Path, capsys):
     bad = tmp_path / "lab.yaml"
     bad.write_text("rider:\n  peak_jitter_deg: 99\n")
