@@ -9,6 +9,12 @@ a predictable name and full metadata, a quality check on the spot with a
 redo, and a state file so that an interrupted session resumes where it
 stopped without touching what is already recorded.
 
+A trial stopped by Ctrl-C is finalised, kept, and recorded in ``session.json`` as
+interrupted; the session then stops (exit 130), and the same command resumes with the
+next trial number.  A trial whose process was killed leaves a recording that
+``session.json`` does not name: the next run adopts it (recovering it first when it was
+never finalised, into a file beside it), records it as interrupted, says so, and goes on.
+
 How a trial is recorded is the caller's (:class:`TrialRunner`): the CLI
 composes the lab rig's runner (the daemon on the configured bus) or the
 virtual rig's (``rig.trials``).  Thread ownership: the session runs on
@@ -73,6 +79,12 @@ class SessionState:
     def done(self) -> set[str]:
         return {t["condition"] for t in self.data["trials"] if t["accepted"]}
 
+    def files(self) -> set[str]:
+        """Every recording the state names (a trial's, and the original a recovered one
+        was made from)."""
+        return {Path(f).name for t in self.data["trials"]
+                for f in (t.get("file"), t.get("original")) if f}
+
     def next_trial(self, condition: str) -> int:
         return 1 + sum(1 for t in self.data["trials"] if t["condition"] == condition)
 
@@ -85,6 +97,11 @@ class SessionState:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, self.path)
+
+
+class TrialInterrupted(KeyboardInterrupt):
+    """The operator stopped a trial (Ctrl-C): it is kept and recorded as interrupted,
+    and the session stops here."""
 
 
 class SessionControl:
@@ -154,6 +171,7 @@ def run_session(proto_path: str, subject: str, out: Path, *, runner: TrialRunner
     order = order_for(proto, subject)
     sdir = out / proto.study / subject
     state = SessionState(sdir / "session.json", phash, subject, [c.name for c in order])
+    adopted = _adopt_leftovers(proto, subject, sdir, state, log)
     done = state.done()
     results = []
     for i, c in enumerate(order):
@@ -186,7 +204,14 @@ def run_session(proto_path: str, subject: str, out: Path, *, runner: TrialRunner
             t = Trial(proto, c, subject, trial, sdir, phash, operator, notes,
                       seed + i + 100 * redo,
                       realtime or display is not None or control is not None, display)
-            s = runner(t, control)
+            try:
+                s = runner(t, control)
+            except KeyboardInterrupt:
+                _interrupted(state, t, None, log)
+                raise
+            if s.get("exit_code") == 130:         # Ctrl-C: the trial stopped, finalised
+                _interrupted(state, t, s, log)
+                raise TrialInterrupted(f"{c.name} trial {trial} interrupted")
             why = quality(proto, c, s)
             if control is not None:
                 if control.state.pop("stopped_by_request", False):
@@ -214,7 +239,70 @@ def run_session(proto_path: str, subject: str, out: Path, *, runner: TrialRunner
             break
     return {"study": proto.study, "subject": subject, "protocol_hash": phash,
             "order": [c.name for c in order], "trials": state.data["trials"],
-            "directory": str(sdir)}
+            "directory": str(sdir), "adopted": adopted}
+
+
+def _interrupted(state: SessionState, t: Trial, summary: dict[str, Any] | None,
+                 log: Callable[[str], None]) -> None:
+    """A trial the operator stopped: kept as it is, recorded as interrupted."""
+    path = Path(summary["mcap"]) if summary and summary.get("mcap") else \
+        t.sdir / f"{t.stem}.mcap"
+    state.add({"condition": t.c.name, "trial": t.trial,
+               "file": str(path) if path.exists() else None, "accepted": False,
+               "interrupted": True, "quality": ["interrupted by the operator"],
+               "mean_cadence_rpm": (summary or {}).get("mean_cadence_rpm"),
+               "lost_samples": (summary or {}).get("drops"),
+               "time": dt.datetime.now(dt.UTC).isoformat()})
+    log(f"  interrupted: {t.c.name} trial {t.trial} kept as {path.name}, recorded as "
+        "interrupted; run the same command again to resume with the next trial")
+
+
+def _adopt_leftovers(proto: Protocol, subject: str, sdir: Path, state: SessionState,
+                     log: Callable[[str], None]) -> list[str]:
+    """Recordings of this subject's trials that ``session.json`` does not name: what a
+    killed session left.  Each is kept, recovered first if it was never finalised, and
+    recorded as interrupted, so that the session goes on with the next trial number.
+    Returns what was done, a sentence each."""
+    from pipeline.mcap_file import MCAP_MAGIC
+
+    said: list[str] = []
+    if not sdir.is_dir():
+        return said
+    known = state.files()
+    for c in proto.conditions:
+        prefix = trial_stem(proto.study, subject, c.name, 0)[:-2]
+        for f in sorted(sdir.glob(f"{prefix}[0-9][0-9].mcap")):
+            if f.name in known:
+                continue
+            trial = int(f.stem[len(prefix):])
+            with open(f, "rb") as fh:
+                fh.seek(max(f.stat().st_size - len(MCAP_MAGIC), 0))
+                finalised = fh.read() == MCAP_MAGIC
+            entry: dict[str, Any] = {"condition": c.name, "trial": trial, "file": str(f),
+                                     "accepted": False, "interrupted": True,
+                                     "quality": ["the session was killed during the trial"],
+                                     "time": dt.datetime.now(dt.UTC).isoformat()}
+            if finalised:
+                said.append(f"{f.name}: left by a session that stopped before recording it "
+                            "in session.json; kept as it is and recorded as interrupted")
+            else:
+                from daq.recover import recover
+
+                fixed = f.with_name(f"{f.stem}.recovered.mcap")
+                if fixed.exists():
+                    raise InputDataError(f"{fixed}: exists and is not in session.json: "
+                                         "refusing to touch it")
+                r = recover(f, fixed)
+                span = ((r.last_log_time_ns - r.first_log_time_ns) / 1e9
+                        if r.first_log_time_ns is not None and r.last_log_time_ns is not None
+                        else 0.0)
+                entry.update(file=str(fixed), original=str(f), recovered_messages=r.messages)
+                said.append(f"{f.name}: left unfinalised by a session that was killed; "
+                            f"recovered {r.messages} messages ({span:.1f} s) into "
+                            f"{fixed.name}, the original kept; recorded as interrupted")
+            log(said[-1])
+            state.add(entry)
+    return said
 
 
 def _new_stem(proto: Protocol, subject: str, c: Condition, trial: int, sdir: Path) -> str:

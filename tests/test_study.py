@@ -276,3 +276,71 @@ def test_every_shipped_protocol_holds_table1s_conditions(path: Path):
         T, watts = table1[round(c.cadence_rpm)]
         assert c.T_Eff_Nm == T, c.name
         assert c.T_Eff_Nm * c.cadence_rpm * 2 * math.pi / 60 == pytest.approx(watts, rel=0.01)
+
+
+def _session_files(sdir: Path) -> list[Path]:
+    return sorted(p for p in sdir.glob("*.mcap"))
+
+
+@pytest.mark.crossprocess
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("how", ["SIGINT", "SIGKILL"])
+def test_a_session_stopped_mid_trial_resumes_with_the_same_command(tmp_path: Path, how: str):
+    """Issue #42: Ctrl-C during a trial left its MCAP without a footer, and the same
+    command then refused ("…_t01.mcap exists and is not in session.json"); with
+    --scripted --realtime the signal was ignored and the session went on.  Stopped by
+    SIGINT, the trial is finalised, kept and recorded as interrupted, and the run exits
+    130; killed by SIGKILL, the next run recovers the file beside it and says so.  Either
+    way the same command then completes the session, with the next trial number."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from pipeline.recording import read_mcap
+    from tests.helpers import Processes
+
+    doc = yaml.safe_load(SHIPPED.read_text())
+    doc["conditions"] = doc["conditions"][:2]
+    for c in doc["conditions"]:
+        c["duration_s"], c["warmup_s"] = 8, 1
+    proto = tmp_path / "protocol.yaml"
+    proto.write_text(yaml.safe_dump(doc))
+    out = tmp_path / "studies"
+    cmd = [sys.executable, "-m", "ergorig.main", "session", "run", "--protocol", str(proto),
+           "--subject", "S01", "--virtual", "--scripted", "--realtime", "--out", str(out),
+           "--json"]
+    sdir = out / doc["study"] / "S01"
+    with Processes(tmp_path) as procs:
+        p = procs.start(cmd)
+        # Readiness: the first trial's recording has begun, and holds a second of data.
+        while not (_session_files(sdir) and _session_files(sdir)[0].stat().st_size > 200_000):
+            assert p.poll() is None, p.stderr.read()
+            time.sleep(0.05)
+        p.send_signal(signal.SIGINT if how == "SIGINT" else signal.SIGKILL)
+        _, err = p.communicate()
+    first = _session_files(sdir)[0]
+    if how == "SIGINT":
+        assert p.returncode == 130, err
+        state = json.loads((sdir / "session.json").read_text())
+        (entry,) = state["trials"]
+        assert entry["interrupted"] and not entry["accepted"] and entry["file"] == str(first)
+        assert read_mcap(first).duration_s > 0.5          # finalised: it reads as it is
+    else:
+        assert p.returncode == -signal.SIGKILL
+        assert not (sdir / "session.json").exists()
+    kept = first.read_bytes()
+    again = subprocess.run(cmd, capture_output=True, text=True, env=procs.env, cwd=tmp_path)
+    assert again.returncode == 0, again.stderr
+    state = json.loads((sdir / "session.json").read_text())
+    assert first.read_bytes() == kept                     # never touched
+    trials = [(t["condition"], t["trial"], t["accepted"]) for t in state["trials"]]
+    c1, c2 = (c["name"] for c in doc["conditions"])
+    order = json.loads(again.stdout)["order"]
+    assert (order[0], 1, False) == trials[0]              # the stopped one, kept as such
+    assert {(c, a) for c, _n, a in trials if a} == {(c1, True), (c2, True)}
+    assert (order[0], 2, True) in trials                  # redone under the next number
+    if how == "SIGKILL":
+        (said,) = json.loads(again.stdout)["adopted"]
+        assert "recovered" in said and state["trials"][0]["original"] == str(first)
+        assert read_mcap(state["trials"][0]["file"]).duration_s > 0.5
