@@ -674,6 +674,21 @@ def read_existing(path: Path, rig_id: str, new: bool) -> dict[str, Any] | None:
     return data if isinstance(data, dict) else None
 
 
+def check_target(path: Path, option: str = "--out") -> None:
+    """That the calibration file can be written where it is to go, tried for real, before
+    a single point is taken (every point of a 12-point plan was once lost to a
+    read-only folder at the very end)."""
+    d = path.parent if str(path.parent) else Path(".")
+    if path.is_dir():
+        raise CalibrationError(f"{option} {path}: is a directory; give the calibration file")
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=d, prefix=f".{path.name}.check."):
+            pass
+    except OSError as e:
+        raise CalibrationError(f"{option} {path}: cannot write in {d}: {e.strerror}") from None
+
+
 def clean_stale_writes(path: Path) -> list[Path]:
     """Remove what a killed :func:`write_file` left beside ``path``: its temporary files
     (``.NAME.PID.*.tmp``) whose writer is no longer running.  Returns what it removed."""

@@ -134,6 +134,27 @@ def number(kind: type[int] | type[float], *, above: float | None = None,
     return parse
 
 
+ENDPOINT = re.compile(r"^(tcp|tls|udp|quic|ws|unixsock-stream)/(.+?)(?::(\d+))?$")
+
+
+def endpoint(text: str) -> str:
+    """An argparse ``type`` for a Zenoh endpoint, ``proto/host:port`` with a port of
+    0–65535 (``tcp/127.0.0.1:7447``): a bad one is a usage error naming what is wrong,
+    before anything is opened."""
+    m = ENDPOINT.match(text)
+    if not m or (m.group(1) != "unixsock-stream" and m.group(3) is None):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a Zenoh endpoint "
+                                         "proto/host:port, e.g. tcp/127.0.0.1:7447")
+    if m.group(3) is not None and not 0 <= int(m.group(3)) <= 65535:
+        raise argparse.ArgumentTypeError(f"{text!r}: port {m.group(3)} is outside 0–65535")
+    return text
+
+
+def port(text: str) -> int:
+    """An argparse ``type`` for a TCP/UDP port (0 picks a free one)."""
+    return int(number(int, at_least=0, at_most=65535)(text))
+
+
 def in_range(bounds: tuple[float, float, str]) -> Callable[[str], Any]:
     """:func:`number` from a ``(low, high, unit)`` range of the physics' own table."""
     lo, hi, unit = bounds
@@ -161,9 +182,23 @@ def output_file(path: str | Path, option: str, *, force: bool = False,
     if p.exists() and not force:
         raise ConfigError(f"{option} {p}: exists; pass --force to replace it")
     parent = p.parent if str(p.parent) else Path(".")
-    if parent.exists() and not os.access(parent, os.W_OK):
-        raise ConfigError(f"{option} {p}: directory {parent} is not writable")
+    if parent.exists():
+        if not parent.is_dir():
+            raise ConfigError(f"{option} {p}: {parent} is not a directory")
+        _writable(parent, option, p)
     return p
+
+
+def _writable(d: Path, option: str, target: Path) -> None:
+    """A file can be made in ``d``, tried for real (permissions, a read-only file
+    system, a full one): before the work, not after it."""
+    import tempfile
+
+    try:
+        with tempfile.NamedTemporaryFile(dir=d, prefix=".ergorig-write-check-"):
+            pass
+    except OSError as e:
+        raise ConfigError(f"{option} {target}: cannot write in {d}: {e.strerror}") from None
 
 
 def output_dir(path: str | Path, option: str) -> Path:
@@ -175,8 +210,7 @@ def output_dir(path: str | Path, option: str) -> Path:
         p.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise ConfigError(f"{option} {p}: cannot create the directory: {e.strerror}") from None
-    if not os.access(p, os.W_OK):
-        raise ConfigError(f"{option} {p}: the directory is not writable")
+    _writable(p, option, p)
     return p
 
 

@@ -9,16 +9,39 @@ import importlib
 import os
 import signal
 import sys
+from typing import NoReturn
 
 from ergorig import __version__
-from ergorig.cli_util import BROKEN_PIPE, INTERRUPTED, fail, setup_logging, use_defaults_formatter
+from ergorig.cli_util import (
+    BROKEN_PIPE,
+    INTERRUPTED,
+    USAGE,
+    emit_json,
+    fail,
+    setup_logging,
+    use_defaults_formatter,
+)
 
 COMMANDS = ("virtual_rig", "daq", "sim", "bus_server", "export", "analyze", "reproduce", "discover", "plan",
             "bench", "calibrate", "control", "recover", "zenoh_router", "session", "study")
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse, with its usage errors in the documented form: exit 2, and with
+    ``--json`` anywhere on the line, one ``{"error": …}`` object on stdout (docs/cli.md)."""
+
+    json_errors = False
+
+    def error(self, message: str) -> NoReturn:
+        if Parser.json_errors:
+            emit_json({"error": f"{self.prog}: {message}", "type": "UsageError",
+                       "exit_code": USAGE})
+            self.exit(USAGE)
+        super().error(message)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = Parser(
         prog="ergorig",
         description="Acquisition, analysis and control for a bicycle-ergometer laboratory "
                     "(Fregly, Zajac & Dairaghi 2000).",
@@ -32,11 +55,26 @@ def build_parser() -> argparse.ArgumentParser:
         mod = importlib.import_module(f"ergorig.commands.{name}")
         mod.register(sub)
     use_defaults_formatter(p)
+    for sp in _subparsers(p):
+        # -v after the subcommand too (``ergorig analyze REC -v``), adding to one before it.
+        sp.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
+                        help="more log output (stderr)")
     return p
+
+
+def _subparsers(p: argparse.ArgumentParser) -> list[argparse.ArgumentParser]:
+    out = []
+    for a in p._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for sp in a.choices.values():
+                out.append(sp)
+                out.extend(_subparsers(sp))
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
+    Parser.json_errors = "--json" in (sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     setup_logging(args.verbose)
     try:

@@ -50,15 +50,29 @@ def load_sim_config(path: str | None, overrides: dict[str, Any] | None = None) -
     return validate(SimConfig, with_preset(data), path or "<simulator defaults>")
 
 
+TRUE_CURVE_OPERATOR = "ergorig virtual rig"
+
+
 def write_virtual_calibration(sim: SimConfig, rig_id: str, directory: Path) -> Path:
     """The virtual rig's calibration *is* its true curve; write it as a file
-    so that the daemon takes the same code path as on a real rig."""
+    (``true-curve-<rig>.yaml``) so that the daemon takes the same code path as on a
+    real rig.  Its name is not the wizard's (``calibration-<rig>.yaml``), and a file
+    there that the virtual rig did not write is never replaced."""
     directory.mkdir(parents=True, exist_ok=True)
-    p = directory / f"calibration-{rig_id}.yaml"
+    p = directory / f"true-curve-{rig_id}.yaml"
+    if p.exists():
+        try:
+            ours = (yaml.safe_load(p.read_text(encoding="utf-8")) or {}).get(
+                "operator") == TRUE_CURVE_OPERATOR
+        except (OSError, yaml.YAMLError, AttributeError):
+            ours = False
+        if not ours:
+            raise ConfigError(f"{p}: exists and was not written by the virtual rig; it is "
+                              "never replaced (move it, or record into another --out)")
     doc = {
         "schema_version": 1, "rig_id": rig_id,
         "date": dt.datetime.now(dt.UTC).replace(microsecond=0).isoformat(),
-        "operator": "ergorig virtual rig",
+        "operator": TRUE_CURVE_OPERATOR,
         "sensor_ids": {"pot": "SIM-POT", "pedal_r": "SIM-DYN-R", "pedal_l": "SIM-DYN-L",
                        "encoder": "SIM-ENC"},
         "pot": {"form": "quadratic", "coefficients": list(sim.brake.pot_curve),

@@ -402,3 +402,50 @@ def test_ctrl_c_finalises_and_exits_130_and_silence_is_warned(tmp_path: Path):
     assert summary["exit_code"] == 130 and summary["source"] == "bus virtual:silent-rig"
     assert any("no CAN frames" in w for w in summary["warnings"])
     assert Path(summary["mcap"]).read_bytes()[-8:] == b"\x89MCAP0\r\n"   # finalised
+
+
+def _usage(capsys, *args: str) -> dict:
+    """A command refused by its argument parser, with --json: exit 2 and one JSON object."""
+    with pytest.raises(SystemExit) as e:
+        main([*args, "--json"])
+    assert e.value.code == 2
+    return json.loads(capsys.readouterr().out)
+
+
+def test_refusals_come_first_and_say_which_option(tmp_path: Path, capsys):
+    """Issue #42: these exited 3 with raw OS text (some only after a trial or every
+    calibration point had been taken).  Each is now exit 2, naming the option, before
+    any work."""
+    a_file = tmp_path / "existing.csv"
+    a_file.write_text("x")
+    code, out = _run(capsys, "virtual-rig", "--duration", "1", "--out", str(a_file),
+                     "--no-progress")
+    assert code == 2 and "--out" in out["error"] and "not a directory" in out["error"]
+    code, out = _run(capsys, "session", "run", "--protocol", str(ROOT / "deploy" / "study" /
+                     "table1.yaml"), "--subject", "S01", "--virtual", "--scripted", "--out",
+                     str(a_file))
+    assert code == 2 and "--out" in out["error"] and not list(tmp_path.glob("**/*.mcap"))
+    assert "--display-port" in _usage(capsys, "session", "run", "--protocol", "p.yaml",
+                                      "--subject", "S01", "--display-port", "70000")["error"]
+    err = _usage(capsys, "virtual-rig", "--zenoh-listen", "tcp/127.0.0.1:99999")["error"]
+    assert "--zenoh-listen" in err and "0–65535" in err
+    assert "--seed" in _usage(capsys, "discover", "--demo", "--seed", "-1")["error"]
+    six = tmp_path / "six.mcap"
+    six.write_bytes(b"abcdef")
+    for cmd in (["analyze", str(six)], ["export", str(six), "--csv", str(tmp_path / "x.csv")]):
+        code, out = _run(capsys, *cmd)
+        assert code == 2 and "not an MCAP file" in out["error"] and str(six) in out["error"]
+    # A calibration file that cannot be written is said before the first point.
+    code, out = _run(capsys, "calibrate", "pot", "--rig", "virtual", "--scripted",
+                     str(ROOT / "deploy" / "calibration" / "pot-plan.yaml"), "--out",
+                     str(a_file / "c.yaml"))
+    assert code == 2 and "--out" in out["error"] and "cannot write" in out["error"]
+    # The virtual rig's own true curve never replaces a file it did not write.
+    d = tmp_path / "rec"
+    d.mkdir()
+    mine = d / "true-curve-virtual.yaml"
+    mine.write_text("precious: true\n")
+    code, out = _run(capsys, "virtual-rig", "--duration", "1", "--out", str(d), "--fast",
+                     "--no-progress")
+    assert code == 2 and "never replaced" in out["error"]
+    assert mine.read_text() == "precious: true\n"

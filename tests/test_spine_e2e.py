@@ -121,7 +121,7 @@ def test_virtual_rig_realtime_publishes_and_records(tmp_path: Path, free_port: i
     assert "/crank/torque" not in counts and "/pedals" not in counts   # one message a sample
     frames = mcap_channel(path, "/can/frames")
     assert sum(len(f["id"]) for f in frames) == result["frames"] >= 30000
-    assert {a.name for a in summ.attachment_indexes} == {"ergorig.dbc", "calibration-virtual.yaml"}
+    assert {a.name for a in summ.attachment_indexes} == {"ergorig.dbc", "true-curve-virtual.yaml"}
     assert [m.name for m in summ.metadata_indexes] == ["ergorig"]
     t = np.array([m["t"] for m in mcap_channel(path, "/crank/sample")])
     assert np.allclose(np.diff(t), 0.001)

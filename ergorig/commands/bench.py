@@ -26,7 +26,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rounds", type=number(int, at_least=1), default=3, metavar="N",
                    help="interleave the live phases in N rounds of S/N seconds each and "
                         "report the median round (3)")
-    p.add_argument("--seed", type=int, default=1, help="the virtual rig's seed (1)")
+    p.add_argument("--seed", type=number(int, at_least=0), default=1, help="the virtual rig's seed (1)")
     p.add_argument("--only", action="append", choices=PHASES, metavar="PHASE",
                    help=f"run only these phases (repeatable): {', '.join(PHASES)}")
     p.add_argument("--json", action="store_true",

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import getpass
 
-from ergorig.cli_util import OK, emit_json, output_dir, stderr_log
+from ergorig.cli_util import OK, emit_json, endpoint, output_dir, stderr_log
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -30,7 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--virtual", action="store_true", help="interactive, on a virtual rig")
     p.add_argument("--sim-config", metavar="F", help="with --virtual/--scripted: simulator "
                    "settings (true pot curve, wind friction, stiffness)")
-    p.add_argument("--connect", metavar="EP", help="the daemon's Zenoh endpoint "
+    p.add_argument("--connect", metavar="EP", type=endpoint, help="the daemon's Zenoh endpoint "
                    "(default: the config's zenoh.listen)")
     p.add_argument("--operator", default=None, help="name recorded in the file (default: the "
                    "login name)")

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from emulator_control.planner import ROAD_RANGES
-from ergorig.cli_util import OK, RUNTIME, USAGE, emit_json, in_range, number
+from ergorig.cli_util import OK, RUNTIME, USAGE, emit_json, endpoint, in_range, number
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -29,7 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("value", nargs="?", help="setpoint: T_Eff in N·m ('road' to follow the "
                    "scenario); mark: the label; inertia: the I_Eff to emulate, kg·m²")
     p.add_argument("--rig", required=True, metavar="ID", help="the rig's id")
-    p.add_argument("--connect", default="tcp/127.0.0.1:7448", metavar="EP",
+    p.add_argument("--connect", default="tcp/127.0.0.1:7448", metavar="EP", type=endpoint,
                    help="the daemon's control endpoint (control_api.listen in the rig config)")
     p.add_argument("--estop-port", type=number(int, at_least=1, at_most=65535), default=7449,
                    metavar="PORT", help="estop: the daemon's e-stop datagram port on the "

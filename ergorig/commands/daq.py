@@ -7,7 +7,7 @@ import logging
 import threading
 from typing import Any
 
-from ergorig.cli_util import emit_json, identifier, number
+from ergorig.cli_util import emit_json, endpoint, identifier, number, output_dir
 
 log = logging.getLogger("ergorig.daq")
 
@@ -26,7 +26,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--calibration", metavar="F", help="overrides [calibration.file]")
     r.add_argument("--uncalibrated", action="store_true",
                    help="record without T_Eff; the recording is marked uncalibrated")
-    r.add_argument("--zenoh-listen", action="append", metavar="EP",
+    r.add_argument("--zenoh-listen", action="append", metavar="EP", type=endpoint,
                    help="Zenoh listen endpoint, e.g. tcp/127.0.0.1:7447 (overrides "
                         "[zenoh.listen]); repeatable")
     r.add_argument("--duration", type=number(float, above=0), metavar="S",
@@ -60,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     if args.condition is not None:
         rec["condition"] = args.condition
     if args.out:
-        rec["directory"] = args.out
+        rec["directory"] = str(output_dir(args.out, "--out"))
     cfg = load_rig_config(args.config, {"recording": rec} if rec else None)
     cal = resolve_calibration(cfg, args.calibration, args.uncalibrated)
     bus = open_bus(cfg)

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ergorig.cli_util import OK, emit_json, output_dir
+from ergorig.cli_util import OK, emit_json, endpoint, number, output_dir
 from ergorig.commands.control import add_credentials, credentials
 
 
@@ -37,14 +37,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with --demo: an effect, several joined by '+', 'none', or "
                         "'outside:' and one of encoder_eccentricity, crank_locked_load, "
                         "clock_drift, force_crosstalk (out-of-library faults)")
-    p.add_argument("--seed", type=int, default=7, help="with --demo")
+    p.add_argument("--seed", type=number(int, at_least=0), default=7, help="with --demo")
     p.add_argument("--active", action="store_true",
                    help="record a baseline on a rig, discover, and where explanations stay "
                         "confusable run the experiment that separates them and decide on it")
     p.add_argument("--rig", metavar="ID", help="with --active: the rig: 'virtual', or a lab "
                    "rig's id (then --config is its rig config, and the operator is asked to "
                    "make each change)")
-    p.add_argument("--connect", metavar="EP", help="with --active on a lab rig: the daemon's "
+    p.add_argument("--connect", metavar="EP", type=endpoint, help="with --active on a lab rig: the daemon's "
                    "Zenoh endpoint (default: the rig config's first zenoh.listen)")
     p.add_argument("--control", metavar="EP", help="with --active on a lab rig: the daemon's "
                    "control endpoint (control_api.listen): a known inertia is then set through "

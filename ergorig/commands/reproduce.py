@@ -16,8 +16,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--report", metavar="DIR", help="write figures (Figs. 3–5) and recordings")
     p.add_argument("--workers", type=number(int, at_least=1), metavar="N",
                    help="parallel simulations (default: one per core, at most one per case)")
-    p.add_argument("--seed", type=int, default=1, help="seed of the simulated riders (the same "
-                   "seed gives the same recordings)")
+    p.add_argument("--seed", type=number(int, at_least=0), default=1,
+                   help="seed of the simulated riders (the same seed gives the same results)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--sim-config", metavar="F", help="the simulated lab's rider and sensors "
                    "(a simulator config; default: sim_hw/profiles/paper-lab.yaml, as untidy "

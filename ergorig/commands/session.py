@@ -6,7 +6,7 @@ import argparse
 import getpass
 from pathlib import Path
 
-from ergorig.cli_util import OK, emit_json, identifier, stderr_log
+from ergorig.cli_util import OK, emit_json, endpoint, identifier, output_dir, port, stderr_log
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -34,11 +34,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "(default: the login name)")
     r.add_argument("--notes", default="", help="operator notes stored in every trial")
     r.add_argument("--config", metavar="F", help="rig config YAML")
-    r.add_argument("--display-port", type=int, metavar="PORT",
+    r.add_argument("--display-port", type=port, metavar="PORT",
                    help="serve the rider's display on http://127.0.0.1:PORT/ (trials in real "
                         "time; 0 picks a free port)")
     r.add_argument("--realtime", action="store_true", help="virtual trials in real time")
-    r.add_argument("--control-listen", metavar="EP", help="accept session/start|stop|mark "
+    r.add_argument("--control-listen", metavar="EP", type=endpoint, help="accept session/start|stop|mark "
                    "requests over Zenoh here (the rig config's control_api users and "
                    "operators; e.g. tcp/127.0.0.1:7449)")
     r.add_argument("--json", action="store_true", help="print one JSON object")
@@ -52,6 +52,7 @@ def run(args: argparse.Namespace) -> int:
     from rig.trials import run_session
 
     log = stderr_log(args.json, prefix="")
+    output_dir(args.out, "--out")           # before the first trial, not after it
 
     display = None
     if args.display_port is not None:

@@ -6,7 +6,7 @@ import argparse
 import sys
 from typing import Any
 
-from ergorig.cli_util import OK, emit_json, number
+from ergorig.cli_util import OK, emit_json, endpoint, number, output_dir
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -26,7 +26,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--preset", choices=["road", "monark"], help="Table 1 drive configuration")
     p.add_argument("--rig-id", metavar="ID", help="rig id used in keys and file names "
                    "(default: the config's rig_id, 'virtual')")
-    p.add_argument("--zenoh-listen", action="append", metavar="EP",
+    p.add_argument("--zenoh-listen", action="append", metavar="EP", type=endpoint,
                    help="Zenoh listen endpoint (default tcp/127.0.0.1:7447); repeatable")
     p.add_argument("--fast", action="store_true",
                    help="as fast as possible with simulated timestamps (not paced)")
@@ -64,6 +64,7 @@ def _progress_printer(enabled: bool) -> Any:
 def run(args: argparse.Namespace) -> int:
     from rig.virtual import run_virtual_rig
 
+    output_dir(args.out, "--out")           # before anything runs
     sim_ov = {"preset": args.preset} if args.preset else None
     summary = run_virtual_rig(
         args.duration, args.out, config=args.config, sim_config=args.sim_config,
