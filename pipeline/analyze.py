@@ -15,7 +15,7 @@ from contract import paper
 from contract.errors import ConfigError
 from pipeline import analysis as an
 from pipeline.models import DriveParams
-from pipeline.recording import Recording
+from pipeline.recording import Recording, check_torque_scale
 from pipeline.transfer import RAD2DEG, transition_rpm
 
 SWEEP_SPREAD_RPM = 15.0
@@ -123,6 +123,7 @@ def analyze(rec: Recording, target_rpm: float | None = None, torque_budget: floa
         raise ConfigError(f"torque_budget {torque_budget:g} N·m: expected 0 or more")
     if target_rpm is not None and not target_rpm > 0:
         raise ConfigError(f"target cadence {target_rpm:g} rpm: expected above 0")
+    check_torque_scale(rec)
     nom = rec.nominal
     rc = an.representative_cycle(rec, target_rpm)
     rigid = an.fit_cycle(rc, DriveParams.from_total(nom.I_Eff, nom.I_Crk), torque_budget)

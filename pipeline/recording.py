@@ -78,6 +78,39 @@ class Recording:
         return out
 
 
+#: How far a recording's mean crank torque may be from its nominal T_Eff before it is
+#: taken for a unit error: at a steady cadence the two balance (eq. 1), and a speed
+#: term, a gain error or a cadence change moves the mean by tens of per cent, not 5×.
+TORQUE_SCALE_LIMIT = 5.0
+#: Units a torque column is mistaken in, as the factor the numbers come out at.
+_LIKELY_UNITS = {1e-3: "kN·m", 1e3: "N·mm", 0.1: "daN·m", 1 / 9.80665: "kgf·m",
+                 1 / 0.17: "N of pedal force (not crank torque)"}
+
+
+def check_torque_scale(rec: Recording) -> None:
+    """Refuse a recording whose mean crank torque is more than 5× off its nominal T_Eff:
+    a column in the wrong unit (kN·m gave K_Eff 13 N·m/rad and ω_z 1.7 rpm, exit 0).
+    The message names the likely unit.  Nothing is checked against a T_Eff under 1 N·m."""
+    T = float(rec.nominal.T_Eff)
+    tq = rec.torque[np.isfinite(rec.torque)]
+    if T < 1.0 or len(tq) == 0:
+        return
+    mean = float(np.mean(tq))
+    ratio = mean / T
+    if 1 / TORQUE_SCALE_LIMIT <= ratio <= TORQUE_SCALE_LIMIT:
+        return
+    unit = ""
+    if ratio > 0:
+        factor, name = min(_LIKELY_UNITS.items(), key=lambda kv: abs(math.log(ratio / kv[0])))
+        if abs(math.log(ratio / factor)) < math.log(1.25):
+            unit = f"; it looks like {name} (× {factor:g} of N·m)"
+    raise InputDataError(
+        f"{rec.source}: the mean crank torque is {mean:.4g} N·m, {ratio:.3g}× the nominal "
+        f"T_Eff of {T:g} N·m, where a steady ride balances the two{unit}. The torque must "
+        "be the bilateral crank torque in N·m (docs/interchange.md); check the column's "
+        "unit, or the sidecar's T_Eff")
+
+
 def angle_spikes(angle_deg: np.ndarray, fs: float) -> np.ndarray:
     """Samples whose angle moved further from both neighbours than ``MAX_CADENCE_RPM``
     allows (a glitch; a crank cannot do that): a boolean mask.  Wrapped or

@@ -292,3 +292,21 @@ def test_held_out_k_predicts_another_cadence_and_a_wrong_one_does_not():
     wrong = replace(a60, response_fit=replace(a60.response_fit,
                                               params=replace(truth, K_Eff=1500.0)))
     assert held_out(wrong, a75)["rms_deg"] > COMPLIANT_MAX_DEG
+
+
+@pytest.mark.parametrize("factor,unit", [(1e-3, "kN·m"), (0.1, "daN·m"), (1 / 0.17, "pedal force")])
+def test_a_torque_in_the_wrong_unit_is_refused_naming_the_likely_one(tmp_path: Path, capsys,
+                                                                     factor: float, unit: str):
+    """Issue #42: torque in kN·m analysed to K_Eff 13 N·m/rad and ω_z 1.7 rpm, exit 0,
+    beside a sidecar saying T_Eff 20.7 N·m."""
+    from tests.independent_sim import record
+
+    csv = record(tmp_path / "rec.csv", I_Eff=90.0, K=2500.0, C=3.0, seconds=20.0)
+    rows = np.loadtxt(csv, delimiter=",", skiprows=1)
+    rows[:, 2] *= factor
+    np.savetxt(csv, rows, delimiter=",", header="t_s,crank_angle_deg,crank_torque_Nm",
+               comments="", fmt="%.9g")
+    for cmd in ("analyze", "discover"):
+        assert main([cmd, str(csv), "--json"]) == 2
+        err = json.loads(capsys.readouterr().out)["error"]
+        assert "nominal T_Eff" in err and unit in err, err

@@ -57,7 +57,7 @@ from pipeline.discovery.models import (
     simulate_angle,
 )
 from pipeline.models import reduced_inertia
-from pipeline.recording import Recording
+from pipeline.recording import Recording, check_torque_scale
 
 DEG = 180.0 / math.pi
 NOISE_RATIO = 1.35        # validation rms within this factor of the noise floor = explained
@@ -1737,6 +1737,7 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
     starts no processes)."""
     t_start = time.perf_counter()
     say = progress or (lambda s: None)
+    check_torque_scale(rec)
     b = dd.build(rec)
     if b.sigma_torque > 0:
         # Errors in variables: every model is driven by the Wiener-smoothed torque, not
