@@ -6,6 +6,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 DURATION ?= 20
+PORT     ?= 7447
 
 .PHONY: demo test test-slow test-loaded lint types imports browser pytest bench bench-pytest soak reproduce clean
 
@@ -16,8 +17,12 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q --disable-pip-version-check -e '.[dev]'
 	touch $(STAMP)
 
+# `make demo PORT=7457` when 7447 is taken (another daemon, a Zenoh router).
 demo: $(STAMP)
-	$(BIN)/ergorig virtual-rig --duration $(DURATION) --out recordings
+	@$(BIN)/ergorig virtual-rig --duration $(DURATION) --out recordings \
+	  --zenoh-listen tcp/127.0.0.1:$(PORT) || { rc=$$?; \
+	  [ $$rc -eq 3 ] && echo "make demo: could it listen on port $(PORT)? try: make demo PORT=7457" >&2; \
+	  exit $$rc; }
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -188,7 +188,7 @@ def load_calibration(path: str | Path, rig_id: str | None = None,
     try:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise CalibrationError(f"{p}: calibration file not found (run `ergorig calibrate pot`, "
+        raise CalibrationError(f"{p}: calibration file not found (run `ergorig calibrate pot`"
                                f"{alt})") from None
     except (OSError, UnicodeDecodeError) as e:
         raise CalibrationError(f"{p}: cannot read: {e}") from None

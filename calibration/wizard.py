@@ -513,7 +513,8 @@ class Wizard:
             raise CalibrationError(
                 f"rig {self.link.rig_id!r}: the daemon's status arrives but no samples "
                 f"have for {self.no_data_timeout_s:g} s: is the CAN bus up and are the "
-                "encoder and dynamometers powered (`ergorig daq status`)?")
+                "encoder and dynamometers powered? (`candump can0` on the rig's PC shows "
+                "its frames; docs/lab-guide.md)")
 
     def _measure(self, kind: str, since: int, plan: Plan) -> Point:
         t0 = self.clock()

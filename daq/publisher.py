@@ -118,7 +118,8 @@ def open_session(cfg: ZenohConfig, listen: list[str] | None = None,
         eps = listen if listen is not None else cfg.listen
         if eps:
             raise LinkError(f"cannot listen on Zenoh endpoint {', '.join(eps)}: {e} (is another "
-                            "daemon or router already listening there?)") from None
+                            "daemon or router already listening there? pick another: "
+                            "--zenoh-listen, or zenoh.listen in the rig config)") from None
         raise LinkError(f"cannot reach Zenoh endpoint {', '.join(cfg.connect) or '(none)'}: {e} "
                         "(is the daemon running, and is --connect its endpoint?)") from None
 

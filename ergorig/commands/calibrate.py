@@ -44,17 +44,25 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
+    from contract.errors import LinkError
     from rig import calibrate
 
     log = stderr_log(args.json)
 
-    out = calibrate.run(
-        args.kind, rig_id=args.rig, config=args.config, out=args.out,
-        plan_path=args.scripted or args.plan, operator_name=args.operator or getpass.getuser(),
-        scripted=bool(args.scripted), virtual=args.virtual, sim_config=args.sim_config,
-        connect=args.connect, new=args.new,
-        report=str(output_dir(args.report, "--report")) if args.report else None,
-        console=Console(stderr=args.json), log=log)
+    try:
+        out = calibrate.run(
+            args.kind, rig_id=args.rig, config=args.config, out=args.out,
+            plan_path=args.scripted or args.plan,
+            operator_name=args.operator or getpass.getuser(),
+            scripted=bool(args.scripted), virtual=args.virtual, sim_config=args.sim_config,
+            connect=args.connect, new=args.new,
+            report=str(output_dir(args.report, "--report")) if args.report else None,
+            console=Console(stderr=args.json), log=log)
+    except LinkError as e:
+        if args.rig == "virtual" and not (args.virtual or args.scripted):
+            raise LinkError(f"{e} (to calibrate a virtual rig without a daemon, add "
+                            "--virtual, or --scripted PLAN)") from None
+        raise
     if args.json:
         emit_json(out)
     else:
