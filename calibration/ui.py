@@ -12,18 +12,20 @@ from contract.errors import CalibrationError
 
 
 class ConsoleOperator:
-    """Prompts on the terminal; answers are typed (Enter, a/r/q, s).
+    """Prompts on the terminal; answers are typed in full or by their first letter
+    (accept, redo, skip, quit; Enter takes the default).
 
     On a terminal the wait for steady state redraws one line in place.  When
     answers come from a pipe instead, the wizard says so before the first step,
     and the end of the input stops it cleanly (nothing written) rather than
     being taken for an answer."""
 
-    def __init__(self, console: Any, ask: Callable[[str], str] = input,
+    def __init__(self, console: Any, ask: Callable[[str], str] | None = None,
                  act: Callable[[PlanPoint], int | None] | None = None,
                  interactive: bool | None = None):
         self.c = console
-        self.ask = ask
+        # Prompts go where the console writes: stderr under --json, so stdout stays JSON.
+        self.ask = ask or (lambda prompt: console_ask(console, prompt))
         self.act = act            # the virtual rig's operator, when there is no rig to touch
         self._last: tuple[str, float] | None = None
         self._line_open = False
@@ -67,26 +69,34 @@ class ConsoleOperator:
         elif prev is None or prev[1] != fraction:
             self.c.print(line, highlight=False)
 
+    def _choose(self, prompt: str, choices: tuple[str, ...]) -> str:
+        """One of ``choices``, typed in full or by its first letter; Enter takes the
+        first.  Anything else is answered with what is accepted, and asked again."""
+        while True:
+            a = self._input(prompt) or choices[0]
+            for c in choices:
+                if a in (c, c[0]):
+                    return c
+            self.c.print(f"  {a!r} is not an answer here: type "
+                         + ", ".join(f"{c} ({c[0]})" for c in choices)
+                         + f", or Enter for {choices[0]}", highlight=False)
+
     def review_point(self, point: Point) -> str:
         self._close_line()
         self.c.print(f"  measured: {point.detail}", highlight=False)
-        while True:
-            a = self._input("  [a]ccept, [r]edo or [q]uit? [a] ") or "a"
-            if a[0] in "arq":
-                return {"a": "accept", "r": "redo", "q": "quit"}[a[0]]
+        return self._choose("  accept, redo or quit? [accept] ", ("accept", "redo", "quit"))
 
     def problem(self, message: str, rider: bool = False) -> str:
         self._close_line()
         self.c.print(f"  [red]problem:[/] {message}")
-        while True:
-            a = self._input("  [r]edo this point, [s]kip it, or [q]uit? [r] ") or "r"
-            if a[0] in "rsq":
-                return {"r": "redo", "s": "skip", "q": "quit"}[a[0]]
+        return self._choose("  redo this point, skip it, or quit? [redo] ",
+                            ("redo", "skip", "quit"))
 
     def confirm_write(self, summary: str) -> bool:
         self._close_line()
         self.c.print(summary, highlight=False)
-        return (self._input("Write the calibration file? [Y/n] ") or "y")[0] == "y"
+        return self._choose("Write the calibration file? yes or no [yes] ",
+                            ("yes", "no")) == "yes"
 
 
 class ScriptedOperator:
@@ -165,11 +175,18 @@ def plot(result: Result, out: Path) -> Path | None:
         # hollow markers so that a 60 rpm point is not hidden under a 90 rpm one.
         groups = np.round(rpm / 5) * 5
         markers = "osD^v<>"
+        # A form with no cadence term has one curve, drawn once; one with a
+        # cadence term has one curve per cadence measured.
+        by_cadence = potcurve.has_cadence_term(f["form"])
+        if not by_cadence:
+            ax.plot(v, potcurve.evaluate(f["form"], f["coefficients"], v, 0.0), color="k",
+                    lw=1, label="fit (no cadence term)")
         for j, r in enumerate(sorted(set(groups))):
             col = f"C{j % 10}"      # matplotlib's default cycle: distinct on white
             w = r * 2 * np.pi / 60
-            ax.plot(v, potcurve.evaluate(f["form"], f["coefficients"], v, w), color=col,
-                    label=f"fit at {r:.0f} rpm")
+            if by_cadence:
+                ax.plot(v, potcurve.evaluate(f["form"], f["coefficients"], v, w), color=col,
+                        label=f"fit at {r:.0f} rpm")
             m = groups == r
             mk = markers[j % len(markers)]
             ax.scatter(V[m], T[m], facecolors="none", edgecolors=[col], marker=mk, s=50,
@@ -202,9 +219,10 @@ def plot(result: Result, out: Path) -> Path | None:
     return out
 
 
-def stdin_ask(prompt: str) -> str:
-    sys.stdout.write(prompt)
-    sys.stdout.flush()
+def console_ask(console: Any, prompt: str) -> str:
+    """A line from stdin, the prompt written on ``console``'s stream."""
+    console.file.write(prompt)
+    console.file.flush()
     line = sys.stdin.readline()
     if not line:
         raise EOFError

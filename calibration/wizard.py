@@ -114,6 +114,9 @@ def instruction(kind: str, p: PlanPoint) -> str:
         return (f"set the brake to about level {p.brake_level:g} and pedal at "
                 f"{p.cadence_rpm:g} rpm")
     if kind == "stiffness":
+        if p.torque_Nm == 0:
+            return ("rear wheel locked, right crank horizontal and forward: take your feet "
+                    "off the pedals (0 N·m) and keep the crank still")
         return (f"rear wheel locked: push the right pedal (crank horizontal, forward) with "
                 f"a steady {p.torque_Nm:g} N·m and hold")
     if kind == "tare":
@@ -431,6 +434,12 @@ def format_value(key: str, value: float) -> str:
     return text
 
 
+# How a fit's keys read to the operator: label and unit.
+_LABELS = {"validation_error_pct_fs": ("held-out error", " % of full scale"),
+           "r2": ("r²", ""), "K_Eff": ("K_Eff", " N·m/rad"),
+           "hysteresis_Nm": ("hysteresis", " N·m"), "offset_deg": ("TDC offset", "°")}
+
+
 def fit_summary(fit: dict[str, Any]) -> str:
     """The fit's headline numbers, one line, for the review before writing."""
     parts = []
@@ -439,10 +448,9 @@ def fit_summary(fit: dict[str, Any]) -> str:
             parts.append(f"form {v}")
         elif k == "offsets_N":
             parts.append("offsets " + ", ".join(f"{x:+.2f}" for x in v) + " N")
-        elif k in ("validation_error_pct_fs", "r2", "K_Eff", "hysteresis_Nm", "offset_deg"):
-            unit = {"validation_error_pct_fs": " % FS", "K_Eff": " N·m/rad",
-                    "hysteresis_Nm": " N·m", "offset_deg": "°"}.get(k, "")
-            parts.append(f"{k} {format_value(k, v)}{unit}")
+        elif k in _LABELS:
+            label, unit = _LABELS[k]
+            parts.append(f"{label} {format_value(k, v)}{unit}")
     return ", ".join(parts)
 
 

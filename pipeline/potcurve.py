@@ -24,6 +24,13 @@ FORMS: dict[str, int] = {"linear": 2, "quadratic": 3, "linear+cadence2": 3,
                          "quadratic+cadence2": 4}
 
 
+def has_cadence_term(form: str) -> bool:
+    """Whether a form's T_Eff depends on cadence (a wind-friction term)."""
+    if form not in FORMS:
+        raise CalibrationError(f"unknown curve form {form!r}: expected one of {sorted(FORMS)}")
+    return form.endswith("+cadence2")
+
+
 def design(form: str, volts: np.ndarray, omega: np.ndarray) -> np.ndarray:
     """Design matrix of a form: columns multiply the coefficients."""
     v = np.asarray(volts, float)

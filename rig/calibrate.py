@@ -41,7 +41,7 @@ from rig.virtual import calibration_rig
 def run(kind: str, *, rig_id: str, config: str | None, out: str | None, plan_path: str | None,
         operator_name: str, scripted: bool, virtual: bool, sim_config: str | None,
         connect: str | None, new: bool, report: str | None, console: Any,
-        log: Callable[[str], None], ask: Callable[[str], str] = ui.stdin_ask) -> dict[str, Any]:
+        log: Callable[[str], None], ask: Callable[[str], str] | None = None) -> dict[str, Any]:
     cfg = load_config(RigConfig, config, env_prefix="ERGORIG_", overrides={"rig_id": rig_id})
     plan = load_plan(kind, plan_path)
     target = Path(out or cfg.calibration.file or f"calibration-{rig_id}.yaml")

@@ -28,6 +28,7 @@ from calibration.wizard import (
     Wizard,
     fit_summary,
     format_value,
+    instruction,
     write_file,
 )
 from contract.errors import CalibrationError, ConfigError
@@ -161,6 +162,45 @@ def test_numbers_are_shown_as_measured():
     assert fit_summary({"offsets_N": [1.0, -2.0, 0.5, 0.0]}) == \
         "offsets +1.00, -2.00, +0.50, +0.00 N"
     assert "K_Eff 3012 N·m/rad" in fit_summary({"K_Eff": 3012.2, "r2": 0.99})
+    said = fit_summary({"form": "linear", "validation_error_pct_fs": 0.8, "r2": 0.999})
+    assert "validation_error_pct_fs" not in said and "held-out error 0.80 % of full scale" in said
+
+
+def test_the_wizard_takes_the_words_it_offers_and_says_what_a_wrong_key_is():
+    import io
+
+    from rich.console import Console
+
+    buf = io.StringIO()
+    answers = iter(["x", "skip", "", "q", "nope", "n"])
+    op = ConsoleOperator(Console(file=buf, force_terminal=False), lambda p: next(answers),
+                         interactive=True)
+    assert op.problem("unsteady") == "skip"       # after 'x' is answered, not silently re-asked
+    assert "'x' is not an answer here: type redo (r), skip (s), quit (q)" in buf.getvalue()
+    pt = Point({"offset_deg": 0.1}, "encoder reads 0.100° at TDC")
+    assert op.review_point(pt) == "accept"        # Enter takes the default
+    assert op.review_point(pt) == "quit"
+    assert op.confirm_write("fit: …") is False    # 'nope' re-asked, then 'n'
+    assert "'nope' is not an answer here" in buf.getvalue()
+    assert instruction("stiffness", PlanPoint(torque_Nm=0)).count("feet off") == 1
+
+
+def test_the_prompts_go_where_the_console_writes(capsys):
+    import io
+
+    from rich.console import Console
+
+    from calibration.ui import console_ask
+
+    buf = io.StringIO()
+    import sys as _sys
+    old = _sys.stdin
+    _sys.stdin = io.StringIO("\n")
+    try:
+        console_ask(Console(file=buf), "Press Enter when ready ")
+    finally:
+        _sys.stdin = old
+    assert buf.getvalue() == "Press Enter when ready " and capsys.readouterr().out == ""
 
 
 def test_piped_answers_are_announced_and_their_end_writes_nothing():
@@ -220,6 +260,12 @@ def test_piped_stdin_is_said_up_front(tmp_path: Path):
     assert "standard input is not a terminal" in p.stdout
     assert "standard input ended" in p.stderr
     assert not (tmp_path / "c.yaml").exists()
+    # Under --json the prompts and notes go to stderr: stdout is the one JSON object.
+    p = subprocess.run([sys.executable, "-m", "ergorig.main", "calibrate", "tdc", "--rig",
+                        "virtual", "--virtual", "--json", "--out", str(tmp_path / "c.yaml")],
+                       input="", capture_output=True, text=True, cwd=ROOT)
+    assert p.returncode == 2 and json.loads(p.stdout)["exit_code"] == 2, p.stdout
+    assert "Press Enter" in p.stderr and "standard input is not a terminal" in p.stderr
 
 
 # --------------------------------------------------------------------------- commands
