@@ -17,7 +17,7 @@ from typing import Any
 
 from contract import paper
 from contract.errors import LinkError
-from study.session import SessionControl, Trial, TrialRunner
+from study.session import Trial, TrialRunner
 from study.session import run_session as _run_session
 
 
@@ -25,7 +25,7 @@ def rig_trials(config: str | None) -> TrialRunner:
     """Trials on the lab rig: the daemon here, on the configured bus, with the rig's
     calibration; the condition's load applied by road-load control when the rig
     config enables it."""
-    def run(t: Trial, control: SessionControl | None) -> dict[str, Any]:
+    def run(t: Trial) -> dict[str, Any]:
         from rig.session import (
             daemon_session,
             estop_controls,
@@ -47,8 +47,7 @@ def rig_trials(config: str | None) -> TrialRunner:
         stop = threading.Event()
         try:
             with daemon_session(cfg, bus, cal) as s, estop_controls(s.daemon):
-                if control is not None:
-                    control.attach(s.daemon, stop)
+                t.started(s.daemon, stop)
                 s.daemon.run(stop=stop, duration_s=c.duration_s)
                 return s.daemon.summary()
         finally:
@@ -58,7 +57,7 @@ def rig_trials(config: str | None) -> TrialRunner:
 
 def virtual_trials(config: str | None) -> TrialRunner:
     """Trials on the virtual rig: each simulated subject is its own rider."""
-    def run(t: Trial, control: SessionControl | None) -> dict[str, Any]:
+    def run(t: Trial) -> dict[str, Any]:
         from rig.virtual import run_virtual_rig
 
         c = t.c
@@ -74,11 +73,9 @@ def virtual_trials(config: str | None) -> TrialRunner:
                           "extra": t.metadata},
             "drive": {"kind": "rigid", "I_Eff": c.inertia_kgm2,
                       "T_Eff": c.T_Eff_Nm if c.T_Eff_Nm is not None else paper.T_EFF_60RPM}}
-        hook = control.attach if control is not None else None
-
         def record() -> dict[str, Any]:
             return run_virtual_rig(c.duration_s, t.sdir, config=config, realtime=t.realtime,
-                                   overrides=ov, sim_overrides=sim, started=hook)
+                                   overrides=ov, sim_overrides=sim, started=t.started)
 
         if t.display is None:
             return record()

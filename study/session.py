@@ -41,20 +41,65 @@ from study.protocol import Condition, Protocol, load_protocol, order_for, qualit
 class TrialRunner(TypingProtocol):
     """Records one trial and returns the daemon's summary."""
 
-    def __call__(self, t: Trial, control: SessionControl | None) -> dict[str, Any]: ...
+    def __call__(self, t: Trial) -> dict[str, Any]: ...
+
+
+class TrialProgress:
+    """A line on the operator's terminal while a trial records, every
+    :attr:`EVERY_S` of wall time (so at least one every 2 s): data time, samples,
+    cadence, mean torque, lost samples: what says the rig and the rider are going."""
+
+    EVERY_S = 1.5
+
+    def __init__(self, log: Callable[[str], None], duration_s: float):
+        self.log, self.duration_s = log, duration_s
+        self._done = threading.Event()
+        self._th: threading.Thread | None = None
+
+    def watch(self, daemon: Any) -> None:
+        self._th = threading.Thread(target=self._run, args=(daemon,), name="trial-progress",
+                                    daemon=True)
+        self._th.start()
+
+    def _run(self, daemon: Any) -> None:
+        while not self._done.wait(self.EVERY_S):
+            self.log(self.line(daemon))
+
+    def line(self, daemon: Any) -> str:
+        tl = daemon.tally
+        t = tl.samples * daemon.dt
+        cad = f"{tl.cadence_rpm:.1f} rpm" if tl.cadence_rpm is not None else "(no whole cycle yet)"
+        tq = f"{tl.mean_torque:.1f} N·m" if tl.mean_torque is not None else "- N·m"
+        return (f"  recording {t:5.1f}/{self.duration_s:g} s: cadence {cad}, mean torque {tq}, "
+                f"{daemon.asm.counts.dropped_samples} lost")
+
+    def close(self) -> None:
+        self._done.set()
+        if self._th is not None:
+            self._th.join()
 
 
 class Trial:
-    """One trial to record: the condition, who, where, and its metadata."""
+    """One trial to record: the condition, who, where, and its metadata.
+
+    A runner calls :meth:`started` once its daemon runs: the session's control
+    (``session/stop``) and the progress lines attach to it there."""
 
     def __init__(self, proto: Protocol, c: Condition, subject: str, trial: int, sdir: Path,
                  phash: str, operator: str, notes: str, seed: int, realtime: bool,
-                 display: Any):
+                 display: Any, control: SessionControl | None = None,
+                 progress: TrialProgress | None = None):
         self.proto, self.c, self.subject, self.trial = proto, c, subject, trial
         self.sdir, self.phash, self.seed, self.realtime = sdir, phash, seed, realtime
-        self.display = display
+        self.display, self.control, self.progress = display, control, progress
         self.stem = _new_stem(proto, subject, c, trial, sdir)
         self.metadata = _trial_metadata(proto, c, subject, trial, phash, operator, notes)
+
+    def started(self, daemon: Any, stop: threading.Event) -> None:
+        if self.control is not None:
+            self.control.attach(daemon, stop)
+        if self.progress is not None:
+            self.progress.watch(daemon)
 
 
 class SessionState:
@@ -201,14 +246,18 @@ def run_session(proto_path: str, subject: str, out: Path, *, runner: TrialRunner
             if display is not None:
                 display.trial(f"{c.title or c.name} — trial {trial}", c.cadence_rpm,
                               c.duration_s)
+            ticker = TrialProgress(log, c.duration_s)
             t = Trial(proto, c, subject, trial, sdir, phash, operator, notes,
                       seed + i + 100 * redo,
-                      realtime or display is not None or control is not None, display)
+                      realtime or display is not None or control is not None, display,
+                      control, ticker)
             try:
-                s = runner(t, control)
+                s = runner(t)
             except KeyboardInterrupt:
                 _interrupted(state, t, None, log)
                 raise
+            finally:
+                ticker.close()
             if s.get("exit_code") == 130:         # Ctrl-C: the trial stopped, finalised
                 _interrupted(state, t, s, log)
                 raise TrialInterrupted(f"{c.name} trial {trial} interrupted")

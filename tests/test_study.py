@@ -225,9 +225,10 @@ def test_a_session_on_a_lab_rig_runs_the_daemon_on_the_configured_bus(tmp_path: 
     stop = threading.Event()
     runner = SimRunner(VirtualRig(sim, keep_truth=False), bus, realtime=True, stop=stop)
     runner.start()
+    said: list[str] = []
     try:
         r = run_session(str(proto), "S01", tmp_path / "st", virtual=False, operator="t",
-                        notes="lab", ask=None, log=lambda m: None, config=str(rig_cfg))
+                        notes="lab", ask=None, log=said.append, config=str(rig_cfg))
     finally:
         stop.set()
         runner.join()
@@ -238,6 +239,10 @@ def test_a_session_on_a_lab_rig_runs_the_daemon_on_the_configured_bus(tmp_path: 
     md = _meta(Path(t["file"]))
     assert md["rig_id"] == "lab1" and md["study"] == "fzd2000" and md["uncalibrated"] == "false"
     assert Path(t["file"]).name == f"fzd2000_S01_{doc['conditions'][0]['name']}_t01.mcap"
+    # The operator sees the trial going (issue #42: 30 s of silence), in data time.
+    ticks = [m for m in said if m.lstrip().startswith("recording")]
+    assert ticks and all("/14 s: cadence" in m for m in ticks), said
+    assert "rpm" in ticks[-1] and "0 lost" in ticks[-1]
 
 
 @pytest.mark.timeout(300)
@@ -344,3 +349,4 @@ def test_a_session_stopped_mid_trial_resumes_with_the_same_command(tmp_path: Pat
         (said,) = json.loads(again.stdout)["adopted"]
         assert "recovered" in said and state["trials"][0]["original"] == str(first)
         assert read_mcap(state["trials"][0]["file"]).duration_s > 0.5
+

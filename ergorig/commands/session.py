@@ -48,10 +48,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from calibration.ui import stdin_ask as ask
+    from calibration.ui import console_ask
     from rig.trials import run_session
 
     log = stderr_log(args.json, prefix="")
+    prompts = Console(stderr=args.json)       # under --json stdout is the JSON alone
+
+    def ask(prompt: str) -> str:
+        return console_ask(prompts, prompt)
     output_dir(args.out, "--out")           # before the first trial, not after it
 
     display = None
@@ -85,5 +89,6 @@ def run(args: argparse.Namespace) -> int:
         emit_json(out)
     else:
         ok = [t for t in out["trials"] if t["accepted"]]
-        Console().print(f"{out['subject']}: {len(ok)} trials accepted in {out['directory']}")
+        n = f"{len(ok)} trial{'' if len(ok) == 1 else 's'}"
+        Console().print(f"{out['subject']}: {n} accepted in {out['directory']}")
     return OK
