@@ -13,51 +13,29 @@ algebra is a tall, narrow Jacobian (samples × a few parameters), where
 OpenBLAS's threads cost more than they give, and two workers each starting two
 threads on two cores fight for them (docs/performance.md has the figures).
 
-:func:`process_pool` is the executor every pool here runs in: when the caller
-stops with an exception (a test's timeout, Ctrl-C), it terminates its workers
-rather than wait for them, so a hung worker cannot hang its parent's exit.
+Every pool here runs in :func:`contract.pools.process_pool`, which terminates
+its workers when the caller stops with an exception.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
 import os
-from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor
-from contextlib import AbstractContextManager, contextmanager, nullcontext
+from collections.abc import Callable
+from contextlib import AbstractContextManager, nullcontext
 from functools import partial
-from multiprocessing.context import BaseContext
 from typing import Any, TypeVar
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from contract.pools import process_pool
 from pipeline.discovery import data as dd
 from pipeline.discovery.engine import Fit, FitMany, fit_one
 from pipeline.discovery.models import Spec
 
 _TASKS: list[Callable[[], Any]] | None = None
 _T = TypeVar("_T")
-
-
-@contextmanager
-def process_pool(workers: int, context: BaseContext) -> Iterator[ProcessPoolExecutor]:
-    """A ``ProcessPoolExecutor`` that, left by an exception, terminates its workers
-    before it shuts down (``with ProcessPoolExecutor()`` would wait for them for
-    ever if one hung); left normally, it shuts down as usual."""
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context)
-    try:
-        yield pool
-    except BaseException:
-        stop = getattr(pool, "terminate_workers", None)     # public from Python 3.14
-        if stop is not None:
-            stop()
-        else:
-            for p in list((getattr(pool, "_processes", None) or {}).values()):
-                p.terminate()
-        raise
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _run_shared(i: int) -> Any:

@@ -91,9 +91,54 @@ def stderr_log(json_mode: bool, prefix: str = "… ") -> Callable[[str], None]:
 
     def log(msg: str) -> None:
         if not json_mode or sys.stderr.isatty():
-            err.print(f"{prefix}{msg}", highlight=False)
+            err.print(f"{prefix}{msg}", highlight=False, soft_wrap=True)
 
     return log
+
+
+class Heartbeat:
+    """A long command's progress, never silent for long: :meth:`say` prints a line
+    (through ``log``) and remembers it; whenever :attr:`EVERY_S` passes with no line,
+    a thread repeats what is going on and for how long ("… still: simulating road-60,
+    12 s").  A context manager: the thread stops and is joined on exit."""
+
+    EVERY_S = 2.0
+
+    def __init__(self, log: Callable[[str], None], every_s: float = EVERY_S):
+        import threading
+        import time
+
+        self.log, self.every_s, self._now = log, every_s, time.monotonic
+        self._lock = threading.Lock()
+        self._doing, self._since, self._last = "", self._now(), self._now()
+        self._stop = threading.Event()
+        self._th = threading.Thread(target=self._run, name="heartbeat", daemon=True)
+
+    def __enter__(self) -> Heartbeat:
+        self._th.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._th.join()
+
+    def say(self, msg: str, doing: str | None = None) -> None:
+        """Print ``msg``; ``doing`` (default ``msg``) is what the repeats will name."""
+        d = doing if doing is not None else msg
+        with self._lock:
+            self.log(msg)
+            now = self._now()
+            if d != self._doing:
+                self._since = now
+            self._doing, self._last = d, now
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.2):
+            with self._lock:
+                now = self._now()
+                if now - self._last >= self.every_s and self._doing:
+                    self.log(f"… still: {self._doing}, {now - self._since:.0f} s")
+                    self._last = now
 
 
 def emit(out: dict[str, Any], as_json: bool) -> None:

@@ -25,6 +25,7 @@ import math
 import multiprocessing
 import os
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,7 +36,7 @@ import yaml
 from contract import paper
 from contract.config import deep_merge, read_yaml
 from contract.errors import CalibrationError
-from discovery_service.parallel import process_pool
+from contract.pools import as_done, process_pool
 from emulator_control.config import ErgometerConfig
 from pipeline.analysis import fit_cycle
 from pipeline.analyze import Analysis, analyze
@@ -262,8 +263,10 @@ def jobs(out: Path, seed: int = 1, sim_overrides: dict[str, Any] | None = None,
 def run(report: Path | None = None, workers: int | None = None, progress: Any = None,
         seed: int = 1, sim_overrides: dict[str, Any] | None = None,
         sweeps: bool = True, per_preset: dict[str, dict[str, Any]] | None = None,
-        profile: str | Path | None = PAPER_LAB, calibrate: bool = True) -> dict[str, Any]:
-    """``profile`` (a simulator config file: the lab's rider and sensors), then
+        profile: str | Path | None = PAPER_LAB, calibrate: bool = True,
+        phase: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """``progress(i, n, what)`` is told each step done, ``phase(what)`` each stage begun.
+    ``profile`` (a simulator config file: the lab's rider and sensors), then
     ``sim_overrides`` (every case) and ``per_preset`` (``road``/``monark`` cases)
     change the simulated rig, never what the analysis is told; ``sweeps`` False runs
     the four Table 1 cases only (no Bode fits).  ``calibrate``: first the lab's
@@ -291,6 +294,10 @@ def run(report: Path | None = None, workers: int | None = None, progress: Any = 
             if progress:
                 progress(done[0], steps, what)
 
+        def begin(what: str) -> None:
+            if phase:
+                phase(what)
+
         workers = workers or min(n_cases, os.cpu_count() or 1)
         labs: dict[str, LabValues] = {}
         paths: dict[str, str] = {}
@@ -304,18 +311,24 @@ def run(report: Path | None = None, workers: int | None = None, progress: Any = 
                 engineer = {k: v for k, v in lab.items() if k != "rider"}
                 cal_jobs = [(p, rig_dict(p, seed + 20 + i, sim_overrides, per_preset, engineer),
                              str(base / "calibration")) for i, p in enumerate(presets)]
-                for preset, values in pool.map(_calibrate, cal_jobs):
+                begin(f"calibrating {' and '.join(presets)} (pot curve, stiffness step)")
+                # Unordered, to report each as it ends: the results are keyed, so
+                # nothing downstream depends on the order.
+                for preset, values in as_done(pool, _calibrate, cal_jobs):
                     labs[preset] = values
                     step(f"calibrated {preset} (pot curve, stiffness step)")
             todo = jobs(rec_dir, seed, sim_overrides, sweeps, per_preset, lab, labs)
-            for name, path in pool.map(_simulate, todo):
+            begin(f"simulating {len(todo)} recordings on {workers} worker(s)")
+            for name, path in as_done(pool, _simulate, todo):
                 paths[name] = path
                 step(f"simulated {name}")
         analyses: dict[str, Analysis] = {}
         for c in CASES:
+            begin(f"analysing {c.name}")
             analyses[c.name] = analyze(read_mcap(paths[c.name]), c.rpm)
             step(f"analysed {c.name}")
         for s in ("road", "monark") if sweeps else ():
+            begin(f"analysing sweep-{s} (the Bode fit)")
             analyses[f"sweep-{s}"] = analyze(read_mcap(paths[f"sweep-{s}"]))
             step(f"analysed sweep-{s}")
         result = summarise(analyses, {p: labs.get(p) or configured(p) for p in presets})
@@ -324,6 +337,7 @@ def run(report: Path | None = None, workers: int | None = None, progress: Any = 
                                       "file": v.calibration if report is not None else None}
                                   for p, v in labs.items()}
         if report is not None and sweeps:
+            begin("drawing the figures")
             result["report"] = figures(analyses, base)
             table = base / "paper-vs-project.md"
             table.write_text(paper_table(result, seed), encoding="utf-8")

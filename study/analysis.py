@@ -48,9 +48,22 @@ def analyze_study(study_dir: Path, *, workers: int | None = None, scheduler: str
                 if progress is not None:
                     progress(i + 1, len(paths), results[-1]["file"])
     else:
-        with _Progress():
-            results = list(dask.compute(*tasks, scheduler="processes",
-                                        num_workers=workers or os.cpu_count() or 2))
+        import multiprocessing as mp
+        from functools import partial
+
+        from dask.multiprocessing import initialize_worker_process
+
+        from contract.pools import process_pool
+
+        # Our pool, not Dask's own: stopped by Ctrl-C, it terminates the workers at
+        # once (Dask's waited for every trial already queued), and one trial per
+        # dispatch so that each is reported as it ends.
+        n = workers or os.cpu_count() or 2
+        with process_pool(n, mp.get_context("spawn"),
+                          partial(initialize_worker_process, user_initializer=None)) as pool, \
+                _Progress():
+            results = list(dask.compute(*tasks, scheduler="processes", pool=pool,
+                                        chunksize=1))
     # Conditions at the same cadence: the heaviest configuration against the lightest.
     by_cad: dict[float, dict[str, float]] = {}
     for r in results:

@@ -143,7 +143,7 @@ def test_a_pool_left_by_an_exception_stops_its_hung_worker(tmp_path: Path):
     for ever once a worker had deadlocked)."""
     import multiprocessing
 
-    from discovery_service.parallel import process_pool
+    from contract.pools import process_pool
 
     started = tmp_path / "started"
     with pytest.raises(RuntimeError, match="stopped"), \

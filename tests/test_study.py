@@ -350,3 +350,36 @@ def test_a_session_stopped_mid_trial_resumes_with_the_same_command(tmp_path: Pat
         assert "recovered" in said and state["trials"][0]["original"] == str(first)
         assert read_mcap(state["trials"][0]["file"]).duration_s > 0.5
 
+
+@pytest.mark.crossprocess
+@pytest.mark.timeout(300)
+def test_ctrl_c_stops_a_study_analysis_without_finishing_the_queue(tmp_path: Path):
+    """Issue #42: `study analyze` took 39–46 s to exit after Ctrl-C: Dask's process pool
+    finished every trial already queued first.  Now the workers are stopped at once: no
+    trial queued behind the running ones is analysed, and the run exits 130 (the time it
+    takes is a figure in docs/performance.md, not an assertion)."""
+    import re
+    import shutil
+    import signal
+    import sys
+
+    from tests.helpers import Processes
+
+    proto = _protocol(tmp_path)
+    out = tmp_path / "studies"
+    run_session(str(proto), "S01", out, virtual=True, operator="t", notes="", ask=None,
+                log=lambda m: None)
+    for s in ("S02", "S03"):          # twelve trials from four: the same rides, copied
+        shutil.copytree(out / "fzd2000" / "S01", out / "fzd2000" / s)
+    with Processes(tmp_path) as procs:
+        p = procs.start([sys.executable, "-m", "ergorig.main", "study", "analyze",
+                         str(out / "fzd2000"), "--workers", "2"])
+        first = ""
+        while not first.startswith("[1/12]"):   # readiness: one trial analysed
+            first = p.stderr.readline()
+            assert first, p.stderr.read()
+        p.send_signal(signal.SIGINT)
+        _, rest = p.communicate()
+    assert p.returncode == 130, rest
+    later = re.findall(r"^\[(\d+)/12\]", rest, re.M)
+    assert len(later) <= 2, rest                # at most the two running as Ctrl-C came

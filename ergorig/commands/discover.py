@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ergorig.cli_util import OK, emit_json, endpoint, number, output_dir
+from ergorig.cli_util import OK, Heartbeat, emit_json, endpoint, number, output_dir, stderr_log
 from ergorig.commands.control import add_credentials, credentials
 
 
@@ -65,16 +65,17 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
+
+    err = Console(stderr=True)
+    out_dir = output_dir(args.report, "--report") if args.report else None
+    with Heartbeat(stderr_log(args.json)) as beat:
+        return _run(args, out_dir, beat.say, err)
+
+
+def _run(args: argparse.Namespace, out_dir: Path | None, progress: Any, err: Any) -> int:
     from contract.errors import ConfigError
     from discovery_service import runs as comp
 
-    err = Console(stderr=True)
-
-    def progress(msg: str) -> None:
-        if not args.json or sys.stderr.isatty():
-            err.print(f"… {msg}", highlight=False)
-
-    out_dir = output_dir(args.report, "--report") if args.report else None
     if args.active:
         return _active(args, out_dir, progress)
     for flag in ("rig", "sim_config", "config"):
@@ -89,8 +90,9 @@ def run(args: argparse.Namespace) -> int:
     else:
         raise ConfigError("discover: give a recording, or --demo")
     out = d.to_dict()
-    for w in out["warnings"]:
-        err.print(f"warning: {w}", highlight=False)
+    if not args.json:                   # under --json they are in the JSON
+        for w in out["warnings"]:
+            err.print(f"warning: {w}", highlight=False, soft_wrap=True)
     if truth:
         out["demo"] = truth
     if out_dir:

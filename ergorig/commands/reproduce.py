@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ergorig.cli_util import CHECKS_FAILED, OK, emit_json, number, output_dir, stderr_log
+from ergorig.cli_util import CHECKS_FAILED, OK, Heartbeat, emit_json, number, output_dir, stderr_log
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -34,18 +34,23 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from harness import reproduce
-
-    log = stderr_log(args.json, prefix="")
-
-    def progress(i: int, n: int, what: str) -> None:
-        log(f"[{i}/{n}] {what}")
-
     from rig.virtual import PAPER_LAB
 
     report = output_dir(args.report, "--report") if args.report else None
     profile = None if args.tidy else (args.sim_config or PAPER_LAB)
-    res = reproduce.run(report, args.workers, progress, args.seed, profile=profile,
-                        calibrate=not args.configured)
+    with Heartbeat(stderr_log(args.json, prefix="")) as beat:
+        doing = ["starting the worker processes"]
+        beat.say(f"reproduce: seed {args.seed}, {doing[0]}")
+
+        def progress(i: int, n: int, what: str) -> None:
+            beat.say(f"[{i}/{n}] {what}", doing[0])
+
+        def phase(what: str) -> None:
+            doing[0] = what
+            beat.say(f"… {what}", what)
+
+        res = reproduce.run(report, args.workers, progress, args.seed, profile=profile,
+                            calibrate=not args.configured, phase=phase)
     if args.json:
         emit_json(res)
     else:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ergorig.cli_util import CHECKS_FAILED, OK, emit_json, number, output_dir, stderr_log
+from ergorig.cli_util import CHECKS_FAILED, OK, Heartbeat, emit_json, number, output_dir, stderr_log
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -38,14 +38,15 @@ def run(args: argparse.Namespace) -> int:
     from study.analysis import analyze_study
     from study.report import write_report
 
-    log = stderr_log(args.json, prefix="")
-
-    def progress(i: int, n: int, what: str) -> None:
-        log(f"[{i}/{n}] {Path(what).name}")
-
     report = output_dir(args.report, "--report") if args.report else None
-    out = analyze_study(Path(args.study_dir), workers=args.workers, scheduler=args.scheduler,
-                        progress=progress)
+    with Heartbeat(stderr_log(args.json, prefix="")) as beat:
+        beat.say(f"analysing the trials under {args.study_dir}", "analysing the trials")
+
+        def progress(i: int, n: int, what: str) -> None:
+            beat.say(f"[{i}/{n}] {Path(what).name}", f"analysing the trials, {i} of {n} done")
+
+        out = analyze_study(Path(args.study_dir), workers=args.workers,
+                            scheduler=args.scheduler, progress=progress)
     if report is not None:
         out["report"] = write_report(out, report)
     if args.json:

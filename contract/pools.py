@@ -1,0 +1,50 @@
+"""The process pools every service runs its work in (``pipeline`` starts none).
+
+:func:`process_pool` is the executor: when the caller stops with an exception
+(Ctrl-C, a test's timeout), it terminates its workers rather than wait for
+them, so neither a hung worker nor a queue of work still to do holds up the
+parent's exit.  :func:`as_done` yields a pool's results as they end, so that
+a long command can report each one.  Here on the ground floor because the
+study service (Dask's local scheduler runs on it), discovery's runs and the
+harnesses all use it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
+from multiprocessing.context import BaseContext
+from typing import Any, TypeVar
+
+_T = TypeVar("_T")
+_R = TypeVar("_R")
+
+
+def as_done(pool: Executor, fn: Callable[[_T], _R], items: Iterable[_T]) -> Iterator[_R]:
+    """``fn`` over ``items`` on ``pool``, each result as soon as it is ready (so that a
+    caller can report it); the first failure is raised as it arrives."""
+    futures = [pool.submit(fn, x) for x in items]
+    for f in as_completed(futures):
+        yield f.result()
+
+
+@contextmanager
+def process_pool(workers: int, context: BaseContext,
+                 initializer: Callable[..., Any] | None = None) -> Iterator[ProcessPoolExecutor]:
+    """A ``ProcessPoolExecutor`` that, left by an exception, terminates its workers
+    before it shuts down (``with ProcessPoolExecutor()`` would wait for them for
+    ever if one hung); left normally, it shuts down as usual."""
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=initializer)
+    try:
+        yield pool
+    except BaseException:
+        stop = getattr(pool, "terminate_workers", None)     # public from Python 3.14
+        if stop is not None:
+            stop()
+        else:
+            for p in list((getattr(pool, "_processes", None) or {}).values()):
+                p.terminate()
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
