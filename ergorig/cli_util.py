@@ -85,15 +85,27 @@ def setup_logging(verbose: int) -> None:
 
 def stderr_log(json_mode: bool, prefix: str = "… ") -> Callable[[str], None]:
     """Progress lines on stderr; quiet under --json unless stderr is a terminal."""
-    from rich.console import Console
-
-    err = Console(stderr=True)
+    err = console(stderr=True)
 
     def log(msg: str) -> None:
         if not json_mode or sys.stderr.isatty():
             err.print(f"{prefix}{msg}", highlight=False, soft_wrap=True)
 
     return log
+
+
+def console(stderr: bool = False, **kw: Any) -> Any:
+    """A rich console for a command's output.  When stdout's reader goes away
+    (``ergorig analyze REC | head -1``) it raises BrokenPipeError, which the CLI
+    turns into exit 141 as docs/cli.md says; rich's own console exits 1."""
+    from rich.console import Console
+
+    class _PipeConsole(Console):
+        def on_broken_pipe(self) -> None:
+            self.quiet = True
+            raise BrokenPipeError
+
+    return _PipeConsole(stderr=stderr, **kw)
 
 
 class Heartbeat:

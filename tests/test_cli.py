@@ -74,12 +74,16 @@ def test_bad_config_is_exit_2_and_names_the_field(tmp_path: Path, capsys):
     assert "crank_lenght_m" in json.loads(capsys.readouterr().out)["error"]
 
 
-def test_a_reader_that_goes_away_is_not_a_traceback():
-    """`ergorig … --json | head`: the pipe closes before the output is written."""
+@pytest.mark.parametrize("argv", [
+    ["plan", "road", "--gear", "52/17", "--cadence", "60", "--json"],
+    ["plan", "road", "--gear", "52/17", "--cadence", "60"],      # a rich table (rich exits 1)
+    ["plan", "table2"],
+], ids=["json", "table", "wide-table"])
+def test_a_reader_that_goes_away_is_not_a_traceback(argv):
+    """`ergorig … | head`: the pipe closes before the output is written: 141."""
     import subprocess
 
-    p = subprocess.Popen([sys.executable, "-m", "ergorig.main", "plan", "road", "--gear", "52/17",
-                          "--cadence", "60", "--json"],
+    p = subprocess.Popen([sys.executable, "-m", "ergorig.main", *argv],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     assert p.stdout is not None and p.stderr is not None
     p.stdout.close()

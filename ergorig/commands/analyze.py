@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from emulator_control.planner import ROAD_RANGES
-from ergorig.cli_util import OK, emit_json, in_range, number, output_dir, stderr_log
+from ergorig.cli_util import OK, console, emit_json, in_range, number, output_dir, stderr_log
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -61,10 +61,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def print_analysis(o: dict) -> None:
-    from rich.console import Console
     from rich.table import Table
 
-    c = Console()
+    c = console()
     sel = o["selected_cycles"]
     sm = o["smoothing"]
     c.print(f"[bold]{o['source']}[/]: {o['cadence_rpm']:.2f} rpm, cycles {sel['first_k']}–"

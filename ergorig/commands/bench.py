@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ergorig.cli_util import CHECKS_FAILED, OK, emit_json, number, stderr_log
+from ergorig.cli_util import CHECKS_FAILED, OK, console, emit_json, number, stderr_log
 
 PHASES = ("ours", "ours_record_only", "naive", "floor", "can_logger", "replay", "sim", "science")
 
@@ -73,10 +73,9 @@ ROWS = (
 
 
 def show(res: dict) -> None:
-    from rich.console import Console
     from rich.table import Table
 
-    c = Console()
+    c = console()
     t = Table("key", "value", "target", "", "what", title="ergorig bench")
     for key, fmt, what in ROWS:
         if key not in res:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import getpass
 
-from ergorig.cli_util import OK, emit_json, endpoint, output_dir, stderr_log
+from ergorig.cli_util import OK, console, emit_json, endpoint, output_dir, stderr_log
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -42,8 +42,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rich.console import Console
-
     from contract.errors import LinkError
     from rig import calibrate
 
@@ -57,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
             scripted=bool(args.scripted), virtual=args.virtual, sim_config=args.sim_config,
             connect=args.connect, new=args.new,
             report=str(output_dir(args.report, "--report")) if args.report else None,
-            console=Console(stderr=args.json), log=log)
+            console=console(stderr=args.json), log=log)
     except LinkError as e:
         if args.rig == "virtual" and not (args.virtual or args.scripted):
             raise LinkError(f"{e} (to calibrate a virtual rig without a daemon, add "
@@ -66,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         emit_json(out)
     else:
-        c = Console()
+        c = console()
         c.print(f"calibration file: {out['file'] or '(not written)'}", soft_wrap=True,
                 highlight=False)
         if out.get("plot"):

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ergorig.cli_util import OK, Heartbeat, emit_json, endpoint, number, output_dir, stderr_log
+from ergorig.cli_util import OK, Heartbeat, console, emit_json, endpoint, number, output_dir, stderr_log
 from ergorig.commands.control import add_credentials, credentials
 
 
@@ -63,10 +63,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rich.console import Console
 
-
-    err = Console(stderr=True)
+    err = console(stderr=True)
     out_dir = output_dir(args.report, "--report") if args.report else None
     with Heartbeat(stderr_log(args.json)) as beat:
         return _run(args, out_dir, beat.say, err)
@@ -212,9 +210,7 @@ def _active(args: argparse.Namespace, out_dir: Path | None, progress: Any) -> in
     if args.json:
         emit_json(out)
         return OK
-    from rich.console import Console
-
-    c = Console()
+    c = console()
     c.print(out["summary"], highlight=False)
     for x in out["experiments"]:
         c.print(f"experiment: {x['experiment']} → {x['decided'] or 'undecided'} "
@@ -227,10 +223,9 @@ def _active(args: argparse.Namespace, out_dir: Path | None, progress: Any) -> in
 
 
 def show(o: dict) -> None:
-    from rich.console import Console
     from rich.table import Table
 
-    c = Console()
+    c = console()
     if "demo" in o:
         c.print(f"[bold]demo[/]: concealed {o['demo']['concealed']} {o['demo']['truth']}")
     c.print(o["summary"])

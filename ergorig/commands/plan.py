@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ergorig.cli_util import OK, emit_json, in_range
+from ergorig.cli_util import OK, console, emit_json, in_range
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -90,13 +90,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _table(title: str, rows: list[tuple[str, str]]) -> None:
-    from rich.console import Console
     from rich.table import Table
 
     t = Table(title=title, show_header=False)
     for k, v in rows:
         t.add_row(k, v)
-    Console().print(t)
+    console().print(t)
 
 
 def run_road(a: argparse.Namespace) -> int:
@@ -185,7 +184,6 @@ def run_ergometer(args: argparse.Namespace) -> int:
     if args.json:
         emit_json(out)
         return OK
-    from rich.console import Console
     from rich.table import Table
 
     t = Table(title=f"rig {cfg.rig_id}: emulate {args.gear} at {args.cadence:g} rpm "
@@ -199,5 +197,5 @@ def run_ergometer(args: argparse.Namespace) -> int:
     t.add_row("pot setpoint", f"{pv:.3f} V ({out['pot_note']})" if pv is not None
               else out["pot_note"])
     t.add_row("ω_z", f"{out['transition_rpm']:.1f} rpm")
-    Console().print(t)
+    console().print(t)
     return OK

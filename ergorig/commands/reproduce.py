@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ergorig.cli_util import CHECKS_FAILED, OK, Heartbeat, emit_json, number, output_dir, stderr_log
+from ergorig.cli_util import CHECKS_FAILED, OK, Heartbeat, console, emit_json, number, output_dir, stderr_log
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -59,10 +59,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def show(res: dict) -> None:
-    from rich.console import Console
     from rich.table import Table
 
-    c = Console()
+    c = console()
     t = Table("case", "rigid rms (°)", "compliant rms (°)", "phase inverted", "K fit",
               "4 harm. keep", "torque sd", "smoothing rms", title="Table 1 conditions")
     for k in res["cases"]:

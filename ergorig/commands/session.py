@@ -6,7 +6,7 @@ import argparse
 import getpass
 from pathlib import Path
 
-from ergorig.cli_util import OK, emit_json, endpoint, identifier, output_dir, port, stderr_log
+from ergorig.cli_util import OK, console, emit_json, endpoint, identifier, output_dir, port, stderr_log
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -46,13 +46,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rich.console import Console
-
     from calibration.ui import console_ask
     from rig.trials import run_session
 
     log = stderr_log(args.json, prefix="")
-    prompts = Console(stderr=args.json)       # under --json stdout is the JSON alone
+    prompts = console(stderr=args.json)       # under --json stdout is the JSON alone
 
     def ask(prompt: str) -> str:
         return console_ask(prompts, prompt)
@@ -90,5 +88,5 @@ def run(args: argparse.Namespace) -> int:
     else:
         ok = [t for t in out["trials"] if t["accepted"]]
         n = f"{len(ok)} trial{'' if len(ok) == 1 else 's'}"
-        Console().print(f"{out['subject']}: {n} accepted in {out['directory']}")
+        console().print(f"{out['subject']}: {n} accepted in {out['directory']}")
     return OK

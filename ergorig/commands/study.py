@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ergorig.cli_util import CHECKS_FAILED, OK, Heartbeat, emit_json, number, output_dir, stderr_log
+from ergorig.cli_util import CHECKS_FAILED, OK, Heartbeat, console, emit_json, number, output_dir, stderr_log
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -33,8 +33,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rich.console import Console
-
     from study.analysis import analyze_study
     from study.report import write_report
 
@@ -56,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
                               for c, d in out["conditions"].items()}
         emit_json(slim)
     else:
-        c = Console()
+        c = console()
         for name, v in out["conditions"].items():
             c.print(f"{name}: {v['n']} subjects, {v['cadence_rpm']:.1f} rpm, noncompliant "
                     f"{v['rigid_rms_deg'][0]:.3f}°, compliant {v['compliant_rms_deg'][0]:.3f}°")

@@ -6,7 +6,7 @@ import argparse
 import sys
 from typing import Any
 
-from ergorig.cli_util import OK, emit_json, endpoint, number, output_dir
+from ergorig.cli_util import OK, console, emit_json, endpoint, number, output_dir
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -39,9 +39,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _progress_printer(enabled: bool) -> Any:
     if not enabled:
         return None
-    from rich.console import Console
-
-    console = Console(stderr=True)
+    err = console(stderr=True)
     last = [-1.0]
     finished = [False]
 
@@ -54,7 +52,7 @@ def _progress_printer(enabled: bool) -> Any:
         st = daemon.tally
         cad = f"{daemon.tally.cadences[-1]:5.1f}" if daemon.tally.cadences else "  -  "
         tq = st.torque_sum / st.torque_n
-        console.print(f"[{t:5.1f}/{total:.0f} s] samples {st.samples:7d}  cadence {cad} rpm  "
+        err.print(f"[{t:5.1f}/{total:.0f} s] samples {st.samples:7d}  cadence {cad} rpm  "
                       f"mean torque {tq:5.1f} N·m  drops {daemon.asm.counts.dropped_samples}",
                       highlight=False)
 
@@ -80,7 +78,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def print_summary(s: dict[str, Any]) -> None:
-    from rich.console import Console
     from rich.table import Table
 
     if s.get("source", "virtual rig") == "virtual rig":
@@ -104,7 +101,7 @@ def print_summary(s: dict[str, Any]) -> None:
     ]
     for k, v in rows:
         t.add_row(k, v)
-    c = Console()
+    c = console()
     c.print(t)
     for w in s.get("warnings", []):
         c.print(f"[yellow]warning:[/] {w}", highlight=False)
