@@ -7,7 +7,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from calibration.wizard import PlanPoint, Point, Result, format_value
+from calibration.wizard import HEADINGS, PlanPoint, Point, Result, format_value
 from contract.errors import CalibrationError
 
 
@@ -138,7 +138,7 @@ def review_table(result: Result) -> Any:
     t = Table(title=f"{result.kind} calibration points")
     keys = list(result.points[0].values) if result.points else []
     for k in ["#", *keys]:
-        t.add_column(k, justify="right")
+        t.add_column(HEADINGS.get(k, k), justify="right")
     res = result.fit.get("residuals_Nm")
     if res:
         t.add_column("residual (N·m)")

@@ -425,6 +425,14 @@ _DECIMALS = {"pot_V": 3, "T_Eff_Nm": 2, "cadence_rpm": 1, "cadence_change_rpm": 
              "validation_error_pct_fs": 2}
 
 
+# What each of a point's values is called on screen, with its unit.
+HEADINGS = {"pot_V": "pot (V)", "T_Eff_Nm": "T_Eff (N·m)", "cadence_rpm": "cadence (rpm)",
+            "cadence_change_rpm": "cadence change (rpm)", "angle_deg": "deflection (°)",
+            "torque_Nm": "torque (N·m)", "offset_deg": "offset (°)",
+            "fn_r": "right normal (N)", "ft_r": "right tangential (N)",
+            "fn_l": "left normal (N)", "ft_l": "left tangential (N)"}
+
+
 def format_value(key: str, value: float) -> str:
     """A point's or a fit's number as the wizard shows it (no ``-0.000``, no ``e-12``)."""
     d = _DECIMALS.get(key, 3)

@@ -108,6 +108,18 @@ def console(stderr: bool = False, **kw: Any) -> Any:
     return _PipeConsole(stderr=stderr, **kw)
 
 
+def table(*headers: str, **kw: Any) -> Any:
+    """A rich table whose headers wrap between words on a narrow terminal (80
+    columns) but are never cut: each column is at least as wide as its header's
+    longest word.  Give the units in the cells or the header, so none is lost."""
+    from rich.table import Table
+
+    t = Table(**kw)
+    for h in headers:
+        t.add_column(h, min_width=max(len(w) for w in h.split()) if h.strip() else None)
+    return t
+
+
 class Heartbeat:
     """A long command's progress, never silent for long: :meth:`say` prints a line
     (through ``log``) and remembers it; whenever :attr:`EVERY_S` passes with no line,

@@ -115,7 +115,7 @@ OFF_NOMINAL = {"road": {"drive": {"I_Eff": 101.6 * 1.03, "K_Eff": 3000 * 0.96, "
 
 @pytest.mark.slow
 @pytest.mark.timeout(600)
-def test_reproduce_passes_on_a_rig_that_is_not_its_nominal(tmp_path: Path):
+def test_reproduce_passes_on_a_rig_that_is_not_its_nominal(tmp_path: Path, capsys, monkeypatch):
     """The lab's procedure on a rig a few per cent off every nominal value: the wizard's
     pot calibration (wind friction on) sets the brake, its stiffness step gives K_Eff,
     the planner gives I_Eff; reproduce reports those and what it measured, and passes."""
@@ -164,6 +164,14 @@ def test_reproduce_passes_on_a_rig_that_is_not_its_nominal(tmp_path: Path):
     table = Path(out["report"]["table"]).read_text(encoding="utf-8")
     assert "| road-60 | rigid model rms error | 0.22° |" in table
     assert "| both | road − ergometer residual, 75 rpm | 0.80° |" in table
+    # What the terminal shows fits 80 columns, nothing cut (issue #42: "compli…").
+    from ergorig.commands.reproduce import show
+
+    monkeypatch.setenv("COLUMNS", "80")
+    show(out)
+    shown = capsys.readouterr().out
+    tables = shown.split("road vs ergometer")[0]
+    assert "…" not in tables and max(len(x) for x in tables.splitlines()) <= 80, tables
 
 
 @pytest.mark.slow

@@ -91,3 +91,43 @@ def test_a_reader_that_goes_away_is_not_a_traceback(argv):
     p.stderr.close()
     assert p.wait() == 141
     assert "Traceback" not in err, err
+
+
+def test_tables_fit_an_80_column_terminal_with_their_units(monkeypatch, capsys):
+    """Issue #42: tables dropped units ("I_Eff 101.6", "C_Eff 2.42") and cut headers at
+    80 columns ("compli…").  Rendered at 80 columns, nothing is cut and each number
+    has its unit."""
+    from ergorig.commands.analyze import print_analysis
+    from ergorig.commands.discover import show
+    from pipeline.discovery.describe import PARAM_UNITS
+
+    monkeypatch.setenv("COLUMNS", "80")
+    print_analysis({
+        "source": "r.mcap", "cadence_rpm": 60.0,
+        "selected_cycles": {"first_k": 2, "last_k": 11, "available": 15, "t_start_s": 2.0,
+                            "t_end_s": 12.0},
+        "smoothing": {"torque_harmonics": 10, "torque_power": 0.999, "residual_harmonics": 4,
+                      "residual_power": 0.99, "smoothing_rms_deg": 0.002,
+                      "residual_power_cycles": 0.8},
+        "models": {"rigid": {"rms_deg": 0.273, "phase_inverted": True,
+                             "torque_change_rms_Nm": 1.0,
+                             "params": {"I_Eff": 101.6, "T_Eff": 20.7}},
+                   "compliant": {"rms_deg": 0.001, "torque_change_rms_Nm": 0.0,
+                                 "params": {"I_Eff": 101.6, "K_Eff": 3003.0, "C_Eff": 1.64},
+                                 "stderr": {"K_Eff": 1.1, "C_Eff": 0.10},
+                                 "transition_rpm": 26.0}}})
+    text = capsys.readouterr().out
+    assert "…" not in text
+    for said in ("101.6 kg·m²", "± 1 N·m/rad", "1.64 ± 0.10 N·m·s/rad", "0.273°"):
+        assert said in " ".join(text.split()).replace("│ ", ""), (said, text)
+    show({"summary": "…", "effects": [{"name": "drivetrain_compliance",
+                                       "params": {k: 1.0 for k in PARAM_UNITS},
+                                       "stderr": {"K_Eff": 1.1}, "rms_after_deg": 0.007,
+                                       "z": 85.8}],
+          "rms_before_deg": 0.2, "rms_after_deg": 0.007, "noise_floor_deg": 0.006,
+          "residual_explained": True, "elapsed_s": 1.0})
+    text = capsys.readouterr().out.split("\n", 1)[1]      # past the summary line
+    assert "…" not in text
+    assert max(len(line) for line in text.splitlines()) <= 80
+    for u in ("N·m/rad", "N·m·s/rad", "kg·m²", "Hz"):
+        assert u in text

@@ -164,6 +164,11 @@ def test_numbers_are_shown_as_measured():
     assert "K_Eff 3012 N·m/rad" in fit_summary({"K_Eff": 3012.2, "r2": 0.99})
     said = fit_summary({"form": "linear", "validation_error_pct_fs": 0.8, "r2": 0.999})
     assert "validation_error_pct_fs" not in said and "held-out error 0.80 % of full scale" in said
+    # Every value a point holds has a heading with its unit in the review table.
+    from calibration.wizard import HEADINGS
+    assert {"pot_V", "T_Eff_Nm", "cadence_rpm", "cadence_change_rpm", "angle_deg", "torque_Nm",
+            "offset_deg", "fn_r", "ft_r", "fn_l", "ft_l"} <= set(HEADINGS)
+    assert all("(" in h for h in HEADINGS.values())
 
 
 def test_the_wizard_takes_the_words_it_offers_and_says_what_a_wrong_key_is():

@@ -72,16 +72,23 @@ def print_analysis(o: dict) -> None:
             f"{100 * sm['torque_power']:.1f} % of AC power; residual {sm['residual_harmonics']} keep "
             f"{100 * sm['residual_power']:.1f} % (rms change {sm['smoothing_rms_deg']:.3f}°); over "
             f"the cycles averaged {100 * sm['residual_power_cycles']:.1f} % (the paper's 72–88 %)")
-    t = Table("model", "residual rms (°)", "torque change rms (N·m)", "parameters")
+    # Units in every cell, so that a narrow terminal can wrap but never drop them.
+    t = Table("model", "residual rms", "torque change rms", "parameters")
     r, k = o["models"]["rigid"], o["models"]["compliant"]
-    t.add_row("noncompliant", f"{r['rms_deg']:.3f}" + (" (phase inverted)" if r["phase_inverted"]
-                                                     else ""),
-              f"{r['torque_change_rms_Nm']:.2f}", f"I_Eff {r['params']['I_Eff']:.1f}")
+    given = f"I_Eff {r['params']['I_Eff']:.1f} kg·m² (given)"
+    t.add_row("noncompliant", f"{r['rms_deg']:.3f}°" + (" (phase inverted)"
+                                                       if r["phase_inverted"] else ""),
+              f"{r['torque_change_rms_Nm']:.2f} N·m",
+              f"{given}\nT_Eff {r['params']['T_Eff']:.2f} N·m")
     se = k["stderr"]
-    t.add_row("compliant", f"{k['rms_deg']:.3f}", f"{k['torque_change_rms_Nm']:.2f}",
-              f"I_Eff {k['params']['I_Eff']:.1f}, K_Eff {k['params']['K_Eff']:.0f}"
-              f" ± {se.get('K_Eff', float('nan')):.0f}, C_Eff {k['params']['C_Eff']:.2f}; "
-              f"ω_z ≈ {k['transition_rpm']:.1f} rpm")
+
+    def pm(name: str, fmt: str, unit: str) -> str:
+        v, e = k["params"][name], se.get(name)
+        return f"{name} {v:{fmt}}" + (f" ± {e:{fmt}}" if e is not None else "") + f" {unit}"
+
+    t.add_row("compliant", f"{k['rms_deg']:.3f}°", f"{k['torque_change_rms_Nm']:.2f} N·m",
+              "\n".join([given, pm("K_Eff", ".0f", "N·m/rad"), pm("C_Eff", ".2f", "N·m·s/rad"),
+                         f"ω_z ≈ {k['transition_rpm']:.1f} rpm"]))
     c.print(t)
     if "report" in o:
         for v in o["report"].values():

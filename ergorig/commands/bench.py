@@ -76,7 +76,10 @@ def show(res: dict) -> None:
     from rich.table import Table
 
     c = console()
-    t = Table("key", "value", "target", "", "what", title="ergorig bench")
+    t = Table(title="ergorig bench")
+    t.add_column("key", overflow="fold")          # a long key wraps, never cut
+    for head in ("value", "target", "", "what"):
+        t.add_column(head)
     for key, fmt, what in ROWS:
         if key not in res:
             continue

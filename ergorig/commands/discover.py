@@ -234,10 +234,14 @@ def show(o: dict) -> None:
     t.add_column("effect", no_wrap=True,
                  min_width=max((len(e["name"]) for e in o["effects"]), default=6))
     for head in ("parameters", "held-out rms after (°)", "evidence z"):
-        t.add_column(head)
+        t.add_column(head, min_width=max(len(w) for w in head.split()))
+    from pipeline.discovery.describe import PARAM_UNITS
+
     for e in o["effects"]:
-        ps = ", ".join(f"{k}={v:.4g}" + (f"±{o_se:.2g}" if (o_se := e['stderr'].get(k)) else "")
-                       for k, v in e["params"].items())
+        # One parameter a line, with its uncertainty and unit: wrapped, never cut.
+        ps = "\n".join(f"{k} {v:.4g}" + (f" ± {o_se:.2g}" if (o_se := e['stderr'].get(k)) else "")
+                        + (f" {u}" if (u := PARAM_UNITS.get(k, "")) else "")
+                        for k, v in e["params"].items())
         t.add_row(e["name"], ps, f"{e['rms_after_deg']:.4f}", f"{e['z']:.1f}")
     if o["effects"]:
         c.print(t)

@@ -4,7 +4,17 @@ from __future__ import annotations
 
 import argparse
 
-from ergorig.cli_util import CHECKS_FAILED, OK, Heartbeat, console, emit_json, number, output_dir, stderr_log
+from ergorig.cli_util import (
+    CHECKS_FAILED,
+    OK,
+    Heartbeat,
+    console,
+    emit_json,
+    number,
+    output_dir,
+    stderr_log,
+    table,
+)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -59,18 +69,23 @@ def run(args: argparse.Namespace) -> int:
 
 
 def show(res: dict) -> None:
-    from rich.table import Table
-
     c = console()
-    t = Table("case", "rigid rms (°)", "compliant rms (°)", "phase inverted", "K fit",
-              "4 harm. keep", "torque sd", "smoothing rms", title="Table 1 conditions")
-    for k in res["cases"]:
-        t.add_row(k["title"], f"{k['rigid_rms_deg']:.3f}", f"{k['compliant_rms_deg']:.4f}",
-                  "yes" if k["phase_inverted"] else "no", f"{k['compliant_K_Eff']:.0f}",
-                  f"{k['residual_power_4h_pct']:.1f} %", f"{k['torque_sd_Nm']:.2f} N·m",
-                  f"{k['smoothing_rms_deg']:.4f}°")
+    # One column per case, one row per measure: fits 80 columns, units in the cells.
+    cases = res["cases"]
+    t = table("", *(k["name"] for k in cases), title="Table 1 conditions",
+              caption="; ".join(f"{k['name']}: {k['title']}" for k in cases))
+    rows = [("rigid residual rms", lambda k: f"{k['rigid_rms_deg']:.3f}°"),
+            ("compliant residual rms", lambda k: f"{k['compliant_rms_deg']:.4f}°"),
+            ("rigid model's phase", lambda k: "inverted" if k["phase_inverted"] else "same"),
+            ("K_Eff fitted (N·m/rad)", lambda k: f"{k['compliant_K_Eff']:.0f}"),
+            ("residual in 4 harmonics", lambda k: f"{k['residual_power_4h_pct']:.1f} %"),
+            ("torque sd", lambda k: f"{k['torque_sd_Nm']:.2f} N·m"),
+            ("smoothing's rms change", lambda k: f"{k['smoothing_rms_deg']:.4f}°")]
+    for label, cell in rows:
+        t.add_row(label, *(cell(k) for k in cases))
     c.print(t)
-    b = Table("drive", "I measured / planner", "K measured / configured", "C measured",
+    b = table("drive", "I_Eff measured / planner (kg·m²)",
+              "K_Eff measured / configured (N·m/rad)", "C_Eff measured (N·m·s/rad)",
               "ω_z (rpm)", title="Frequency response (Bode) fits")
     for s, v in res["bode"].items():
         f, nm = v["fitted"], v["nominal"]

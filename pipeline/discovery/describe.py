@@ -84,6 +84,14 @@ def locate(b: dd.CycleBatch, mism: np.ndarray, spec: Spec) -> dict[str, Any]:
     }
 
 
+#: The unit of every parameter an effect reports (``describe_effect``'s ``params``).
+PARAM_UNITS = {"K_Eff": "N·m/rad", "C_Eff": "N·m·s/rad", "damping_ratio": "",
+               "threshold_Nm": "N·m", "I_Crk": "kg·m²", "backlash_deg": "°", "T0": "N·m",
+               "c1": "N·m·s/rad", "c2": "N·m·s²/rad²", "I_Eff": "kg·m²", "gain": "×",
+               "cutoff_hz": "Hz", "amplitude_Nm": "N·m", "order": "× crank",
+               "phase_deg": "°", "delay_s": "s"}
+
+
 def _fmt(v: float, se: float | None, unit: str, digits: int = 0) -> str:
     if se is not None and math.isfinite(se) and se > 0:
         return f"{v:.{digits}f} ± {se:.{digits}f} {unit}"
