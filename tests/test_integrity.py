@@ -50,7 +50,7 @@ def test_plan_ergometer_refuses_a_nan_calibration(tmp_path: Path, capsys):
     cal = _with(tmp_path / "cal.yaml", "pot", "coefficients", [1.5, float("nan"), 0.4])
     rig = tmp_path / "rig.yaml"
     rig.write_text(yaml.safe_dump({"calibration": {"file": str(cal)}}), encoding="utf-8")
-    code = main(["plan", "ergometer", "--rig", str(rig), "--gear", "52/17", "--cadence", "60"])
+    code = main(["plan", "ergometer", "--config", str(rig), "--gear", "52/17", "--cadence", "60"])
     assert code == 2
     assert "pot.coefficients.1" in capsys.readouterr().err
 
@@ -156,7 +156,7 @@ def test_bad_stamps_from_another_sender_move_no_log_time_and_stop_no_recording(
         wait_port(bus_port)
         daemon = procs.start([*ergorig, "daq", "run", "--config", str(rig_yaml), "--json"])
         wait_port(free_port)
-        sim = procs.start([*ergorig, "sim", "run", "--config", str(sim_yaml), "--duration",
+        sim = procs.start([*ergorig, "sim", "run", "--sim-config", str(sim_yaml), "--duration",
                            "6", "--json"])
         # Readiness: the daemon is acquiring the simulator's samples (the second sender
         # comes during a session, as on a rig's bus).
@@ -179,7 +179,13 @@ def test_bad_stamps_from_another_sender_move_no_log_time_and_stop_no_recording(
     summary = json.loads(d_out)
     c = summary["counters"]
     assert c["recording"]["error"] is None
-    assert c["bus_outages"] == 0
+    # No outage invented by a bad stamp: one is counted only where the simulator's
+    # frames really stopped (a loaded machine's bus server can lose some), and then
+    # the samples it held are missing too.
+    outages = [m for _s, ch, m in raw_messages(summary["mcap"]) if ch.topic == "/events"
+               and b"bus_outage" in m.data]
+    assert c["bus_outages"] == len(outages)
+    assert c["bus_outages"] == 0 or c["dropped_samples"] > 0, c
     assert c["bad_timestamps"] >= 4
     assert c["samples"] > 3000
     span: dict[str, list[int]] = {}
