@@ -41,7 +41,7 @@ class ConsoleOperator:
             return self.ask(prompt).strip().lower()
         except EOFError:
             raise CalibrationError("standard input ended before the wizard finished: nothing "
-                                   "was written (run it at a terminal, or --scripted PLAN for "
+                                   "was written (run it at a terminal, or --scripted for "
                                    "an unattended virtual run)") from None
 
     def _close_line(self) -> None:

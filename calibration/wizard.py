@@ -43,6 +43,7 @@ from calibration.files import SECTIONS, load_calibration
 from contract import streams as S
 from contract.config import StrictModel, read_yaml, validate
 from contract.errors import CalibrationError
+from contract.limits import CADENCE_MAX_RPM, CADENCE_MIN_RPM
 from contract.signing import Verifier
 from pipeline import calfit
 from pipeline.cycles import segment_cycles
@@ -65,7 +66,7 @@ class UnsteadyPedalling(CalibrationError):
 
 class PlanPoint(StrictModel):
     brake_level: float | None = Field(None, ge=0, le=20, description="band brake setting")
-    cadence_rpm: float | None = Field(None, ge=20, le=150)
+    cadence_rpm: float | None = Field(None, ge=CADENCE_MIN_RPM, le=CADENCE_MAX_RPM)
     torque_Nm: float | None = Field(None, ge=-20, le=200, description="held torque (stiffness)")
 
 
@@ -691,7 +692,7 @@ def read_existing(path: Path, rig_id: str, new: bool) -> dict[str, Any] | None:
     return data if isinstance(data, dict) else None
 
 
-def check_target(path: Path, option: str = "--out") -> None:
+def check_target(path: Path, option: str = "--calibration") -> None:
     """That the calibration file can be written where it is to go, tried for real, before
     a single point is taken (every point of a 12-point plan was once lost to a
     read-only folder at the very end)."""

@@ -312,7 +312,7 @@ def request(connect: str, rig_id: str, command: str, body: dict[str, Any] | None
     except Exception as e:
         if not endpoint_listening(connect):
             return {"accepted": False, "reason": f"nothing is listening at {connect} (is the "
-                    "daemon running, with control enabled, and is --connect its control "
+                    "daemon running, with control enabled, and is --control its control "
                     "endpoint?)", "refused_by": "network"}
         how = ("--tls-ca/--tls-cert/--tls-key (a certificate the lab CA signed, for the "
                "name in --connect)" if tls is not None else "--user and --password-file")

@@ -17,6 +17,7 @@ from typing import Any, Literal
 
 from contract import paper
 from contract.errors import CalibrationError, ConfigError
+from contract.limits import RANGES
 from emulator_control.config import ErgometerConfig
 from pipeline import calfit, roadload
 from pipeline import equivalence as eq
@@ -37,19 +38,6 @@ def road_stiffness(chainring_teeth: int = 52) -> float:
     return 1.0 / (1.0 / k_chain + 1.0 / K_OTHER)
 
 
-# The physical range of each input of a road situation, (low, high, unit): outside
-# it a plan describes no rider on a road.  The CLI's options take their ranges
-# from here.
-ROAD_RANGES: dict[str, tuple[float, float, str]] = {
-    "cadence": (10.0, 200.0, "rpm"),
-    "rider_mass": (20.0, 200.0, "kg"),
-    "bike_mass": (3.0, 50.0, "kg"),
-    "wheel_radius": (0.15, 0.45, "m"),
-    "grade": (-0.25, 0.25, "rise/run"),
-    "wind_mps": (-30.0, 30.0, "m/s"),
-    "inertia": (0.5, 500.0, "kg·m²"),
-    "power": (1.0, 2500.0, "W"),
-}
 MAX_RIDER_POWER_W = 2500.0    # beyond a sprinter's peak: a plan asking more is a typo
 
 
@@ -64,7 +52,7 @@ def check_rider_can(p: RoadPlan) -> RoadPlan:
 
 
 def check_range(name: str, value: float) -> float:
-    lo, hi, unit = ROAD_RANGES[name]
+    lo, hi, unit = RANGES[name]
     if not lo <= value <= hi:
         raise ConfigError(f"{name} {value:g} {unit}: expected {lo:g} … {hi:g} {unit}")
     return value

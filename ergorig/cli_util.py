@@ -230,6 +230,22 @@ def in_range(bounds: tuple[float, float, str]) -> Callable[[str], Any]:
     return number(float, at_least=lo, at_most=hi, unit=unit)
 
 
+def renamed(p: argparse.ArgumentParser, old: str, new: str) -> None:
+    """``old``, an option this command once had, refused with what replaced it (exit 2),
+    rather than taken for something else or reported as unknown.  Hidden from --help.
+    The one vocabulary (docs/cli.md): --rig is an id, --config the rig config,
+    --sim-config the simulator's, --out a folder, --connect the daemon's data
+    endpoint, --control its control endpoint."""
+    class _Renamed(argparse.Action):
+        renamed_to = new
+
+        def __call__(self, parser: argparse.ArgumentParser, ns: argparse.Namespace,
+                     values: Any, option_string: str | None = None) -> None:
+            parser.error(f"{old} is now {new}")
+
+    p.add_argument(old, action=_Renamed, nargs="?", help=argparse.SUPPRESS)
+
+
 # --------------------------------------------------------------------------- outputs
 # The rule (docs/cli.md): a file named by an option is never written over unless
 # --force is given, and never when it is one of the command's inputs; a report
@@ -305,7 +321,8 @@ class DefaultsFormatter(argparse.HelpFormatter):
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
         d = action.default
-        if (action.option_strings and d is not None and d is not False and d is not argparse.SUPPRESS
+        if (action.option_strings and d is not None and d is not False and d != ""
+                and d is not argparse.SUPPRESS
                 and "default" not in text and "%(default)" not in text):
             text += " (default: %(default)s)"
         return text

@@ -45,7 +45,7 @@ def run(kind: str, *, rig_id: str, config: str | None, out: str | None, plan_pat
     cfg = load_config(RigConfig, config, env_prefix="ERGORIG_", overrides={"rig_id": rig_id})
     plan = load_plan(kind, plan_path)
     target = Path(out or cfg.calibration.file or f"calibration-{rig_id}.yaml")
-    check_target(target, "--out" if out else "calibration.file")
+    check_target(target, "--calibration" if out else "calibration.file")
     for tmp in clean_stale_writes(target):
         log(f"removed {tmp}, left by a calibration write that was killed")
     previous = read_existing(target, rig_id, new)          # a corrupt file stops us here

@@ -1,4 +1,4 @@
-"""Typed configuration of the virtual rig (``ergorig sim run --config sim.yaml``).
+"""Typed configuration of the virtual rig (``ergorig sim run --sim-config sim.yaml``).
 
 Every field is documented in ``docs/simulator.md``.  Presets name the paper's
 two Table 1 configurations; a preset fills the ``drive`` section and any

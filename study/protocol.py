@@ -16,6 +16,7 @@ from pydantic import Field, model_validator
 from contract import paper
 from contract.config import StrictModel, read_yaml, validate
 from contract.errors import ConfigError
+from contract.limits import CADENCE_MAX_RPM, CADENCE_MIN_RPM
 
 
 class Condition(StrictModel):
@@ -27,7 +28,7 @@ class Condition(StrictModel):
                                 description="drivetrain stiffness (virtual rig)")
     T_Eff_Nm: float | None = Field(None, ge=0, le=100, description="brake setting (applied "
                                    "by road-load control on a real rig)")
-    cadence_rpm: float = Field(gt=20, le=150)
+    cadence_rpm: float = Field(ge=CADENCE_MIN_RPM, le=CADENCE_MAX_RPM)
     duration_s: float = Field(30.0, gt=1, le=3600)
     warmup_s: float = Field(8.0, ge=0, le=600)
 

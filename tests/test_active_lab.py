@@ -112,7 +112,7 @@ def test_a_lab_rig_needs_its_config_and_a_daemon(tmp_path: Path, capsys, free_po
     assert "for a lab rig" in json.loads(capsys.readouterr().out)["error"]
     assert main(["discover", "--active", "--rig", "lab2", "--config", str(cfg), "--cadence",
                  "60,999", "--json"]) == 2
-    assert "20 to 150 rpm" in json.loads(capsys.readouterr().out)["error"]
+    assert "20 to 200 rpm" in json.loads(capsys.readouterr().out)["error"]
     # Nothing listens there: the loop says so before asking the operator anything.
     assert main(["discover", "--active", "--rig", "lab2", "--config", str(cfg), "--json"]) == 3
     assert "cannot reach Zenoh endpoint" in json.loads(capsys.readouterr().out)["error"]

@@ -25,7 +25,7 @@ TRUE = (1.5, 8.0, 0.4)          # the simulator's default true pot curve (N·m o
 def _run(tmp_path: Path, capsys, *args: str) -> tuple[int, dict]:
     import json
 
-    code = main(["calibrate", *args, "--rig", "virtual", "--out",
+    code = main(["calibrate", *args, "--rig", "virtual", "--calibration",
                  str(tmp_path / "cal.yaml"), "--json"])
     return code, json.loads(capsys.readouterr().out)
 
@@ -35,7 +35,7 @@ def _run(tmp_path: Path, capsys, *args: str) -> tuple[int, dict]:
 def test_scripted_pot_recovers_the_hidden_curve(tmp_path: Path, capsys, wind: float):
     sim = tmp_path / "sim.yaml"
     sim.write_text(yaml.safe_dump({"drive": {"wind_c2": wind}}))
-    code, out = _run(tmp_path, capsys, "pot", "--scripted", str(DEPLOY / "pot-plan.yaml"),
+    code, out = _run(tmp_path, capsys, "pot", "--scripted", "--plan", str(DEPLOY / "pot-plan.yaml"),
                      "--sim-config", str(sim))
     assert code == 0
     assert ("cadence" in out["form"]) == (wind > 0)
@@ -67,7 +67,7 @@ def test_the_daemon_applies_the_wizards_file(tmp_path: Path, capsys):
         if kind != "pot":
             plan = tmp_path / f"{kind}.yaml"
             plan.write_text(yaml.safe_dump({"kind": kind, "hold_s": 2.0, "points": [{}]}))
-        code, out = _run(tmp_path, capsys, kind, "--scripted", str(plan), "--sim-config",
+        code, out = _run(tmp_path, capsys, kind, "--scripted", "--plan", str(plan), "--sim-config",
                          str(sim))
         assert code == 0, out
     cal = load_calibration(tmp_path / "cal.yaml", rig_id="virtual")
@@ -88,7 +88,7 @@ def test_the_daemon_applies_the_wizards_file(tmp_path: Path, capsys):
 def test_scripted_stiffness_recovers_K(tmp_path: Path, capsys):
     sim = tmp_path / "sim.yaml"
     sim.write_text(yaml.safe_dump({"drive": {"K_Eff": 4200.0}}))
-    code, out = _run(tmp_path, capsys, "stiffness", "--scripted",
+    code, out = _run(tmp_path, capsys, "stiffness", "--scripted", "--plan",
                      str(DEPLOY / "stiffness-plan.yaml"), "--sim-config", str(sim))
     assert code == 0
     assert out["K_Eff"] == pytest.approx(4200.0, rel=0.05) and out["r2"] > 0.99
@@ -113,7 +113,7 @@ def test_a_scripted_calibration_run_twice_is_the_same_to_the_last_digit(tmp_path
     machine's load, the scheduler and Zenoh's timing change nothing."""
     runs = []
     for i in range(2):
-        code, out = _run(tmp_path / str(i), capsys, kind, "--scripted",
+        code, out = _run(tmp_path / str(i), capsys, kind, "--scripted", "--plan",
                          str(DEPLOY / f"{kind}-plan.yaml"))
         assert code == 0
         runs.append(_same_run(out))
@@ -127,7 +127,7 @@ def test_stiffness_from_a_coarse_encoder_is_flagged(tmp_path: Path, capsys):
     looks excellent, so the wizard must say what the quantisation allows."""
     sim = tmp_path / "sim.yaml"
     sim.write_text(yaml.safe_dump({"sensors": {"encoder_counts": 2048}}))
-    code, out = _run(tmp_path, capsys, "stiffness", "--scripted",
+    code, out = _run(tmp_path, capsys, "stiffness", "--scripted", "--plan",
                      str(DEPLOY / "stiffness-plan.yaml"), "--sim-config", str(sim))
     assert code == 0
     assert out["angle_step_deg"] == pytest.approx(360 / 2048)
@@ -142,7 +142,7 @@ def test_interactive_tdc_session_typed_at_the_prompts(tmp_path: Path):
     out = tmp_path / "cal.yaml"
     p = subprocess.run(
         [sys.executable, "-m", "ergorig.main", "calibrate", "tdc", "--rig", "virtual",
-         "--virtual", "--sim-config", str(sim), "--out", str(out), "--operator", "tester"],
+         "--virtual", "--sim-config", str(sim), "--calibration", str(out), "--operator", "tester"],
         input="\na\ny\n", capture_output=True, text=True, timeout=180,
         env={**os.environ, "COLUMNS": "120"})
     assert p.returncode == 0, p.stderr + p.stdout
@@ -154,7 +154,7 @@ def test_interactive_tdc_session_typed_at_the_prompts(tmp_path: Path):
 
 def test_corrupt_existing_file_is_refused_with_a_way_on(tmp_path: Path, capsys):
     (tmp_path / "cal.yaml").write_text("rig_id: [unclosed\n")
-    code = main(["calibrate", "tare", "--rig", "virtual", "--virtual", "--out",
+    code = main(["calibrate", "tare", "--rig", "virtual", "--virtual", "--calibration",
                  str(tmp_path / "cal.yaml"), "--json"])
     assert code == 2
     err = capsys.readouterr().out
@@ -165,7 +165,7 @@ def test_corrupt_existing_file_is_refused_with_a_way_on(tmp_path: Path, capsys):
 def test_plan_errors_name_the_file_and_field(tmp_path: Path, capsys):
     bad = tmp_path / "plan.yaml"
     bad.write_text(yaml.safe_dump({"kind": "pot", "points": [{"brake_level": 99}]}))
-    code = main(["calibrate", "pot", "--rig", "virtual", "--scripted", str(bad), "--json"])
+    code = main(["calibrate", "pot", "--rig", "virtual", "--scripted", "--plan", str(bad), "--json"])
     assert code == 2
     msg = capsys.readouterr().out
     assert str(bad) in msg and "brake_level" in msg
@@ -262,7 +262,7 @@ def test_too_few_points_and_non_monotonic_curve_are_refused():
 
 def test_no_data_from_the_rig_is_a_clear_error(tmp_path: Path, capsys, free_port: int):
     code = main(["calibrate", "tdc", "--rig", "virtual", "--connect",
-                 f"tcp/127.0.0.1:{free_port}", "--out", str(tmp_path / "c.yaml"), "--json"])
+                 f"tcp/127.0.0.1:{free_port}", "--calibration", str(tmp_path / "c.yaml"), "--json"])
     assert code == 3          # the environment, not the input: nothing is listening there
     out = capsys.readouterr().out
     assert "cannot reach Zenoh endpoint" in out and "is the daemon running" in out

@@ -131,3 +131,36 @@ def test_tables_fit_an_80_column_terminal_with_their_units(monkeypatch, capsys):
     assert max(len(line) for line in text.splitlines()) <= 80
     for u in ("N·m/rad", "N·m·s/rad", "kg·m²", "Hz"):
         assert u in text
+
+
+@pytest.mark.parametrize("argv, new", [
+    (["calibrate", "pot", "--rig", "virtual", "--out", "c.yaml"], "--calibration"),
+    (["calibrate", "pot", "--rig", "virtual", "--scripted", "plan.yaml"], "--plan plan.yaml"),
+    (["plan", "ergometer", "--rig", "rig.yaml", "--gear", "52/17", "--cadence", "60"],
+     "--config"),
+    (["control", "mark", "x", "--rig", "lab1", "--connect", "tcp/127.0.0.1:7448"], "--control"),
+    (["sim", "run", "--config", "sim.yaml"], "--sim-config"),
+    (["zenoh-router", "--config", "r.json5"], "--zenoh-config"),
+    (["recover", "a.mcap", "--out", "b.mcap"], "-o/--mcap"),
+])
+def test_one_vocabulary_and_old_spellings_name_the_new(argv, new, capsys):
+    """Issue #42: --rig was a file in `plan ergometer`, --config meant three kinds of
+    file, --out a folder or a file, --connect the data or the control endpoint.  Each
+    option now means one thing; its old spelling is refused, naming the new one."""
+    with pytest.raises(SystemExit) as e:
+        main([*argv, "--json"])
+    assert e.value.code == 2
+    err = json.loads(capsys.readouterr().out)["error"]
+    assert f"is now {new}" in err or f"give the plan as {new}" in err, err
+
+
+@pytest.mark.parametrize("argv", [
+    ["plan", "road", "--gear", "52/17", "--cadence", "15"],
+    ["analyze", "x.mcap", "--target-cadence", "201"],
+    ["plan", "equivalent", "--inertia", "5", "--cadence", "250", "--power", "100"],
+])
+def test_a_cadence_is_the_same_range_to_every_command(argv, capsys):
+    with pytest.raises(SystemExit) as e:
+        main([*argv, "--json"])
+    assert e.value.code == 2
+    assert "from 20 to 200 rpm" in json.loads(capsys.readouterr().out)["error"]

@@ -25,8 +25,8 @@ def test_every_option_and_subcommand_says_what_it_is():
         for a in p._actions:
             if isinstance(a, argparse._HelpAction | argparse._VersionAction):
                 continue
-            if isinstance(a, argparse._SubParsersAction):
-                continue
+            if isinstance(a, argparse._SubParsersAction) or hasattr(a, "renamed_to"):
+                continue        # an old spelling, hidden: it only says what replaced it
             if not a.help or a.help == argparse.SUPPRESS:
                 missing.append(f"{' '.join(path)} {'/'.join(a.option_strings) or a.dest}: no help")
     assert not missing, "\n".join(missing)

@@ -77,10 +77,10 @@ def test_control_needs_an_operator_identity(tmp_path: Path, free_port: int, caps
         # The CLI, as an operator would use it.
         pw = tmp_path / "pw"
         pw.write_text("op-secret\n")
-        assert main(["control", "mark", "sprint 1", "--rig", "virtual", "--connect", ctl_ep,
+        assert main(["control", "mark", "sprint 1", "--rig", "virtual", "--control", ctl_ep,
                      "--user", "operator", "--password-file", str(pw), "--json"]) == 0
         assert json.loads(capsys.readouterr().out)["accepted"] is True
-        assert main(["control", "setpoint", "15", "--rig", "virtual", "--connect", ctl_ep,
+        assert main(["control", "setpoint", "15", "--rig", "virtual", "--control", ctl_ep,
                      "--json"]) == 3
         capsys.readouterr()
         # Data stays readable without any credentials.
@@ -124,7 +124,7 @@ def test_the_servo_inertia_is_set_over_the_control_session(tmp_path: Path, free_
             assert r["accepted"] is False and why in r["reason"], (body, r)
         pw = tmp_path / "pw"
         pw.write_text("op-secret\n")
-        assert main(["control", "inertia", "110.5", "--rig", "virtual", "--connect", ctl_ep,
+        assert main(["control", "inertia", "110.5", "--rig", "virtual", "--control", ctl_ep,
                      "--user", "operator", "--password-file", str(pw), "--json"]) == 0
         ok = json.loads(capsys.readouterr().out)
         assert ok["accepted"] is True and ok["emulation"]["I_Eff_target"] == 110.5

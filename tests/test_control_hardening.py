@@ -74,7 +74,7 @@ def control_rig(tmp_path: Path) -> Iterator[dict[str, Any]]:
 
 
 def _cli(rig: dict[str, Any], capsys: Any, *args: str) -> tuple[int, dict[str, Any]]:
-    code = main(["control", *args, "--rig", "virtual", "--connect", rig["ctl"],
+    code = main(["control", *args, "--rig", "virtual", "--control", rig["ctl"],
                  "--estop-port", str(rig["eport"]), "--user", "operator", "--password-file",
                  rig["pw"], "--json"])
     return code, json.loads(capsys.readouterr().out)

@@ -109,7 +109,7 @@ def test_mtls_operator_accepted_reader_and_foreign_ca_refused(tmp_path: Path, fr
         # The CLI, as an operator would use it (once the impostor's backoff has passed).
         admitted_again(lambda: request(f"tls/127.0.0.1:{cport}", "virtual", "mark", {}, None,
                                          None, tls=ops))
-        assert main(["control", "mark", "tls ok", "--rig", "virtual", "--connect",
+        assert main(["control", "mark", "tls ok", "--rig", "virtual", "--control",
                      f"tls/localhost:{cport}", "--tls-ca", str(lab[0]), "--tls-cert",
                      str(op[0]), "--tls-key", str(op[1]), "--json"]) == 0
         assert json.loads(capsys.readouterr().out)["accepted"] is True
@@ -118,12 +118,12 @@ def test_mtls_operator_accepted_reader_and_foreign_ca_refused(tmp_path: Path, fr
             admitted_again(lambda: request(f"tls/127.0.0.1:{cport}", "virtual", "mark", {},
                                              None, None, tls=ops))
             p = subprocess.run([sys.executable, "-m", "ergorig.main", "control", "setpoint",
-                                "19", "--rig", "virtual", "--connect", f"tls/localhost:{cport}",
+                                "19", "--rig", "virtual", "--control", f"tls/localhost:{cport}",
                                 "--tls-ca", str(lab[0]), "--tls-cert", str(cert[0]),
                                 "--tls-key", str(cert[1]), "--json"],
                                capture_output=True, text=True)
             assert p.returncode == 3 and json.loads(p.stdout)["refused_by"] == why, p
-        assert main(["control", "mark", "x", "--rig", "virtual", "--connect",
+        assert main(["control", "mark", "x", "--rig", "virtual", "--control",
                      f"tcp/127.0.0.1:{cport}", "--tls-ca", str(lab[0]), "--json"]) == 2
         assert "tls/ endpoint" in json.loads(capsys.readouterr().out)["error"]
     finally:

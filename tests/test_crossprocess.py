@@ -83,7 +83,7 @@ def test_sim_daemon_and_subscriber_in_separate_processes(tmp_path: Path):
         wait_port(z_port, lambda: daemon.poll() is None)
         sub = start([sys.executable, "-c", SUBSCRIBER, ep], stdin=subprocess.PIPE)
         assert sub.stdout is not None and sub.stdout.readline().startswith("samples")
-        sim = start([*ERGORIG, "sim", "run", "--config", str(sim_yaml), "--duration", "6",
+        sim = start([*ERGORIG, "sim", "run", "--sim-config", str(sim_yaml), "--duration", "6",
                      "--truth-out", str(truth_path), "--json"])
         sim_out, sim_err = sim.communicate(timeout=120)
         assert sim.returncode == 0, sim_err

@@ -99,8 +99,8 @@ def test_unattended_pot_calibration_with_wind_and_another_curve_finishes_small(t
             "hwm = int(re.search(r'VmHWM:\\s+(\\d+)', open('/proc/self/status').read())[1]); "
             "print(json.dumps({'rc': rc, 'maxrss_kB': hwm}), file=sys.stderr)")
     p = subprocess.run([sys.executable, "-c", code, "calibrate", "pot", "--rig", "virtual",
-                        "--scripted", str(ROOT / "deploy/calibration/pot-plan.yaml"),
-                        "--sim-config", str(sim), "--out", str(out), "--json"],
+                        "--scripted", "--plan", str(ROOT / "deploy/calibration/pot-plan.yaml"),
+                        "--sim-config", str(sim), "--calibration", str(out), "--json"],
                        capture_output=True, text=True, cwd=ROOT)
     tail = json.loads(p.stderr.strip().splitlines()[-1])
     assert tail["rc"] == 0, p.stderr[-2000:]
@@ -149,7 +149,7 @@ def test_a_fresh_tare_does_not_make_an_old_pot_curve_look_new(tmp_path: Path, ca
     # plan ergometer refuses the expired pot curve, as the daemon does.
     rig = tmp_path / "rig.yaml"
     rig.write_text(yaml.safe_dump({"rig_id": "virtual", "calibration": {"file": str(path)}}))
-    code, out = _run(capsys, "plan", "ergometer", "--rig", str(rig), "--gear", "52/17",
+    code, out = _run(capsys, "plan", "ergometer", "--config", str(rig), "--gear", "52/17",
                      "--cadence", "60")
     assert code == 2 and "400 days old" in out["error"] and "--uncalibrated" not in out["error"]
 
@@ -259,7 +259,7 @@ def test_a_target_cadence_far_from_every_cycle_is_warned(tmp_path: Path, capsys)
 
 def test_piped_stdin_is_said_up_front(tmp_path: Path):
     p = subprocess.run([sys.executable, "-m", "ergorig.main", "calibrate", "tdc", "--rig",
-                        "virtual", "--virtual", "--out", str(tmp_path / "c.yaml")],
+                        "virtual", "--virtual", "--calibration", str(tmp_path / "c.yaml")],
                        input="", capture_output=True, text=True, cwd=ROOT)
     assert p.returncode == 2, p.stderr
     assert "standard input is not a terminal" in p.stdout
@@ -267,7 +267,7 @@ def test_piped_stdin_is_said_up_front(tmp_path: Path):
     assert not (tmp_path / "c.yaml").exists()
     # Under --json the prompts and notes go to stderr: stdout is the one JSON object.
     p = subprocess.run([sys.executable, "-m", "ergorig.main", "calibrate", "tdc", "--rig",
-                        "virtual", "--virtual", "--json", "--out", str(tmp_path / "c.yaml")],
+                        "virtual", "--virtual", "--json", "--calibration", str(tmp_path / "c.yaml")],
                        input="", capture_output=True, text=True, cwd=ROOT)
     assert p.returncode == 2 and json.loads(p.stdout)["exit_code"] == 2, p.stdout
     assert "Press Enter" in p.stderr and "standard input is not a terminal" in p.stderr
@@ -305,7 +305,7 @@ def test_a_plan_beyond_any_rider_is_refused(capsys):
 
 @pytest.mark.parametrize("value", ["nan", "inf", "-3"])
 def test_bad_setpoints_are_refused_before_sending(value, capsys):
-    code, out = _run(capsys, "control", "setpoint", value, "--rig", "lab1", "--connect",
+    code, out = _run(capsys, "control", "setpoint", value, "--rig", "lab1", "--control",
                      "tcp/127.0.0.1:9")
     assert code == 2 and "expected a T_Eff from 0 to 100" in out["error"]
 
@@ -333,7 +333,7 @@ def test_a_json_true_is_not_a_setpoint():
 
 
 def test_control_to_nothing_says_nothing_is_listening(capsys, free_port: int):
-    code, out = _run(capsys, "control", "resume", "--rig", "lab1", "--connect",
+    code, out = _run(capsys, "control", "resume", "--rig", "lab1", "--control",
                      f"tcp/127.0.0.1:{free_port}", "--user", "op")
     assert code == 3
     assert "nothing is listening" in out["reason"] and "credentials" not in out["reason"]
@@ -487,10 +487,10 @@ def test_refusals_come_first_and_say_which_option(tmp_path: Path, capsys):
         code, out = _run(capsys, *cmd)
         assert code == 2 and "not an MCAP file" in out["error"] and str(six) in out["error"]
     # A calibration file that cannot be written is said before the first point.
-    code, out = _run(capsys, "calibrate", "pot", "--rig", "virtual", "--scripted",
-                     str(ROOT / "deploy" / "calibration" / "pot-plan.yaml"), "--out",
+    code, out = _run(capsys, "calibrate", "pot", "--rig", "virtual", "--scripted", "--plan",
+                     str(ROOT / "deploy" / "calibration" / "pot-plan.yaml"), "--calibration",
                      str(a_file / "c.yaml"))
-    assert code == 2 and "--out" in out["error"] and "cannot write" in out["error"]
+    assert code == 2 and "--calibration" in out["error"] and "cannot write" in out["error"]
     # The virtual rig's own true curve never replaces a file it did not write.
     d = tmp_path / "rec"
     d.mkdir()

@@ -283,7 +283,7 @@ def test_lying_counters_and_an_outage_from_another_process(tmp_path: Path, free_
         sub = start([sys.executable, "-c", SUBSCRIBER, ep, "seqrig"], stdin=subprocess.PIPE)
         # Readiness: the daemon's first status reached the subscriber.
         assert sub.stdout is not None and sub.stdout.readline().startswith("samples")
-        sim = start([*ERGORIG, "sim", "run", "--config", str(sim_yaml), "--duration", "7",
+        sim = start([*ERGORIG, "sim", "run", "--sim-config", str(sim_yaml), "--duration", "7",
                      "--json"])
         sim_out, sim_err = sim.communicate()
         assert sim.returncode == 0, sim_err

@@ -3,7 +3,7 @@
 # 6–36 N·m of band friction on the paper's rig (3 N·m a level), which covers
 # Table 1's 20.7 and 28.7 N·m with margin either side.
 # Works as is against the virtual rig:
-#   ergorig calibrate pot --rig virtual --scripted deploy/calibration/pot-plan.yaml
+#   ergorig calibrate pot --rig virtual --scripted --plan deploy/calibration/pot-plan.yaml
 kind: pot
 points:
 - {brake_level: 2, cadence_rpm: 60}

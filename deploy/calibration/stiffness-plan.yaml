@@ -1,5 +1,5 @@
 # Locked rear wheel: hold these crank torques in turn (loading, then unloading,
-# which gives the hysteresis).  ergorig calibrate stiffness --rig virtual --scripted deploy/calibration/stiffness-plan.yaml
+# which gives the hysteresis).  ergorig calibrate stiffness --rig virtual --scripted --plan deploy/calibration/stiffness-plan.yaml
 kind: stiffness
 points:
 - {torque_Nm: 0}

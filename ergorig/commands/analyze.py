@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from emulator_control.planner import ROAD_RANGES
+from contract.limits import RANGES
 from ergorig.cli_util import OK, console, emit_json, in_range, number, output_dir, stderr_log
 
 
@@ -19,8 +19,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "with its YAML sidecar (docs/interchange.md).")
     p.add_argument("recording", metavar="REC", help=".mcap or .csv")
     p.add_argument("--sidecar", metavar="F", help="sidecar YAML (default: REC with .yaml)")
-    p.add_argument("--target-cadence", type=in_range(ROAD_RANGES["cadence"]),
-                   metavar="RPM", help="cadence whose 10 cycles are analysed, 10–200 rpm "
+    p.add_argument("--target-cadence", type=in_range(RANGES["cadence"]),
+                   metavar="RPM", help="cadence whose 10 cycles are analysed, "
+                   f"{RANGES['cadence'][0]:g}–{RANGES['cadence'][1]:g} rpm "
                    "(default: the median); a target far from every cycle is warned about")
     p.add_argument("--torque-budget", type=number(float, at_least=0, at_most=20, unit="N·m"),
                    default=1.0, metavar="NM", help="rms torque change the optimiser may make, "

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import argparse
 import getpass
+from typing import Any
 
-from ergorig.cli_util import OK, console, emit_json, endpoint, output_dir, stderr_log
+from ergorig.cli_util import OK, console, emit_json, endpoint, output_dir, renamed, stderr_log
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -16,17 +17,21 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "steady hold), accept or redo each point, a review table and plot, then "
                     "the calibration file, written atomically (Ctrl-C writes nothing).  The "
                     "wizard talks to the running daemon over Zenoh and never opens the bus.  "
-                    "--virtual runs against a virtual rig started here; --scripted PLAN runs "
+                    "--virtual runs against a virtual rig started here; --scripted runs "
                     "unattended on it.  See docs/calibration.md.")
     p.add_argument("kind", choices=["pot", "stiffness", "tare", "tdc"],
                    help="pot: potentiometer → T_Eff; stiffness: K_Eff with the rear wheel locked; "
                         "tare: pedal force offsets; tdc: the encoder's top-dead-centre offset")
     p.add_argument("--rig", required=True, metavar="ID", help="rig id (as in the rig config)")
     p.add_argument("--config", metavar="F", help="rig config YAML (I_Eff, calibration.file)")
-    p.add_argument("--out", metavar="F", help="calibration file to update (default: "
+    p.add_argument("--calibration", metavar="F", help="calibration file to update (default: "
                    "calibration.file of the config, else calibration-<rig>.yaml)")
-    p.add_argument("--plan", metavar="F", help="steps (YAML; deploy/calibration/*-plan.yaml)")
-    p.add_argument("--scripted", metavar="PLAN", help="unattended, on the virtual rig")
+    renamed(p, "--out", "--calibration (the file to update; --out is always a folder)")
+    p.add_argument("--plan", metavar="F", help="steps (YAML; deploy/calibration/*-plan.yaml; "
+                   "default: the built-in plan of KIND)")
+    p.add_argument("--scripted", action=_ScriptedFlag, nargs="?", const=True, default=False,
+                   help="unattended, on a virtual rig started here: its simulated operator "
+                   "does --plan's steps")
     p.add_argument("--virtual", action="store_true", help="interactive, on a virtual rig")
     p.add_argument("--sim-config", metavar="F", help="with --virtual/--scripted: simulator "
                    "settings (true pot curve, wind friction, stiffness)")
@@ -41,6 +46,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+class _ScriptedFlag(argparse.Action):
+    """``--scripted`` is a flag (the plan is --plan's); the old ``--scripted PLAN``
+    is refused with that, not taken for a positional argument."""
+
+    def __call__(self, parser: argparse.ArgumentParser, ns: argparse.Namespace, values: Any,
+                 option_string: str | None = None) -> None:
+        if isinstance(values, str):
+            parser.error(f"--scripted takes no value now: give the plan as --plan {values}")
+        ns.scripted = True
+
+
 def run(args: argparse.Namespace) -> int:
     from contract.errors import LinkError
     from rig import calibrate
@@ -49,8 +65,8 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         out = calibrate.run(
-            args.kind, rig_id=args.rig, config=args.config, out=args.out,
-            plan_path=args.scripted or args.plan,
+            args.kind, rig_id=args.rig, config=args.config, out=args.calibration,
+            plan_path=args.plan,
             operator_name=args.operator or getpass.getuser(),
             scripted=bool(args.scripted), virtual=args.virtual, sim_config=args.sim_config,
             connect=args.connect, new=args.new,
@@ -59,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
     except LinkError as e:
         if args.rig == "virtual" and not (args.virtual or args.scripted):
             raise LinkError(f"{e} (to calibrate a virtual rig without a daemon, add "
-                            "--virtual, or --scripted PLAN)") from None
+                            "--virtual, or --scripted)") from None
         raise
     if args.json:
         emit_json(out)

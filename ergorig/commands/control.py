@@ -8,8 +8,8 @@ import os
 from pathlib import Path
 from typing import Any
 
-from emulator_control.planner import ROAD_RANGES
-from ergorig.cli_util import OK, RUNTIME, USAGE, emit_json, endpoint, in_range, number
+from contract.limits import RANGES
+from ergorig.cli_util import OK, RUNTIME, USAGE, emit_json, endpoint, in_range, number, renamed
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -29,19 +29,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("value", nargs="?", help="setpoint: T_Eff in N·m ('road' to follow the "
                    "scenario); mark: the label; inertia: the I_Eff to emulate, kg·m²")
     p.add_argument("--rig", required=True, metavar="ID", help="the rig's id")
-    p.add_argument("--connect", default="tcp/127.0.0.1:7448", metavar="EP", type=endpoint,
+    p.add_argument("--control", default="tcp/127.0.0.1:7448", metavar="EP", type=endpoint,
                    help="the daemon's control endpoint (control_api.listen in the rig config)")
+    renamed(p, "--connect", "--control (the control endpoint; --connect is the data one)")
     p.add_argument("--estop-port", type=number(int, at_least=1, at_most=65535), default=7449,
                    metavar="PORT", help="estop: the daemon's e-stop datagram port on the "
-                   "host of --connect (estop.port in the rig config); sent first, needing no "
+                   "host of --control (estop.port in the rig config); sent first, needing no "
                    "session")
     add_credentials(p)
     p.add_argument("--gear", help="scenario: road gear, chainring/cog teeth, e.g. 52/17")
     p.add_argument("--model", choices=["eq5", "eq4", "martin"], help="scenario: road model "
                    "(as for `plan road`)")
-    p.add_argument("--grade", type=in_range(ROAD_RANGES["grade"]), metavar="G",
+    p.add_argument("--grade", type=in_range(RANGES["grade"]), metavar="G",
                    help="scenario: road grade as rise/run, e.g. 0.02 for 2 %%")
-    p.add_argument("--wind", type=in_range(ROAD_RANGES["wind_mps"]), metavar="MPS",
+    p.add_argument("--wind", type=in_range(RANGES["wind_mps"]), metavar="MPS",
                    help="scenario: headwind, m/s (negative: tailwind)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
@@ -78,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
         body = {"label": args.value or ""}
     password, tls = credentials(args)
     datagram = _estop_datagram(args) if args.command == "estop" else None
-    out = request(args.connect, args.rig, args.command, body, args.user, password, tls=tls)
+    out = request(args.control, args.rig, args.command, body, args.user, password, tls=tls)
     if datagram is not None:
         out["estop_datagram"] = "acknowledged" if datagram else "no answer"
         if datagram and not out["accepted"]:
@@ -98,7 +99,7 @@ def _estop_datagram(args: argparse.Namespace) -> bool:
     """Send the e-stop datagram to the host of ``--connect``; whether it was acknowledged."""
     from daq.estop import send
 
-    addr = args.connect.partition("/")[2]
+    addr = args.control.partition("/")[2]
     host = addr.rpartition(":")[0].strip("[]") or "127.0.0.1"
     return send(host, args.estop_port, args.rig)
 

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from contract.limits import RANGES
 from ergorig.cli_util import OK, Heartbeat, console, emit_json, endpoint, number, output_dir, stderr_log
 from ergorig.commands.control import add_credentials, credentials
 
@@ -51,7 +52,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "the servo, with the operator identity below")
     add_credentials(p)
     p.add_argument("--cadence", metavar="RPM[,RPM]", help="with --active on a lab rig: the "
-                   "baseline's cadence, or two (half the recording each); default: the "
+                   "baseline's cadence, or two (half the recording each), "
+                   f"{RANGES['cadence'][0]:g}–{RANGES['cadence'][1]:g} rpm; default: the "
                    "rider's own")
     p.add_argument("--sim-config", metavar="F", help="with --active --rig virtual: the "
                    "simulator config, the hidden truth (default: the simulator's defaults)")
@@ -106,6 +108,7 @@ def _run(args: argparse.Namespace, out_dir: Path | None, progress: Any, err: Any
 
 def _cadences(text: str | None) -> tuple[float, ...]:
     from contract.errors import ConfigError
+    from contract.limits import RANGES
 
     if not text:
         return ()
@@ -113,9 +116,10 @@ def _cadences(text: str | None) -> tuple[float, ...]:
         vals = tuple(float(x) for x in text.split(","))
     except ValueError:
         vals = ()
-    if not 1 <= len(vals) <= 2 or not all(20.0 <= v <= 150.0 for v in vals):
-        raise ConfigError(f"--cadence {text!r}: expected one or two cadences, 20 to 150 rpm, "
-                          "joined by ','")
+    lo, hi, _ = RANGES["cadence"]
+    if not 1 <= len(vals) <= 2 or not all(lo <= v <= hi for v in vals):
+        raise ConfigError(f"--cadence {text!r}: expected one or two cadences, {lo:g} to "
+                          f"{hi:g} rpm, joined by ','")
     return vals
 
 

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import argparse
 
-from ergorig.cli_util import OK, console, emit_json, in_range
+from ergorig.cli_util import OK, console, emit_json, in_range, renamed
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from emulator_control.planner import ROAD_RANGES as R
+    from contract.limits import RANGES as R
 
     def rng(name: str) -> str:
         lo, hi, unit = R[name]
@@ -52,8 +52,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                                   "setpoint (through the calibration's inverse) that emulate "
                                   "a road situation.  An expired pot calibration is refused, "
                                   "as the daemon refuses it.")
-    g.add_argument("--rig", metavar="RIG.yaml", help="rig config (its ergometer: section lists "
+    g.add_argument("--config", metavar="F", help="rig config (its ergometer: section lists "
                    "the stages and chains; default: the paper's rig)")
+    renamed(g, "--rig", "--config (the rig config file; --rig is a rig's id)")
     g.add_argument("--calibration", metavar="F", help="calibration file for the pot setpoint "
                    "(default: the rig config's calibration.file)")
     g.add_argument("--gear", required=True, help="road gear to emulate, chainring/cog teeth, "
@@ -169,7 +170,7 @@ def run_ergometer(args: argparse.Namespace) -> int:
     from emulator_control.planner import plan_ergometer
     from rig.config import RigConfig
 
-    cfg = load_config(RigConfig, args.rig, env_prefix="ERGORIG_")
+    cfg = load_config(RigConfig, args.config, env_prefix="ERGORIG_")
     cal_path = args.calibration or cfg.calibration.file
     curve = None
     if cal_path:

@@ -8,7 +8,7 @@ import sys
 from dataclasses import asdict
 from pathlib import Path
 
-from ergorig.cli_util import OK, emit, output_file
+from ergorig.cli_util import OK, emit, output_file, renamed
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -19,8 +19,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    "channels, metadata and attachments.  At most about the last "
                                    "flush interval (1 s) is missing.")
     p.add_argument("recording", metavar="FILE.mcap", help="the unfinished recording (read only)")
-    p.add_argument("-o", "--out", required=True, metavar="OUT.mcap",
+    p.add_argument("-o", "--mcap", required=True, metavar="OUT.mcap",
                    help="the recovered file to write (never the input)")
+    renamed(p, "--out", "-o/--mcap (the file to write; --out is always a folder)")
     p.add_argument("--force", action="store_true", help="replace OUT.mcap if it exists")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
@@ -33,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     src = Path(args.recording)
     if not src.is_file():
         raise InputDataError(f"{src}: no such recording")
-    dst = output_file(args.out, "--out", force=args.force, inputs=[src], suffixes=(".mcap",))
+    dst = output_file(args.mcap, "--mcap", force=args.force, inputs=[src], suffixes=(".mcap",))
     if dst.exists():
         # --force: recover beside it, then replace it, so a failed run keeps the old file.
         tmp = dst.with_name(f".{dst.name}.partial")
@@ -42,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
         os.replace(tmp, dst)
     else:
         r = recover(src, dst)
-    out = {"recording": args.recording, "out": args.out, **asdict(r), "lost_bytes": r.lost_bytes}
+    out = {"recording": args.recording, "out": args.mcap, **asdict(r), "lost_bytes": r.lost_bytes}
     if r.first_log_time_ns is not None and r.last_log_time_ns is not None:
         out["span_s"] = (r.last_log_time_ns - r.first_log_time_ns) / 1e9
     # Spans are said from the recording's start: its first message, or the first lost

@@ -32,7 +32,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--scripted", action="store_true", help="no prompts (CI)")
     r.add_argument("--operator", default=None, help="operator name stored in every trial "
                    "(default: the login name)")
-    r.add_argument("--notes", default="", help="operator notes stored in every trial")
+    r.add_argument("--notes", default="", help="operator notes stored in every trial "
+                   "(default: none)")
     r.add_argument("--config", metavar="F", help="rig config YAML")
     r.add_argument("--display-port", type=port, metavar="PORT",
                    help="serve the rider's display on http://127.0.0.1:PORT/ (trials in real "

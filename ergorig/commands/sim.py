@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import threading
 
-from ergorig.cli_util import OK, emit_json, number
+from ergorig.cli_util import OK, emit_json, number, renamed
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -18,8 +18,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         description="Run the virtual rig and send its frames on the bus in the "
                                     "simulator config (e.g. interface remote, channel "
                                     "ws://127.0.0.1:54701/ with `ergorig bus-server`).")
-    r.add_argument("--config", metavar="sim.yaml", help="simulator config (docs/simulator.md; "
+    r.add_argument("--sim-config", metavar="F", help="simulator config (docs/simulator.md; "
                    "default: the paper's road-riding emulator on a virtual bus)")
+    renamed(r, "--config", "--sim-config (the simulator's config; --config is a rig config)")
     r.add_argument("--duration", type=number(float, above=0), metavar="S",
                    help="simulated seconds (default: the sim config's duration_s, else until stopped)")
     r.add_argument("--truth-out", metavar="F.npz",
@@ -34,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
 
     stop = threading.Event()
     with stop_on_signals(stop):
-        out, truth = run_simulator(args.config, args.duration, bool(args.truth_out), stop)
+        out, truth = run_simulator(args.sim_config, args.duration, bool(args.truth_out), stop)
     if truth is not None:
         import numpy as np
 

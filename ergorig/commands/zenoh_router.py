@@ -1,4 +1,4 @@
-"""``ergorig zenoh-router --config F`` — a Zenoh router for a multi-rig lab."""
+"""``ergorig zenoh-router --zenoh-config F`` — a Zenoh router for a multi-rig lab."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import argparse
 import signal
 import threading
 
-from ergorig.cli_util import OK
+from ergorig.cli_util import OK, renamed
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -14,8 +14,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="Open a Zenoh session in router mode from a JSON5 config "
                                    "(TLS, mTLS, ACL as in deploy/zenoh/) and keep it up until "
                                    "SIGINT/SIGTERM.  Equivalent to zenohd -c F.")
-    p.add_argument("--config", required=True, metavar="F", help="Zenoh router config "
+    p.add_argument("--zenoh-config", required=True, metavar="F", help="Zenoh router config "
                    "(JSON5; deploy/zenoh/)")
+    renamed(p, "--config", "--zenoh-config (a Zenoh JSON5 file; --config is a rig config)")
     p.set_defaults(func=run)
 
 
@@ -25,17 +26,17 @@ def run(args: argparse.Namespace) -> int:
     from contract.errors import ConfigError
 
     try:
-        conf = zenoh.Config.from_file(args.config)
+        conf = zenoh.Config.from_file(args.zenoh_config)
     except Exception as e:
-        raise ConfigError(f"{args.config}: invalid Zenoh config: {e}") from None
+        raise ConfigError(f"{args.zenoh_config}: invalid Zenoh config: {e}") from None
     stop = threading.Event()
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, lambda *_: stop.set())
     try:
         session = zenoh.open(conf)
     except Exception as e:
-        raise ConfigError(f"{args.config}: cannot start the router: {e}") from None
-    print(f"zenoh router {session.zid()} up ({args.config})", flush=True)
+        raise ConfigError(f"{args.zenoh_config}: cannot start the router: {e}") from None
+    print(f"zenoh router {session.zid()} up ({args.zenoh_config})", flush=True)
     try:
         stop.wait()
     finally:
