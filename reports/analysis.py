@@ -56,20 +56,35 @@ def _pm(value: float, se: float | None, fmt: str) -> str:
     return f"{value:{fmt}}" + (f" ± {se:{fmt}}" if se is not None and np.isfinite(se) else "")
 
 
+def second_harmonic_cadence(omega: np.ndarray) -> np.ndarray:
+    """The cadence (rpm) whose 2nd harmonic is at ``omega`` (rad/s).  The models are
+    linear, so a point of the h-th harmonic at cadence c sits on Fig. 5's axis at
+    c·h/2: a single-cadence recording's 2nd, 4th and 6th harmonics are three points."""
+    return np.asarray(omega, float) * 60.0 / (2 * 2 * np.pi)
+
+
 def bode(analyses: list[tuple[str, Analysis]], path: Path) -> Path:
     """Gain and phase of residual/torque against cadence (the paper's Fig. 5)."""
-    fig, axes = plt.subplots(2, len(analyses), figsize=(6 * len(analyses), 7), squeeze=False,
-                             sharex=True)
-    top = max([120.0] + [1.05 * float(a.response.cadence_rpm.max())
+    fig, axes = plt.subplots(2, len(analyses), figsize=(max(6 * len(analyses), 7.5), 8),
+                             squeeze=False, sharex=True)
+    top = max([120.0] + [1.05 * float(second_harmonic_cadence(a.response.omega).max())
                          for _, a in analyses if len(a.response.cadence_rpm)])
     rpm = np.linspace(10, top, 400)
+    marks = {2: ("k^", "experiment, 2nd harmonic"), 4: ("ks", "experiment, 4th harmonic"),
+             6: ("kD", "experiment, 6th harmonic")}
     for col, (title, a) in enumerate(analyses):
         curves = model_bode_curves(a, rpm)
         g_ax, p_ax = axes[0, col], axes[1, col]
         pts = a.response
-        sel = pts.harmonic == 2
-        g_ax.plot(pts.cadence_rpm[sel], pts.gain_db[sel], "k^", ms=6, label="experiment")
-        p_ax.plot(pts.cadence_rpm[sel], pts.phase_deg[sel], "k^", ms=6)
+        x = second_harmonic_cadence(a.response.omega)
+        for h in sorted(set(pts.harmonic.tolist())):
+            sel = pts.harmonic == h
+            mk, label = marks.get(h, ("ko", f"experiment, harmonic {h}"))
+            g_ax.plot(x[sel], pts.gain_db[sel], mk, ms=6, mfc="none" if h != 2 else "k",
+                      label=label + (f" (at {h}/2 × cadence)" if h != 2 else ""))
+            # Phase shown in [-200°, 160°): -339.6° is +20.4°, not off the axes.
+            p_ax.plot(x[sel], (pts.phase_deg[sel] + 200.0) % 360.0 - 200.0, mk, ms=6,
+                      mfc="none" if h != 2 else "k")
         for name in ("rigid", "compliant"):
             g, ph = curves[name]
             st = {k: v for k, v in STYLE[name].items() if k != "label"}
@@ -82,15 +97,20 @@ def bode(analyses: list[tuple[str, Analysis]], path: Path) -> Path:
         p_ax.annotate(f"ω_z ≈ {wz:.0f} rpm", (wz, 10), xytext=(4, 0), textcoords="offset points",
                       fontsize=8, color="0.4", va="center")
         se = a.response_fit.stderr
-        g_ax.set_title(f"{title}\nfit: I = {_pm(cp.I_Eff, se.get('I_Eff'), '.2f')} kg·m², "
+        i_text = (f"{_pm(cp.I_Eff, se['I_Eff'], '.2f')} kg·m²" if "I_Eff" in se
+                  else f"{cp.I_Eff:.2f} kg·m² (given, not fitted)")
+        g_ax.set_title(f"{title}\nfit: I = {i_text}, "
                        f"K = {_pm(cp.K_Eff, se.get('K_Eff'), '.0f')} N·m/rad,\n"
                        f"C = {_pm(cp.C_Eff, se.get('C_Eff'), '.2f')} N·m·s/rad", fontsize=10)
         g_ax.set_ylabel("gain (dB re 1°/N·m)")
         p_ax.set_ylabel("phase (deg)")
-        p_ax.set_ylim(-200, 20)
-        p_ax.set_xlabel("cadence (rpm)")
-        g_ax.legend(fontsize=8)
-    fig.tight_layout()
+        shown = (np.asarray(pts.phase_deg) + 200.0) % 360.0 - 200.0
+        p_ax.set_ylim(-200, max(20.0, float(shown.max(initial=0.0)) + 15.0))
+        p_ax.set_xlabel("cadence (rpm) whose 2nd harmonic has the frequency")
+    # One legend under the plots, covering none of the data.
+    handles, labels = axes[0, -1].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.11, 1, 1))
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return path

@@ -1,8 +1,9 @@
 """Plots of a discovery: where the mismatch lives, and the fit.
 
 * ``*-mismatch.png``: held-out mismatch against crank angle, before and after,
-  with the revolution cut drawn as a boundary (each revolution's own initial
-  state is removed there, so the curve is not continuous across it);
+  over one revolution as discovery cuts it: from its cut (at the mean torque's
+  peak) to the next, where each revolution's own initial state is removed, so
+  the plot's ends, not its middle, are the cut;
 * ``*-harmonics.png``: the mismatch's amplitude per crank harmonic against the
   noise floor, and the model's gain and phase errors;
 * ``*-spectrum.png``: the final mismatch's spectrum in crank orders, crank
@@ -35,39 +36,53 @@ def _grid(d: Discovery, y: np.ndarray) -> np.ndarray:
     return detrended_grid(d.batch, y, 360) * DEG
 
 
+def spectrum_found(lines: list) -> str:
+    """What the spectrum's title says it shows: red marks only where there are lines."""
+    if not lines:
+        return "no line away from the crank's orders found"
+    return f"red: {len(lines)} line{'s' if len(lines) != 1 else ''} not locked to the crank"
+
+
+def _crank_axis(ax: plt.Axes, cut_deg: float) -> None:
+    """An x axis over one revolution from its cut, labelled in crank angle from TDC."""
+    ticks = np.arange(math.ceil(cut_deg / 45) * 45, cut_deg + 360.1, 45)
+    ax.set_xticks(ticks, [f"{t % 360:.0f}" for t in ticks])
+    ax.set_xlim(cut_deg, cut_deg + 359)
+    ax.set_xlabel(f"crank angle from TDC (deg)\none revolution as discovery cuts it: from "
+                  f"{cut_deg:.0f}° (the torque's peak) round to it", fontsize=9)
+
+
+def _legend_below(fig: plt.Figure, ax: plt.Axes) -> None:
+    """One legend under the plots, covering none of the data."""
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 3), fontsize=8,
+               frameon=False)
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+
+
 def report(d: Discovery, out: Path) -> dict[str, str]:
     out.mkdir(parents=True, exist_ok=True)
     b = d.batch
     val = b.fold == 1
     stem = Path(d.source).stem
     paths = {}
-    # Mismatch vs crank angle.  Cycles start where the mean torque peaks; map
-    # the grid back onto crank angle from TDC.
+    # Mismatch vs crank angle, over a revolution as discovery cuts it (from where the
+    # mean torque peaks to the next): continuous within, the cut at the plot's ends.
     cut_deg = float(np.degrees(b.cut))
-    ang = (np.arange(360) + cut_deg) % 360
-    order = np.argsort(ang)
-    # The revolution cut: the curve ends there and starts again (not a physical event).
-    brk = int(np.flatnonzero(np.diff(order) != 1)[0]) + 1 if np.any(np.diff(order) != 1) \
-        else None
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    x = np.arange(360) + cut_deg
+    fig, ax = plt.subplots(figsize=(8, 5))
     for label, m, color in (("nominal model", d.base.mism, "tab:red"),
                             ("with discovered effects", d.final.mism, "tab:blue")):
         g = _grid(d, m)[val]
-        x, mu, sd = ang[order], g.mean(axis=0)[order], g.std(axis=0)[order]
-        if brk is not None:
-            x, mu, sd = (np.insert(v, brk, np.nan) for v in (x, mu, sd))
+        mu, sd = g.mean(axis=0), g.std(axis=0)
         ax.plot(x, mu, color=color, label=f"{label}: rms {np.sqrt(np.mean(g ** 2)):.3f}°")
         ax.fill_between(x, mu - sd, mu + sd, alpha=0.2, color=color)
-    ax.axvline(cut_deg, color="0.3", ls="--", lw=1,
-               label=f"revolution cut ({cut_deg:.0f}°, peak torque)")
     ax.axhline(0, color="0.5", lw=0.8)
-    ax.set_xlabel("crank angle from TDC (deg)")
     ax.set_ylabel("mismatch, recorded − simulated (deg)")
-    ax.set_xticks(range(0, 361, 45))
+    _crank_axis(ax, cut_deg)
     ax.set_title(f"{stem}\nheld-out mismatch against crank angle (mean ± sd over revolutions)",
                  fontsize=10)
-    ax.legend()
-    fig.tight_layout()
+    _legend_below(fig, ax)
     paths["mismatch"] = str(out / f"{stem}-mismatch.png")
     fig.savefig(paths["mismatch"], dpi=110)
     plt.close(fig)
@@ -105,13 +120,14 @@ def report(d: Discovery, out: Path) -> dict[str, str]:
     ax.semilogy(orders[sel], np.maximum(amp[sel], 1e-6), color="tab:blue", lw=0.8)
     for k in range(1, 13):
         ax.axvline(k, color="0.8", lw=0.8, zorder=0)
-    for ln in d.non_synchronous.get("lines", []):
+    lines = d.non_synchronous.get("lines", [])
+    for ln in lines:
         ax.annotate(f"{ln['order']:.2f}", (ln["order"], ln["amplitude_deg"]),
                     textcoords="offset points", xytext=(4, 6), color="tab:red", fontsize=8)
         ax.plot([ln["order"]], [ln["amplitude_deg"]], "v", color="tab:red")
     ax.set_xlabel("crank order (grey: the crank's harmonics)")
     ax.set_ylabel("mismatch amplitude (deg)")
-    ax.set_title(f"{stem}\nspectrum of the final mismatch (red: lines not locked to the crank)",
+    ax.set_title(f"{stem}\nspectrum of the final mismatch ({spectrum_found(lines)})",
                  fontsize=10)
     fig.tight_layout()
     paths["spectrum"] = str(out / f"{stem}-spectrum.png")
@@ -146,29 +162,20 @@ def report(d: Discovery, out: Path) -> dict[str, str]:
     fig.savefig(paths["conditions"], dpi=110)
     plt.close(fig)
     # Trajectory fit, as in the paper's Fig. 3: measured residual vs models.
-    meas = _grid(d, np.where(b.mask, b.theta, 0.0))[val].mean(axis=0)[order]
-    base = _grid(d, np.where(b.mask, b.theta - d.base.mism, 0.0))[val].mean(axis=0)[order]
-    fin = _grid(d, np.where(b.mask, b.theta - d.final.mism, 0.0))[val].mean(axis=0)[order]
-    tq = dd.on_phase_grid(b, b.torque, 360)[val].mean(axis=0)[order]
-    x = ang[order]
-    if brk is not None:     # the revolution cut: not continuous across it
-        x, meas, base, fin = (np.insert(v, brk, np.nan) for v in (x, meas, base, fin))
-        tq = np.insert(tq, brk, np.nan)
-    fig, (t1, t2) = plt.subplots(2, 1, figsize=(7, 7), sharex=True)
+    meas = _grid(d, np.where(b.mask, b.theta, 0.0))[val].mean(axis=0)
+    base = _grid(d, np.where(b.mask, b.theta - d.base.mism, 0.0))[val].mean(axis=0)
+    fin = _grid(d, np.where(b.mask, b.theta - d.final.mism, 0.0))[val].mean(axis=0)
+    tq = dd.on_phase_grid(b, b.torque, 360)[val].mean(axis=0)
+    fig, (t1, t2) = plt.subplots(2, 1, figsize=(7, 7.6), sharex=True)
     t1.plot(x, tq, "k")
     t1.set_ylabel("crank torque (N·m)")
     t2.plot(x, meas, "k", lw=2, label="recorded")
     t2.plot(x, base, ":", color="tab:red", lw=2, label="nominal model")
     t2.plot(x, fin, "--", color="tab:blue", lw=2, label="with discovered effects")
-    for a in (t1, t2):
-        a.axvline(cut_deg, color="0.3", ls="--", lw=1)
-    t2.text(cut_deg, t2.get_ylim()[0], " revolution cut", fontsize=7, va="bottom")
     t2.set_ylabel("crank angle variation (deg)")
-    t2.set_xlabel("crank angle from TDC (deg)")
-    t2.set_xticks(range(0, 361, 45))
-    t2.legend()
+    _crank_axis(t2, cut_deg)
     t1.set_title(f"{stem}\naveraged held-out revolution, recorded and modelled", fontsize=10)
-    fig.tight_layout()
+    _legend_below(fig, t2)
     paths["trajectories"] = str(out / f"{stem}-trajectories.png")
     fig.savefig(paths["trajectories"], dpi=110)
     plt.close(fig)

@@ -318,3 +318,16 @@ def test_a_torque_in_the_wrong_unit_is_refused_naming_the_likely_one(tmp_path: P
         assert main([cmd, str(csv), "--json"]) == 2
         err = json.loads(capsys.readouterr().out)["error"]
         assert "nominal T_Eff" in err and unit in err, err
+
+
+def test_the_figures_show_what_they_say():
+    """Issue #42: the Bode plot of one recording drew one point (its 4th and 6th
+    harmonics were dropped), and the spectrum's title promised red lines it did not
+    draw."""
+    from reports.analysis import second_harmonic_cadence
+    from reports.discovery import spectrum_found
+
+    w60 = 2 * math.pi * 60 / 60                    # the crank at 60 rpm, rad/s
+    assert second_harmonic_cadence([2 * w60, 4 * w60, 6 * w60]) == pytest.approx([60, 120, 180])
+    assert spectrum_found([]) == "no line away from the crank's orders found"
+    assert spectrum_found([{"order": 2.7}]).startswith("red: 1 line not")
