@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 from typing import Any
 
 import orjson
@@ -87,7 +88,7 @@ def zenoh_config(cfg: ZenohConfig, listen: list[str] | None = None,
                 conf_.insert_json5("access_control", json.dumps(data_acl(rig_id)))
             return conf_
         except Exception as e:  # zenoh raises its own ZError
-            raise ConfigError(f"{cfg.config_file}: invalid zenoh config: {e}") from None
+            raise ConfigError(f"{cfg.config_file}: invalid zenoh config: {zenoh_why(e)}") from None
     conf: dict[str, Any] = {
         "mode": cfg.mode,
         "scouting": {"multicast": {"enabled": cfg.multicast_scouting},
@@ -107,6 +108,11 @@ def zenoh_config(cfg: ZenohConfig, listen: list[str] | None = None,
         raise ConfigError(f"zenoh configuration {conf}: {e}") from None
 
 
+def zenoh_why(e: BaseException) -> str:
+    """Zenoh's error text without the Rust source paths it appends."""
+    return re.sub(r" at /\S+\.rs:\d+|[][]", "", str(e)).rstrip(". ")
+
+
 def open_session(cfg: ZenohConfig, listen: list[str] | None = None,
                  rig_id: str | None = None) -> zenoh.Session:
     """A Zenoh session; ``rig_id`` for the daemon's own data session (:func:`data_acl`)."""
@@ -117,10 +123,10 @@ def open_session(cfg: ZenohConfig, listen: list[str] | None = None,
     except Exception as e:
         eps = listen if listen is not None else cfg.listen
         if eps:
-            raise LinkError(f"cannot listen on Zenoh endpoint {', '.join(eps)}: {e} (is another "
+            raise LinkError(f"cannot listen on Zenoh endpoint {', '.join(eps)}: {zenoh_why(e)} (is another "
                             "daemon or router already listening there? pick another: "
                             "--zenoh-listen, or zenoh.listen in the rig config)") from None
-        raise LinkError(f"cannot reach Zenoh endpoint {', '.join(cfg.connect) or '(none)'}: {e} "
+        raise LinkError(f"cannot reach Zenoh endpoint {', '.join(cfg.connect) or '(none)'}: {zenoh_why(e)} "
                         "(is the daemon running, and is --connect its endpoint?)") from None
 
 

@@ -164,3 +164,24 @@ def test_a_cadence_is_the_same_range_to_every_command(argv, capsys):
         main([*argv, "--json"])
     assert e.value.code == 2
     assert "from 20 to 200 rpm" in json.loads(capsys.readouterr().out)["error"]
+
+
+def test_a_port_already_taken_is_exit_3_naming_the_endpoint(tmp_path: Path, capsys):
+    """The machine refusing an address is a link failure (3), not a bad config (2)."""
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        conf = tmp_path / "r.json5"
+        conf.write_text(json.dumps({"mode": "router",
+                                    "listen": {"endpoints": [f"tcp/127.0.0.1:{port}"]},
+                                    "scouting": {"multicast": {"enabled": False},
+                                                 "gossip": {"enabled": False}}}))
+        assert main(["zenoh-router", "--zenoh-config", str(conf)]) == 3
+        err = capsys.readouterr().err
+        assert f"127.0.0.1:{port}" in err and "in use" in err and ".rs:" not in err
+        assert main(["bus-server", "--port", str(port)]) == 3
+        err = capsys.readouterr().err
+        assert f"--port {port}" in err and "in use" in err

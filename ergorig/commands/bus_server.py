@@ -32,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
 
     from can_remote.server import RemoteServer
 
-    from contract.errors import ConfigError
+    from contract.errors import ConfigError, LinkError
 
     try:
         loopback = ipaddress.ip_address(args.host).is_loopback
@@ -50,8 +50,12 @@ def run(args: argparse.Namespace) -> int:
     # silence of the sender's (an outage) shrinks by the backlog it drained.  Keep the
     # sender's stamp, as an adapter keeps the time a frame was on the wire.
     extra = {"preserve_timestamps": True} if args.interface == "virtual" else {}
-    server = RemoteServer(args.host, args.port, bustype=args.interface, channel=args.channel,
-                          **extra)
+    try:
+        server = RemoteServer(args.host, args.port, bustype=args.interface,
+                              channel=args.channel, **extra)
+    except OSError as e:
+        raise LinkError(f"--host {args.host} --port {args.port}: cannot listen: {e.strerror} "
+                        "(is another bus server running? pick another --port)") from None
     print(f"serving {args.interface}:{args.channel} on ws://{args.host}:{args.port}/", flush=True)
     try:
         server.serve_forever()

@@ -23,19 +23,26 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import zenoh
 
-    from contract.errors import ConfigError
+    from contract.errors import ConfigError, LinkError
+    from daq.publisher import zenoh_why
 
     try:
         conf = zenoh.Config.from_file(args.zenoh_config)
     except Exception as e:
-        raise ConfigError(f"{args.zenoh_config}: invalid Zenoh config: {e}") from None
-    stop = threading.Event()
-    for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, lambda *_: stop.set())
+        raise ConfigError(f"{args.zenoh_config}: invalid Zenoh config: {zenoh_why(e)}") from None
     try:
         session = zenoh.open(conf)
     except Exception as e:
-        raise ConfigError(f"{args.zenoh_config}: cannot start the router: {e}") from None
+        why = zenoh_why(e)
+        if "listener" in why or "in use" in why:
+            # The config is valid; the machine refused the endpoint (exit 3, not 2).
+            raise LinkError(f"{args.zenoh_config}: cannot listen: {why} (is another router "
+                            "or daemon already listening there? change listen.endpoints)"
+                            ) from None
+        raise ConfigError(f"{args.zenoh_config}: cannot start the router: {why}") from None
+    stop = threading.Event()
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, lambda *_: stop.set())
     print(f"zenoh router {session.zid()} up ({args.zenoh_config})", flush=True)
     try:
         stop.wait()
