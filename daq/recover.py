@@ -43,7 +43,7 @@ from mcap.writer import CompressionType, Writer
 from contract import cdr
 from contract import streams as S
 from contract.errors import InputDataError
-from pipeline.mcap_file import MCAP_MAGIC
+from pipeline.mcap_file import MCAP_MAGIC, NOT_MCAP
 
 IDENTIFY_WITH = 16       # messages of an unnamed channel read before it is identified
 
@@ -180,7 +180,7 @@ def recover(src: Path, dst: Path) -> Recovered:
         size = fh.seek(0, 2)
         fh.seek(0)
         if fh.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
-            raise InputDataError(f"{src}: not an MCAP file (no MCAP magic at the start)")
+            raise InputDataError(f"{src}: {NOT_MCAP}")
         data: Any = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
         try:
             return _walk(src, dst, data, size)

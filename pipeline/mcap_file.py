@@ -21,6 +21,7 @@ from contract import cdr
 from contract.errors import InputDataError
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
+NOT_MCAP = "not an MCAP file (it does not start with the MCAP magic)"
 
 
 def mcap_problem(path: Path, e: BaseException) -> str:
@@ -37,7 +38,7 @@ def mcap_problem(path: Path, e: BaseException) -> str:
     if size == 0:
         return "the file is empty (0 bytes)"
     if head != MCAP_MAGIC:
-        return "not an MCAP file (it does not start with the MCAP magic)"
+        return NOT_MCAP
     if tail != MCAP_MAGIC:
         return ("the recording was never finalised (no footer: the daemon was killed or the "
                 "disk filled); `ergorig recover` makes it readable")
