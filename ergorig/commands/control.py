@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -89,7 +90,11 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         emit_json(out)
     else:
-        print("accepted" if out["accepted"] else f"refused: {out['reason']}")
+        # The answer on stdout; a refusal is a failure, so it goes where errors go.
+        if out["accepted"]:
+            print("accepted")
+        else:
+            print(f"refused: {out['reason']}", file=sys.stderr)
     if out["accepted"]:
         return OK
     return RUNTIME if out.get("refused_by") else USAGE
