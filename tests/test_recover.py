@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import signal
@@ -13,7 +14,10 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from mcap.exceptions import EndOfFile
 from mcap.reader import make_reader
+from mcap.records import Channel
+from mcap.stream_reader import StreamReader
 
 from ergorig.main import main
 from tests.helpers import client_when_listening, mcap_channel
@@ -85,6 +89,18 @@ def _top_records(data: bytes) -> list[tuple[int, int, int]]:
     return out
 
 
+def _channels_in(record: bytes) -> list[Channel]:
+    """The channel records inside one top-level MCAP record (a chunk), read by mcap."""
+    out = []
+    try:
+        for x in StreamReader(io.BytesIO(record), skip_magic=True, emit_chunks=False).records:
+            if isinstance(x, Channel):
+                out.append(x)
+    except EndOfFile:
+        pass                  # a chunk on its own has no footer after it
+    return out
+
+
 @pytest.fixture(scope="module")
 def session_25s(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from rig.virtual import run_virtual_rig
@@ -153,7 +169,7 @@ def _per_channel(path: Path) -> dict[str, int]:
 @pytest.mark.parametrize("finalised", [True, False])
 def test_a_corrupt_first_chunk_loses_its_own_messages_not_its_channels(
         session_25s: Path, tmp_path: Path, capsys, chunk: int, finalised: bool):
-    """Issue #40, item 7: chunk 0 or 1 holds the channel records; it used to take
+    """Issue #40, item 7: chunk 0 or 1 holds channel records; it used to take
     18,986 of 20,000 /crank/sample messages, or all of /crank/residual, with it, and to
     say that −1.00–0.01 s was lost.  The channels come back from the summary (a
     finalised file) or from what their messages are (a killed one), and the loss said is
@@ -176,7 +192,10 @@ def test_a_corrupt_first_chunk_loses_its_own_messages_not_its_channels(
     assert got["/crank/residual"] > 0.7 * whole["/crank/residual"]
     assert r["unidentified_messages"] == 0
     assert r["per_channel"] == got
-    assert (r["rebuilt_channels"] != []) is (not finalised)
+    # Which channels the chunk declared depends on when each topic first wrote (the
+    # machine's load): a killed file rebuilds them only if it held some.
+    held = _channels_in(session_25s.read_bytes()[pos:pos + 9 + ln])
+    assert (r["rebuilt_channels"] != []) is (not finalised and bool(held))
     (d,) = r["damaged"]
     assert d["offset"] == pos
     spans = [w for w in r["warnings"] if "s into the recording" in w]
