@@ -68,7 +68,7 @@ def active_loop(rig: ActiveRig, nominal: dict[str, Any], seconds: float,
             f"{p['pair'][1]}; predicted {size} apart)")
         path = rig.record(d / f"experiment-{k + 1}", exp["experiment"], seconds, exp)
         with one_blas_thread():
-            decisions.append(active.decide(base, p, read(path)))
+            decisions.append(active.decide(base, p, read(path), decisions))
         say(f"decided: {decisions[-1]['decided'] or 'still undecided'}")
     effects = active.final_effects(base, decisions)
     return {"active": True, "rig": rig.name, "nominal": nominal,

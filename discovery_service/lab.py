@@ -167,7 +167,7 @@ class LabActiveRig:
             seconds = float(e["seconds"])
             undo = self._asking("take the mass off, unlock the wheel; the rider back on",
                                 {"release": True})
-        elif kind == "higher_cadence":
+        elif kind in ("higher_cadence", "cadence_plateau"):
             cadences = (float(e["cadence_rpm"]),)
         elif kind == "wider_cadence":
             cadences = tuple(float(c) for c in e["cadences_rpm"])

@@ -51,7 +51,7 @@ def _experiment_sim(hidden: dict[str, Any], nominal: dict[str, Any], exp: dict[s
         return (deep_merge(hidden, {"rider": {"plan": [{"rpm": lo, "duration_s": seconds / 2},
                                                        {"rpm": hi, "duration_s": seconds / 2}]}}),
                 nominal)
-    if exp["experiment"] == "higher_cadence":
+    if exp["experiment"] in ("higher_cadence", "cadence_plateau"):
         return (deep_merge(hidden, {"rider": {"plan": [{"rpm": float(exp["cadence_rpm"]),
                                                      "duration_s": seconds}]}}), nominal)
     raise ValueError(f"no rig procedure for {exp['experiment']}")

@@ -10,7 +10,10 @@
   orders and the lines away from them marked;
 * ``*-conditions.png``: the mismatch per revolution against cadence, and per
   sample against the sign of the torque;
-* ``*-trajectories.png``: the averaged held-out revolution, as the paper's Fig. 3.
+* ``*-trajectories.png``: the averaged held-out revolution, as the paper's Fig. 3;
+* ``*-profiles.png`` (where profiles were taken): each profiled quantity (the
+  dynamometers' gain, the inertia) against the held-out error with the rest refitted,
+  the points the held-out test rules out marked, and a named parameter along it.
 """
 
 from __future__ import annotations
@@ -179,4 +182,44 @@ def report(d: Discovery, out: Path) -> dict[str, str]:
     paths["trajectories"] = str(out / f"{stem}-trajectories.png")
     fig.savefig(paths["trajectories"], dpi=110)
     plt.close(fig)
+    if d.profiles:
+        paths["profiles"] = str(out / f"{stem}-profiles.png")
+        profiles_figure(d.profiles, Path(paths["profiles"]), stem)
     return paths
+
+
+def profiles_figure(ps: list, path: Path, title: str) -> None:
+    """Per profiled quantity: the held-out rms against it (the rest refitted at each
+    point; ruled-out points hollow) and, beneath, a named parameter along it."""
+    fig, axes = plt.subplots(2, len(ps), figsize=(5.2 * len(ps), 6.4), sharex="col",
+                             squeeze=False)
+    for j, p in enumerate(ps):
+        rows = p["profile"]
+        v = np.array([r["value"] for r in rows])
+        x = v if p["param"] == "gain" else v / p["nominal"]
+        rms = np.array([r["val_rms_deg"] for r in rows])
+        out = np.array([r["ruled_out"] for r in rows])
+        top, bottom = axes[0, j], axes[1, j]
+        top.plot(x, rms, "-", color="0.6", lw=1)
+        top.plot(x[~out], rms[~out], "o", color="tab:blue", label="left open")
+        top.plot(x[out], rms[out], "o", mfc="none", color="tab:red",
+                 label="ruled out by the held-out test")
+        ref = p["reference"] if p["param"] == "gain" else p["reference"] / p["nominal"]
+        top.axvline(ref, color="k", lw=0.8, ls=":", label="the final model (reference)")
+        top.set_ylabel("held-out mismatch rms (deg)")
+        top.set_title(f"{p['of']}: " + ("told to ±2 %" if p["told"] else "not told to ±2 %"),
+                      fontsize=10)
+        names = list(rows[0]["params"])
+        if names:
+            n = "K_Eff" if "K_Eff" in names else names[0]
+            y = np.array([r["params"][n] for r in rows])
+            bottom.plot(x, y, "-", color="0.6", lw=1)
+            bottom.plot(x[~out], y[~out], "o", color="tab:blue")
+            bottom.plot(x[out], y[out], "o", mfc="none", color="tab:red")
+            bottom.set_ylabel(f"{n} refitted")
+        bottom.set_xlabel("gain g (measured ÷ true torque)" if p["param"] == "gain"
+                          else "I_Eff ÷ its nominal")
+    fig.suptitle(f"{title}\nprofiles: each point refits every other parameter", fontsize=10)
+    _legend_below(fig, axes[0, 0])
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -386,8 +386,10 @@ def test_cli_on_an_independent_simulators_csv(tmp_path: Path, capsys):
     assert abs(out["effects"][0]["params"]["K_Eff"] / 4000 - 1) < 0.15
     assert set(out) >= {"base_model", "noise_floor_deg", "rms_before_deg", "rms_after_deg",
                         "effects", "residual_explained", "unexplained"}
+    # A compliance is named, so the gain and the inertia are profiled too.
     assert set(out["report"]) == {"mismatch", "harmonics", "spectrum", "conditions",
-                                  "trajectories"}
+                                  "trajectories", "profiles"}
+    assert [p["effect"] for p in out["profiles"]] == ["torque_sensor_gain", "inertia_error"]
     for p in out["report"].values():
         assert Path(p).stat().st_size > 10_000
     for h in out["location_after"]["harmonics"]:

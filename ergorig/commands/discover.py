@@ -243,10 +243,15 @@ def show(o: dict) -> None:
 
     for e in o["effects"]:
         # One parameter a line, with its uncertainty and unit: wrapped, never cut.
-        ps = "\n".join(f"{k} {v:.4g}" + (f" ± {o_se:.2g}" if (o_se := e['stderr'].get(k)) else "")
+        # A parameter a profile leaves open gives that range, not its held stderr.
+        ps = "\n".join(f"{k} {v:.4g}" + (f" ({r[0]:.4g}–{r[1]:.4g})"
+                                          if (r := e.get("profile_range", {}).get(k))
+                                          else f" ± {o_se:.2g}"
+                                          if (o_se := e['stderr'].get(k)) else "")
                         + (f" {u}" if (u := PARAM_UNITS.get(k, "")) else "")
                         for k, v in e["params"].items())
-        t.add_row(e["name"], ps, f"{e['rms_after_deg']:.4f}", f"{e['z']:.1f}")
+        name = e["name"] if e.get("identified", True) else e["name"] + "\n(not identified)"
+        t.add_row(name, ps, f"{e['rms_after_deg']:.4f}", f"{e['z']:.1f}")
     if o["effects"]:
         c.print(t)
     c.print(f"held-out rms {o['rms_before_deg']:.4f}° → {o['rms_after_deg']:.4f}°, noise floor "

@@ -31,6 +31,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from pipeline.discovery import data as dd
+from pipeline.discovery import design
 from pipeline.discovery.engine import (
     DEG,
     MIN_Z,
@@ -44,7 +45,8 @@ from pipeline.discovery.models import Spec, effect_params, mismatch
 from pipeline.recording import Recording
 
 #: The experiments the loop can run on a rig, in order of preference.
-RUNNABLE = ("known_added_inertia", "known_static_torque", "higher_cadence", "wider_cadence")
+RUNNABLE = ("known_added_inertia", "known_static_torque", "higher_cadence", "wider_cadence",
+            "cadence_plateau")
 PREDICTS = 1.5            # a winner's rms on the experiment within this × the baseline's
 STATIC_SETTLE_S = 1.0     # a static reading's first second is left out (the crank settles)
 
@@ -64,7 +66,7 @@ def plan(d: Discovery) -> list[dict[str, Any]]:
                     "no runnable experiment is predicted to separate them above the noise "
                     "floor (" + ", ".join(x["experiment"] for x in a["separating_experiments"])
                     + " considered)"})
-    return out
+    return out + design.plan(d)
 
 
 def _pair(a: dict[str, Any], d: Discovery) -> list[str]:
@@ -110,8 +112,13 @@ def _level_refit(spec: Spec, b: dd.CycleBatch) -> tuple[Spec, np.ndarray]:
     return s, per_cycle_mse(mismatch(s, b), b.mask)
 
 
-def decide(d: Discovery, planned: dict[str, Any], rec: Recording) -> dict[str, Any]:
-    """Both models of one confusable pair against the experiment's recording."""
+def decide(d: Discovery, planned: dict[str, Any], rec: Recording,
+           earlier: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+    """Both models of one confusable pair against the experiment's recording; for a
+    direction (:mod:`pipeline.discovery.design`), what it tells given the ``earlier``
+    decisions."""
+    if planned.get("direction"):
+        return design.decide(d, planned, rec, earlier or [])
     if planned["experiment"]["experiment"] == "known_static_torque":
         return decide_static(planned, rec)
     exp = planned["experiment"]
@@ -162,11 +169,7 @@ def decide_static(planned: dict[str, Any], rec: Recording) -> dict[str, Any]:
     exp = planned["experiment"]
     kept, other = planned["pair"]
     pred = {k: float(v) for k, v in exp["predicted_reading_Nm"].items()}
-    tq = rec.torque[rec.t >= STATIC_SETTLE_S]
-    tq = tq[np.isfinite(tq)]
-    blocks = np.array_split(tq, 10)
-    mean = float(tq.mean())
-    se = max(float(np.std([x.mean() for x in blocks], ddof=1) / math.sqrt(len(blocks))), 1e-9)
+    mean, se, samples = design.static_reading(rec)
     err = {k: mean - v for k, v in pred.items()}
     apart = abs(pred[kept] - pred[other])
     near, far = sorted((kept, other), key=lambda k: abs(err[k]))
@@ -176,7 +179,7 @@ def decide_static(planned: dict[str, Any], rec: Recording) -> dict[str, Any]:
         "pair": [kept, other], "effect": planned["effect"], "experiment": exp["experiment"],
         "change": exp["change"], "why": exp["why"], "torque_Nm": exp["torque_Nm"],
         "predicted_reading_Nm": pred, "predicted_difference_Nm": apart,
-        "observed_reading_Nm": mean, "reading_se_Nm": se, "samples": len(tq),
+        "observed_reading_Nm": mean, "reading_se_Nm": se, "samples": samples,
         "observed_gain": mean / float(exp["torque_Nm"]),
         "z": margin,
         "test": f"the mean reading nearer one prediction by ≥ {MIN_Z:g} standard errors "
@@ -189,7 +192,9 @@ def final_effects(d: Discovery, decisions: list[dict[str, Any]]) -> list[dict[st
     """The baseline's effects with each decided pair's winner in its place (with the
     parameters the baseline fitted to it)."""
     params = {e["name"]: dict(e["params"]) for e in d.effects}
-    out = []
+    out: list[dict[str, Any]] = []
+    directions = [x for x in decisions if x.get("direction")]
+    decisions = [x for x in decisions if not x.get("direction")]
     for e in d.effects:
         name = e["name"]
         dec = next((x for x in decisions if x["effect"] == name), None)
@@ -211,17 +216,23 @@ def final_effects(d: Discovery, decisions: list[dict[str, Any]]) -> list[dict[st
         if "variant" in alt:
             row["variant"] = alt["kept_variant"] if dec["decided"] == kept else alt["variant"]
         out.append(row)
-    return out
+    return design.final_effects(d, directions, out)
 
 
 def summary(d: Discovery, decisions: list[dict[str, Any]], not_run: list[dict[str, Any]],
             effects: list[dict[str, Any]]) -> str:
     """What the loop did and found, in words."""
     names = ", ".join(e["name"] for e in effects) or "nothing beyond the nominal model"
-    parts = [f"Baseline: {names if not d.alternatives else 'confusable explanations'}"
-             f" ({len(d.alternatives)} confusable pair(s))."]
+    first = ", ".join(e["name"] for e in d.effects) or "nothing beyond the nominal model"
+    weak = [p["of"] for p in d.profiles if not p["told"]]
+    parts = [f"Baseline: {first if not d.alternatives else 'confusable explanations'}"
+             f" ({len(d.alternatives)} confusable pair(s)"
+             + (f"; not told: {', '.join(weak)}" if weak else "") + ")."]
     for x in decisions:
         kept, other = x["pair"]
+        if x.get("direction"):
+            parts.append(design.said(x))
+            continue
         if x["experiment"] == "known_static_torque":
             r = x["predicted_reading_Nm"]
             parts.append(

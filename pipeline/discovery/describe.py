@@ -298,7 +298,32 @@ def _where(u: dict[str, Any]) -> str:
 
 
 def summary_text(d: Discovery) -> str:
-    return _summary(d) + _limits(d.detection_limits)
+    return _summary(d) + _limits(d.detection_limits) + _profiled(d.profiles)
+
+
+def _profiled(ps: list[dict[str, Any]]) -> str:
+    """Each profiled quantity's two sides (pipeline.discovery.profiles): what the
+    recording rules out with the rest of the model refitted."""
+    def share(p: dict[str, Any], v: float) -> str:
+        return f"{100 * (v / p['nominal'] - 1):+.0f} %"
+
+    said = []
+    for p in ps:
+        lo, hi = p["interval"]
+        what = "a torque-sensor gain error" if p["param"] == "gain" else "an inertia error"
+        if p["told"]:
+            said.append(f"{what} beyond ±2 % is ruled out")
+        elif lo is None and hi is None:
+            said.append(f"{what} is not bounded within the profile's −20 % to +25 %")
+        else:
+            sides = " or ".join(x for x in (
+                (f"at {share(p, lo)} or below" if lo is not None else ""),
+                (f"at {share(p, hi)} or above" if hi is not None else "")) if x)
+            said.append(f"{what} is ruled out only {sides}")
+    if not said:
+        return ""
+    return (" With the rest of the model refitted at each size (a profile): "
+            + "; ".join(said) + ".")
 
 
 LIMIT_WORDS = {
@@ -341,7 +366,8 @@ def _summary(d: Discovery) -> str:
                 + _drift(u) + _partial(u))
     parts = []
     for e in d.effects:
-        maybe = "" if e.get("identified", True) else " (or its confusable alternative, below)"
+        maybe = "" if e.get("identified", True) or not e.get("confusable_with") else \
+            " (or its confusable alternative, below)"
         parts.append(f"{e['name'].replace('_', ' ')}{maybe}: {e['evidence']}")
     alt = "".join(" " + a["words"] for a in d.alternatives)
     verb = "Together they cut" if len(d.effects) > 1 else "It cuts"

@@ -111,6 +111,9 @@ class Discovery:
     alternatives: list[dict[str, Any]] = field(default_factory=list)
     non_synchronous: dict[str, Any] = field(default_factory=dict)
     detection_limits: list[dict[str, Any]] = field(default_factory=list)
+    profiles: list[dict[str, Any]] = field(default_factory=list)   # profiles.profiles
+    #: Per profiled effect, the fits ±NARROW from its reference (for active design).
+    profile_edges: dict[str, tuple[Fit, Fit]] = field(default_factory=dict, repr=False)
 
     def to_dict(self) -> dict[str, Any]:
         nom = self.base.spec.nominal
@@ -134,6 +137,7 @@ class Discovery:
             "residual_explained": self.residual_explained,
             "unexplained": self.unexplained,
             "detection_limits": self.detection_limits,
+            "profiles": self.profiles,
             "summary": summary_text(self),
             "location_before": self.location_before,
             "location_after": self.location_after,
@@ -1977,6 +1981,17 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
             if any("variant" in a for a in alts):
                 eff["variant"] = next(a["kept_variant"] for a in alts if "variant" in a)
             eff.pop("ambiguous_with", None)
+    # What the recording leaves open along the gain and the inertia, the rest refitted:
+    # a named parameter is identified only where it does not move along them
+    # (profiles.py, a pass above this module's fitting core, hence imported here).
+    from pipeline.discovery import profiles as pr
+    if pr.applies(current.spec):
+        say("profiling the dynamometers' gain and the inertia, the rest refitted")
+    profiled, edges = pr.profiles(current, b, fit_all)
+    pr.apply(profiled, effects, current.spec)
+    if profiled:
+        # Their limits held the rest of the model; the profiles refitted it.
+        limits = [x for x in limits if x["effect"] not in {p["effect"] for p in profiled}]
     unexplained = None if explained else {
         "rms_deg": current.val_rms_deg, "noise_floor_deg": noise, **loc_after["dominant"],
         "crank_orders": sorted(({"harmonic": h["harmonic"],
@@ -2006,6 +2021,7 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
                      location_after=loc_after, batch=b,
                      elapsed_s=time.perf_counter() - t_start, white_noise_deg=white,
                      input_warnings=rec.warnings, alternatives=alternatives,
-                     non_synchronous=ns, detection_limits=limits)
+                     non_synchronous=ns, detection_limits=limits,
+                     profiles=profiled, profile_edges=edges)
 
 
