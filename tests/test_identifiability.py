@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from contract.config import load_config
@@ -14,9 +15,10 @@ from discovery_service.active import believed_drive
 from discovery_service.parallel import fit_in_processes
 from ergorig.main import main
 from pipeline.discovery import discover
-from pipeline.recording import read_mcap
+from pipeline.recording import read_csv, read_mcap
 from rig.config import RigConfig
 from rig.virtual import load_sim_config, record_simulation
+from tests.independent_sim import record
 
 ROOT = Path(__file__).resolve().parents[1]
 HIDDEN = ROOT / "deploy" / "discover"
@@ -105,3 +107,39 @@ def test_active_rides_a_plateau_below_the_transition_for_a_hidden_inertia(capsys
     assert by["inertia_error"]["params"]["I_Eff"] == pytest.approx(94.5, rel=0.03)
     assert by["drivetrain_compliance"]["params"]["K_Eff"] == pytest.approx(K_TRUE, rel=0.05)
     assert "torque_sensor_gain" not in by
+
+
+def _clipped_copy(src: Path, dst: Path, at: float) -> Path:
+    """``src`` with its torque clipped at ``at`` N·m, as a saturating channel writes
+    it: every sample over the range reads the range."""
+    lines = src.read_text().splitlines()
+    out = [lines[0]]
+    for line in lines[1:]:
+        t, a, q = line.split(",")
+        v = float(q)
+        out.append(f"{t},{a},{min(v, at):.4f}")
+    dst.write_text("\n".join(out) + "\n")
+    dst.with_suffix(".yaml").write_text(src.with_suffix(".yaml").read_text())
+    return dst
+
+
+def test_a_clipped_torque_channel_is_named_as_clipping_never_as_an_effect(tmp_path: Path):
+    """Flat tops at one value: where most revolutions hold one, nothing is fitted and
+    the report says the channel clips; where a few do, they are left out and the rest
+    is analysed; an unclipped recording says nothing of clipping."""
+    src = record(tmp_path / "lab.csv", I_Eff=60.0, K=4000.0, C=2.0, rpm=60, seconds=25)
+    clean = discover(read_csv(src))
+    assert "clipped" not in (clean.unexplained or {}) and not clean.input_warnings
+    peak = max(float(x.split(",")[2]) for x in src.read_text().splitlines()[1:])
+    full = discover(read_csv(_clipped_copy(src, tmp_path / "all.csv", 0.85 * peak)))
+    assert full.effects == [] and not full.residual_explained
+    clip = full.unexplained["clipped"]
+    assert clip["refused"] and clip["at_Nm"] == pytest.approx(0.85 * peak, abs=1e-3)
+    assert full.to_dict()["summary"].startswith("The torque channel is clipped")
+    # A range just under the six highest pedal strokes' peaks: a few revolutions clip.
+    q = np.array([float(x.split(",")[2]) for x in src.read_text().splitlines()[1:]])
+    strokes = np.sort(q[: len(q) // 500 * 500].reshape(-1, 500).max(axis=1))
+    some = discover(read_csv(_clipped_copy(src, tmp_path / "some.csv", strokes[-6] - 0.8)))
+    assert any("clipped" in w for w in some.input_warnings), some.unexplained
+    assert some.batch.n < clean.batch.n
+    assert [e["name"] for e in some.effects] == [e["name"] for e in clean.effects]

@@ -349,6 +349,9 @@ def _limits(ls: list[dict[str, Any]]) -> str:
 
 def _summary(d: Discovery) -> str:
     before, after, noise = d.base.val_rms_deg, d.final.val_rms_deg, d.noise_floor_deg
+    clip = (d.unexplained or {}).get("clipped")
+    if clip is not None and clip["refused"]:
+        return clip["words"]
     if not d.effects:
         if d.residual_explained:
             return (f"The nominal model matches the recording to {before:.3f}° rms on held-out "

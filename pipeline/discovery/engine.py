@@ -30,8 +30,8 @@ from scipy.optimize import least_squares, minimize, minimize_scalar
 from scipy.stats import rankdata
 
 from contract import paper
+from pipeline.discovery import clipping, spectrum
 from pipeline.discovery import data as dd
-from pipeline.discovery import spectrum
 from pipeline.discovery.describe import (
     describe_damping_range,
     describe_effect,
@@ -1734,6 +1734,25 @@ def detection_limits(current: Fit, b: dd.CycleBatch) -> list[dict[str, Any]]:
     return out
 
 
+def _refused_clipped(rec: Recording, spec: Spec, b: dd.CycleBatch, clipped: dict[str, Any],
+                     warnings: list[str], t_start: float) -> Discovery:
+    """A recording whose torque is clipped in too many revolutions: the nominal model
+    only, nothing named, and why (clipping.py)."""
+    base = fit(spec, b)
+    noise, ns = _floor(base, b)
+    loc = locate(b, base.mism, base.spec)
+    unexplained = {"clipped": clipped, "rms_deg": base.val_rms_deg, "noise_floor_deg": noise,
+                   **loc["dominant"], "crank_orders": [], "non_synchronous": ns["lines"],
+                   "partial_fits": [], "drifting": [], "by_cadence_rpm": loc["by_cadence_rpm"]}
+    return Discovery(source=rec.source, base=base, final=base, noise_floor_deg=noise,
+                     steps=[{"refused": "clipped torque channel"}], effects=[],
+                     residual_explained=False, unexplained=unexplained,
+                     location_before=loc, location_after=loc, batch=b,
+                     elapsed_s=time.perf_counter() - t_start,
+                     white_noise_deg=noise_floor(base.spec, b), input_warnings=warnings,
+                     non_synchronous=ns)
+
+
 def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects: int = 3,
              progress: Callable[[str], None] | None = None, fit_all: FitMany = fit_serially
              ) -> Discovery:
@@ -1743,6 +1762,21 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
     say = progress or (lambda s: None)
     check_torque_scale(rec)
     b = dd.build(rec)
+    warnings = list(rec.warnings)
+    clipped = None
+    tops = clipping.flat_tops(b.full_torque)
+    if tops is not None:
+        # A saturated channel is no effect of the library: its revolutions are left
+        # out, or, where too few would be left, nothing is fitted (clipping.py).
+        hit = clipping.clipped_cycles(b, tops)
+        refuse = int((~hit).sum()) < max(clipping.MIN_KEPT, clipping.MIN_KEPT_SHARE * b.n)
+        said = clipping.words(tops, int(hit.sum()), b.n, refuse)
+        clipped = {k: v for k, v in tops.items() if k != "ranges"} | {
+            "revolutions_hit": int(hit.sum()), "revolutions": int(b.n), "refused": refuse,
+            "words": said}
+        if not refuse:
+            b = _subset(b, np.flatnonzero(~hit))
+            warnings.append(said)
     if b.sigma_torque > 0:
         # Errors in variables: every model is driven by the Wiener-smoothed torque, not
         # the noisy measured one (see data.wiener_gain and debias_damping).
@@ -1752,6 +1786,8 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
                "K_Eff": nom.K_Eff if nom.kind == "compliant" and nom.K_Eff else math.inf,
                "C_Eff": nom.C_Eff or 0.0}
     base_spec = Spec(nominal)
+    if clipped is not None and clipped["refused"]:
+        return _refused_clipped(rec, base_spec, b, clipped, warnings, t_start)
     # On a compliant nominal, "drivetrain_compliance" refits its stiffness and damping:
     # a chain softer or stiffer than the nominal one moves the transition, which an
     # inertia error (with a gain) would otherwise stand in for.
@@ -1993,6 +2029,7 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
         # Their limits held the rest of the model; the profiles refitted it.
         limits = [x for x in limits if x["effect"] not in {p["effect"] for p in profiled}]
     unexplained = None if explained else {
+        **({"clipped": clipped} if clipped is not None else {}),
         "rms_deg": current.val_rms_deg, "noise_floor_deg": noise, **loc_after["dominant"],
         "crank_orders": sorted(({"harmonic": h["harmonic"],
                                  "amplitude_deg": h["mismatch_amplitude_deg"]}
@@ -2020,7 +2057,7 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
                      unexplained=unexplained, location_before=loc_before,
                      location_after=loc_after, batch=b,
                      elapsed_s=time.perf_counter() - t_start, white_noise_deg=white,
-                     input_warnings=rec.warnings, alternatives=alternatives,
+                     input_warnings=warnings, alternatives=alternatives,
                      non_synchronous=ns, detection_limits=limits,
                      profiles=profiled, profile_edges=edges)
 
