@@ -1,9 +1,11 @@
 """Shared fixtures.  Autouse leak checks fail the test that leaks a thread, a
-python-can virtual bus, a Zenoh session or an open MCAP recorder."""
+python-can virtual bus, a Zenoh session, an open MCAP recorder or a changed SIGINT
+handler."""
 
 from __future__ import annotations
 
 import os
+import signal
 import threading
 import time
 import weakref
@@ -36,6 +38,9 @@ def no_leaks(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
 
     from daq import recorder as rec_mod
 
+    # A SIGINT left ignored in this process is inherited by every process a later test
+    # starts, which then cannot be interrupted (its Ctrl-C test exits 0, not 130).
+    sigint_before = signal.getsignal(signal.SIGINT)
     threads_before = set(threading.enumerate())
     channels_before = {k: len(v) for k, v in virtual.channels.items()}
     sessions: list = []
@@ -74,6 +79,10 @@ def no_leaks(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
     extra = _wait_threads(threads_before)
     if extra:
         problems.append(f"thread(s) left running: {[t.name for t in extra]}")
+    sigint = signal.getsignal(signal.SIGINT)
+    if sigint != sigint_before:
+        problems.append(f"SIGINT's handler left changed ({sigint!r})")
+        signal.signal(signal.SIGINT, sigint_before)
     if problems:
         pytest.fail("leak check: " + "; ".join(problems))
 

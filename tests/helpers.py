@@ -115,6 +115,16 @@ def servo_rig(tmp_path: Path, seconds: float, data_port: int, I_Eff_target: floa
         th.join(timeout=60)
 
 
+def sigint_as_from_a_terminal() -> None:
+    """In the child, before it runs: SIGINT back to its default.  A suite started in
+    the background by a non-interactive shell (a CI runner, ``make test &``) inherits
+    SIGINT ignored, Python then keeps it ignored, and a test's Ctrl-C would never
+    arrive (its command ran to the end and exited 0)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 class Processes:
     """Processes a test starts (text pipes, unbuffered), each stopped and reaped on
     exit: terminated, killed if it will not go, its pipes closed."""
@@ -130,7 +140,8 @@ class Processes:
         import subprocess
 
         p = subprocess.Popen(args, stdin=stdin, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                             text=True, env=self.env, cwd=self.cwd)
+                             text=True, env=self.env, cwd=self.cwd,
+                             preexec_fn=sigint_as_from_a_terminal)
         self.procs.append(p)
         return p
 

@@ -33,7 +33,7 @@ from calibration.wizard import (
 )
 from contract.errors import CalibrationError, ConfigError
 from ergorig.main import main
-from tests.helpers import NoTransport
+from tests.helpers import NoTransport, sigint_as_from_a_terminal
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE_CAL = ROOT / "deploy" / "calibration" / "example-rig.yaml"
@@ -436,7 +436,8 @@ def test_ctrl_c_finalises_and_exits_130_and_silence_is_warned(tmp_path: Path):
                                    "recording": {"directory": str(tmp_path / "rec")}}))
     p = subprocess.Popen([sys.executable, "-m", "ergorig.main", "daq", "run", "--config",
                           str(rig), "--uncalibrated", "--json"], cwd=ROOT, text=True,
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         preexec_fn=sigint_as_from_a_terminal)
     try:
         assert p.stderr is not None
         for line in p.stderr:            # readiness: the daemon's own warning
