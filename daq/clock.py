@@ -25,6 +25,7 @@ class LogClock:
         self.t0_ns: int | None = None
         # The newest log time given out, and the wall clock's reading when it was.
         self._newest: tuple[int, int] | None = None
+        self._last_now = 0
 
     def start(self) -> None:
         """The session's first frame is here: its wall time is the samples' origin."""
@@ -50,8 +51,11 @@ class LogClock:
         it sits beside the samples it was raised with: in a session processed faster
         than real time (a virtual rig, a replay) the wall clock falls seconds behind
         the samples' times, and an adapter's clock drifts from the PC's.  Through a
-        bus outage the stamps still advance."""
+        bus outage the stamps still advance, and they never go back."""
         newest = self._newest
-        if newest is None:
-            return time.time_ns()
-        return newest[0] + time.time_ns() - newest[1]
+        now = time.time_ns() if newest is None else newest[0] + time.time_ns() - newest[1]
+        # Never back: after a stall of the wall clock's side (a loaded machine, an
+        # unpaced session) the wall time since the newest sample ran ahead of the
+        # data, and the next slice's samples, newer, would give an earlier now.
+        self._last_now = max(self._last_now, now)
+        return self._last_now
