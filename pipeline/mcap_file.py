@@ -52,27 +52,29 @@ def _unreadable() -> tuple[type[BaseException], ...]:
     return (McapError, OSError, ValueError, KeyError, EOFError, struct.error)
 
 
-def raw_messages(path: str | Path, topics: Iterable[str] | None = None
-                 ) -> Iterator[tuple[Any, Any, Any]]:
-    """The recording's messages on ``topics`` (all when None), in log-time order, as
-    the ``mcap`` reader's (schema, channel, message); finalised or not."""
+def raw_messages(path: str | Path, topics: Iterable[str] | None = None,
+                 log_time_order: bool = True) -> Iterator[tuple[Any, Any, Any]]:
+    """The recording's messages on ``topics`` (all when None), in log-time order (or
+    as written, the order they arrived in), as the ``mcap`` reader's (schema, channel,
+    message); finalised or not."""
     from mcap.reader import make_reader
 
     p = Path(path)
     try:
         with open(p, "rb") as fh:
             yield from make_reader(fh).iter_messages(
-                topics=None if topics is None else list(topics))
+                topics=None if topics is None else list(topics),
+                log_time_order=log_time_order)
     except _unreadable() as e:
         raise InputDataError(f"{p}: {mcap_problem(p, e)}") from None
 
 
-def messages(path: str | Path, topics: Iterable[str] | None = None
-             ) -> Iterator[tuple[str, int, dict[str, Any]]]:
+def messages(path: str | Path, topics: Iterable[str] | None = None,
+             log_time_order: bool = True) -> Iterator[tuple[str, int, dict[str, Any]]]:
     """Each message on ``topics`` decoded (a columnar message gives arrays), with its
-    topic and log time (ns)."""
+    topic and log time (ns); in log-time order, or as written."""
     p = Path(path)
-    for schema, channel, message in raw_messages(p, topics):
+    for schema, channel, message in raw_messages(p, topics, log_time_order):
         try:
             yield channel.topic, message.log_time, cdr.decode(schema, channel, message.data)
         except InputDataError as e:

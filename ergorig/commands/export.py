@@ -67,7 +67,9 @@ def write_can_log(mcap_path: Path, out: Path) -> int:
 
     n = 0
     with can.Logger(str(out)) as logger:
-        for _, _, d in messages(mcap_path, [S.CAN_FRAMES.ch]):
+        # As written, the order the daemon received them in: batches whose log times
+        # tie or cross at a slice's edge would be interleaved by log-time order.
+        for _, _, d in messages(mcap_path, [S.CAN_FRAMES.ch], log_time_order=False):
             if isinstance(d["data"], np.ndarray):        # CDR: columns
                 datas = [bytes(row[:k]) for row, k in zip(d["data"], d["dlc"].tolist(),
                                                           strict=True)]
