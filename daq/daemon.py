@@ -101,6 +101,11 @@ class Daemon:
         self.receiver: Receiver | None = None
         self._omega = math.nan                # the last cycle's speed, for T_Eff
         self._last_rx: float | None = None    # when the slice thread last had frames
+        #: Whether a bus quiet by the wall clock loses the nodes' heartbeats.  A rig's
+        #: bus keeps time with the wall; an unpaced simulation's frames come as fast as
+        #: its thread makes them, and a stall of that thread on a loaded machine is no
+        #: silence of the bus: there the data clock alone judges (rig.virtual).
+        self.wall_judges_silence = True
         self._next_status = clock() + cfg.status_interval_s
         self._status_seq = 0
         self._started = clock()
@@ -241,7 +246,8 @@ class Daemon:
     def tick(self) -> None:
         """Housekeeping: heartbeats, and the status every ``status_interval_s``."""
         now = self.clock()
-        quiet = self._last_rx is None or now - self._last_rx > self.cfg.heartbeat_timeout_s
+        quiet = self.wall_judges_silence and (
+            self._last_rx is None or now - self._last_rx > self.cfg.heartbeat_timeout_s)
         self._events(self.heartbeats.check(now, self.stage.newest * self.dt, quiet))
         if now >= self._next_status:
             self._next_status = now + self.cfg.status_interval_s

@@ -120,6 +120,7 @@ def run_virtual_rig(duration_s: float, out_dir: str | Path, *, config: str | Non
     try:
         with daemon_session(cfg, daemon_bus, cal, zenoh_listen) as s, \
                 stop_on_signals(stop) as signals, estop_controls(s.daemon):
+            s.daemon.wall_judges_silence = realtime
             runner = SimRunner(rig, sim_bus, realtime=realtime, duration_s=duration_s, stop=stop,
                                block=(4 if cfg.emulation.enabled else 20) if loop and not realtime
                                else None)
