@@ -20,7 +20,7 @@ import pytest
 from daq.config import ControlApiConfig
 from daq.control_api import MAX_REQUEST_BYTES, request, server_config
 from ergorig.main import main
-from tests.helpers import wait_port
+from tests.helpers import admitted_again, wait_port
 
 
 def _port() -> int:
@@ -110,8 +110,10 @@ def test_the_estop_gets_through_300_idle_connections_and_the_operator_gets_back_
             assert code == 0 and out["accepted"], out
             assert out["estop_datagram"] == "acknowledged"
             _until_closed_by_the_daemon(idle)
-            code, out = _cli(rig, capsys, "resume")
-            assert code == 0 and out["accepted"], out
+            # 300 connections from one address are over the guard's rate limit: the
+            # operator is admitted again once it has passed (readiness, not a sleep).
+            out = admitted_again(lambda: _cli(rig, capsys, "resume")[1])
+            assert out["accepted"], out
         finally:
             for s in idle:
                 s.close()

@@ -180,12 +180,14 @@ def test_bad_stamps_from_another_sender_move_no_log_time_and_stop_no_recording(
     c = summary["counters"]
     assert c["recording"]["error"] is None
     # No outage invented by a bad stamp: one is counted only where the simulator's
-    # frames really stopped (a loaded machine's bus server can lose some), and then
-    # the samples it held are missing too.
-    outages = [m for _s, ch, m in raw_messages(summary["mcap"]) if ch.topic == "/events"
-               and b"bus_outage" in m.data]
+    # encoder counter says its frames really stopped (a loaded machine's bus server or
+    # simulator can stall), for as long as a stall lasts, never the hour, 1e18 s or
+    # 32.7 h the injected stamps claim.
+    outages = [json.loads(m.data) for _s, ch, m in raw_messages(summary["mcap"])
+               if ch.topic == "/events" and b"bus_outage" in m.data]
     assert c["bus_outages"] == len(outages)
-    assert c["bus_outages"] == 0 or c["dropped_samples"] > 0, c
+    for o in outages:
+        assert 0 < o["duration_s"] < 5 and o["samples"] >= 1, o
     assert c["bad_timestamps"] >= 4
     assert c["samples"] > 3000
     span: dict[str, list[int]] = {}
@@ -195,8 +197,11 @@ def test_bad_stamps_from_another_sender_move_no_log_time_and_stop_no_recording(
     assert span.get("/status") and span.get("/can/frames")
     for topic in ("/status", "/events", "/can/frames"):
         times = span.get(topic, [lo])       # no event at all: none invented
-        assert lo - 2e9 <= min(times) and max(times) <= hi + 2e9, (topic, (min(times) - lo) / 1e9,
-                                                                  (max(times) - hi) / 1e9)
+        # Ahead of the samples by no more than a status interval; behind them only by
+        # the statuses the daemon logged before the simulator's first frame (on a
+        # loaded machine its start can take seconds), never by the −1e9 s stamp.
+        assert lo - 60e9 <= min(times) and max(times) <= hi + 2e9, (
+            topic, (min(times) - lo) / 1e9, (max(times) - hi) / 1e9)
 
 
 def test_a_recorder_that_cannot_write_stops_loudly_never_silently(tmp_path: Path,
