@@ -54,6 +54,7 @@ def test_a_gain_hidden_in_the_stiffness_is_not_called_identified(tmp_path: Path)
     assert all(v > 1.0 for v in gain["better_than_reference"])
 
 
+@pytest.mark.slow
 def test_where_the_inertia_shows_the_gain_is_told_and_the_effect_identified(tmp_path: Path):
     """The same machinery says the opposite where the recording can tell: a rigid
     drive over three cadence plateaus shows the inertia, so the gain is told to ±2 %
@@ -123,6 +124,7 @@ def _clipped_copy(src: Path, dst: Path, at: float) -> Path:
     return dst
 
 
+@pytest.mark.slow
 def test_a_clipped_torque_channel_is_named_as_clipping_never_as_an_effect(tmp_path: Path):
     """Flat tops at one value: where most revolutions hold one, nothing is fitted and
     the report says the channel clips; where a few do, they are left out and the rest
