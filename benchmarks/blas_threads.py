@@ -17,7 +17,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from discovery_service.parallel import fit_in_processes, one_blas_thread
+from contract.pools import one_blas_thread
+from discovery_service.parallel import fit_in_processes
 from pipeline.discovery import data as dd
 from pipeline.discovery import discover
 from pipeline.discovery.engine import fit

@@ -24,7 +24,8 @@ import numpy as np
 
 from contract import paper
 from contract.errors import ErgorigError
-from discovery_service.parallel import fit_in_processes, one_blas_thread
+from contract.pools import one_blas_thread
+from discovery_service.parallel import fit_in_processes
 from pipeline.discovery import discover
 from pipeline.discovery.engine import NOISE_RATIO
 from pipeline.recording import Recording, read_mcap

@@ -4,18 +4,20 @@
 (Ctrl-C, a test's timeout), it terminates its workers rather than wait for
 them, so neither a hung worker nor a queue of work still to do holds up the
 parent's exit.  :func:`as_done` yields a pool's results as they end, so that
-a long command can report each one.  Here on the ground floor because the
-study service (Dask's local scheduler runs on it), discovery's runs and the
-harnesses all use it.
+a long command can report each one.  :func:`one_blas_thread` is the thread
+limit every fit runs under.  Here on the ground floor because the study and
+batch services, discovery's runs and the harnesses all use them.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager
 from multiprocessing.context import BaseContext
 from typing import Any, TypeVar
+
+from threadpoolctl import threadpool_limits
 
 _T = TypeVar("_T")
 _R = TypeVar("_R")
@@ -27,6 +29,13 @@ def as_done(pool: Executor, fn: Callable[[_T], _R], items: Iterable[_T]) -> Iter
     futures = [pool.submit(fn, x) for x in items]
     for f in as_completed(futures):
         yield f.result()
+
+
+def one_blas_thread() -> AbstractContextManager[object]:
+    """BLAS limited to one thread in this process (and in workers forked inside):
+    a fit's tall, narrow Jacobian gains nothing from OpenBLAS's threads, and two
+    workers on two cores each starting two fight for them (docs/performance.md)."""
+    return threadpool_limits(limits=1, user_api="blas")
 
 
 @contextmanager

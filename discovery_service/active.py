@@ -12,7 +12,8 @@ import tempfile
 from pathlib import Path
 from typing import Any, Protocol
 
-from discovery_service.parallel import fit_in_processes, one_blas_thread
+from contract.pools import one_blas_thread
+from discovery_service.parallel import fit_in_processes
 from pipeline.discovery import discover
 from pipeline.recording import read
 

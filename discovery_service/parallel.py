@@ -8,7 +8,7 @@ forked after the tasks (closures over the cycle batch) are set, so the batch
 is shared with them, not pickled per task; where ``fork`` is not available
 the work runs one after another.
 
-Each fit runs with BLAS on one thread (:func:`one_blas_thread`).  Its linear
+Each fit runs with BLAS on one thread (:func:`contract.pools.one_blas_thread`).  Its linear
 algebra is a tall, narrow Jacobian (samples × a few parameters), where
 OpenBLAS's threads cost more than they give, and two workers each starting two
 threads on two cores fight for them (docs/performance.md has the figures).
@@ -22,14 +22,13 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 from collections.abc import Callable
-from contextlib import AbstractContextManager, nullcontext
+from contextlib import nullcontext
 from functools import partial
 from typing import Any, TypeVar
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
-from contract.pools import process_pool
+from contract.pools import one_blas_thread, process_pool
 from pipeline.discovery import data as dd
 from pipeline.discovery.engine import Fit, FitMany, fit_one
 from pipeline.discovery.models import Spec
@@ -41,11 +40,6 @@ _T = TypeVar("_T")
 def _run_shared(i: int) -> Any:
     assert _TASKS is not None
     return _TASKS[i]()
-
-
-def one_blas_thread() -> AbstractContextManager[object]:
-    """BLAS limited to one thread in this process (and in workers forked inside)."""
-    return threadpool_limits(limits=1, user_api="blas")
 
 
 def fit_in_processes(workers: int | None = None, one_thread: bool = True) -> FitMany:

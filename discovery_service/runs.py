@@ -7,7 +7,8 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from discovery_service.parallel import fit_in_processes, one_blas_thread
+from contract.pools import one_blas_thread
+from discovery_service.parallel import fit_in_processes
 from pipeline.discovery import Discovery, discover
 from pipeline.recording import read, read_mcap
 from rig.virtual import Scenario, demo_scenario, record_scenario
