@@ -23,7 +23,7 @@ from ergorig.cli_util import (
 )
 
 COMMANDS = ("virtual_rig", "daq", "sim", "bus_server", "export", "analyze", "reproduce", "discover", "plan",
-            "bench", "calibrate", "control", "recover", "zenoh_router", "session", "study")
+            "bench", "calibrate", "control", "recover", "zenoh_router", "session", "study", "batch")
 
 
 class Parser(argparse.ArgumentParser):

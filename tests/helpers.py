@@ -136,12 +136,22 @@ class Processes:
         self.env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         self.procs: list[Any] = []
 
-    def start(self, args: list[str], stdin: int | None = None) -> Any:
+    def start(self, args: list[str], stdin: int | None = None, log: Path | None = None) -> Any:
+        """``log``: stdout and stderr to that file instead of pipes (a chatty process,
+        a Dask scheduler or worker, whose pipes nobody reads would fill and block)."""
         import subprocess
 
-        p = subprocess.Popen(args, stdin=stdin, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                             text=True, env=self.env, cwd=self.cwd,
-                             preexec_fn=sigint_as_from_a_terminal)
+        out: Any = subprocess.PIPE
+        if log is not None:
+            out = open(log, "w")            # noqa: SIM115 - closed once the child has it
+        try:
+            p = subprocess.Popen(args, stdin=stdin, stdout=out,
+                                 stderr=subprocess.STDOUT if log is not None else subprocess.PIPE,
+                                 text=True, env=self.env, cwd=self.cwd,
+                                 preexec_fn=sigint_as_from_a_terminal)
+        finally:
+            if log is not None:
+                out.close()
         self.procs.append(p)
         return p
 
