@@ -1,72 +1,55 @@
-"""A study's analysis: every trial in parallel, then the study (the paper's way).
+"""A study's analysis: every trial on Dask, then the study (the paper's way).
 
-Part of the study service.  The trials run in Dask worker processes (local by
-default, or a distributed scheduler's address); the science is
-:mod:`pipeline.study`, pure and per recording.
+Part of the study service.  The trials go through the batch service
+(:func:`batch.run_batch`, kind ``trial``): one Dask task each, on a local
+cluster by default or at a distributed scheduler's address, with its results
+table when a folder is given (a rerun into it analyses only what is new).
+The science is :mod:`pipeline.study`, pure and per recording.
 """
 
 from __future__ import annotations
 
 import json
-import os
+import tempfile
 from collections.abc import Callable
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
+from batch import run_batch
+from batch.table import read_result
 from contract.errors import InputDataError
+from pipeline.study import aggregate
 
 
 def analyze_study(study_dir: Path, *, workers: int | None = None, scheduler: str | None = None,
-                  progress: Callable[[int, int, str], None] | None = None) -> dict[str, Any]:
-    """Every trial under ``study_dir``, in parallel (Dask: local processes by
-    default, or a Dask distributed scheduler's address), then the study."""
-    import dask
-    from dask.callbacks import Callback
-
-    from pipeline.study import aggregate, trial
-
+                  progress: Callable[[int, int, str], None] | None = None,
+                  results: Path | None = None) -> dict[str, Any]:
+    """Every trial under ``study_dir`` (Dask: local processes by default, or a
+    Dask distributed scheduler's address), then the study.  ``results``: the
+    batch's results folder (its table, journal and each trial's JSON); without
+    it they go to a temporary folder, removed after."""
     paths = sorted(str(p) for p in Path(study_dir).rglob("*.mcap") if not p.name.startswith("."))
     if not paths:
         raise InputDataError(f"{study_dir}: no .mcap recordings found")
-    tasks = [dask.delayed(trial)(p, dask_key_name=f"trial-{i}") for i, p in enumerate(paths)]
-    done = [0]
 
-    class _Progress(Callback):
-        def _posttask(self, key: Any, result: Any, dsk: Any, state: Any, worker_id: Any) -> None:
-            done[0] += 1
-            if progress is not None:
-                progress(done[0], len(paths), str(result.get("file", key)))
+    def said(st: Any) -> None:
+        if progress is not None and st.last is not None:
+            progress(st.finished, st.total - st.skipped, st.last["source"])
 
-    if scheduler:
-        from distributed import Client
-
-        with Client(scheduler) as client:
-            futs = client.compute(tasks)
-            results = []
-            for i, f in enumerate(futs):
-                results.append(f.result())
-                if progress is not None:
-                    progress(i + 1, len(paths), results[-1]["file"])
-    else:
-        import multiprocessing as mp
-        from functools import partial
-
-        from dask.multiprocessing import initialize_worker_process
-
-        from contract.pools import process_pool
-
-        # Our pool, not Dask's own: stopped by Ctrl-C, it terminates the workers at
-        # once (Dask's waited for every trial already queued), and one trial per
-        # dispatch so that each is reported as it ends.
-        n = workers or os.cpu_count() or 2
-        with process_pool(n, mp.get_context("spawn"),
-                          partial(initialize_worker_process, user_initializer=None)) as pool, \
-                _Progress():
-            results = list(dask.compute(*tasks, scheduler="processes", pool=pool,
-                                        chunksize=1))
+    with (nullcontext(str(results)) if results is not None
+          else tempfile.TemporaryDirectory(prefix="ergorig-study-")) as folder:
+        run = run_batch(paths, "trial", Path(folder), scheduler=scheduler, workers=workers,
+                        progress=said)
+        trials = []
+        for p, row in run["by_source"].items():
+            if row["status"] == "done":
+                trials.append(read_result(row) | {"file": p})
+            else:
+                trials.append({"file": p, "ok": False, "reason": row["error"]})
     # Conditions at the same cadence: the heaviest configuration against the lightest.
     by_cad: dict[float, dict[str, float]] = {}
-    for r in results:
+    for r in trials:
         if r.get("ok"):
             by_cad.setdefault(round(r["cadence_rpm"] / 5) * 5, {})[r["condition"]] = \
                 r["inertia_kgm2"]
@@ -75,7 +58,7 @@ def analyze_study(study_dir: Path, *, workers: int | None = None, scheduler: str
         cs = by_cad[cad]
         if len(cs) >= 2:
             pairs.append((max(cs, key=cs.__getitem__), min(cs, key=cs.__getitem__)))
-    out = aggregate(results, pairs)
+    out = aggregate(trials, pairs)
     # Trials that failed the quality check on the spot (session.json), with the reason.
     qf = []
     for sj in Path(study_dir).rglob("session.json"):
@@ -86,8 +69,10 @@ def analyze_study(study_dir: Path, *, workers: int | None = None, scheduler: str
     out["per_trial"] = [{k: r.get(k) for k in ("file", "subject", "condition", "trial", "ok",
                                                 "cadence_rpm", "rigid_rms_deg",
                                                 "compliant_rms_deg", "K_Eff", "reason")}
-                        for r in results]
+                        for r in trials]
     out["findings"] = findings(out)
+    if results is not None:
+        out["results"] = run["parquet"]
     return out
 
 

@@ -15,16 +15,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     ps = p.add_subparsers(dest="study_command", metavar="WHAT", required=True)
     a = ps.add_parser("analyze", help="every trial, each subject's representative cycle, "
                                       "the average across subjects, the paper's comparisons",
-                      description="Analyse every recording under STUDY_DIR in parallel (Dask: "
-                                  "local processes, or --scheduler tcp://host:8786 for a Dask "
-                                  "cluster), average each condition across subjects with the "
-                                  "spread, compare conditions at the same cadence, and write an "
+                      description="Analyse every recording under STUDY_DIR in parallel, "
+                                  "through the batch service (Dask: a local cluster, or "
+                                  "--scheduler tcp://host:8786), average each condition "
+                                  "across subjects with the spread, compare conditions at the "
+                                  "same cadence, and write an "
                                   "HTML report with figures and the tables as CSV.  Exit 1 if "
                                   "one of the paper's findings is not reproduced.")
     a.add_argument("study_dir", metavar="STUDY_DIR", help="a study directory (session run's "
                    "<out>/<study>)")
     a.add_argument("--report", metavar="DIR", help="HTML report, figures and CSV tables here "
                    "(none unless given)")
+    a.add_argument("--results", metavar="DIR", help="the trials' results table (Parquet and "
+                   "CSV, as `ergorig batch` writes it; a rerun analyses only new trials) "
+                   "(default: REPORT/results with --report, else none kept)")
     a.add_argument("--workers", type=number(int, at_least=1), metavar="N",
                    help="local Dask worker processes (default: one per core)")
     a.add_argument("--scheduler", metavar="ADDR", help="a Dask distributed scheduler")
@@ -37,6 +41,8 @@ def run(args: argparse.Namespace) -> int:
     from study.report import write_report
 
     report = output_dir(args.report, "--report") if args.report else None
+    results = (output_dir(args.results, "--results") if args.results
+               else output_dir(report / "results", "--report") if report else None)
     with Heartbeat(stderr_log(args.json, prefix="")) as beat:
         beat.say(f"analysing the trials under {args.study_dir}", "analysing the trials")
 
@@ -44,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
             beat.say(f"[{i}/{n}] {Path(what).name}", f"analysing the trials, {i} of {n} done")
 
         out = analyze_study(Path(args.study_dir), workers=args.workers,
-                            scheduler=args.scheduler, progress=progress)
+                            scheduler=args.scheduler, progress=progress, results=results)
     if report is not None:
         out["report"] = write_report(out, report)
     if args.json:
@@ -65,4 +71,6 @@ def run(args: argparse.Namespace) -> int:
             c.print(f"not used: {f['file']}: {f['reason']}")
         if "report" in out:
             c.print(f"report: {out['report']['html']}", soft_wrap=True, highlight=False)
+        if "results" in out:
+            c.print(f"trials' table: {out['results']}", soft_wrap=True, highlight=False)
     return OK if all(f["passed"] for f in out["findings"]) else CHECKS_FAILED
