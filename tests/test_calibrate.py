@@ -31,7 +31,8 @@ def _run(tmp_path: Path, capsys, *args: str) -> tuple[int, dict]:
 
 
 @pytest.mark.timeout(300)
-@pytest.mark.parametrize("wind", [0.0, 0.01])
+# Still air in the fast tier; the wind term (a second whole calibration) in the slow one.
+@pytest.mark.parametrize("wind", [0.0, pytest.param(0.01, marks=pytest.mark.slow)])
 def test_scripted_pot_recovers_the_hidden_curve(tmp_path: Path, capsys, wind: float):
     sim = tmp_path / "sim.yaml"
     sim.write_text(yaml.safe_dump({"drive": {"wind_c2": wind}}))
@@ -51,6 +52,7 @@ def test_scripted_pot_recovers_the_hidden_curve(tmp_path: Path, capsys, wind: fl
         assert err < 2.0, (rpm, err)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_the_daemon_applies_the_wizards_file(tmp_path: Path, capsys):
     """Calibrate, then run the virtual rig with that file: the daemon's T_Eff

@@ -99,6 +99,7 @@ def test_control_needs_a_calibration(tmp_path: Path):
         pass
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_servo_makes_the_light_rig_feel_like_the_heavy_one(tmp_path: Path):
     """The 5.2 kg·m² rig with the servo emulating 101.6 kg·m² gives the crank-angle

@@ -81,6 +81,7 @@ def test_a_point_that_cannot_settle_fails_with_its_reason():
         wiz._measure("tdc", 0, plan)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(400)
 def test_unattended_pot_calibration_with_wind_and_another_curve_finishes_small(tmp_path: Path,
                                                                                capsys):
