@@ -107,6 +107,7 @@ def dask_client(scheduler: str | None, workers: int | None, dashboard: bool = Fa
     """A ``distributed.Client``: on a ``LocalCluster`` of ``workers`` processes
     (one thread each; default one per core) on 127.0.0.1, or on the scheduler at
     ``scheduler``.  Stopped and its processes reaped on exit."""
+    import dask
     from distributed import Client, LocalCluster
 
     # Dask's own INFO lines (scheduler, nannies, connections) only with -v.
@@ -122,7 +123,12 @@ def dask_client(scheduler: str | None, workers: int | None, dashboard: bool = Fa
         with client:
             yield client
         return
-    with LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+    # Dask's nannies start workers with MALLOC_TRIM_THRESHOLD_ set, which also fixes
+    # glibc's mmap threshold at 128 KiB: every mid-sized numpy array is then mapped
+    # and unmapped afresh, and a discovery runs slower (docs/batch.md has the figures).
+    # Unset for our workers (None unsets, in Dask's config); BLAS stays at one thread.
+    with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}), \
+            LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
                       processes=True, host="127.0.0.1", scheduler_port=0,
                       # A port of its own always: its HTTP server runs even without
                       # the dashboard, and 8787 may be another cluster's.
