@@ -147,7 +147,8 @@ class _Bar:
 
     def update(self, st: Any) -> None:
         todo = st.total - st.skipped
-        counts = (f"done {st.done} · failed {st.failed + st.refused} · left {st.remaining}"
+        counts = (f"done {st.done} · refused {st.refused} · failed {st.failed} · "
+                  f"left {st.remaining}"
                   + (f" · {st.skipped} done before" if st.skipped else ""))
         if self.task is None:
             self.task = self.p.add_task("recordings", total=todo, counts=counts)
