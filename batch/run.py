@@ -101,6 +101,27 @@ def content_hash(path: Path) -> str:
     return h.hexdigest()
 
 
+def _reachable(address: str) -> None:
+    """Refuse a scheduler that nothing listens at before a Client is made: a
+    Client that fails to connect leaves its IO-loop thread running."""
+    import socket
+
+    from distributed.comm.addressing import parse_address, parse_host_port
+
+    try:
+        scheme, loc = parse_address(address)
+        host, port = parse_host_port(loc, 8786)
+    except ValueError as e:
+        raise ConfigError(f"--scheduler {address!r}: not a scheduler's address ({e})") from None
+    if scheme not in ("tcp", "tls"):
+        return
+    try:
+        socket.create_connection((host, int(port)), timeout=10).close()
+    except OSError as e:
+        raise LinkError(f"--scheduler {address}: could not reach a Dask scheduler there "
+                        f"({e.strerror or e})") from None
+
+
 @contextmanager
 def dask_client(scheduler: str | None, workers: int | None, dashboard: bool = False
                 ) -> Iterator[Any]:
@@ -115,6 +136,7 @@ def dask_client(scheduler: str | None, workers: int | None, dashboard: bool = Fa
     quiet = logging.ERROR if root >= logging.WARNING else root
     logging.getLogger("distributed").setLevel(quiet)
     if scheduler and scheduler != "local":
+        _reachable(scheduler)
         try:
             client = Client(scheduler, timeout="10s")
         except (OSError, TimeoutError, ValueError) as e:
