@@ -19,6 +19,15 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "with its YAML sidecar (docs/interchange.md).")
     p.add_argument("recording", metavar="REC", help=".mcap or .csv")
     p.add_argument("--sidecar", metavar="F", help="sidecar YAML (default: REC with .yaml)")
+    add_analysis_options(p)
+    p.add_argument("--report", metavar="DIR", help="write Fig. 3/4- and Fig. 5-style PNGs here "
+                   "(a directory; checked before the analysis runs)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run)
+
+
+def add_analysis_options(p: argparse.ArgumentParser) -> None:
+    """The analysis's own options, shared with ``ergorig batch analyze``."""
     p.add_argument("--target-cadence", type=in_range(RANGES["cadence"]),
                    metavar="RPM", help="cadence whose 10 cycles are analysed, "
                    f"{RANGES['cadence'][0]:g}–{RANGES['cadence'][1]:g} rpm "
@@ -26,10 +35,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--torque-budget", type=number(float, at_least=0, at_most=20, unit="N·m"),
                    default=1.0, metavar="NM", help="rms torque change the optimiser may make, "
                    "0–20 N·m (default 1 N·m, as the paper)")
-    p.add_argument("--report", metavar="DIR", help="write Fig. 3/4- and Fig. 5-style PNGs here "
-                   "(a directory; checked before the analysis runs)")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

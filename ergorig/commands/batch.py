@@ -6,18 +6,17 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from contract.limits import RANGES
 from ergorig.cli_util import (
     CHECKS_FAILED,
     OK,
     Heartbeat,
     console,
     emit_json,
-    in_range,
     number,
     output_dir,
     stderr_log,
 )
+from ergorig.commands.analyze import add_analysis_options
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -35,13 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     ps = p.add_subparsers(dest="batch_command", metavar="WHAT", required=True)
     a = ps.add_parser("analyze", help="the paper's analysis of each recording",
                       description="`ergorig analyze` on each recording (its options below).")
-    a.add_argument("--target-cadence", type=in_range(RANGES["cadence"]), metavar="RPM",
-                   help="as analyze's: the cadence whose 10 cycles are analysed "
-                   f"({RANGES['cadence'][0]:g}–{RANGES['cadence'][1]:g} rpm; default: each "
-                   "recording's median)")
-    a.add_argument("--torque-budget", type=number(float, at_least=0, at_most=20, unit="N·m"),
-                   default=1.0, metavar="NM", help="as analyze's: the rms torque change the "
-                   "optimiser may make, 0–20 N·m")
+    add_analysis_options(a)
     d = ps.add_parser("discover", help="discovery of each recording's missing physics",
                       description="`ergorig discover` on each recording, each in one worker "
                                   "process (the cluster is the parallelism).")
