@@ -209,7 +209,7 @@ def test_reproduce_fails_on_a_rig_tidier_than_the_papers_lab():
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(400)
+@pytest.mark.timeout(1200)     # a hang guard: two whole reproductions, beside the tier's others
 def test_reproduce_run_twice_with_the_same_seed_prints_the_same_science(tmp_path: Path,
                                                                         capsys):
     """Issue #42: two runs with the default seed gave a road-60 rigid error of 0.148°
