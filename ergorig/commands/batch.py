@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     if args.batch_command == "analyze":
         options = {"target_cadence": args.target_cadence, "torque_budget": args.torque_budget}
     err = console(stderr=True)
-    show = _Bar(err) if err.is_terminal else _Lines(err, quiet=args.json)
+    show = _Bar(err) if err.is_terminal else _Lines(quiet=args.json)
     try:
         with show:
             summary = run_batch(args.paths, args.batch_command, out, options=options,
@@ -152,7 +152,7 @@ class _Lines:
     """Off a terminal: one line per recording on stderr, and while tasks run a
     line every few seconds saying so (none under --json: :func:`stderr_log`)."""
 
-    def __init__(self, err: Any, quiet: bool):
+    def __init__(self, quiet: bool):
         self.beat = Heartbeat(stderr_log(quiet, prefix=""))
 
     def __enter__(self) -> _Lines:
