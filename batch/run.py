@@ -21,6 +21,8 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
+import signal
+import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -206,6 +208,8 @@ def run_batch(paths: list[str], kind: str, out: Path, *, options: dict[str, Any]
         progress(st)
     t0 = time.perf_counter()
     interrupted = False
+    stop = threading.Event()
+    restore = _ctrl_c_sets(stop)
     try:
         if jobs:
             with dask_client(scheduler, workers, dashboard) as client:
@@ -230,23 +234,32 @@ def run_batch(paths: list[str], kind: str, out: Path, *, options: dict[str, Any]
 
                 queue = as_completed([send(j) for _, j in zip(range(in_flight), pending,
                                                              strict=False)])
-                for fut in queue:
-                    job = by_future.pop(fut)
-                    row, result = _collect(fut, job)
-                    kept = results.add(row, result)
-                    st.done += kept["status"] == "done"
-                    st.failed += kept["status"] == "failed"
-                    st.refused += kept["status"] == "refused"
-                    st.last = kept
-                    if progress:
-                        progress(st)
-                    nxt = next(pending, None)
-                    if nxt is not None:
-                        queue.add(send(nxt))
+                while not queue.is_empty():
+                    if stop.is_set():
+                        raise KeyboardInterrupt
+                    ready = queue.next_batch(block=False)
+                    if not ready:
+                        stop.wait(0.1)      # a Ctrl-C is seen here within 0.1 s
+                    for fut in ready:
+                        job = by_future.pop(fut)
+                        row, result = _collect(fut, job)
+                        kept = results.add(row, result)
+                        st.done += kept["status"] == "done"
+                        st.failed += kept["status"] == "failed"
+                        st.refused += kept["status"] == "refused"
+                        st.last = kept
+                        if progress:
+                            progress(st)
+                        nxt = next(pending, None)
+                        if nxt is not None:
+                            queue.add(send(nxt))
+            if stop.is_set():
+                raise KeyboardInterrupt
     except KeyboardInterrupt:
         interrupted = True
         raise
     finally:
+        restore()
         results.flush()
         summary = {
             "results": str(results.folder), "parquet": str(results.parquet),
@@ -261,6 +274,29 @@ def run_batch(paths: list[str], kind: str, out: Path, *, options: dict[str, Any]
     # Each file named, with its row (a copy of another file shares that one's).
     summary["by_source"] = {f: results.rows[k] for f, k in of_file.items() if k in results.rows}
     return summary
+
+
+def _ctrl_c_sets(stop: threading.Event) -> Callable[[], None]:
+    """While a batch runs, Ctrl-C (SIGINT) sets ``stop`` rather than raising
+    wherever the main thread happens to be: Python's own handler may raise it
+    inside a Dask future's ``__del__``, where it is printed and dropped, and the
+    batch would go on to the end.  The loop raises ``KeyboardInterrupt`` itself
+    at the next turn; a second Ctrl-C raises at once.  Returns the undo; off the
+    main thread (no signals there) nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    before = signal.getsignal(signal.SIGINT)
+
+    def on_sigint(signum: int, frame: Any) -> None:
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.set()
+
+    def undo() -> None:
+        signal.signal(signal.SIGINT, signal.default_int_handler if before is None else before)
+
+    signal.signal(signal.SIGINT, on_sigint)
+    return undo
 
 
 def _collect(fut: Any, job: Job) -> tuple[dict[str, Any], dict[str, Any] | None]:
