@@ -1,10 +1,14 @@
 """A compliant-truth recorder written independently of sim_hw: its own ODE
 (scipy's solve_ivp on eq. 2 typed in again here), its own rider, its own noise,
-writing the interchange CSV + sidecar as another lab would."""
+writing the interchange CSV + sidecar as another lab would.
+
+The ODE takes seconds; a recording asked for again with the same arguments (in
+the same test process) is written from the first one's text."""
 
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +19,15 @@ from scipy.integrate import solve_ivp
 def record(path: Path, *, I_Eff: float, K: float, C: float, I_crk: float = 0.08,
            rpm: float = 60.0, T_res: float = 18.0, seconds: float = 25.0, seed: int = 3,
            counts: int = 10000, torque_noise: float = 0.4) -> Path:
+    csv, sidecar = _texts(I_Eff, K, C, I_crk, rpm, T_res, seconds, seed, counts, torque_noise)
+    path.write_text(csv)
+    path.with_suffix(".yaml").write_text(sidecar)
+    return path
+
+
+@lru_cache(maxsize=16)
+def _texts(I_Eff: float, K: float, C: float, I_crk: float, rpm: float, T_res: float,
+           seconds: float, seed: int, counts: int, torque_noise: float) -> tuple[str, str]:
     rng = np.random.default_rng(seed)
     I_ref = I_Eff - I_crk
     w_t = rpm * 2 * math.pi / 60
@@ -38,11 +51,7 @@ def record(path: Path, *, I_Eff: float, K: float, C: float, I_crk: float = 0.08,
     tq = np.array([torque(a, w) for a, w in zip(th + sol.y[0][0] - 0.1, sol.y[2], strict=True)])
     ang = (np.floor(th / (2 * math.pi) * counts) / counts * 360.0) % 360.0
     tq_meas = tq + rng.normal(0, torque_noise, len(tq))
-    with open(path, "w") as fh:
-        fh.write("t_s,crank_angle_deg,crank_torque_Nm\n")
-        for row in zip(t, ang, tq_meas, strict=True):
-            fh.write(f"{row[0]:.4f},{row[1]:.5f},{row[2]:.4f}\n")
-    path.with_suffix(".yaml").write_text(yaml.safe_dump({
+    rows = "".join(f"{a:.4f},{b:.5f},{c:.4f}\n" for a, b, c in zip(t, ang, tq_meas, strict=True))
+    return "t_s,crank_angle_deg,crank_torque_Nm\n" + rows, yaml.safe_dump({
         "sample_rate_hz": 1000,
-        "model": {"kind": "rigid", "I_Eff": I_Eff, "T_Eff": T_res, "I_Crk": I_crk}}))
-    return path
+        "model": {"kind": "rigid", "I_Eff": I_Eff, "T_Eff": T_res, "I_Crk": I_crk}})
