@@ -13,8 +13,11 @@ PORT     ?= 7447
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "ergorig needs Python >= 3.11"'
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install -q --disable-pip-version-check --upgrade pip
-	$(BIN)/python -m pip install -q --disable-pip-version-check -e '.[dev]'
+	@# uv installs the same packages as pip from the same index, about four times faster
+	@# (docs/performance.md); pip does it when uv cannot be had.
+	$(BIN)/python -m pip install -q --disable-pip-version-check uv && \
+	  $(BIN)/python -m uv pip install -q --python $(BIN)/python -e '.[dev]' || \
+	  $(BIN)/python -m pip install -q --disable-pip-version-check -e '.[dev]'
 	touch $(STAMP)
 
 # `make demo PORT=7457` when 7447 is taken (another daemon, a Zenoh router).
