@@ -117,6 +117,7 @@ def test_a_known_added_inertia_decides_on_its_riding_recording(tmp_path: Path):
     assert y["decided"] is None and "neither model predicts" in y["note"], y
 
 
+@pytest.mark.slow
 def test_a_low_pass_is_named_not_a_delay(capsys):
     """A 40 Hz low-pass on the torque channel lags like a 3.5 ms delay at 50–60 rpm:
     the filter is named, at its cut-off, and never the delay in its place."""

@@ -99,6 +99,7 @@ def test_a_batch_keeps_one_row_each_and_a_rerun_does_no_work(tmp_path: Path, cap
     assert len(t) == 5 and "lab2-moved.csv" in t and "lab2.csv" not in t
 
 
+@pytest.mark.slow
 def test_recordings_sent_as_bytes_are_named_as_the_user_gave_them(tmp_path: Path, capsys):
     """With --transfer bytes (a cluster that shares no file system) the worker reads a
     copy; the errors still name the user's files."""

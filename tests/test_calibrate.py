@@ -30,9 +30,11 @@ def _run(tmp_path: Path, capsys, *args: str) -> tuple[int, dict]:
     return code, json.loads(capsys.readouterr().out)
 
 
+# Whole pot calibrations (12 points each): the slow tier.  The fast tier has the
+# scripted stiffness calibration, end to end, and the pot fit on its own.
+@pytest.mark.slow
 @pytest.mark.timeout(300)
-# Still air in the fast tier; the wind term (a second whole calibration) in the slow one.
-@pytest.mark.parametrize("wind", [0.0, pytest.param(0.01, marks=pytest.mark.slow)])
+@pytest.mark.parametrize("wind", [0.0, 0.01])
 def test_scripted_pot_recovers_the_hidden_curve(tmp_path: Path, capsys, wind: float):
     sim = tmp_path / "sim.yaml"
     sim.write_text(yaml.safe_dump({"drive": {"wind_c2": wind}}))
@@ -107,8 +109,9 @@ def _same_run(out: dict) -> dict:
     return {k: v for k, v in out.items() if k not in ("file", "content_hash")}
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
-@pytest.mark.parametrize("kind", ["stiffness", pytest.param("pot", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("kind", ["stiffness", "pot"])
 def test_a_scripted_calibration_run_twice_is_the_same_to_the_last_digit(tmp_path: Path, capsys,
                                                                         kind: str):
     """The wizard decides on data time and the virtual rig keeps in step with it, so the
@@ -123,6 +126,7 @@ def test_a_scripted_calibration_run_twice_is_the_same_to_the_last_digit(tmp_path
     assert len(runs[0]["points"]) > 3
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(200)
 def test_stiffness_from_a_coarse_encoder_is_flagged(tmp_path: Path, capsys):
     """A 2048-count encoder reads the 0.95° deflection at 50 N·m in 5 steps: r² still

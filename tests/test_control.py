@@ -22,6 +22,7 @@ def _series(path: Path, topic: str, key: str = "value") -> tuple[np.ndarray, np.
             np.array([math.nan if m[key] is None else m[key] for m in msgs]))
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_road_load_tracks_the_52_17_road_through_a_cadence_change(tmp_path: Path):
     res = run_virtual_rig(

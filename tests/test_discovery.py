@@ -29,6 +29,7 @@ def _run(effects, seed: int, tmp: Path):
     return sc, discover(read_mcap(record_scenario(sc, tmp)), fit_all=fit_in_processes()).to_dict()
 
 
+@pytest.mark.slow
 def test_null_recording_claims_nothing(tmp_path: Path):
     d = discover(read_mcap(record_scenario(scenario((), 11), tmp_path)),
                  fit_all=fit_in_processes())
@@ -56,9 +57,10 @@ def _slow(*values):
     return pytest.param(*values, marks=pytest.mark.slow)
 
 
-# The compliance, the paper's own finding, in the fast tier; the others in the slow one.
+# Whole discoveries, one effect each: the slow tier (the fast one checks the engine's
+# parts: tests/test_discovery_models.py and the rest of this file).
 @pytest.mark.parametrize("effect,seed,param,tol", [
-    ("drivetrain_compliance", 12, "K_Eff", ("rel", 0.15)),
+    _slow("drivetrain_compliance", 12, "K_Eff", ("rel", 0.15)),
     _slow("sensor_delay", 13, "delay_s", ("abs", 0.002)),
     _slow("freewheel_decoupling", 17, "I_Crk", ("rel", 0.3)),
     _slow("speed_dependent_resistance", 18, "c2", ("rel", 0.3)),

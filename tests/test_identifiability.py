@@ -32,6 +32,7 @@ def _baseline(tmp_path: Path, hidden: dict, seconds: float = 45.0):
     return discover(read_mcap(path), fit_all=fit_in_processes())
 
 
+@pytest.mark.slow
 def test_a_gain_hidden_in_the_stiffness_is_not_called_identified(tmp_path: Path):
     """Above ω_z a torque gain goes into K.  The rest-held standard error of K is a
     fraction of a per cent and misses the truth; the profile over the gain, the rest

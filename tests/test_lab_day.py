@@ -246,6 +246,7 @@ def test_the_wait_redraws_one_line_on_a_terminal():
     assert text.endswith("10/10 whole cycles, steady")
 
 
+@pytest.mark.slow
 def test_a_target_cadence_far_from_every_cycle_is_warned(tmp_path: Path, capsys):
     from rig.virtual import run_virtual_rig
 

@@ -45,6 +45,7 @@ async def _client(port: int, want: set[str], seconds: float) -> dict[str, list[d
     return got
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_live_view_streams_decimated_channels(tmp_path: Path):
     import socket

@@ -81,6 +81,7 @@ def test_encoder_spikes_are_excluded_and_counted(tmp_path: Path):
     assert "3 crank-angle sample(s)" in rec.warnings[0]
 
 
+@pytest.mark.slow
 def test_an_impossible_torque_in_a_recording_is_excluded_counted_and_changes_nothing(
         tmp_path: Path):
     from mcap.reader import make_reader

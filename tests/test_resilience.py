@@ -47,6 +47,7 @@ def test_disk_full_stops_recording_not_acquisition(tmp_path: Path, free_port: in
     assert p.stderr.count("recording stopped") == 2
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_zenoh_peers_coming_and_going_do_not_disturb_acquisition(tmp_path: Path,
                                                                   free_port: int):

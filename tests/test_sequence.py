@@ -247,6 +247,7 @@ SUBSCRIBER = textwrap.dedent("""
 ERGORIG = [sys.executable, "-m", "ergorig.main"]
 
 
+@pytest.mark.slow
 @pytest.mark.crossprocess
 @pytest.mark.timeout(300)
 def test_lying_counters_and_an_outage_from_another_process(tmp_path: Path, free_port: int):

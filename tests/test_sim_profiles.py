@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 import yaml
 from scipy.signal import welch
 
@@ -50,6 +51,7 @@ def _revolution_cadences(reflex: float | None) -> np.ndarray:
     return 60.0 / np.diff(tdc)[1:]
 
 
+@pytest.mark.slow
 def test_the_paper_lab_rider_holds_20_rpm_on_the_monark():
     """On the light flywheel a rider pushing by angle alone swings from one revolution
     to the next; with the reflex of the paper-lab profile they hold the plateau."""

@@ -33,7 +33,8 @@ def _feed(daemon: Daemon, rig: VirtualRig, seconds: float, block: int = 7) -> No
     daemon.finish()
 
 
-@pytest.mark.parametrize("preset", ["road", "monark"])
+# The road drive in the fast tier, the Monark's (the same path, other numbers) in the slow.
+@pytest.mark.parametrize("preset", ["road", pytest.param("monark", marks=pytest.mark.slow)])
 def test_daemon_equals_ground_truth_within_quantisation(tmp_path: Path, preset: str):
     sim = noiseless_sim(preset=preset, sensors={"tdc_offset_deg": 1.5})
     rig = VirtualRig(sim)

@@ -14,6 +14,7 @@ from pipeline.recording import read_mcap
 from rig.virtual import load_sim_config, run_virtual_rig, write_virtual_calibration
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(180)
 def test_a_measured_stiffness_is_the_recordings_nominal_and_the_fits_start(tmp_path: Path):
     sim = {"drive": {"K_Eff": 4200.0}}

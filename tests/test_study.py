@@ -75,6 +75,7 @@ def test_three_subjects_four_conditions_then_the_study(tmp_path: Path, capsys):
     assert (tmp_path / "rep" / "conditions.csv").read_text().count("\n") == 5
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_interrupted_session_resumes_without_losing_or_duplicating(tmp_path: Path):
     proto = _protocol(tmp_path)
@@ -98,6 +99,7 @@ def test_interrupted_session_resumes_without_losing_or_duplicating(tmp_path: Pat
     assert len([t for t in r["trials"] if t["accepted"]]) == 4
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(200)
 def test_a_trial_failing_its_quality_check_is_redone_and_listed(tmp_path: Path, capsys):
     proto = _protocol(tmp_path, quality={"cadence_tolerance_rpm": 0.0001})
@@ -245,6 +247,7 @@ def test_a_session_on_a_lab_rig_runs_the_daemon_on_the_configured_bus(tmp_path: 
     assert "rpm" in ticks[-1] and "0 lost" in ticks[-1]
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_study_analysis_on_a_dask_cluster(tmp_path: Path):
     """The same analysis through a Dask distributed scheduler (here a local cluster on
@@ -287,6 +290,7 @@ def _session_files(sdir: Path) -> list[Path]:
     return sorted(p for p in sdir.glob("*.mcap"))
 
 
+@pytest.mark.slow
 @pytest.mark.crossprocess
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize("how", ["SIGINT", "SIGKILL"])
@@ -351,6 +355,7 @@ def test_a_session_stopped_mid_trial_resumes_with_the_same_command(tmp_path: Pat
         assert read_mcap(state["trials"][0]["file"]).duration_s > 0.5
 
 
+@pytest.mark.slow
 @pytest.mark.crossprocess
 @pytest.mark.timeout(300)
 def test_ctrl_c_stops_a_study_analysis_and_keeps_what_was_finished(tmp_path: Path):

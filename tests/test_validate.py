@@ -8,6 +8,7 @@ import threading
 from pathlib import Path
 
 import numpy as np
+import pytest
 import zenoh
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -43,6 +44,7 @@ def test_the_batch_and_the_one_sample_rule_agree(steps):
     assert (got == expected).all() and batch.count == one.count
 
 
+@pytest.mark.slow
 def test_glitches_are_flagged_on_the_live_stream_too(tmp_path: Path, free_port: int):
     from rig.virtual import run_virtual_rig
 
