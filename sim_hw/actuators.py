@@ -37,6 +37,13 @@ class BandBrake:
         self.actuator_pos: float | None = None     # %, None until the first BRAKE_CMD
         self.actuator_target = 0.0
 
+    def retune(self, cfg: BrakeConfig) -> None:
+        """A ``changes:`` entry: the brake's own setting moves (a band that heats), unless
+        an operator, the actuator or the plan's segment sets the friction."""
+        self.cfg = cfg
+        if self.override is None and self.actuator_pos is None:
+            self.T_band = cfg.T_Eff
+
     def set(self, T_band: float) -> None:
         """Set the band friction torque at the crank (N·m)."""
         self.override = T_band

@@ -208,6 +208,38 @@ class LoadConfig(StrictModel):
     periodic_phase_deg: float = Field(0.0, ge=-360, le=360)
 
 
+# What a ``changes:`` entry may set in the middle of a run: physical and sensor fields
+# whose change needs no new state (not the drive's kind: rigid or compliant, freewheel,
+# free play; not the encoder's counts or the clock drift's history).
+CHANGEABLE: dict[str, tuple[str, ...]] = {
+    "drive": ("I_Eff", "I_Crk", "K_Eff", "C_Eff", "wind_c2", "viscous_c1"),
+    "brake": ("T_Eff", "pot_noise_V"),
+    "sensors": ("tdc_offset_deg", "force_noise_N", "force_offset_N", "torque_delay_s",
+                "torque_gain", "torque_lowpass_hz", "force_crosstalk",
+                "encoder_eccentricity_deg", "encoder_eccentricity_phase_deg"),
+    "load": ("periodic_Nm", "periodic_order", "periodic_phase_deg"),
+}
+
+
+class Change(StrictModel):
+    """A change in the middle of a run: at simulated time ``at_s`` (s from the start
+    of the record) the named fields take these values, e.g. ``{"drive.K_Eff": 2000}``
+    (a chain that loosens), ``{"sensors.torque_gain": 1.06}`` (a dynamometer's gain
+    shifting).  Each value is checked against its field's own range."""
+
+    at_s: float = Field(ge=0, le=86400, description="simulated time of the change, s")
+    set: dict[str, Any] = Field(min_length=1, description="'section.field': value")
+
+    @model_validator(mode="after")
+    def _known_fields(self) -> Change:
+        for key in self.set:
+            section, _, name = key.partition(".")
+            if name not in CHANGEABLE.get(section, ()):
+                known = ", ".join(f"{s}.{f}" for s, fs in CHANGEABLE.items() for f in fs)
+                raise ValueError(f"set {key!r}: not a field a change can set (one of {known})")
+        return self
+
+
 class SimConfig(StrictModel):
     preset: Literal["road", "monark", "custom"] = "road"
     seed: int = 1
@@ -219,11 +251,54 @@ class SimConfig(StrictModel):
     faults: FaultConfig = FaultConfig()
     servo: ServoConfig = ServoConfig()
     load: LoadConfig = LoadConfig()
+    changes: list[Change] = Field(default_factory=list, description="fields that change "
+                                  "at a simulated time (docs/simulator.md, Changes)")
     realtime: bool = True
     duration_s: float | None = Field(None, gt=0, le=86400)
     bus: dict[str, Any] = Field(
         default_factory=lambda: {"interface": "virtual", "channel": "ergorig"},
         description="keyword arguments of can.Bus")
+
+
+    @model_validator(mode="after")
+    def _changes_in_range(self) -> SimConfig:
+        """Each change, applied in time order on top of the ones before, is a valid
+        configuration; the message names the entry and its field."""
+        state = self
+        for i, ch in sorted(enumerate(self.changes), key=lambda ic: ic[1].at_s):
+            try:
+                state = state.changed(ch.set)
+            except ValueError as e:
+                raise ValueError(f"changes[{i}] (at_s {ch.at_s:g}): {e}") from None
+        return self
+
+    def changed(self, values: dict[str, Any]) -> SimConfig:
+        """This configuration with ``values`` (``{"drive.K_Eff": 2000, …}``) set,
+        validated section by section (ValueError naming the field)."""
+        from pydantic import ValidationError
+
+        sections: dict[str, dict[str, Any]] = {}
+        for key, v in values.items():
+            section, _, name = key.partition(".")
+            sections.setdefault(section, {})[name] = v
+        update: dict[str, Any] = {}
+        for section, fields in sections.items():
+            old = getattr(self, section)
+            if section == "drive" and "K_Eff" in fields and (
+                    (fields["K_Eff"] is None) != (old.K_Eff is None)):
+                raise ValueError("drive.K_Eff: a change cannot make a rigid drive compliant "
+                                 "or a compliant one rigid")
+            if section == "sensors" and "torque_lowpass_hz" in fields and fields[
+                    "torque_lowpass_hz"] is None and old.torque_lowpass_hz is not None:
+                raise ValueError("sensors.torque_lowpass_hz: a change cannot remove the "
+                                 "low-pass (set a high cut-off)")
+            try:
+                update[section] = type(old).model_validate({**old.model_dump(), **fields})
+            except ValidationError as e:
+                err = e.errors()[0]
+                where = ".".join(str(x) for x in err["loc"]) or next(iter(fields))
+                raise ValueError(f"{section}.{where}: {err['msg']}") from None
+        return self.model_copy(update=update)
 
 
 PRESETS: dict[str, dict[str, float]] = {

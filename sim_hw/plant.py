@@ -66,6 +66,19 @@ class Drive:
         self.held: list[float] | None = None    # [θ1, ω1, the locked load's angle]
         self.hold_torque = 0.0
 
+    def retune(self, cfg: DriveConfig) -> None:
+        """New physical values (a ``changes:`` entry) for the linear drive, its state
+        kept: a chain that loosens, a flywheel's drag.  The kind of drive stays (the
+        configuration refuses a change of it)."""
+        if self.clutch_state is not None or self.play_state is not None:
+            raise ConfigError("changes: the drive with a freewheel or free play cannot be "
+                              "changed during a run")
+        self.cfg = cfg
+        self.params = DriveParams.from_total(cfg.I_Eff, cfg.I_Crk, K_Eff=cfg.K, C_Eff=cfg.C_Eff,
+                                             c1=cfg.viscous_c1)
+        phi, g0, g1 = foh_matrices(self.params, DT)
+        self.phi, self.g0m1, self.g1 = phi.tolist(), (g0 - g1).tolist(), g1.tolist()
+
     # ------------------------------------------------------------------ the state
     @property
     def load_speed(self) -> float:

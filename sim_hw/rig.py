@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import can
 import numpy as np
@@ -73,6 +74,10 @@ class VirtualRig:
         self._t_int0 = 0.0
         self.keep_truth = keep_truth
         self.truth = Truth()
+        # changes: (sample, values) in time order; each applied, with its time, to `changed`.
+        self._changes = sorted(((round(c.at_s / DT), c.set) for c in cfg.changes),
+                               key=lambda kc: kc[0])
+        self.changed: list[tuple[float, dict[str, Any]]] = []
         self._warmup(cfg.rider.warmup_s)
 
     def _warmup(self, seconds: float) -> None:
@@ -135,12 +140,39 @@ class VirtualRig:
         """Back to riding (at the rider's plan)."""
         self.drive.release()
 
+    def apply_change(self, values: dict[str, Any]) -> None:
+        """Set ``{"section.field": value, …}`` now (a ``changes:`` entry): the
+        configuration is validated again, and the drive, brake and sensors take their
+        new values with their state kept."""
+        self.cfg = self.cfg.changed(values)
+        touched = {k.partition(".")[0] for k in values}
+        if "drive" in touched:
+            self.drive.retune(self.cfg.drive)
+        if "brake" in touched:
+            self.brake.retune(self.cfg.brake)
+        if "sensors" in touched:
+            self.sensors.cfg = self.cfg.sensors
+        self.changed.append((self.k * DT, dict(values)))
+
     # ------------------------------------------------------------------ blocks
     def step_block(self, n: int, t_wall0: float | None = None) -> list[can.Message]:
         """Advance ``n`` samples; return their frames in transmission order.
 
-        Frame timestamps are ``t_wall0 + k·dt`` when given, else simulated time.
+        Frame timestamps are ``t_wall0 + k·dt`` when given, else simulated time.  A
+        change due inside the block splits it there, so it takes effect on its sample.
         """
+        frames: list[can.Message] = []
+        while self._changes and self._changes[0][0] < self.k + n:
+            at, values = self._changes.pop(0)
+            m = max(at - self.k, 0)
+            if m:
+                frames += self._step(m, t_wall0)
+                t_wall0 = None if t_wall0 is None else t_wall0 + m * DT
+                n -= m
+            self.apply_change(values)
+        return frames + self._step(n, t_wall0) if n else frames
+
+    def _step(self, n: int, t_wall0: float | None) -> list[can.Message]:
         k0 = self.k
         # Per step in Python lists (a numpy element store costs more than the
         # arithmetic here); the arrays are built once per block.

@@ -48,8 +48,8 @@ class Sensors:
         self.L = crank_length_m
         # The force channels' history, long enough for the largest lag and for an hour
         # of clock drift.
-        self._history: deque[np.ndarray] = deque(
-            maxlen=64 + math.ceil(cfg.clock_drift_ppm * 3.6))
+        self._keep = 64 + math.ceil(cfg.clock_drift_ppm * 3.6)
+        self._history: deque[np.ndarray] = deque(maxlen=self._keep)
         self._lowpass_state: np.ndarray | None = None
         self._red_state: np.ndarray | None = None
 
@@ -131,6 +131,7 @@ class Sensors:
         s = self.cfg
         d = (s.torque_delay_s + 1e-6 * s.clock_drift_ppm * t) / DT
         if not d.any():
+            self._history.extend(ch[-self._keep:])   # a lag may start later
             return ch
         hist = np.array(self._history) if self._history else np.repeat(ch[:1], 0, axis=0)
         full = np.vstack([hist, ch]) if len(hist) else ch
