@@ -234,17 +234,19 @@ def _foh_drive(torque: FloatArray, dt: float, p: DriveParams,
 
 
 def simulate_lti_angle(torque: FloatArray, dt: float, p: DriveParams,
-                       x0: FloatArray | None = None) -> FloatArray:
+                       x0: FloatArray | None = None,
+                       resist: FloatArray | None = None) -> FloatArray:
     """The crank angle ``simulate_lti(...)[:, 0]``, by recursive filtering.
 
     The same recurrence, run as one IIR filter per state input (``C(zI − Φ)⁻¹`` from
     :func:`scipy.signal.ss2tf`), so it costs C speed rather than a Python loop.  Its
     double pole at z = 1 (the free crank) makes it drift from the loop by rounding:
-    about 1e-5 rad over 60 s, a slow trend; use it on spans of seconds.
+    about 1e-5 rad over 60 s, a slow trend; use it on spans of seconds.  ``resist``:
+    the resistance per sample (``p.T_Eff`` when omitted), as in :func:`simulate_lti`.
     """
     from scipy import signal
 
-    phi, drive = _foh_drive(torque, dt, p)
+    phi, drive = _foh_drive(torque, dt, p, resist)
     n = phi.shape[0]
     x = np.zeros(n) if x0 is None else np.asarray(x0, dtype=float)
     seq = np.vstack([x[None, :], drive[:-1]])   # x_0 = x0; x_{k+1} = Φ x_k + d_k
