@@ -23,7 +23,8 @@ from ergorig.cli_util import (
 )
 
 COMMANDS = ("virtual_rig", "daq", "sim", "bus_server", "export", "analyze", "reproduce", "discover", "plan",
-            "bench", "calibrate", "control", "recover", "zenoh_router", "session", "study", "batch")
+            "bench", "calibrate", "control", "recover", "zenoh_router", "session", "study", "batch",
+            "monitor")
 
 
 class Parser(argparse.ArgumentParser):

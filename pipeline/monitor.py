@@ -290,12 +290,14 @@ class ModelMonitor:
         assert self._ref_shape is not None
         dev = shape - self._ref_shape
         change = _rms(dev)
-        floor, thr = self._floor()
+        floor, spread, thr = self._floor()
         above = change > thr
         c = CycleMismatch(self._cycle, t0, t1, cadence, rms, change, tuple(amp), tuple(ph),
                           math.degrees(theta[k]), balance - self.bias_Nm, floor, thr, above)
         out: list[CycleMismatch | ModelEvent] = [c]
-        if not above:
+        if change <= floor + 2 * spread:
+            # Only cycles typical of the floor follow it: those between it and the
+            # threshold may be a change too small to raise yet, and would widen it.
             self._quiet = [*self._quiet, change][-s.floor_memory:]
         if above != self.out_of_model:
             self._run.append((c, dev))
@@ -308,12 +310,14 @@ class ModelMonitor:
             self._run = []
         return out
 
-    def _floor(self) -> tuple[float, float]:
+    def _floor(self) -> tuple[float, float, float]:
+        """The floor (median change of the quiet cycles), its spread (a scaled median
+        absolute deviation) and the threshold above which a cycle is out."""
         q = np.asarray(self._quiet)
         floor = float(np.median(q))
         spread = 1.4826 * float(np.median(np.abs(q - floor)))
         s = self.settings
-        return floor, max(floor + s.k_sigma * spread, s.min_ratio * floor)
+        return floor, spread, max(floor + s.k_sigma * spread, s.min_ratio * floor)
 
     def _event(self, floor: float) -> ModelEvent:
         cycles = [c for c, _ in self._run]
@@ -344,3 +348,59 @@ def _bridge(x: np.ndarray, good: np.ndarray) -> np.ndarray:
         return np.where(good, x, 0.0) if not good.any() else x
     idx = np.arange(len(x))
     return np.interp(idx, idx[good], x[good])
+
+
+def drive_params(nominal: Any) -> DriveParams:
+    """The monitor's drive from a recording's nominal model
+    (:class:`contract.drive.NominalDrive`): rigid, or compliant with its K_Eff and
+    C_Eff (0 when it gives none)."""
+    if nominal.kind == "compliant" and nominal.K_Eff:
+        return DriveParams.from_total(nominal.I_Eff, nominal.I_Crk, K_Eff=nominal.K_Eff,
+                                      C_Eff=nominal.C_Eff or 0.0)
+    return DriveParams.from_total(nominal.I_Eff, nominal.I_Crk)
+
+
+def replay(rec: Any, t_eff: np.ndarray | None, settings: MonitorSettings | None = None,
+           block: int = 100) -> dict[str, Any]:
+    """The monitor run over a finished recording (:class:`pipeline.recording.Recording`)
+    as it would have run live, ``block`` samples at a time: every cycle judged and every
+    event, with the nominal drive and the settings used.  ``t_eff``: the resistance per
+    sample (the recorded potentiometer's); the nominal T_Eff when None."""
+    p = drive_params(rec.nominal)
+    mon = ModelMonitor(p, 1.0 / rec.sample_rate_hz, settings or MonitorSettings())
+    n = len(rec.t)
+    rs = np.full(n, float(rec.nominal.T_Eff)) if t_eff is None else \
+        np.where(np.isfinite(t_eff), t_eff, float(rec.nominal.T_Eff))
+    angle = np.degrees(rec.angle) % 360.0
+    cycles: list[dict[str, Any]] = []
+    events: list[dict[str, Any]] = []
+    for i in range(0, n, block):
+        sl = slice(i, i + block)
+        for x in mon.add(rec.t[sl], angle[sl], rec.torque[sl], rs[sl]):
+            if isinstance(x, ModelEvent):
+                events.append({**x.to_dict(), "description": x.describe()})
+            else:
+                cycles.append(x.to_dict())
+    judged = [c for c in cycles if c["change_deg"] is not None]
+    return {
+        "source": rec.source, "nominal": rec.nominal.model_dump(),
+        "resistance": "recorded T_Eff" if t_eff is not None else "nominal T_Eff",
+        "settings": asdict(mon.settings), "cycles_judged": len(judged),
+        "reference_cycles": len(cycles) - len(judged),
+        "floor_deg": judged[-1]["floor_deg"] if judged else None,
+        "events": events, "cycles": cycles,
+        "summary": _summary(len(cycles), judged, events),
+    }
+
+
+def _summary(n: int, judged: list[dict[str, Any]], events: list[dict[str, Any]]) -> str:
+    if not judged:
+        return (f"{n} cycles: too few to judge (the reference needs "
+                f"{MonitorSettings().reference_cycles}, and a window more)")
+    left = [e for e in events if e["kind"] == "mismatch"]
+    if not left:
+        return (f"{len(judged)} cycles judged after {n - len(judged)} of reference: none "
+                f"changed from it beyond the threshold ({judged[-1]['threshold_deg']:.3f}°, "
+                f"floor {judged[-1]['floor_deg']:.3f}°)")
+    return (f"{len(judged)} cycles judged after {n - len(judged)} of reference: the rig left "
+            f"its model {len(left)} time(s), first at t = {left[0]['began_s']:.1f} s")

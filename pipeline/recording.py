@@ -301,3 +301,23 @@ def read_mcap(path: str | Path) -> Recording:
     return _exclude_impossible(Recording(
         t=np.arange(n) / fs, angle=unwrap_deg(ang), torque=torque, sample_rate_hz=fs,
         nominal=nominal, source=str(p), metadata=meta))
+
+
+def read_t_eff(path: str | Path, n: int) -> np.ndarray | None:
+    """The potentiometer's T_Eff (``/load/t_eff``) held from each reading to the next,
+    one value per sample of a recording of ``n`` samples (NaN before the first); None
+    when the recording has none (an older one, or a CSV)."""
+    from pipeline.mcap_file import messages
+
+    seqs: list[np.ndarray] = []
+    vals: list[np.ndarray] = []
+    for _topic, _t, d in messages(path, [S.LOAD_T_EFF.ch]):
+        seqs.append(np.atleast_1d(np.asarray(d["seq"], dtype=np.int64)))
+        vals.append(np.atleast_1d(np.asarray(d["value"], dtype=float)))
+    if not seqs:
+        return None
+    seq, val = np.concatenate(seqs), np.concatenate(vals)
+    order = np.argsort(seq, kind="stable")
+    seq, val = seq[order], val[order]
+    at = np.searchsorted(seq, np.arange(n), side="right") - 1
+    return np.where(at >= 0, val[np.clip(at, 0, None)], np.nan)

@@ -16,7 +16,7 @@ SUB = {"virtual_rig": ["virtual-rig"], "daq": ["daq", "run"], "sim": ["sim", "ru
        "reproduce": ["reproduce"], "discover": ["discover"], "plan": ["plan", "road"],
        "bench": ["bench"], "calibrate": ["calibrate"], "control": ["control"], "recover": ["recover"],
        "zenoh_router": ["zenoh-router"], "session": ["session", "run"],
-       "study": ["study", "analyze"], "batch": ["batch", "discover"]}
+       "study": ["study", "analyze"], "batch": ["batch", "discover"], "monitor": ["monitor"]}
 
 
 @pytest.mark.parametrize("name", COMMANDS)
