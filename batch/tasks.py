@@ -90,21 +90,8 @@ def _trial(path: Path, sidecar: Path | None, opts: dict[str, Any]
     from pipeline.study import trial
 
     out = trial(str(path))
-    if not out.get("ok"):
-        reason = out.get("reason", "")
-        kind = RefusedTrial if reason.split(":")[0] in {
-            "InputDataError", "ConfigError", "KeyError", "ValueError"} else FailedTrial
-        raise kind(reason)
     return out, {k: out.get(k) for k in ("cadence_rpm", "rigid_rms_deg", "compliant_rms_deg",
                                           "K_Eff", "subject", "condition", "trial")}
-
-
-class RefusedTrial(InputDataError):
-    """A study's trial that :func:`pipeline.study.trial` did not accept."""
-
-
-class FailedTrial(Exception):
-    """A study's trial whose analysis broke."""
 
 
 WORK: dict[str, Callable[[Path, Path | None, dict[str, Any]],

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from contract.errors import ErgorigError
+from contract.errors import InputDataError
 from pipeline.analyze import analyze
 from pipeline.recording import read_mcap
 
@@ -28,29 +28,32 @@ def _on_grid(tau: np.ndarray, y: np.ndarray) -> list[float]:
 
 def trial(path: str) -> dict[str, Any]:
     """One recording → its representative cycle on a common grid and both fits.
-    Never raises: a failed trial says why."""
-    out: dict[str, Any] = {"file": path}
+    Raises :class:`~contract.errors.InputDataError` for a recording that is not a
+    usable trial (what analysis refuses, or metadata that does not parse), like any
+    other analysis; the caller's table says why."""
+    rec = read_mcap(Path(path))
+    md = rec.metadata
     try:
-        rec = read_mcap(Path(path))
-        md = rec.metadata
-        out.update(study=md.get("study", ""), subject=md.get("subject", ""),
-                   condition=md.get("condition", ""), trial=int(md.get("trial", "0") or 0),
-                   inertia_kgm2=float(md.get("inertia_kgm2", "nan") or "nan"))
+        out: dict[str, Any] = {
+            "file": path, "study": md.get("study", ""), "subject": md.get("subject", ""),
+            "condition": md.get("condition", ""), "trial": int(md.get("trial", "0") or 0),
+            "inertia_kgm2": float(md.get("inertia_kgm2", "nan") or "nan")}
         target = float(md["target_cadence_rpm"]) if md.get("target_cadence_rpm") else None
-        a = analyze(rec, target)
-        d = a.to_dict()
-        rc = a.rc
-        out.update(ok=True, cadence_rpm=rc.cadence_rpm,
-                   residual_deg=_on_grid(rc.tau, np.degrees(rc.residual_smooth)),
-                   rigid_residual_deg=_on_grid(rc.tau, np.degrees(a.rigid.residual)),
-                   compliant_residual_deg=_on_grid(rc.tau, np.degrees(a.compliant.residual)),
-                   torque_Nm=_on_grid(rc.tau, rc.torque_smooth),
-                   rigid_rms_deg=d["models"]["rigid"]["rms_deg"],
-                   compliant_rms_deg=d["models"]["compliant"]["rms_deg"],
-                   K_Eff=d["models"]["compliant"]["params"]["K_Eff"],
-                   phase_inverted=d["models"]["rigid"]["phase_inverted"])
-    except (ErgorigError, KeyError, ValueError) as e:
-        out.update(ok=False, reason=f"{type(e).__name__}: {e}")
+    except ValueError as e:
+        raise InputDataError(f"{path}: metadata (trial, inertia_kgm2, target_cadence_rpm): "
+                             f"{e}") from None
+    a = analyze(rec, target)
+    d = a.to_dict()
+    rc = a.rc
+    out.update(ok=True, cadence_rpm=rc.cadence_rpm,
+               residual_deg=_on_grid(rc.tau, np.degrees(rc.residual_smooth)),
+               rigid_residual_deg=_on_grid(rc.tau, np.degrees(a.rigid.residual)),
+               compliant_residual_deg=_on_grid(rc.tau, np.degrees(a.compliant.residual)),
+               torque_Nm=_on_grid(rc.tau, rc.torque_smooth),
+               rigid_rms_deg=d["models"]["rigid"]["rms_deg"],
+               compliant_rms_deg=d["models"]["compliant"]["rms_deg"],
+               K_Eff=d["models"]["compliant"]["params"]["K_Eff"],
+               phase_inverted=d["models"]["rigid"]["phase_inverted"])
     return out
 
 

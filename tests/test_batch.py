@@ -273,3 +273,14 @@ def test_discover_on_a_cluster_survives_a_lost_worker(tmp_path: Path, capsys):
         again = json.loads(capsys.readouterr().out)
         assert (again["skipped"], again["done"], again["refused"], again["failed"]) == \
             (8, 0, 0, 0)
+
+
+def test_a_study_trial_is_judged_by_what_it_raised(tmp_path: Path):
+    """A trial's refusal is the analysis's own (InputDataError: refused, naming the
+    file), as for analyze and discover, not a guess from its message's words."""
+    from batch.tasks import Job, run_job
+
+    bad = tmp_path / "t01.mcap"
+    bad.write_bytes(b"junk")
+    row = run_job(Job(str(bad), "0" * 64, "trial", {}))["row"]
+    assert row["status"] == "refused" and str(bad) in row["error"], row
