@@ -1,23 +1,42 @@
-"""``ergorig monitor REC`` — when did a recording stop behaving like its model?"""
+"""``ergorig monitor REC`` / ``ergorig monitor --rig ID`` — when did a recording, or
+a running rig, stop behaving like its model?"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import sys
+from collections.abc import Callable
+from typing import TYPE_CHECKING
 
-from ergorig.cli_util import OK, console, emit_json, number, stderr_log
+from ergorig.cli_util import OK, console, emit_json, endpoint, number, stderr_log
+
+if TYPE_CHECKING:
+    from pipeline.monitor import MonitorSettings
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
-        "monitor", help="judge each crank cycle of a recording against its nominal model",
-        description="Run the model monitor over a finished MCAP recording as it would have "
-                    "run live: each crank cycle's mismatch between the measured crank angle "
-                    "and the nominal drive simulated on the measured torque and the "
-                    "recorded T_Eff, against the shape and noise floor of the first cycles "
-                    "(the reference), and an event where the rig left its model and where "
-                    "it came back.  Exit 0 with the result (events or none), 2 on bad "
-                    "input.  See docs/monitor.md.")
-    p.add_argument("recording", metavar="REC", help="an .mcap recording of ours")
+        "monitor", help="judge each crank cycle of a recording or a running rig against "
+                        "its nominal model",
+        description="The model monitor: each crank cycle's mismatch between the measured "
+                    "crank angle and the nominal drive simulated on the measured torque and "
+                    "T_Eff, against the shape and noise floor of the first cycles (the "
+                    "reference), and an event where the rig left its model and where it came "
+                    "back.  REC: over a finished MCAP recording, as it would have run live.  "
+                    "--rig ID: live, on the rig's running daemon over Zenoh, one line per "
+                    "event, until --duration or Ctrl-C.  Exit 0 with the result (events or "
+                    "none), 2 on bad input, 3 when the rig cannot be reached, 130 on Ctrl-C.  "
+                    "See docs/monitor.md.")
+    p.add_argument("recording", nargs="?", metavar="REC", help="an .mcap recording of ours")
+    p.add_argument("--rig", metavar="ID", help="live: the running rig with this id")
+    p.add_argument("--config", metavar="F", help="with --rig: the rig config (its endpoint, "
+                   "data key, nominal drive and calibration file)")
+    p.add_argument("--connect", metavar="EP", type=endpoint, help="with --rig: the daemon's "
+                   "Zenoh endpoint (default: the rig config's first listen endpoint)")
+    p.add_argument("--duration", type=number(float, at_least=1, at_most=86400, unit="s"),
+                   metavar="S", help="with --rig: stop after this many seconds of the rig's "
+                   "samples (default: until Ctrl-C)")
     p.add_argument("--reference-cycles", type=number(int, at_least=5, at_most=10_000),
                    default=20, metavar="N", help="cycles that set the reference, 5–10000 "
                    "(default 20)")
@@ -33,13 +52,19 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from contract.errors import ConfigError
     from pipeline.monitor import MonitorSettings, replay
     from pipeline.recording import read_mcap, read_t_eff
 
+    if (args.recording is None) == (args.rig is None):
+        raise ConfigError("monitor: give a recording (REC) or a running rig (--rig ID), "
+                          "one of the two")
     log = stderr_log(args.json)
     settings = MonitorSettings(window_cycles=args.window_cycles,
                                reference_cycles=args.reference_cycles,
                                consecutive=args.consecutive)
+    if args.rig is not None:
+        return _live(args, settings, log)
     log(f"reading {args.recording}")
     rec = read_mcap(args.recording)
     out = replay(rec, read_t_eff(args.recording, len(rec.t)), settings)
@@ -54,4 +79,52 @@ def run(args: argparse.Namespace) -> int:
     for e in out["events"]:
         c.print(f"t = {e['t']:.1f} s: {e['description']}", soft_wrap=True, highlight=False)
     c.print(out["summary"], soft_wrap=True, highlight=False)
+    return OK
+
+
+def _live(args: argparse.Namespace, settings: MonitorSettings, log: Callable[[str], None]
+          ) -> int:
+    """One line per event as it happens (with --json, one JSON object per line), and a
+    summary when it stops."""
+    from pipeline.monitor import ModelEvent
+    from rig.monitor import live_monitor, watch
+
+    c = console()
+    events: list[dict] = []
+    cycles = reference = 0
+
+    def on(x: object) -> None:
+        nonlocal cycles, reference
+        if not isinstance(x, ModelEvent):
+            cycles += 1
+            reference += getattr(x, "change_deg", 0.0) is None
+            return
+        d = {**x.to_dict(), "description": x.describe()}
+        events.append(d)
+        if args.json:
+            print(json.dumps(d), flush=True)
+        else:
+            c.print(f"t = {x.t:.1f} s: {d['description']}", soft_wrap=True, highlight=False)
+            sys.stdout.flush()
+
+    with live_monitor(args.rig, config=args.config, connect=args.connect,
+                      settings=settings) as mon:
+        nd = mon.nominal
+        log(f"monitoring rig {args.rig!r}: nominal {nd.kind} drive, I_Eff {nd.I_Eff:g} kg·m²"
+            + (f", K_Eff {nd.K_Eff:g} N·m/rad" if nd.K_Eff else "")
+            + f"; the first {settings.reference_cycles} cycles are the reference")
+        try:
+            watch(mon, duration_s=args.duration, on=on)
+        finally:
+            left = sum(e["kind"] == "mismatch" for e in events)
+            judged = cycles - reference
+            said = (f"rig {args.rig!r}: {judged} cycles judged after {reference} of reference; "
+                    f"it left its model {left} time(s)" if judged else
+                    f"rig {args.rig!r}: {cycles} cycles, all of them still the reference")
+            if args.json:
+                print(json.dumps({"summary": said, "cycles_judged": judged,
+                                  "reference_cycles": reference, "events": len(events)}),
+                      flush=True)
+            else:
+                c.print(said, soft_wrap=True, highlight=False)
     return OK

@@ -1,0 +1,132 @@
+"""The model monitor on a running rig (``ergorig monitor --rig ID``): the daemon's
+complete, flagged streams (crank angle, crank torque, the potentiometer's T_Eff)
+read over Zenoh, checked against the daemon's signature, and fed to
+:class:`pipeline.monitor.ModelMonitor` in its own process, never on the
+daemon's 1 kHz path.
+
+The streams arrive one slice (100 ms) at a time, a little late; the monitor
+takes every sample up to the last one both the angle and the torque have
+delivered, with a gap (a lost slice) as flagged samples, and the resistance held
+from one potentiometer reading to the next.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+
+from calibration.files import load_calibration
+from calibration.wizard import RigLink
+from contract import streams as S
+from contract.config import load_config
+from contract.errors import LinkError
+from contract.signing import Verifier
+from daq.config import ZenohConfig
+from daq.datakey import client_key
+from daq.publisher import open_session
+from pipeline.monitor import CycleMismatch, ModelEvent, ModelMonitor, MonitorSettings, drive_params
+from rig.config import RigConfig
+from rig.session import nominal_drive
+
+
+class LiveMonitor:
+    """The monitor over one rig's :class:`calibration.wizard.RigLink`."""
+
+    def __init__(self, link: RigLink, monitor: ModelMonitor, nominal: Any = None):
+        self.link = link
+        self.monitor = monitor
+        self.nominal = nominal      # the NominalDrive the monitor's drive came from
+        self.next_seq = 0
+        self._t_eff = math.nan
+        self.samples = 0
+
+    def poll(self) -> list[CycleMismatch | ModelEvent]:
+        """Feed the monitor what has arrived since the last poll."""
+        ang = self.link.arrays(S.CRANK_ANGLE.topic, self.next_seq)
+        tq = self.link.arrays(S.CRANK_TORQUE.topic, self.next_seq)
+        if not ang or not tq or not len(ang["seq"]) or not len(tq["seq"]):
+            return []
+        up_to = int(min(ang["seq"].max(), tq["seq"].max()))
+        if up_to < self.next_seq:
+            return []
+        seqs = np.arange(self.next_seq, up_to + 1)
+        n = len(seqs)
+
+        def on_grid(d: dict[str, np.ndarray], key: str, fill: float) -> np.ndarray:
+            out = np.full(n, fill)
+            k = d["seq"].astype(np.int64) - self.next_seq
+            keep = (k >= 0) & (k < n)
+            out[k[keep]] = d[key][keep]
+            return out
+
+        angle, torque = on_grid(ang, "value", math.nan), on_grid(tq, "value", math.nan)
+        t = on_grid(ang, "t", math.nan)
+        t = np.where(np.isfinite(t), t, on_grid(tq, "t", math.nan))
+        if not np.isfinite(t).all():     # a lost sample: its time from its number
+            base = np.nanmedian(t - seqs * self.monitor.dt)
+            t = np.where(np.isfinite(t), t, base + seqs * self.monitor.dt)
+        flags = on_grid(ang, "flags", 1.0).astype(np.int64) | on_grid(tq, "flags", 1.0).astype(
+            np.int64)
+        pot = self.link.arrays(S.LOAD_T_EFF.topic, 0, up_to + 1)
+        t_eff = np.full(n, self._t_eff)
+        if pot and len(pot.get("seq", ())):
+            order = np.argsort(pot["seq"], kind="stable")
+            ps, pv = pot["seq"][order].astype(np.int64), pot["value"][order]
+            at = np.searchsorted(ps, seqs, side="right") - 1
+            t_eff = np.where(at >= 0, pv[np.clip(at, 0, None)], self._t_eff)
+        self._t_eff = float(t_eff[-1])
+        self.next_seq = up_to + 1
+        self.samples += n
+        self.link.forget_before(self.next_seq)
+        return self.monitor.add(t, angle, torque, t_eff, ok=flags == 0)
+
+
+@contextlib.contextmanager
+def live_monitor(rig_id: str, *, config: str | None, connect: str | None,
+                 settings: MonitorSettings) -> Iterator[LiveMonitor]:
+    """A :class:`LiveMonitor` on rig ``rig_id``'s daemon: at ``connect`` (default
+    the rig config's first listen endpoint), its nominal drive from the rig config
+    and its calibration file (a stiffness the wizard measured makes it compliant),
+    as the daemon's recordings have it."""
+    cfg = load_config(RigConfig, config, env_prefix="ERGORIG_", overrides={"rig_id": rig_id})
+    cal = None
+    if cfg.calibration.file:
+        cal = load_calibration(cfg.calibration.file, rig_id=rig_id, require_pot=False)
+    nominal = nominal_drive(cfg, cal)
+    ep = connect or cfg.zenoh.listen[0]
+    verifier = Verifier(client_key(cfg.zenoh.data_key_file, rig_id, ep))
+    session = open_session(ZenohConfig(mode="client", listen=[], connect=[ep]))
+    try:
+        link = RigLink(session, rig_id, verifier=verifier)
+        try:
+            yield LiveMonitor(link, ModelMonitor(drive_params(nominal), 1.0 / cfg.sample_rate_hz,
+                                                 settings), nominal)
+        finally:
+            link.close()
+    finally:
+        session.close()
+
+
+def watch(mon: LiveMonitor, *, duration_s: float | None, on: Callable[[Any], None],
+          no_data_s: float = 5.0, poll_s: float = 0.2) -> None:
+    """Poll until ``duration_s`` of the rig's samples have been judged (None: until
+    interrupted), handing every cycle and event to ``on``.  A rig that sends nothing
+    for ``no_data_s`` is a :class:`LinkError`."""
+    last = time.monotonic()
+    need = None if duration_s is None else round(duration_s / mon.monitor.dt)
+    while need is None or mon.samples < need:
+        got = mon.poll()
+        for x in got:
+            on(x)
+        if mon.link.last_data > last:
+            last = mon.link.last_data
+        elif time.monotonic() - last > no_data_s:
+            raise LinkError(f"rig {mon.link.rig_id!r}: no samples for {no_data_s:g} s "
+                            "(is its daemon running, and publishing on this endpoint?)")
+        if not got:
+            mon.link.wait_for(mon.next_seq, poll_s)
