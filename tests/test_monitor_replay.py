@@ -45,3 +45,13 @@ def test_a_recording_that_is_not_one_is_refused_by_name(tmp_path: Path, capsys):
     bad.write_bytes(b"not an mcap")
     assert main(["monitor", str(bad), "--json"]) == 2
     assert str(bad) in json.loads(capsys.readouterr().out)["error"]
+
+
+def test_a_recording_or_a_rig_one_of_the_two(tmp_path: Path, capsys):
+    assert main(["monitor", "--json"]) == 2
+    assert "one of the two" in json.loads(capsys.readouterr().out)["error"]
+    assert main(["monitor", str(tmp_path / "x.mcap"), "--rig", "lab1", "--json"]) == 2
+    capsys.readouterr()
+    # No daemon there: its data cannot be checked, so nothing is judged (exit 3).
+    assert main(["monitor", "--rig", "nobody", "--connect", "tcp/127.0.0.1:9", "--json"]) == 3
+    assert "nobody" in json.loads(capsys.readouterr().out)["error"]
