@@ -46,6 +46,17 @@ def _read(path: Path, what: str) -> bytes:
     return key
 
 
+def forget_runtime_key(key: bytes, rig_id: str, endpoints: list[str]) -> None:
+    """Remove the session's runtime key files when the daemon stops (each only while it
+    still holds this session's key: a daemon started since on the same endpoint keeps
+    its own)."""
+    for ep in endpoints:
+        p = runtime_key_path(rig_id, ep)
+        with contextlib.suppress(OSError):
+            if p.read_bytes() == key:
+                p.unlink()
+
+
 def daemon_key(data_key_file: str | None, rig_id: str, endpoints: list[str]) -> bytes:
     """The key the daemon signs with: the configured file's (created if missing), or a
     new one written where clients of this user find it for each of ``endpoints``."""

@@ -34,7 +34,7 @@ from contract.version import VERSION
 from daq.codec import DBC_PATH, load_codec
 from daq.config import ENV_PREFIX
 from daq.daemon import Daemon
-from daq.datakey import daemon_key
+from daq.datakey import daemon_key, forget_runtime_key
 from daq.publisher import Publisher, open_session
 from daq.recorder import Recorder
 from rig.config import RigConfig
@@ -151,8 +151,10 @@ def daemon_session(cfg: RigConfig, bus: can.BusABC, cal: LoadedCalibration | Non
         pub = None
         if cfg.zenoh.enabled:
             # The key first: a client that finds the endpoint listening finds the key too.
-            key = daemon_key(cfg.zenoh.data_key_file, cfg.rig_id,
-                             zenoh_listen if zenoh_listen is not None else cfg.zenoh.listen)
+            eps = zenoh_listen if zenoh_listen is not None else cfg.zenoh.listen
+            key = daemon_key(cfg.zenoh.data_key_file, cfg.rig_id, eps)
+            if not cfg.zenoh.data_key_file:      # a session's own key, gone with it
+                stack.callback(forget_runtime_key, key, cfg.rig_id, list(eps))
             zs = open_session(cfg.zenoh, zenoh_listen, rig_id=cfg.rig_id)
             stack.callback(zs.close)
             pub = Publisher(zs, cfg.rig_id, Signer(key))

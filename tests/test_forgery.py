@@ -112,3 +112,24 @@ def test_a_forger_linked_around_the_daemon_is_refused_by_ergorigs_own_client(
     assert got["raw"]["genuine"] > 0, got
     assert got["refused"].get("unsigned", 0) >= got["raw"]["forged"], got
     assert 0 < got["latest_seq"] < 10**6 and got["max_value"] < 1000, got
+
+
+def test_a_sessions_own_key_is_gone_with_the_session(tmp_path: Path, free_port: int):
+    """Without a configured key file the daemon writes a new key per session for its
+    clients (mode 0600, the user's runtime directory); it removes it when it stops,
+    but never a newer daemon's key on the same endpoint."""
+    from daq.datakey import daemon_key, forget_runtime_key, runtime_key_path
+    from rig.virtual import run_virtual_rig
+
+    ep = f"tcp/127.0.0.1:{free_port}"
+    seen: list[bool] = []
+    run_virtual_rig(1.0, tmp_path, realtime=False, zenoh_listen=[ep],
+                    started=lambda daemon, stop: seen.append(
+                        runtime_key_path("virtual", ep).exists()))
+    assert seen == [True] and not runtime_key_path("virtual", ep).exists()
+    old = daemon_key(None, "t-rig", [ep])
+    new = daemon_key(None, "t-rig", [ep])           # another daemon since, same endpoint
+    forget_runtime_key(old, "t-rig", [ep])
+    assert runtime_key_path("t-rig", ep).read_bytes() == new
+    forget_runtime_key(new, "t-rig", [ep])
+    assert not runtime_key_path("t-rig", ep).exists()
