@@ -141,6 +141,7 @@ def test_stiffness_from_a_coarse_encoder_is_flagged(tmp_path: Path, capsys):
     assert any("encoder steps" in w for w in out["warnings"]), out["warnings"]
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(200)
 def test_interactive_tdc_session_typed_at_the_prompts(tmp_path: Path):
     sim = tmp_path / "sim.yaml"

@@ -30,8 +30,16 @@ def test_every_fault_kind_is_in_the_matrix_and_the_table():
         assert f"`{kind}`" in text, kind
 
 
+# Six kinds in the fast tier (loss, a burst, a bad checksum, a stuck channel, an encoder
+# glitch, an outage), every kind in the slow one; tests/test_paths_agree.py runs each
+# kind's validation in the fast tier too.
+FAST = {"random frame loss", "burst loss (25 samples)", "corrupted checksum",
+        "stuck force channel", "encoder glitch", "bus outage (2 s)"}
+
+
 @pytest.mark.timeout(120)
-@pytest.mark.parametrize("name", list(CASES))
+@pytest.mark.parametrize("name", [n if n in FAST else pytest.param(n, marks=pytest.mark.slow)
+                                  for n in CASES])
 def test_fault_is_counted_exactly_and_no_good_sample_is_lost(name: str, tmp_path: Path):
     r = run_case(name, tmp_path)
     assert r["injected"] > 0, "the fault must actually be injected"

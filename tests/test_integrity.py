@@ -120,6 +120,7 @@ finally:
 """
 
 
+@pytest.mark.slow
 @pytest.mark.crossprocess
 @pytest.mark.timeout(300)
 def test_bad_stamps_from_another_sender_move_no_log_time_and_stop_no_recording(
@@ -232,7 +233,7 @@ def test_a_recorder_that_cannot_write_stops_loudly_never_silently(tmp_path: Path
 
 @pytest.mark.crossprocess
 @pytest.mark.timeout(120)
-@pytest.mark.parametrize("command", ["discover", "virtual-rig"])
+@pytest.mark.parametrize("command", [pytest.param("discover", marks=pytest.mark.slow), "virtual-rig"])
 def test_ctrl_c_pressed_again_and_again_still_exits_130(tmp_path: Path, free_port: int,
                                                         command: str):
     """A second Ctrl-C while the command wound down (threads, Zenoh, a pool) ended it

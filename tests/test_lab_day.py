@@ -259,6 +259,7 @@ def test_a_target_cadence_far_from_every_cycle_is_warned(tmp_path: Path, capsys)
     assert code == 0 and not [w for w in out["warnings"] if "cadence" in w]
 
 
+@pytest.mark.slow
 def test_piped_stdin_is_said_up_front(tmp_path: Path):
     p = subprocess.run([sys.executable, "-m", "ergorig.main", "calibrate", "tdc", "--rig",
                         "virtual", "--virtual", "--calibration", str(tmp_path / "c.yaml")],
