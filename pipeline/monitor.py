@@ -389,14 +389,15 @@ def replay(rec: Any, t_eff: np.ndarray | None, settings: MonitorSettings | None 
         "reference_cycles": len(cycles) - len(judged),
         "floor_deg": judged[-1]["floor_deg"] if judged else None,
         "events": events, "cycles": cycles,
-        "summary": _summary(len(cycles), judged, events),
+        "summary": _summary(len(cycles), judged, events, mon.settings),
     }
 
 
-def _summary(n: int, judged: list[dict[str, Any]], events: list[dict[str, Any]]) -> str:
+def _summary(n: int, judged: list[dict[str, Any]], events: list[dict[str, Any]],
+             s: MonitorSettings) -> str:
     if not judged:
-        return (f"{n} cycles: too few to judge (the reference needs "
-                f"{MonitorSettings().reference_cycles}, and a window more)")
+        return (f"{n} cycles: too few to judge (the reference needs {s.reference_cycles}, "
+                f"after a window of {s.window_cycles})")
     left = [e for e in events if e["kind"] == "mismatch"]
     if not left:
         return (f"{len(judged)} cycles judged after {n - len(judged)} of reference: none "

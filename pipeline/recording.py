@@ -316,8 +316,15 @@ def read_t_eff(path: str | Path, n: int) -> np.ndarray | None:
         vals.append(np.atleast_1d(np.asarray(d["value"], dtype=float)))
     if not seqs:
         return None
-    seq, val = np.concatenate(seqs), np.concatenate(vals)
+    return hold_last(np.concatenate(seqs), np.concatenate(vals), np.arange(n))
+
+
+def hold_last(seq: np.ndarray, values: np.ndarray, at: np.ndarray,
+              before: float = math.nan) -> np.ndarray:
+    """A sparse series (readings ``values`` taken at samples ``seq``, in any order)
+    held from each reading to the next, at samples ``at``; ``before`` ahead of the
+    first reading."""
     order = np.argsort(seq, kind="stable")
-    seq, val = seq[order], val[order]
-    at = np.searchsorted(seq, np.arange(n), side="right") - 1
-    return np.where(at >= 0, val[np.clip(at, 0, None)], np.nan)
+    seq, values = np.asarray(seq)[order].astype(np.int64), np.asarray(values, float)[order]
+    i = np.searchsorted(seq, at, side="right") - 1
+    return np.where(i >= 0, values[np.clip(i, 0, None)], before)

@@ -30,6 +30,7 @@ from daq.config import ZenohConfig
 from daq.datakey import client_key
 from daq.publisher import open_session
 from pipeline.monitor import CycleMismatch, ModelEvent, ModelMonitor, MonitorSettings, drive_params
+from pipeline.recording import hold_last
 from rig.config import RigConfig
 from rig.session import nominal_drive
 
@@ -73,12 +74,8 @@ class LiveMonitor:
         flags = on_grid(ang, "flags", 1.0).astype(np.int64) | on_grid(tq, "flags", 1.0).astype(
             np.int64)
         pot = self.link.arrays(S.LOAD_T_EFF.topic, 0, up_to + 1)
-        t_eff = np.full(n, self._t_eff)
-        if pot and len(pot.get("seq", ())):
-            order = np.argsort(pot["seq"], kind="stable")
-            ps, pv = pot["seq"][order].astype(np.int64), pot["value"][order]
-            at = np.searchsorted(ps, seqs, side="right") - 1
-            t_eff = np.where(at >= 0, pv[np.clip(at, 0, None)], self._t_eff)
+        t_eff = (hold_last(pot["seq"], pot["value"], seqs, self._t_eff)
+                 if pot and len(pot.get("seq", ())) else np.full(n, self._t_eff))
         self._t_eff = float(t_eff[-1])
         self.next_seq = up_to + 1
         self.samples += n

@@ -121,3 +121,23 @@ def test_flagged_samples_are_bridged_and_not_judged():
 def test_settings_out_of_range_are_refused(bad):
     with pytest.raises(ConfigError):
         MonitorSettings(**bad)
+
+
+def test_a_sparse_reading_is_held_to_the_next():
+    from pipeline.recording import hold_last
+
+    got = hold_last(np.array([30, 10]), np.array([2.0, 1.0]), np.arange(5, 45, 10), 9.0)
+    assert got.tolist() == [9.0, 1.0, 1.0, 2.0]
+
+
+def test_a_recording_too_short_to_judge_says_what_it_needs():
+    from contract.drive import PAPER_ROAD
+    from pipeline.monitor import replay
+    from pipeline.recording import Recording
+
+    t, angle, torque, _ = _ride(12.0)
+    rec = Recording(t=t, angle=np.radians(np.unwrap(angle, period=360.0)), torque=torque,
+                    sample_rate_hz=1000.0, nominal=PAPER_ROAD, source="short")
+    out = replay(rec, None, MonitorSettings(reference_cycles=10, window_cycles=4))
+    assert out["events"] == [] and out["cycles_judged"] == 0
+    assert "the reference needs 10, after a window of 4" in out["summary"], out["summary"]
