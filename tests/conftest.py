@@ -17,6 +17,18 @@ import pytest
 # (a free one), so that one test's e-stop can never reach another's daemon.
 os.environ.setdefault("ERGORIG_ESTOP__PORT", "0")
 
+# The default timeout (pyproject's 120 s) is a hang guard sized for the fast tier.  A
+# slow-tier test is a whole session, calibration or discovery, and beside the tier's
+# other test on a 2-core CI machine one took longer than 120 s without hanging; those
+# that name no timeout of their own get this one.
+SLOW_HANG_GUARD_S = 900
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        if item.get_closest_marker("slow") and item.get_closest_marker("timeout") is None:
+            item.add_marker(pytest.mark.timeout(SLOW_HANG_GUARD_S))
+
 
 def _wait_threads(before: set[threading.Thread], timeout: float = 3.0) -> list[threading.Thread]:
     deadline = time.monotonic() + timeout

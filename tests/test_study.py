@@ -262,8 +262,10 @@ def test_study_analysis_on_a_dask_cluster(tmp_path: Path):
     run_session(str(proto), "S01", out, virtual=True, operator="t", notes="", ask=None,
                 log=lambda m: None)
     seen: list[int] = []
+    # dashboard_address=None means 8787, which another test's cluster may hold at
+    # the same moment: a port of its own, as batch.run gives its clusters.
     with LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1",
-                      dashboard_address=None, processes=True) as cluster:
+                      dashboard_address="127.0.0.1:0", processes=True) as cluster:
         res = analyze_study(out / "fzd2000", scheduler=cluster.scheduler_address,
                             progress=lambda i, n, w: seen.append(i))
     assert res["analysed"] == 2 and seen == [1, 2]
