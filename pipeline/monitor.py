@@ -61,10 +61,13 @@ class MonitorSettings:
     k_sigma: float = 6.0            # above: floor + k_sigma × spread …
     min_ratio: float = 1.5          # … and min_ratio × floor
     floor_memory: int = 60          # cycles not above that the running floor follows
+    diagnosis_cycles: int = 5       # cycles after an event's first that the diagnosis fits
+    explain_ratio: float = 1.3      # a candidate explains: rms within this × the reference's
+    distinct_ratio: float = 1.25    # … and is told from another that leaves this × its rms
 
     def __post_init__(self) -> None:
         for name in ("window_cycles", "reference_cycles", "consecutive", "clear_cycles",
-                     "floor_memory"):
+                     "floor_memory", "diagnosis_cycles"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"monitor setting {name}={getattr(self, name)!r}: "
                                   "expected a whole number >= 1")
@@ -73,6 +76,10 @@ class MonitorSettings:
                               "expected >= 5 (a floor needs a spread)")
         if not (self.k_sigma > 0 and self.min_ratio >= 1):
             raise ConfigError("monitor settings: expected k_sigma > 0 and min_ratio >= 1")
+        for name in ("explain_ratio", "distinct_ratio"):
+            if not getattr(self, name) >= 1:
+                raise ConfigError(f"monitor setting {name}={getattr(self, name)!r}: "
+                                  "expected >= 1")
 
 
 @dataclass(frozen=True)
@@ -179,6 +186,196 @@ def harmonics(m: np.ndarray, theta: np.ndarray) -> tuple[list[float], list[float
     return amp, ph
 
 
+# ---------------------------------------------------------------------- diagnosis
+# What can change on a rig in the middle of a session, each as one parameter of the
+# nominal model: a change of the chain's stiffness, of the dynamometers' gain or zero,
+# a resistance growing with speed (wind on the flywheel), or a lag in the torque
+# channel.  Each is fitted alone, the rest held, to the cycles
+# after an event; the one that brings the rig back to its reference is the diagnosis.
+# (An inertia does not change mid-session, and the brake's T_Eff is read by the
+# potentiometer, which the model follows.)  The names and parameters are discovery's
+# where it has the effect (pipeline.discovery.models.EFFECTS).
+
+
+@dataclass(frozen=True)
+class Candidate:
+    effect: str
+    param: str
+    unit: str
+    lo: float
+    hi: float
+    log: bool            # searched in log space (a stiffness)
+    what: str
+
+    def apply(self, p: DriveParams, inp: DiagnosisInput, v: float
+              ) -> tuple[DriveParams, np.ndarray, np.ndarray]:
+        """The model, its input torque and its resistance with the parameter at ``v``."""
+        tq, rs = inp.torque, inp.resist
+        if self.effect == "drivetrain_compliance":
+            return replace(p, K_Eff=v), tq, rs
+        if self.effect == "torque_sensor_gain":        # the sensor reads g × the torque
+            return p, tq / v, rs
+        if self.effect == "torque_sensor_offset":      # … or the torque plus a zero shift
+            return p, tq - v, rs
+        if self.effect == "speed_dependent_resistance":     # c2 ω² at the crank axis
+            return p, tq, rs + v * inp.omega ** 2
+        return p, np.interp(inp.t + v, inp.t, tq), rs    # sensor_delay: read v late
+
+
+def candidates(p: DriveParams) -> tuple[Candidate, ...]:
+    """The changes fitted against nominal ``p`` (a stiffness only where the model has
+    one: a rigid model cannot say how much stiffer or softer a chain became)."""
+    out = [Candidate("torque_sensor_gain", "gain", "", 0.8, 1.25, False,
+                     "the dynamometers' gain"),
+           Candidate("torque_sensor_offset", "offset_Nm", "N·m", -20.0, 20.0, False,
+                     "the dynamometers' zero, or a resistance the potentiometer does not "
+                     "see"),
+           Candidate("speed_dependent_resistance", "c2", "N·m·s²/rad²", 0.0, 1.0, False,
+                     "a resistance growing with the square of speed (wind)"),
+           # Within a few cycles a delay and a first-order low-pass of the same time
+           # constant drive the crank alike; the monitor names the lag, discovery on
+           # the whole recording tells which.
+           Candidate("sensor_delay", "delay_s", "s", 0.0, 0.03, False,
+                     "a lag in the torque channel (a delay, or a low-pass of that time "
+                     "constant)")]
+    if not p.rigid:
+        out.insert(0, Candidate("drivetrain_compliance", "K_Eff", "N·m/rad", 0.3 * p.K_Eff,
+                                3.0 * p.K_Eff, True, "the chain's stiffness"))
+    return tuple(out)
+
+
+def segment_rms(p: DriveParams, t: np.ndarray, th: np.ndarray, torque: np.ndarray,
+                resist: np.ndarray, theta: np.ndarray, ok: np.ndarray,
+                ref_shape: np.ndarray) -> float:
+    """The rms (deg) over a span of whole cycles of the measured angle ``th`` (rad,
+    from the span's start) less model ``p`` driven by ``torque`` and ``resist``, its
+    initial conditions fitted, less the reference's mismatch shape at each sample's
+    crank angle ``theta``: 0 where the model, as it was in the reference, holds."""
+    n = len(th)
+    dt = float(t[1] - t[0]) if n > 1 else 1e-3
+    forced = simulate_lti_angle(torque, dt, p, resist=resist)
+    B = _bases(replace(p, T_Eff=0.0), dt, 1 << max(n - 1, 1).bit_length())[:n, :-1]
+    r = th - forced
+    coef, *_ = np.linalg.lstsq(B[ok], r[ok], rcond=None)
+    d = np.degrees(r - B @ coef) - np.interp(theta, GRID, ref_shape, period=TWO_PI)
+    d = d[ok] - d[ok].mean()
+    return float(np.sqrt(np.mean(d ** 2)))
+
+
+@dataclass(frozen=True)
+class DiagnosisInput:
+    """What :func:`diagnose` needs, cut by the monitor after an event (picklable, for
+    a worker process): whole cycles after the event's first, the reference's shape and
+    balance, and the same rms over the reference's own cycles."""
+
+    began_s: float
+    params: DriveParams
+    t: np.ndarray
+    th: np.ndarray               # rad, unwrapped, from the span's start
+    theta: np.ndarray            # rad, each sample's crank angle from its cycle's TDC
+    torque: np.ndarray
+    resist: np.ndarray           # T_Eff plus the reference's balance, N·m
+    ok: np.ndarray
+    ref_shape: np.ndarray
+    reference_rms_deg: float
+    cycles: int
+
+    @property
+    def omega(self) -> np.ndarray:
+        """The measured crank speed, rad/s (smoothed over 25 ms: the encoder's steps)."""
+        w = np.gradient(self.th, self.t)
+        k = np.ones(25) / 25
+        return np.convolve(np.pad(w, 12, mode="edge"), k, mode="valid")
+
+
+@dataclass(frozen=True)
+class ModelDiagnosis:
+    """The quick diagnosis after an event: each candidate change fitted alone, and the
+    verdict.  ``identified``: the best candidate brings the rig back within
+    ``explain_ratio`` of its reference, and every other leaves ``distinct_ratio`` ×
+    its rms or more; ``ambiguous``: another comes closer than that (all such are
+    named, none is chosen); ``unexplained``: none brings it back."""
+
+    began_s: float
+    t: float                     # s, the last sample used
+    cycles: int
+    verdict: Literal["identified", "ambiguous", "unexplained"]
+    effect: str | None
+    params: dict[str, float]
+    rms_deg: float               # the span against the reference, before any change
+    reference_rms_deg: float     # the same measure over the reference's cycles
+    tolerance_deg: float
+    fits: tuple[dict[str, Any], ...]    # every candidate: effect, param, value, rms_deg
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def describe(self) -> str:
+        head = (f"diagnosis of the change at t = {self.began_s:.1f} s ({self.cycles} cycles, "
+                f"{self.rms_deg:.3f}° rms from the reference; it holds to "
+                f"{self.reference_rms_deg:.3f}°)")
+        ok = sorted((f for f in self.fits if f["rival"]), key=lambda f: f["rms_deg"])
+        if self.verdict == "identified":
+            f = ok[0]
+            return f"{head}: {f['what']} changed, {_value(f)} (fit {f['rms_deg']:.3f}°)"
+        if self.verdict == "ambiguous":
+            return (f"{head}: ambiguous, any of " + "; ".join(
+                f"{f['what']} at {_value(f)}" for f in ok) + " fits within "
+                f"{self.tolerance_deg:.3f}°; none is claimed")
+        best = min(self.fits, key=lambda f: f["rms_deg"])
+        return (f"{head}: unexplained by the changes the monitor knows; the closest, "
+                f"{best['what']} at {_value(best)}, leaves {best['rms_deg']:.3f}° against "
+                f"a tolerance of {self.tolerance_deg:.3f}°")
+
+
+def _value(f: dict[str, Any]) -> str:
+    v, u = f["value"], f["unit"]
+    if f["param"] == "delay_s":
+        return f"{1e3 * v:.1f} ms"
+    return f"{f['param']} {v:.4g}" + (f" {u}" if u else "")
+
+
+def diagnose(inp: DiagnosisInput, settings: MonitorSettings | None = None) -> ModelDiagnosis:
+    """Fit each of :func:`candidates` alone to the span (a bounded 1-D search), and
+    judge: a candidate explains the change when its rms is within ``explain_ratio``
+    of the reference's; the best is told from the rest when each of them leaves
+    ``distinct_ratio`` × its rms or more (:class:`ModelDiagnosis`)."""
+    from scipy.optimize import minimize_scalar
+
+    p = replace(inp.params, T_Eff=0.0)
+
+    def rms(q: DriveParams, tq: np.ndarray, rs: np.ndarray) -> float:
+        return segment_rms(q, inp.t, inp.th, tq, rs, inp.theta, inp.ok, inp.ref_shape)
+
+    s = settings or MonitorSettings()
+    before = rms(p, inp.torque, inp.resist)
+    tol = s.explain_ratio * inp.reference_rms_deg
+    fits: list[dict[str, Any]] = []
+    for c in candidates(p):
+        def cost(x: float, c: Candidate = c) -> float:
+            return rms(*c.apply(p, inp, math.exp(x) if c.log else x))
+
+        lo, hi = (math.log(c.lo), math.log(c.hi)) if c.log else (c.lo, c.hi)
+        r = minimize_scalar(cost, bounds=(lo, hi), method="bounded",
+                            options={"xatol": 1e-4 * (hi - lo)})
+        v = math.exp(float(r.x)) if c.log else float(r.x)
+        fits.append({"effect": c.effect, "param": c.param, "value": v, "unit": c.unit,
+                     "what": c.what, "rms_deg": float(r.fun),
+                     "explains": bool(r.fun <= tol)})
+    best = min(fits, key=lambda f: f["rms_deg"])
+    for f in fits:      # the best, and any the data do not tell from it
+        f["rival"] = bool(f["explains"] and f["rms_deg"] < s.distinct_ratio * best["rms_deg"])
+    ok = [f for f in fits if f["rival"]]
+    verdict: Literal["identified", "ambiguous", "unexplained"] = (
+        "identified" if len(ok) == 1 else "ambiguous" if ok else "unexplained")
+    one = ok[0] if len(ok) == 1 else None
+    return ModelDiagnosis(
+        began_s=inp.began_s, t=float(inp.t[-1]), cycles=inp.cycles, verdict=verdict,
+        effect=one["effect"] if one else None,
+        params={one["param"]: one["value"]} if one else {}, rms_deg=before,
+        reference_rms_deg=inp.reference_rms_deg, tolerance_deg=tol, fits=tuple(fits))
+
+
 @dataclass
 class ModelMonitor:
     """Feed it the rig's samples (:meth:`add`); it returns each completed cycle's
@@ -207,11 +404,15 @@ class ModelMonitor:
         self.bias_Nm = 0.0           # the reference's torque balance, once learnt
         self._run: list[tuple[CycleMismatch, np.ndarray]] = []   # deciding the next event
         self.out_of_model = False
+        self._offset = 0                 # samples trimmed from the buffers' front so far
+        self._spans: dict[int, tuple[int, int]] = {}   # cycle → its samples (absolute)
+        self.reference_rms_deg: float | None = None    # segment_rms over the reference
+        self._pending: tuple[int, float] | None = None  # first cycle above, its start
 
     # ------------------------------------------------------------------ input
     def add(self, t: np.ndarray, angle_deg: np.ndarray, torque: np.ndarray,
             t_eff: np.ndarray, ok: np.ndarray | None = None
-            ) -> list[CycleMismatch | ModelEvent]:
+            ) -> list[CycleMismatch | ModelEvent | DiagnosisInput]:
         """Samples in order: time (s), the crank angle as the daemon reports it (deg,
         0–360), crank torque and the resistance T_Eff (N·m); ``ok`` false where a
         sample is flagged (its values are bridged, and it is not judged)."""
@@ -245,7 +446,7 @@ class ModelMonitor:
         # TDCs: the samples where the unwrapped angle has passed another whole turn.
         passed = np.floor(np.concatenate([[prev_th], th]) / TWO_PI)
         self._bounds += [base + int(i) for i in np.nonzero(np.diff(passed) > 0)[0]]
-        out: list[CycleMismatch | ModelEvent] = []
+        out: list[CycleMismatch | ModelEvent | DiagnosisInput] = []
         W = self.settings.window_cycles
         while len(self._bounds) > W:
             out += self._judge(self._bounds[0], self._bounds[W], self._bounds[W - 1])
@@ -254,7 +455,8 @@ class ModelMonitor:
         return out
 
     # ------------------------------------------------------------------ judging
-    def _judge(self, i0: int, i1: int, c0: int) -> list[CycleMismatch | ModelEvent]:
+    def _judge(self, i0: int, i1: int, c0: int
+               ) -> list[CycleMismatch | ModelEvent | DiagnosisInput]:
         """The window of samples [i0, i1) whose last cycle is [c0, i1)."""
         s, p = self.settings, self.params
         sl = slice(i0, i1)
@@ -279,12 +481,14 @@ class ModelMonitor:
         cadence = float((th[-1] - th[-last]) / max(t1 - t0, self.dt) * 60 / TWO_PI)
         balance = -surplus      # what the dynamometers read beyond the balance, N·m
         self._cycle += 1
+        self._spans[self._cycle] = (c0 + self._offset, i1 + self._offset)
         if ref:
             self._ref.append((shape, balance))
             if len(self._ref) >= s.reference_cycles:
                 self.bias_Nm = float(np.median([b for _, b in self._ref]))
                 self._ref_shape = np.mean([sh for sh, _ in self._ref], axis=0)
                 self._quiet = [_rms(sh - self._ref_shape) for sh, _ in self._ref]
+                self.reference_rms_deg = self._reference_rms()
             return [CycleMismatch(self._cycle, t0, t1, cadence, rms, None, tuple(amp),
                                   tuple(ph), math.degrees(theta[k]), 0.0, None, None, False)]
         assert self._ref_shape is not None
@@ -294,7 +498,11 @@ class ModelMonitor:
         above = change > thr
         c = CycleMismatch(self._cycle, t0, t1, cadence, rms, change, tuple(amp), tuple(ph),
                           math.degrees(theta[k]), balance - self.bias_Nm, floor, thr, above)
-        out: list[CycleMismatch | ModelEvent] = [c]
+        out: list[CycleMismatch | ModelEvent | DiagnosisInput] = [c]
+        if self._pending and self._cycle - self._pending[0] >= s.diagnosis_cycles:
+            out.append(self._diagnosis_input(self._pending[0] + 1, self._cycle,
+                                             self._pending[1]))
+            self._pending = None
         if change <= floor + 2 * spread:
             # Only cycles typical of the floor follow it: those between it and the
             # threshold may be a change too small to raise yet, and would widen it.
@@ -306,9 +514,41 @@ class ModelMonitor:
         need = s.consecutive if not self.out_of_model else s.clear_cycles
         if len(self._run) >= need:
             out.append(self._event(floor))
+            if not self.out_of_model:
+                # Diagnosed on the cycles after the first above (that one may hold the
+                # moment of the change, part before it and part after).
+                self._pending = (self._run[0][0].cycle, self._run[0][0].t_start)
             self.out_of_model = not self.out_of_model
             self._run = []
         return out
+
+    def _arrays(self, first: int, last: int) -> tuple[np.ndarray, ...]:
+        """Cycles ``first``..``last``: time, angle from the span's start, crank angle
+        from TDC, torque, resistance with the reference's balance, and ok."""
+        a0 = self._spans[first][0] - self._offset
+        a1 = self._spans[last][1] - self._offset
+        sl = slice(a0, a1)
+        th = self._th[sl]
+        return (self._t[sl], th - th[0], np.mod(th, TWO_PI), self._tq[sl],
+                self._rs[sl] + self.bias_Nm, self._ok[sl])
+
+    def _reference_rms(self) -> float:
+        """The diagnosis's measure over the reference itself, in spans as long as the
+        diagnosis's: the median of those (the rig as it was, against its shape)."""
+        assert self._ref_shape is not None
+        D = self.settings.diagnosis_cycles
+        first = self._cycle - len(self._ref) + 1
+        got = []
+        for c in range(first, self._cycle - D + 2, D):
+            t, th, theta, tq, rs, ok = self._arrays(c, c + D - 1)
+            got.append(segment_rms(self.params, t, th, tq, rs, theta, ok, self._ref_shape))
+        return float(np.median(got))
+
+    def _diagnosis_input(self, first: int, last: int, began_s: float) -> DiagnosisInput:
+        assert self._ref_shape is not None and self.reference_rms_deg is not None
+        t, th, theta, tq, rs, ok = self._arrays(first, last)
+        return DiagnosisInput(began_s, self.params, t, th, theta, tq, rs, ok,
+                              self._ref_shape, self.reference_rms_deg, last - first + 1)
 
     def _floor(self) -> tuple[float, float, float]:
         """The floor (median change of the quiet cycles), its spread (a scaled median
@@ -334,12 +574,27 @@ class ModelMonitor:
 
     def _trim(self) -> None:
         """Keep the samples from the oldest TDC still needed."""
-        # With no TDC to go by (a crank standing still), a minute.
+        # With no TDC to go by (a crank standing still), a minute.  The reference's
+        # cycles are kept until it is learnt, and the last cycles a diagnosis needs.
         keep = self._bounds[0] if self._bounds else max(len(self._t) - 60_000, 0)
-        if keep:
+        if self._ref_shape is None:
+            if len(self._t) > 600_000 and self._ref:
+                # Ten minutes without the reference complete (a crank standing): it
+                # starts again when the rider does, rather than holding all of it.
+                self._ref, self._spans = [], {}
+            keep = keep if not self._ref else 0
+        else:
+            need = self._cycle - self.settings.diagnosis_cycles - 1
+            if self._pending:
+                need = min(need, self._pending[0] + 1)
+            self._spans = {c: v for c, v in self._spans.items() if c >= need}
+            if self._spans:
+                keep = min(keep, min(a for a, _ in self._spans.values()) - self._offset)
+        if keep > 0:
             for name in ("_t", "_th", "_tq", "_rs", "_ok"):
                 setattr(self, name, getattr(self, name)[keep:])
             self._bounds = [b - keep for b in self._bounds]
+            self._offset += keep
 
 
 def _bridge(x: np.ndarray, good: np.ndarray) -> np.ndarray:
@@ -374,11 +629,15 @@ def replay(rec: Any, t_eff: np.ndarray | None, settings: MonitorSettings | None 
     angle = np.degrees(rec.angle) % 360.0
     cycles: list[dict[str, Any]] = []
     events: list[dict[str, Any]] = []
+    diagnoses: list[dict[str, Any]] = []
     for i in range(0, n, block):
         sl = slice(i, i + block)
         for x in mon.add(rec.t[sl], angle[sl], rec.torque[sl], rs[sl]):
             if isinstance(x, ModelEvent):
                 events.append({**x.to_dict(), "description": x.describe()})
+            elif isinstance(x, DiagnosisInput):
+                d = diagnose(x, mon.settings)
+                diagnoses.append({**d.to_dict(), "description": d.describe()})
             else:
                 cycles.append(x.to_dict())
     judged = [c for c in cycles if c["change_deg"] is not None]
@@ -388,13 +647,14 @@ def replay(rec: Any, t_eff: np.ndarray | None, settings: MonitorSettings | None 
         "settings": asdict(mon.settings), "cycles_judged": len(judged),
         "reference_cycles": len(cycles) - len(judged),
         "floor_deg": judged[-1]["floor_deg"] if judged else None,
-        "events": events, "cycles": cycles,
-        "summary": _summary(len(cycles), judged, events, mon.settings),
+        "reference_rms_deg": mon.reference_rms_deg,
+        "events": events, "diagnoses": diagnoses, "cycles": cycles,
+        "summary": _summary(len(cycles), judged, events, diagnoses, mon.settings),
     }
 
 
 def _summary(n: int, judged: list[dict[str, Any]], events: list[dict[str, Any]],
-             s: MonitorSettings) -> str:
+             diagnoses: list[dict[str, Any]], s: MonitorSettings) -> str:
     if not judged:
         return (f"{n} cycles: too few to judge (the reference needs {s.reference_cycles}, "
                 f"after a window of {s.window_cycles})")
@@ -403,5 +663,11 @@ def _summary(n: int, judged: list[dict[str, Any]], events: list[dict[str, Any]],
         return (f"{len(judged)} cycles judged after {n - len(judged)} of reference: none "
                 f"changed from it beyond the threshold ({judged[-1]['threshold_deg']:.3f}°, "
                 f"floor {judged[-1]['floor_deg']:.3f}°)")
-    return (f"{len(judged)} cycles judged after {n - len(judged)} of reference: the rig left "
+    said = (f"{len(judged)} cycles judged after {n - len(judged)} of reference: the rig left "
             f"its model {len(left)} time(s), first at t = {left[0]['began_s']:.1f} s")
+    if not diagnoses:
+        return said + " (too few cycles after it to diagnose)"
+    d = diagnoses[0]
+    return said + "; " + {"identified": "diagnosed as a change of " + (d["effect"] or ""),
+                          "ambiguous": "its diagnosis is ambiguous",
+                          "unexplained": "its diagnosis found no known change"}[d["verdict"]]

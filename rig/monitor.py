@@ -7,15 +7,19 @@ daemon's 1 kHz path.
 The streams arrive one slice (100 ms) at a time, a little late; the monitor
 takes every sample up to the last one both the angle and the torque have
 delivered, with a gap (a lost slice) as flagged samples, and the resistance held
-from one potentiometer reading to the next.
+from one potentiometer reading to the next.  An event's diagnosis (a second or
+two of fitting) runs in a worker process of its own, so that the cycles go on
+being judged meanwhile.
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
+import multiprocessing
 import time
 from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ProcessPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -29,7 +33,16 @@ from contract.signing import Verifier
 from daq.config import ZenohConfig
 from daq.datakey import client_key
 from daq.publisher import open_session
-from pipeline.monitor import CycleMismatch, ModelEvent, ModelMonitor, MonitorSettings, drive_params
+from pipeline.monitor import (
+    CycleMismatch,
+    DiagnosisInput,
+    ModelDiagnosis,
+    ModelEvent,
+    ModelMonitor,
+    MonitorSettings,
+    diagnose,
+    drive_params,
+)
 from pipeline.recording import hold_last
 from rig.config import RigConfig
 from rig.session import nominal_drive
@@ -45,9 +58,39 @@ class LiveMonitor:
         self.next_seq = 0
         self._t_eff = math.nan
         self.samples = 0
+        self._pool: ProcessPoolExecutor | None = None
+        self._diagnoses: list[Future[ModelDiagnosis]] = []
 
-    def poll(self) -> list[CycleMismatch | ModelEvent]:
-        """Feed the monitor what has arrived since the last poll."""
+    def poll(self) -> list[CycleMismatch | ModelEvent | ModelDiagnosis]:
+        """Feed the monitor what has arrived since the last poll; with it, the
+        diagnoses finished since."""
+        out: list[CycleMismatch | ModelEvent | ModelDiagnosis] = []
+        for x in self._feed():
+            if isinstance(x, DiagnosisInput):
+                if self._pool is None:      # spawned: a fork would copy Zenoh's threads
+                    self._pool = ProcessPoolExecutor(
+                        1, mp_context=multiprocessing.get_context("spawn"))
+                self._diagnoses.append(self._pool.submit(
+                    diagnose, x, self.monitor.settings))
+            else:
+                out.append(x)
+        return out + self._finished(wait=False)
+
+    def _finished(self, wait: bool) -> list[ModelDiagnosis]:
+        done = [f for f in self._diagnoses if wait or f.done()]
+        self._diagnoses = [f for f in self._diagnoses if f not in done]
+        return [f.result() for f in done]
+
+    def finish(self) -> list[ModelDiagnosis]:
+        """The diagnoses still being worked out, waited for."""
+        return self._finished(wait=True)
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def _feed(self) -> list[CycleMismatch | ModelEvent | DiagnosisInput]:
         ang = self.link.arrays(S.CRANK_ANGLE.topic, self.next_seq)
         tq = self.link.arrays(S.CRANK_TORQUE.topic, self.next_seq)
         if not ang or not tq or not len(ang["seq"]) or not len(tq["seq"]):
@@ -100,10 +143,12 @@ def live_monitor(rig_id: str, *, config: str | None, connect: str | None,
     session = open_session(ZenohConfig(mode="client", listen=[], connect=[ep]))
     try:
         link = RigLink(session, rig_id, verifier=verifier)
+        mon = LiveMonitor(link, ModelMonitor(drive_params(nominal), 1.0 / cfg.sample_rate_hz,
+                                             settings), nominal)
         try:
-            yield LiveMonitor(link, ModelMonitor(drive_params(nominal), 1.0 / cfg.sample_rate_hz,
-                                                 settings), nominal)
+            yield mon
         finally:
+            mon.close()
             link.close()
     finally:
         session.close()
@@ -127,3 +172,5 @@ def watch(mon: LiveMonitor, *, duration_s: float | None, on: Callable[[Any], Non
                             "(is its daemon running, and publishing on this endpoint?)")
         if not got:
             mon.link.wait_for(mon.next_seq, poll_s)
+    for d in mon.finish():
+        on(d)

@@ -13,7 +13,14 @@ import pytest
 
 from contract.errors import ConfigError
 from pipeline.models import DriveParams, simulate_lti
-from pipeline.monitor import ModelEvent, ModelMonitor, MonitorSettings
+from pipeline.monitor import (
+    CycleMismatch,
+    DiagnosisInput,
+    ModelEvent,
+    ModelMonitor,
+    MonitorSettings,
+    diagnose,
+)
 
 DT = 0.001
 T_EFF = 20.7
@@ -54,21 +61,29 @@ def _ride(seconds: float, *, at: float = math.inf, after: DriveParams | None = N
     return t, angle, meas, np.full(n, T_EFF)
 
 
-def _watch(data: tuple[np.ndarray, ...], p: DriveParams = ROAD, block: int = 100):
+def _watch(data: tuple[np.ndarray, ...], p: DriveParams = ROAD, block: int = 100,
+           diagnoses: list | None = None):
     mon = ModelMonitor(p)
     cycles, events = [], []
     t = data[0]
     for i in range(0, len(t), block):
         for x in mon.add(*(d[i:i + block] for d in data)):
-            (events if isinstance(x, ModelEvent) else cycles).append(x)
+            if isinstance(x, ModelEvent):
+                events.append(x)
+            elif isinstance(x, CycleMismatch):
+                cycles.append(x)
+            elif isinstance(x, DiagnosisInput) and diagnoses is not None:
+                diagnoses.append(diagnose(x))
     return mon, cycles, events
 
 
-@pytest.mark.parametrize("change", ["stiffness", "gain", "delay"])
-def test_a_change_at_30_s_is_an_event_within_a_few_cycles(change):
+@pytest.mark.parametrize("change,seed", [(c, s) for c in ("stiffness", "gain", "delay")
+                                         for s in (1, 2)])
+def test_a_change_at_30_s_is_an_event_within_a_few_cycles(change, seed):
     kw = {"stiffness": {"after": replace(ROAD, K_Eff=2000.0)},
           "gain": {"gain": 1.06}, "delay": {"delay_s": 0.008}}[change]
-    _mon, cycles, events = _watch(_ride(45.0, at=30.0, **kw))
+    found: list = []
+    _mon, cycles, events = _watch(_ride(40.0, at=30.0, seed=seed, **kw), diagnoses=found)
     assert [e.kind for e in events] == ["mismatch"], events
     (e,) = events
     assert 29.0 <= e.began_s <= 31.0 and e.t < 36.0, e
@@ -80,6 +95,14 @@ def test_a_change_at_30_s_is_an_event_within_a_few_cycles(change):
     settled = [c.balance_Nm for c in cycles if c.t_start > 35.0]
     assert np.median(settled) == pytest.approx(moved, abs=0.15 * 0.06 * T_EFF)
     assert (e.balance_shift_Nm > 0.3) == (change == "gain"), e
+    # The diagnosis, with the rider's effort and torque shape varying cycle to cycle.
+    (d,) = found
+    effect, param, truth = {"stiffness": ("drivetrain_compliance", "K_Eff", 2000.0),
+                            "gain": ("torque_sensor_gain", "gain", 1.06),
+                            "delay": ("sensor_delay", "delay_s", 0.008)}[change]
+    assert d.verdict == "identified" and d.effect == effect, d.describe()
+    assert d.params[param] == pytest.approx(truth, rel=0.10)
+    assert d.t - 30.0 <= 10.0
 
 
 @pytest.mark.slow

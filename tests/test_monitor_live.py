@@ -34,9 +34,18 @@ def test_the_live_monitor_tells_when_the_gain_moved(tmp_path: Path, free_port: i
         out, err = mon.communicate()
         assert mon.returncode == 0, err
     lines = [json.loads(x) for x in out.splitlines() if x.strip()]
-    *events, summary = lines
+    *said, summary = lines
+    events = [x for x in said if x["kind"] != "diagnosis"]
     (e,) = events
     assert e["kind"] == "mismatch" and 25.5 <= e["began_s"] <= 27.5, e
     assert e["balance_shift_Nm"] > 0.3, e          # the dynamometers, not the drive
     assert summary["events"] == 1 and summary["reference_cycles"] == 10, summary
+    # Its diagnosis, from a worker process.  Against this rig's rigid nominal the gain's
+    # scaling of the torque's ripple is under the floor, so a zero shift or a wind may
+    # fit as well: the gain is among what fits, at its value, and nothing else is said.
+    (d,) = [x for x in said if x["kind"] == "diagnosis"]
+    fits = {f["effect"]: f for f in d["fits"] if f["rival"]}
+    assert d["verdict"] in ("identified", "ambiguous") and "torque_sensor_gain" in fits, d
+    assert fits["torque_sensor_gain"]["value"] == pytest.approx(1.06, rel=0.10)
+    assert "drivetrain_compliance" not in fits and "sensor_delay" not in fits
     assert "left its model 1 time(s)" in summary["summary"]

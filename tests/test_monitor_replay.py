@@ -20,6 +20,7 @@ def _record(tmp_path: Path, changes: list[dict]) -> str:
     return str(s["mcap"])
 
 
+@pytest.mark.slow      # the fast tier replays a change in test_monitor_diagnosis
 def test_a_gain_that_moves_is_one_event_where_it_moved(tmp_path: Path, capsys):
     rec = _record(tmp_path, [{"at_s": 16.0, "set": {"sensors.torque_gain": 1.06}}])
     assert main(["monitor", rec, "--reference-cycles", "10", "--json", "--cycles"]) == 0

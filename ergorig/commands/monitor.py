@@ -76,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
     c.print(f"[bold]{out['source']}[/]: nominal {nd['kind']} drive, I_Eff {nd['I_Eff']:g} "
             f"kg·m²" + (f", K_Eff {nd['K_Eff']:g} N·m/rad" if nd.get("K_Eff") else "")
             + f"; resistance from the {out['resistance']}", soft_wrap=True, highlight=False)
-    for e in out["events"]:
+    for e in sorted(out["events"] + out["diagnoses"], key=lambda e: e["t"]):
         c.print(f"t = {e['t']:.1f} s: {e['description']}", soft_wrap=True, highlight=False)
     c.print(out["summary"], soft_wrap=True, highlight=False)
     return OK
@@ -86,7 +86,7 @@ def _live(args: argparse.Namespace, settings: MonitorSettings, log: Callable[[st
           ) -> int:
     """One line per event as it happens (with --json, one JSON object per line), and a
     summary when it stops."""
-    from pipeline.monitor import ModelEvent
+    from pipeline.monitor import ModelDiagnosis, ModelEvent
     from rig.monitor import live_monitor, watch
 
     c = console()
@@ -95,12 +95,15 @@ def _live(args: argparse.Namespace, settings: MonitorSettings, log: Callable[[st
 
     def on(x: object) -> None:
         nonlocal cycles, reference
-        if not isinstance(x, ModelEvent):
+        if isinstance(x, ModelDiagnosis):
+            d = {"kind": "diagnosis", **x.to_dict(), "description": x.describe()}
+        elif isinstance(x, ModelEvent):
+            d = {**x.to_dict(), "description": x.describe()}
+            events.append(d)
+        else:
             cycles += 1
             reference += getattr(x, "change_deg", 0.0) is None
             return
-        d = {**x.to_dict(), "description": x.describe()}
-        events.append(d)
         if args.json:
             print(json.dumps(d), flush=True)
         else:
