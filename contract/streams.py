@@ -205,10 +205,38 @@ CAN_FRAMES = Stream(None, "/can/frames", {
         "error": {"type": "array", "items": {"type": "boolean"}},
     },
 }, cdr=CAN_FRAMES_CDR)
+# The model monitor's (docs/monitor.md), published and recorded by the daemon that
+# hosts it: one object per judged crank cycle, and one per event and per diagnosis.
+MODEL_MISMATCH = Stream("model/mismatch", "/model/mismatch", {
+    "type": "object",
+    "description": "one crank cycle against the nominal model and its reference",
+    "properties": {
+        "cycle": {"type": "integer"}, "t_start": {"type": "number"},
+        "t_end": {"type": "number", "description": "s, session time"},
+        "cadence_rpm": {"type": "number"},
+        "rms_deg": {"type": "number", "description": "mismatch against the model, deg"},
+        "change_deg": {"type": ["number", "null"],
+                       "description": "against the reference's; null while it is learnt"},
+        "floor_deg": {"type": ["number", "null"]}, "threshold_deg": {"type": ["number", "null"]},
+        "balance_Nm": {"type": "number"}, "above": {"type": "boolean"},
+        "harmonics_deg": {"type": "array", "items": {"type": "number"}},
+    },
+}, {"rms_deg": "deg", "change_deg": "deg", "floor_deg": "deg", "threshold_deg": "deg",
+    "balance_Nm": "N m", "cadence_rpm": "rpm"})
+MODEL_EVENTS = Stream("model/events", "/model/events", {
+    "type": "object",
+    "description": "the rig left its model (kind mismatch), came back (within), or what "
+                   "changed (diagnosis); each with a description",
+    "properties": {
+        "kind": {"type": "string", "enum": ["mismatch", "within", "diagnosis"]},
+        "t": {"type": "number", "description": "s, session time"},
+        "began_s": {"type": "number"}, "description": {"type": "string"},
+    },
+})
 CONTROL = "control"      # the control session's keys: ergorig/<rig>/control/<command>
 
 STREAMS = (CRANK_SAMPLE, PEDALS, CRANK_TORQUE, CRANK_ANGLE, CRANK_RESIDUAL, CRANK_CADENCE,
-           LOAD_T_EFF, STATUS, EVENTS, CONTROL_BRAKE, CAN_FRAMES)
+           LOAD_T_EFF, STATUS, EVENTS, CONTROL_BRAKE, CAN_FRAMES, MODEL_MISMATCH, MODEL_EVENTS)
 # The data the daemon publishes in batches or per sample (not status or control).
 DATA_TOPICS = tuple(s.suffix for s in (CRANK_SAMPLE, PEDALS, CRANK_TORQUE, CRANK_ANGLE,
                                        CRANK_RESIDUAL, CRANK_CADENCE, LOAD_T_EFF)

@@ -123,6 +123,18 @@ class LiveViewConfig(StrictModel):
     rate_hz: float = Field(50.0, gt=0, le=1000, description="decimated rate of the 1 kHz signals")
 
 
+class MonitorConfig(StrictModel):
+    """The model monitor beside the daemon (docs/monitor.md), in a worker process of
+    its own; ``--monitor`` on ``daq run`` and ``virtual-rig`` turns it on."""
+
+    enabled: bool = False
+    reference_cycles: int = Field(20, ge=5, le=10_000, description="cycles that set the "
+                                  "reference, from the start of the session")
+    window_cycles: int = Field(4, ge=1, le=20, description="cycles simulated together")
+    consecutive: int = Field(3, ge=1, le=100, description="cycles above the floor in a row "
+                             "that raise an event")
+
+
 class DaqConfig(StrictModel):
     """The daemon's part of ``rig.yaml`` (the whole file is :class:`rig.config.RigConfig`:
     this and the road-load control, the ergometer and the emulation sections)."""
@@ -148,6 +160,7 @@ class DaqConfig(StrictModel):
     control_api: ControlApiConfig = ControlApiConfig()
     estop: EstopConfig = EstopConfig()
     live_view: LiveViewConfig = LiveViewConfig()
+    monitor: MonitorConfig = MonitorConfig()
 
     @field_validator("drive", mode="before")
     @classmethod

@@ -40,6 +40,7 @@ from daq.decode import FrameCounts, FrameDecoder
 from daq.derive import CrankBatch, CrankDerive, LoadDerive, TEffCalibration
 from daq.health import HeartbeatWatch
 from daq.livepath import LivePath
+from daq.monitorpart import MonitorPart
 from daq.output import LiveSink, Output
 from daq.publisher import Publisher
 from daq.receive import Receiver, Slice
@@ -64,7 +65,8 @@ class Daemon:
                  control: LoadControl | None = None,
                  brake_limits: BrakeLimits | None = None,
                  servo: ServoControl | None = None,
-                 view: LiveSink | None = None):
+                 view: LiveSink | None = None,
+                 monitor: tuple[Any, Any] | None = None):
         self.cfg = cfg
         self.bus = bus
         self.codec = codec or C.load_codec()
@@ -115,6 +117,12 @@ class Daemon:
         # What the composition adds beside the daemon (its control endpoint's guard),
         # each a section of the status.
         self.status_parts: dict[str, Callable[[], dict[str, Any]]] = {}
+        #: The model monitor, in its worker process (``monitor``: the nominal drive's
+        #: pipeline.models.DriveParams and the pipeline.monitor.MonitorSettings).
+        self.monitor: MonitorPart | None = None
+        if monitor is not None:
+            self.monitor = MonitorPart(monitor[0], dt, monitor[1], self.out)
+            self.status_parts["monitor"] = self.monitor.status
 
     # --------------------------------------------------------------- composition
     @property
@@ -194,6 +202,8 @@ class Daemon:
         self.tally.load(b)
         self.out.batch(S.LOAD_T_EFF, {"seq": idx, "t": b.t, "value": b.t_eff, "pot_V": b.volts},
                        b.t)
+        if self.monitor is not None:
+            self.monitor.pot(idx, b.t_eff)
 
     def _samples(self, v: Validated | None) -> None:
         if v is None:
@@ -238,6 +248,8 @@ class Daemon:
         self.out.batch(S.CRANK_ANGLE, {"seq": idx, "t": t, "value": b.angle_deg,
                                        "flags": b.flags}, t)
         self.out.batch(S.PEDALS, {"seq": idx, "t": t, **pedals, **status}, t)
+        if self.monitor is not None:
+            self.monitor.samples(idx, t, b.angle_deg, b.torque, b.flags)
 
     def _events(self, events: list[tuple[str, dict[str, Any]]]) -> None:
         for kind, info in events:
@@ -249,6 +261,8 @@ class Daemon:
         quiet = self.wall_judges_silence and (
             self._last_rx is None or now - self._last_rx > self.cfg.heartbeat_timeout_s)
         self._events(self.heartbeats.check(now, self.stage.newest * self.dt, quiet))
+        if self.monitor is not None:
+            self.monitor.poll()
         if now >= self._next_status:
             self._next_status = now + self.cfg.status_interval_s
             self.publish_status()
@@ -275,6 +289,8 @@ class Daemon:
         counted as ``cut_at_stop`` by the assembler; its frames are in ``/can/frames``.
         """
         self._samples(self.stage.pop(at_stop=True))
+        if self.monitor is not None:
+            self.monitor.close()        # what it judged of the last samples, recorded
         self.state = "stopped"
         self.out.commit()
         if self.rec is not None:
@@ -323,5 +339,9 @@ class Daemon:
         self.out.obj(S.STATUS, st)
 
     def summary(self) -> dict[str, Any]:
-        return summary(self.status(), self.tally,
-                       str(self.rec.path) if self.rec is not None else None)
+        out = summary(self.status(), self.tally,
+                      str(self.rec.path) if self.rec is not None else None)
+        if self.monitor is not None:
+            out["monitor"] = self.monitor.status()
+            out["model_events"] = list(self.monitor.events)
+        return out

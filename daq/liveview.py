@@ -31,7 +31,7 @@ from contract.streams import SCHEMAS
 log = logging.getLogger(__name__)
 LIVE_CHANNELS = tuple(s.ch for s in (S.CRANK_SAMPLE, S.CRANK_RESIDUAL,
                                      S.CRANK_CADENCE, S.LOAD_T_EFF, S.CONTROL_BRAKE, S.STATUS,
-                                     S.EVENTS))
+                                     S.EVENTS, S.MODEL_MISMATCH, S.MODEL_EVENTS))
 
 
 class LiveView:

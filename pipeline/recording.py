@@ -319,6 +319,17 @@ def read_t_eff(path: str | Path, n: int) -> np.ndarray | None:
     return hold_last(np.concatenate(seqs), np.concatenate(vals), np.arange(n))
 
 
+def read_model_events(path: str | Path) -> list[dict[str, Any]]:
+    """What the model monitor said during the recording (``/model/events``: each
+    event and diagnosis, with its description), in order; empty for a recording made
+    without ``--monitor``, or a file that is not an MCAP."""
+    from pipeline.mcap_file import messages
+
+    if Path(path).suffix.lower() != ".mcap":
+        return []
+    return [d for _topic, _t, d in messages(path, [S.MODEL_EVENTS.ch])]
+
+
 def hold_last(seq: np.ndarray, values: np.ndarray, at: np.ndarray,
               before: float = math.nan) -> np.ndarray:
     """A sparse series (readings ``values`` taken at samples ``seq``, in any order)

@@ -194,8 +194,20 @@ def daemon_session(cfg: RigConfig, bus: can.BusABC, cal: LoadedCalibration | Non
             stack.callback(view.close)
             log.info("live view: ws://%s:%d (Foxglove; layout deploy/foxglove/ergorig-live.json)",
                      lv.host, view.port)
+        monitor = None
+        if cfg.monitor.enabled:
+            from pipeline.monitor import MonitorSettings, drive_params
+
+            m = cfg.monitor
+            monitor = (drive_params(nominal_drive(cfg, cal)),
+                       MonitorSettings(window_cycles=m.window_cycles,
+                                       reference_cycles=m.reference_cycles,
+                                       consecutive=m.consecutive))
         d = Daemon(cfg, bus, calibration=cal, publisher=pub, recorder=rec, codec=load_codec(),
-                   control=control, brake_limits=cfg.control, servo=servo, view=view)
+                   control=control, brake_limits=cfg.control, servo=servo, view=view,
+                   monitor=monitor)
+        if d.monitor is not None:
+            stack.callback(d.monitor.close)     # reaped however the session ends
         if control is not None and cfg.estop.enabled:
             from daq.estop import EstopListener
 

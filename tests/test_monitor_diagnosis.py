@@ -41,7 +41,9 @@ def _monitor(rec: str, capsys) -> dict:
 
 
 @pytest.mark.parametrize("change,effect,param,truth", [
-    ({"drive.K_Eff": 2000.0}, "drivetrain_compliance", "K_Eff", 2000.0),
+    # The fast tier sees the stiffness diagnosed through the daemon (test_monitor_daemon).
+    pytest.param({"drive.K_Eff": 2000.0}, "drivetrain_compliance", "K_Eff", 2000.0,
+                 marks=pytest.mark.slow),
     pytest.param({"sensors.torque_gain": 1.06}, "torque_sensor_gain", "gain", 1.06,
                  marks=pytest.mark.slow),
     pytest.param({"sensors.torque_delay_s": 0.008}, "sensor_delay", "delay_s", 0.008,

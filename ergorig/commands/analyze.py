@@ -39,7 +39,7 @@ def add_analysis_options(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from pipeline.analyze import analyze
-    from pipeline.recording import read
+    from pipeline.recording import read, read_model_events
 
     log = stderr_log(args.json)
     d = output_dir(args.report, "--report") if args.report else None
@@ -48,6 +48,7 @@ def run(args: argparse.Namespace) -> int:
     log("selecting and averaging cycles, fitting the rigid and compliant models")
     a = analyze(rec, args.target_cadence, args.torque_budget)
     out = a.to_dict()
+    out["model_events"] = read_model_events(args.recording)
     for w in out["warnings"]:
         log(f"warning: {w}")
     if d is not None:
@@ -63,7 +64,16 @@ def run(args: argparse.Namespace) -> int:
         emit_json(out)
         return OK
     print_analysis(out)
+    print_model_events(out["model_events"])
     return OK
+
+
+def print_model_events(events: list[dict]) -> None:
+    """The model monitor's events in a recording made with ``--monitor``, one a line."""
+    c = console()
+    for e in events:
+        c.print(f"model monitor, t = {e['t']:.1f} s: {e['description']}", soft_wrap=True,
+                highlight=False)
 
 
 def print_analysis(o: dict) -> None:

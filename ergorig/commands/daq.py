@@ -37,6 +37,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--condition", default=None, type=identifier("--condition"), metavar="ID",
                    help="condition id, as --subject")
     r.add_argument("--out", metavar="DIR", help="overrides [recording.directory]")
+    r.add_argument("--monitor", action="store_true", help="run the model monitor beside the "
+                   "daemon, in its own process: each cycle against the nominal model, an event "
+                   "and a diagnosis when the rig leaves it (docs/monitor.md; overrides "
+                   "[monitor.enabled])")
     r.add_argument("--json", action="store_true", help="print the final summary as JSON")
     r.set_defaults(func=run)
 
@@ -61,7 +65,10 @@ def run(args: argparse.Namespace) -> int:
         rec["condition"] = args.condition
     if args.out:
         rec["directory"] = str(output_dir(args.out, "--out"))
-    cfg = load_rig_config(args.config, {"recording": rec} if rec else None)
+    ov: dict[str, Any] = {"recording": rec} if rec else {}
+    if args.monitor:
+        ov["monitor"] = {"enabled": True}
+    cfg = load_rig_config(args.config, ov or None)
     cal = resolve_calibration(cfg, args.calibration, args.uncalibrated)
     bus = open_bus(cfg)
     stop = threading.Event()

@@ -90,6 +90,10 @@ def _run(args: argparse.Namespace, out_dir: Path | None, progress: Any, err: Any
     else:
         raise ConfigError("discover: give a recording, or --demo")
     out = d.to_dict()
+    if args.recording:
+        from pipeline.recording import read_model_events
+
+        out["model_events"] = read_model_events(args.recording)
     if not args.json:                   # under --json they are in the JSON
         for w in out["warnings"]:
             err.print(f"warning: {w}", highlight=False, soft_wrap=True)
@@ -103,6 +107,10 @@ def _run(args: argparse.Namespace, out_dir: Path | None, progress: Any, err: Any
         emit_json(out)
         return OK
     show(out)
+    if out.get("model_events"):
+        from ergorig.commands.analyze import print_model_events
+
+        print_model_events(out["model_events"])
     return OK
 
 

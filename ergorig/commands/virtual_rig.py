@@ -30,6 +30,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="Zenoh listen endpoint (default tcp/127.0.0.1:7447); repeatable")
     p.add_argument("--fast", action="store_true",
                    help="as fast as possible with simulated timestamps (not paced)")
+    p.add_argument("--monitor", action="store_true", help="run the model monitor beside the "
+                   "daemon, in its own process (docs/monitor.md)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--no-progress", action="store_true",
                    help="no progress lines on stderr (one a second by default)")
@@ -68,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
         args.duration, args.out, config=args.config, sim_config=args.sim_config,
         rig_id=args.rig_id, zenoh_listen=args.zenoh_listen, realtime=not args.fast,
         sim_overrides=sim_ov, calibration=args.calibration,
+        overrides={"monitor": {"enabled": True}} if args.monitor else None,
         progress=_progress_printer((not args.no_progress and not args.json and sys.stderr.isatty())
                                    or (not args.no_progress and not args.json)))
     if args.json:
@@ -99,6 +102,11 @@ def print_summary(s: dict[str, Any]) -> None:
         ("zenoh", ", ".join(s["zenoh_listen"]) if s["zenoh_listen"] else "off"),
         ("MCAP", s["mcap"] or "off"),
     ]
+    if s.get("monitor") is not None:
+        m = s["monitor"]
+        rows.append(("model monitor", f"{m['cycles']} cycles, {m['events']} event(s) of "
+                     "leaving the model" + (f", {m['dropped_samples']} samples not judged"
+                                            if m["dropped_samples"] else "")))
     for k, v in rows:
         t.add_row(k, v)
     c = console()

@@ -1,0 +1,84 @@
+"""``--monitor``: the daemon hosts the model monitor in a worker process of its own,
+publishes its cycles and events (signed, as all its data) on ``model/mismatch`` and
+``model/events``, records them, says each event on the terminal, and ``analyze`` and
+``discover`` on the recording list them."""
+
+from __future__ import annotations
+
+import json
+import threading
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from contract.signing import Verifier
+from daq.config import ZenohConfig
+from daq.datakey import client_key
+from daq.publisher import zenoh_config
+from ergorig.main import main
+from pipeline.mcap_file import messages
+from pipeline.recording import read_model_events
+from tests.helpers import wait_port
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_the_daemon_publishes_records_and_says_what_its_monitor_found(
+        tmp_path: Path, free_port: int, capsys, caplog):
+    from rig.virtual import run_virtual_rig
+
+    ep = f"tcp/127.0.0.1:{free_port}"
+    got: list[tuple[str, dict, str | None]] = []
+    lock = threading.Lock()
+    result: dict = {}
+
+    def run() -> None:
+        result.update(run_virtual_rig(
+            40.0, tmp_path, config=str(ROOT / "deploy/config/virtual-compliant.yaml"),
+            zenoh_listen=[ep], realtime=False, overrides={"monitor": {"enabled": True}},
+            sim_overrides={"preset": "road",
+                           "changes": [{"at_s": 30.0, "set": {"drive.K_Eff": 2000.0}}]}))
+
+    th = threading.Thread(target=run)
+    th.start()
+    wait_port(free_port, th.is_alive)           # readiness: the daemon's endpoint listens
+    verifier = Verifier(client_key(None, "virtual", ep))
+
+    def on_sample(s: zenoh.Sample) -> None:
+        payload = s.payload.to_bytes()
+        why = verifier.check(str(s.key_expr), payload,
+                             s.attachment.to_bytes() if s.attachment is not None else None)
+        with lock:
+            got.append((str(s.key_expr), json.loads(payload), why))
+
+    with zenoh.open(zenoh_config(ZenohConfig(mode="client", listen=[], connect=[ep]))) as zs:
+        sub = zs.declare_subscriber("ergorig/virtual/model/**", on_sample)
+        th.join()
+        sub.undeclare()
+    s = result
+    # The summary and the terminal: one event, then its diagnosis, the chain named.
+    kinds = [e["kind"] for e in s["model_events"]]
+    assert kinds == ["mismatch", "diagnosis"], kinds
+    d = s["model_events"][1]
+    assert d["verdict"] == "identified" and d["effect"] == "drivetrain_compliance", d
+    assert d["params"]["K_Eff"] == pytest.approx(2000.0, rel=0.10)
+    assert s["monitor"]["dropped_samples"] == 0 and s["monitor"]["cycles"] >= 30
+    said = [r.getMessage() for r in caplog.records if r.name == "daq.monitorpart"]
+    assert len(said) == 2 and "chain's stiffness changed" in said[1], said
+    # On Zenoh, every message signed by the daemon.
+    with lock:
+        events = [o for k, o, _ in got if k.endswith("model/events")]
+        assert all(why is None for _, _, why in got), [w for *_, w in got if w]
+    assert [e["kind"] for e in events] == kinds
+    assert sum(k.endswith("model/mismatch") for k, _, _ in got) >= 25
+    # In the recording, and listed by analyze and discover.
+    rec = s["mcap"]
+    assert read_model_events(rec) == json.loads(json.dumps(s["model_events"]))
+    cycles = [m for _, _, m in messages(rec, ["/model/mismatch"])]
+    assert len(cycles) == s["monitor"]["cycles"] and cycles[-1]["above"] in (True, False)
+    capsys.readouterr()
+    assert main(["analyze", rec]) == 0
+    assert "model monitor, t = 36" in capsys.readouterr().out
+    assert main(["discover", rec, "--json"]) == 0
+    assert [e["kind"] for e in json.loads(capsys.readouterr().out)["model_events"]] == kinds
