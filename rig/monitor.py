@@ -127,50 +127,82 @@ class LiveMonitor:
 
 
 @contextlib.contextmanager
-def live_monitor(rig_id: str, *, config: str | None, connect: str | None,
-                 settings: MonitorSettings) -> Iterator[LiveMonitor]:
-    """A :class:`LiveMonitor` on rig ``rig_id``'s daemon: at ``connect`` (default
-    the rig config's first listen endpoint), its nominal drive from the rig config
-    and its calibration file (a stiffness the wizard measured makes it compliant),
-    as the daemon's recordings have it."""
-    cfg = load_config(RigConfig, config, env_prefix="ERGORIG_", overrides={"rig_id": rig_id})
-    cal = None
-    if cfg.calibration.file:
-        cal = load_calibration(cfg.calibration.file, rig_id=rig_id, require_pot=False)
-    nominal = nominal_drive(cfg, cal)
-    ep = connect or cfg.zenoh.listen[0]
-    verifier = Verifier(client_key(cfg.zenoh.data_key_file, rig_id, ep))
+def live_monitors(rig_ids: list[str], *, config: str | None, connect: str | None,
+                  settings: MonitorSettings) -> Iterator[list[LiveMonitor]]:
+    """A :class:`LiveMonitor` for each of ``rig_ids``, all on one Zenoh session: at
+    ``connect`` (default the rig config's first listen endpoint; a router's, for rigs
+    behind one), each rig keyed by its id.  Each nominal drive comes from the rig config
+    and its calibration file (a stiffness the wizard measured makes it compliant), as
+    the daemon's recordings have it; the data key from its ``zenoh.data_key_file``
+    (one lab key for rigs behind a router), or the daemon's runtime key for the
+    endpoint."""
+    mons: list[LiveMonitor] = []
+    cfgs = [load_config(RigConfig, config, env_prefix="ERGORIG_", overrides={"rig_id": r})
+            for r in rig_ids]
+    ep = connect or cfgs[0].zenoh.listen[0]
+    keys = [client_key(c.zenoh.data_key_file, c.rig_id, ep) for c in cfgs]
     session = open_session(ZenohConfig(mode="client", listen=[], connect=[ep]))
     try:
-        link = RigLink(session, rig_id, verifier=verifier)
-        mon = LiveMonitor(link, ModelMonitor(drive_params(nominal), 1.0 / cfg.sample_rate_hz,
-                                             settings), nominal)
-        try:
-            yield mon
-        finally:
-            mon.close()
-            link.close()
+        for cfg, key in zip(cfgs, keys, strict=True):
+            cal = None
+            if cfg.calibration.file:
+                cal = load_calibration(cfg.calibration.file, rig_id=cfg.rig_id,
+                                       require_pot=False)
+            nominal = nominal_drive(cfg, cal)
+            link = RigLink(session, cfg.rig_id, verifier=Verifier(key))
+            mons.append(LiveMonitor(link, ModelMonitor(drive_params(nominal),
+                                                       1.0 / cfg.sample_rate_hz, settings),
+                                    nominal))
+        yield mons
     finally:
+        for m in mons:
+            m.close()
+            m.link.close()
         session.close()
+
+
+@contextlib.contextmanager
+def live_monitor(rig_id: str, *, config: str | None, connect: str | None,
+                 settings: MonitorSettings) -> Iterator[LiveMonitor]:
+    """:func:`live_monitors` of one rig."""
+    with live_monitors([rig_id], config=config, connect=connect, settings=settings) as m:
+        yield m[0]
 
 
 def watch(mon: LiveMonitor, *, duration_s: float | None, on: Callable[[Any], None],
           no_data_s: float = 5.0, poll_s: float = 0.2) -> None:
-    """Poll until ``duration_s`` of the rig's samples have been judged (None: until
-    interrupted), handing every cycle and event to ``on``.  A rig that sends nothing
-    for ``no_data_s`` is a :class:`LinkError`."""
-    last = time.monotonic()
-    need = None if duration_s is None else round(duration_s / mon.monitor.dt)
-    while need is None or mon.samples < need:
-        got = mon.poll()
-        for x in got:
-            on(x)
-        if mon.link.last_data > last:
-            last = mon.link.last_data
-        elif time.monotonic() - last > no_data_s:
-            raise LinkError(f"rig {mon.link.rig_id!r}: no samples for {no_data_s:g} s "
-                            "(is its daemon running, and publishing on this endpoint?)")
-        if not got:
-            mon.link.wait_for(mon.next_seq, poll_s)
-    for d in mon.finish():
-        on(d)
+    """:func:`watch_all` of one rig (``on`` gets each cycle and event)."""
+    watch_all([mon], duration_s=duration_s, on=lambda _rig, x: on(x), no_data_s=no_data_s,
+              poll_s=poll_s)
+
+
+def watch_all(mons: list[LiveMonitor], *, duration_s: float | None,
+              on: Callable[[str, Any], None], no_data_s: float = 5.0,
+              poll_s: float = 0.2) -> None:
+    """Poll every rig until each has had ``duration_s`` of its samples judged (None:
+    until interrupted), handing each cycle, event and diagnosis to ``on(rig_id, x)``.
+    A rig that sends nothing for ``no_data_s`` is a :class:`LinkError`, naming it."""
+    last = {id(m): time.monotonic() for m in mons}
+    need = None if duration_s is None else round(duration_s / mons[0].monitor.dt)
+    while need is None or any(m.samples < need for m in mons):
+        busy = False
+        for m in mons:
+            if need is not None and m.samples >= need:
+                continue
+            got = m.poll()
+            busy |= bool(got)
+            for x in got:
+                on(m.link.rig_id, x)
+            if m.link.last_data > last[id(m)]:
+                last[id(m)] = m.link.last_data
+            elif time.monotonic() - last[id(m)] > no_data_s:
+                raise LinkError(f"rig {m.link.rig_id!r}: no samples for {no_data_s:g} s "
+                                "(is its daemon running, and publishing on this endpoint?)")
+        if not busy:
+            # Waiting on one rig's data, a short while each, so that none waits long.
+            waiting = [m for m in mons if need is None or m.samples < need]
+            for m in waiting:
+                m.link.wait_for(m.next_seq, poll_s / len(waiting))
+    for m in mons:
+        for d in m.finish():
+            on(m.link.rig_id, d)

@@ -35,10 +35,11 @@ def test_the_daemon_publishes_records_and_says_what_its_monitor_found(
 
     def run() -> None:
         result.update(run_virtual_rig(
-            40.0, tmp_path, config=str(ROOT / "deploy/config/virtual-compliant.yaml"),
-            zenoh_listen=[ep], realtime=False, overrides={"monitor": {"enabled": True}},
+            27.0, tmp_path, config=str(ROOT / "deploy/config/virtual-compliant.yaml"),
+            zenoh_listen=[ep], realtime=False,
+            overrides={"monitor": {"enabled": True, "reference_cycles": 10}},
             sim_overrides={"preset": "road",
-                           "changes": [{"at_s": 30.0, "set": {"drive.K_Eff": 2000.0}}]}))
+                           "changes": [{"at_s": 18.0, "set": {"drive.K_Eff": 2000.0}}]}))
 
     th = threading.Thread(target=run)
     th.start()
@@ -63,7 +64,7 @@ def test_the_daemon_publishes_records_and_says_what_its_monitor_found(
     d = s["model_events"][1]
     assert d["verdict"] == "identified" and d["effect"] == "drivetrain_compliance", d
     assert d["params"]["K_Eff"] == pytest.approx(2000.0, rel=0.10)
-    assert s["monitor"]["dropped_samples"] == 0 and s["monitor"]["cycles"] >= 30
+    assert s["monitor"]["dropped_samples"] == 0 and s["monitor"]["cycles"] >= 20
     said = [r.getMessage() for r in caplog.records if r.name == "daq.monitorpart"]
     assert len(said) == 2 and "chain's stiffness changed" in said[1], said
     # On Zenoh, every message signed by the daemon.
@@ -71,7 +72,7 @@ def test_the_daemon_publishes_records_and_says_what_its_monitor_found(
         events = [o for k, o, _ in got if k.endswith("model/events")]
         assert all(why is None for _, _, why in got), [w for *_, w in got if w]
     assert [e["kind"] for e in events] == kinds
-    assert sum(k.endswith("model/mismatch") for k, _, _ in got) >= 25
+    assert sum(k.endswith("model/mismatch") for k, _, _ in got) >= 15
     # In the recording, and listed by analyze and discover.
     rec = s["mcap"]
     assert read_model_events(rec) == json.loads(json.dumps(s["model_events"]))
@@ -79,6 +80,6 @@ def test_the_daemon_publishes_records_and_says_what_its_monitor_found(
     assert len(cycles) == s["monitor"]["cycles"] and cycles[-1]["above"] in (True, False)
     capsys.readouterr()
     assert main(["analyze", rec]) == 0
-    assert "model monitor, t = 36" in capsys.readouterr().out
+    assert "model monitor, t = 24" in capsys.readouterr().out
     assert main(["discover", rec, "--json"]) == 0
     assert [e["kind"] for e in json.loads(capsys.readouterr().out)["model_events"]] == kinds

@@ -107,3 +107,12 @@ def test_every_shipped_data_config_protects_the_rigs_keys(tmp_path: Path):
             if "put" in rules[rid]["messages"] and "ingress" in rules[rid]["flows"]:
                 (subject,) = pol["subjects"]
                 assert rules[rid]["key_exprs"] == [f"ergorig/{subject.removeprefix('rig-')}/**"]
+    # Everything a daemon publishes for its readers passes the router's read rule (a
+    # stream added to the contract and not here would never reach a lab client).
+    from contract import streams as S
+
+    readable = [zenoh.KeyExpr(k) for k in rules["read-data"]["key_exprs"]]
+    for st in S.STREAMS:
+        if st.suffix is not None:
+            k = zenoh.KeyExpr(S.key("lab1", st.suffix))
+            assert any(r.includes(k) for r in readable), st.suffix

@@ -29,7 +29,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "none), 2 on bad input, 3 when the rig cannot be reached, 130 on Ctrl-C.  "
                     "See docs/monitor.md.")
     p.add_argument("recording", nargs="?", metavar="REC", help="an .mcap recording of ours")
-    p.add_argument("--rig", metavar="ID", help="live: the running rig with this id")
+    p.add_argument("--rig", metavar="ID", action="append", help="live: the running rig with "
+                   "this id; repeat it for several rigs behind one Zenoh router (--connect "
+                   "the router's endpoint)")
     p.add_argument("--config", metavar="F", help="with --rig: the rig config (its endpoint, "
                    "data key, nominal drive and calibration file)")
     p.add_argument("--connect", metavar="EP", type=endpoint, help="with --rig: the daemon's "
@@ -84,50 +86,58 @@ def run(args: argparse.Namespace) -> int:
 
 def _live(args: argparse.Namespace, settings: MonitorSettings, log: Callable[[str], None]
           ) -> int:
-    """One line per event as it happens (with --json, one JSON object per line), and a
-    summary when it stops."""
+    """One line per event and diagnosis as it happens (with --json, one JSON object per
+    line, each naming its rig), and a summary line per rig when it stops."""
+    from contract.errors import ConfigError
     from pipeline.monitor import ModelDiagnosis, ModelEvent
-    from rig.monitor import live_monitor, watch
+    from rig.monitor import live_monitors, watch_all
 
+    rigs: list[str] = args.rig
+    if len(set(rigs)) != len(rigs):
+        raise ConfigError(f"monitor: --rig {' '.join(rigs)}: a rig named twice")
     c = console()
-    events: list[dict] = []
-    cycles = reference = 0
+    events: dict[str, list[dict]] = {r: [] for r in rigs}
+    cycles = dict.fromkeys(rigs, 0)
+    reference = dict.fromkeys(rigs, 0)
 
-    def on(x: object) -> None:
-        nonlocal cycles, reference
+    def on(rig: str, x: object) -> None:
         if isinstance(x, ModelDiagnosis):
-            d = {"kind": "diagnosis", **x.to_dict(), "description": x.describe()}
+            d = {"rig": rig, "kind": "diagnosis", **x.to_dict(), "description": x.describe()}
         elif isinstance(x, ModelEvent):
-            d = {**x.to_dict(), "description": x.describe()}
-            events.append(d)
+            d = {"rig": rig, **x.to_dict(), "description": x.describe()}
+            events[rig].append(d)
         else:
-            cycles += 1
-            reference += getattr(x, "change_deg", 0.0) is None
+            cycles[rig] += 1
+            reference[rig] += getattr(x, "change_deg", 0.0) is None
             return
         if args.json:
             print(json.dumps(d), flush=True)
         else:
-            c.print(f"t = {x.t:.1f} s: {d['description']}", soft_wrap=True, highlight=False)
+            who = f"rig {rig!r}, " if len(rigs) > 1 else ""
+            c.print(f"{who}t = {d['t']:.1f} s: {d['description']}", soft_wrap=True,
+                    highlight=False)
             sys.stdout.flush()
 
-    with live_monitor(args.rig, config=args.config, connect=args.connect,
-                      settings=settings) as mon:
-        nd = mon.nominal
-        log(f"monitoring rig {args.rig!r}: nominal {nd.kind} drive, I_Eff {nd.I_Eff:g} kg·m²"
-            + (f", K_Eff {nd.K_Eff:g} N·m/rad" if nd.K_Eff else "")
-            + f"; the first {settings.reference_cycles} cycles are the reference")
+    with live_monitors(rigs, config=args.config, connect=args.connect,
+                       settings=settings) as mons:
+        for m in mons:
+            nd = m.nominal
+            log(f"monitoring rig {m.link.rig_id!r}: nominal {nd.kind} drive, I_Eff "
+                f"{nd.I_Eff:g} kg·m²" + (f", K_Eff {nd.K_Eff:g} N·m/rad" if nd.K_Eff else "")
+                + f"; the first {settings.reference_cycles} cycles are the reference")
         try:
-            watch(mon, duration_s=args.duration, on=on)
+            watch_all(mons, duration_s=args.duration, on=on)
         finally:
-            left = sum(e["kind"] == "mismatch" for e in events)
-            judged = cycles - reference
-            said = (f"rig {args.rig!r}: {judged} cycles judged after {reference} of reference; "
-                    f"it left its model {left} time(s)" if judged else
-                    f"rig {args.rig!r}: {cycles} cycles, all of them still the reference")
-            if args.json:
-                print(json.dumps({"summary": said, "cycles_judged": judged,
-                                  "reference_cycles": reference, "events": len(events)}),
-                      flush=True)
-            else:
-                c.print(said, soft_wrap=True, highlight=False)
+            for r in rigs:
+                left = sum(e["kind"] == "mismatch" for e in events[r])
+                judged = cycles[r] - reference[r]
+                said = (f"rig {r!r}: {judged} cycles judged after {reference[r]} of "
+                        f"reference; it left its model {left} time(s)" if judged else
+                        f"rig {r!r}: {cycles[r]} cycles, all of them still the reference")
+                if args.json:
+                    print(json.dumps({"rig": r, "summary": said, "cycles_judged": judged,
+                                      "reference_cycles": reference[r],
+                                      "events": len(events[r])}), flush=True)
+                else:
+                    c.print(said, soft_wrap=True, highlight=False)
     return OK
