@@ -21,6 +21,7 @@ import contextlib
 import logging
 import math
 import multiprocessing
+import os
 import queue
 import signal
 from typing import Any
@@ -37,6 +38,9 @@ log = logging.getLogger(__name__)
 QUEUE_SLICES = 3000
 #: How long the daemon waits, at its stop, for the worker to judge what it was sent.
 FINISH_S = 60.0
+#: The worker's niceness above the daemon's.
+NICE = 10
+BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def _worker(params: Any, dt: float, settings: Any, inq: Any, outq: Any) -> None:
@@ -44,6 +48,9 @@ def _worker(params: Any, dt: float, settings: Any, inq: Any, outq: Any) -> None:
     from pipeline.monitor import ModelMonitor
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)    # the daemon stops it, when it stops
+    # Background work: where the cores are short, the scheduler serves the daemon first.
+    with contextlib.suppress(OSError):
+        os.nice(NICE)
     try:
         _judge_all(ModelMonitor(params, dt, settings), settings, inq, outq)
     except Exception as e:          # said where the operator reads, then the worker ends
@@ -93,12 +100,28 @@ class MonitorPart:
         self._proc = ctx.Process(target=_worker, args=(params, dt, settings, self._in,
                                                        self._out),
                                  name="ergorig-monitor", daemon=True)
-        self._proc.start()
+        # One BLAS thread in the worker: its pool's threads are made as numpy is imported,
+        # before the worker can lower its priority, and would compete with the daemon on
+        # every core at its own.  A spawned child takes the environment it starts with.
+        saved = {k: os.environ.get(k) for k in BLAS_THREADS}
+        os.environ.update(dict.fromkeys(BLAS_THREADS, "1"))
+        try:
+            self._proc.start()
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
         self.dropped = 0
         self.cycles = 0
         self.events: list[dict[str, Any]] = []
         self.error: str | None = None
         self._closed = False
+
+    @property
+    def pid(self) -> int | None:
+        return self._proc.pid
 
     # ----------------------------------------------------------- slice thread
     def samples(self, idx: np.ndarray, t: np.ndarray, angle_deg: np.ndarray,

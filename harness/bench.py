@@ -75,6 +75,17 @@ def thread_cpu() -> dict[int, float]:
     return out
 
 
+def process_cpu(pid: int) -> float:
+    """CPU seconds (user + system) of another process (NaN once it has gone)."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            stat = f.read()
+    except OSError:
+        return float("nan")
+    fields = stat[stat.rindex(b")") + 2:].split()
+    return (int(fields[11]) + int(fields[12])) / _TICK
+
+
 def _comm(tid: int) -> str:
     try:
         with open(f"/proc/self/task/{tid}/comm") as f:
@@ -89,6 +100,9 @@ class Window:
     def __init__(self, warmup: float, seconds: float, stop: threading.Event):
         self.warmup, self.seconds, self.stop = warmup, seconds, stop
         self.exclude: set[int] = set()
+        #: Other processes measured over the same window, by name (not in ``cpu``).
+        self.processes: dict[str, int] = {}
+        self.process_fraction: dict[str, float] = {}
         self.cpu = float("nan")
         self.wall = float("nan")
         self.by_thread: dict[str, float] = {}
@@ -104,9 +118,12 @@ class Window:
         self.exclude.add(threading.get_native_id())
         if self.stop.wait(self.warmup):
             return
+        p0 = {k: process_cpu(pid) for k, pid in self.processes.items()}
         c0, w0 = thread_cpu(), time.perf_counter()
         self.stop.wait(self.seconds)
         c1, w1 = thread_cpu(), time.perf_counter()
+        self.process_fraction = {k: (process_cpu(pid) - p0[k]) / (w1 - w0)
+                                 for k, pid in self.processes.items()}
         self.stop.set()
         names = {t.native_id: t.name for t in threading.enumerate()}
         d = {tid: c - c0.get(tid, 0.0) for tid, c in c1.items() if tid not in self.exclude}
@@ -150,16 +167,20 @@ def live_phase(kind: str, seconds: float, warmup: float, seed: int, workdir: Pat
         win = Window(warmup, seconds, stop)
         sub: subprocess.Popen[str] | None = None
         try:
-            if kind in ("ours", "ours_record_only"):
-                cfg = RigConfig(rig_id=RIG, zenoh={"enabled": kind == "ours", "listen": [endpoint]},
+            if kind in ("ours", "ours_record_only", "ours_monitor"):
+                cfg = RigConfig(rig_id=RIG, zenoh={"enabled": kind != "ours_record_only",
+                                                   "listen": [endpoint]},
                                 recording={"directory": str(workdir / kind)},
-                                bus={"send_status": False})
+                                bus={"send_status": False},
+                                monitor={"enabled": kind == "ours_monitor"})
                 sim = load_sim_config(None, {"rig_id": RIG})
                 cal = load_calibration(write_virtual_calibration(sim, RIG, workdir / kind),
                                        rig_id=RIG)
                 with daemon_session(cfg, bus, cal) as s:
-                    if kind == "ours":
+                    if kind != "ours_record_only":
                         sub = _subscriber(endpoint)
+                    if s.daemon.monitor is not None and s.daemon.monitor.pid is not None:
+                        win.processes["monitor_worker"] = s.daemon.monitor.pid
                     runner.start()
                     win.exclude.add(_native_id(runner))
                     win.start()
@@ -210,6 +231,7 @@ def live_phase(kind: str, seconds: float, warmup: float, seed: int, workdir: Pat
                 out.update(lat)
             bus.shutdown()
     out["cpu_fraction"] = win.fraction
+    out.update({f"{k}_cpu_fraction": v for k, v in win.process_fraction.items()})
     out["threads"] = {k: round(v, 4) for k, v in sorted(win.by_thread.items(),
                                                         key=lambda kv: -kv[1])}
     out["sim_late_ms_max"] = runner.late_ms_max
@@ -377,7 +399,7 @@ def science(workdir: Path, log: Callable[[str], None]) -> dict[str, float]:
     return {"analyze_s": t1 - t0, "discover_s": t2 - t1}
 
 
-_LIVE = ("ours", "ours_record_only", "naive", "floor", "can_logger")
+_LIVE = ("ours", "ours_monitor", "ours_record_only", "naive", "floor", "can_logger")
 
 
 def combine_rounds(rounds: list[dict[str, Any]]) -> dict[str, Any]:
@@ -395,6 +417,10 @@ def combine_rounds(rounds: list[dict[str, Any]]) -> dict[str, Any]:
     mid = rounds[int(np.argsort(cpu)[len(cpu) // 2])]
     out["threads"] = mid["threads"]
     for k in ("latency_p50_ms", "latency_p99_ms"):
+        vals = [r[k] for r in rounds if k in r]
+        if vals:
+            out[k] = float(np.median(vals))
+    for k in ("monitor_worker_cpu_fraction",):
         vals = [r[k] for r in rounds if k in r]
         if vals:
             out[k] = float(np.median(vals))
@@ -453,6 +479,16 @@ def run(seconds: float = 10.0, warmup: float = 2.0, seed: int = 1,
         base = res["live_cpu_fraction"] - frames_per_s * res["recv_us_per_frame"] * 1e-6
         res["socketcan_projection_cpu_fraction"] = [base + frames_per_s * us * 1e-6
                                                     for us in (70.0, 110.0)]
+    if "ours_monitor" in live:
+        # The same session with the model monitor on: the daemon's own process (the
+        # monitor's worker apart), its latency, and the worker.
+        m = live["ours_monitor"]
+        res["monitor_daemon_cpu_fraction"] = m["cpu_fraction"]
+        res["monitor_latency_p99_ms"] = m.get("latency_p99_ms")
+        res["monitor_worker_cpu_fraction"] = m.get("monitor_worker_cpu_fraction")
+        res["monitor_lost_samples"] = m["lost_samples"]
+        if "ours" in live:
+            res["monitor_over_ours_daemon_cpu"] = m["cpu_fraction"] / res["live_cpu_fraction"]
     if "naive" in live:
         res["naive_cpu_fraction"] = live["naive"]["cpu_fraction"]
         if "ours" in live:

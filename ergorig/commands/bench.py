@@ -6,7 +6,8 @@ import argparse
 
 from ergorig.cli_util import CHECKS_FAILED, OK, console, emit_json, number, stderr_log
 
-PHASES = ("ours", "ours_record_only", "naive", "floor", "can_logger", "replay", "sim", "science")
+PHASES = ("ours", "ours_monitor", "ours_record_only", "naive", "floor", "can_logger", "replay",
+          "sim", "science")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -58,6 +59,10 @@ ROWS = (
     ("sim_realtime_factor", "{:.0f}×", "simulator as fast as possible"),
     ("analyze_s", "{:.1f}", "analyze a 60 s recording (s)"),
     ("discover_s", "{:.1f}", "discover on a 60 s recording (s)"),
+    ("monitor_daemon_cpu_fraction", "{:.3f}", "daemon CPU with --monitor (its process)"),
+    ("monitor_over_ours_daemon_cpu", "{:.2f}×", "daemon CPU with --monitor ÷ without"),
+    ("monitor_latency_p99_ms", "{:.2f}", "p99 latency with --monitor (ms)"),
+    ("monitor_worker_cpu_fraction", "{:.3f}", "the monitor's worker process (cores)"),
     ("naive_cpu_fraction", "{:.3f}", "naive per-frame daemon CPU (cores)"),
     ("naive_over_ours_cpu", "{:.1f}×", "naive ÷ ours"),
     ("floor_cpu_fraction", "{:.3f}", "floor: recv per frame + one put per sample, nothing else"),
@@ -81,7 +86,7 @@ def show(res: dict) -> None:
     for head in ("value", "target", "", "what"):
         t.add_column(head)
     for key, fmt, what in ROWS:
-        if key not in res:
+        if res.get(key) is None:
             continue
         tg = res["targets"].get(key)
         mark = "" if tg is None else ("[green]met[/]" if tg["met"] else "[red]MISSED[/]")
