@@ -534,12 +534,13 @@ class ModelMonitor:
 
     def _reference_rms(self) -> float:
         """The diagnosis's measure over the reference itself, in spans as long as the
-        diagnosis's: the median of those (the rig as it was, against its shape)."""
+        diagnosis's, one starting at each cycle: the median of those (the rig as it
+        was, against its shape)."""
         assert self._ref_shape is not None
         D = self.settings.diagnosis_cycles
         first = self._cycle - len(self._ref) + 1
         got = []
-        for c in range(first, self._cycle - D + 2, D):
+        for c in range(first, self._cycle - D + 2):
             t, th, theta, tq, rs, ok = self._arrays(c, c + D - 1)
             got.append(segment_rms(self.params, t, th, tq, rs, theta, ok, self._ref_shape))
         return float(np.median(got))
