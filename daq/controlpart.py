@@ -216,7 +216,18 @@ class ControlPart:
         if self.control is None:
             return
         with self._lock:
-            self._command(self.control.resume(self._t))
+            cmd = self.control.resume(self._t)
+            self._command(cmd)
+        assert self.cfg is not None
+        if float(cmd.position_pct) <= self.cfg.position_min_pct:
+            # The loop was at its lower limit (in its first second, before it had lifted
+            # the brake): there the potentiometer may read below its connected range, and
+            # the loop never acts on a disconnected pot.  Said, not claimed as working.
+            log.warning("brake control resumed at the lower limit (%.1f %%): if T_Eff stays "
+                        "null, the loop holds the brake there; release it and set a "
+                        "setpoint or scenario again", cmd.position_pct)
+            self.out.event("brake_resumed", at_lower_limit=True)
+            return
         log.warning("brake control resumed")
         self.out.event("brake_resumed")
 

@@ -206,8 +206,13 @@ def test_resume_after_an_estop_puts_the_brake_back(tmp_path: Path, free_port: in
         with client_when_listening(data_ep, th.is_alive) as zs:
             sub = zs.declare_subscriber("ergorig/virtual/load/t_eff", on)
             sub2 = zs.declare_subscriber("ergorig/virtual/control/brake", on_cmd)
-            # The loop holds the brake (a second of position commands), then the e-stop.
-            wait_for(lambda v: commands.count(1) > 100 and all(x is not None for x in v[-20:]))
+            # The loop holds the brake, then the e-stop.  Held: a second of position
+            # commands, and T_Eff at its setpoint, so the loop has lifted the brake off its
+            # lower limit (on a loaded machine the first second's commands may all be the
+            # limit while the actuator still lags, and a resume there holds the brake at
+            # it: ControlPart.resume says so).
+            wait_for(lambda v: commands.count(1) > 100 and all(
+                x is not None and abs(x - 18.0) < 1.5 for x in v[-20:]))
             assert request(ctl_ep, "virtual", "estop", {}, "operator", "op")["accepted"]
             wait_for(lambda v: len(v) > 20 and all(x is None for x in v[-20:]))
             assert request(ctl_ep, "virtual", "resume", {}, "operator", "op")["accepted"]
