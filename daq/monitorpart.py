@@ -65,12 +65,24 @@ def _judge_all(mon: Any, settings: Any, inq: Any, outq: Any) -> None:
     pot_seq = np.zeros(0, np.int64)
     pot_val = np.zeros(0)
     last = math.nan
+    nxt: int | None = None       # the sample expected next
     while (m := inq.get()) is not None:
         if m[0] == "pot":
             pot_seq = np.concatenate([pot_seq, m[1]])
             pot_val = np.concatenate([pot_val, m[2]])
             continue
         _, idx, t, angle, torque, ok = m
+        if not len(idx):
+            continue
+        if nxt is not None and idx[0] > nxt:
+            # A slice the queue had no room for: its samples, flagged, on the clock.
+            gap = np.arange(nxt, idx[0])
+            nan = np.full(len(gap), math.nan)
+            idx = np.concatenate([gap, idx])
+            t = np.concatenate([t[0] - (idx[len(gap)] - gap) * mon.dt, t])
+            angle, torque = np.concatenate([nan, angle]), np.concatenate([nan, torque])
+            ok = np.concatenate([np.zeros(len(gap), bool), ok])
+        nxt = int(idx[-1]) + 1
         t_eff = hold_last(pot_seq, pot_val, idx, last) if len(pot_seq) else np.full(
             len(idx), last)
         if len(pot_seq):            # only the newest reading is needed from here on

@@ -462,6 +462,13 @@ class ModelMonitor:
         sl = slice(i0, i1)
         th, tq, rs, ok = self._th[sl], self._tq[sl], self._rs[sl], self._ok[sl]
         last = i1 - c0
+        cut = _after_last_gap(ok)
+        if cut > len(ok) - last:
+            return []               # a gap in the cycle itself: it is not judged
+        if cut:
+            # The model is not driven across a gap (its bridged torque is a guess): the
+            # window starts after it, its initial conditions fitted there.
+            th, tq, rs, ok = th[cut:], tq[cut:], rs[cut:], ok[cut:]
         ref = self._ref_shape is None
         m, m_balanced, surplus = cycle_mismatch(th - th[0], tq, rs + self.bias_Nm, p,
                                                 self.dt, last, ok)
@@ -596,6 +603,20 @@ class ModelMonitor:
                 setattr(self, name, getattr(self, name)[keep:])
             self._bounds = [b - keep for b in self._bounds]
             self._offset += keep
+
+
+#: Flagged samples in a row that make a gap (20 ms): shorter runs are bridged.
+GAP_SAMPLES = 20
+
+
+def _after_last_gap(ok: np.ndarray) -> int:
+    """The index just after the last run of :data:`GAP_SAMPLES` or more flagged samples
+    in ``ok`` (0 when there is none)."""
+    bad = np.concatenate([[0], (~ok).astype(np.int8), [0]])
+    d = np.diff(bad)
+    starts, ends = np.nonzero(d == 1)[0], np.nonzero(d == -1)[0]
+    long = ends - starts >= GAP_SAMPLES
+    return int(ends[long][-1]) if long.any() else 0
 
 
 def _bridge(x: np.ndarray, good: np.ndarray) -> np.ndarray:

@@ -83,3 +83,35 @@ def test_the_daemon_publishes_records_and_says_what_its_monitor_found(
     assert "model monitor, t = 24" in capsys.readouterr().out
     assert main(["discover", rec, "--json"]) == 0
     assert [e["kind"] for e in json.loads(capsys.readouterr().out)["model_events"]] == kinds
+
+
+def test_a_slice_the_worker_never_got_is_flagged_samples_not_a_jump():
+    """The daemon drops a slice its full queue cannot take; the worker puts that slice's
+    samples back on the clock as flagged ones, so the crank does not seem to jump a
+    second ahead, and no event is raised for it."""
+    import queue
+
+    import numpy as np
+
+    from daq.monitorpart import _judge_all
+    from pipeline.monitor import ModelMonitor, MonitorSettings
+    from tests.test_monitor_core import ROAD, _ride
+
+    t, angle, torque, t_eff = _ride(45.0)
+    idx = np.arange(len(t))
+    settings = MonitorSettings()
+    inq: queue.Queue = queue.Queue()
+    outq: queue.Queue = queue.Queue()
+    inq.put(("pot", idx[::10], t_eff[::10]))
+    for i in range(0, len(t), 100):
+        if 30_000 <= i < 31_000:
+            continue                    # a second of slices that never reached the worker
+        sl = slice(i, i + 100)
+        inq.put(("s", idx[sl], t[sl], angle[sl], torque[sl], np.ones(len(t[sl]), bool)))
+    inq.put(None)
+    _judge_all(ModelMonitor(ROAD, 0.001, settings), settings, inq, outq)
+    got = [outq.get() for _ in range(outq.qsize())]
+    assert not [o for k, o in got if k == "event"], got
+    cycles = [o for k, o in got if k == "cycle"]
+    assert len(cycles) >= 38                         # cycles through the gap are skipped
+    assert max(c["t_end"] for c in cycles) > 43.0
