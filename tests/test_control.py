@@ -165,3 +165,28 @@ def test_estop_signal_releases_the_brake(tmp_path: Path):
     mcap = Path(json.loads(out)["mcap"])
     ev = [e for e in mcap_channel(mcap, "/events") if e.get("event") == "brake_released"]
     assert any(e["reason"] == "e-stop (SIGUSR1)" for e in ev)
+
+
+@pytest.mark.parametrize("held_at", [0.0, 35.0])
+def test_a_resume_at_the_lower_limit_says_the_loop_holds_there(held_at, caplog):
+    """An e-stop while the loop's commands are still its lower limit: the resume puts
+    the brake back there, where the pot may read below its connected range and the
+    loop never acts; the daemon says so rather than that control resumed."""
+    from daq import codec as C
+    from daq.clock import LogClock
+    from daq.controlpart import ControlPart, Sender
+    from daq.output import Output
+
+    cfg = ControlConfig(enabled=True, T_Eff_setpoint_Nm=18.0)
+    loop = RoadLoadController(cfg)
+    loop.on_cadence(60.0)
+    loop.position = loop.integral = held_at           # where the loop had the brake
+    codec = C.load_codec()
+    part = ControlPart(cfg, 0.001, codec, Sender(None, codec), Output(None, None, None,
+                                                                      LogClock()),
+                       None, loop, None)
+    part.safety_release("e-stop (test)")
+    part.resume()
+    said = [r.getMessage() for r in caplog.records if r.name == "daq.controlpart"]
+    assert loop.position == held_at and not loop.released
+    assert ("at the lower limit" in said[-1]) == (held_at == 0.0), said
