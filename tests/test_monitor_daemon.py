@@ -6,7 +6,10 @@ publishes its cycles and events (signed, as all its data) on ``model/mismatch`` 
 from __future__ import annotations
 
 import json
+import logging
 import threading
+from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -24,14 +27,38 @@ from tests.helpers import wait_port
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_the_daemon_publishes_records_and_says_what_its_monitor_found(
-        tmp_path: Path, free_port: int, capsys, caplog):
+@dataclass
+class Monitored:
+    """What one virtual-rig session with ``--monitor`` gave: its summary, every
+    message on ``ergorig/virtual/model/**`` with its signature check, and what the
+    daemon said on its terminal."""
+    summary: dict
+    got: list[tuple[str, dict, str | None]]
+    said: list[str]
+
+
+@pytest.fixture(scope="module")
+def monitored(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Monitored]:
+    """One session, shared by the fast test and the second tier's discover check: 27 s
+    of the road drive against the compliant nominal, the chain loosened at 18 s."""
+    from rig.session import free_loopback_port
     from rig.virtual import run_virtual_rig
 
-    ep = f"tcp/127.0.0.1:{free_port}"
+    tmp_path = tmp_path_factory.mktemp("monitored")
+    port = free_loopback_port()
+    ep = f"tcp/127.0.0.1:{port}"
     got: list[tuple[str, dict, str | None]] = []
     lock = threading.Lock()
     result: dict = {}
+    said: list[str] = []
+
+    class Said(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            said.append(record.getMessage())
+
+    handler = Said(level=logging.INFO)
+    log = logging.getLogger("daq.monitorpart")
+    log.addHandler(handler)
 
     def run() -> None:
         result.update(run_virtual_rig(
@@ -43,21 +70,31 @@ def test_the_daemon_publishes_records_and_says_what_its_monitor_found(
 
     th = threading.Thread(target=run)
     th.start()
-    wait_port(free_port, th.is_alive)           # readiness: the daemon's endpoint listens
-    verifier = Verifier(client_key(None, "virtual", ep))
+    try:
+        wait_port(port, th.is_alive)            # readiness: the daemon's endpoint listens
+        verifier = Verifier(client_key(None, "virtual", ep))
 
-    def on_sample(s: zenoh.Sample) -> None:
-        payload = s.payload.to_bytes()
-        why = verifier.check(str(s.key_expr), payload,
-                             s.attachment.to_bytes() if s.attachment is not None else None)
-        with lock:
-            got.append((str(s.key_expr), json.loads(payload), why))
+        def on_sample(s: zenoh.Sample) -> None:
+            payload = s.payload.to_bytes()
+            why = verifier.check(str(s.key_expr), payload,
+                                 s.attachment.to_bytes() if s.attachment is not None else None)
+            with lock:
+                got.append((str(s.key_expr), json.loads(payload), why))
 
-    with zenoh.open(zenoh_config(ZenohConfig(mode="client", listen=[], connect=[ep]))) as zs:
-        sub = zs.declare_subscriber("ergorig/virtual/model/**", on_sample)
+        with zenoh.open(zenoh_config(ZenohConfig(mode="client", listen=[], connect=[ep]))) as zs:
+            sub = zs.declare_subscriber("ergorig/virtual/model/**", on_sample)
+            th.join()
+            sub.undeclare()
+    finally:
         th.join()
-        sub.undeclare()
-    s = result
+        log.removeHandler(handler)
+    with lock:
+        yield Monitored(result, list(got), said)
+
+
+def test_the_daemon_publishes_records_and_says_what_its_monitor_found(
+        monitored: Monitored, capsys):
+    s = monitored.summary
     # The summary and the terminal: one event, then its diagnosis, the chain named.
     kinds = [e["kind"] for e in s["model_events"]]
     assert kinds == ["mismatch", "diagnosis"], kinds
@@ -65,15 +102,15 @@ def test_the_daemon_publishes_records_and_says_what_its_monitor_found(
     assert d["verdict"] == "identified" and d["effect"] == "drivetrain_compliance", d
     assert d["params"]["K_Eff"] == pytest.approx(2000.0, rel=0.10)
     assert s["monitor"]["dropped_samples"] == 0 and s["monitor"]["cycles"] >= 20
-    said = [r.getMessage() for r in caplog.records if r.name == "daq.monitorpart"]
+    said = monitored.said
     assert len(said) == 2 and "chain's stiffness changed" in said[1], said
     # On Zenoh, every message signed by the daemon.
-    with lock:
-        events = [o for k, o, _ in got if k.endswith("model/events")]
-        assert all(why is None for _, _, why in got), [w for *_, w in got if w]
+    got = monitored.got
+    events = [o for k, o, _ in got if k.endswith("model/events")]
+    assert all(why is None for _, _, why in got), [w for *_, w in got if w]
     assert [e["kind"] for e in events] == kinds
     assert sum(k.endswith("model/mismatch") for k, _, _ in got) >= 15
-    # In the recording, and listed by analyze and discover.
+    # In the recording, and listed by analyze.
     rec = s["mcap"]
     assert read_model_events(rec) == json.loads(json.dumps(s["model_events"]))
     cycles = [m for _, _, m in messages(rec, ["/model/mismatch"])]
@@ -81,7 +118,13 @@ def test_the_daemon_publishes_records_and_says_what_its_monitor_found(
     capsys.readouterr()
     assert main(["analyze", rec]) == 0
     assert "model monitor, t = 24" in capsys.readouterr().out
-    assert main(["discover", rec, "--json"]) == 0
+
+
+@pytest.mark.slow
+def test_discover_on_a_monitored_recording_lists_its_events(monitored: Monitored, capsys):
+    """The whole discovery (about 10 s) on the same recording, in the second tier."""
+    kinds = [e["kind"] for e in monitored.summary["model_events"]]
+    assert main(["discover", monitored.summary["mcap"], "--json"]) == 0
     assert [e["kind"] for e in json.loads(capsys.readouterr().out)["model_events"]] == kinds
 
 
