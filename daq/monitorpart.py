@@ -24,12 +24,16 @@ import multiprocessing
 import os
 import queue
 import signal
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from contract import streams as S
 from daq.output import Output
+
+if TYPE_CHECKING:
+    from pipeline.models import DriveParams
+    from pipeline.monitor import MonitorSettings
 
 log = logging.getLogger(__name__)
 
@@ -43,7 +47,8 @@ NICE = 10
 BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
-def _worker(params: Any, dt: float, settings: Any, inq: Any, outq: Any) -> None:
+def _worker(params: DriveParams, dt: float, settings: MonitorSettings, inq: Any,
+            outq: Any) -> None:
     """The monitor's process: samples in, cycles, events and diagnoses out."""
     from pipeline.monitor import ModelMonitor
 
@@ -58,7 +63,7 @@ def _worker(params: Any, dt: float, settings: Any, inq: Any, outq: Any) -> None:
     outq.put(None)
 
 
-def _judge_all(mon: Any, settings: Any, inq: Any, outq: Any) -> None:
+def _judge_all(mon: Any, settings: MonitorSettings, inq: Any, outq: Any) -> None:
     from pipeline.monitor import CycleMismatch, DiagnosisInput, ModelEvent, diagnose
     from pipeline.recording import hold_last
 
@@ -104,7 +109,8 @@ def _judge_all(mon: Any, settings: Any, inq: Any, outq: Any) -> None:
 class MonitorPart:
     """The worker process, its two queues, and what comes back."""
 
-    def __init__(self, params: Any, dt: float, settings: Any, out: Output):
+    def __init__(self, params: DriveParams, dt: float, settings: MonitorSettings,
+                 out: Output):
         ctx = multiprocessing.get_context("spawn")    # a fork would copy Zenoh's threads
         self.out = out
         self._in = ctx.Queue(QUEUE_SLICES)
@@ -130,6 +136,7 @@ class MonitorPart:
         self.events: list[dict[str, Any]] = []
         self.error: str | None = None
         self._closed = False
+        self._finished = False      # the worker's last message (None) has been read
 
     @property
     def pid(self) -> int | None:
@@ -161,6 +168,7 @@ class MonitorPart:
             except queue.Empty:
                 return
             if m is None:
+                self._finished = True
                 return
             self._emit(*m)
 
@@ -178,10 +186,16 @@ class MonitorPart:
         self.out.obj(S.MODEL_EVENTS, obj)
         log.warning("model monitor: %s", obj["description"])
 
+    @property
+    def out_of_model(self) -> bool:
+        """The last change of state was a mismatch (a diagnosis changes no state)."""
+        states = [e["kind"] for e in self.events if e["kind"] in ("mismatch", "within")]
+        return bool(states) and states[-1] == "mismatch"
+
     def status(self) -> dict[str, Any]:
         return {"cycles": self.cycles, "dropped_samples": self.dropped,
                 "events": sum(e["kind"] == "mismatch" for e in self.events),
-                "out_of_model": bool(self.events) and self.events[-1]["kind"] == "mismatch",
+                "out_of_model": self.out_of_model,
                 "worker_alive": self._proc.is_alive(), "error": self.error}
 
     # ----------------------------------------------------------- the stop
@@ -191,15 +205,20 @@ class MonitorPart:
         if self._closed:
             return
         self._closed = True
-        with contextlib.suppress(queue.Full):
-            self._in.put(None, timeout=FINISH_S)
+        if not self._finished:
+            with contextlib.suppress(queue.Full):
+                self._in.put(None, timeout=FINISH_S)
         waited = 0.0
-        while True:
+        while not self._finished:
             try:
                 m = self._out.get(timeout=1.0)
             except queue.Empty:
                 waited += 1.0
-                if not self._proc.is_alive() or waited >= FINISH_S:
+                if not self._proc.is_alive():
+                    log.error("model monitor: its worker ended before it had judged all "
+                              "it was sent")
+                    break
+                if waited >= FINISH_S:
                     log.error("model monitor: its worker did not finish in %g s; stopped",
                               waited)
                     break
@@ -207,6 +226,7 @@ class MonitorPart:
             if m is None:
                 break
             self._emit(*m)
+        self._finished = True
         self._proc.join(timeout=5.0)
         if self._proc.is_alive():
             self._proc.terminate()

@@ -102,6 +102,8 @@ def test_the_daemon_publishes_records_and_says_what_its_monitor_found(
     assert d["verdict"] == "identified" and d["effect"] == "drivetrain_compliance", d
     assert d["params"]["K_Eff"] == pytest.approx(2000.0, rel=0.10)
     assert s["monitor"]["dropped_samples"] == 0 and s["monitor"]["cycles"] >= 20
+    # The chain stays loose to the end: out of its model, though a diagnosis came last.
+    assert s["monitor"]["out_of_model"] is True and s["monitor"]["events"] == 1
     said = monitored.said
     assert len(said) == 2 and "chain's stiffness changed" in said[1], said
     # On Zenoh, every message signed by the daemon.
