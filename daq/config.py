@@ -17,6 +17,7 @@ from contract import paper
 from contract.config import StrictModel
 from contract.drive import PAPER_ROAD, NominalDrive
 from contract.limits import MAX_CRANK_LENGTH_M
+from pipeline.monitor import MonitorSettings
 
 ENV_PREFIX = "ERGORIG_"
 
@@ -123,16 +124,28 @@ class LiveViewConfig(StrictModel):
     rate_hz: float = Field(50.0, gt=0, le=1000, description="decimated rate of the 1 kHz signals")
 
 
+#: The monitor's own defaults, the one home of its numbers.
+_MONITOR = MonitorSettings()
+
+
 class MonitorConfig(StrictModel):
     """The model monitor beside the daemon (docs/monitor.md), in a worker process of
     its own; ``--monitor`` on ``daq run`` and ``virtual-rig`` turns it on."""
 
     enabled: bool = False
-    reference_cycles: int = Field(20, ge=5, le=10_000, description="cycles that set the "
-                                  "reference, from the start of the session")
-    window_cycles: int = Field(4, ge=1, le=20, description="cycles simulated together")
-    consecutive: int = Field(3, ge=1, le=100, description="cycles above the floor in a row "
-                             "that raise an event")
+    reference_cycles: int = Field(_MONITOR.reference_cycles, ge=5, le=10_000,
+                                  description="cycles that set the reference, from the "
+                                  "start of the session")
+    window_cycles: int = Field(_MONITOR.window_cycles, ge=1, le=20,
+                               description="cycles simulated together")
+    consecutive: int = Field(_MONITOR.consecutive, ge=1, le=100, description="cycles above "
+                             "the floor in a row that raise an event")
+
+    def settings(self) -> MonitorSettings:
+        """The monitor's settings: these three from the file, the rest its own."""
+        return MonitorSettings(reference_cycles=self.reference_cycles,
+                               window_cycles=self.window_cycles,
+                               consecutive=self.consecutive)
 
 
 class DaqConfig(StrictModel):

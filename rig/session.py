@@ -196,13 +196,9 @@ def daemon_session(cfg: RigConfig, bus: can.BusABC, cal: LoadedCalibration | Non
                      lv.host, view.port)
         monitor = None
         if cfg.monitor.enabled:
-            from pipeline.monitor import MonitorSettings, drive_params
+            from pipeline.monitor import drive_params
 
-            m = cfg.monitor
-            monitor = (drive_params(nominal_drive(cfg, cal)),
-                       MonitorSettings(window_cycles=m.window_cycles,
-                                       reference_cycles=m.reference_cycles,
-                                       consecutive=m.consecutive))
+            monitor = (drive_params(nominal_drive(cfg, cal)), cfg.monitor.settings())
         d = Daemon(cfg, bus, calibration=cal, publisher=pub, recorder=rec, codec=load_codec(),
                    control=control, brake_limits=cfg.control, servo=servo, view=view,
                    monitor=monitor)
