@@ -21,7 +21,7 @@ from contract.pools import one_blas_thread
 from discovery_service.parallel import fit_in_processes
 from pipeline.discovery import data as dd
 from pipeline.discovery import discover
-from pipeline.discovery.engine import fit
+from pipeline.discovery.fitting import fit
 from pipeline.discovery.models import Spec
 from pipeline.recording import read_mcap
 from rig.virtual import record_scenario

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from discovery_service.parallel import fit_in_processes
 from pipeline.discovery import discover
-from pipeline.discovery import engine as en
+from pipeline.discovery.passes.checks import STATIONARY, cadence_scaling
 from pipeline.recording import read_mcap
 from rig.virtual import record_scenario
 from sim_hw.concealed import scenario
@@ -36,8 +36,8 @@ def main() -> None:
             rec = read_mcap(record_scenario(sc, Path(d)))
         found = discover(rec, fit_all=fit_in_processes())
         spec = found.final.spec
-        rows = {n: v for n, v in en.cadence_scaling(
-            spec, [n for n in en.STATIONARY if n in spec.values], found.batch).items()}
+        rows = {n: v for n, v in cadence_scaling(
+            spec, [n for n in STATIONARY if n in spec.values], found.batch).items()}
         # A constant the check took out: its slope as the check measured it.
         rows.update({st["param"]: st for st in found.steps
                      if st.get("against") == "cadence"})

@@ -27,7 +27,7 @@ from contract.errors import ErgorigError
 from contract.pools import one_blas_thread
 from discovery_service.parallel import fit_in_processes
 from pipeline.discovery import discover
-from pipeline.discovery.engine import NOISE_RATIO
+from pipeline.discovery.fitting import NOISE_RATIO
 from pipeline.recording import Recording, read_mcap
 from rig.virtual import record_scenario
 from sim_hw.concealed import IMPOSSIBLE, LIBRARY, OUTSIDE, scenario

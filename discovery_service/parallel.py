@@ -30,7 +30,8 @@ import numpy as np
 
 from contract.pools import one_blas_thread, process_pool
 from pipeline.discovery import data as dd
-from pipeline.discovery.engine import Fit, FitMany, fit_one
+from pipeline.discovery.fitting import Fit, FitMany
+from pipeline.discovery.judging import fit_one
 from pipeline.discovery.models import Spec
 
 _TASKS: list[Callable[[], Any]] | None = None

@@ -92,8 +92,8 @@ def test_an_effect_taken_out_takes_its_free_play_with_it():
     """Pruning, a partial fit or a drifting constant takes the compliance out: the
     free play that sat in it leaves the model and the findings together (it once
     stayed a finding with no parameters, and describing it failed)."""
-    from pipeline.discovery.engine import _kept
     from pipeline.discovery.models import Spec
+    from pipeline.discovery.passes.eliminate import kept_effects
 
     s = Spec({"I_Eff": 5.2, "I_Crk": 0.06, "T_Eff": 20.0, "K_Eff": math.inf},
              ("drivetrain_compliance", "drivetrain_backlash", "sensor_delay"),
@@ -101,7 +101,7 @@ def test_an_effect_taken_out_takes_its_free_play_with_it():
     gone = s.without("drivetrain_compliance")
     assert gone.effects == ("sensor_delay",) and "backlash_deg" not in gone.values
     accepted = [{"name": e} for e in s.effects]
-    assert [a["name"] for a in _kept(accepted, gone)] == ["sensor_delay"]
+    assert [a["name"] for a in kept_effects(accepted, gone)] == ["sensor_delay"]
 
 
 @pytest.mark.slow

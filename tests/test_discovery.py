@@ -14,8 +14,9 @@ from contract import paper
 from discovery_service.parallel import fit_in_processes
 from ergorig.main import main
 from pipeline.discovery import discover
-from pipeline.discovery.engine import FOLLOW_MIN, rms_deg
+from pipeline.discovery.fitting import rms_deg
 from pipeline.discovery.models import mismatch
+from pipeline.discovery.passes.checks import FOLLOW_MIN
 from pipeline.recording import read_mcap
 from rig.virtual import record_scenario
 from sim_hw.concealed import scenario
@@ -522,7 +523,7 @@ def test_parameter_stderr_counts_cycles_not_samples():
     the plain per-sample formula is far too small."""
     import numpy as np
 
-    from pipeline.discovery.engine import _cluster_cov
+    from pipeline.discovery.fitting import cluster_cov
 
     rng = np.random.default_rng(5)
     C, L = 40, 500
@@ -535,7 +536,7 @@ def test_parameter_stderr_counts_cycles_not_samples():
         a = y.mean()
         r = y - a
         est.append(a)
-        se_cluster.append(float(np.sqrt(_cluster_cov(jac, r, np.full(C, L))[0, 0])))
+        se_cluster.append(float(np.sqrt(cluster_cov(jac, r, np.full(C, L))[0, 0])))
         se_plain.append(float(np.sqrt(r @ r / (C * L - 1) / (C * L))))
     sd = float(np.std(est))
     assert 0.8 < np.median(se_cluster) / sd < 1.25
@@ -550,16 +551,17 @@ def test_pruning_judges_each_effect_by_its_own_parameters():
     the bound.  Each effect is judged by its own parameters there."""
     import numpy as np
 
-    from pipeline.discovery.engine import Fit, _plausible
+    from pipeline.discovery.fitting import Fit
+    from pipeline.discovery.judging import plausible_fit
     from pipeline.discovery.models import Spec
 
     s = Spec({"I_Eff": 5.2, "I_Crk": 0.06, "T_Eff": 20.0, "K_Eff": math.inf},
              ("freewheel_decoupling", "drivetrain_compliance"),
              {"threshold_Nm": 0.0, "I_Crk": 0.2, "K_Eff": 6500.0, "zeta": 0.7})
     f = Fit(s, 0.1, 0.1, np.ones(4), {}, ["zeta"], np.zeros((4, 4)))
-    assert _plausible("freewheel_decoupling", f, None, own=True) == (True, "")
-    assert not _plausible("drivetrain_compliance", f, None, own=True)[0]
-    assert not _plausible("freewheel_decoupling", f, None)[0]
+    assert plausible_fit("freewheel_decoupling", f, None, own=True) == (True, "")
+    assert not plausible_fit("drivetrain_compliance", f, None, own=True)[0]
+    assert not plausible_fit("freewheel_decoupling", f, None)[0]
 
 
 @pytest.mark.slow
@@ -573,7 +575,7 @@ def test_a_chain_ringing_behind_a_freewheel_is_found_at_its_stiffness(tmp_path: 
     damping's bias correction searches a grid of ζ, not one bracket over its range."""
     from pipeline.discovery import data as dd
     from pipeline.discovery import spectrum
-    from pipeline.discovery.engine import fit
+    from pipeline.discovery.fitting import fit
     from pipeline.discovery.models import Spec
 
     sc = scenario(("drivetrain_compliance", "freewheel_decoupling"), 997)

@@ -168,7 +168,7 @@ def test_discoverys_independent_work_runs_in_workers_and_comes_back_in_order():
     import os
 
     from discovery_service.parallel import fit_in_processes
-    from pipeline.discovery.engine import fit_serially
+    from pipeline.discovery.judging import fit_serially
 
     data = np.random.default_rng(3).normal(size=(6, 1000))
 

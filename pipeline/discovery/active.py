@@ -32,15 +32,8 @@ from scipy.optimize import least_squares
 
 from pipeline.discovery import data as dd
 from pipeline.discovery import design
-from pipeline.discovery.engine import (
-    DEG,
-    MIN_Z,
-    Discovery,
-    incoherent,
-    paired_gain,
-    per_cycle_mse,
-    rms_apart,
-)
+from pipeline.discovery.engine import Discovery
+from pipeline.discovery.fitting import DEG, MIN_Z, incoherent, paired_gain, per_cycle_mse, rms_apart
 from pipeline.discovery.models import Spec, effect_params, mismatch
 from pipeline.recording import Recording
 

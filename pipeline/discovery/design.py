@@ -11,7 +11,7 @@ The candidates are the experiments the rig can run:
 Information is predicted from the baseline's own models: the two fits ±NARROW from
 the profile's best (each with the rest refitted) are driven through the experiment
 (for a plateau, the baseline's steady revolutions ridden at the new cadence,
-:func:`engine._faster`); the second is refitted, all but the profiled quantity, to the
+:func:`engine.ridden_faster`); the second is refitted, all but the profiled quantity, to the
 first's response there, and the squared standard score of what stays apart over the
 experiment's revolutions, divided by its minutes, is its information per minute.  A
 static reading's score is NARROW of the torque over the reading's standard error.
@@ -32,10 +32,16 @@ import numpy as np
 
 from contract.limits import CADENCE_MAX_RPM, CADENCE_MIN_RPM
 from pipeline.discovery import data as dd
-from pipeline.discovery import engine as en
 from pipeline.discovery import profiles as pr
 from pipeline.discovery.describe import describe_effect
+from pipeline.discovery.engine import Discovery
+from pipeline.discovery.fitting import DETECTABLE, MIN_Z, fit, ridden_faster, rms_deg
+from pipeline.discovery.judging import fit_serially
 from pipeline.discovery.models import Spec, _lowpass_a, _unfiltered, simulate_angle
+from pipeline.discovery.passes.confusable import STATIC_FLOOR_NM
+from pipeline.discovery.passes.debiasing import final_debias
+from pipeline.discovery.passes.floor import floor_and_lines
+from pipeline.discovery.passes.resistance import steady_cycles
 from pipeline.recording import Recording
 from pipeline.transfer import transition_rpm
 
@@ -45,7 +51,7 @@ OF_TRANSITION = (0.5, 0.75)
 OF_CADENCE = (0.5, 1.5, 2.0)
 
 
-def plan(d: en.Discovery, seconds: float | None = None) -> list[dict[str, Any]]:
+def plan(d: Discovery, seconds: float | None = None) -> list[dict[str, Any]]:
     """One experiment per open direction, the one with the most information per minute
     (every candidate listed with its prediction)."""
     out = []
@@ -65,12 +71,12 @@ def plan(d: en.Discovery, seconds: float | None = None) -> list[dict[str, Any]]:
     return out
 
 
-def _candidates(d: en.Discovery, p: dict[str, Any], seconds: float | None
+def _candidates(d: Discovery, p: dict[str, Any], seconds: float | None
                 ) -> list[dict[str, Any]]:
     b = d.batch
     out = [pr.static_check(b, p)] if p["param"] == "gain" else []
     lo_fit, hi_fit = d.profile_edges[p["effect"]]
-    steady = en._steady(b)
+    steady = steady_cycles(b)
     cad = float(np.median(b.cadence))
     spec = d.final.spec
     wz = transition_rpm(spec.K, spec.I_Eff) if math.isfinite(spec.K) else None
@@ -80,7 +86,7 @@ def _candidates(d: en.Discovery, p: dict[str, Any], seconds: float | None
         rpms |= {round(f * wz) for f in OF_TRANSITION}
     dur = seconds if seconds is not None else float(b.n * 60.0 / cad)
     for rpm in sorted(r for r in rpms if lo_rpm <= r <= hi_rpm and abs(r / cad - 1) > 0.1):
-        apart = _apart_refitted(lo_fit.spec, hi_fit.spec, en._faster(steady, rpm / cad))
+        apart = _apart_refitted(lo_fit.spec, hi_fit.spec, ridden_faster(steady, rpm / cad))
         noise = d.noise_floor_deg
         revs = dur * rpm / 60.0
         z = math.sqrt(revs) * apart / noise if noise > 0 else 0.0
@@ -91,7 +97,7 @@ def _candidates(d: en.Discovery, p: dict[str, Any], seconds: float | None
                     "why": f"{p['of']} carries a different share of the response there",
                     "predicted_difference_deg": apart, "noise_floor_deg": noise,
                     "predicted_z": z, "information_per_min": z * z * 60.0 / dur,
-                    "detectable": z >= en.DETECTABLE})
+                    "detectable": z >= DETECTABLE})
     return out
 
 
@@ -104,8 +110,8 @@ def _apart_refitted(s_lo: Spec, s_hi: Spec, b: dd.CycleBatch) -> float:
     if "sensor_lowpass" in s_lo.effects:
         sim = _unfiltered(sim, _lowpass_a(s_lo.value("cutoff_hz"), b.dt))
     as_if = dataclasses.replace(b, theta=np.where(b.mask, sim, 0.0))
-    f = en.fit(s_hi, as_if, False)
-    return en.rms_deg(f.mism, as_if)
+    f = fit(s_hi, as_if, False)
+    return rms_deg(f.mism, as_if)
 
 
 def static_reading(rec: Recording) -> tuple[float, float, int]:
@@ -118,7 +124,7 @@ def static_reading(rec: Recording) -> tuple[float, float, int]:
     return float(tq.mean()), se, len(tq)
 
 
-def _held(d: en.Discovery, earlier: list[dict[str, Any]]) -> Spec:
+def _held(d: Discovery, earlier: list[dict[str, Any]]) -> Spec:
     """The baseline's final model with what the earlier decisions named held (one
     told to be its nominal stays the nominal)."""
     spec = d.final.spec
@@ -129,7 +135,7 @@ def _held(d: en.Discovery, earlier: list[dict[str, Any]]) -> Spec:
     return spec
 
 
-def decide(d: en.Discovery, planned: dict[str, Any], rec: Recording,
+def decide(d: Discovery, planned: dict[str, Any], rec: Recording,
            earlier: list[dict[str, Any]]) -> dict[str, Any]:
     """What the experiment tells of its direction, and the baseline refitted with it
     (and the earlier decisions) held."""
@@ -141,23 +147,23 @@ def decide(d: en.Discovery, planned: dict[str, Any], rec: Recording,
         mean, se, n = static_reading(rec)
         tau = float(exp["torque_Nm"])
         # The mass and the tare are known no better than STATIC_FLOOR_NM.
-        v, v_se = mean / tau, max(se, en.STATIC_FLOOR_NM / en.DETECTABLE) / tau
-        told = en.MIN_Z * v_se <= pr.NARROW * v
+        v, v_se = mean / tau, max(se, STATIC_FLOOR_NM / DETECTABLE) / tau
+        told = MIN_Z * v_se <= pr.NARROW * v
         seen: dict[str, Any] = {"observed_reading_Nm": mean, "reading_se_Nm": se,
                                 "samples": n, "torque_Nm": tau, "value_se": v_se}
-        interval = [v - en.MIN_Z * v_se, v + en.MIN_Z * v_se]
+        interval = [v - MIN_Z * v_se, v + MIN_Z * v_se]
     else:
         b2 = dd.build(rec)
         if b2.sigma_torque > 0:
             b2 = dd.wiener_smoothed(b2)
-        on_it = en.fit(held, b2)
-        ps, _ = pr.profiles(on_it, b2, en.fit_serially, (direction,), around_free=True)
+        on_it = fit(held, b2)
+        ps, _ = pr.profiles(on_it, b2, fit_serially, (direction,), around_free=True)
         if not ps:
             raise ValueError(f"{rec.source}: nothing to profile {direction.param} on")
         q = ps[0]
         v, told, interval = q["free"], q["told"], q["interval"]
         seen = {"cycles": int(b2.n), "cadence_rpm": float(np.median(b2.cadence)),
-                "profile": q["profile"], "noise_floor_deg": en._floor(on_it, b2)[0]}
+                "profile": q["profile"], "noise_floor_deg": floor_and_lines(on_it, b2)[0]}
     nominal = direction.nominal(d.final.spec)
     named = told and abs(v / nominal - 1) > pr.NARROW and not (
         interval[0] is not None and interval[1] is not None
@@ -165,7 +171,7 @@ def decide(d: en.Discovery, planned: dict[str, Any], rec: Recording,
     if named:
         held = direction.at(held, v)
     # The final damping debiased for the torque's noise, as the baseline's was.
-    refit = d.final if held is d.final.spec else en._final_debias(en.fit(held, d.batch),
+    refit = d.final if held is d.final.spec else final_debias(fit(held, d.batch),
                                                                   d.batch)
     return {
         "pair": list(planned["pair"]), "effect": None, "direction": p["effect"],
@@ -186,13 +192,13 @@ def decide(d: en.Discovery, planned: dict[str, Any], rec: Recording,
 
 def _test(direction: pr.Direction, kind: str) -> str:
     how = (f"the mean reading over its standard error (the tare and the mass known to "
-           f"{en.STATIC_FLOOR_NM:g} N·m)" if kind == "known_static_torque" else pr.TEST)
+           f"{STATIC_FLOOR_NM:g} N·m)" if kind == "known_static_torque" else pr.TEST)
     return (f"{direction.param} told when known to ±{100 * pr.NARROW:g} % ({how}); named when "
             f"told, off its nominal by more than ±{100 * pr.NARROW:g} % with the nominal "
             "outside what it leaves open; the baseline then refitted with it held")
 
 
-def final_effects(d: en.Discovery, decisions: list[dict[str, Any]],
+def final_effects(d: Discovery, decisions: list[dict[str, Any]],
                   effects: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """The effects after the directions' decisions: their parameters from the last
     refit, identified where every direction that left them open is now told, and each

@@ -17,7 +17,7 @@ recording may hardly constrain either:
 Neither comes from a table.  Each is a *profile* of the held-out error over the
 quantity, every other parameter refitted at each point (profile likelihood, as pyPESTO
 and Data2Dynamics compute it for ODE models; Raue et al., Bioinformatics 2009), judged
-by the test every claim of the engine is judged by (:func:`engine._told_apart`).  A
+by the test every claim of the engine is judged by (:func:`engine.told_apart`).  A
 point is ruled out when the held-out cycles tell it from the best; the quantity is
 *told* when the points ±:data:`NARROW` from the best are both ruled out.  A named
 parameter is identified only when it moves by no more than ±NARROW over what each
@@ -35,8 +35,18 @@ from typing import Any
 
 from contract import paper
 from pipeline.discovery import data as dd
-from pipeline.discovery import engine as en
+from pipeline.discovery.fitting import (
+    DETECTABLE,
+    EQUAL_GAIN,
+    MIN_Z,
+    Fit,
+    FitMany,
+    fit,
+    paired_gain,
+    told_apart,
+)
 from pipeline.discovery.models import SCALE_EFFECTS, TORQUE_SCALED, Spec, effect_params
+from pipeline.discovery.passes.confusable import HANGING_MASS_KG, STATIC_FLOOR_NM, STATIC_S
 
 #: The profile's points, as factors of the value fitted free.  ±2 % is the narrowest
 #: interval that counts as told (:data:`NARROW`); the outer points reach MAX_SCALE.
@@ -50,8 +60,8 @@ UNITS = {"K_Eff": "N·m/rad", "c1": "N·m·s/rad", "c2": "N·m·s²/rad²", "thr
          "I_Crk": "kg·m²", "load_a_Nm": "N·m", "load_b_Nm": "N·m", "delay_s": "s",
          "cutoff_hz": "Hz", "backlash_deg": "°", "load_order": ""}
 TEST = (f"profile, every other parameter refitted at each point; a point is ruled out when "
-        f"the held-out cycles tell it from the best (paired |z| ≥ {en.MIN_Z:g} and more than "
-        f"{100 * en.EQUAL_GAIN:g} % apart); told when the points ±{100 * NARROW:g} % from "
+        f"the held-out cycles tell it from the best (paired |z| ≥ {MIN_Z:g} and more than "
+        f"{100 * EQUAL_GAIN:g} % apart); told when the points ±{100 * NARROW:g} % from "
         "the best are both ruled out")
 
 
@@ -96,9 +106,9 @@ def applies(spec: Spec) -> bool:
     return bool(judged_in(spec)) and not fitted
 
 
-def profiles(final: en.Fit, b: dd.CycleBatch, fit_all: en.FitMany,
+def profiles(final: Fit, b: dd.CycleBatch, fit_all: FitMany,
              directions: tuple[Direction, ...] = DIRECTIONS, around_free: bool = False
-             ) -> tuple[list[dict[str, Any]], dict[str, tuple[en.Fit, en.Fit]]]:
+             ) -> tuple[list[dict[str, Any]], dict[str, tuple[Fit, Fit]]]:
     """Each direction's profile on the final model (none where :func:`applies` is
     false, or its effect is already in the model), and per direction the two fits
     ±NARROW from the reference (what an experiment's predicted information comes
@@ -109,11 +119,11 @@ def profiles(final: en.Fit, b: dd.CycleBatch, fit_all: en.FitMany,
     if not applies(spec) or not dirs:
         return [], {}
     refit = functools.partial
-    free = fit_all.each([refit(en.fit, spec.plus(d.effect), b, False) for d in dirs])
+    free = fit_all.each([refit(fit, spec.plus(d.effect), b, False) for d in dirs])
     refs = [f.spec.value(d.param) if around_free else d.nominal(spec)
             for d, f in zip(dirs, free, strict=True)]
     grids = [sorted({round(v * r, 9) for r in GRID}) for v in refs]
-    fits = fit_all.each([refit(en.fit, d.at(spec, v), b, False)
+    fits = fit_all.each([refit(fit, d.at(spec, v), b, False)
                          for d, grid in zip(dirs, grids, strict=True) for v in grid])
     out, edges = [], {}
     k = 0
@@ -128,8 +138,8 @@ def profiles(final: en.Fit, b: dd.CycleBatch, fit_all: en.FitMany,
     return out, edges
 
 
-def _judge(d: Direction, pts: list[tuple[float, en.Fit]], spec: Spec, free: float
-           ) -> tuple[dict[str, Any], tuple[en.Fit, en.Fit]]:
+def _judge(d: Direction, pts: list[tuple[float, Fit]], spec: Spec, free: float
+           ) -> tuple[dict[str, Any], tuple[Fit, Fit]]:
     """The profile judged against its reference (the first point: the final model at
     the nominal, or the fit with the quantity free): a point is ruled out when the
     held-out cycles tell it from the reference and it is worse.  A point that fits
@@ -140,8 +150,8 @@ def _judge(d: Direction, pts: list[tuple[float, en.Fit]], spec: Spec, free: floa
     v0, ref = pts[0]
     rows: list[dict[str, Any]] = []
     for v, f in pts:
-        gain, z = en.paired_gain(ref.val_mse_per_cycle, f.val_mse_per_cycle)
-        apart = f is not ref and en._told_apart(z, gain)
+        gain, z = paired_gain(ref.val_mse_per_cycle, f.val_mse_per_cycle)
+        apart = f is not ref and told_apart(z, gain)
         rows.append({"value": v, "val_rms_deg": f.val_rms_deg, "z": z,
                      "ruled_out": apart and z < 0, "better": apart and z > 0,
                      "params": {n: f.spec.value(n) for n in names}})
@@ -162,7 +172,7 @@ def _judge(d: Direction, pts: list[tuple[float, en.Fit]], spec: Spec, free: floa
              "ranges": ranges, "profile": rows, "test": TEST}, edge)
 
 
-def _fit_at(pts: list[tuple[float, en.Fit]], v: float) -> en.Fit:
+def _fit_at(pts: list[tuple[float, Fit]], v: float) -> Fit:
     return min(pts, key=lambda p: abs(p[0] - v))[1]
 
 
@@ -204,18 +214,18 @@ def apply(ps: list[dict[str, Any]], effects: list[dict[str, Any]], spec: Spec) -
 def static_check(b: dd.CycleBatch, p: dict[str, Any]) -> dict[str, Any]:
     """A known torque on the locked crank reads the gain directly; its information on
     the gain is its standard error's (the tare and the mass known to STATIC_FLOOR_NM)."""
-    tau = en.HANGING_MASS_KG * 9.80665 * paper.CRANK_LENGTH_M
-    se = max(b.sigma_torque / math.sqrt(en.STATIC_S * 1000.0),
-             en.STATIC_FLOOR_NM / en.DETECTABLE)
+    tau = HANGING_MASS_KG * 9.80665 * paper.CRANK_LENGTH_M
+    se = max(b.sigma_torque / math.sqrt(STATIC_S * 1000.0),
+             STATIC_FLOOR_NM / DETECTABLE)
     z = NARROW * p["reference"] * tau / se
     return {"experiment": "known_static_torque",
-            "change": f"hang {en.HANGING_MASS_KG:.0f} kg from the pedal of the locked, "
+            "change": f"hang {HANGING_MASS_KG:.0f} kg from the pedal of the locked, "
                       f"horizontal crank ({tau:.1f} N·m at {paper.CRANK_LENGTH_M} m)",
             "why": "reads the dynamometers' gain directly",
-            "torque_Nm": tau, "seconds": en.STATIC_S, "reading_se_Nm": se, "gain_se": se / tau,
+            "torque_Nm": tau, "seconds": STATIC_S, "reading_se_Nm": se, "gain_se": se / tau,
             "predicted_difference_Nm": NARROW * p["reference"] * tau,
-            "predicted_z": z, "information_per_min": z * z * 60.0 / en.STATIC_S,
-            "detectable": z >= en.DETECTABLE}
+            "predicted_z": z, "information_per_min": z * z * 60.0 / STATIC_S,
+            "detectable": z >= DETECTABLE}
 
 
 def _ruled(p: dict[str, Any]) -> str:
