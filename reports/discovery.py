@@ -29,14 +29,13 @@ import numpy as np
 
 from pipeline.discovery import Discovery
 from pipeline.discovery import data as dd
-from pipeline.discovery.describe import detrended_grid
 from pipeline.discovery.spectrum import order_spectrum
 
 DEG = 180 / math.pi
 
 
 def _grid(d: Discovery, y: np.ndarray) -> np.ndarray:
-    return detrended_grid(d.batch, y, 360) * DEG
+    return dd.detrended_grid(d.batch, y, 360) * DEG
 
 
 def spectrum_found(lines: list) -> str:

@@ -248,3 +248,12 @@ def on_phase_grid(batch: CycleBatch, y: np.ndarray, npts: int = 120) -> np.ndarr
         out[i] = np.interp(grid, tt, y[i, m])
     return out
 
+
+def detrended_grid(b: CycleBatch, y: np.ndarray, npts: int = 360) -> np.ndarray:
+    """Each cycle's ``y`` on ``npts`` points of normalised time, less its own straight
+    line (the drift a revolution's initial conditions leave), ``(C, npts)``."""
+    g = on_phase_grid(b, y, npts)
+    tau = np.arange(npts) / npts
+    X = np.column_stack([np.ones(npts), tau])
+    coef, *_ = np.linalg.lstsq(X, g.T, rcond=None)
+    return g - (X @ coef).T

@@ -8,8 +8,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from pipeline.discovery import data as dd
+from pipeline.discovery import effects as fx
 from pipeline.discovery.models import Spec
-from pipeline.transfer import transition_rpm
 
 if TYPE_CHECKING:
     from pipeline.discovery.engine import Discovery
@@ -18,23 +18,15 @@ DEG = 180.0 / math.pi
 NH = 6
 
 
-def detrended_grid(b: dd.CycleBatch, y: np.ndarray, npts: int = 360) -> np.ndarray:
-    g = dd.on_phase_grid(b, y, npts)
-    tau = np.arange(npts) / npts
-    X = np.column_stack([np.ones(npts), tau])
-    coef, *_ = np.linalg.lstsq(X, g.T, rcond=None)
-    return g - (X @ coef).T
-
-
 def _harm(g: np.ndarray) -> np.ndarray:
     return 2 * (np.fft.rfft(g, axis=1) / g.shape[1])[:, 1:NH + 1]
 
 
 def locate(b: dd.CycleBatch, mism: np.ndarray, spec: Spec) -> dict[str, Any]:
     """Describe a mismatch: crank-angle profile, harmonics, conditions."""
-    E = detrended_grid(b, mism)                     # mismatch, rad
-    S = detrended_grid(b, np.where(b.mask, b.theta - mism, 0.0))  # model's own prediction
-    Tq = detrended_grid(b, b.torque)
+    E = dd.detrended_grid(b, mism)                     # mismatch, rad
+    S = dd.detrended_grid(b, np.where(b.mask, b.theta - mism, 0.0))  # model's own prediction
+    Tq = dd.detrended_grid(b, b.torque)
     En, Sn, Tn = _harm(E), _harm(S), _harm(Tq)
     mean_E = E.mean(axis=0)
     bins = 36
@@ -92,113 +84,23 @@ PARAM_UNITS = {"K_Eff": "N·m/rad", "C_Eff": "N·m·s/rad", "damping_ratio": "",
                "phase_deg": "°", "delay_s": "s"}
 
 
-def _fmt(v: float, se: float | None, unit: str, digits: int = 0) -> str:
-    if se is not None and math.isfinite(se) and se > 0:
-        return f"{v:.{digits}f} ± {se:.{digits}f} {unit}"
-    return f"{v:.{digits}f} {unit}"
-
-
 def describe_effect(a: dict[str, Any], b: dd.CycleBatch, noise: float) -> dict[str, Any]:
+    """An accepted effect as reported: its parameters, their standard errors, what it
+    did to the held-out error, and the evidence in words (``Effect.describe``)."""
     f = a["fit"]
     name = a["name"]
-    v = f.spec.values
     se = f.stderr
-    params: dict[str, float] = {}
-    if name == "drivetrain_compliance":
-        params = {"K_Eff": v["K_Eff"], "C_Eff": f.spec.C, "damping_ratio": v["zeta"]}
-        wz = transition_rpm(v["K_Eff"], f.spec.I_Eff)
-        above = float(np.median(b.cadence)) > wz
-        change = "flips from 180° to 0°" if above else "keeps 180° but its gain falls"
-        k_nom = f.spec.nominal.get("K_Eff", math.inf)
-        k_se = se.get("K_Eff") or 0.0
-        if math.isfinite(k_nom) and abs(v["K_Eff"] - k_nom) <= max(2 * k_se, 0.01 * k_nom):
-            c_nom = f.spec.nominal.get("C_Eff", 0.0)
-            evidence = (f"the drivetrain's damping is {_fmt(f.spec.C, None, 'N·m·s/rad', 2)}, not "
-                        f"the nominal {c_nom:.2f} (damping ratio {v['zeta']:.3f}); its stiffness "
-                        f"is the nominal one ({_fmt(v['K_Eff'], se.get('K_Eff'), 'N·m/rad')})")
-        elif math.isfinite(k_nom):
-            wz0 = transition_rpm(k_nom, f.spec.I_Eff)
-            evidence = (f"the drivetrain's stiffness is "
-                        f"{_fmt(v['K_Eff'], se.get('K_Eff'), 'N·m/rad')}, not the nominal "
-                        f"{k_nom:.0f}: the transition ω_z moves from {wz0:.0f} to {wz:.0f} rpm "
-                        f"(cadence {np.median(b.cadence):.0f} rpm)")
-        else:
-            evidence = (f"the residual's phase against torque {change}"
-                        f" (transition ω_z ≈ {wz:.0f} rpm, cadence {np.median(b.cadence):.0f} "
-                        f"rpm); a torsional compliance of "
-                        f"{_fmt(v['K_Eff'], se.get('K_Eff'), 'N·m/rad')} between crank and load "
-                        "explains it")
-    elif name == "freewheel_decoupling":
-        params = {"threshold_Nm": v["threshold_Nm"], "I_Crk": v["I_Crk"]}
-        thr_se = se.get("threshold_Nm")
-        if thr_se is not None and math.isfinite(thr_se):
-            slips = f"that slips below {_fmt(v['threshold_Nm'], thr_se, 'N·m', 2)} "
-            unknown = ""
-        else:
-            # Its cost is flat over a wide range: fits from other starts leave it anywhere
-            # in it at the same held-out error (docs/discovery.md, Limits).
-            slips = ""
-            unknown = (f"; the torque below which it slips is not determined by this "
-                       f"recording (fitted at {v['threshold_Nm']:.2f} N·m, with no standard "
-                       "error)")
-        evidence = ("the mismatch is confined to the low-torque phases near TDC/BDC: a one-way "
-                    f"clutch {slips}with a crank-side inertia of {v['I_Crk']:.3f} kg·m² "
-                    f"explains it{unknown}")
-    elif name == "drivetrain_backlash":
-        params = {"backlash_deg": v["backlash_deg"], "K_Eff": f.spec.K, "C_Eff": f.spec.C}
-        evidence = (f"the crank torque reverses ({100 * dd.reversal_share(b):.0f} % of the "
-                    "samples), and where it does the crank side crosses a free play of "
-                    f"{_fmt(v['backlash_deg'], se.get('backlash_deg'), '°', 2)} in the chain "
-                    f"(a dead zone of ± half of it; stiffness {f.spec.K:.0f} N·m/rad outside "
-                    "it) on its own inertia before the load takes it up")
-    elif name == "speed_dependent_resistance":
-        params = {"T0": v["T0"], "c1": v["c1"], "c2": v["c2"]}
-        kind = "aerodynamic (quadratic)" if v["c2"] * 40 > v["c1"] * 6 else "viscous (linear)"
-        evidence = ("the cycle-mean torque balance drifts with cadence; T_Eff = "
-                    f"{v['T0']:.2f} + {v['c1']:.3f}·ω + {v['c2']:.4f}·ω² N·m fits it ({kind})")
-    elif name == "inertia_error":
-        ratio = v["I_Eff"] / f.spec.nominal["I_Eff"]
-        params = {"I_Eff": v["I_Eff"]}
-        evidence = (f"the mismatch is proportional to the model's own prediction, the same at "
-                    "every harmonic with no phase error: I_Eff is "
-                    f"{_fmt(v['I_Eff'], se.get('I_Eff'), 'kg·m²', 3)}, "
-                    f"{100 * (ratio - 1):+.1f} % from nominal")
-    elif name == "torque_sensor_gain":
-        params = {"gain": v["gain"]}
-        evidence = (f"the mismatch is proportional to the model's own prediction, the same at "
-                    "every harmonic with no phase error: the torque channel reads "
-                    f"{_fmt(v['gain'], se.get('gain'), '×', 3)} the true torque "
-                    f"({100 * (v['gain'] - 1):+.1f} %)")
-    elif name == "sensor_lowpass":
-        params = {"cutoff_hz": v["cutoff_hz"]}
-        evidence = ("a phase error that grows with harmonic number while the gain falls: the "
-                    "torque channel is low-passed (first order) at "
-                    f"{_fmt(v['cutoff_hz'], se.get('cutoff_hz'), 'Hz', 1)}")
-    elif name == "periodic_load":
-        amp = math.hypot(v["load_a_Nm"], v["load_b_Nm"])
-        params = {"amplitude_Nm": amp, "order": v["load_order"],
-                  "phase_deg": math.degrees(math.atan2(v["load_b_Nm"], v["load_a_Nm"]))}
-        evidence = (f"a line at crank order {v['load_order']:.3f}, not a crank harmonic, that "
-                    "runs on from one revolution to the next: a load periodic in the wheel's "
-                    f"(or flywheel's) rotation, {amp:.2f} N·m at the crank, explains it "
-                    f"(wheel-to-crank ratio {v['load_order']:.3f})")
-    elif name == "sensor_delay":
-        params = {"delay_s": v["delay_s"]}
-        evidence = ("a phase error that grows linearly with harmonic number, gain unchanged: the "
-                    f"torque channel lags the angle channel by {1e3 * v['delay_s']:.1f} "
-                    f"± {1e3 * se.get('delay_s', 0):.1f} ms")
-    else:
-        evidence = ""
+    effect = fx.get(name)
+    params, evidence = effect.describe(f, b)
+    undetermined = effect.undetermined(f)
     out = {"name": name, "params": params,
            "stderr": {k: se[k] for k in params if k in se},
-           # A clutch's threshold without a standard error: a value, not a finding.
-           **({"undetermined": ["threshold_Nm"]} if name == "freewheel_decoupling" and not
-              math.isfinite(se.get("threshold_Nm", math.inf)) else {}),
+           **({"undetermined": undetermined} if undetermined else {}),
            "rms_before_deg": a["before_rms_deg"],
            "rms_after_deg": a.get("step_rms_deg", f.val_rms_deg),
            "z": a["z"], "relative_improvement": a["rel"], "evidence": evidence}
-    if a.get("rival") and {name, a["rival"]} not in ({"inertia_error", "torque_sensor_gain"},
-                                                      {"sensor_delay", "sensor_lowpass"}):
+    if a.get("rival") and effect.confusable != a["rival"]:
+        # A confusable pair is weighed, and its alternative named, by the engine.
         out["ambiguous_with"] = a["rival"]
         out["evidence"] += (f"; {a['rival']} fits almost as well (a confusable pair): a recording "
                             "at another cadence or inertia would separate them")
@@ -326,20 +228,11 @@ def _profiled(ps: list[dict[str, Any]]) -> str:
             + "; ".join(said) + ".")
 
 
-LIMIT_WORDS = {
-    "inertia_error": lambda x: f"an inertia error under {100 * x:.0f} %",
-    "torque_sensor_gain": lambda x: f"a torque-sensor gain error under {100 * x:.1f} %",
-    "sensor_delay": lambda x: f"a torque-channel delay under {1e3 * x:.1f} ms",
-    "sensor_lowpass": lambda x: f"a torque-channel low-pass above {x:.0f} Hz",
-    "drivetrain_compliance": lambda x: f"a chain compliance stiffer than {x:.0f} N·m/rad",
-}
-
-
 def _limits(ls: list[dict[str, Any]]) -> str:
     """What an explained recording could not have shown, in words."""
     if not ls:
         return ""
-    said = ", ".join(LIMIT_WORDS[x["effect"]](x["limit"]) for x in ls)
+    said = ", ".join(fx.get(x["effect"]).limit_words(x["limit"]) for x in ls)
     cut = 100 * ls[0]["needs_cut"]
     return (f" Being explained does not rule out smaller effects: this recording could not "
             f"have shown {said} (each "

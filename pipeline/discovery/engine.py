@@ -13,12 +13,14 @@
    residual is explained when the held-out mismatch is within
    ``NOISE_RATIO`` of it; otherwise what is left is reported as unexplained
    structure, with where it is.
-"""
 
+The passes, each in its own module, are listed in :mod:`pipeline.discovery.passes`;
+this module runs them in order.  The effects they weigh are objects, one module each,
+in :mod:`pipeline.discovery.effects`, with a lab's own added by entry point.
+"""
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -27,8 +29,9 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.discovery import clipping, spectrum
+from pipeline.discovery import clipping
 from pipeline.discovery import data as dd
+from pipeline.discovery import effects as fx
 from pipeline.discovery import profiles as pr
 from pipeline.discovery.describe import (
     describe_damping_range,
@@ -48,12 +51,10 @@ from pipeline.discovery.fitting import (
     noise_floor,
     subset_batch,
 )
-from pipeline.discovery.judging import CRANK_ORDER_WIDTH, REVERSAL_MIN_SHARE, damping_range, fit_serially
+from pipeline.discovery.judging import damping_range, fit_serially
 from pipeline.discovery.models import (
     EFFECTS,
     HINTS,
-    LOAD_ORDER_HINT,
-    RING_K_HINT,
     Spec,
 )
 from pipeline.discovery.passes.checks import (
@@ -80,13 +81,14 @@ from pipeline.discovery.passes.floor import (
 from pipeline.discovery.passes.limits import detection_limits
 from pipeline.discovery.passes.resistance import split_resistance
 from pipeline.discovery.passes.search import (
+    after_trials,
     backed_out_trial,
     candidate_row,
     joint_pair_trials,
     relieved_trials,
     trial_of,
+    worth_trying,
 )
-from pipeline.models import reduced_inertia
 from pipeline.recording import Recording, check_torque_scale
 
 
@@ -199,15 +201,15 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
     base_spec = Spec(nominal)
     if clipped is not None and clipped["refused"]:
         return _refused_clipped(rec, base_spec, b, clipped, warnings, t_start)
-    # On a compliant nominal, "drivetrain_compliance" refits its stiffness and damping:
+    # On a compliant nominal, the spring effect refits its stiffness and damping:
     # a chain softer or stiffer than the nominal one moves the transition, which an
     # inertia error (with a gain) would otherwise stand in for.
     cand = list(candidates)
     if math.isinf(nominal["K_Eff"]):
         # On a rigid model a torque gain is an inertia error exactly (τ/g with I, or τ
-        # with g·I): one of the two is searched, and the swap after selection fits the
-        # other in its place.
-        cand = [c for c in cand if c != "torque_sensor_gain"]
+        # with g·I): only the inertia is searched, and the swap after selection fits the
+        # gain in its place.
+        cand = [c for c in cand if fx.get(c).scale != "sensor"]
     say("fitting the nominal model")
     current = fit(base_spec, b)
     base = current
@@ -217,42 +219,7 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
     white = noise_floor(base.spec, b)
     while len(accepted) < max_effects and cand:
         trials: list[dict[str, Any]] = []
-        # A first-order low-pass looks first like a delay: it is tried only in a step
-        # where a delay helps (the swap after selection weighs the two against each
-        # other).  It is also the costliest candidate beside a freewheel.
-        first = [c for c in cand if c != "sensor_lowpass"]
-        if "periodic_load" in first:
-            # A load turning with the wheel shows as a line at a non-crank order: tried
-            # only in a step whose mismatch has one, starting from its order.
-            # Only from a line a load could have: not one beside a crank harmonic (a
-            # sideband of it), where the fitted load would be refused as crank-locked.
-            found = [ln for ln in spectrum.lines(b, current.mism)["lines"]
-                     if abs(ln["order"] - round(ln["order"])) >= CRANK_ORDER_WIDTH]
-            if found:
-                # On the current model's own nominal: a fit returned from another
-                # process carries a copy, not the dict this function started with.
-                hint = max(found, key=lambda ln: ln["amplitude_deg"])["order"]
-                current = dataclasses.replace(current, spec=dataclasses.replace(
-                    current.spec, nominal={**current.spec.nominal, LOAD_ORDER_HINT: hint}))
-            else:
-                first.remove("periodic_load")
-        if "drivetrain_compliance" in first and "freewheel_decoupling" in current.spec.effects:
-            # A chain behind the clutch rings at its mode after each engagement: where the
-            # mismatch rings, the compliance's stiffness starts (its basins are narrow).
-            ring = spectrum.ringing_hz(b, current.mism)
-            if ring is not None:
-                k_ring = reduced_inertia(current.spec.I_Crk, current.spec.I_Eff) \
-                    * (2 * math.pi * ring) ** 2
-                current = dataclasses.replace(current, spec=dataclasses.replace(
-                    current.spec, nominal={**current.spec.nominal, RING_K_HINT: k_ring}))
-        for have, other in (("freewheel_decoupling", "drivetrain_backlash"),
-                            ("drivetrain_backlash", "freewheel_decoupling")):
-            if have in current.spec.effects and other in first:
-                first.remove(other)   # a chain with free play or a one-way clutch: not both
-        if "drivetrain_backlash" in first and dd.reversal_share(b) < REVERSAL_MIN_SHARE:
-            # Free play shows only where the chain's torque reverses: without a reversal
-            # the model is the compliant one, whatever the play.
-            first.remove("drivetrain_backlash")
+        first, current = worth_trying(cand, current, b)
         say(f"testing {', '.join(first)}")
         specs = [current.spec.with_effect(e) for e in first]
         fits = fit_all(specs, b, judge=False, against=current.val_mse_per_cycle)
@@ -262,19 +229,7 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
                 tr.update(effect="+".join(sp.effects[len(current.spec.effects):]),
                           joint=sp.effects[len(current.spec.effects):])
             trials.append(tr)
-        delay = next((tr for tr in trials if tr["effect"] == "sensor_delay"), None)
-        if "sensor_lowpass" in cand and delay is not None and delay["z"] >= 2.0:
-            say("testing sensor_lowpass")
-            lp = delay["fit"].spec.swap("sensor_delay", "sensor_lowpass")
-            trials.append(trial_of("sensor_lowpass", fit_all([lp], b, judge=False)[0], current,
-                                 b))
-        elif "sensor_lowpass" in cand and "sensor_delay" in current.spec.effects:
-            # A delay already in the model may carry a low-pass's lag as well as its own
-            # (their sum): the low-pass beside it, jointly refitted, takes its share back.
-            say("testing sensor_lowpass beside the delay")
-            lp = current.spec.with_effect("sensor_lowpass")
-            trials.append(trial_of("sensor_lowpass", fit_all([lp], b, judge=False)[0], current,
-                                 b))
+        trials += after_trials(trials, cand, current, b, fit_all, say)
         by_effect = {tr["effect"]: tr for tr in trials}
         for tr in trials:
             if tr["ok"]:
@@ -284,7 +239,7 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
         trials += relieved_trials(trials, current, cand, b, fit_all, say)
         for tr in trials:
             if tr["ok"] and tr["z"] >= MIN_Z and tr["rel"] < MIN_IMPROVEMENT \
-                    and line_earns(tr["effect"], current, tr["fit"], b):
+                    and "joint" not in tr and line_earns(tr["effect"], current, tr["fit"], b):
                 tr["line_removed"] = True
                 tr["why"] = ("short of the 20 % cut in held-out error, but it takes away the "
                              "mismatch's non-synchronous line, its own signature")
@@ -395,15 +350,14 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
     limits = detection_limits(current, b) if explained else []
     effects = [describe_effect(a, b, noise) for a in accepted]
     for eff in effects:
-        zr = damping_range(current, b, fit_all) if eff["name"] == "drivetrain_compliance" \
+        zr = damping_range(current, b, fit_all) if fx.get(eff["name"]).spring \
             else None
         if zr is not None:
             eff["damping_ratio_range"] = zr["range"]
             if not zr["determined"]:
                 eff["undetermined"] = [*eff.get("undetermined", []), "damping_ratio"]
                 eff["evidence"] += describe_damping_range(zr, eff["params"]["damping_ratio"])
-                lag = {"delay_s": "sensor_delay", "cutoff_hz": "sensor_lowpass"}.get(
-                    zr["beside"] or "")
+                lag = next((n for n in fx.names() if fx.get(n).lag == zr["beside"]), None)
                 for lag_eff in effects:
                     if lag_eff["name"] == lag and zr["lag_range"] is not None:
                         # The lag moves with the damping along the trade: its own stderr,

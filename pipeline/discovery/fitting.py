@@ -14,6 +14,7 @@ from scipy.optimize import least_squares, minimize_scalar
 from scipy.stats import rankdata
 
 from pipeline.discovery import data as dd
+from pipeline.discovery import effects as fx
 from pipeline.discovery.models import (
     Param,
     Spec,
@@ -171,8 +172,8 @@ def fit(spec: Spec, b: dd.CycleBatch, starts: bool = True) -> Fit:
     # engagement: its cost has a basin per ringing phase, and the best coarse start
     # is often a stiff chain's (seed 997's compliance + freewheel refined from it to
     # K 9,400 and zeta 0.70 against 5,800 and 0.025).  The best few are refined.
-    ringing = "drivetrain_compliance" in spec.effects and (
-        "freewheel_decoupling" in spec.effects or "drivetrain_backlash" in spec.effects)
+    ringing = bool(fx.with_role(lambda e: e.spring, spec.effects)) and bool(
+        fx.with_role(lambda e: e.stepper, spec.effects))
     sol = None
     for _, x in coarse[:RINGING_STARTS if ringing else 1]:
         s = least_squares(resid, x, bounds=(lo, hi), x_scale="jac", diff_step=1e-4,

@@ -1,6 +1,6 @@
-"""What each fit is judged on: whether its effects' values are physical, and its
-damping debiased (errors in variables), with the range of damping the recording
-leaves open."""
+"""What each fit is judged on: whether its effects' values are physical (each effect's
+own test, ``Effect.plausible``, after pinned bounds), and its damping debiased
+(errors in variables), with the range of damping the recording leaves open."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ import numpy as np
 from scipy.optimize import minimize, minimize_scalar
 
 from pipeline.discovery import data as dd
+from pipeline.discovery import effects as fx
 from pipeline.discovery.fitting import (
     FREE_AT_ZERO,
     MIN_Z,
@@ -31,46 +32,15 @@ from pipeline.discovery.models import (
     mismatch,
     noise_response,
 )
-from pipeline.models import reduced_inertia
 
-CRANK_ORDER_WIDTH = 0.05  # a load's order this near a crank harmonic is locked to the crank
 _T = TypeVar("_T")
 
 
-def torque_balance(b: dd.CycleBatch, I_Eff: float) -> np.ndarray:
-    """Each cycle's measured resistance: mean(T_c) − I_Eff·(mean angular acceleration)."""
-    n = b.mask.sum(axis=1)
-    mean_t = (b.torque * b.mask).sum(axis=1) / n
-    assert b.speed is not None
-    last = b.speed[np.arange(b.n), n - 1]
-    T = b.t[np.arange(b.n), n - 1]
-    return mean_t - I_Eff * (last - b.speed[:, 0]) / T
-
-
-#: Backlash is tried only on recordings whose (smoothed) crank torque is negative for
-#: at least this share of the samples.
-REVERSAL_MIN_SHARE = 0.02
-
-
-def _balance_agrees(f: Fit, b: dd.CycleBatch) -> tuple[bool, str]:
-    """The signature of speed-dependent resistance: the cycle-mean torque
-    balance drifts with cadence as the fitted curve says.  Content locked to
-    crank angle can mimic it in the simulation fit, but not in the balance."""
-    bal = torque_balance(b, f.spec.I_Eff)
-    w = b.omega
-    X = np.column_stack([np.ones_like(w), w * w])
-    coef, *_ = np.linalg.lstsq(X, bal, rcond=None)
-    resid = bal - X @ coef
-    se_slope = float(np.sqrt(resid @ resid / max(len(w) - 2, 1) /
-                             max(((w * w - (w * w).mean()) ** 2).sum(), 1e-12)))
-    span = float(w.max() ** 2 - w.min() ** 2)
-    model = f.spec.resistance(np.array([w.min(), w.max()]))
-    d_model = float(model[1] - model[0])
-    d_bal = float(coef[1]) * span
-    if abs(d_model - d_bal) > 0.5 * abs(d_model) + 3 * se_slope * span:
-        return False, (f"the cycle-mean torque balance changes by {d_bal:.2f} N·m over the "
-                       f"cadence range, the fitted curve by {d_model:.2f} N·m")
-    return True, ""
+def spring_beside_delay(spec: Spec) -> bool:
+    """A fitted spring beside a delay (a lag on the torque, not a filter on the angle):
+    the model whose damping and delay least squares trades (:func:`judged`)."""
+    return bool(fx.with_role(lambda e: e.spring, spec.effects)) and bool(
+        fx.with_role(lambda e: e.lag is not None and not e.filters_angle, spec.effects))
 
 
 def plausible_fit(effect: str, f: Fit, b: dd.CycleBatch, own: bool = False
@@ -81,45 +51,13 @@ def plausible_fit(effect: str, f: Fit, b: dd.CycleBatch, own: bool = False
     asks of each effect in a model, and another's pinned damping is not its fault)."""
     debiased = f.debiased is not None
     f = f.debiased or f
-    v = f.spec.values
     pinned = f.at_bound
     if own:
         names = {p.name for p in effect_params(effect, f.spec.nominal)}
         pinned = [n for n in pinned if n in names]
     if pinned:
         return False, f"parameter(s) {', '.join(pinned)} pinned at a bound"
-    if effect == "speed_dependent_resistance":
-        ok, why = _balance_agrees(f, b)
-        if not ok:
-            return False, why
-    if effect == "speed_dependent_resistance" and v.get("c1", 0) <= 0 and v.get("c2", 0) <= 0:
-        return False, "no speed dependence"
-    if effect == "sensor_delay" and v.get("delay_s", 0) < 1e-3:
-        return False, ("with the damping debiased, " if debiased else "") + \
-            "delay below one sample (1 ms): not resolvable"
-    if effect == "sensor_lowpass" and v.get("cutoff_hz", 0) > 100:
-        return False, "cut-off above 100 Hz: its lag is below a sample at the crank's harmonics"
-    if effect == "periodic_load":
-        order = v["load_order"]
-        if abs(order - round(order)) < CRANK_ORDER_WIDTH:
-            return False, (f"order {order:.2f} is a crank harmonic: content locked to the "
-                           "crank, not a load turning with the wheel")
-    if effect == "drivetrain_compliance":
-        # The chain's mode must lie below the recording's Nyquist frequency: a spring
-        # ringing above it shows in the samples only as an alias of the model's own
-        # discretisation (a stiff, undamped "chain" fitted a crank-locked load at 200 Hz).
-        mode_hz = math.sqrt(f.spec.K / reduced_inertia(f.spec.I_Crk, f.spec.I_Eff)) \
-            / (2 * math.pi)
-        nyquist_hz = 0.5 / b.dt
-        if mode_hz >= nyquist_hz:
-            return False, (f"the chain's mode at {mode_hz:.0f} Hz lies above the recording's "
-                           f"Nyquist frequency ({nyquist_hz:.0f} Hz): not a spring its "
-                           "samples can show")
-    if effect == "inertia_error":
-        ratio = v["I_Eff"] / f.spec.nominal["I_Eff"]
-        if abs(ratio - 1) < 0.005:
-            return False, "inertia within 0.5 % of nominal"
-    return True, ""
+    return fx.get(effect).plausible(f, b, debiased)
 
 
 def fit_one(spec: Spec, b: dd.CycleBatch, judge: bool = True,
@@ -192,7 +130,7 @@ def debias_damping(f: Fit, b: dd.CycleBatch, every: bool = True,
     ``start`` gives the values a joint choice starts from (an earlier debiased
     choice), instead of the best of a coarse grid."""
 
-    if "drivetrain_compliance" not in f.spec.effects or b.sigma_torque <= 0:
+    if not fx.with_role(lambda e: e.spring, f.spec.effects) or b.sigma_torque <= 0:
         return f
     train = b.fold == 0
     # The final model's on every cycle: the compensated cost is a difference of two
@@ -221,7 +159,7 @@ def debias_damping(f: Fit, b: dd.CycleBatch, every: bool = True,
     knots: dict[int, float] = {}
 
     def share(sp: Spec) -> float:
-        if "sensor_lowpass" in sp.effects:
+        if fx.with_role(lambda e: e.filters_angle, sp.effects):
             return float(_noise_share(sp, sub).sum())
         z = sp.value("zeta") / ZETA_KNOT
         i = math.floor(z)
@@ -281,19 +219,13 @@ def debias_damping(f: Fit, b: dd.CycleBatch, every: bool = True,
                stderr=f.stderr, at_bound=pinned, mism=m_all)
 
 
-#: An accepted effect's parameter at its bound where the effect is no effect: a rigid
-#: chain (on a rigid nominal drive), no delay, a low-pass above the crank's harmonics.
-ABSENT_AT = {"drivetrain_compliance": ("K_Eff", "upper"), "sensor_delay": ("delay_s", "lower"),
-             "sensor_lowpass": ("cutoff_hz", "upper")}
-
-
-#: The torque channel's lags.
-LAGS = ("sensor_delay", "sensor_lowpass")
-
-
 def no_effect_at(effect: str, nominal: dict[str, float]) -> tuple[str, float]:
-    """The parameter of ``effect`` and its value where it is no effect (:data:`ABSENT_AT`)."""
-    name, end = ABSENT_AT[effect]
+    """The parameter of ``effect`` and its value where it is no effect
+    (``Effect.absent_at``: a rigid chain on a rigid nominal drive, no delay, a low-pass
+    above the crank's harmonics)."""
+    at = fx.get(effect).absent_at
+    assert at is not None, effect
+    name, end = at
     p = next(q for q in effect_params(effect, nominal) if q.name == name)
     return name, p.hi if end == "upper" else p.lo
 
@@ -323,7 +255,7 @@ def damping_range(f: Fit, b: dd.CycleBatch, run: FitMany = fit_serially
     with a shorter lag does, and with torque noise the cost is flat along that
     trade.  ``None`` without a compliance or without torque noise.  The walks down and
     up are independent (``run.each``)."""
-    if "drivetrain_compliance" not in f.spec.effects or b.sigma_torque <= 0:
+    if not fx.with_role(lambda e: e.spring, f.spec.effects) or b.sigma_torque <= 0:
         return None
     lag = next((n for n in ("delay_s", "cutoff_hz") if n in f.spec.values), None)
     params = {p.name: p for e in f.spec.effects for p in effect_params(e, f.spec.nominal)}
@@ -401,7 +333,7 @@ def judged(f: Fit, b: dd.CycleBatch) -> Fit:
     Not a low-pass: on seed 1011 at 2 N·m the compensated cost itself put a
     26.6 Hz low-pass beside an undamped chain at ζ 0.64 and 13 Hz, on both folds."""
     if f.debiased is None and b.sigma_torque > 0 \
-            and {"drivetrain_compliance", "sensor_delay"} <= set(f.spec.effects):
+            and spring_beside_delay(f.spec):
         return dataclasses.replace(f, debiased=debias_damping(f, b, every=False))
     return f
 

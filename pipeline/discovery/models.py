@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -19,92 +20,29 @@ import numpy as np
 
 from pipeline import backlash as bl
 from pipeline import freewheel as fw
+from pipeline.discovery import effects as fx
 from pipeline.discovery.data import CycleBatch, filtered_white, keep
+from pipeline.discovery.effects import Param
 from pipeline.models import DriveParams, damping_for_ratio, damping_ratio, foh_matrices, reduced_inertia
 
-EFFECTS = ("drivetrain_compliance", "freewheel_decoupling", "speed_dependent_resistance",
-           "inertia_error", "sensor_delay", "torque_sensor_gain", "sensor_lowpass",
-           "periodic_load", "drivetrain_backlash")
-#: ``nominal`` key: the crank order of the mismatch's strongest non-crank line, where a
-#: periodic load's order starts (discovery tries the effect only when there is one).
-LOAD_ORDER_HINT = "load_order_hint"
-#: ``nominal`` key: the stiffness (N·m/rad) whose chain mode rings where the mismatch
-#: does (spectrum.ringing_hz), where a compliance behind a clutch also starts.
-RING_K_HINT = "ring_k_hint"
-HINTS = (LOAD_ORDER_HINT, RING_K_HINT)
-# Effects that scale the whole rigid response: with T_Eff refitted, an inertia error
-# and a torque-sensor gain give the same recording (the model sees τ/g with I, or τ
-# with g·I).  Each is the other's confusable alternative.
-SCALE_EFFECTS = ("inertia_error", "torque_sensor_gain")
-#: Fitted parameters that a torque gain scales (:meth:`Spec.swap`): torques, and the
-#: stiffness and inertia that turn a torque into motion.
-TORQUE_SCALED = ("T0", "c1", "c2", "threshold_Nm", "load_a_Nm", "load_b_Nm", "K_Eff",
-                 "I_Crk")
-# Each effect and the one it is confusable with.  A first-order low-pass lags the
-# crank's low harmonics by about 1/(2π f_c), as a delay does; the two part only
-# where the filter's gain falls (higher harmonics, higher cadence).
-CONFUSABLE = {"inertia_error": "torque_sensor_gain", "torque_sensor_gain": "inertia_error",
-              "sensor_delay": "sensor_lowpass", "sensor_lowpass": "sensor_delay"}
-#: An effect that sits in another: free play is play in a spring, so on a model
-#: without one (a rigid nominal drive, no fitted compliance) it comes with a drivetrain
-#: compliance, is fitted with it, and goes when the compliance goes.
-NEEDS = {"drivetrain_backlash": "drivetrain_compliance"}
-
-
-@dataclass(frozen=True)
-class Param:
-    name: str
-    lo: float
-    hi: float
-    log: bool = False
-    start: tuple[float, ...] = ()
+#: Every effect's name, in the order discovery tries them (the registry's).
+EFFECTS = fx.names()
+#: ``nominal`` keys an effect's gate may set for its parameters to start from.
+HINTS = tuple(h for n in EFFECTS for h in fx.get(n).hints)
+#: Fitted parameters that a torque gain scales (:meth:`Spec.swap`): the resistance's
+#: level T0, and every effect's torques and the stiffness and inertia that turn a
+#: torque into motion (``Param.torque_scaled``).
+TORQUE_SCALED = ("T0", *dict.fromkeys(p.name for n in EFFECTS
+                                      for p in fx.get(n).params({"I_Eff": 1.0})
+                                      if p.torque_scaled))
 
 
 def effect_params(effect: str, nominal: dict[str, float]) -> list[Param]:
-    I = nominal["I_Eff"]
-    if effect == "drivetrain_compliance":
-        # Damping as the crank-side mode's damping ratio: a chain drive is
-        # lightly damped, so ζ ≤ 0.7 keeps C physical whatever K is.
-        k0 = nominal.get("K_Eff", math.inf)
-        starts: tuple[float, ...] = (300.0, 1000.0, 3000.0, 10000.0, 40000.0)
-        if math.isfinite(k0) and k0 not in starts:
-            starts = (*starts, k0)        # a compliant nominal: start from its stiffness too
-        zetas: tuple[float, ...] = (0.05, 0.3)
-        if RING_K_HINT in nominal:
-            # A ringing basin is narrower than the grid's steps, in K and in ζ (the
-            # ringing is seen because it is lightly damped): start at the hint first.
-            k = nominal[RING_K_HINT]
-            starts = (*(min(max(k * r, 60.0), 1.9e5) for r in (1.0, 0.9, 1.1)), *starts)
-            zetas = (0.02, *zetas)
-        return [Param("K_Eff", 50.0, 2e5, log=True, start=starts),
-                Param("zeta", 0.0, 0.7, start=zetas)]
-    if effect == "drivetrain_backlash":
-        # Free play in the chain's spring: on a rigid model it comes with a compliance
-        # (the engine fits the two together).
-        return [Param("backlash_deg", 0.05, 10.0, log=True, start=(0.3, 1.0, 3.0))]
-    if effect == "freewheel_decoupling":
-        return [Param("threshold_Nm", -3.0, 5.0, start=(0.0, 1.0)),
-                Param("I_Crk", 0.02, 2.0, log=True, start=(0.1, 0.4))]
-    if effect == "speed_dependent_resistance":
-        return [Param("c1", 0.0, 20.0, start=(0.0,)), Param("c2", 0.0, 2.0, start=(0.0, 0.05))]
-    if effect == "inertia_error":
-        return [Param("I_Eff", 0.3 * I, 3.0 * I, log=True, start=(I,))]
-    if effect == "sensor_delay":
-        return [Param("delay_s", 0.0, 0.05, start=(0.002, 0.008, 0.02))]
-    if effect == "sensor_lowpass":
-        return [Param("cutoff_hz", 2.0, 200.0, log=True, start=(8.0, 20.0, 60.0))]
-    if effect == "periodic_load":
-        # A load periodic in the wheel's (or flywheel's) rotation: a·sin + b·cos of its
-        # order times the crank angle (the chain locks the two), at the crank, N·m.
-        hint = nominal.get(LOAD_ORDER_HINT, 3.0)
-        return [Param("load_a_Nm", -20.0, 20.0, start=(0.0,)),
-                Param("load_b_Nm", -20.0, 20.0, start=(0.0,)),
-                Param("load_order", max(0.3, 0.8 * hint), min(20.0, 1.25 * hint),
-                      start=(hint,))]
-    if effect == "torque_sensor_gain":
-        # Measured ÷ true torque of both dynamometers (the simulator's sensors.torque_gain).
-        return [Param("gain", 0.3, 3.0, log=True, start=(1.0,))]
-    raise KeyError(effect)
+    return fx.get(effect).params(nominal)
+
+
+def _role(effects: tuple[str, ...], test: Callable[[fx.Effect], object]) -> bool:
+    return any(test(fx.get(e)) for e in effects)
 
 
 @dataclass
@@ -140,15 +78,15 @@ class Spec:
         return Spec(self.nominal, (*self.effects, effect), dict(self.values), self.fixed)
 
     def with_effect(self, effect: str) -> Spec:
-        """The model with ``effect``, and with what it sits in (:data:`NEEDS`) when the
-        model has none."""
-        need = NEEDS.get(effect)
+        """The model with ``effect``, and with what it sits in (``Effect.needs``) when
+        the model has none."""
+        need = fx.get(effect).needs
         s = self.plus(need) if need is not None and not self._has(need) else self
         return s.plus(effect)
 
     def _has(self, need: str) -> bool:
         # Only the spring is needed so far: a compliant nominal drive has one.
-        return need in self.effects or (need == "drivetrain_compliance"
+        return need in self.effects or (fx.get(need).spring
                                         and math.isfinite(self.nominal.get("K_Eff", math.inf)))
 
     def swap(self, effect: str, other: str) -> Spec:
@@ -158,15 +96,15 @@ class Spec:
         the other had it, the low-pass was seen to settle at a cut-off and damping
         far from both the truth and the delay's fit."""
         s = self.without(effect).plus(other)
-        if {effect, other} == set(SCALE_EFFECTS) and effect in self.effects:
+        fe, fo = fx.get(effect), fx.get(other)
+        if fe.scale and fo.scale and fe.scale != fo.scale and effect in self.effects:
             return s.with_values(self._rescaled(effect))
-        lag = {"sensor_delay": "delay_s", "sensor_lowpass": "cutoff_hz"}
-        if {effect, other} != set(lag) or effect not in self.effects:
+        if not (fe.lag and fo.lag and fe.lag != fo.lag) or effect not in self.effects:
             return s
-        x = self.value(lag[effect])
+        x = self.value(fe.lag)
         if x <= 0:
             return s
-        p = next(q for q in effect_params(other, self.nominal) if q.name == lag[other])
+        p = next(q for q in effect_params(other, self.nominal) if q.name == fo.lag)
         return s.with_values({p.name: min(max(1.0 / (2 * math.pi * x), p.lo), p.hi)})
 
     def _rescaled(self, effect: str) -> dict[str, float]:
@@ -176,19 +114,19 @@ class Spec:
         K, and the fitted crank-side inertia I_Crk) times g with I_Eff·g.  Started with
         them at the nominal scale, the counterpart was seen to leave I_Crk ×1.06 where
         it had been fitted with a 1.06 inertia error (a freewheel, seed 1050)."""
-        scale = (self.value("I_Eff") / self.nominal["I_Eff"] if effect == "inertia_error"
-                 else self.value("gain"))
-        k = 1.0 / scale if effect == "inertia_error" else scale
+        plant = fx.get(effect).scale == "plant"
+        scale = fx.get(effect).scale_of(self)
+        k = 1.0 / scale if plant else scale
         out = {n: v * k for n, v in self.values.items() if n in TORQUE_SCALED}
-        out.update({"gain": scale} if effect == "inertia_error"
-                   else {"I_Eff": self.nominal["I_Eff"] * scale})
+        out.update({"gain": scale} if plant else {"I_Eff": self.nominal["I_Eff"] * scale})
         return out
 
     def without(self, effect: str) -> Spec:
         """The model without ``effect`` and its parameters, and without any effect that
-        sat in it (:data:`NEEDS`) and is left with nothing to sit in."""
+        sat in it (``Effect.needs``) and is left with nothing to sit in."""
         s = self._drop({effect})
-        orphans = {e for e in s.effects if e in NEEDS and not s._has(NEEDS[e])}
+        orphans = {e for e in s.effects
+                   if (need := fx.get(e).needs) is not None and not s._has(need)}
         return s._drop(orphans) if orphans else s
 
     def _drop(self, gone: set[str]) -> Spec:
@@ -200,28 +138,29 @@ class Spec:
     # -- physical quantities ---------------------------------------------------
     @property
     def K(self) -> float:
-        return self.value("K_Eff") if "drivetrain_compliance" in self.effects \
+        return self.value("K_Eff") if _role(self.effects, lambda e: e.spring) \
             else self.nominal.get("K_Eff", math.inf)
 
     @property
     def C(self) -> float:
-        if "drivetrain_compliance" not in self.effects:
+        if not _role(self.effects, lambda e: e.spring):
             return self.nominal.get("C_Eff", 0.0)
         return damping_for_ratio(self.value("zeta"), self.K, self.I_Crk, self.I_Eff)
 
     @property
     def I_Eff(self) -> float:
-        return self.value("I_Eff") if "inertia_error" in self.effects else self.nominal["I_Eff"]
+        return self.value("I_Eff") if _role(self.effects, lambda e: e.scale == "plant") \
+            else self.nominal["I_Eff"]
 
     @property
     def I_Crk(self) -> float:
-        return self.value("I_Crk") if "freewheel_decoupling" in self.effects \
+        return self.value("I_Crk") if _role(self.effects, lambda e: e.clutch) \
             else self.nominal["I_Crk"]
 
     def resistance(self, omega: np.ndarray) -> np.ndarray:
         """Resistance (N·m) at crank speed ``omega`` (any shape)."""
         T0 = self.value("T0") if "T0" in self.values else self.nominal["T_Eff"]
-        if "speed_dependent_resistance" not in self.effects:
+        if not _role(self.effects, lambda e: e.variants):
             return np.full(np.shape(omega), T0)
         return T0 + self.value("c1") * omega + self.value("c2") * omega ** 2
 
@@ -328,19 +267,19 @@ def simulate_angle(spec: Spec, b: CycleBatch) -> tuple[np.ndarray, np.ndarray]:
     # (smoothed) speed stands in for it, which is exact to first order while crank and
     # load turn together.  Behind a one-way clutch they do not: the load coasts
     # faster than the crank, and its speed term follows its own speed in the stepper.
-    freewheel = "freewheel_decoupling" in spec.effects
-    speed_term = "speed_dependent_resistance" in spec.effects
+    freewheel = _role(spec.effects, lambda e: e.clutch)
+    speed_term = _role(spec.effects, lambda e: e.variants)
     if freewheel and speed_term:
         R = spec.resistance(np.zeros(b.n))     # T0: the stepper adds the speed's part
     elif speed_term and b.speed is not None:
         R = np.where(b.mask, spec.resistance(b.speed), 0.0)
     else:
         R = spec.resistance(b.omega)
-    if "periodic_load" in spec.effects:
-        # Its phase runs on from one revolution to the next: the absolute crank angle.
-        ph = spec.value("load_order") * (b.cut + 2 * math.pi * b.k[:, None] + b.theta)
-        per = spec.value("load_a_Nm") * np.sin(ph) + spec.value("load_b_Nm") * np.cos(ph)
-        R = np.where(b.mask, (R if R.ndim == 2 else R[:, None]) + per, 0.0)
+    for e in spec.effects:
+        # A load an effect adds at the crank (a wheel's periodic load, a lab's own).
+        loaded = fx.get(e).load(spec, b, R)
+        if loaded is not None:
+            R = loaded
     I, Ic = spec.I_Eff, spec.I_Crk
     L = b.t.shape[1]
     if freewheel:
@@ -359,7 +298,7 @@ def simulate_angle(spec: Spec, b: CycleBatch) -> tuple[np.ndarray, np.ndarray]:
         out, _ = fw.run(s, torque, Rk, fp, b.dt, substeps=2, c1=c1, c2=c2)
         tt = np.arange(L) * b.dt
         return out, np.column_stack([np.ones(L), tt])
-    if "drivetrain_backlash" in spec.effects:
+    if _role(spec.effects, lambda e: e.free_play):
         bp = bl.BacklashParams(I_Crk=Ic, I_Ref=max(I - Ic, 1e-3), K_Eff=spec.K, C_Eff=spec.C,
                                backlash_rad=math.radians(spec.value("backlash_deg")))
         Rk = R if R.ndim == 2 else np.broadcast_to(R[:, None], b.t.shape)
@@ -408,7 +347,7 @@ def noise_response(spec: Spec, b: CycleBatch, seed: int = 0, angle: bool = True)
         np.zeros(b.t.shape)
     L = b.t.shape[1]
     forced, B = _forced_lti(p, b.dt, nT, np.zeros(b.n)), _ic_bases_lti(p, b.dt, L)
-    if "sensor_lowpass" in spec.effects:
+    if _role(spec.effects, lambda e: e.filters_angle):
         # The model undoes the channel's low-pass on its angle (mismatch), and so
         # amplifies the torque noise's response above the cut-off.
         a = _lowpass_a(spec.value("cutoff_hz"), b.dt)
@@ -420,7 +359,7 @@ def mismatch(spec: Spec, b: CycleBatch) -> np.ndarray:
     """Recorded minus simulated crank angle per cycle, after removing each
     cycle's own initial-condition response (rad, ``(C, L)``, 0 where masked)."""
     sim, B = simulate_angle(spec, b)
-    if "sensor_lowpass" in spec.effects:
+    if _role(spec.effects, lambda e: e.filters_angle):
         a = _lowpass_a(spec.value("cutoff_hz"), b.dt)
         sim, B = _unfiltered(sim, a), _unfiltered_bases(B, a)
     return remove_initial_conditions(np.where(b.mask, b.theta - sim, 0.0), B, b.mask)

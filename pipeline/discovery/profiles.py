@@ -35,6 +35,7 @@ from typing import Any
 
 from contract import paper
 from pipeline.discovery import data as dd
+from pipeline.discovery import effects as fx
 from pipeline.discovery.fitting import (
     DETECTABLE,
     EQUAL_GAIN,
@@ -45,7 +46,7 @@ from pipeline.discovery.fitting import (
     paired_gain,
     told_apart,
 )
-from pipeline.discovery.models import SCALE_EFFECTS, TORQUE_SCALED, Spec, effect_params
+from pipeline.discovery.models import TORQUE_SCALED, Spec, effect_params
 from pipeline.discovery.passes.confusable import HANGING_MASS_KG, STATIC_FLOOR_NM, STATIC_S
 
 #: The profile's points, as factors of the value fitted free.  ±2 % is the narrowest
@@ -86,8 +87,16 @@ class Direction:
         return s.holding({self.param: v})
 
 
-GAIN = Direction("torque_sensor_gain", "gain", "the dynamometers' gain g")
-INERTIA = Direction("inertia_error", "I_Eff", "the inertia I_Eff")
+def _direction(scale: str) -> Direction:
+    """The profile along the scale effect of this kind (``Effect.scale``)."""
+    e = fx.get(fx.with_role(lambda x: x.scale == scale)[0])
+    return Direction(e.name, e.scale_param, e.direction_words)
+
+
+#: The dynamometers' gain first, then the inertia: the two quantities no fit names
+#: unless an effect does, along which every torque-scaled parameter can move.
+GAIN = _direction("sensor")
+INERTIA = _direction("plant")
 DIRECTIONS = (GAIN, INERTIA)
 
 
@@ -101,7 +110,7 @@ def applies(spec: Spec) -> bool:
     """Profiles are taken when an effect is named and no scale effect is fitted in the
     model (there the scale is free, and its confusable pair is judged by the engine; one
     held at a measured value, as active discovery holds a gain, is known)."""
-    fitted = [e for e in spec.effects if e in SCALE_EFFECTS
+    fitted = [e for e in spec.effects if fx.get(e).scale
               and not any(p.name in spec.fixed for p in effect_params(e, spec.nominal))]
     return bool(judged_in(spec)) and not fitted
 

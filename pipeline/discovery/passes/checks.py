@@ -11,11 +11,9 @@ from typing import Any
 import numpy as np
 
 from pipeline.discovery import data as dd
-from pipeline.discovery.describe import (
-    detrended_grid,
-)
+from pipeline.discovery import effects as fx
 from pipeline.discovery.fitting import MIN_Z, Fit, FitMany, fit, subset_batch
-from pipeline.discovery.judging import fit_serially
+from pipeline.discovery.judging import fit_serially, spring_beside_delay
 from pipeline.discovery.models import (
     Spec,
     effect_params,
@@ -86,7 +84,7 @@ def _refit_part(spec: Spec, part: dd.CycleBatch) -> Fit:
     four cadence blocks (1022), and was taken for a mismatch locked to the crank.
     Debiasing each part put the delay right too, at a third of a compliance +
     delay + speed case's time."""
-    if part.sigma_torque > 0 and {"drivetrain_compliance", "sensor_delay"} <= set(spec.effects):
+    if part.sigma_torque > 0 and spring_beside_delay(spec):
         spec = spec.holding({"zeta": spec.value("zeta")})
     return fit(spec, part, starts=False)
 
@@ -219,14 +217,13 @@ FOLLOW_MIN = 0.5
 #: out only when its slope is also FOLLOW_Z standard errors below 1, evidence that it
 #: does not follow.
 FOLLOW_Z = 3.0
-WEAK_FOLLOW = ("speed_dependent_resistance",)
 FOLLOW_HARMONICS = 4
 
 
 def _per_revolution(b: dd.CycleBatch, m: np.ndarray) -> np.ndarray:
     """Crank harmonics 1–4 of each revolution's detrended ``m``, with what a smooth
     function of cadence (1, ω, ω²) explains across revolutions taken out."""
-    g = detrended_grid(b, m)
+    g = dd.detrended_grid(b, m)
     Hm = 2 * np.fft.rfft(g, axis=1)[:, 1:FOLLOW_HARMONICS + 1] / g.shape[1]
     w = b.omega / max(float(b.omega.mean()), 1e-9)
     Z = np.column_stack([np.ones(b.n), w, w ** 2]).astype(complex)
@@ -257,7 +254,7 @@ def follows_prediction(effect: str, current: Fit, b: dd.CycleBatch) -> dict[str,
 def _unfollowed_slope(effect: str, f: dict[str, float]) -> bool:
     """Whether ``effect``'s revolution-by-revolution slope ``f`` keeps it from being named
     (:data:`FOLLOW_MIN`, :data:`FOLLOW_Z`)."""
-    return f["slope"] < FOLLOW_MIN and (effect not in WEAK_FOLLOW
+    return f["slope"] < FOLLOW_MIN and (not fx.get(effect).weak_follow
                                         or f["slope"] <= 1 - FOLLOW_Z * f["slope_se"])
 
 

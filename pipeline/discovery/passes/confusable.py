@@ -1,7 +1,7 @@
-"""Confusable pairs: each accepted effect against its counterpart, swapped in where it
-fits better, kept as an alternative where the two fit alike, with the experiment
-that would part them; and a scale effect refused where it stands in for physics the
-library lacks."""
+"""Confusable pairs: each accepted effect against its counterpart (``Effect.confusable``),
+swapped in where it fits better, kept as an alternative where the two fit alike,
+with the experiment that would part them; and a scale effect refused where it stands
+in for physics the library lacks."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ import numpy as np
 
 from contract import paper
 from pipeline.discovery import data as dd
+from pipeline.discovery import effects as fx
 from pipeline.discovery.fitting import (
     CONFUSABLE_TEST,
     DETECTABLE,
@@ -29,8 +30,6 @@ from pipeline.discovery.fitting import (
 )
 from pipeline.discovery.judging import fit_one, plausible_fit
 from pipeline.discovery.models import (
-    CONFUSABLE,
-    SCALE_EFFECTS,
     Spec,
 )
 from pipeline.discovery.passes.debiasing import final_debias
@@ -42,14 +41,17 @@ STATIC_FLOOR_NM = 0.2     # ... and trusted to no better than this
 
 
 def _counterpart(effect: str) -> str | None:
-    return CONFUSABLE.get(effect)
+    return fx.get(effect).confusable
 
 
 def scale_of(effect: str, spec: Spec) -> float:
     """The scale an inertia error or torque gain puts on the rigid response."""
-    if effect == "inertia_error":
-        return spec.value("I_Eff") / spec.nominal["I_Eff"]
-    return spec.value("gain")
+    return fx.get(effect).scale_of(spec)
+
+
+def _scale_pair(e: str, other: str) -> tuple[str, str]:
+    """The pair's plant scale (an inertia) and its sensor scale (a gain)."""
+    return (other, e) if fx.get(e).scale == "sensor" else (e, other)
 
 
 def stand_in_reason(tr: dict[str, Any], current: Fit, b: dd.CycleBatch, fit_all: FitMany,
@@ -59,7 +61,7 @@ def stand_in_reason(tr: dict[str, Any], current: Fit, b: dd.CycleBatch, fit_all:
     signature, and neither an inertia nor a calibrated dynamometer is that far off —
     the scale is standing in for physics the library does not have."""
     e = tr["effect"]
-    if e not in SCALE_EFFECTS:
+    if "joint" in tr or not fx.get(e).scale:
         return ""
     other = _counterpart(e)
     s = scale_of(e, tr["fit"].spec)
@@ -102,7 +104,8 @@ def _separation(final: Fit, alt: Fit, e: str, b: dd.CycleBatch,
         dI, rms = share * I_nom, _added_inertia(final, alt, share * I_nom, b)
         if rms >= DETECTABLE * noise:
             break
-    g = scale_of("torque_sensor_gain", final.spec if e == "torque_sensor_gain" else alt.spec)
+    plant, sensor = _scale_pair(e, _counterpart(e) or "")
+    g = scale_of(sensor, final.spec if e == sensor else alt.spec)
     tau = HANGING_MASS_KG * 9.80665 * paper.CRANK_LENGTH_M
     # The static reading's mean over STATIC_S at 1 kHz, with the torque channel's own
     # noise; never finer than STATIC_FLOOR_NM (a tare or a mass known no better).
@@ -119,7 +122,7 @@ def _separation(final: Fit, alt: Fit, e: str, b: dd.CycleBatch,
          "change": f"hang {HANGING_MASS_KG:.0f} kg from the pedal of the locked, horizontal "
                    f"crank ({tau:.1f} N·m at {paper.CRANK_LENGTH_M} m)",
          "why": "checks the dynamometers' gain directly",
-         "predicted_reading_Nm": {"inertia_error": tau, "torque_sensor_gain": g * tau},
+         "predicted_reading_Nm": {plant: tau, sensor: g * tau},
          "torque_Nm": tau, "seconds": STATIC_S,
          "predicted_difference_Nm": abs(g - 1) * tau, "reading_se_Nm": static_se,
          "detectable": abs(g - 1) * tau >= DETECTABLE * static_se},
@@ -148,7 +151,8 @@ def _separate_lag(final: Fit, alt: Fit, b: dd.CycleBatch, noise: float
 def _words_scale(e: str, other: str, final: Fit, alt: Fit, z: float, gain: float,
                  sep: list[dict[str, Any]], noise: float) -> str:
     s_e, s_o = scale_of(e, final.spec), scale_of(other, alt.spec)
-    g_pct = 100 * ((s_o if other == "torque_sensor_gain" else s_e) - 1)
+    plant, sensor = _scale_pair(e, other)
+    g_pct = 100 * ((s_o if other == sensor else s_e) - 1)
     inert, static = sep
     if inert["detectable"]:
         first = (f"{inert['change'].capitalize()}: the two predict residuals "
@@ -164,17 +168,15 @@ def _words_scale(e: str, other: str, final: Fit, alt: Fit, z: float, gain: float
             f"{other.replace('_', ' ')} ({100 * (s_o - 1):+.1f} %) fit the held-out cycles "
             f"alike ({equal_words(z, gain)}): "
             "this recording cannot tell them apart, at any cadence or brake load. "
-            f"{first}{static['change']}: it reads {reading['inertia_error']:.1f} N·m if "
-            f"the sensor is right, {reading['torque_sensor_gain']:.1f} N·m if it reads "
+            f"{first}{static['change']}: it reads {reading[plant]:.1f} N·m if "
+            f"the sensor is right, {reading[sensor]:.1f} N·m if it reads "
             f"{g_pct:+.1f} %.")
 
 
 def _words_lag(e: str, other: str, final: Fit, alt: Fit, z: float, gain: float,
                sep: list[dict[str, Any]], noise: float) -> str:
     def said(f: Fit, name: str) -> str:
-        if name == "sensor_delay":
-            return f"a {1e3 * f.spec.value('delay_s'):.1f} ms delay"
-        return f"a {f.spec.value('cutoff_hz'):.1f} Hz low-pass"
+        return fx.get(name).said(f.spec)
     x = sep[0]
     how = (f"{x['change'].capitalize()}: the two predict residuals "
            f"{x['predicted_difference_deg']:.3f}° rms apart (noise floor {noise:.3f}°)."
@@ -204,7 +206,7 @@ def confusable_alternatives(final: Fit, accepted: list[dict[str, Any]], b: dd.Cy
         alt, z, gain = tried[e]
         if (told_apart(z, gain) and z < 0) or not plausible_fit(other, alt, b)[0]:
             continue
-        if e in SCALE_EFFECTS:
+        if fx.get(e).scale:
             sep = _separation(final, alt, e, b, noise)
             words = _words_scale(e, other, final, alt, z, gain, sep, noise)
         else:
@@ -236,7 +238,7 @@ def prefer_counterparts(current: Fit, accepted: list[dict[str, Any]], b: dd.Cycl
                          fit_all: FitMany, steps: list[dict[str, Any]]
                          ) -> tuple[Fit, list[dict[str, Any]],
                                     dict[str, tuple[Fit, float, float]], Fit | None]:
-    """Each accepted effect with a confusable counterpart (models.CONFUSABLE) against
+    """Each accepted effect with a confusable counterpart (``Effect.confusable``) against
     that counterpart in its place: where the counterpart fits the held-out cycles
     significantly better (paired z ≥ MIN_Z) and is plausible, it replaces the effect
     (the search may have met only one of the two, or met the other before an effect

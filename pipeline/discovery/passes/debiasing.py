@@ -7,8 +7,9 @@ import math
 from typing import Any
 
 from pipeline.discovery import data as dd
+from pipeline.discovery import effects as fx
 from pipeline.discovery.fitting import Fit
-from pipeline.discovery.judging import LAGS, debias_damping, no_effect_at
+from pipeline.discovery.judging import debias_damping, no_effect_at
 from pipeline.discovery.passes.eliminate import take_out
 
 
@@ -25,9 +26,9 @@ def debiased_final(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatc
     was already made, beside the counterparts' fits); a lag that the debiased
     choice takes to no lag is taken out."""
     current = done if done is not None else final_debias(current, b)
-    for lag in LAGS:
+    for lag in fx.with_role(lambda e: e.lag is not None):
         name, free = no_effect_at(lag, current.spec.nominal)
-        if lag in current.spec.effects and "drivetrain_compliance" in current.spec.effects \
+        if lag in current.spec.effects and fx.with_role(lambda e: e.spring, current.spec.effects) \
                 and math.isclose(current.spec.value(name), free, rel_tol=1e-3, abs_tol=1e-6):
             steps.append({"pruned": lag, "note": f"with the damping debiased, its {name} "
                                                  f"went to {free:g}: no lag"})

@@ -7,6 +7,7 @@ import math
 from typing import Any
 
 from pipeline.discovery import data as dd
+from pipeline.discovery import effects as fx
 from pipeline.discovery import spectrum
 from pipeline.discovery.fitting import LINE_SHARE, NOISE_RATIO, Fit, incoherent
 
@@ -47,7 +48,7 @@ def line_earns(effect: str, without: Fit, with_: Fit, b: dd.CycleBatch) -> bool:
     the model with it leaves none of the non-synchronous lines the model without it
     has (as the explained test counts them): a load small beside the noise is shown
     by its line, and the broadband error is no measure of it."""
-    return effect == "periodic_load" and bool(floor_and_lines(without, b)[1]["lines"]) \
+    return fx.get(effect).line_signature and bool(floor_and_lines(without, b)[1]["lines"]) \
         and not floor_and_lines(with_, b)[1]["lines"]
 
 

@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.discovery import data as dd
+from pipeline.discovery import effects as fx
 from pipeline.discovery.fitting import (
     CONFUSABLE_TEST,
     DEG,
@@ -27,8 +28,6 @@ from pipeline.discovery.models import (
     Spec,
 )
 
-RESISTANCE_VARIANTS = {"c1": "viscous (c1·ω)", "c2": "aerodynamic (c2·ω²)"}
-
 
 def split_resistance(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatch,
                       noise: float, fit_all: FitMany, steps: list[dict[str, Any]]
@@ -41,14 +40,17 @@ def split_resistance(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBa
     its own when it beats the other by that test too, else with the other as its
     alternative (short of MIN_Z is not told apart, the claim's own standard), and
     the wider cadence range that separates them."""
-    e = "speed_dependent_resistance"
-    if e not in current.spec.effects:
+    split = fx.with_role(lambda x: len(x.variants) == 2, current.spec.effects)
+    if not split:
         return current, []
-    visc, aero = fit_all([current.spec.holding({"c2": 0.0}),
-                          current.spec.holding({"c1": 0.0})], b, judge=False)
+    e = split[0]
+    variants = fx.get(e).variants
+    k1, k2 = variants           # the lower-order term first (c1·ω, then c2·ω²)
+    visc, aero = fit_all([current.spec.holding({k2: 0.0}),
+                          current.spec.holding({k1: 0.0})], b, judge=False)
     g, z = paired_gain(visc.val_mse_per_cycle, aero.val_mse_per_cycle)     # > 0: aero better
-    (best, kb), (other, ko) = ((aero, "c2"), (visc, "c1")) if g > 0 else \
-        ((visc, "c1"), (aero, "c2"))
+    (best, kb), (other, ko) = ((aero, k2), (visc, k1)) if g > 0 else \
+        ((visc, k1), (aero, k2))
     g_full, z_full = paired_gain(best.val_mse_per_cycle, current.val_mse_per_cycle)
     if z_full >= MIN_Z and g_full >= EQUAL_GAIN:
         steps.append({"resistance_split": "both terms", "z_against_one_term": z_full})
@@ -58,10 +60,10 @@ def split_resistance(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBa
     if told_apart(z, g):
         # One term is told from the other at the acceptance test's strength: it is the
         # model (its kind named by its zero), with nothing confusable.
-        steps.append({"resistance_split": RESISTANCE_VARIANTS[kb], "z": z})
+        steps.append({"resistance_split": variants[kb], "z": z})
         return best, []
-    steps.append({"resistance_split": "undecided", "kept": RESISTANCE_VARIANTS[kb],
-                  "alternative": RESISTANCE_VARIANTS[ko], "z": z})
+    steps.append({"resistance_split": "undecided", "kept": variants[kb],
+                  "alternative": variants[ko], "z": z})
     sep = _separate_resistance(best, other, b, noise)
     x = sep[0]
     lo, hi = float(np.min(b.cadence)), float(np.max(b.cadence))
@@ -70,12 +72,12 @@ def split_resistance(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBa
            if x["detectable"] else
            f"Even {x['change']} would put them only {x['predicted_difference_deg']:.3f}° apart "
            f"against a noise floor of {noise:.3f}°.")
-    words = (f"But a {RESISTANCE_VARIANTS[kb]} and a {RESISTANCE_VARIANTS[ko]} resistance fit "
+    words = (f"But a {variants[kb]} and a {variants[ko]} resistance fit "
              f"the held-out cycles alike ({equal_words(z, g)}) over these cadences "
              f"({lo:.0f}–{hi:.0f} rpm): the resistance's curve is known there, its kind is "
              f"not. {how}")
-    return best, [{"instead_of": e, "kept_variant": RESISTANCE_VARIANTS[kb],
-                   "variant": RESISTANCE_VARIANTS[ko], "effects": list(other.spec.effects),
+    return best, [{"instead_of": e, "kept_variant": variants[kb],
+                   "variant": variants[ko], "effects": list(other.spec.effects),
                    "params": {k: v for k, v in other.spec.values.items() if k != "T0"},
                    "val_rms_deg": other.val_rms_deg, "z": z,
                    "test": CONFUSABLE_TEST,

@@ -1,14 +1,17 @@
-"""The forward search, one step at a time: the trials and their acceptance test, a
-pinned fit relieved by a joint trial, pairs fitted together, and a wrong step backed
-out of."""
+"""The forward search, one step at a time: which candidates a step fits (each
+effect's gate), the trials and their acceptance test, an effect tried after another,
+a pinned fit relieved by a joint trial, pairs fitted together, and a wrong step
+backed out of."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from typing import Any
 
 from pipeline.discovery import data as dd
+from pipeline.discovery import effects as fx
 from pipeline.discovery.fitting import (
     MAX_SCALE,
     MIN_IMPROVEMENT,
@@ -19,10 +22,8 @@ from pipeline.discovery.fitting import (
     FitMany,
     paired_gain,
 )
-from pipeline.discovery.judging import ABSENT_AT, judged, no_effect_at, plausible_fit
+from pipeline.discovery.judging import judged, no_effect_at, plausible_fit
 from pipeline.discovery.models import (
-    NEEDS,
-    SCALE_EFFECTS,
     Spec,
 )
 from pipeline.discovery.passes.confusable import scale_of
@@ -43,16 +44,19 @@ def trial_of(e: str, f: Fit, current: Fit, b: dd.CycleBatch) -> dict[str, Any]:
     return {"effect": e, "fit": f, "gain": gain, "z": z, "rel": rel, "ok": ok, "why": why}
 
 
-#: An effect whose fit pins a parameter at a bound is refitted together with these:
-#: the effect whose signature the pinned parameter is absorbing (a compliance's
-#: damping takes up a torque channel's lag, and pins at its largest ζ).
-RELIEF = {"drivetrain_compliance": (("zeta",), ("sensor_delay", "sensor_lowpass"))}
+def relievers(effect: str) -> tuple[str, ...]:
+    """The effects ``effect`` is refitted beside when its fit pins one of its
+    ``Effect.relief`` parameters: those whose signature the pinned parameter is
+    absorbing (a compliance's damping takes up a torque channel's lag, and pins at
+    its largest ζ)."""
+    role = fx.get(effect).relieved_by
+    return fx.with_role(lambda x: getattr(x, role)) if role else ()
 
 
 def relieved_trials(trials: list[dict[str, Any]], current: Fit, cand: list[str], b: dd.CycleBatch,
               fit_all: FitMany, say: Callable[[str], None]) -> list[dict[str, Any]]:
     """Joint trials for candidates pinned at a bound: each with the effect that would
-    relieve it (:data:`RELIEF`), fitted together; a joint trial counts as one step
+    relieve it (:func:`relievers`), fitted together; a joint trial counts as one step
     that accepts both, and only when both are plausible.  Only a candidate that
     would have been accepted but for the bound, and whose pinned parameters are
     all ones the relief can free, is tried (a compliance whose K pins too is not
@@ -61,10 +65,11 @@ def relieved_trials(trials: list[dict[str, Any]], current: Fit, cand: list[str],
     for tr in trials:
         e = tr["effect"]
         pinned = set(tr["fit"].at_bound)
-        if tr["ok"] or not pinned or e not in RELIEF or not pinned <= set(RELIEF[e][0]) \
+        if tr["ok"] or not pinned or "joint" in tr or not relievers(e) \
+                or not pinned <= set(fx.get(e).relief) \
                 or tr["z"] < MIN_Z or tr["rel"] < MIN_IMPROVEMENT:
             continue
-        for r in RELIEF[e][1]:
+        for r in relievers(e):
             if r not in cand:
                 continue
             say(f"refitting {e} together with {r} ({', '.join(tr['fit'].at_bound)} pinned)")
@@ -82,9 +87,8 @@ def relieved_trials(trials: list[dict[str, Any]], current: Fit, cand: list[str],
 
 def _absent(effect: str, spec: Spec) -> bool:
     """Whether ``effect``'s parameter in ``spec`` sits where it is no effect."""
-    if effect not in ABSENT_AT or effect not in spec.effects or (
-            effect == "drivetrain_compliance"
-            and math.isfinite(spec.nominal.get("K_Eff", math.inf))):
+    if fx.get(effect).absent_at is None or effect not in spec.effects or (
+            fx.get(effect).spring and math.isfinite(spec.nominal.get("K_Eff", math.inf))):
         return False
     name, edge = no_effect_at(effect, spec.nominal)
     return math.isclose(spec.value(name), edge, rel_tol=1e-3, abs_tol=1e-6)
@@ -93,7 +97,7 @@ def _absent(effect: str, spec: Spec) -> bool:
 def backed_out_trial(trials: list[dict[str, Any]], current: Fit, b: dd.CycleBatch,
                 fit_all: FitMany, say: Callable[[str], None]) -> dict[str, Any] | None:
     """A wrong step backed out of.  A candidate that, added, takes an accepted effect to
-    where it is no effect (:data:`ABSENT_AT`) says the accepted one stood in for it (a
+    where it is no effect (``Effect.absent_at``) says the accepted one stood in for it (a
     stiff chain and a delay can take an inertia error and a low-pass together; beside
     them the inertia error sends the chain to rigid).  The candidate is fitted in the
     accepted effect's place; it replaces it when the swapped model fits the held-out
@@ -102,7 +106,7 @@ def backed_out_trial(trials: list[dict[str, Any]], current: Fit, b: dd.CycleBatc
     is plausible, and the candidate passes the acceptance test against the model
     without either."""
     pairs = [(tr["effect"], a) for tr in trials if "joint" not in tr
-             and tr["effect"] not in NEEDS
+             and fx.get(tr["effect"]).needs is None
              for a in current.spec.effects if _absent(a, tr["fit"].spec)]
     if not pairs:
         return None
@@ -145,7 +149,7 @@ def joint_pair_trials(trials: list[dict[str, Any]], current: Fit, b: dd.CycleBat
         jt.update(effect=f"{x['effect']}+{y['effect']}", joint=(x["effect"], y["effect"]))
         for member in (x, y):
             ok, why = plausible_fit(member["effect"], f, b)
-            if ok and member["effect"] in SCALE_EFFECTS \
+            if ok and fx.get(member["effect"]).scale \
                     and abs(scale_of(member["effect"], f.spec) - 1) > MAX_SCALE:
                 ok, why = False, (f"{member['effect'].replace('_', ' ')} beyond "
                                   f"±{100 * MAX_SCALE:.0f} % in a pair: a stand-in")
@@ -168,3 +172,57 @@ def candidate_row(tr: dict[str, Any]) -> dict[str, Any]:
     return {"effect": tr["effect"], "val_rms_deg": tr["fit"].val_rms_deg, "z": tr["z"],
             "relative_improvement": tr["rel"], "plausible": tr["ok"], "note": tr["why"],
             "params": {k: v for k, v in tr["fit"].spec.values.items() if k != "T0"}}
+
+
+def worth_trying(cand: list[str], current: Fit, b: dd.CycleBatch) -> tuple[list[str], Fit]:
+    """The candidates a step fits, and the current model with the hints their gates
+    set (``Effect.gate``): not one tried only after another (``Effect.after``), nor one
+    that cannot share the model with an effect in it (``Effect.excludes``), nor one whose
+    signature this step's mismatch lacks."""
+    first = []
+    have = current.spec.effects
+    for c in cand:
+        e = fx.get(c)
+        if e.after is not None or any(c in fx.get(h).excludes or h in e.excludes
+                                      for h in have):
+            continue
+        hints = e.gate(current, b)
+        if hints is None:
+            continue
+        if hints:
+            # On the current model's own nominal: a fit returned from another process
+            # carries a copy, not the dict discovery started with.
+            current = dataclasses.replace(current, spec=dataclasses.replace(
+                current.spec, nominal={**current.spec.nominal, **hints}))
+        first.append(c)
+    return first, current
+
+
+#: An effect tried after another (``Effect.after``) is tried when that one helped by
+#: this paired z in the step.
+AFTER_Z = 2.0
+
+
+def after_trials(trials: list[dict[str, Any]], cand: list[str], current: Fit,
+                 b: dd.CycleBatch, fit_all: FitMany, say: Callable[[str], None]
+                 ) -> list[dict[str, Any]]:
+    """The trials of effects tried after another (``Effect.after``: a low-pass after a
+    delay).  Where the other helped in this step, started from its fit, swapped
+    (:meth:`Spec.swap`); where it is already in the model, beside it, jointly refitted:
+    it may carry this one's share as well as its own (a delay, a low-pass's lag)."""
+    out = []
+    for c in cand:
+        a = fx.get(c).after
+        if a is None:
+            continue
+        lead = next((tr for tr in trials if tr["effect"] == a), None)
+        if lead is not None and lead["z"] >= AFTER_Z:
+            say(f"testing {c}")
+            sp = lead["fit"].spec.swap(a, c)
+        elif a in current.spec.effects:
+            say(f"testing {c} beside {a}")
+            sp = current.spec.with_effect(c)
+        else:
+            continue
+        out.append(trial_of(c, fit_all([sp], b, judge=False)[0], current, b))
+    return out
