@@ -32,6 +32,7 @@ from scipy.optimize import least_squares
 
 from pipeline.discovery import data as dd
 from pipeline.discovery import design
+from pipeline.discovery import effects as fx
 from pipeline.discovery.engine import Discovery
 from pipeline.discovery.fitting import DEG, MIN_Z, incoherent, paired_gain, per_cycle_mse, rms_apart
 from pipeline.discovery.models import Spec, effect_params, mismatch
@@ -227,11 +228,11 @@ def summary(d: Discovery, decisions: list[dict[str, Any]], not_run: list[dict[st
             parts.append(design.said(x))
             continue
         if x["experiment"] == "known_static_torque":
-            r = x["predicted_reading_Nm"]
+            r = {fx.get(n).scale: v for n, v in x["predicted_reading_Nm"].items()}
             parts.append(
                 f"{x['change'][0].upper()}{x['change'][1:]}: it read "
                 f"{x['observed_reading_Nm']:.2f} ± {x['reading_se_Nm']:.2f} N·m against "
-                f"{r['inertia_error']:.2f} (sensor right) or {r['torque_sensor_gain']:.2f} "
+                f"{r['plant']:.2f} (sensor right) or {r['sensor']:.2f} "
                 f"(gain as fitted). " + (f"Decided: {x['decided']}." if x["decided"] else
                                         "Still undecided."))
             continue
