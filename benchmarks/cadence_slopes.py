@@ -3,7 +3,7 @@
 ``python -m benchmarks.cadence_slopes CASE:SEED [CASE:SEED ...]``: records each seeded
 scenario (``CASE`` as ``benchmarks.discovery_seeds --case`` takes it: effects joined
 by '+', or ``outside:NAME``), runs ``discover``, and refits the model it found on the
-recording's consecutive blocks (``engine.cadence_scaling``, from the final model's
+recording's consecutive blocks (``passes.checks.cadence_scaling``, from the final model's
 values; a constant the check took out is shown as the check measured it).  Prints, per constant, its
 log-log slope against the blocks' median cadences with its standard error, and the
 block values: the figures behind the lag constants' line in docs/discovery.md.

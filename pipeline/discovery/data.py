@@ -207,7 +207,7 @@ def filtered_white(H: np.ndarray, sigma: float, n: int, seed: int) -> np.ndarray
     """White noise of standard deviation ``sigma`` and length ``n`` through the gain
     ``H`` (per ``rfft`` bin): what a smoother of that gain leaves of the noise.
     Read-only: the last few draws are kept, as every evaluation of a debiased cost
-    draws the same two (engine.debias_damping)."""
+    draws the same two (judging.debias_damping)."""
     key = (hashlib.blake2b(np.ascontiguousarray(H).tobytes(), digest_size=16).digest(),
            float(sigma), int(n), int(seed))
     hit = _DRAWS.get(key)

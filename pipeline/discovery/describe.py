@@ -108,7 +108,7 @@ def describe_effect(a: dict[str, Any], b: dd.CycleBatch, noise: float) -> dict[s
 
 
 def describe_damping_range(zr: dict[str, Any], zeta: float) -> str:
-    """An undetermined damping ratio (engine.damping_range), in words."""
+    """An undetermined damping ratio (judging.damping_range), in words."""
     lo, hi = zr["range"]
     lag = zr.get("lag_range")
     again = ""
@@ -124,7 +124,7 @@ def describe_damping_range(zr: dict[str, Any], zeta: float) -> str:
 
 
 def describe_lag_range(zr: dict[str, Any]) -> str:
-    """A torque lag left open by an undetermined damping (engine.damping_range)."""
+    """A torque lag left open by an undetermined damping (judging.damping_range)."""
     lo, hi = zr["lag_range"]
     span = (f"{1e3 * lo:.1f}–{1e3 * hi:.1f} ms" if zr["beside"] == "delay_s"
             else f"{lo:.1f}–{hi:.1f} Hz")

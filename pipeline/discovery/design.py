@@ -11,7 +11,7 @@ The candidates are the experiments the rig can run:
 Information is predicted from the baseline's own models: the two fits ±NARROW from
 the profile's best (each with the rest refitted) are driven through the experiment
 (for a plateau, the baseline's steady revolutions ridden at the new cadence,
-:func:`engine.ridden_faster`); the second is refitted, all but the profiled quantity, to the
+:func:`fitting.ridden_faster`); the second is refitted, all but the profiled quantity, to the
 first's response there, and the squared standard score of what stays apart over the
 experiment's revolutions, divided by its minutes, is its information per minute.  A
 static reading's score is NARROW of the torque over the reading's standard error.

@@ -17,7 +17,7 @@ recording may hardly constrain either:
 Neither comes from a table.  Each is a *profile* of the held-out error over the
 quantity, every other parameter refitted at each point (profile likelihood, as pyPESTO
 and Data2Dynamics compute it for ODE models; Raue et al., Bioinformatics 2009), judged
-by the test every claim of the engine is judged by (:func:`engine.told_apart`).  A
+by the test every claim of the engine is judged by (:func:`fitting.told_apart`).  A
 point is ruled out when the held-out cycles tell it from the best; the quantity is
 *told* when the points ±:data:`NARROW` from the best are both ruled out.  A named
 parameter is identified only when it moves by no more than ±NARROW over what each
@@ -55,7 +55,7 @@ GRID = (0.80, 0.90, 0.95, 0.98, 1.02, 1.05, 1.10, 1.25)
 #: Told within ±2 %: what a calibrated dynamometer's gain is trusted to, and what a
 #: known static torque gives.
 NARROW = 0.02
-#: Not judged here: the damping ratio has its own range (engine.damping_range).
+#: Not judged here: the damping ratio has its own range (judging.damping_range).
 OWN_RANGE = ("zeta",)
 UNITS = {"K_Eff": "N·m/rad", "c1": "N·m·s/rad", "c2": "N·m·s²/rad²", "threshold_Nm": "N·m",
          "I_Crk": "kg·m²", "load_a_Nm": "N·m", "load_b_Nm": "N·m", "delay_s": "s",
