@@ -46,6 +46,7 @@ from pipeline.discovery.fitting import (
     NOISE_RATIO,
     Fit,
     FitMany,
+    Trial,
     fit,
     incoherent,
     noise_floor,
@@ -166,10 +167,329 @@ def _refused_clipped(rec: Recording, spec: Spec, b: dd.CycleBatch, clipped: dict
                      non_synchronous=ns)
 
 
+@dataclass
+class Run:
+    """One discovery's state as its passes hand it on: the batch, the model as it now
+    is, the effects accepted, every step's record, and what each pass found."""
+
+    rec: Recording
+    b: dd.CycleBatch
+    base: Fit
+    current: Fit
+    cand: list[str]
+    fit_all: FitMany
+    say: Callable[[str], None]
+    max_effects: int
+    t_start: float
+    warnings: list[str]
+    clipped: dict[str, Any] | None
+    white: float
+    steps: list[dict[str, Any]] = field(default_factory=list)
+    accepted: list[dict[str, Any]] = field(default_factory=list)
+    #: Each accepted effect's counterpart as fitted, and the final debiasing made beside
+    #: them (confusable).
+    tried: dict[str, tuple[Fit, float, float]] = field(default_factory=dict)
+    final: Fit | None = None
+    split: list[dict[str, Any]] = field(default_factory=list)
+    drifting: list[dict[str, Any]] = field(default_factory=list)
+    unfollowed: list[dict[str, Any]] = field(default_factory=list)
+    partial: list[dict[str, Any]] = field(default_factory=list)
+    noise: float = 0.0
+    ns: dict[str, Any] = field(default_factory=dict)
+    floor_valid: bool = True
+    explained: bool = False
+    white_final: float = 0.0
+    beyond_noise: bool = False
+    loc_before: dict[str, Any] = field(default_factory=dict)
+    loc_after: dict[str, Any] = field(default_factory=dict)
+    limits: list[dict[str, Any]] = field(default_factory=list)
+    effects: list[dict[str, Any]] = field(default_factory=list)
+    alternatives: list[dict[str, Any]] = field(default_factory=list)
+    profiled: list[dict[str, Any]] = field(default_factory=list)
+    edges: dict[str, tuple[Fit, Fit]] = field(default_factory=dict)
+
+
+def _search(run: Run) -> None:
+    """Forward selection (passes.search): step by step, the candidates worth trying are
+    fitted, scored on held-out cycles, and the best that passes the acceptance test is
+    accepted, until none does or ``max_effects`` are in."""
+    b, fit_all, say = run.b, run.fit_all, run.say
+    current, cand, steps, accepted = run.current, run.cand, run.steps, run.accepted
+    while len(accepted) < run.max_effects and cand:
+        trials: list[Trial] = []
+        first, current = worth_trying(cand, current, b)
+        say(f"testing {', '.join(first)}")
+        specs = [current.spec.with_effect(e) for e in first]
+        fits = fit_all(specs, b, judge=False, against=current.val_mse_per_cycle)
+        for e, sp, f in zip(first, specs, fits, strict=True):
+            tr = trial_of(e, f, current, b)
+            if len(sp.effects) > len(current.spec.effects) + 1:
+                tr.effect = "+".join(sp.effects[len(current.spec.effects):])
+                tr.joint = sp.effects[len(current.spec.effects):]
+            trials.append(tr)
+        trials += after_trials(trials, cand, current, b, fit_all, say)
+        by_effect = {tr.effect: tr for tr in trials}
+        for tr in trials:
+            if tr.ok:
+                why = stand_in_reason(tr, current, b, fit_all, by_effect)
+                if why:
+                    tr.ok, tr.why = False, why
+        trials += relieved_trials(trials, current, cand, b, fit_all, say)
+        for tr in trials:
+            if tr.ok and tr.z >= MIN_Z and tr.rel < MIN_IMPROVEMENT \
+                    and tr.joint is None and line_earns(tr.effect, current, tr.fit, b):
+                tr.line_removed = True
+                tr.why = ("short of the 20 % cut in held-out error, but it takes away the "
+                             "mismatch's non-synchronous line, its own signature")
+        before_floor: float | None = None
+        for tr in trials:
+            if not (tr.ok and tr.z >= MIN_Z and tr.rel < MIN_IMPROVEMENT
+                    and not tr.line_removed):
+                continue
+            if before_floor is None:
+                before_floor = floor_and_lines(current, b)[0]
+            if brings_to_floor(current, before_floor, tr.fit, b):
+                tr.to_floor = True
+                tr.why = ("short of the 20 % cut in held-out error, but it takes the "
+                             "mismatch from beyond the noise floor's bar to within it, "
+                             "with most of what was left above the floor")
+        trials.sort(key=lambda tr: -tr.gain)
+        step = {"before_rms_deg": current.val_rms_deg,
+                "incoherent_deg": incoherent(current.mism, b),
+                "candidates": [candidate_row(tr) for tr in trials]}
+        steps.append(step)
+        good = [tr for tr in trials if tr.ok and tr.z >= MIN_Z
+                and (tr.rel >= MIN_IMPROVEMENT or tr.line_removed
+                     or tr.to_floor)]
+        if not good and len(accepted) + 2 <= run.max_effects:
+            pairs = joint_pair_trials(trials, current, b, fit_all, say)
+            step["joint_pairs"] = [candidate_row(tr) for tr in pairs]
+            good = [tr for tr in pairs if tr.ok]
+        if not good:
+            back = backed_out_trial(trials, current, b, fit_all, say)
+            if back is not None:
+                step["backed_out"] = back.row()
+            if back is None or not back.ok:
+                step["accepted"] = None
+                break
+            step["accepted"] = back.effect
+            current = back.fit
+            cand.remove(back.effect)
+            accepted = [x for x in accepted if x["name"] in current.spec.effects]
+            accepted.append({"name": back.effect, "fit": current, "z": back.own_z,
+                             "step_rms_deg": current.val_rms_deg, "rel": back.own_rel,
+                             "rival": None, "before_rms_deg": step["before_rms_deg"]})
+            continue
+        best = good[0]
+        # A rival is another explanation, not one of the accepted joint trial's members.
+        mine = set(best.members)
+        rival = next((tr for tr in good[1:] if tr.gain >= 0.9 * best.gain
+                      and not set(tr.members) <= mine), None)
+        step["accepted"] = best.effect
+        current = best.fit
+        for name in best.members:
+            if name in cand:
+                cand.remove(name)
+            accepted.append({"name": name, "fit": best.fit, "z": best.z,
+                             "step_rms_deg": best.fit.val_rms_deg,
+                             "rel": best.rel, "rival": rival.effect if rival else None,
+                             "before_rms_deg": step["before_rms_deg"]})
+    run.current, run.accepted = current, accepted
+
+
+def _eliminate(run: Run) -> None:
+    """Backward elimination (passes.eliminate)."""
+    run.current, run.accepted = prune(run.current, run.accepted, run.b, run.fit_all, run.steps)
+
+
+def _confusable(run: Run) -> None:
+    """Each accepted effect against its confusable counterpart (passes.confusable)."""
+    b, fit_all, steps = run.b, run.fit_all, run.steps
+    n_steps = len(steps)
+    run.current, run.accepted, run.tried, run.final = prefer_counterparts(
+        run.current, run.accepted, b, fit_all, steps)
+    if any("swapped" in st for st in steps[n_steps:]):
+        # An effect accepted to stand in for the difference between the swapped-out
+        # effect and its counterpart (an inertia error beside a delay that was a
+        # low-pass) is pruned again against the model as it now is.
+        kept = len(run.accepted)
+        _eliminate(run)
+        if len(run.accepted) < kept:
+            run.current, run.accepted, run.tried, run.final = prefer_counterparts(
+                run.current, run.accepted, b, fit_all, steps)
+
+
+def _debiasing(run: Run) -> None:
+    """The damping debiased, after the swaps, which weigh least-squares fits against
+    each other (passes.debiasing)."""
+    kept = len(run.accepted)
+    run.current, run.accepted = debiased_final(run.current, run.accepted, run.b, run.steps,
+                                               run.final)
+    if len(run.accepted) < kept:
+        run.tried = counterpart_fits(run.current, run.accepted, run.b, run.fit_all)
+    for a in run.accepted:        # parameters as in the final model
+        a["fit"] = run.current
+
+
+def _resistance(run: Run) -> None:
+    """A speed-dependent resistance's kind (passes.resistance)."""
+    run.current, run.split = split_resistance(run.current, run.accepted, run.b,
+                                              floor_and_lines(run.current, run.b)[0],
+                                              run.fit_all, run.steps)
+
+
+def _kept_split(run: Run) -> None:
+    names = {x["name"] for x in run.accepted}
+    run.split = [a for a in run.split if a["instead_of"] in names]
+
+
+def _checks(run: Run) -> None:
+    """Constants constant, and each effect followed by the mismatch (passes.checks)."""
+    run.current, run.accepted, run.drifting = drifting_effects(
+        run.current, run.accepted, run.b, run.steps, run.fit_all)
+    run.current, run.accepted, run.unfollowed = unfollowed_effects(
+        run.current, run.accepted, run.b, run.steps)
+    if run.drifting or run.unfollowed:
+        _kept_split(run)
+
+
+def _floor(run: Run) -> None:
+    """The noise floor and whether the residual is explained, with partial fits where it
+    is not (passes.floor, passes.checks)."""
+    b = run.b
+    run.noise, run.ns = floor_and_lines(run.current, b)
+    # Adjacent revolutions' differences /√2 can exceed a signal's rms by √2 at most
+    # (alternating revolutions), and noise makes them equal.  A floor twice the
+    # held-out mismatch means a few revolutions carry structure (a coast, a slip) and
+    # the floor measures them, not noise.  Then nothing is "explained".
+    run.floor_valid = run.noise <= FLOOR_MAX_RATIO * run.current.val_rms_deg
+    run.explained = (run.current.val_rms_deg <= NOISE_RATIO * run.noise and not run.ns["lines"]
+                     and run.floor_valid and not run.drifting and not run.unfollowed)
+    run.partial = list(run.unfollowed)
+    if not run.explained:
+        run.current, run.accepted, more = partial_fit_effects(run.current, run.accepted, b,
+                                                              run.noise, run.steps)
+        run.partial += more
+        if run.partial:
+            _kept_split(run)
+            run.noise, run.ns = floor_and_lines(run.current, b)
+            run.explained = False
+    if run.drifting or run.partial:
+        # An effect was taken out: the counterparts were fitted beside it, and an
+        # alternative would still carry it.
+        run.tried = counterpart_fits(run.current, run.accepted, b, run.fit_all)
+    run.white_final = noise_floor(run.current.spec, b)
+    run.beyond_noise = run.white_final > 0 and run.noise > FLOOR_WHITE_RATIO * run.white_final
+    run.explained = run.explained and not run.beyond_noise
+
+
+def _limits(run: Run) -> None:
+    """Where the mismatch was and is, and what an explained recording could not have
+    shown (passes.limits)."""
+    run.loc_before = locate(run.b, run.base.mism, run.base.spec)
+    run.loc_after = locate(run.b, run.current.mism, run.current.spec)
+    run.limits = detection_limits(run.current, run.b) if run.explained else []
+
+
+def _describe(run: Run) -> None:
+    """Each accepted effect in words, with its damping's range, the evidence that it is
+    the cause, and its confusable alternatives (describe, passes.confusable)."""
+    b, current = run.b, run.current
+    effects = run.effects = [describe_effect(a, b, run.noise) for a in run.accepted]
+    for eff in effects:
+        zr = damping_range(current, b, run.fit_all) if fx.get(eff["name"]).spring \
+            else None
+        if zr is not None:
+            eff["damping_ratio_range"] = zr["range"]
+            if not zr["determined"]:
+                eff["undetermined"] = [*eff.get("undetermined", []), "damping_ratio"]
+                eff["evidence"] += describe_damping_range(zr, eff["params"]["damping_ratio"])
+                lag = next((n for n in fx.names() if fx.get(n).lag == zr["beside"]), None)
+                for lag_eff in effects:
+                    if lag_eff["name"] == lag and zr["lag_range"] is not None:
+                        # The lag moves with the damping along the trade: its own stderr,
+                        # at the fitted damping, says less than the recording leaves open.
+                        lag_eff[f"{zr['beside']}_range"] = zr["lag_range"]
+                        lag_eff["evidence"] += describe_lag_range(zr)
+    for a, eff in zip(run.accepted, effects, strict=True):
+        # The evidence that each is the cause (FOLLOW_MIN), on the final model.
+        on, f = a.get("follows", (None, None))
+        eff["follows_prediction"] = f if on is current else \
+            follows_prediction(eff["name"], current, b)
+    run.alternatives = confusable_alternatives(current, run.accepted, b, run.noise,
+                                               run.tried) + run.split
+    for eff in effects:
+        alts = [a for a in run.alternatives if a["instead_of"] == eff["name"]]
+        eff["identified"] = not alts
+        if alts:
+            # What each alternative has in this effect's place (not the rest of the model).
+            eff["confusable_with"] = [
+                f"{eff['name']} ({a['variant']})" if "variant" in a else x for a in alts
+                for x in (a["effects"] if "variant" not in a else [eff["name"]])
+                if "variant" in a or x not in current.spec.effects]
+            if any("variant" in a for a in alts):
+                eff["variant"] = next(a["kept_variant"] for a in alts if "variant" in a)
+            eff.pop("ambiguous_with", None)
+
+
+def _profiles(run: Run) -> None:
+    """What the recording leaves open along the gain and the inertia, the rest refitted:
+    a named parameter is identified only where it does not move along them (profiles)."""
+    if pr.applies(run.current.spec):
+        run.say("profiling the dynamometers' gain and the inertia, the rest refitted")
+    run.profiled, run.edges = pr.profiles(run.current, run.b, run.fit_all)
+    pr.apply(run.profiled, run.effects, run.current.spec)
+    if run.profiled:
+        # Their limits held the rest of the model; the profiles refitted it.
+        profiled = {p["effect"] for p in run.profiled}
+        run.limits = [x for x in run.limits if x["effect"] not in profiled]
+
+
+#: Discovery's passes, in the order they run on a recording's batch.
+PASSES: tuple[tuple[str, Callable[[Run], None]], ...] = (
+    ("search", _search), ("eliminate", _eliminate), ("confusable", _confusable),
+    ("debiasing", _debiasing), ("resistance", _resistance), ("checks", _checks),
+    ("floor", _floor), ("limits", _limits), ("describe", _describe),
+    ("profiles", _profiles))
+
+
+def _unexplained(run: Run) -> dict[str, Any] | None:
+    """What is left when the residual is not explained, and why not."""
+    if run.explained:
+        return None
+    loc, noise = run.loc_after, run.noise
+    out = {
+        **({"clipped": run.clipped} if run.clipped is not None else {}),
+        "rms_deg": run.current.val_rms_deg, "noise_floor_deg": noise, **loc["dominant"],
+        "crank_orders": sorted(({"harmonic": h["harmonic"],
+                                 "amplitude_deg": h["mismatch_amplitude_deg"]}
+                                for h in loc["harmonics"]),
+                               key=lambda h: -h["amplitude_deg"])[:3],
+        "non_synchronous": run.ns["lines"],
+        "partial_fits": run.partial,
+        "drifting": run.drifting,
+        "by_cadence_rpm": loc["by_cadence_rpm"]}
+    if not run.floor_valid:
+        out["floor_unreliable"] = (
+            f"adjacent revolutions differ by {noise:.3f}° rms (/√2), over {FLOOR_MAX_RATIO:g}× "
+            f"the held-out mismatch itself ({run.current.val_rms_deg:.3f}°): some revolutions "
+            "differ in kind (a coast, a slip, a disturbance), and nothing is claimed "
+            "explained")
+    elif run.beyond_noise:
+        out["floor_unreliable"] = (
+            f"adjacent revolutions differ by {noise:.3f}° rms (/√2), "
+            f"{noise / run.white_final:.0f}× what the recording's measurement noise leaves "
+            f"through the model ({run.white_final:.4f}°): the mismatch changes from one "
+            "revolution to the next in a way the model does not follow, which is "
+            "structure, not noise, and nothing is claimed explained")
+    return out
+
+
 def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects: int = 3,
              progress: Callable[[str], None] | None = None, fit_all: FitMany = fit_serially
              ) -> Discovery:
-    """``fit_all`` fits each step's candidates (the caller's to parallelise: pipeline
+    """Discovery on ``rec``: its batch prepared, then :data:`PASSES` in order.
+    ``fit_all`` fits each step's candidates (the caller's to parallelise: pipeline
     starts no processes)."""
     t_start = time.perf_counter()
     say = progress or (lambda s: None)
@@ -211,216 +531,17 @@ def discover(rec: Recording, candidates: tuple[str, ...] = EFFECTS, max_effects:
         # gain in its place.
         cand = [c for c in cand if fx.get(c).scale != "sensor"]
     say("fitting the nominal model")
-    current = fit(base_spec, b)
-    base = current
-
-    steps: list[dict[str, Any]] = []
-    accepted: list[dict[str, Any]] = []
-    white = noise_floor(base.spec, b)
-    while len(accepted) < max_effects and cand:
-        trials: list[dict[str, Any]] = []
-        first, current = worth_trying(cand, current, b)
-        say(f"testing {', '.join(first)}")
-        specs = [current.spec.with_effect(e) for e in first]
-        fits = fit_all(specs, b, judge=False, against=current.val_mse_per_cycle)
-        for e, sp, f in zip(first, specs, fits, strict=True):
-            tr = trial_of(e, f, current, b)
-            if len(sp.effects) > len(current.spec.effects) + 1:
-                tr.update(effect="+".join(sp.effects[len(current.spec.effects):]),
-                          joint=sp.effects[len(current.spec.effects):])
-            trials.append(tr)
-        trials += after_trials(trials, cand, current, b, fit_all, say)
-        by_effect = {tr["effect"]: tr for tr in trials}
-        for tr in trials:
-            if tr["ok"]:
-                why = stand_in_reason(tr, current, b, fit_all, by_effect)
-                if why:
-                    tr["ok"], tr["why"] = False, why
-        trials += relieved_trials(trials, current, cand, b, fit_all, say)
-        for tr in trials:
-            if tr["ok"] and tr["z"] >= MIN_Z and tr["rel"] < MIN_IMPROVEMENT \
-                    and "joint" not in tr and line_earns(tr["effect"], current, tr["fit"], b):
-                tr["line_removed"] = True
-                tr["why"] = ("short of the 20 % cut in held-out error, but it takes away the "
-                             "mismatch's non-synchronous line, its own signature")
-        before_floor: float | None = None
-        for tr in trials:
-            if not (tr["ok"] and tr["z"] >= MIN_Z and tr["rel"] < MIN_IMPROVEMENT
-                    and not tr.get("line_removed")):
-                continue
-            if before_floor is None:
-                before_floor = floor_and_lines(current, b)[0]
-            if brings_to_floor(current, before_floor, tr["fit"], b):
-                tr["to_floor"] = True
-                tr["why"] = ("short of the 20 % cut in held-out error, but it takes the "
-                             "mismatch from beyond the noise floor's bar to within it, "
-                             "with most of what was left above the floor")
-        trials.sort(key=lambda tr: -tr["gain"])
-        step = {"before_rms_deg": current.val_rms_deg,
-                "incoherent_deg": incoherent(current.mism, b),
-                "candidates": [candidate_row(tr) for tr in trials]}
-        steps.append(step)
-        good = [tr for tr in trials if tr["ok"] and tr["z"] >= MIN_Z
-                and (tr["rel"] >= MIN_IMPROVEMENT or tr.get("line_removed")
-                     or tr.get("to_floor"))]
-        if not good and len(accepted) + 2 <= max_effects:
-            pairs = joint_pair_trials(trials, current, b, fit_all, say)
-            step["joint_pairs"] = [candidate_row(tr) for tr in pairs]
-            good = [tr for tr in pairs if tr["ok"]]
-        if not good:
-            back = backed_out_trial(trials, current, b, fit_all, say)
-            if back is not None:
-                step["backed_out"] = {k: v for k, v in back.items() if k != "fit"}
-            if back is None or not back["ok"]:
-                step["accepted"] = None
-                break
-            step["accepted"] = back["effect"]
-            current = back["fit"]
-            cand.remove(back["effect"])
-            accepted = [x for x in accepted if x["name"] in current.spec.effects]
-            accepted.append({"name": back["effect"], "fit": current, "z": back["own_z"],
-                             "step_rms_deg": current.val_rms_deg, "rel": back["own_rel"],
-                             "rival": None, "before_rms_deg": step["before_rms_deg"]})
-            continue
-        best = good[0]
-        # A rival is another explanation, not one of the accepted joint trial's members.
-        mine = set(best.get("joint", (best["effect"],)))
-        rival = next((tr for tr in good[1:] if tr["gain"] >= 0.9 * best["gain"]
-                      and not set(tr.get("joint", (tr["effect"],))) <= mine), None)
-        step["accepted"] = best["effect"]
-        current = best["fit"]
-        for name in best.get("joint", (best["effect"],)):
-            if name in cand:
-                cand.remove(name)
-            accepted.append({"name": name, "fit": best["fit"], "z": best["z"],
-                             "step_rms_deg": best["fit"].val_rms_deg,
-                             "rel": best["rel"], "rival": rival["effect"] if rival else None,
-                             "before_rms_deg": step["before_rms_deg"]})
-    current, accepted = prune(current, accepted, b, fit_all, steps)
-    n_steps = len(steps)
-    current, accepted, tried, final = prefer_counterparts(current, accepted, b, fit_all,
-                                                           steps)
-    if any("swapped" in st for st in steps[n_steps:]):
-        # An effect accepted to stand in for the difference between the swapped-out
-        # effect and its counterpart (an inertia error beside a delay that was a
-        # low-pass) is pruned again against the model as it now is.
-        kept = len(accepted)
-        current, accepted = prune(current, accepted, b, fit_all, steps)
-        if len(accepted) < kept:
-            current, accepted, tried, final = prefer_counterparts(current, accepted, b,
-                                                                   fit_all, steps)
-    # After the swaps, which weigh least-squares fits against each other.
-    kept = len(accepted)
-    current, accepted = debiased_final(current, accepted, b, steps, final)
-    if len(accepted) < kept:
-        tried = counterpart_fits(current, accepted, b, fit_all)
-    for a in accepted:        # parameters as in the final model
-        a["fit"] = current
-    current, split = split_resistance(current, accepted, b, floor_and_lines(current, b)[0],
-                                       fit_all, steps)
-    current, accepted, drifting = drifting_effects(current, accepted, b, steps, fit_all)
-    current, accepted, unfollowed = unfollowed_effects(current, accepted, b, steps)
-    if drifting or unfollowed:
-        split = [a for a in split if a["instead_of"] in {x["name"] for x in accepted}]
-    noise, ns = floor_and_lines(current, b)
-    # Adjacent revolutions' differences /√2 can exceed a signal's rms by √2 at most
-    # (alternating revolutions), and noise makes them equal.  A floor twice the
-    # held-out mismatch means a few revolutions carry structure (a coast, a slip) and
-    # the floor measures them, not noise.  Then nothing is "explained".
-    floor_valid = noise <= FLOOR_MAX_RATIO * current.val_rms_deg
-    explained = (current.val_rms_deg <= NOISE_RATIO * noise and not ns["lines"]
-                 and floor_valid and not drifting and not unfollowed)
-    partial: list[dict[str, Any]] = list(unfollowed)
-    if not explained:
-        current, accepted, more = partial_fit_effects(current, accepted, b, noise, steps)
-        partial += more
-        if partial:
-            split = [a for a in split if a["instead_of"] in {x["name"] for x in accepted}]
-            noise, ns = floor_and_lines(current, b)
-            explained = False
-    if drifting or partial:
-        # An effect was taken out: the counterparts were fitted beside it, and an
-        # alternative would still carry it.
-        tried = counterpart_fits(current, accepted, b, fit_all)
-    white_final = noise_floor(current.spec, b)
-    beyond_noise = white_final > 0 and noise > FLOOR_WHITE_RATIO * white_final
-    explained = explained and not beyond_noise
-    loc_before = locate(b, base.mism, base.spec)
-    loc_after = locate(b, current.mism, current.spec)
-    limits = detection_limits(current, b) if explained else []
-    effects = [describe_effect(a, b, noise) for a in accepted]
-    for eff in effects:
-        zr = damping_range(current, b, fit_all) if fx.get(eff["name"]).spring \
-            else None
-        if zr is not None:
-            eff["damping_ratio_range"] = zr["range"]
-            if not zr["determined"]:
-                eff["undetermined"] = [*eff.get("undetermined", []), "damping_ratio"]
-                eff["evidence"] += describe_damping_range(zr, eff["params"]["damping_ratio"])
-                lag = next((n for n in fx.names() if fx.get(n).lag == zr["beside"]), None)
-                for lag_eff in effects:
-                    if lag_eff["name"] == lag and zr["lag_range"] is not None:
-                        # The lag moves with the damping along the trade: its own stderr,
-                        # at the fitted damping, says less than the recording leaves open.
-                        lag_eff[f"{zr['beside']}_range"] = zr["lag_range"]
-                        lag_eff["evidence"] += describe_lag_range(zr)
-    for a, eff in zip(accepted, effects, strict=True):
-        # The evidence that each is the cause (FOLLOW_MIN), on the final model.
-        on, f = a.get("follows", (None, None))
-        eff["follows_prediction"] = f if on is current else \
-            follows_prediction(eff["name"], current, b)
-    alternatives = confusable_alternatives(current, accepted, b, noise, tried) + split
-    for eff in effects:
-        alts = [a for a in alternatives if a["instead_of"] == eff["name"]]
-        eff["identified"] = not alts
-        if alts:
-            # What each alternative has in this effect's place (not the rest of the model).
-            eff["confusable_with"] = [
-                f"{eff['name']} ({a['variant']})" if "variant" in a else x for a in alts
-                for x in (a["effects"] if "variant" not in a else [eff["name"]])
-                if "variant" in a or x not in current.spec.effects]
-            if any("variant" in a for a in alts):
-                eff["variant"] = next(a["kept_variant"] for a in alts if "variant" in a)
-            eff.pop("ambiguous_with", None)
-    # What the recording leaves open along the gain and the inertia, the rest refitted:
-    # a named parameter is identified only where it does not move along them
-    # (profiles.py).
-    if pr.applies(current.spec):
-        say("profiling the dynamometers' gain and the inertia, the rest refitted")
-    profiled, edges = pr.profiles(current, b, fit_all)
-    pr.apply(profiled, effects, current.spec)
-    if profiled:
-        # Their limits held the rest of the model; the profiles refitted it.
-        limits = [x for x in limits if x["effect"] not in {p["effect"] for p in profiled}]
-    unexplained = None if explained else {
-        **({"clipped": clipped} if clipped is not None else {}),
-        "rms_deg": current.val_rms_deg, "noise_floor_deg": noise, **loc_after["dominant"],
-        "crank_orders": sorted(({"harmonic": h["harmonic"],
-                                 "amplitude_deg": h["mismatch_amplitude_deg"]}
-                                for h in loc_after["harmonics"]),
-                               key=lambda h: -h["amplitude_deg"])[:3],
-        "non_synchronous": ns["lines"],
-        "partial_fits": partial,
-        "drifting": drifting,
-        "by_cadence_rpm": loc_after["by_cadence_rpm"]}
-    if unexplained is not None and not floor_valid:
-        unexplained["floor_unreliable"] = (
-            f"adjacent revolutions differ by {noise:.3f}° rms (/√2), over {FLOOR_MAX_RATIO:g}× "
-            f"the held-out mismatch itself ({current.val_rms_deg:.3f}°): some revolutions "
-            "differ in kind (a coast, a slip, a disturbance), and nothing is claimed "
-            "explained")
-    elif unexplained is not None and beyond_noise:
-        unexplained["floor_unreliable"] = (
-            f"adjacent revolutions differ by {noise:.3f}° rms (/√2), "
-            f"{noise / white_final:.0f}× what the recording's measurement noise leaves "
-            f"through the model ({white_final:.4f}°): the mismatch changes from one "
-            "revolution to the next in a way the model does not follow, which is "
-            "structure, not noise, and nothing is claimed explained")
-    return Discovery(source=rec.source, base=base, final=current, noise_floor_deg=noise,
-                     steps=steps, effects=effects, residual_explained=explained,
-                     unexplained=unexplained, location_before=loc_before,
-                     location_after=loc_after, batch=b,
-                     elapsed_s=time.perf_counter() - t_start, white_noise_deg=white,
-                     input_warnings=warnings, alternatives=alternatives,
-                     non_synchronous=ns, detection_limits=limits,
-                     profiles=profiled, profile_edges=edges)
+    base = fit(base_spec, b)
+    run = Run(rec=rec, b=b, base=base, current=base, cand=cand, fit_all=fit_all, say=say,
+              max_effects=max_effects, t_start=t_start, warnings=warnings, clipped=clipped,
+              white=noise_floor(base.spec, b))
+    for _name, step in PASSES:
+        step(run)
+    return Discovery(source=rec.source, base=base, final=run.current,
+                     noise_floor_deg=run.noise, steps=run.steps, effects=run.effects,
+                     residual_explained=run.explained, unexplained=_unexplained(run),
+                     location_before=run.loc_before, location_after=run.loc_after, batch=b,
+                     elapsed_s=time.perf_counter() - t_start, white_noise_deg=run.white,
+                     input_warnings=warnings, alternatives=run.alternatives,
+                     non_synchronous=run.ns, detection_limits=run.limits,
+                     profiles=run.profiled, profile_edges=run.edges)

@@ -52,6 +52,53 @@ class Fit:
     debiased: Fit | None = field(default=None, repr=False)
 
 
+@dataclass
+class Trial:
+    """A candidate's fit scored against the model it would extend: the paired per-cycle
+    gain and z on held-out cycles, the relative improvement, and whether its values are
+    plausible (``why`` if not, or why it earns its place short of the 20 % cut).  A
+    joint trial (two effects fitted together) names both, ``"a+b"``, in ``joint``."""
+
+    effect: str
+    fit: Fit
+    gain: float
+    z: float
+    rel: float
+    ok: bool
+    why: str
+    joint: tuple[str, ...] | None = None
+    #: Short of the 20 % cut, it takes away the mismatch's non-synchronous line.
+    line_removed: bool = False
+    #: Short of the 20 % cut, it takes the mismatch from beyond the floor's bar to it.
+    to_floor: bool = False
+
+    @property
+    def members(self) -> tuple[str, ...]:
+        """The effects it adds: both of a joint trial's, else its own."""
+        return self.joint or (self.effect,)
+
+
+@dataclass
+class BackedOut:
+    """A candidate fitted in an accepted effect's place (passes.search.backed_out_trial):
+    against the current model (``gain``, ``z``) and, alone, against the model without
+    either (``own_z``, ``own_rel``)."""
+
+    effect: str
+    instead_of: str
+    fit: Fit
+    gain: float
+    z: float
+    own_z: float
+    own_rel: float
+    ok: bool
+
+    def row(self) -> dict[str, Any]:
+        """As a step records it."""
+        return {"effect": self.effect, "instead_of": self.instead_of, "gain": self.gain,
+                "z": self.z, "own_z": self.own_z, "own_rel": self.own_rel, "ok": self.ok}
+
+
 def per_cycle_mse(m: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return (m ** 2).sum(axis=1) / mask.sum(axis=1) * DEG ** 2
 

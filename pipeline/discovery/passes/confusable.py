@@ -22,6 +22,7 @@ from pipeline.discovery.fitting import (
     SWAP_GAIN,
     Fit,
     FitMany,
+    Trial,
     equal_words,
     paired_gain,
     ridden_faster,
@@ -54,22 +55,22 @@ def _scale_pair(e: str, other: str) -> tuple[str, str]:
     return (other, e) if fx.get(e).scale == "sensor" else (e, other)
 
 
-def stand_in_reason(tr: dict[str, Any], current: Fit, b: dd.CycleBatch, fit_all: FitMany,
-              by_effect: dict[str, dict[str, Any]]) -> str:
+def stand_in_reason(tr: Trial, current: Fit, b: dd.CycleBatch, fit_all: FitMany,
+                    by_effect: dict[str, Trial]) -> str:
     """Why a scale effect beyond ±MAX_SCALE is refused ('' if it is not): unless its
     counterpart fits the held-out cycles significantly worse, the two are the same
     signature, and neither an inertia nor a calibrated dynamometer is that far off —
     the scale is standing in for physics the library does not have."""
-    e = tr["effect"]
-    if "joint" in tr or not fx.get(e).scale:
+    e = tr.effect
+    if tr.joint is not None or not fx.get(e).scale:
         return ""
     other = _counterpart(e)
-    s = scale_of(e, tr["fit"].spec)
+    s = scale_of(e, tr.fit.spec)
     if other is None or abs(s - 1) <= MAX_SCALE:
         return ""
     rival = by_effect.get(other)
-    rf = rival["fit"] if rival is not None else fit_all([current.spec.plus(other)], b)[0]
-    _, z = paired_gain(rf.val_mse_per_cycle, tr["fit"].val_mse_per_cycle)
+    rf = rival.fit if rival is not None else fit_all([current.spec.plus(other)], b)[0]
+    _, z = paired_gain(rf.val_mse_per_cycle, tr.fit.val_mse_per_cycle)
     if z >= MIN_Z:
         return ""           # the counterpart cannot match: the scale has its own evidence
     return (f"{e.replace('_', ' ')} of {100 * (s - 1):+.0f} % is no better than "

@@ -18,8 +18,10 @@ from pipeline.discovery.fitting import (
     MIN_Z,
     PAIR_Z,
     SWAP_GAIN,
+    BackedOut,
     Fit,
     FitMany,
+    Trial,
     paired_gain,
 )
 from pipeline.discovery.judging import judged, no_effect_at, plausible_fit
@@ -30,7 +32,7 @@ from pipeline.discovery.passes.confusable import scale_of
 from pipeline.discovery.passes.floor import line_earns
 
 
-def trial_of(e: str, f: Fit, current: Fit, b: dd.CycleBatch) -> dict[str, Any]:
+def trial_of(e: str, f: Fit, current: Fit, b: dd.CycleBatch) -> Trial:
     """A candidate's score against the current model: paired z, relative improvement,
     plausibility.  ``f`` is judged (:func:`judged`) here if it was not and it helped
     enough to take part in any choice (z ≥ :data:`PAIR_Z`, the least that any asks):
@@ -41,7 +43,7 @@ def trial_of(e: str, f: Fit, current: Fit, b: dd.CycleBatch) -> dict[str, Any]:
     if z >= PAIR_Z:
         f = judged(f, b)
     ok, why = plausible_fit(e, f, b)
-    return {"effect": e, "fit": f, "gain": gain, "z": z, "rel": rel, "ok": ok, "why": why}
+    return Trial(effect=e, fit=f, gain=gain, z=z, rel=rel, ok=ok, why=why)
 
 
 def relievers(effect: str) -> tuple[str, ...]:
@@ -53,8 +55,8 @@ def relievers(effect: str) -> tuple[str, ...]:
     return fx.with_role(lambda x: getattr(x, role)) if role else ()
 
 
-def relieved_trials(trials: list[dict[str, Any]], current: Fit, cand: list[str], b: dd.CycleBatch,
-              fit_all: FitMany, say: Callable[[str], None]) -> list[dict[str, Any]]:
+def relieved_trials(trials: list[Trial], current: Fit, cand: list[str], b: dd.CycleBatch,
+              fit_all: FitMany, say: Callable[[str], None]) -> list[Trial]:
     """Joint trials for candidates pinned at a bound: each with the effect that would
     relieve it (:func:`relievers`), fitted together; a joint trial counts as one step
     that accepts both, and only when both are plausible.  Only a candidate that
@@ -63,24 +65,24 @@ def relieved_trials(trials: list[dict[str, Any]], current: Fit, cand: list[str],
     absorbing a lag)."""
     out = []
     for tr in trials:
-        e = tr["effect"]
-        pinned = set(tr["fit"].at_bound)
-        if tr["ok"] or not pinned or "joint" in tr or not relievers(e) \
+        e = tr.effect
+        pinned = set(tr.fit.at_bound)
+        if tr.ok or not pinned or tr.joint is not None or not relievers(e) \
                 or not pinned <= set(fx.get(e).relief) \
-                or tr["z"] < MIN_Z or tr["rel"] < MIN_IMPROVEMENT:
+                or tr.z < MIN_Z or tr.rel < MIN_IMPROVEMENT:
             continue
         for r in relievers(e):
             if r not in cand:
                 continue
-            say(f"refitting {e} together with {r} ({', '.join(tr['fit'].at_bound)} pinned)")
+            say(f"refitting {e} together with {r} ({', '.join(tr.fit.at_bound)} pinned)")
             jf = fit_all([current.spec.plus(e).plus(r)], b)[0]
             jt = trial_of(e, jf, current, b)
             ok_r, why_r = plausible_fit(r, jf, b)
-            if jt["ok"] and not ok_r:
-                jt["ok"], jt["why"] = False, why_r
-            jt.update(effect=f"{e}+{r}", joint=(e, r))
+            if jt.ok and not ok_r:
+                jt.ok, jt.why = False, why_r
+            jt.effect, jt.joint = f"{e}+{r}", (e, r)
             out.append(jt)
-            if jt["ok"]:
+            if jt.ok:
                 break
     return out
 
@@ -94,8 +96,8 @@ def _absent(effect: str, spec: Spec) -> bool:
     return math.isclose(spec.value(name), edge, rel_tol=1e-3, abs_tol=1e-6)
 
 
-def backed_out_trial(trials: list[dict[str, Any]], current: Fit, b: dd.CycleBatch,
-                fit_all: FitMany, say: Callable[[str], None]) -> dict[str, Any] | None:
+def backed_out_trial(trials: list[Trial], current: Fit, b: dd.CycleBatch,
+                fit_all: FitMany, say: Callable[[str], None]) -> BackedOut | None:
     """A wrong step backed out of.  A candidate that, added, takes an accepted effect to
     where it is no effect (``Effect.absent_at``) says the accepted one stood in for it (a
     stiff chain and a delay can take an inertia error and a low-pass together; beside
@@ -105,9 +107,9 @@ def backed_out_trial(trials: list[dict[str, Any]], current: Fit, b: dd.CycleBatc
     parameters), or with as many by the swap's own test (:func:`prefer_counterparts`),
     is plausible, and the candidate passes the acceptance test against the model
     without either."""
-    pairs = [(tr["effect"], a) for tr in trials if "joint" not in tr
-             and fx.get(tr["effect"]).needs is None
-             for a in current.spec.effects if _absent(a, tr["fit"].spec)]
+    pairs = [(tr.effect, a) for tr in trials if tr.joint is None
+             and fx.get(tr.effect).needs is None
+             for a in current.spec.effects if _absent(a, tr.fit.spec)]
     if not pairs:
         return None
     e, a = pairs[0]
@@ -118,17 +120,17 @@ def backed_out_trial(trials: list[dict[str, Any]], current: Fit, b: dd.CycleBatc
     fewer = len(swapped.spec.values) < len(current.spec.values)
     better = (gain > 0 and fewer) or (z >= MIN_Z and gain >= SWAP_GAIN
                                       and len(swapped.spec.values) == len(current.spec.values))
-    ok = better and own["ok"] and own["z"] >= MIN_Z and own["rel"] >= MIN_IMPROVEMENT \
+    ok = better and own.ok and own.z >= MIN_Z and own.rel >= MIN_IMPROVEMENT \
         and all(plausible_fit(x, swapped, b)[0] for x in swapped.spec.effects)
-    return {"effect": e, "instead_of": a, "fit": swapped, "gain": gain, "z": z,
-            "own_z": own["z"], "own_rel": own["rel"], "ok": ok}
+    return BackedOut(effect=e, instead_of=a, fit=swapped, gain=gain, z=z, own_z=own.z,
+                     own_rel=own.rel, ok=ok)
 
 
 PAIR_TOP = 3
 
 
-def joint_pair_trials(trials: list[dict[str, Any]], current: Fit, b: dd.CycleBatch,
-                 fit_all: FitMany, say: Callable[[str], None]) -> list[dict[str, Any]]:
+def joint_pair_trials(trials: list[Trial], current: Fit, b: dd.CycleBatch,
+                 fit_all: FitMany, say: Callable[[str], None]) -> list[Trial]:
     """Two effects whose mismatches overlap can each fall short of the acceptance test
     alone while together they explain it: a wheel load at an order near the crank's
     beats against it, and a speed term takes part of the same revolutions.  When no
@@ -136,42 +138,42 @@ def joint_pair_trials(trials: list[dict[str, Any]], current: Fit, b: dd.CycleBat
     (paired z ≥ :data:`PAIR_Z`) are fitted in pairs.  A pair passes when it passes the
     acceptance test against the current model and each member earns its place: the
     pair beats each member alone by the same test, and both are plausible in it."""
-    singles = [tr for tr in trials if tr["ok"] and "joint" not in tr and tr["z"] >= PAIR_Z]
-    singles = sorted(singles, key=lambda tr: -tr["gain"])[:PAIR_TOP]
+    singles = [tr for tr in trials if tr.ok and tr.joint is None and tr.z >= PAIR_Z]
+    singles = sorted(singles, key=lambda tr: -tr.gain)[:PAIR_TOP]
     combos = [(x, y) for i, x in enumerate(singles) for y in singles[i + 1:]]
     if not combos:
         return []
-    say("fitting " + ", ".join(f"{x['effect']}+{y['effect']}" for x, y in combos) + " jointly")
-    fits = fit_all([current.spec.plus(x["effect"]).plus(y["effect"]) for x, y in combos], b)
+    say("fitting " + ", ".join(f"{x.effect}+{y.effect}" for x, y in combos) + " jointly")
+    fits = fit_all([current.spec.plus(x.effect).plus(y.effect) for x, y in combos], b)
     out = []
     for (x, y), f in zip(combos, fits, strict=True):
-        jt = trial_of(x["effect"], f, current, b)
-        jt.update(effect=f"{x['effect']}+{y['effect']}", joint=(x["effect"], y["effect"]))
+        jt = trial_of(x.effect, f, current, b)
+        jt.effect, jt.joint = f"{x.effect}+{y.effect}", (x.effect, y.effect)
         for member in (x, y):
-            ok, why = plausible_fit(member["effect"], f, b)
-            if ok and fx.get(member["effect"]).scale \
-                    and abs(scale_of(member["effect"], f.spec) - 1) > MAX_SCALE:
-                ok, why = False, (f"{member['effect'].replace('_', ' ')} beyond "
+            ok, why = plausible_fit(member.effect, f, b)
+            if ok and fx.get(member.effect).scale \
+                    and abs(scale_of(member.effect, f.spec) - 1) > MAX_SCALE:
+                ok, why = False, (f"{member.effect.replace('_', ' ')} beyond "
                                   f"±{100 * MAX_SCALE:.0f} % in a pair: a stand-in")
-            g, z = paired_gain(member["fit"].val_mse_per_cycle, f.val_mse_per_cycle)
+            g, z = paired_gain(member.fit.val_mse_per_cycle, f.val_mse_per_cycle)
             other = y if member is x else x
             if not ok:
-                jt["ok"], jt["why"] = False, why
+                jt.ok, jt.why = False, why
             elif z < MIN_Z or (1.0 - math.exp(-g) < MIN_IMPROVEMENT and
-                               not line_earns(other["effect"], member["fit"], f, b)):
-                jt["ok"], jt["why"] = False, (
-                    f"{other['effect']} does not earn its place beside {member['effect']} "
+                               not line_earns(other.effect, member.fit, f, b)):
+                jt.ok, jt.why = False, (
+                    f"{other.effect} does not earn its place beside {member.effect} "
                     f"(paired z = {z:.1f})")
-        if jt["ok"] and (jt["z"] < MIN_Z or jt["rel"] < MIN_IMPROVEMENT):
-            jt["ok"], jt["why"] = False, "together short of the acceptance test"
+        if jt.ok and (jt.z < MIN_Z or jt.rel < MIN_IMPROVEMENT):
+            jt.ok, jt.why = False, "together short of the acceptance test"
         out.append(jt)
-    return sorted(out, key=lambda tr: -tr["gain"])
+    return sorted(out, key=lambda tr: -tr.gain)
 
 
-def candidate_row(tr: dict[str, Any]) -> dict[str, Any]:
-    return {"effect": tr["effect"], "val_rms_deg": tr["fit"].val_rms_deg, "z": tr["z"],
-            "relative_improvement": tr["rel"], "plausible": tr["ok"], "note": tr["why"],
-            "params": {k: v for k, v in tr["fit"].spec.values.items() if k != "T0"}}
+def candidate_row(tr: Trial) -> dict[str, Any]:
+    return {"effect": tr.effect, "val_rms_deg": tr.fit.val_rms_deg, "z": tr.z,
+            "relative_improvement": tr.rel, "plausible": tr.ok, "note": tr.why,
+            "params": {k: v for k, v in tr.fit.spec.values.items() if k != "T0"}}
 
 
 def worth_trying(cand: list[str], current: Fit, b: dd.CycleBatch) -> tuple[list[str], Fit]:
@@ -203,9 +205,9 @@ def worth_trying(cand: list[str], current: Fit, b: dd.CycleBatch) -> tuple[list[
 AFTER_Z = 2.0
 
 
-def after_trials(trials: list[dict[str, Any]], cand: list[str], current: Fit,
+def after_trials(trials: list[Trial], cand: list[str], current: Fit,
                  b: dd.CycleBatch, fit_all: FitMany, say: Callable[[str], None]
-                 ) -> list[dict[str, Any]]:
+                 ) -> list[Trial]:
     """The trials of effects tried after another (``Effect.after``: a low-pass after a
     delay).  Where the other helped in this step, started from its fit, swapped
     (:meth:`Spec.swap`); where it is already in the model, beside it, jointly refitted:
@@ -215,10 +217,10 @@ def after_trials(trials: list[dict[str, Any]], cand: list[str], current: Fit,
         a = fx.get(c).after
         if a is None:
             continue
-        lead = next((tr for tr in trials if tr["effect"] == a), None)
-        if lead is not None and lead["z"] >= AFTER_Z:
+        lead = next((tr for tr in trials if tr.effect == a), None)
+        if lead is not None and lead.z >= AFTER_Z:
             say(f"testing {c}")
-            sp = lead["fit"].spec.swap(a, c)
+            sp = lead.fit.spec.swap(a, c)
         elif a in current.spec.effects:
             say(f"testing {c} beside {a}")
             sp = current.spec.with_effect(c)
