@@ -64,6 +64,8 @@ def test_an_installed_effect_joins_the_library_after_the_built_ins(tmp_path: Pat
     ("crank_locked_load = ergorig_crank_load:Missing", "cannot load"),
     ("crank_locked_load = ergorig_crank_load:ORDER_HINT", "must be a"),
     ("twice = pipeline.discovery.effects.compliance:Compliance", "already registered"),
+    ("stiff_crank = ergorig_crank_load.clash:Clash", "K_Eff already used by drivetrain_compliance"),
+    ("bare = pipeline.discovery.effects.base:Effect", "with a name"),
 ])
 def test_a_broken_effect_package_is_named_not_half_loaded(tmp_path: Path, entry: str,
                                                           says: str):

@@ -46,8 +46,25 @@ def register(effect: Effect | type[Effect], source: str = "") -> Effect:
     if e.name in _REGISTRY:
         raise ConfigError(f"{source or e.name}: effect {e.name!r} is already registered "
                           f"({_REGISTRY[e.name]!r})")
+    try:
+        own = {p.name for p in e.params(_ANY_NOMINAL)}
+    except Exception as exc:  # its parameters are what the engine fits: name the fault
+        raise ConfigError(f"{source or e.name}: effect {e.name!r} gives no parameters: "
+                          f"{type(exc).__name__} {exc}") from exc
+    # A parameter is one value of the model: two effects with one name would share it.
+    taken = {p.name: n for n, x in _REGISTRY.items() for p in x.params(_ANY_NOMINAL)}
+    clash = sorted((own & set(taken)) | (own & {"T0"}))
+    if clash:
+        raise ConfigError(f"{source or e.name}: effect {e.name!r} parameter(s) "
+                          f"{', '.join(clash)} already used by "
+                          f"{', '.join(sorted({taken.get(c, 'the resistance level') for c in clash}))}")
     _REGISTRY[e.name] = e
     return e
+
+
+#: A nominal drive to list an effect's parameters with (their names do not depend on it).
+_ANY_NOMINAL = {"I_Eff": 1.0, "I_Crk": 0.05, "T_Eff": 10.0, "K_Eff": float("inf"),
+                "C_Eff": 0.0}
 
 
 def _load() -> None:
