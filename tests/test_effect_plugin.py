@@ -66,6 +66,7 @@ def test_an_installed_effect_joins_the_library_after_the_built_ins(tmp_path: Pat
     ("twice = pipeline.discovery.effects.compliance:Compliance", "already registered"),
     ("stiff_crank = ergorig_crank_load.clash:Clash", "K_Eff already used by drivetrain_compliance"),
     ("bare = pipeline.discovery.effects.base:Effect", "with a name"),
+    ("other = pipeline.discovery.models:Spec", "must be a"),
 ])
 def test_a_broken_effect_package_is_named_not_half_loaded(tmp_path: Path, entry: str,
                                                           says: str):

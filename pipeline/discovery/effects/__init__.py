@@ -39,7 +39,7 @@ _REGISTRY: dict[str, Effect] = {}
 
 def register(effect: Effect | type[Effect], source: str = "") -> Effect:
     """Add ``effect`` to the registry (an instance, or a class made into one)."""
-    e = effect() if isinstance(effect, type) else effect
+    e = effect() if isinstance(effect, type) and issubclass(effect, Effect) else effect
     if not isinstance(e, Effect) or not getattr(e, "name", ""):
         raise ConfigError(f"{source or effect!r}: an effect must be a "
                           "pipeline.discovery.effects.Effect with a name")
