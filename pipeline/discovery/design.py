@@ -108,7 +108,7 @@ def _apart_refitted(s_lo: Spec, s_hi: Spec, b: dd.CycleBatch) -> float:
     experiment can tell of the direction, not what the rest of the model absorbs (above
     ω_z a gain goes into the stiffness on the plateau as on the baseline)."""
     sim, _ = simulate_angle(s_lo, b)
-    if fx.with_role(lambda e: e.filters_angle, s_lo.effects):
+    if fx.any_role(s_lo.effects, lambda e: e.filters_angle):
         sim = _unfiltered(sim, _lowpass_a(s_lo.value("cutoff_hz"), b.dt))
     as_if = dataclasses.replace(b, theta=np.where(b.mask, sim, 0.0))
     f = fit(s_hi, as_if, False)

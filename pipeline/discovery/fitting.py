@@ -219,8 +219,8 @@ def fit(spec: Spec, b: dd.CycleBatch, starts: bool = True) -> Fit:
     # engagement: its cost has a basin per ringing phase, and the best coarse start
     # is often a stiff chain's (seed 997's compliance + freewheel refined from it to
     # K 9,400 and zeta 0.70 against 5,800 and 0.025).  The best few are refined.
-    ringing = bool(fx.with_role(lambda e: e.spring, spec.effects)) and bool(
-        fx.with_role(lambda e: e.stepper, spec.effects))
+    ringing = fx.any_role(spec.effects, lambda e: e.spring) \
+        and fx.any_role(spec.effects, lambda e: e.stepper)
     sol = None
     for _, x in coarse[:RINGING_STARTS if ringing else 1]:
         s = least_squares(resid, x, bounds=(lo, hi), x_scale="jac", diff_step=1e-4,

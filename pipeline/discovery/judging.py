@@ -39,8 +39,8 @@ _T = TypeVar("_T")
 def spring_beside_delay(spec: Spec) -> bool:
     """A fitted spring beside a delay (a lag on the torque, not a filter on the angle):
     the model whose damping and delay least squares trades (:func:`judged`)."""
-    return bool(fx.with_role(lambda e: e.spring, spec.effects)) and bool(
-        fx.with_role(lambda e: e.lag is not None and not e.filters_angle, spec.effects))
+    return fx.any_role(spec.effects, lambda e: e.spring) \
+        and fx.any_role(spec.effects, lambda e: e.lag is not None and not e.filters_angle)
 
 
 def plausible_fit(effect: str, f: Fit, b: dd.CycleBatch, own: bool = False
@@ -130,7 +130,7 @@ def debias_damping(f: Fit, b: dd.CycleBatch, every: bool = True,
     ``start`` gives the values a joint choice starts from (an earlier debiased
     choice), instead of the best of a coarse grid."""
 
-    if not fx.with_role(lambda e: e.spring, f.spec.effects) or b.sigma_torque <= 0:
+    if not fx.any_role(f.spec.effects, lambda e: e.spring) or b.sigma_torque <= 0:
         return f
     train = b.fold == 0
     # The final model's on every cycle: the compensated cost is a difference of two
@@ -159,7 +159,7 @@ def debias_damping(f: Fit, b: dd.CycleBatch, every: bool = True,
     knots: dict[int, float] = {}
 
     def share(sp: Spec) -> float:
-        if fx.with_role(lambda e: e.filters_angle, sp.effects):
+        if fx.any_role(sp.effects, lambda e: e.filters_angle):
             return float(_noise_share(sp, sub).sum())
         z = sp.value("zeta") / ZETA_KNOT
         i = math.floor(z)
@@ -255,7 +255,7 @@ def damping_range(f: Fit, b: dd.CycleBatch, run: FitMany = fit_serially
     with a shorter lag does, and with torque noise the cost is flat along that
     trade.  ``None`` without a compliance or without torque noise.  The walks down and
     up are independent (``run.each``)."""
-    if not fx.with_role(lambda e: e.spring, f.spec.effects) or b.sigma_torque <= 0:
+    if not fx.any_role(f.spec.effects, lambda e: e.spring) or b.sigma_torque <= 0:
         return None
     lag = next((n for n in ("delay_s", "cutoff_hz") if n in f.spec.values), None)
     params = {p.name: p for e in f.spec.effects for p in effect_params(e, f.spec.nominal)}

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import hashlib
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -39,10 +38,6 @@ TORQUE_SCALED = ("T0", *dict.fromkeys(p.name for n in EFFECTS
 
 def effect_params(effect: str, nominal: dict[str, float]) -> list[Param]:
     return fx.get(effect).params(nominal)
-
-
-def _role(effects: tuple[str, ...], test: Callable[[fx.Effect], object]) -> bool:
-    return any(test(fx.get(e)) for e in effects)
 
 
 @dataclass
@@ -114,11 +109,15 @@ class Spec:
         K, and the fitted crank-side inertia I_Crk) times g with I_Eff·g.  Started with
         them at the nominal scale, the counterpart was seen to leave I_Crk ×1.06 where
         it had been fitted with a 1.06 inertia error (a freewheel, seed 1050)."""
-        plant = fx.get(effect).scale == "plant"
-        scale = fx.get(effect).scale_of(self)
+        e = fx.get(effect)
+        plant = e.scale == "plant"
+        scale = e.scale_of(self)
         k = 1.0 / scale if plant else scale
         out = {n: v * k for n, v in self.values.items() if n in TORQUE_SCALED}
-        out.update({"gain": scale} if plant else {"I_Eff": self.nominal["I_Eff"] * scale})
+        # The counterpart's own scale: a gain of ``scale``, or the inertia times it.
+        assert e.confusable is not None, effect
+        other = fx.get(e.confusable).scale_param
+        out[other] = scale if plant else self.nominal[other] * scale
         return out
 
     def without(self, effect: str) -> Spec:
@@ -138,29 +137,29 @@ class Spec:
     # -- physical quantities ---------------------------------------------------
     @property
     def K(self) -> float:
-        return self.value("K_Eff") if _role(self.effects, lambda e: e.spring) \
+        return self.value("K_Eff") if fx.any_role(self.effects, lambda e: e.spring) \
             else self.nominal.get("K_Eff", math.inf)
 
     @property
     def C(self) -> float:
-        if not _role(self.effects, lambda e: e.spring):
+        if not fx.any_role(self.effects, lambda e: e.spring):
             return self.nominal.get("C_Eff", 0.0)
         return damping_for_ratio(self.value("zeta"), self.K, self.I_Crk, self.I_Eff)
 
     @property
     def I_Eff(self) -> float:
-        return self.value("I_Eff") if _role(self.effects, lambda e: e.scale == "plant") \
+        return self.value("I_Eff") if fx.any_role(self.effects, lambda e: e.scale == "plant") \
             else self.nominal["I_Eff"]
 
     @property
     def I_Crk(self) -> float:
-        return self.value("I_Crk") if _role(self.effects, lambda e: e.clutch) \
+        return self.value("I_Crk") if fx.any_role(self.effects, lambda e: e.clutch) \
             else self.nominal["I_Crk"]
 
     def resistance(self, omega: np.ndarray) -> np.ndarray:
         """Resistance (N·m) at crank speed ``omega`` (any shape)."""
         T0 = self.value("T0") if "T0" in self.values else self.nominal["T_Eff"]
-        if not _role(self.effects, lambda e: e.variants):
+        if not fx.any_role(self.effects, lambda e: e.variants):
             return np.full(np.shape(omega), T0)
         return T0 + self.value("c1") * omega + self.value("c2") * omega ** 2
 
@@ -267,8 +266,8 @@ def simulate_angle(spec: Spec, b: CycleBatch) -> tuple[np.ndarray, np.ndarray]:
     # (smoothed) speed stands in for it, which is exact to first order while crank and
     # load turn together.  Behind a one-way clutch they do not: the load coasts
     # faster than the crank, and its speed term follows its own speed in the stepper.
-    freewheel = _role(spec.effects, lambda e: e.clutch)
-    speed_term = _role(spec.effects, lambda e: e.variants)
+    freewheel = fx.any_role(spec.effects, lambda e: e.clutch)
+    speed_term = fx.any_role(spec.effects, lambda e: e.variants)
     if freewheel and speed_term:
         R = spec.resistance(np.zeros(b.n))     # T0: the stepper adds the speed's part
     elif speed_term and b.speed is not None:
@@ -298,7 +297,7 @@ def simulate_angle(spec: Spec, b: CycleBatch) -> tuple[np.ndarray, np.ndarray]:
         out, _ = fw.run(s, torque, Rk, fp, b.dt, substeps=2, c1=c1, c2=c2)
         tt = np.arange(L) * b.dt
         return out, np.column_stack([np.ones(L), tt])
-    if _role(spec.effects, lambda e: e.free_play):
+    if fx.any_role(spec.effects, lambda e: e.free_play):
         bp = bl.BacklashParams(I_Crk=Ic, I_Ref=max(I - Ic, 1e-3), K_Eff=spec.K, C_Eff=spec.C,
                                backlash_rad=math.radians(spec.value("backlash_deg")))
         Rk = R if R.ndim == 2 else np.broadcast_to(R[:, None], b.t.shape)
@@ -347,7 +346,7 @@ def noise_response(spec: Spec, b: CycleBatch, seed: int = 0, angle: bool = True)
         np.zeros(b.t.shape)
     L = b.t.shape[1]
     forced, B = _forced_lti(p, b.dt, nT, np.zeros(b.n)), _ic_bases_lti(p, b.dt, L)
-    if _role(spec.effects, lambda e: e.filters_angle):
+    if fx.any_role(spec.effects, lambda e: e.filters_angle):
         # The model undoes the channel's low-pass on its angle (mismatch), and so
         # amplifies the torque noise's response above the cut-off.
         a = _lowpass_a(spec.value("cutoff_hz"), b.dt)
@@ -359,7 +358,7 @@ def mismatch(spec: Spec, b: CycleBatch) -> np.ndarray:
     """Recorded minus simulated crank angle per cycle, after removing each
     cycle's own initial-condition response (rad, ``(C, L)``, 0 where masked)."""
     sim, B = simulate_angle(spec, b)
-    if _role(spec.effects, lambda e: e.filters_angle):
+    if fx.any_role(spec.effects, lambda e: e.filters_angle):
         a = _lowpass_a(spec.value("cutoff_hz"), b.dt)
         sim, B = _unfiltered(sim, a), _unfiltered_bases(B, a)
     return remove_initial_conditions(np.where(b.mask, b.theta - sim, 0.0), B, b.mask)

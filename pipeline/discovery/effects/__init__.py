@@ -25,8 +25,8 @@ from pipeline.discovery.effects.lowpass import Lowpass
 from pipeline.discovery.effects.periodic_load import PeriodicLoad
 from pipeline.discovery.effects.resistance import SpeedResistance
 
-__all__ = ["ENTRY_POINTS", "Effect", "Param", "fmt", "get", "names", "register",
-           "with_role"]
+__all__ = ["ENTRY_POINTS", "Effect", "Param", "any_role", "fmt", "get", "names",
+           "register", "with_role"]
 
 #: The entry-point group a package registers its effects in.
 ENTRY_POINTS = "ergorig.effects"
@@ -97,6 +97,12 @@ def with_role(test: Callable[[Effect], object], among: tuple[str, ...] | None = 
     """The names (of ``among``, else of all, in their order) of the effects ``test``
     holds for, e.g. ``with_role(lambda e: e.spring, spec.effects)``."""
     return tuple(n for n in (names() if among is None else among) if test(get(n)))
+
+
+def any_role(effects: tuple[str, ...], test: Callable[[Effect], object]) -> bool:
+    """Whether any of ``effects`` is of the kind ``test`` asks, e.g.
+    ``any_role(spec.effects, lambda e: e.spring)``."""
+    return any(test(get(n)) for n in effects)
 
 
 _load()

@@ -51,7 +51,7 @@ class Compliance(Effect):
 
     def gate(self, current: Fit, b: CycleBatch) -> dict[str, float] | None:
         from pipeline.discovery import effects as fx
-        if not fx.with_role(lambda e: e.clutch, current.spec.effects):
+        if not fx.any_role(current.spec.effects, lambda e: e.clutch):
             return {}
         # A chain behind the clutch rings at its mode after each engagement: where the
         # mismatch rings, the compliance's stiffness starts (its basins are narrow).

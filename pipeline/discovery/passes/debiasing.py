@@ -28,7 +28,7 @@ def debiased_final(current: Fit, accepted: list[dict[str, Any]], b: dd.CycleBatc
     current = done if done is not None else final_debias(current, b)
     for lag in fx.with_role(lambda e: e.lag is not None):
         name, free = no_effect_at(lag, current.spec.nominal)
-        if lag in current.spec.effects and fx.with_role(lambda e: e.spring, current.spec.effects) \
+        if lag in current.spec.effects and fx.any_role(current.spec.effects, lambda e: e.spring) \
                 and math.isclose(current.spec.value(name), free, rel_tol=1e-3, abs_tol=1e-6):
             steps.append({"pruned": lag, "note": f"with the damping debiased, its {name} "
                                                  f"went to {free:g}: no lag"})
