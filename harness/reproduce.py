@@ -333,6 +333,10 @@ def run(report: Path | None = None, workers: int | None = None, progress: Any = 
             step(f"analysed sweep-{s}")
         result = summarise(analyses, {p: labs.get(p) or configured(p) for p in presets})
         result["lab_profile"] = str(profile) if profile is not None else None
+        # What "passed" does not cover, so that a partial run is never read as a whole one.
+        result["not_checked"] = [] if sweeps else [
+            "the frequency response: no sweeps were run, so no Bode fit, transition "
+            "frequency or sweep bracket was checked"]
         result["calibrations"] = {p: {"K_Eff": v.K_Eff, "pot": v.pot,
                                       "file": v.calibration if report is not None else None}
                                   for p, v in labs.items()}

@@ -38,6 +38,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "wizard's pot calibration and stiffness step on each drive, about a minute): "
                    "tell the analysis the configured K_Eff and set the brake directly (the "
                    "'T_Eff as set' check then fails: nothing allows for wind friction)")
+    p.add_argument("--no-sweeps", action="store_true", help="Table 1's four conditions only: "
+                   "no frequency sweeps, so no Bode fits, transition frequencies or figures "
+                   "(their checks are not made, and the output says so)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
@@ -60,7 +63,8 @@ def run(args: argparse.Namespace) -> int:
             beat.say(f"… {what}", what)
 
         res = reproduce.run(report, args.workers, progress, args.seed, profile=profile,
-                            calibrate=not args.configured, phase=phase)
+                            calibrate=not args.configured, sweeps=not args.no_sweeps,
+                            phase=phase)
     if args.json:
         emit_json(res)
     else:
@@ -92,7 +96,10 @@ def show(res: dict) -> None:
         b.add_row(s, f"{f['I_Eff']:.2f} / {nm['I_Eff']:.2f}",
                   f"{f['K_Eff']:.0f} / {nm['K_Eff']:.0f}", f"{f['C_Eff']:.2f}",
                   f"{v['transition_rpm']:.1f}")
-    c.print(b)
+    if res["bode"]:
+        c.print(b)
+    else:
+        c.print("[yellow]no frequency sweeps were run (--no-sweeps): no Bode fit was checked[/]")
     d = res["road_minus_ergo_rms_deg"]
     c.print(f"road vs ergometer residual rms difference: {d['60rpm']:.2f}° at 60 rpm "
             f"(paper 0.63°), {d['75rpm']:.2f}° at 75 rpm (paper 0.80°)")
