@@ -67,7 +67,7 @@ def test_the_daemon_applies_the_wizards_file(tmp_path: Path, capsys):
     sim.write_text(yaml.safe_dump({"sensors": {"tdc_offset_deg": 4.0,
                                                "force_offset_N": [6.0, -3.0, 2.0, 5.0]}}))
     for kind in ("tare", "tdc", "pot"):
-        plan = DEPLOY / "pot-plan.yaml"
+        plan = _short_pot_plan(tmp_path)
         if kind != "pot":
             plan = tmp_path / f"{kind}.yaml"
             plan.write_text(yaml.safe_dump({"kind": kind, "hold_s": 2.0, "points": [{}]}))
@@ -103,6 +103,18 @@ def test_scripted_stiffness_recovers_K(tmp_path: Path, capsys):
     assert not any("encoder steps" in w for w in out["warnings"])     # 43 steps of 0.022°
 
 
+def _short_pot_plan(tmp_path: Path) -> Path:
+    """Six points (three brake levels at both of the shipped plan's cadences), each held
+    and judged as in the shipped twelve: for tests of what follows a pot calibration,
+    not of the curve's quality (the shipped plan's tests above are)."""
+    plan = tmp_path / "pot-plan-short.yaml"
+    plan.write_text(yaml.safe_dump({"kind": "pot", "points": [
+        {"brake_level": lv, "cadence_rpm": rpm} for rpm, lvs in ((60, (2, 7, 12)),
+                                                                 (90, (12, 7, 2)))
+        for lv in lvs]}), encoding="utf-8")
+    return plan
+
+
 def _same_run(out: dict) -> dict:
     """A calibration's result, less what names this run (its file, and the hash of a
     file that carries the date)."""
@@ -115,11 +127,12 @@ def _same_run(out: dict) -> dict:
 def test_a_scripted_calibration_run_twice_is_the_same_to_the_last_digit(tmp_path: Path, capsys,
                                                                         kind: str):
     """The wizard decides on data time and the virtual rig keeps in step with it, so the
-    machine's load, the scheduler and Zenoh's timing change nothing."""
+    machine's load, the scheduler and Zenoh's timing change nothing.  The pot's plan is
+    the short one: each point is held and decided as in the shipped twelve."""
+    plan = _short_pot_plan(tmp_path) if kind == "pot" else DEPLOY / f"{kind}-plan.yaml"
     runs = []
     for i in range(2):
-        code, out = _run(tmp_path / str(i), capsys, kind, "--scripted", "--plan",
-                         str(DEPLOY / f"{kind}-plan.yaml"))
+        code, out = _run(tmp_path / str(i), capsys, kind, "--scripted", "--plan", str(plan))
         assert code == 0
         runs.append(_same_run(out))
     assert runs[0] == runs[1]
