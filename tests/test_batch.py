@@ -176,10 +176,10 @@ def _until(check, what: str, procs=()):
 @pytest.mark.timeout(1500)
 def test_discover_on_a_cluster_survives_a_lost_worker(tmp_path: Path, capsys):
     """Done-when of issue #44: a real `dask scheduler` and two `dask worker` processes
-    on 127.0.0.1; `ergorig batch discover` on eight recordings (a cut file and a
-    refused sidecar among them); a worker killed while it runs one; the table still
-    has one row each with the right statuses and the effects of the good ones; the
-    same command again does no work."""
+    on 127.0.0.1; `ergorig batch discover` on eight recordings (four good ones; a cut
+    file, one that is no MCAP, a refused sidecar and a CSV without one); a worker
+    killed while it runs one; the table still has one row each with the right statuses
+    and the effects of the good ones; the same command again does no work."""
     import os
     import signal
     import sys
@@ -191,12 +191,13 @@ def test_discover_on_a_cluster_survives_a_lost_worker(tmp_path: Path, capsys):
     arch = tmp_path / "archive"
     arch.mkdir()
     truth = {}
-    for i, (K, rpm) in enumerate([(2500, 60), (3000, 70), (3500, 60), (4000, 70), (4500, 60),
-                                  (5000, 70)]):
+    for i, (K, rpm) in enumerate([(2500, 60), (3000, 70), (3500, 60), (4000, 70)]):
         record(arch / f"lab{i}.csv", I_Eff=60.0, K=K, C=2.0, rpm=rpm, seconds=25, seed=i)
         truth[f"lab{i}.csv"] = K
     (arch / "cut.mcap").write_bytes(FIXTURE.read_bytes()[:4096])
+    (arch / "junk.mcap").write_bytes(b"not a recording\n" * 64)
     shutil.copy(arch / "lab0.csv", arch / "bad-sidecar.csv")
+    shutil.copy(arch / "lab1.csv", arch / "no-sidecar.csv")
     (arch / "bad-sidecar.yaml").write_text("sample_rate_hz: 1000\nmodel: {kind: rigid, "
                                            "I_Eff: -5, T_Eff: 18}\n")
     dask = str(Path(sys.executable).parent / "dask")
@@ -241,11 +242,12 @@ def test_discover_on_a_cluster_survives_a_lost_worker(tmp_path: Path, capsys):
         text = (tmp_path / "batch.log").read_text()
         summary = json.loads(text[text.index("{\n"):])        # --json: the summary
         assert (summary["recordings"], summary["done"], summary["refused"],
-                summary["failed"]) == (8, 6, 2, 0), summary
+                summary["failed"]) == (8, 4, 4, 0), summary
         t = _table(res)
         assert len(t) == 8
         assert {n: r["status"] for n, r in t.items() if r["status"] != "done"} == {
-            "cut.mcap": "refused", "bad-sidecar.csv": "refused"}
+            "cut.mcap": "refused", "junk.mcap": "refused", "bad-sidecar.csv": "refused",
+            "no-sidecar.csv": "refused"}
         # Each good row carries its discovery's answer: every one named is the
         # compliance the independent simulator has, at its stiffness; where none is
         # named (discovery is careful on 25 s of an unseen rider) nothing is explained.
@@ -262,7 +264,7 @@ def test_discover_on_a_cluster_survives_a_lost_worker(tmp_path: Path, capsys):
                 named += 1
             else:
                 assert not row["residual_explained"], row
-        assert named >= 3, {n: r["effects"] for n, r in t.items()}
+        assert named >= 2, {n: r["effects"] for n, r in t.items()}
         # Every good recording ended on the survivor or before the kill: one row each.
         assert sorted(json.loads(line)["source"] for line in
                       (res / "rows.jsonl").read_text().splitlines()) == sorted(
