@@ -237,6 +237,11 @@ def test_reproduce_run_twice_with_the_same_seed_prints_the_same_science(tmp_path
     # A run without the sweeps says what its "passed" leaves out.
     assert a["bode"] == {} and "no sweeps were run" in a["not_checked"][0]
     assert not any("Bode" in c["check"] for c in a["checks"])
+    from ergorig.commands.reproduce import show
+
+    show(outs[0])
+    shown = capsys.readouterr().out
+    assert "NOT CHECKED" in shown and "Frequency response (Bode) fits" not in shown
 
 
 def test_reproduce_names_a_bad_lab_profile(tmp_path: Path, capsys):

@@ -67,8 +67,9 @@ def test_the_daemon_applies_the_wizards_file(tmp_path: Path, capsys):
     sim.write_text(yaml.safe_dump({"sensors": {"tdc_offset_deg": 4.0,
                                                "force_offset_N": [6.0, -3.0, 2.0, 5.0]}}))
     for kind in ("tare", "tdc", "pot"):
-        plan = _short_pot_plan(tmp_path)
-        if kind != "pot":
+        if kind == "pot":
+            plan = _short_pot_plan(tmp_path)
+        else:
             plan = tmp_path / f"{kind}.yaml"
             plan.write_text(yaml.safe_dump({"kind": kind, "hold_s": 2.0, "points": [{}]}))
         code, out = _run(tmp_path, capsys, kind, "--scripted", "--plan", str(plan), "--sim-config",

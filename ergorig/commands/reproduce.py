@@ -39,8 +39,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "tell the analysis the configured K_Eff and set the brake directly (the "
                    "'T_Eff as set' check then fails: nothing allows for wind friction)")
     p.add_argument("--no-sweeps", action="store_true", help="Table 1's four conditions only: "
-                   "no frequency sweeps, so no Bode fits, transition frequencies or figures "
-                   "(their checks are not made, and the output says so)")
+                   "no frequency sweeps, so no Bode fits or transition frequencies, and with "
+                   "--report no figures or table (their checks are not made, and the output "
+                   "says so)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
@@ -98,13 +99,13 @@ def show(res: dict) -> None:
                   f"{v['transition_rpm']:.1f}")
     if res["bode"]:
         c.print(b)
-    else:
-        c.print("[yellow]no frequency sweeps were run (--no-sweeps): no Bode fit was checked[/]")
     d = res["road_minus_ergo_rms_deg"]
     c.print(f"road vs ergometer residual rms difference: {d['60rpm']:.2f}° at 60 rpm "
             f"(paper 0.63°), {d['75rpm']:.2f}° at 75 rpm (paper 0.80°)")
     for ch in res["checks"]:
         mark = "[green]PASS[/]" if ch["passed"] else "[red]FAIL[/]"
         c.print(f"{mark} {ch['check']}: {ch['detail']}")
+    for what in res.get("not_checked", []):
+        c.print(f"[yellow]NOT CHECKED[/] {what}", highlight=False)
     for name, p in (res.get("report") or {}).items():
         c.print(f"figure {name}: {p}", soft_wrap=True, highlight=False)
