@@ -140,6 +140,9 @@ class MonitorConfig(StrictModel):
                                description="cycles simulated together")
     consecutive: int = Field(_MONITOR.consecutive, ge=1, le=100, description="cycles above "
                              "the floor in a row that raise an event")
+    finish_s: float = Field(60.0, ge=1.0, le=3600.0, description="how long the daemon waits "
+                            "at its stop for the worker to judge what it was sent (s); the "
+                            "worker runs at a lower priority, so a busy machine needs longer")
 
     def settings(self) -> MonitorSettings:
         """The monitor's settings: these three from the file, the rest its own."""

@@ -66,7 +66,7 @@ class Daemon:
                  brake_limits: BrakeLimits | None = None,
                  servo: ServoControl | None = None,
                  view: LiveSink | None = None,
-                 monitor: tuple[Any, Any] | None = None):
+                 monitor: tuple[Any, Any, float] | None = None):
         self.cfg = cfg
         self.bus = bus
         self.codec = codec or C.load_codec()
@@ -118,10 +118,11 @@ class Daemon:
         # each a section of the status.
         self.status_parts: dict[str, Callable[[], dict[str, Any]]] = {}
         #: The model monitor, in its worker process (``monitor``: the nominal drive's
-        #: pipeline.models.DriveParams and the pipeline.monitor.MonitorSettings).
+        #: pipeline.models.DriveParams, the pipeline.monitor.MonitorSettings and how
+        #: long its stop waits for the worker, s).
         self.monitor: MonitorPart | None = None
         if monitor is not None:
-            self.monitor = MonitorPart(monitor[0], dt, monitor[1], self.out)
+            self.monitor = MonitorPart(monitor[0], dt, monitor[1], self.out, monitor[2])
             self.status_parts["monitor"] = self.monitor.status
 
     # --------------------------------------------------------------- composition

@@ -40,7 +40,8 @@ log = logging.getLogger(__name__)
 #: Slices (100 ms each) the queue to the worker holds: five minutes, far more than a
 #: diagnosis (a second) keeps it from reading.
 QUEUE_SLICES = 3000
-#: How long the daemon waits, at its stop, for the worker to judge what it was sent.
+#: How long the daemon waits, at its stop, for the worker to judge what it was sent, by
+#: default (``monitor.finish_s`` in the rig config).
 FINISH_S = 60.0
 #: The worker's niceness above the daemon's.
 NICE = 10
@@ -110,7 +111,8 @@ class MonitorPart:
     """The worker process, its two queues, and what comes back."""
 
     def __init__(self, params: DriveParams, dt: float, settings: MonitorSettings,
-                 out: Output):
+                 out: Output, finish_s: float = FINISH_S):
+        self.finish_s = finish_s
         ctx = multiprocessing.get_context("spawn")    # a fork would copy Zenoh's threads
         self.out = out
         self._in = ctx.Queue(QUEUE_SLICES)
@@ -200,14 +202,14 @@ class MonitorPart:
 
     # ----------------------------------------------------------- the stop
     def close(self) -> None:
-        """Let the worker judge what it was sent (up to :data:`FINISH_S`), publish what
+        """Let the worker judge what it was sent (up to ``finish_s``), publish what
         it sends back, and reap it."""
         if self._closed:
             return
         self._closed = True
         if not self._finished:
             with contextlib.suppress(queue.Full):
-                self._in.put(None, timeout=FINISH_S)
+                self._in.put(None, timeout=self.finish_s)
         waited = 0.0
         while not self._finished:
             try:
@@ -218,7 +220,7 @@ class MonitorPart:
                     log.error("model monitor: its worker ended before it had judged all "
                               "it was sent")
                     break
-                if waited >= FINISH_S:
+                if waited >= self.finish_s:
                     log.error("model monitor: its worker did not finish in %g s; stopped",
                               waited)
                     break

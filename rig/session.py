@@ -198,7 +198,8 @@ def daemon_session(cfg: RigConfig, bus: can.BusABC, cal: LoadedCalibration | Non
         if cfg.monitor.enabled:
             from pipeline.monitor import drive_params
 
-            monitor = (drive_params(nominal_drive(cfg, cal)), cfg.monitor.settings())
+            monitor = (drive_params(nominal_drive(cfg, cal)), cfg.monitor.settings(),
+                       cfg.monitor.finish_s)
         d = Daemon(cfg, bus, calibration=cal, publisher=pub, recorder=rec, codec=load_codec(),
                    control=control, brake_limits=cfg.control, servo=servo, view=view,
                    monitor=monitor)

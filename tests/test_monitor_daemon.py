@@ -64,7 +64,8 @@ def monitored(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Monitored]:
         result.update(run_virtual_rig(
             27.0, tmp_path, config=str(ROOT / "deploy/config/virtual-compliant.yaml"),
             zenoh_listen=[ep], realtime=False,
-            overrides={"monitor": {"enabled": True, "reference_cycles": 10}},
+            # No wall-time bound on the worker's last diagnosis (niced, beside busy loops).
+            overrides={"monitor": {"enabled": True, "reference_cycles": 10, "finish_s": 3600}},
             sim_overrides={"preset": "road",
                            "changes": [{"at_s": 18.0, "set": {"drive.K_Eff": 2000.0}}]}))
 
