@@ -40,7 +40,15 @@ imports: $(STAMP)
 pytest: $(STAMP)
 	$(BIN)/pytest -m "not slow"
 
-test: lint types imports browser pytest
+# mypy (half a minute of one core) runs beside the tests, which leave a core idle
+# while they wait on processes and ports; its verdict is printed after theirs and
+# either failing fails `make test` (docs/performance.md, "The test suite").
+test: lint imports browser $(STAMP)
+	@log=$$(mktemp); $(BIN)/mypy > $$log 2>&1 & m=$$!; \
+	  trap 'kill $$m 2>/dev/null; rm -f $$log' EXIT INT TERM; \
+	  $(BIN)/pytest -m "not slow"; rc=$$?; \
+	  wait $$m; mrc=$$?; echo "mypy:"; cat $$log; \
+	  [ $$rc -eq 0 ] && [ $$mrc -eq 0 ]
 
 # The second tier: the long end-to-end runs (whole calibrations and studies,
 # reproduce, discovery over seeded scenarios, active discovery).  CI runs both.
