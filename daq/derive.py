@@ -46,34 +46,61 @@ class TEffCalibration(Protocol):
         ...
 
 
+#: The unwrapped angle is re-based at every this-many samples of the index: each
+#: block of ``ANCHOR_SAMPLES`` is unwrapped from the last angle before it.  So the
+#: angle's rounding depends on the sample index only, never on how the frames were
+#: split into slices (live, replayed, or handed over a second at a time), and it is
+#: the rounding of every recording made while the daemon was handed blocks of 50.
+ANCHOR_SAMPLES = 50
+
+
 class AngleUnwrapper:
     """Continuous crank angle (rad) from the wrapped encoder reading.
 
     ``tdc_offset_deg`` is the encoder's reading at true TDC; it is subtracted
-    so that θ = 0 at TDC.
+    so that θ = 0 at TDC.  The result is the same to the last bit however the
+    readings are split into calls (:data:`ANCHOR_SAMPLES`).
     """
 
     def __init__(self, tdc_offset_deg: float = 0.0):
         self.offset = math.radians(tdc_offset_deg)
-        self.last: float | None = None
+        self.last: float | None = None      # the newest unwrapped angle
+        self._block = -1                    # the anchor block being filled
+        self._anchor: float | None = None   # the angle before it (None: the first)
+        self._w = np.empty(0)               # its present readings so far (rad)
 
-    def __call__(self, wrapped_deg: np.ndarray) -> np.ndarray:
-        """NaN (a missing encoder frame) stays NaN; present values are unwrapped."""
+    def __call__(self, wrapped_deg: np.ndarray, index: np.ndarray | None = None
+                 ) -> np.ndarray:
+        """NaN (a missing encoder frame) stays NaN; present values are unwrapped.
+        ``index``: the samples' index (default: one block per call)."""
         out = np.full(len(wrapped_deg), np.nan)
-        ok = np.isfinite(wrapped_deg)
-        if not ok.any():
+        ok = np.flatnonzero(np.isfinite(wrapped_deg))
+        if len(ok) == 0:
             return out
         w = np.radians(wrapped_deg[ok]) - self.offset
-        if self.last is None:
-            base = np.unwrap(w)
+        blocks = (np.asarray(index)[ok] // ANCHOR_SAMPLES if index is not None
+                  else np.full(len(ok), self._block + 1))
+        cuts = np.flatnonzero(np.diff(blocks)) + 1
+        for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, len(ok)], strict=True):
+            if blocks[lo] != self._block:
+                self._block, self._anchor, self._w = int(blocks[lo]), self.last, np.empty(0)
+            out[ok[lo:hi]] = self._extend(w[lo:hi])
+        return out
+
+    def _extend(self, w: np.ndarray) -> np.ndarray:
+        """The block's readings so far and ``w`` unwrapped together from its anchor
+        (the same arithmetic whether the block came in one call or several)."""
+        seen = len(self._w)
+        self._w = np.concatenate([self._w, w])
+        if self._anchor is None:
+            base = np.unwrap(self._w)
             # Start the first revolution at 0 ≤ θ < 2π.
             base -= TWO_PI * math.floor(base[0] / TWO_PI)
         else:
-            seq = np.unwrap(np.concatenate([[self.last % TWO_PI], w]))
-            base = seq[1:] - seq[0] + self.last
+            seq = np.unwrap(np.concatenate([[self._anchor % TWO_PI], self._w]))
+            base = seq[1:] - seq[0] + self._anchor
         self.last = float(base[-1])
-        out[ok] = base
-        return out
+        return base[seen:]
 
 
 def apply_tare(values: dict[str, np.ndarray], offsets: tuple[float, float, float, float]) -> None:
@@ -181,7 +208,7 @@ class CrankDerive:
     def derive(self, index: np.ndarray, idx: np.ndarray, values: dict[str, np.ndarray],
                flags: np.ndarray) -> CrankBatch:
         """``index`` absolute, ``idx`` on the session (they differ by a constant)."""
-        theta = self.unwrap(values["crank_deg"])
+        theta = self.unwrap(values["crank_deg"], index)
         torque = torque_of(values, self.L)
         angle = np.degrees(np.mod(theta, TWO_PI))
         base = int(index[0] - idx[0]) if len(idx) else 0
