@@ -41,6 +41,8 @@ from sim_hw.runner import GATE_LEAD, SimRunner
 # The simulated lab as untidy as the paper's (rider variability, sensor noise): the
 # profile ``ergorig reproduce`` runs on (docs/simulator.md).
 PAPER_LAB = PROFILES / "paper-lab.yaml"
+#: Samples of frames :func:`record_simulation` hands the daemon at once.
+DAEMON_BATCH = 1000
 
 
 def load_sim_config(path: str | None, overrides: dict[str, Any] | None = None) -> SimConfig:
@@ -201,11 +203,19 @@ def record_simulation(sim: SimConfig, out_dir: str | Path, seconds: float, *,
         rig.hold(hold_Nm, math.pi / 2)
     n = round(seconds * 1000)
     with daemon_session(cfg, None, cal) as s:  # type: ignore[arg-type]
-        done = 0
+        done = pending = 0
+        frames: list[can.Message] = []
         while done < n:
             k = min(block, n - done)
-            s.daemon.process(rig.step_block(k))
+            frames += rig.step_block(k)
             done += k
+            pending += k
+            # The daemon is handed a second of frames at a time: its cost is mostly per
+            # call, and what it records does not depend on how the frames were split
+            # (tests/test_derive_slicing.py).  The simulator's blocks stay as they were.
+            if pending >= DAEMON_BATCH or done >= n:
+                s.daemon.process(frames)
+                frames, pending = [], 0
         s.daemon.finish()
         assert s.recorder is not None
         return s.recorder.path

@@ -4,11 +4,15 @@ the same frames in other slices give the same angle to the last bit."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from daq.derive import ANCHOR_SAMPLES, AngleUnwrapper
+from pipeline.recording import read_mcap, read_t_eff
+from rig import virtual
+from rig.virtual import load_sim_config, record_simulation
 
 
 def _wrapped(n: int = 5000, seed: int = 3) -> np.ndarray:
@@ -51,3 +55,21 @@ def test_the_unwrapped_angle_is_the_same_whatever_the_slices(offset: float):
     assert 0 <= ref[ok][0] < 2 * math.pi
     np.testing.assert_allclose(ref[ok], plain, rtol=0, atol=1e-9)
     assert np.ptp(ref[ok]) > 4 * math.pi          # several turns were counted
+
+
+def test_a_recording_does_not_depend_on_how_the_daemon_was_handed_its_frames(
+        tmp_path: Path, monkeypatch):
+    sim = load_sim_config(None, {"seed": 5})
+    recs, loads = [], []
+    for batch in (50, 1000):
+        monkeypatch.setattr(virtual, "DAEMON_BATCH", batch)
+        path = record_simulation(sim, tmp_path / str(batch), 6.0)
+        recs.append(read_mcap(path))
+        loads.append(read_t_eff(path, 6000))
+    a, b = recs
+    assert len(a.t) == 6000
+    for name in ("t", "angle", "torque"):
+        assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), name
+    assert a.excluded == b.excluded and a.nominal == b.nominal
+    assert loads[0] is not None and np.isfinite(loads[0]).sum() > 5000
+    assert np.array_equal(loads[0], loads[1], equal_nan=True)
