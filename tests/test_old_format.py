@@ -6,8 +6,11 @@ angle on ``/crank/torque`` and ``/crank/angle``, the pedals on ``/pedals``
 (``ergorig virtual-rig --duration 6.5 --fast --sim-config
 fixtures/old-format-2026-12-17.sim.yaml``: 110 rpm, 11 cycles).  Its raw
 frames are replayed through today's daemon into a new-format recording; the
-two must give the same samples and the same analysis, to the last digit the
-JSON carries.
+two must give the same samples and the same analysis.  The torque is the same to
+the last bit; the angle within rounding (1e-12 rad): the old daemon re-based it at
+each slice, today's at every 50th sample (``daq.derive.ANCHOR_SAMPLES``), so the
+last bit of a live recording's angle no longer depends on how its frames were
+sliced.
 """
 
 from __future__ import annotations
@@ -82,15 +85,34 @@ def test_old_and_new_recordings_hold_the_same_samples(both):
     a, b = (read_mcap(p) for p in both)
     assert len(a.t) == len(b.t) > 6000
     np.testing.assert_array_equal(a.torque, b.torque)
-    np.testing.assert_array_equal(a.angle, b.angle)
+    np.testing.assert_array_equal(np.isnan(a.angle), np.isnan(b.angle))
+    np.testing.assert_allclose(a.angle, b.angle, rtol=0, atol=1e-12)
     assert a.nominal == b.nominal
+
+
+def _same(a: object, b: object, where: str = "") -> None:
+    """Equal structure and text, integers exact, floats within what rounding moves a
+    fit's end point (the replay's angle, 3e-14 rad off, moved the compliant fit's
+    standard errors by 1.7e-7 of themselves and its residual curve by 6e-12°)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        assert a.keys() == b.keys(), where
+        for k in a:
+            _same(a[k], b[k], f"{where}.{k}")
+    elif isinstance(a, list) and isinstance(b, list):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _same(x, y, f"{where}[{i}]")
+    elif isinstance(a, float) and isinstance(b, float):
+        assert a == pytest.approx(b, rel=1e-6, abs=1e-10, nan_ok=True), where
+    else:
+        assert a == b, where
 
 
 def test_old_and_new_recordings_analyse_to_the_same_numbers(both):
     a, b = (analyze(read_mcap(p), 110.0).to_dict() for p in both)
     for d in (a, b):
         d.pop("source")
-    assert a == b
+    _same(a, b)
     assert a["selected_cycles"]["count"] == 10
 
 
