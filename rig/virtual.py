@@ -33,6 +33,7 @@ from rig.session import (
     free_loopback_port,
     stop_on_signals,
 )
+from sim_hw.bus import InProcessBus
 from sim_hw.concealed import Scenario, scenario
 from sim_hw.config import PROFILES, SimConfig, with_preset
 from sim_hw.rig import VirtualRig
@@ -116,9 +117,9 @@ def run_virtual_rig(duration_s: float, out_dir: str | Path, *, config: str | Non
     # As fast as possible, a bounded queue gives back-pressure; a small one when the
     # daemon closes a loop over the bus (the queue is the loop's delay).
     loop = 64 if cfg.emulation.enabled else 600 if cfg.control.enabled else None
-    daemon_bus = can.Bus(interface="virtual", channel=channel,
-                         rx_queue_size=0 if realtime else (loop or 20000))
-    sim_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    daemon_bus = InProcessBus(channel=channel,
+                              rx_queue_size=0 if realtime else (loop or 20000))
+    sim_bus = InProcessBus(channel=channel, preserve_timestamps=True)
     try:
         with daemon_session(cfg, daemon_bus, cal, zenoh_listen) as s, \
                 stop_on_signals(stop) as signals, estop_controls(s.daemon):
@@ -245,8 +246,8 @@ def calibration_rig(sim_config: str | None, rig_id: str, workdir: Path, kind: st
                     bus={"send_status": False})
     rig = VirtualRig(sim, crank_length=cfg.crank_length_m, keep_truth=False)
     ch = f"cal-{uuid.uuid4().hex[:8]}"
-    dbus = can.Bus(interface="virtual", channel=ch, rx_queue_size=3000)
-    sbus = can.Bus(interface="virtual", channel=ch)
+    dbus = InProcessBus(channel=ch, rx_queue_size=3000)
+    sbus = InProcessBus(channel=ch)
     stop = threading.Event()       # the daemon
     sim_stop = threading.Event()   # the simulator stops first, while the daemon still drains
     # Gated with no patience: never as far as GATE_LEAD past what the reader has judged
