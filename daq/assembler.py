@@ -4,7 +4,9 @@ Stage: assemble.  Thread ownership: the slice thread (``daq-slices``) only.
 
 Frames of one sample share a 16-bit ``Seq``.  The assembler unwraps it to an
 absolute sample index, tolerates reordering within ``window`` samples,
-counts duplicates and late frames, and emits samples strictly in order.  A
+counts duplicates and late frames, and emits samples strictly in order.  A frame
+that comes after its sample was emitted is a duplicate if the sample had that part
+and late if it had not, so the counts do not depend on how frames were sliced.  A
 sample whose frames did not all arrive within the window is emitted with the
 missing parts flagged and NaN in their fields — never filled in.  A sample
 of which no frame arrived is counted as dropped and emitted as all-NaN so
@@ -82,6 +84,10 @@ class SampleAssembler:
         self.ts = np.full(capacity, np.nan)
         names = [n for f in FIELDS.values() for n in f]
         self.buf = {n: np.full(capacity, np.nan) for n in names}
+        # What each slot last emitted: a frame that comes after its sample went out is
+        # a duplicate if that part was in it, else late (however the frames were sliced).
+        self.out_idx = np.full(capacity, -1, dtype=np.int64)
+        self.out_mask = np.zeros(capacity, dtype=np.uint8)
         self.cursor: int | None = None   # next absolute index to emit
         self.newest = -1
         self.newest_by_kind = {ENC: -1, PR: -1, PL: -1}
@@ -158,7 +164,10 @@ class SampleAssembler:
             self.cursor = int(absx.min())
         late = absx < self.cursor
         if late.any():
-            self.counts.late += int(late.sum())
+            la = absx[late]
+            dup = (self.out_idx[la % self.R] == la) & ((self.out_mask[la % self.R] & kind) != 0)
+            self.counts.duplicates += int(dup.sum())
+            self.counts.late += int((~dup).sum())
             keep = ~late
             absx, ts = absx[keep], ts[keep]
             values = tuple(v[keep] for v in values)
@@ -240,6 +249,7 @@ class SampleAssembler:
             for name in names:
                 vals[name][gone] = np.nan
         ts = np.where(mine, self.ts[slots], np.nan)
+        self.out_idx[slots], self.out_mask[slots] = idx, present
         self.abs_idx[slots] = -1
         self.cursor = int(idx[-1]) + 1
         c = self.counts

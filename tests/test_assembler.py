@@ -52,14 +52,38 @@ def test_lost_sample_and_duplicates_and_late_frames():
     a = SampleAssembler(window=2)
     keep = [i for i in range(30) if i != 10]
     for k in (ENC, PR, PL):
-        _feed(a, k, keep)
+        _feed(a, k, [i for i in keep if not (k == PR and i == 27)])
     _feed(a, ENC, [28, 29])          # duplicates of already-held frames
     s1 = a.pop_ready()
-    _feed(a, PR, [28])               # late: sample 28 was already emitted
+    assert s1.index[-1] == 29 and s1.present[27] == ENC | PL   # 27 without its right pedal
+    _feed(a, PR, [27])               # late: it came after sample 27 went out
+    _feed(a, PR, [28])               # a duplicate, though sample 28 has gone out
     s2 = a.pop_ready(force=True)
     idx = np.concatenate([s1.index, s2.index])
     assert np.array_equal(idx, np.arange(30))
-    assert a.counts.dropped_samples == 1 and a.counts.duplicates == 2 and a.counts.late == 1
+    assert a.counts.dropped_samples == 1 and a.counts.duplicates == 3 and a.counts.late == 1
+
+
+def test_a_duplicate_counts_the_same_however_the_frames_were_sliced():
+    """The copy of a sample's last frame, in the slice after the one that completed
+    (and emitted) the sample, is a duplicate as it is in the same slice."""
+    counts = []
+    for split in (False, True):
+        a = SampleAssembler(window=5)
+        if split:
+            for k in (ENC, PR, PL):
+                _feed(a, k, range(21))
+            assert a.pop_ready().index[-1] == 20
+            _feed(a, PL, [20])
+            for k in (ENC, PR, PL):
+                _feed(a, k, range(21, 40))
+        else:
+            for k in (ENC, PR):
+                _feed(a, k, range(40))
+            _feed(a, PL, [*range(21), 20, *range(21, 40)])
+        a.pop_ready(force=True)
+        counts.append((a.counts.duplicates, a.counts.late))
+    assert counts == [(1, 0), (1, 0)]
 
 
 def test_sequence_counter_wraps_at_65536():
