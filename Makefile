@@ -7,18 +7,28 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 DURATION ?= 20
 PORT     ?= 7447
+SOURCES  := ergorig batch harness discovery_service reports rig daq calibration \
+            emulator_control study pipeline sim_hw contract benchmarks
 
-.PHONY: demo test test-slow test-loaded lint types imports browser pytest bench bench-pytest soak reproduce clean
+.PHONY: demo test test-slow test-loaded lint types imports browser bytecode pytest bench bench-pytest soak reproduce clean
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "ergorig needs Python >= 3.11"'
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	@# uv installs the same packages as pip from the same index, about four times faster
 	@# (docs/performance.md); pip does it when uv cannot be had.
+	@# Compiled to bytecode at install, as pip does by default and uv on request: where
+	@# PYTHONDONTWRITEBYTECODE is set, nothing is ever cached otherwise, and every
+	@# process the suite starts compiles numpy, scipy and matplotlib again.
 	$(BIN)/python -m pip install -q --disable-pip-version-check uv && \
-	  $(BIN)/python -m uv pip install -q --python $(BIN)/python -e '.[dev]' || \
+	  $(BIN)/python -m uv pip install -q --compile-bytecode --python $(BIN)/python -e '.[dev]' || \
 	  $(BIN)/python -m pip install -q --disable-pip-version-check -e '.[dev]'
 	touch $(STAMP)
+
+# The project's own bytecode, before the tests start their processes (a stale file is
+# recompiled in memory, never used: Python checks each source's time).
+bytecode: $(STAMP)
+	@$(BIN)/python -m compileall -q -j 0 $(SOURCES) tests > /dev/null
 
 # `make demo PORT=7457` when 7447 is taken (another daemon, a Zenoh router).
 demo: $(STAMP)
@@ -37,13 +47,13 @@ imports: $(STAMP)
 	$(BIN)/lint-imports
 
 # The fast tier: every test but the long end-to-end runs (marker `slow`), in minutes.
-pytest: $(STAMP)
+pytest: $(STAMP) bytecode
 	$(BIN)/pytest -m "not slow"
 
 # mypy (half a minute of one core) runs beside the tests, which leave a core idle
 # while they wait on processes and ports; its verdict is printed after theirs and
 # either failing fails `make test` (docs/performance.md, "The test suite").
-test: lint imports browser $(STAMP)
+test: lint imports browser bytecode $(STAMP)
 	@log=$$(mktemp); $(BIN)/mypy > $$log 2>&1 & m=$$!; \
 	  trap 'kill $$m 2>/dev/null; rm -f $$log' EXIT INT TERM; \
 	  $(BIN)/pytest -m "not slow"; rc=$$?; \
@@ -52,7 +62,7 @@ test: lint imports browser $(STAMP)
 
 # The second tier: the long end-to-end runs (whole calibrations and studies,
 # reproduce, discovery over seeded scenarios, active discovery).  CI runs both.
-test-slow: $(STAMP) browser
+test-slow: $(STAMP) browser bytecode
 	$(BIN)/pytest -m slow
 
 # The suite beside two busy loops, as on a shared, loaded machine: it must pass
