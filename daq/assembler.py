@@ -165,7 +165,8 @@ class SampleAssembler:
         late = absx < self.cursor
         if late.any():
             la = absx[late]
-            dup = (self.out_idx[la % self.R] == la) & ((self.out_mask[la % self.R] & kind) != 0)
+            ls = la % self.R
+            dup = (self.out_idx[ls] == la) & ((self.out_mask[ls] & kind) != 0)
             self.counts.duplicates += int(dup.sum())
             self.counts.late += int((~dup).sum())
             keep = ~late
